@@ -1,0 +1,1 @@
+"""calibrate: camera, light probes to environment maps, light directions, normals, turntable axis."""

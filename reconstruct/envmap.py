@@ -1,0 +1,153 @@
+"""Lat-long environment maps in the fixed orientation (DESIGN.md section 2; Mitsuba's `envmap`).
+
+Pixel (row i, col j) of an H x W map is the direction
+``theta = pi (i + 0.5) / H, phi = 2 pi (j + 0.5) / W,
+d = (sin theta sin phi, cos theta, -sin theta cos phi)``, solid angle (2 pi / W)(pi / H) sin theta.
+Values are linear radiance (W sr^-1 m^-2 or any consistent unit), shape (H, W, C).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from rig.errors import InputError
+
+
+def latlong_directions(height: int, width: int) -> np.ndarray:
+    """World directions (H, W, 3) of the texel centres."""
+    theta = np.pi * (np.arange(height) + 0.5) / height
+    phi = 2.0 * np.pi * (np.arange(width) + 0.5) / width
+    st = np.sin(theta)[:, None]
+    return np.stack(
+        np.broadcast_arrays(
+            st * np.sin(phi)[None, :], np.cos(theta)[:, None], -st * np.cos(phi)[None, :]
+        ),
+        axis=-1,
+    )
+
+
+def latlong_solid_angles(height: int, width: int) -> np.ndarray:
+    """Solid angle (H, W) of each texel in sr: (2 pi / W)(pi / H) sin(theta)."""
+    theta = np.pi * (np.arange(height) + 0.5) / height
+    return np.broadcast_to(
+        (2.0 * np.pi / width) * (np.pi / height) * np.sin(theta)[:, None], (height, width)
+    ).copy()
+
+
+def direction_to_latlong(d: np.ndarray, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous pixel coordinates (row, col) of world directions, texel centres at integers."""
+    d = np.asarray(d, dtype=float)
+    theta = np.arccos(np.clip(d[..., 1], -1.0, 1.0))
+    phi = np.mod(np.arctan2(d[..., 0], -d[..., 2]), 2.0 * np.pi)
+    return theta / np.pi * height - 0.5, phi / (2.0 * np.pi) * width - 0.5
+
+
+@dataclass(frozen=True, eq=False)
+class Environment:
+    """A lat-long environment map: radiance (H, W, C) float, C = 3 for RGB."""
+
+    radiance: np.ndarray
+
+    def __post_init__(self):
+        r = np.asarray(self.radiance)
+        if r.ndim == 2:
+            r = r[..., None]
+        if r.ndim != 3 or r.shape[1] != 2 * r.shape[0] or r.shape[0] < 2:
+            raise InputError(
+                f"environment map: shape {np.shape(self.radiance)} is not a lat-long map; "
+                "expected (H, 2H, C) with H >= 2"
+            )
+        if not np.all(np.isfinite(r)):
+            raise InputError("environment map: contains NaN or infinite radiance")
+        object.__setattr__(self, "radiance", np.asarray(r, dtype=float))
+
+    @property
+    def height(self) -> int:
+        return self.radiance.shape[0]
+
+    @property
+    def width(self) -> int:
+        return self.radiance.shape[1]
+
+    @cached_property
+    def directions(self) -> np.ndarray:
+        """(H*W, 3) texel directions, row-major."""
+        return latlong_directions(self.height, self.width).reshape(-1, 3)
+
+    @cached_property
+    def solid_angles(self) -> np.ndarray:
+        """(H*W,) texel solid angles in sr."""
+        return latlong_solid_angles(self.height, self.width).reshape(-1)
+
+    @cached_property
+    def weighted(self) -> np.ndarray:
+        """(H*W, C) radiance times solid angle: the quadrature weights L_d dw_d."""
+        return self.radiance.reshape(-1, self.radiance.shape[2]) * self.solid_angles[:, None]
+
+    def power(self) -> np.ndarray:
+        """Integral of radiance over the sphere per channel (sum of L dw)."""
+        return self.weighted.sum(axis=0)
+
+    def lookup(self, d: np.ndarray) -> np.ndarray:
+        """Bilinear radiance (..., C) in world directions d (..., 3); wraps in phi, clamps at poles."""
+        r, c = direction_to_latlong(d, self.height, self.width)
+        r = np.clip(r, 0.0, self.height - 1.0)
+        r0 = np.floor(r).astype(int)
+        r1 = np.minimum(r0 + 1, self.height - 1)
+        fr = (r - r0)[..., None]
+        c0f = np.floor(c)
+        fc = (c - c0f)[..., None]
+        c0 = np.mod(c0f.astype(int), self.width)
+        c1 = np.mod(c0 + 1, self.width)
+        L = self.radiance
+        return (1 - fr) * ((1 - fc) * L[r0, c0] + fc * L[r0, c1]) + fr * (
+            (1 - fc) * L[r1, c0] + fc * L[r1, c1]
+        )
+
+    def downsample(self, height: int) -> Environment:
+        """Energy-preserving resampling to (height, 2 height): each coarse texel holds the
+        solid-angle-weighted mean of the fine texels it overlaps, so sum(L dw) is unchanged
+        exactly (to rounding) for any ratio, integer or not."""
+        if height < 2 or height > self.height:
+            raise InputError(
+                f"environment map: cannot downsample {self.height}x{self.width} to height {height}; "
+                f"allowed heights are 2..{self.height}"
+            )
+        if height == self.height:
+            return self
+        width = 2 * height
+        rows = _overlap(self.height, height)
+        cols = _overlap(self.width, width)
+        fine = self.radiance * latlong_solid_angles(self.height, self.width)[..., None]
+        coarse = np.einsum("ai,ijc,bj->abc", rows, fine, cols)
+        return Environment(coarse / latlong_solid_angles(height, width)[..., None])
+
+    def rotated_y(self, angle_rad: float) -> Environment:
+        """The environment turned by angle_rad about +Y (right-handed), resampled bilinearly.
+
+        Equivalently, the lighting an object sees after it turns by -angle_rad on a turntable.
+        """
+        c, s = np.cos(angle_rad), np.sin(angle_rad)
+        rot = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+        d = latlong_directions(self.height, self.width)
+        return Environment(self.lookup(d @ rot))  # L'(d) = L(R^-1 d); d @ R = R^T d
+
+
+def _overlap(n_fine: int, n_coarse: int) -> np.ndarray:
+    """(n_coarse, n_fine) fraction of each fine cell covered by each coarse cell on [0, 1]."""
+    fe = np.linspace(0.0, 1.0, n_fine + 1)
+    ce = np.linspace(0.0, 1.0, n_coarse + 1)
+    lo = np.maximum(ce[:-1, None], fe[None, :-1])
+    hi = np.minimum(ce[1:, None], fe[None, 1:])
+    return np.clip(hi - lo, 0.0, None) * n_fine
+
+
+__all__ = [
+    "Environment",
+    "direction_to_latlong",
+    "latlong_directions",
+    "latlong_solid_angles",
+]

@@ -1,0 +1,3 @@
+"""rig: acquisition-rig controller and capture pipeline that measures materials."""
+
+__version__ = "0.1.0"

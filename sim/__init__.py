@@ -1,0 +1,1 @@
+"""sim: the simulated bench (serial devices, camera, scenes, sensor model)."""
