@@ -2,6 +2,7 @@
 
 from reconstruct.envmap import (
     Environment,
+    PointLights,
     direction_to_latlong,
     latlong_directions,
     latlong_solid_angles,
@@ -19,6 +20,7 @@ from reconstruct.frames import (
 
 __all__ = [
     "Environment",
+    "PointLights",
     "direction_to_latlong",
     "from_spherical",
     "half_diff",

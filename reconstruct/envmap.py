@@ -136,6 +136,44 @@ class Environment:
         return Environment(self.lookup(d @ rot))  # L'(d) = L(R^-1 d); d @ R = R^T d
 
 
+@dataclass(frozen=True, eq=False)
+class PointLights:
+    """Distant point lights (calibrated LEDs): unit directions (K, 3) toward each light and the
+    irradiance (K, C) each delivers at normal incidence. Same quadrature interface as
+    `Environment` (``directions``, ``weighted``), so renderers and the system matrix take either."""
+
+    directions: np.ndarray
+    irradiance: np.ndarray
+
+    def __post_init__(self):
+        d = np.atleast_2d(np.asarray(self.directions, dtype=float))
+        e = np.asarray(self.irradiance, dtype=float)
+        if e.ndim == 1:
+            e = (
+                np.repeat(e[:, None], 3, axis=1)
+                if e.shape[0] == d.shape[0]
+                else np.tile(e, (d.shape[0], 1))
+            )
+        if d.ndim != 2 or d.shape[1] != 3 or e.shape[0] != d.shape[0]:
+            raise InputError(
+                f"point lights: directions {np.shape(self.directions)} and irradiance "
+                f"{np.shape(self.irradiance)} do not match; expected (K, 3) and (K, C)"
+            )
+        norm = np.linalg.norm(d, axis=1, keepdims=True)
+        if np.any(norm < 1e-9):
+            raise InputError("point lights: a light direction has zero length")
+        object.__setattr__(self, "directions", d / norm)
+        object.__setattr__(self, "irradiance", e)
+
+    @property
+    def weighted(self) -> np.ndarray:
+        """(K, C) quadrature weights: the irradiance of each light."""
+        return self.irradiance
+
+    def power(self) -> np.ndarray:
+        return self.irradiance.sum(axis=0)
+
+
 def _overlap(n_fine: int, n_coarse: int) -> np.ndarray:
     """(n_coarse, n_fine) fraction of each fine cell covered by each coarse cell on [0, 1]."""
     fe = np.linspace(0.0, 1.0, n_fine + 1)
@@ -147,6 +185,7 @@ def _overlap(n_fine: int, n_coarse: int) -> np.ndarray:
 
 __all__ = [
     "Environment",
+    "PointLights",
     "direction_to_latlong",
     "latlong_directions",
     "latlong_solid_angles",
