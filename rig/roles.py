@@ -62,4 +62,15 @@ class Camera(Protocol):
     def close(self) -> None: ...
 
 
-__all__ = ["Camera", "Exposure", "Lights", "Rotator"]
+@runtime_checkable
+class Operator(Protocol):
+    """The person at the bench (or the simulator standing in): does what no motor can.
+
+    ``action`` is one of: "show-board" (details: view=int, the k-th board pose), "hide-board",
+    "environment-on", "environment-off". Blocks until done.
+    """
+
+    def request(self, action: str, **details: object) -> None: ...
+
+
+__all__ = ["Camera", "Exposure", "Lights", "Operator", "Rotator"]
