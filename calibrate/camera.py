@@ -321,7 +321,7 @@ def calibrate_camera(
     used = list(idx)
     rejected: list[int] = []
     while True:
-        rms, K, dist, rvecs, tvecs, std_in, per_view = _calibrate(
+        _, K, dist, rvecs, tvecs, std_in, per_view = _calibrate(
             [detections[i] for i in used], size, flags
         )
         limit = max(outlier_factor * float(np.median(per_view)), outlier_floor_px)

@@ -47,7 +47,7 @@ def test_intrinsics_recovered(views):
 
 
 def test_poses_and_undistortion_round_trip(views):
-    cam, poses, _, dets = views
+    _, poses, _, dets = views
     cal = calibrate_camera(dets)
     R, t, err = board_pose(dets[0], cal.camera)
     assert err < 0.2
