@@ -1,5 +1,15 @@
 """Reconstruction: conventions, environment sampling, BRDF models, bases, system matrix, SpaRSA."""
 
+from reconstruct.brdf import (
+    BRDF,
+    MODELS,
+    BlinnPhong,
+    CookTorrance,
+    Lambert,
+    Ward,
+    directional_albedo,
+    make_brdf,
+)
 from reconstruct.envmap import (
     Environment,
     PointLights,
@@ -17,18 +27,29 @@ from reconstruct.frames import (
     tangent_frame,
     to_local,
 )
+from reconstruct.render import render, render_sphere_normals
 
 __all__ = [
+    "BRDF",
+    "MODELS",
+    "BlinnPhong",
+    "CookTorrance",
     "Environment",
+    "Lambert",
     "PointLights",
+    "Ward",
     "direction_to_latlong",
+    "directional_albedo",
     "from_spherical",
     "half_diff",
     "half_diff_to_io",
     "io_angles",
     "latlong_directions",
     "latlong_solid_angles",
+    "make_brdf",
     "normalize",
+    "render",
+    "render_sphere_normals",
     "spherical",
     "tangent_frame",
     "to_local",

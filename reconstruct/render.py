@@ -1,0 +1,140 @@
+"""The forward renderer: image formation of DESIGN.md section 2 by quadrature (pure numpy).
+
+``I(p) = sum_d L_d dw_d rho(w_d, v_p) max(0, n_p . w_d)``: distant lighting, no shadowing or
+interreflection (a convex object), any BRDF with ``eval(wi, wo)`` in local coordinates.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from reconstruct.brdf import BRDF
+from reconstruct.envmap import Environment, PointLights
+from reconstruct.frames import tangent_frame
+from rig.errors import InputError
+
+#: direction-pixel pairs evaluated at once; bounds the renderer's working memory (see `render`).
+PAIR_BUDGET = 1 << 19
+
+
+def render_sphere_normals(size: int) -> np.ndarray:
+    """World normals (size, size, 3) of a unit sphere filling an orthographic image.
+
+    The image covers [-1, 1]^2 of the x-y plane, camera at +Z: row 0 is the top (+Y), column 0
+    the left (-X); the pixel (i, j) centre is x = -1 + (j + 0.5) 2 / size, y = 1 - (i + 0.5) 2 /
+    size. Pixels whose centre is outside the disc are (0, 0, 0), i.e. outside the mask.
+    """
+    if int(size) != size or size < 1:
+        raise InputError(f"sphere normals: size={size!r} is not allowed; expected an integer >= 1")
+    size = int(size)
+    c = -1.0 + (np.arange(size) + 0.5) * 2.0 / size
+    x, y = np.meshgrid(c, -c)
+    r2 = x * x + y * y
+    inside = r2 < 1.0
+    z = np.sqrt(np.clip(1.0 - r2, 0.0, None))
+    n = np.stack([x, y, z], axis=-1)
+    n[~inside] = 0.0
+    return n
+
+
+def _lighting(lighting) -> tuple[np.ndarray, np.ndarray]:
+    if not isinstance(lighting, (Environment, PointLights)):
+        raise InputError(
+            f"render: lighting of type {type(lighting).__name__} is not supported; "
+            "expected an Environment or PointLights"
+        )
+    dirs = np.asarray(lighting.directions, dtype=float)
+    w = np.asarray(lighting.weighted, dtype=float)
+    if w.ndim != 2 or w.shape[1] not in (1, 3):
+        raise InputError(
+            f"render: lighting has weights of shape {w.shape}; expected (D, 1) or (D, 3) channels"
+        )
+    keep = np.any(w != 0.0, axis=1)  # black texels contribute nothing: skip them exactly
+    return dirs[keep], w[keep]
+
+
+def render(
+    brdf: BRDF,
+    normals: np.ndarray,
+    lighting: Environment | PointLights,
+    views: np.ndarray | None = None,
+    *,
+    chunk_pixels: int = 4096,
+    dtype=np.float64,
+    progress: Callable[[int], object] | None = None,
+) -> np.ndarray:
+    """Render a BRDF on given normals under distant lighting.
+
+    normals: (H, W, 3) or (P, 3) world unit normals; a vector shorter than 0.5 is outside the
+    object (output 0 there). lighting: an `Environment` or `PointLights`; the quadrature runs
+    over ``lighting.directions`` (D, 3) with weights ``lighting.weighted`` (D, C) (L dw for a map,
+    irradiance for point lights). views: None for the orthographic camera at +Z (v = (0, 0, 1)),
+    or world unit view directions (toward the camera) with the leading shape of normals, or one
+    (3,) direction for all pixels. Returns radiance (..., 3) with the leading shape of normals
+    in `dtype` (float32 also computes in float32; sums are accumulated in float64).
+
+    Work is done in blocks of ``chunk_pixels`` pixels x ``PAIR_BUDGET / chunk_pixels`` directions
+    and only over pairs with n.w > 0, so the working memory is bounded by about 40 float64 values
+    per pair, ~170 MB at the default budget (2^19 pairs), whatever the image or map size.
+    ``progress``, if given, is called with the number of pixels finished after each pixel chunk.
+    """
+    n = np.asarray(normals, dtype=float)
+    if n.ndim < 2 or n.shape[-1] != 3:
+        raise InputError(f"render: normals have shape {n.shape}; expected (H, W, 3) or (P, 3)")
+    if int(chunk_pixels) < 1:
+        raise InputError(f"render: chunk_pixels={chunk_pixels!r}; expected an integer >= 1")
+    dtype = np.dtype(dtype)
+    if dtype not in (np.float32, np.float64):
+        raise InputError(f"render: dtype {dtype} is not supported; expected float32 or float64")
+    lead = n.shape[:-1]
+    flat = n.reshape(-1, 3)
+    npix = flat.shape[0]
+    if views is None:
+        v_all = None
+    else:
+        v = np.asarray(views, dtype=float)
+        if v.shape == (3,):
+            v = np.broadcast_to(v, n.shape)
+        if v.shape != n.shape:
+            raise InputError(
+                f"render: views have shape {v.shape}; expected {n.shape} (like the normals) or (3,)"
+            )
+        v_all = v.reshape(-1, 3)
+    dirs, weights = _lighting(lighting)
+    dirs = dirs.astype(dtype)
+    out = np.zeros((npix, 3))
+    length = np.linalg.norm(flat, axis=1)
+    inside = np.flatnonzero(length >= 0.5)
+    chunk = int(chunk_pixels)
+    dblock = max(1, PAIR_BUDGET // chunk)
+    done = 0
+    for start in range(0, inside.size, chunk):
+        idx = inside[start : start + chunk]
+        nn = (flat[idx] / length[idx, None]).astype(dtype)
+        frames = tangent_frame(nn).astype(dtype)  # (p, 3, 3) rows t, b, n
+        if v_all is None:
+            wo = frames[:, :, 2].copy()  # local coordinates of v = (0, 0, 1)
+        else:
+            wo = np.einsum("pij,pj->pi", frames, v_all[idx].astype(dtype))
+        acc = np.zeros((idx.size, 3))
+        for d0 in range(0, dirs.shape[0], dblock):
+            dd = dirs[d0 : d0 + dblock]
+            local = np.einsum("pij,dj->pdi", frames, dd)  # (p, d, 3)
+            cos = local[..., 2]
+            pi_, di = np.nonzero(cos > 0)
+            if pi_.size == 0:
+                continue
+            rho = brdf.eval(local[pi_, di], wo[pi_])  # (M, 3)
+            contrib = rho * (cos[pi_, di])[:, None] * weights[d0 + di]
+            for c in range(3):
+                acc[:, c] += np.bincount(pi_, weights=contrib[:, c], minlength=idx.size)
+        out[idx] = acc
+        done += idx.size
+        if progress is not None:
+            progress(idx.size)
+    return out.reshape(*lead, 3).astype(dtype, copy=False)
+
+
+__all__ = ["PAIR_BUDGET", "render", "render_sphere_normals"]
