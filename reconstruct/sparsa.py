@@ -1,0 +1,397 @@
+"""SpaRSA for the weighted lasso ``min_x 1/2 ||A x - b||^2 + lam sum_j w_j |x_j|`` (pure numpy).
+
+Wright, Nowak & Figueiredo, "Sparse reconstruction by separable approximation", IEEE TSP 2009
+(and their SpaRSA.m 2.0), as NOTES.md summarises:
+
+* step ``x+ = S(x - g / alpha, lam w / alpha)``, g = A^T (A x - b), S the soft threshold;
+* alpha from Barzilai-Borwein, ``||A dx||^2 / ||dx||^2``, clipped to [1e-30, 1e30], reset to 1 at
+  each continuation stage; a rejected trial doubles alpha; one product with A (or A^T A) per
+  trial, whose result updates the residual (or A^T A x);
+* safeguarded non-monotone acceptance: ``phi(x+) <= max(last M = 5 objectives)
+  - sigma / 2 alpha ||dx||^2``, sigma = 0.01;
+* continuation: x = 0 is optimal for lam >= lam_max = ||A^T b / w||_inf; stages use
+  ``lam_k = max(lam, 0.2 ||A^T r / w||_inf)``, warm-started;
+* stop on the relative duality gap (primal - dual) / primal <= tol (the dual point is the
+  residual scaled into the dual feasible set), or when the objective stops changing;
+* optional debiasing: conjugate gradients on the least squares restricted to the support;
+* column scaling: the problem is solved in z = s x with s_j = ||A_j|| (unit columns, the weights
+  become w_j / s_j), which is the same problem, better conditioned.
+
+The input is either the matrix (``A`` (n, J), ``b`` (n,)) or only the normal equations, a `Gram`
+(A^T A (J, J), A^T b (J,), b^T b): every quantity above, the duality gap included, is a function
+of those, so multi-frame fits can stream A^T A without ever holding A.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from rig.errors import ConfigError, InputError
+
+M_NONMONOTONE = 5
+SIGMA = 0.01
+ALPHA_MIN, ALPHA_MAX = 1e-30, 1e30
+CONTINUATION_FACTOR = 0.2
+
+
+@dataclass(frozen=True, eq=False)
+class Gram:
+    """Normal equations of a least-squares problem: ata = A^T A (J, J), atb = A^T b (J,),
+    btb = b^T b, n_rows = rows of A (informational)."""
+
+    ata: np.ndarray
+    atb: np.ndarray
+    btb: float
+    n_rows: int = 0
+
+    def __post_init__(self):
+        ata = np.asarray(self.ata, dtype=float)
+        atb = np.asarray(self.atb, dtype=float).reshape(-1)
+        if ata.ndim != 2 or ata.shape[0] != ata.shape[1] or ata.shape[0] != atb.shape[0]:
+            raise InputError(
+                f"Gram: A^T A {ata.shape} and A^T b {atb.shape} do not match; expected (J, J), (J,)"
+            )
+        if not (np.all(np.isfinite(ata)) and np.all(np.isfinite(atb)) and math.isfinite(self.btb)):
+            raise InputError("Gram: contains NaN or infinite values")
+        object.__setattr__(self, "ata", ata)
+        object.__setattr__(self, "atb", atb)
+        object.__setattr__(self, "btb", float(self.btb))
+
+    @classmethod
+    def from_matrix(cls, A: np.ndarray, b: np.ndarray) -> Gram:
+        A = np.asarray(A, dtype=float)
+        b = np.asarray(b, dtype=float)
+        return cls(A.T @ A, A.T @ b, float(b @ b), A.shape[0])
+
+    def __add__(self, other: Gram) -> Gram:
+        return Gram(
+            self.ata + other.ata, self.atb + other.atb, self.btb + other.btb,
+            self.n_rows + other.n_rows,
+        )  # fmt: skip
+
+
+@dataclass(frozen=True, eq=False)
+class SparsaResult:
+    """Outcome of `sparsa`: coefficients x (J,), per-iteration objective, relative duality gap
+    and non-zero count (arrays of the same length), why it stopped, total iterations, the
+    penalty lam used and lam_max (x = 0 for lam >= lam_max)."""
+
+    x: np.ndarray
+    objective: np.ndarray
+    gap: np.ndarray
+    nnz: np.ndarray
+    stop_reason: str
+    iterations: int
+    lam: float
+    lam_max: float
+    debiased: bool
+
+    @property
+    def final_objective(self) -> float:
+        return float(self.objective[-1]) if len(self.objective) else float("nan")
+
+    @property
+    def final_gap(self) -> float:
+        return float(self.gap[-1]) if len(self.gap) else float("nan")
+
+    def summary(self) -> dict:
+        """JSON-able digest (no arrays)."""
+        return {
+            "stop_reason": self.stop_reason,
+            "iterations": self.iterations,
+            "lambda": self.lam,
+            "lambda_max": self.lam_max,
+            "objective": self.final_objective,
+            "relative_gap": self.final_gap,
+            "nnz": int(np.count_nonzero(self.x)),
+            "debiased": self.debiased,
+        }
+
+
+_FRACTION = re.compile(r"^\s*([0-9.eE+-]+)\s*max\s*$")
+
+
+def parse_lambda(spec) -> tuple[str, float]:
+    """('abs', value), ('fraction', f) or ('auto', nan) from a float, '0.01max' or 'auto'."""
+    if isinstance(spec, str):
+        s = spec.strip().lower()
+        if s == "auto":
+            return "auto", float("nan")
+        m = _FRACTION.match(s)
+        try:
+            value = float(m.group(1)) if m else float(s)
+        except ValueError:
+            value = float("nan")
+        kind = "fraction" if m else "abs"
+    else:
+        kind = "abs"
+        try:
+            value = float(spec)
+        except (TypeError, ValueError):
+            value = float("nan")
+    if not math.isfinite(value) or value < 0:
+        raise ConfigError(
+            f"lambda: {spec!r} is not allowed; use a number >= 0, a fraction of lambda_max such "
+            "as '0.01max', or 'auto'"
+        )
+    return kind, value
+
+
+class _Operator:
+    """x -> image of x (A x for a matrix, A^T A x for a Gram) and the quantities built on it,
+    all in the column-scaled variables."""
+
+    def __init__(self, A, b, gram: Gram | None, scale: np.ndarray):
+        self.scale = scale
+        if gram is None:
+            self.A = A / scale[None, :]
+            self.b = b
+            self.btb = float(b @ b)
+            self.atb = self.A.T @ b
+        else:
+            self.A = None
+            self.G = gram.ata / np.outer(scale, scale)
+            self.atb = gram.atb / scale
+            self.btb = gram.btb
+
+    def apply(self, x):
+        return self.A @ x if self.A is not None else self.G @ x
+
+    def grad(self, x, u):
+        """A^T (A x - b)."""
+        if self.A is not None:
+            return self.A.T @ (u - self.b)
+        return u - self.atb
+
+    def loss(self, x, u):
+        """1/2 ||A x - b||^2 (>= 0)."""
+        if self.A is not None:
+            r = u - self.b
+            return 0.5 * float(r @ r)
+        return max(0.0, 0.5 * (float(x @ u) - 2.0 * float(self.atb @ x) + self.btb))
+
+    def quad(self, dx, du):
+        """||A dx||^2."""
+        return float(du @ du) if self.A is not None else float(dx @ du)
+
+    def btr(self, x):
+        """b^T r with r = b - A x."""
+        return self.btb - float(self.atb @ x)
+
+
+def _soft(v, t):
+    return np.sign(v) * np.maximum(np.abs(v) - t, 0.0)
+
+
+def _gap(op: _Operator, x, u, g, lam_w):
+    """(primal objective, relative duality gap) at x; the dual point is r scaled by s so that
+    |A^T (s r)| <= lam w, dual = s b^T r - s^2 / 2 ||r||^2."""
+    loss = op.loss(x, u)
+    primal = loss + float(np.sum(lam_w * np.abs(x)))
+    corr = np.abs(g)  # |A^T r|
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(corr > 0, lam_w / corr, np.inf)
+    s = min(1.0, float(np.min(ratio))) if ratio.size else 1.0
+    rr = 2.0 * loss
+    dual = s * op.btr(x) - 0.5 * s * s * rr
+    if primal <= 0:
+        return primal, 0.0
+    return primal, max(0.0, (primal - dual) / primal)
+
+
+def sparsa(
+    A: np.ndarray | None = None,
+    b: np.ndarray | None = None,
+    *,
+    gram: Gram | None = None,
+    lam=None,
+    lambda_fraction: float | None = None,
+    weights: np.ndarray | None = None,
+    tol: float = 1e-4,
+    max_iter: int = 5000,
+    continuation: bool = True,
+    debias: bool = False,
+    x0: np.ndarray | None = None,
+    scale_columns: bool = True,
+) -> SparsaResult:
+    """Solve ``min 1/2 ||A x - b||^2 + lam sum_j weights_j |x_j|`` by SpaRSA.
+
+    Give ``A`` (n, J) and ``b`` (n,), or ``gram``. ``lam``: absolute (float) or a fraction of
+    lam_max as a string ``'0.01max'``; or ``lambda_fraction=``. ``weights`` (J,) > 0: per
+    coefficient L1 weights (default 1). ``tol``: relative duality gap to stop at.
+    """
+    if gram is None:
+        if A is None or b is None:
+            raise ConfigError("sparsa: give either A and b, or gram")
+        A = np.asarray(A, dtype=float)
+        b = np.asarray(b, dtype=float).reshape(-1)
+        if A.ndim != 2 or A.shape[0] != b.shape[0]:
+            raise InputError(f"sparsa: A {A.shape} and b {b.shape} do not match; expected (n, J)")
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
+            raise InputError("sparsa: A or b contains NaN or infinite values")
+        J = A.shape[1]
+        colnorm = np.linalg.norm(A, axis=0)
+    else:
+        if A is not None or b is not None:
+            raise ConfigError("sparsa: give either A and b, or gram, not both")
+        J = gram.atb.shape[0]
+        colnorm = np.sqrt(np.clip(np.diag(gram.ata), 0.0, None))
+    w = np.ones(J) if weights is None else np.asarray(weights, dtype=float).reshape(-1)
+    if w.shape != (J,) or not np.all(np.isfinite(w)) or np.any(w <= 0):
+        raise ConfigError(f"sparsa: weights must be {J} finite numbers > 0")
+    if not (0 < tol < 1):
+        raise ConfigError(f"sparsa: tol={tol} must lie in (0, 1)")
+    # column scaling (a zero column stays zero and, with scale 1, its coefficient stays 0)
+    scale = np.where(colnorm > 0, colnorm, 1.0) if scale_columns else np.ones(J)
+    op = _Operator(A, b, gram, scale)
+    lam_w_unit = w / scale  # weights in scaled variables
+    dead = colnorm == 0
+    lam_max = float(np.max(np.abs(op.atb) / lam_w_unit)) if J else 0.0
+
+    if lambda_fraction is not None:
+        if lam is not None:
+            raise ConfigError("sparsa: give lam or lambda_fraction, not both")
+        kind, value = parse_lambda(f"{lambda_fraction}max")
+    elif lam is None:
+        raise ConfigError("sparsa: lam is required (a number, 'FRACTIONmax')")
+    else:
+        kind, value = parse_lambda(lam)
+    if kind == "auto":
+        raise ConfigError("sparsa: lam='auto' is chosen by the fit layer (reconstruct.fit)")
+    lam_final = value * lam_max if kind == "fraction" else value
+
+    z = np.zeros(J) if x0 is None else np.asarray(x0, dtype=float).reshape(J) * scale
+    z[dead] = 0.0
+    objs, gaps, nnzs = [], [], []
+    if lam_final >= lam_max and x0 is None:
+        u = op.apply(z)
+        g = op.grad(z, u)
+        p, gp = _gap(op, z, u, g, lam_final * lam_w_unit)
+        return SparsaResult(
+            np.zeros(J), np.array([p]), np.array([gp]), np.array([0]), "zero", 0,
+            lam_final, lam_max, False,
+        )  # fmt: skip
+
+    u = op.apply(z)
+    g = op.grad(z, u)
+    iterations = 0
+    stop = "max_iter"
+    if continuation:
+        lam_k = max(lam_final, CONTINUATION_FACTOR * float(np.max(np.abs(g) / lam_w_unit)))
+    else:
+        lam_k = lam_final
+    while True:
+        final_stage = lam_k <= lam_final
+        stage_tol = tol if final_stage else max(tol, 1e-2)
+        lw = lam_k * lam_w_unit
+        alpha = 1.0
+        phi = op.loss(z, u) + float(np.sum(lw * np.abs(z)))
+        history = [phi]
+        prev_phi = phi
+        while iterations < max_iter:
+            # one SpaRSA iteration with safeguarded acceptance
+            while True:
+                z_new = _soft(z - g / alpha, lw / alpha)
+                z_new[dead] = 0.0
+                dz = z_new - z
+                dz2 = float(dz @ dz)
+                if dz2 == 0.0:
+                    break
+                du = op.apply(dz)
+                u_new = u + du
+                phi_new = op.loss(z_new, u_new) + float(np.sum(lw * np.abs(z_new)))
+                if phi_new <= max(history[-M_NONMONOTONE:]) - 0.5 * SIGMA * alpha * dz2:
+                    break
+                alpha = min(ALPHA_MAX, 2.0 * alpha)
+                if alpha >= ALPHA_MAX:
+                    break
+            iterations += 1
+            if dz2 == 0.0:
+                phi_new, u_new = phi, u
+                z_new = z
+                quad = 0.0
+            else:
+                quad = op.quad(dz, du)
+            z, u, phi = z_new, u_new, phi_new
+            g = op.grad(z, u)
+            history.append(phi)
+            if dz2 > 0:
+                alpha = min(ALPHA_MAX, max(ALPHA_MIN, quad / dz2))
+            primal, rel_gap = _gap(op, z, u, g, lw)
+            if final_stage:
+                objs.append(primal)
+                gaps.append(rel_gap)
+                nnzs.append(int(np.count_nonzero(z)))
+            if rel_gap <= stage_tol:
+                stop = "gap"
+                break
+            if dz2 == 0.0 or abs(prev_phi - phi) <= 1e-15 * max(abs(phi), 1e-300):
+                stop = "objective"
+                break
+            prev_phi = phi
+        if final_stage or iterations >= max_iter:
+            if iterations >= max_iter and not (final_stage and stop in ("gap", "objective")):
+                stop = "max_iter"
+            if not final_stage:
+                primal, rel_gap = _gap(op, z, u, g, lam_final * lam_w_unit)
+                objs.append(primal)
+                gaps.append(rel_gap)
+                nnzs.append(int(np.count_nonzero(z)))
+            break
+        lam_k = max(lam_final, CONTINUATION_FACTOR * float(np.max(np.abs(g) / lam_w_unit)))
+        stop = "max_iter"
+
+    if debias and np.any(z != 0):
+        z = _debias(op, z)
+    x = z / scale
+    return SparsaResult(
+        x, np.asarray(objs), np.asarray(gaps), np.asarray(nnzs, dtype=int), stop, iterations,
+        float(lam_final), lam_max, bool(debias),
+    )  # fmt: skip
+
+
+def _debias(op: _Operator, z: np.ndarray, max_iter: int = 200, tol: float = 1e-10) -> np.ndarray:
+    """Least squares on the support of z by conjugate gradients (warm start at z)."""
+    support = z != 0
+    if op.A is not None:
+        As = op.A[:, support]
+
+        def normal(v):
+            return As.T @ (As @ v)
+
+        rhs = op.atb[support]
+    else:
+        Gs = op.G[np.ix_(support, support)]
+
+        def normal(v):
+            return Gs @ v
+
+        rhs = op.atb[support]
+    x = z[support].copy()
+    r = rhs - normal(x)
+    p = r.copy()
+    rr = float(r @ r)
+    r0 = math.sqrt(float(rhs @ rhs)) or 1.0
+    for _ in range(max_iter):
+        if math.sqrt(rr) <= tol * r0:
+            break
+        q = normal(p)
+        pq = float(p @ q)
+        if pq <= 0:
+            break
+        a = rr / pq
+        x += a * p
+        r -= a * q
+        rr_new = float(r @ r)
+        p = r + (rr_new / rr) * p
+        rr = rr_new
+    out = np.zeros_like(z)
+    out[support] = x
+    return out
+
+
+__all__ = ["Gram", "SparsaResult", "parse_lambda", "sparsa"]

@@ -1,0 +1,231 @@
+"""The system matrix A of the sparse BRDF fit (DESIGN.md section 3), pure numpy/scipy.
+
+``A[c, p, j] = sum_d W[d, c] B_j(w_d, v_p) max(0, n_p . w_d)`` with W = lighting.weighted
+(radiance x solid angle for an `Environment`, irradiance for `PointLights`), one matrix per colour
+channel c because the lighting differs per channel; the image is b[c] = A[c] @ x[c].
+
+`assemble` is the fast path; it exploits each basis' structure:
+
+* ``paper``: B = cos(k theta_i) P~_lm(cos theta_o) cos(m phi_d) and theta_o is fixed per pixel,
+  so a row is the K x M moment matrix ``sum_d W_d cos+(theta_i) T_k(cos theta_i) T_m(cos phi_d)``
+  (one small batched matrix product over lighting directions, Chebyshev recurrences for the
+  cosines) times a per-pixel table of Legendre values: K + M one-dimensional tables per
+  direction instead of K L (L+1)/2 function values.
+* ``halfdiff``: every (pixel, direction) point touches two theta_h hats only, so a row is a sparse
+  (hats) times dense (theta_d / phi_d factors x weights) product; points below the horizon are
+  dropped before any work.
+
+`assemble_direct` is the straightforward per-function quadrature through ``basis.eval``: the
+reference for tests and benchmarks only.
+
+Pixels: ``pixels=None`` uses all rows; an index array picks rows; an int n picks n rows at random
+(without replacement) by `select_pixels` with ``rng``, which the caller can call itself to learn
+which rows were taken.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.sparse as sp
+
+from reconstruct.bases import (
+    HalfDiffBasis,
+    PaperBasis,
+    chebyshev_cos,
+    half_diff_cosines,
+    hat_weights,
+    sh_index,
+    sh_legendre,
+)
+from reconstruct.frames import tangent_frame
+from rig.errors import ConfigError, InputError
+
+_BUDGET_BYTES = 192 * 2**20  # working memory per chunk
+
+
+def select_pixels(n_total: int, pixels=None, rng=None) -> np.ndarray:
+    """Row indices: all (None), the given index array, or ``pixels`` random rows (sorted)."""
+    if pixels is None:
+        return np.arange(n_total)
+    if isinstance(pixels, (int, np.integer)) and not isinstance(pixels, bool):
+        if not 1 <= pixels:
+            raise ConfigError(f"pixels: {pixels} is not a positive number of pixels")
+        if pixels >= n_total:
+            return np.arange(n_total)
+        gen = np.random.default_rng(rng)
+        return np.sort(gen.choice(n_total, size=int(pixels), replace=False))
+    idx = np.asarray(pixels)
+    if idx.ndim != 1 or not np.issubdtype(idx.dtype, np.integer):
+        raise ConfigError(
+            f"pixels: expected None, an int or a 1-D integer index array, got {idx!r}"
+        )
+    if idx.size and (idx.min() < 0 or idx.max() >= n_total):
+        raise ConfigError(f"pixels: indices must lie in [0, {n_total - 1}]")
+    return idx
+
+
+def _prepare(normals, views, lighting, pixels, rng):
+    n = np.asarray(normals, dtype=float)
+    if n.ndim != 2 or n.shape[1] != 3:
+        raise InputError(f"normals: shape {n.shape}; expected (P, 3)")
+    if not np.all(np.isfinite(n)):
+        raise InputError("normals: contain NaN or infinite values")
+    length = np.linalg.norm(n, axis=1)
+    if np.any(length < 0.5):
+        raise InputError(
+            f"normals: {int(np.sum(length < 0.5))} rows have length < 0.5 (outside the object); "
+            "pass only pixels of the object"
+        )
+    n = n / length[:, None]
+    if views is None:
+        v = np.broadcast_to(np.array([0.0, 0.0, 1.0]), n.shape)
+    else:
+        v = np.asarray(views, dtype=float)
+        if v.shape != n.shape:
+            raise InputError(f"views: shape {v.shape} does not match normals {n.shape}")
+        if not np.all(np.isfinite(v)):
+            raise InputError("views: contain NaN or infinite values")
+        v = v / np.linalg.norm(v, axis=1, keepdims=True)
+    idx = select_pixels(n.shape[0], pixels, rng)
+    d = np.asarray(lighting.directions, dtype=float)
+    w = np.asarray(lighting.weighted, dtype=float)
+    if w.ndim == 1:
+        w = w[:, None]
+    keep = np.any(w != 0, axis=1)  # directions that carry no light in any channel do nothing
+    return n[idx], np.ascontiguousarray(v[idx]), d[keep], w[keep]
+
+
+def _check_dtype(dtype) -> np.dtype:
+    dt = np.dtype(dtype)
+    if dt not in (np.float32, np.float64):
+        raise ConfigError(f"dtype: {dt} is not allowed; use float32 or float64")
+    return dt
+
+
+def assemble(
+    basis,
+    normals: np.ndarray,
+    views: np.ndarray | None,
+    lighting,
+    *,
+    dtype=np.float64,
+    chunk_pixels: int | None = None,
+    pixels=None,
+    rng=None,
+) -> np.ndarray:
+    """System matrix (C, P, J) for world normals (P, 3) and view directions (P, 3) toward the
+    camera (None: orthographic (0, 0, 1)) under ``lighting`` (Environment or PointLights).
+
+    Fast path by basis structure; bases without one fall back to `assemble_direct`.
+    ``chunk_pixels`` bounds working memory (default: ~200 MB per chunk).
+    """
+    dt = _check_dtype(dtype)
+    n, v, d, w = _prepare(normals, views, lighting, pixels, rng)
+    if isinstance(basis, PaperBasis):
+        return _assemble_paper(basis, n, v, d, w, dt, chunk_pixels)
+    if isinstance(basis, HalfDiffBasis):
+        return _assemble_halfdiff(basis, n, v, d, w, dt, chunk_pixels)
+    return _assemble_direct(basis, n, v, d, w, dt, chunk_pixels)
+
+
+def assemble_direct(
+    basis,
+    normals: np.ndarray,
+    views: np.ndarray | None,
+    lighting,
+    *,
+    dtype=np.float64,
+    chunk_pixels: int | None = None,
+    pixels=None,
+    rng=None,
+) -> np.ndarray:
+    """Reference system matrix (C, P, J) by direct quadrature of every basis function through
+    ``basis.eval`` at every (pixel, lighting direction) pair. Slow: tests and benchmarks only."""
+    dt = _check_dtype(dtype)
+    n, v, d, w = _prepare(normals, views, lighting, pixels, rng)
+    return _assemble_direct(basis, n, v, d, w, dt, chunk_pixels)
+
+
+def _chunks(total: int, size: int):
+    for start in range(0, total, size):
+        yield slice(start, min(total, start + size))
+
+
+def _assemble_direct(basis, n, v, d, w, dt, chunk_pixels):
+    P, C, J, D = n.shape[0], w.shape[1], basis.n_functions, d.shape[0]
+    out = np.zeros((C, P, J), dtype=dt)
+    size = chunk_pixels or max(1, _BUDGET_BYTES // max(1, 8 * D * (J + 8)))
+    for sl in _chunks(P, size):
+        frames = tangent_frame(n[sl])  # (p, 3, 3)
+        wi = np.einsum("pij,dj->pdi", frames, d)  # (p, D, 3)
+        wo = np.einsum("pij,pj->pi", frames, v[sl])  # (p, 3)
+        p = wi.shape[0]
+        vals = basis.eval(wi.reshape(-1, 3), np.repeat(wo, D, axis=0)).reshape(p, D, J)
+        cos = np.clip(wi[..., 2], 0.0, None)  # (p, D)
+        out[:, sl, :] = np.einsum("dc,pd,pdj->cpj", w, cos, vals)
+    return out
+
+
+def _assemble_paper(basis: PaperBasis, n, v, d, w, dt, chunk_pixels):
+    P, C = n.shape[0], w.shape[1]
+    K, L, D = basis.n_cosines, basis.n_bands, d.shape[0]
+    _, ms = sh_index(L)
+    out = np.zeros((C, P, K, basis.n_lm), dtype=dt)
+    size = chunk_pixels or max(1, _BUDGET_BYTES // max(1, 8 * D * (2 * (K + L) + 6)))
+    wt = w.T.astype(dt)  # (C, D)
+    for sl in _chunks(P, size):
+        nn, vv = n[sl], v[sl]
+        mu = nn @ d.T  # (p, D) cos theta_i
+        mv = vv @ d.T  # (p, D) w_i . v
+        muo = np.sum(nn * vv, axis=1)  # (p,) cos theta_o
+        denom = np.sqrt(np.clip(1.0 - mu * mu, 0.0, None))
+        denom = denom * np.sqrt(np.clip(1.0 - muo * muo, 0.0, None))[:, None]
+        nu = np.divide(mv - mu * muo[:, None], denom, out=np.ones_like(mu), where=denom > 1e-300)
+        nu = np.clip(nu, -1.0, 1.0)
+        cplus = np.clip(mu, 0.0, None)
+        x = np.moveaxis(chebyshev_cos(np.clip(mu, -1.0, 1.0), K), 0, 1) * cplus[:, None, :]
+        y = np.moveaxis(chebyshev_cos(nu, L), 0, 2)  # (p, D, M)
+        x = x.astype(dt, copy=False)
+        y = np.ascontiguousarray(y, dtype=dt)
+        plm = sh_legendre(np.clip(muo, -1.0, 1.0), L).T * (muo > 0)[:, None]  # (p, n_lm)
+        for c in range(C):
+            mom = np.matmul(x * wt[c][None, None, :], y)  # (p, K, M)
+            out[c, sl] = mom[:, :, ms] * plm[:, None, :].astype(dt)
+    return out.reshape(C, P, basis.n_functions)
+
+
+def _assemble_halfdiff(basis: HalfDiffBasis, n, v, d, w, dt, chunk_pixels):
+    P, C, D = n.shape[0], w.shape[1], d.shape[0]
+    NA, BM = basis.n_theta_h, basis.n_theta_d * basis.n_phi_d
+    out = np.zeros((C, P, basis.n_functions), dtype=dt)
+    size = chunk_pixels or max(1, _BUDGET_BYTES // max(1, 8 * D * (2 * C * BM + 24)))
+    for sl in _chunks(P, size):
+        frames = tangent_frame(n[sl])  # (p, 3, 3)
+        p = frames.shape[0]
+        wi = (frames.reshape(p * 3, 3) @ d.T).reshape(p, 3, D)  # local light directions
+        wo = np.einsum("pij,pj->pi", frames, v[sl])  # (p, 3)
+        active = (wi[:, 2, :] > 0) & (wo[:, 2] > 0)[:, None]
+        pp, dd = np.nonzero(active)
+        wia = wi[pp, :, dd]  # (n_act, 3)
+        cos = wia[:, 2]
+        lam = w[dd] * cos[:, None]  # (n_act, C)
+        out[:, sl, 0] = (
+            np.stack([np.bincount(pp, weights=lam[:, c], minlength=p) for c in range(C)]) / math.pi
+        )
+        uh, cd, c2 = half_diff_cosines(wia, wo[pp])
+        a, t = hat_weights(uh, NA)
+        fac = basis.factors(cd, c2)  # (BM, n_act)
+        g = (lam.T[:, None, :] * fac[None, :, :]).reshape(C * BM, -1).T  # (n_act, C*BM)
+        k = np.arange(len(pp))
+        rows = np.concatenate([pp * NA + a, pp * NA + a + 1])
+        s = sp.csr_array(
+            (np.concatenate([1.0 - t, t]), (rows, np.concatenate([k, k]))), shape=(p * NA, len(pp))
+        )
+        res = np.asarray(s @ g).reshape(p, NA, C, BM)  # (p, A, C, BM)
+        out[:, sl, 1:] = np.moveaxis(res, 2, 0).reshape(C, p, NA * BM)
+    return out
+
+
+__all__ = ["assemble", "assemble_direct", "select_pixels"]

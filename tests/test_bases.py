@@ -1,0 +1,132 @@
+"""Bases: registry, the paper basis against scipy's spherical harmonics, reciprocity of halfdiff."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.special import sph_harm_y
+
+from reconstruct.bases import (
+    BASES,
+    DEFAULT_BASIS,
+    chebyshev_cos,
+    half_diff_cosines,
+    hat_values,
+    hat_weights,
+    make_basis,
+    sh_index,
+    sh_legendre,
+)
+from reconstruct.frames import from_spherical, half_diff, io_angles
+from rig.errors import ConfigError
+
+
+def hemisphere(rng, n):
+    theta = np.arccos(rng.uniform(0.02, 1.0, n))
+    phi = rng.uniform(-np.pi, np.pi, n)
+    return from_spherical(theta, phi)
+
+
+def test_registry_names_and_errors():
+    assert set(BASES) >= {"paper", "halfdiff"} and DEFAULT_BASIS in BASES
+    with pytest.raises(ConfigError, match="valid bases are halfdiff, paper"):
+        make_basis("wavelets")
+    with pytest.raises(ConfigError, match="n_bands"):
+        make_basis("paper", n_bands=0)
+    with pytest.raises(ConfigError, match="bad parameters"):
+        make_basis("halfdiff", order=3)
+
+
+@pytest.mark.parametrize("name", ["paper", "halfdiff"])
+def test_params_rebuild_the_same_basis(name):
+    b = make_basis(name)
+    again = make_basis(name, **b.params)
+    rng = np.random.default_rng(0)
+    wi, wo = hemisphere(rng, 50), hemisphere(rng, 50)
+    np.testing.assert_array_equal(b.eval(wi, wo), again.eval(wi, wo))
+    assert b.eval(wi, wo).shape == (50, b.n_functions) == (50, b.penalty().shape[0])
+
+
+def test_chebyshev_is_cos_k_t():
+    t = np.linspace(0, np.pi, 37)
+    np.testing.assert_allclose(chebyshev_cos(np.cos(t), 12), np.cos(np.arange(12)[:, None] * t),
+                               atol=1e-12)  # fmt: skip
+
+
+def test_sh_legendre_matches_scipy_real_harmonics():
+    # real SH with cos(m phi): sqrt(2) (-1)^m Re Y_l^m for m > 0 (scipy includes Condon-Shortley)
+    L = 40
+    theta = np.linspace(0.01, np.pi - 0.01, 23)
+    phi = 0.7
+    ls, ms = sh_index(L)
+    table = sh_legendre(np.cos(theta), L) * np.cos(ms[:, None] * phi)
+    for i, (l, m) in enumerate(zip(ls, ms, strict=True)):
+        ref = np.real(sph_harm_y(l, m, theta, phi)) * (-1) ** m * (math.sqrt(2) if m else 1.0)
+        np.testing.assert_allclose(table[i], ref, atol=1e-10, rtol=1e-10)
+
+
+def test_paper_basis_is_the_seed_formula():
+    b = make_basis("paper", n_bands=4, n_cosines=3)
+    rng = np.random.default_rng(1)
+    wi, wo = hemisphere(rng, 30), hemisphere(rng, 30)
+    ti, to, pd = io_angles(wi, wo)
+    k, l, m = b.index()
+    vals = b.eval(wi, wo)
+    for j in range(b.n_functions):
+        y = np.real(sph_harm_y(l[j], m[j], to, 0.0)) * (-1) ** m[j] * (math.sqrt(2) if m[j] else 1)
+        np.testing.assert_allclose(vals[:, j], np.cos(k[j] * ti) * y * np.cos(m[j] * pd),
+                                   atol=1e-12)  # fmt: skip
+
+
+@pytest.mark.parametrize("name", ["paper", "halfdiff"])
+def test_zero_below_the_horizon(name):
+    b = make_basis(name)
+    rng = np.random.default_rng(2)
+    up = hemisphere(rng, 20)
+    down = up * np.array([1, 1, -1])
+    assert np.all(b.eval(down, up) == 0) and np.all(b.eval(up, down) == 0)
+
+
+def test_half_diff_cosines_agree_with_frames():
+    rng = np.random.default_rng(3)
+    wi, wo = hemisphere(rng, 200), hemisphere(rng, 200)
+    uh, cd, c2 = half_diff_cosines(wi, wo)
+    th, td, pd = half_diff(wi, wo)
+    np.testing.assert_allclose(uh, np.sqrt(th / (np.pi / 2)), atol=1e-12)
+    np.testing.assert_allclose(cd, np.cos(td), atol=1e-12)
+    np.testing.assert_allclose(c2, np.cos(2 * pd), atol=1e-9)
+
+
+def test_halfdiff_is_reciprocal_and_isotropic():
+    b = make_basis("halfdiff", n_theta_h=8, n_theta_d=3, n_phi_d=3)
+    rng = np.random.default_rng(4)
+    wi, wo = hemisphere(rng, 300), hemisphere(rng, 300)
+    np.testing.assert_allclose(b.eval(wi, wo), b.eval(wo, wi), atol=1e-10)
+    # turning both directions about the normal changes nothing
+    c, s = np.cos(1.1), np.sin(1.1)
+    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    np.testing.assert_allclose(b.eval(wi @ rot.T, wo @ rot.T), b.eval(wi, wo), atol=1e-10)
+    # the paper basis is not reciprocal
+    p = make_basis("paper", n_bands=4, n_cosines=3)
+    assert np.max(np.abs(p.eval(wi, wo) - p.eval(wo, wi))) > 1e-2
+
+
+def test_halfdiff_lambert_term_and_hats():
+    b = make_basis("halfdiff", n_theta_h=5, n_theta_d=2, n_phi_d=1)
+    rng = np.random.default_rng(5)
+    wi, wo = hemisphere(rng, 40), hemisphere(rng, 40)
+    vals = b.eval(wi, wo)
+    np.testing.assert_allclose(vals[:, 0], 1 / np.pi)
+    # hats are a partition of unity: the theta_d-order-0 lobes sum to 1
+    np.testing.assert_allclose(vals[:, 1::2].sum(axis=1), 1.0, atol=1e-12)
+    u = rng.uniform(0, 1, 100)
+    i, t = hat_weights(u, 7)
+    dense = hat_values(u, 7)
+    np.testing.assert_allclose(dense[i, np.arange(100)], 1 - t, atol=1e-12)
+    np.testing.assert_allclose(dense[i + 1, np.arange(100)], t, atol=1e-12)
+
+
+def test_halfdiff_penalty_grows_with_theta_d_and_phi_d_order():
+    b = make_basis("halfdiff", n_theta_h=2, n_theta_d=2, n_phi_d=2, theta_d_penalty=3,
+                   phi_d_penalty=5)  # fmt: skip
+    np.testing.assert_array_equal(b.penalty(), [1, 1, 6, 4, 9, 1, 6, 4, 9])

@@ -1,0 +1,86 @@
+"""System matrix: fast assembly equals direct quadrature; closed forms for a Lambertian."""
+
+import numpy as np
+import pytest
+
+from reconstruct import Environment, PointLights
+from reconstruct.bases import make_basis
+from reconstruct.system import assemble, assemble_direct, select_pixels
+from rig.errors import ConfigError, InputError
+
+
+def random_normals(rng, n):
+    v = rng.normal(size=(n, 3))
+    v[:, 2] = np.abs(v[:, 2]) + 0.05
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+BASES = [
+    ("paper", {"n_bands": 6, "n_cosines": 5}),
+    ("halfdiff", {"n_theta_h": 7, "n_theta_d": 3, "n_phi_d": 2}),
+]
+
+
+@pytest.mark.parametrize(("name", "params"), BASES)
+@pytest.mark.parametrize("views", ["ortho", "perspective"])
+def test_fast_equals_direct_float64(name, params, views):
+    rng = np.random.default_rng(0)
+    env = Environment(rng.random((12, 24, 3)))
+    n = random_normals(rng, 60)
+    v = None if views == "ortho" else random_normals(rng, 60)
+    basis = make_basis(name, **params)
+    fast = assemble(basis, n, v, env, chunk_pixels=17)
+    ref = assemble_direct(basis, n, v, env)
+    assert fast.shape == (3, 60, basis.n_functions)
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-10 * np.abs(ref).max())
+    assert np.abs(ref).max() > 0.1
+
+
+@pytest.mark.parametrize(("name", "params"), BASES)
+def test_point_lights_and_float32(name, params):
+    rng = np.random.default_rng(1)
+    lights = PointLights(random_normals(rng, 5), rng.uniform(0.5, 2, (5, 3)))
+    n = random_normals(rng, 20)
+    basis = make_basis(name, **params)
+    ref = assemble_direct(basis, n, None, lights)
+    f32 = assemble(basis, n, None, lights, dtype=np.float32)
+    assert f32.dtype == np.float32
+    np.testing.assert_allclose(f32, ref, atol=1e-5 * np.abs(ref).max())
+
+
+def test_lambertian_sphere_under_uniform_light_is_albedo_times_radiance():
+    # halfdiff term 0 is 1/pi: coefficient = albedo; uniform radiance L gives I = a L exactly
+    # up to the lat-long midpoint quadrature of the cosine lobe (error ~ (pi/H)^2)
+    h = 64
+    env = Environment(np.full((h, 2 * h, 3), 2.0))
+    rng = np.random.default_rng(2)
+    n = random_normals(rng, 40)
+    A = assemble(make_basis("halfdiff", n_theta_h=4), n, None, env)
+    np.testing.assert_allclose(A[:, :, 0] * 0.5, 0.5 * 2.0, rtol=(np.pi / h) ** 2)
+
+
+def test_pixel_subsampling_picks_rows():
+    rng = np.random.default_rng(3)
+    env = Environment(rng.random((6, 12, 3)))
+    n = random_normals(rng, 30)
+    basis = make_basis("paper", n_bands=3, n_cosines=2)
+    full = assemble(basis, n, None, env)
+    idx = select_pixels(30, 10, rng=7)
+    assert len(np.unique(idx)) == 10
+    np.testing.assert_array_equal(assemble(basis, n, None, env, pixels=10, rng=7), full[:, idx])
+    np.testing.assert_array_equal(assemble(basis, n, None, env, pixels=idx), full[:, idx])
+
+
+def test_bad_inputs():
+    env = Environment(np.ones((4, 8, 3)))
+    basis = make_basis("paper", n_bands=2, n_cosines=2)
+    with pytest.raises(InputError, match="normals: shape"):
+        assemble(basis, np.ones((5, 2)), None, env)
+    with pytest.raises(InputError, match=r"length < 0\.5"):
+        assemble(basis, np.zeros((5, 3)), None, env)
+    with pytest.raises(InputError, match="views: shape"):
+        assemble(basis, np.eye(3), np.ones((2, 3)), env)
+    with pytest.raises(ConfigError, match="float32 or float64"):
+        assemble(basis, np.eye(3), None, env, dtype=np.int32)
+    with pytest.raises(ConfigError, match=r"indices must lie in \[0, 2\]"):
+        assemble(basis, np.eye(3), None, env, pixels=np.array([5]))
