@@ -27,6 +27,7 @@ from reconstruct.frames import (
     tangent_frame,
     to_local,
 )
+from reconstruct.merl import MerlBRDF, read_merl, tabulate_merl, write_merl
 from reconstruct.render import render, render_sphere_normals
 
 __all__ = [
@@ -36,6 +37,7 @@ __all__ = [
     "CookTorrance",
     "Environment",
     "Lambert",
+    "MerlBRDF",
     "PointLights",
     "Ward",
     "direction_to_latlong",
@@ -48,9 +50,12 @@ __all__ = [
     "latlong_solid_angles",
     "make_brdf",
     "normalize",
+    "read_merl",
     "render",
     "render_sphere_normals",
     "spherical",
+    "tabulate_merl",
     "tangent_frame",
     "to_local",
+    "write_merl",
 ]

@@ -1,0 +1,189 @@
+"""MERL `.binary` tabulated isotropic BRDFs (Matusik et al. 2003), bit-compatible with the
+reference reader ``BRDFRead.cpp`` (layout in NOTES.md).
+
+File layout: a header of three little-endian int32 (90, 90, 180) = (theta_h, theta_d, phi_d)
+bins, then 3 x 1,458,000 float64, all red, then all green, then all blue, at flat index
+``i_phid + 180 (i_thetad + 90 i_thetah)``. Values are in file units; multiplied by the channel
+scales (1/1500, 1.15/1500, 1.66/1500) they are rho in 1/sr. A negative value means no data.
+
+Bin lookup (the reference's): ``i_thetah = floor(sqrt(theta_h / (pi/2)) 90)``,
+``i_thetad = floor(theta_d / (pi/2) 90)``, ``i_phid = floor(phi_d / pi 180)`` after folding
+phi_d into [0, pi) (add pi when negative: reciprocity), each clipped to its range.
+
+Bin centres (this module's convention, used by `tabulate_merl`): the centre of each bin in the
+index space of the lookup, so a centre always looks itself up:
+``theta_h = ((i + 0.5) / 90)^2 pi/2``, ``theta_d = (j + 0.5) / 90 pi/2``,
+``phi_d = (k + 0.5) / 180 pi``. (Other readers use i/90 or i/89; only round trips are exact.)
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from reconstruct.brdf import BRDF
+from reconstruct.frames import half_diff, half_diff_to_io
+from rig.errors import FormatError, InputError
+
+N_THETA_H, N_THETA_D, N_PHI_D = 90, 90, 180
+SHAPE = (N_THETA_H, N_THETA_D, N_PHI_D)
+N_BINS = N_THETA_H * N_THETA_D * N_PHI_D  # 1,458,000
+#: multiply file values by these to get rho in 1/sr (red, green, blue)
+SCALES = np.array([1.0 / 1500.0, 1.15 / 1500.0, 1.66 / 1500.0])
+HEADER_BYTES = 12
+FILE_BYTES = HEADER_BYTES + 3 * N_BINS * 8
+#: the value `tabulate_merl` writes where a bin centre has no valid configuration
+NO_DATA = -1.0
+
+
+def bin_indices(
+    theta_h: np.ndarray, theta_d: np.ndarray, phi_d: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Reference bin indices (i_thetah, i_thetad, i_phid) of half/difference angles (radians)."""
+    th = np.asarray(theta_h, dtype=float)
+    td = np.asarray(theta_d, dtype=float)
+    pd = np.asarray(phi_d, dtype=float)
+    ih = np.floor(np.sqrt(np.clip(th, 0.0, None) / (np.pi / 2)) * N_THETA_H)
+    ih = np.where(th <= 0.0, 0, ih)
+    idd = np.floor(td / (np.pi / 2) * N_THETA_D)
+    pd = np.where(pd < 0.0, pd + np.pi, pd)
+    ip = np.floor(pd / np.pi * N_PHI_D)
+    return (
+        np.clip(ih, 0, N_THETA_H - 1).astype(np.intp),
+        np.clip(idd, 0, N_THETA_D - 1).astype(np.intp),
+        np.clip(ip, 0, N_PHI_D - 1).astype(np.intp),
+    )
+
+
+def bin_centres() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(theta_h, theta_d, phi_d) of every bin centre, each (90, 90, 180), radians (see module)."""
+    ih = (np.arange(N_THETA_H) + 0.5) / N_THETA_H
+    th = ih * ih * (np.pi / 2)
+    td = (np.arange(N_THETA_D) + 0.5) / N_THETA_D * (np.pi / 2)
+    pd = (np.arange(N_PHI_D) + 0.5) / N_PHI_D * np.pi
+    return np.meshgrid(th, td, pd, indexing="ij")
+
+
+@dataclass(frozen=True, eq=False)
+class MerlBRDF:
+    """A tabulated MERL BRDF. ``table`` (3, 90, 90, 180) float64 in the FILE's units (multiply
+    by `SCALES` for 1/sr); negative entries mean no data. ``eval`` looks up the nearest bin like
+    the reference ``lookup_brdf_val`` and returns rho (..., 3) in 1/sr, 0 below the horizon and
+    in bins without data."""
+
+    table: np.ndarray
+
+    def __post_init__(self):
+        t = np.asarray(self.table)
+        if t.shape != (3, *SHAPE):
+            raise FormatError(
+                f"MERL table: shape {t.shape} is not allowed; expected (3, 90, 90, 180)"
+            )
+        t = np.array(t, dtype=np.float64)  # private copy
+        t.setflags(write=False)
+        object.__setattr__(self, "table", t)
+
+    def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        wi, wo = np.broadcast_arrays(np.asarray(wi, dtype=float), np.asarray(wo, dtype=float))
+        th, td, pd = half_diff(wi, wo)
+        ih, idd, ip = bin_indices(th, td, pd)
+        flat = self.table.reshape(3, -1)
+        k = ip + N_PHI_D * (idd + N_THETA_D * ih)
+        vals = np.moveaxis(flat[:, k], 0, -1) * SCALES
+        ok = (wi[..., 2] > 0) & (wo[..., 2] > 0)
+        return np.where(ok[..., None] & (vals >= 0), vals, 0.0)
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(90, 90, 180) bool: bins with data in all three channels."""
+        return np.all(self.table >= 0, axis=0)
+
+
+def read_merl(path: str | Path) -> MerlBRDF:
+    """Read a MERL `.binary` file; FormatError naming the file if it is not one."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such MERL .binary file")
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(HEADER_BYTES)
+        if len(head) < HEADER_BYTES:
+            raise FormatError(
+                f"{path}: MERL file too short for its header ({size} bytes; expected {FILE_BYTES})"
+            )
+        dims = tuple(int(x) for x in np.frombuffer(head, dtype="<i4"))
+        if dims != SHAPE:
+            raise FormatError(
+                f"{path}: MERL header dimensions {dims} are not allowed; expected {SHAPE}"
+            )
+        if size != FILE_BYTES:
+            raise FormatError(
+                f"{path}: MERL file is {size} bytes; a (90, 90, 180) table is exactly "
+                f"{FILE_BYTES} bytes"
+            )
+        body = np.frombuffer(f.read(), dtype="<f8")
+    return MerlBRDF(body.reshape(3, *SHAPE))
+
+
+def merl_bytes(table: np.ndarray) -> bytes:
+    """The exact bytes of a `.binary` file holding ``table`` (3, 90, 90, 180) in file units."""
+    t = np.asarray(table)
+    if t.shape != (3, *SHAPE):
+        raise FormatError(f"MERL table: shape {t.shape} is not allowed; expected (3, 90, 90, 180)")
+    if not np.all(np.isfinite(t)):
+        raise FormatError("MERL table: contains NaN or infinite values")
+    return np.asarray(SHAPE, dtype="<i4").tobytes() + np.ascontiguousarray(t, dtype="<f8").tobytes()
+
+
+def write_merl(path: str | Path, table: np.ndarray | MerlBRDF) -> None:
+    """Write a `.binary` file atomically (temporary name in the same folder, then rename).
+
+    ``table`` is a `MerlBRDF` or a (3, 90, 90, 180) array in FILE units (rho / `SCALES`).
+    """
+    path = Path(path)
+    data = merl_bytes(table.table if isinstance(table, MerlBRDF) else table)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".part", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def tabulate_merl(brdf: BRDF, *, chunk: int = 1 << 17) -> MerlBRDF:
+    """Sample any BRDF at the bin centres (module docstring) into a `MerlBRDF`.
+
+    Each bin centre is turned into local (wi, wo) with phi_h = 0 (isotropy). Bins whose centre
+    has wi or wo at or below the horizon get `NO_DATA` (negative), as in measured files.
+    """
+    th, td, pd = (a.reshape(-1) for a in bin_centres())
+    out = np.empty((N_BINS, 3))
+    for s in range(0, N_BINS, chunk):
+        wi, wo = half_diff_to_io(th[s : s + chunk], td[s : s + chunk], pd[s : s + chunk])
+        rho = np.asarray(brdf.eval(wi, wo), dtype=float) / SCALES
+        ok = (wi[:, 2] > 0) & (wo[:, 2] > 0)
+        out[s : s + chunk] = np.where(ok[:, None], rho, NO_DATA)
+    return MerlBRDF(out.T.reshape(3, *SHAPE))
+
+
+__all__ = [
+    "FILE_BYTES",
+    "NO_DATA",
+    "SCALES",
+    "MerlBRDF",
+    "bin_centres",
+    "bin_indices",
+    "merl_bytes",
+    "read_merl",
+    "tabulate_merl",
+    "write_merl",
+]

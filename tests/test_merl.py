@@ -1,0 +1,168 @@
+"""MERL .binary: exact layout, bit-exact round trips, the reference lookup, format errors."""
+
+import math
+
+import numpy as np
+import pytest
+
+from reconstruct import CookTorrance, Lambert, half_diff_to_io
+from reconstruct.merl import (
+    FILE_BYTES,
+    NO_DATA,
+    SCALES,
+    MerlBRDF,
+    bin_centres,
+    read_merl,
+    tabulate_merl,
+    write_merl,
+)
+from rig.errors import FormatError, InputError
+
+
+# --- an independent scalar port of the reference BRDFRead.cpp lookup (Matusik et al.) --------
+def _rotate(v, axis, angle):
+    c, s = math.cos(angle), math.sin(angle)
+    dot = sum(a * b for a, b in zip(axis, v, strict=True)) * (1 - c)
+    cross = (
+        axis[1] * v[2] - axis[2] * v[1],
+        axis[2] * v[0] - axis[0] * v[2],
+        axis[0] * v[1] - axis[1] * v[0],
+    )
+    return [v[k] * c + axis[k] * dot + cross[k] * s for k in range(3)]
+
+
+def _ref_index(theta_in, phi_in, theta_out, phi_out):
+    vin = [math.sin(theta_in) * math.cos(phi_in), math.sin(theta_in) * math.sin(phi_in)]
+    vin.append(math.cos(theta_in))
+    vout = [math.sin(theta_out) * math.cos(phi_out), math.sin(theta_out) * math.sin(phi_out)]
+    vout.append(math.cos(theta_out))
+    half = [(a + b) / 2 for a, b in zip(vin, vout, strict=True)]
+    ln = math.sqrt(sum(x * x for x in half))
+    half = [x / ln for x in half]
+    th, ph = math.acos(half[2]), math.atan2(half[1], half[0])
+    diff = _rotate(_rotate(vin, (0, 0, 1), -ph), (0, 1, 0), -th)
+    td, pd = math.acos(diff[2]), math.atan2(diff[1], diff[0])
+    ih = 0 if th <= 0 else min(max(int(math.sqrt(th / (math.pi / 2) * 90 * 90)), 0), 89)
+    idd = min(max(int(td / (math.pi * 0.5) * 90), 0), 89)
+    if pd < 0:
+        pd += math.pi
+    ip = min(max(int(pd / math.pi * 360 / 2), 0), 179)
+    return ip + idd * 180 + ih * 180 * 90
+
+
+def _random_table(seed):
+    rng = np.random.default_rng(seed)
+    return rng.random((3, 90, 90, 180)) * 100
+
+
+def test_file_layout_is_the_reference(tmp_path):
+    table = _random_table(0)
+    p = tmp_path / "m.binary"
+    write_merl(p, table)
+    raw = p.read_bytes()
+    assert len(raw) == FILE_BYTES == 12 + 3 * 1_458_000 * 8
+    assert np.frombuffer(raw[:12], "<i4").tolist() == [90, 90, 180]
+    body = np.frombuffer(raw[12:], "<f8")
+    # all red, then all green, then all blue; index = i_phid + 180 (i_thetad + 90 i_thetah)
+    for c, ih, idd, ip in [(0, 0, 0, 0), (1, 3, 7, 11), (2, 89, 89, 179), (0, 45, 2, 100)]:
+        assert body[c * 1_458_000 + ip + 180 * (idd + 90 * ih)] == table[c, ih, idd, ip]
+
+
+def test_round_trip_is_bit_exact(tmp_path):
+    table = _random_table(1)
+    table[:, 80:] = -1.0  # no-data bins survive too
+    p = tmp_path / "a.binary"
+    write_merl(p, table)
+    m = read_merl(p)
+    assert m.table.dtype == np.float64
+    assert np.array_equal(m.table, table)
+    q = tmp_path / "b.binary"
+    write_merl(q, m)
+    assert q.read_bytes() == p.read_bytes()
+    assert not m.valid[85].any() and m.valid[:80].all()
+    assert [x.name for x in tmp_path.iterdir()] and not list(tmp_path.glob("*.part"))
+
+
+def test_eval_matches_the_reference_lookup():
+    table = _random_table(2)
+    m = MerlBRDF(table)
+    rng = np.random.default_rng(3)
+    n = 3000
+    ti, to = rng.uniform(0, np.pi / 2, n), rng.uniform(0, np.pi / 2, n)
+    pi_, po = rng.uniform(0, 2 * np.pi, n), rng.uniform(0, 2 * np.pi, n)
+
+    def vec(t, p):
+        return np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], -1)
+
+    got = m.eval(vec(ti, pi_), vec(to, po))
+    flat = table.reshape(3, -1)
+    idx = np.array([_ref_index(*a) for a in zip(ti, pi_, to, po, strict=True)])
+    np.testing.assert_array_equal(got, flat[:, idx].T * SCALES)
+    # reciprocity of the lookup (phi_d folded into [0, pi))
+    np.testing.assert_array_equal(m.eval(vec(to, po), vec(ti, pi_)), got)
+
+
+def test_below_horizon_and_no_data_are_zero():
+    table = np.ones((3, 90, 90, 180))
+    table[:, :, 10] = -1.0
+    m = MerlBRDF(table)
+    th, td, pd = (a[5, 10, 3] for a in bin_centres())
+    wi, wo = half_diff_to_io(th, td, pd)
+    assert np.all(m.eval(wi, wo) == 0)
+    th, td, pd = (a[5, 20, 3] for a in bin_centres())
+    wi, wo = half_diff_to_io(th, td, pd)
+    np.testing.assert_allclose(m.eval(wi, wo), SCALES)
+    assert np.all(m.eval(wi * [1, 1, -1], wo) == 0)
+
+
+@pytest.mark.parametrize(
+    "brdf", [Lambert((0.2, 0.5, 0.7)), CookTorrance(0.05, (0.9, 0.5, 0.3), 0.25)], ids=str
+)
+def test_tabulate_write_read_eval_round_trip(tmp_path, brdf):
+    m = tabulate_merl(brdf)
+    p = tmp_path / "t.binary"
+    write_merl(p, m)
+    back = read_merl(p)
+    assert np.array_equal(back.table, m.table)
+    # at every bin centre the tabulated BRDF returns the model's value (to rounding of x / s * s)
+    th, td, pd = (a.reshape(-1)[::97] for a in bin_centres())
+    wi, wo = half_diff_to_io(th, td, pd)
+    ok = (wi[:, 2] > 0) & (wo[:, 2] > 0)
+    assert ok.sum() > 5000
+    np.testing.assert_allclose(back.eval(wi[ok], wo[ok]), brdf.eval(wi[ok], wo[ok]), rtol=1e-14)
+    assert np.all(back.table.reshape(3, -1)[:, ::97][:, ~ok] == NO_DATA)
+    if isinstance(brdf, Lambert):
+        # a constant BRDF: every bin with data holds albedo / pi
+        sel = back.valid
+        np.testing.assert_allclose(
+            back.table[:, sel] * SCALES[:, None],
+            np.broadcast_to(np.array([[0.2], [0.5], [0.7]]) / np.pi, (3, sel.sum())),
+            rtol=1e-14,
+        )
+
+
+def test_format_errors_name_the_file(tmp_path):
+    good = tmp_path / "good.binary"
+    write_merl(good, np.zeros((3, 90, 90, 180)))
+    raw = good.read_bytes()
+    short = tmp_path / "short.binary"
+    short.write_bytes(raw[:-8])
+    with pytest.raises(FormatError, match=r"short\.binary: MERL file is 34992004 bytes"):
+        read_merl(short)
+    tiny = tmp_path / "tiny.binary"
+    tiny.write_bytes(raw[:5])
+    with pytest.raises(FormatError, match=r"tiny\.binary: MERL file too short"):
+        read_merl(tiny)
+    bad = tmp_path / "bad.binary"
+    bad.write_bytes(np.array([90, 180, 90], "<i4").tobytes() + raw[12:])
+    with pytest.raises(FormatError, match=r"bad\.binary: MERL header dimensions \(90, 180, 90\)"):
+        read_merl(bad)
+    with pytest.raises(InputError, match=r"missing\.binary: no such MERL"):
+        read_merl(tmp_path / "missing.binary")
+    with pytest.raises(FormatError, match=r"shape \(3, 90, 90\)"):
+        write_merl(tmp_path / "x.binary", np.zeros((3, 90, 90)))
+    nan = np.zeros((3, 90, 90, 180))
+    nan[0, 0, 0, 0] = np.nan
+    with pytest.raises(FormatError, match="NaN"):
+        write_merl(tmp_path / "y.binary", nan)
+    assert not (tmp_path / "x.binary").exists() and not (tmp_path / "y.binary").exists()
