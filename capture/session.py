@@ -1,0 +1,566 @@
+"""The session store: a capture on disk that no crash, Ctrl-C, device fault or full disk corrupts.
+
+Layout (DESIGN.md section 4)::
+
+    <sessions>/<name>/
+      session.json          what was asked (plan, rig config), replaced atomically
+      journal.jsonl         append-only, one JSON record per committed step, fsynced
+      manifest-sha256.txt   "<sha256>  <relative path>" per committed file (`sha256sum -c` format)
+      frames/               raw files, named by step id (e.g. frames/lights-a0-led03-e0.dng)
+      calibration/          camera.json, environment maps, normals, lights.json (calibrate/)
+      reconstruct/          BRDF files, renders, report (reconstruct/)
+      processed/            HDR images of every exposure group (capture.process)
+      .incoming/            frames in flight (never committed; emptied when the session opens)
+      .lock                 fcntl.flock'ed by the process writing the session
+
+Commit order for a frame: the camera writes it into ``.incoming/``; it is flushed and fsynced,
+verified (rawpy decodes it; sha256), renamed into ``frames/``, the directory fsynced, and only then
+a ``{"kind": "frame", ...}`` record is appended to the journal (and fsynced) and the manifest line
+written. The journal is the truth: a file in ``frames/`` without a journal record (a crash between
+the rename and the journal append) is a stray and is removed when the session is next opened, and
+the manifest is rebuilt from the journal then. A torn last journal line (a crash or a full disk
+mid-append) is cut off; a torn line anywhere else is corruption (SessionError).
+
+Other files (calibration, processed images) are committed with :meth:`Session.commit_file`, which
+journals a ``{"kind": "file", ...}`` record. Re-verification of a committed frame that fails (the
+medium corrupted it) appends a ``{"kind": "void", "step": ...}`` record: the step is captured again.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import hashlib
+import json
+import os
+import re
+import shutil
+import time
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+from rig.errors import SessionError
+
+FORMAT = "rig-session/1"
+_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
+RAW_SUFFIXES = {".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf", ".orf", ".rw2", ".pef", ".srw"}
+IMAGE_SUFFIXES = {".png", ".tif", ".tiff", ".jpg", ".jpeg"}
+TAIL_VERIFY = 3  # committed frames re-verified when a session is reopened
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    """Hex sha256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def verify_frame_file(path: Path) -> None:
+    """Check that a frame decodes: rawpy for raw files, OpenCV for 8/16-bit images, OpenEXR.
+
+    Raises SessionError naming the file and what the decoder said.
+    """
+    suffix = path.suffix.lower()
+    try:
+        if suffix in RAW_SUFFIXES:
+            import rawpy
+
+            with rawpy.imread(str(path)) as raw:
+                if raw.raw_image_visible.size == 0:
+                    raise ValueError("no pixels")
+        elif suffix in IMAGE_SUFFIXES:
+            import cv2
+
+            if cv2.imread(str(path), cv2.IMREAD_UNCHANGED) is None:
+                raise ValueError("OpenCV cannot decode it")
+        elif suffix == ".exr":
+            from capture.exr import read_exr
+
+            read_exr(path)
+        else:
+            raise ValueError(f"unknown frame type {suffix!r}")
+    except SessionError:
+        raise
+    except Exception as exc:
+        raise SessionError(f"frame {path.name}: does not decode ({exc})") from exc
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _disk_error(what: str, exc: OSError, name: str) -> SessionError:
+    reason = "the disk is full" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else str(exc)
+    return SessionError(
+        f"session {name}: cannot write {what}: {reason}; nothing committed is lost. "
+        f"Free space and rerun `rig capture --session {name}` to resume"
+    )
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write bytes to a temporary name, fsync, rename over ``path``, fsync the directory."""
+    tmp = path.with_name(f".{path.name}.part")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+    _fsync_dir(path.parent)
+
+
+def session_path(sessions_dir: str | Path, name: str) -> Path:
+    """``sessions_dir / name``, refusing any name that is not a plain folder name inside it."""
+    root = Path(sessions_dir).resolve()
+    if not isinstance(name, str) or not _NAME_RE.fullmatch(name) or name in (".", ".."):
+        raise SessionError(
+            f"session name {name!r} is not allowed; use 1-128 letters, digits, '.', '_' or '-', "
+            "starting with a letter or digit (no '/' or '..')"
+        )
+    path = (root / name).resolve()
+    if path.parent != root:
+        raise SessionError(f"session name {name!r} would escape the sessions folder {root}")
+    return path
+
+
+@dataclass(frozen=True)
+class FrameRecord:
+    """A committed frame as the journal records it."""
+
+    step: str
+    file: str  # relative to the session folder
+    sha256: str
+    bytes: int
+    record: Mapping[str, object]
+
+
+@dataclass(frozen=True)
+class VerifyReport:
+    """Result of :meth:`Session.verify`: ``problems`` empty means every committed file is intact."""
+
+    session: str
+    frames: int
+    files: int
+    problems: tuple[str, ...]
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def read_journal(path: Path) -> tuple[list[dict], int]:
+    """Parse journal.jsonl; returns (records, byte length of the valid prefix).
+
+    A torn LAST line (no newline, or not a JSON record) is not part of the valid prefix; a bad
+    line before the last is corruption (SessionError).
+    """
+    if not path.exists():
+        return [], 0
+    data = path.read_bytes()
+    records: list[dict] = []
+    pos = 0
+    while pos < len(data):
+        nl = data.find(b"\n", pos)
+        if nl < 0:
+            break  # the append did not finish
+        try:
+            rec = json.loads(data[pos:nl])
+            if not isinstance(rec, dict) or "kind" not in rec:
+                raise ValueError("not a journal record")
+        except ValueError as exc:
+            if nl == len(data) - 1:
+                break  # a garbled final line is a torn append too
+            line_no = data.count(b"\n", 0, pos) + 1
+            raise SessionError(
+                f"{path}: line {line_no} is not a journal record ({exc}); the journal is corrupted"
+            ) from exc
+        records.append(rec)
+        pos = nl + 1
+    return records, pos
+
+
+class Session:
+    """An open, locked session folder. Use :func:`open_session`; close (or ``with``) when done."""
+
+    def __init__(self, path: Path, lock_fd: int):
+        self.path = path
+        self.name = path.name
+        self._lock_fd = lock_fd
+        self._journal_fd: int | None = None
+        self.records: list[dict] = []
+        self.frames: dict[str, FrameRecord] = {}
+        self.files: dict[str, dict] = {}
+        self.recovery_notes: list[str] = []
+
+    # -------------------------------------------------------------------------- opening
+    @property
+    def frames_dir(self) -> Path:
+        return self.path / "frames"
+
+    @property
+    def incoming_dir(self) -> Path:
+        return self.path / ".incoming"
+
+    @property
+    def journal_path(self) -> Path:
+        return self.path / "journal.jsonl"
+
+    @property
+    def manifest_path(self) -> Path:
+        return self.path / "manifest-sha256.txt"
+
+    def _load(self, *, repair: bool) -> None:
+        records, good = read_journal(self.journal_path)
+        if repair and self.journal_path.exists() and good != self.journal_path.stat().st_size:
+            with open(self.journal_path, "r+b") as f:  # cut the torn tail
+                f.truncate(good)
+                f.flush()
+                os.fsync(f.fileno())
+        self.records, self.frames, self.files = [], {}, {}
+        for rec in records:
+            self._apply(rec)
+
+    def _committed_paths(self) -> dict[str, str]:
+        out = {f.file: f.sha256 for f in self.frames.values()}
+        out.update({path: rec["sha256"] for path, rec in self.files.items()})
+        return out
+
+    def _write_manifest(self) -> None:
+        lines = "".join(f"{sha}  {p}\n" for p, sha in sorted(self._committed_paths().items()))
+        write_atomic(self.manifest_path, lines.encode())
+
+    def _recover(self) -> list[str]:
+        """Clean in-flight and stray files, re-verify the tail, rebuild the manifest."""
+        notes = []
+        if self.incoming_dir.exists():
+            for p in self.incoming_dir.iterdir():
+                notes.append(f"removed in-flight {p.name}")
+                if p.is_dir():
+                    shutil.rmtree(p)
+                else:
+                    p.unlink()
+        committed = {Path(f.file).name for f in self.frames.values()}
+        for p in self.frames_dir.iterdir():
+            if p.name not in committed:
+                notes.append(f"removed uncommitted {p.name}")
+                p.unlink()
+        for frame in list(self.frames.values())[-TAIL_VERIFY:]:
+            problem = self._check_frame(frame)
+            if problem:
+                notes.append(f"re-capturing {frame.step}: {problem}")
+                with contextlib.suppress(FileNotFoundError):
+                    (self.path / frame.file).unlink()
+                self._append({"kind": "void", "step": frame.step, "reason": problem})
+        self._write_manifest()
+        return notes
+
+    def _check_frame(self, frame: FrameRecord, *, decode: bool = True) -> str | None:
+        p = self.path / frame.file
+        if not p.is_file():
+            return f"{frame.file} is missing"
+        if p.stat().st_size != frame.bytes:
+            return f"{frame.file} has {p.stat().st_size} bytes, the journal says {frame.bytes}"
+        if sha256_file(p) != frame.sha256:
+            return f"{frame.file} does not match its sha256"
+        if decode:
+            try:
+                verify_frame_file(p)
+            except SessionError as exc:
+                return str(exc)
+        return None
+
+    # -------------------------------------------------------------------------- metadata
+    def info(self) -> dict:
+        """The parsed session.json."""
+        try:
+            return json.loads((self.path / "session.json").read_text("utf-8"))
+        except (OSError, ValueError) as exc:
+            raise SessionError(f"session {self.name}: session.json is unreadable ({exc})") from exc
+
+    def update_info(self, **fields: object) -> None:
+        """Merge fields into session.json (replaced atomically)."""
+        info = self.info()
+        info.update(fields)
+        write_atomic(self.path / "session.json", json.dumps(info, indent=2).encode())
+
+    # -------------------------------------------------------------------------- journal
+    def _append(self, record: Mapping[str, object]) -> None:
+        line = (json.dumps(dict(record), sort_keys=True) + "\n").encode()
+        if self._journal_fd is None:
+            self._journal_fd = os.open(self.journal_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT)
+        written = 0
+        try:
+            written = os.write(self._journal_fd, line)
+            if written != len(line):
+                raise OSError(errno.ENOSPC, "short write to the journal")
+            os.fsync(self._journal_fd)
+        except OSError as exc:
+            if 0 < written < len(line):  # cut the torn line now (a reopen would cut it anyway)
+                with contextlib.suppress(OSError):
+                    size = os.fstat(self._journal_fd).st_size
+                    os.ftruncate(self._journal_fd, size - written)
+            raise _disk_error("the journal", exc, self.name) from exc
+        self._apply(record)
+
+    def _apply(self, record: Mapping[str, object]) -> None:
+        rec = dict(record)
+        self.records.append(rec)
+        if rec["kind"] == "frame":
+            self.frames[rec["step"]] = FrameRecord(
+                rec["step"], rec["file"], rec["sha256"], rec["bytes"], rec
+            )
+        elif rec["kind"] == "void":
+            self.frames.pop(rec["step"], None)
+        elif rec["kind"] == "file":
+            self.files[rec["file"]] = rec
+
+    def _append_manifest(self, rel: str, sha: str) -> None:
+        try:
+            with open(self.manifest_path, "ab") as f:
+                f.write(f"{sha}  {rel}\n".encode())
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError as exc:
+            # the journal already holds the commit; the manifest is rebuilt from it on reopen
+            raise _disk_error("the manifest", exc, self.name) from exc
+
+    # -------------------------------------------------------------------------- frames
+    def is_committed(self, step_id: str) -> bool:
+        return step_id in self.frames
+
+    def incoming_path(self, step_id: str, suffix: str = ".dng") -> Path:
+        """Where a camera writes the frame of ``step_id`` before it is committed."""
+        self.incoming_dir.mkdir(exist_ok=True)
+        return self.incoming_dir / f"{step_id}{suffix}"
+
+    def commit_frame(self, step_id: str, src: Path, record: Mapping[str, object]) -> FrameRecord:
+        """Verify ``src`` (in .incoming/), rename it to frames/<step_id><suffix>, journal it.
+
+        ``record`` holds what the journal should say about the frame (exposure, state, timing).
+        Raises SessionError (file kept out of the session) if it does not decode or a write fails.
+        """
+        src = Path(src)
+        rel = f"frames/{step_id}{src.suffix.lower()}"
+        try:
+            if not src.is_file():
+                raise SessionError(f"frame {step_id}: the camera produced no file at {src}")
+            with open(src, "rb+") as f:
+                os.fsync(f.fileno())
+            verify_frame_file(src)
+            sha = sha256_file(src)
+            size = src.stat().st_size
+            os.replace(src, self.path / rel)
+            _fsync_dir(self.frames_dir)
+        except OSError as exc:
+            with contextlib.suppress(OSError):
+                src.unlink()
+            raise _disk_error(f"frame {step_id}", exc, self.name) from exc
+        except SessionError:
+            with contextlib.suppress(OSError):
+                src.unlink()
+            raise
+        entry = {**record, "kind": "frame", "step": step_id, "file": rel, "sha256": sha}
+        entry["bytes"] = size
+        entry["committed_at"] = time.time()
+        self._append(entry)
+        self._append_manifest(rel, sha)
+        return self.frames[step_id]
+
+    def commit_file(self, rel: str, data: bytes, **record: object) -> None:
+        """Write a non-frame file (e.g. ``processed/x.exr``, ``calibration/camera.json``)
+        atomically into the session and journal it (kind "file")."""
+        path = (self.path / rel).resolve()
+        if self.path.resolve() not in path.parents:
+            raise SessionError(f"session {self.name}: {rel!r} would escape the session folder")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_atomic(path, data)
+        except OSError as exc:
+            raise _disk_error(rel, exc, self.name) from exc
+        sha = hashlib.sha256(data).hexdigest()
+        self._append({**record, "kind": "file", "file": rel, "sha256": sha, "bytes": len(data)})
+        self._append_manifest(rel, sha)
+
+    def frame_records(self) -> Iterator[FrameRecord]:
+        """Committed frames in commit order."""
+        return iter(self.frames.values())
+
+    # -------------------------------------------------------------------------- checks
+    def verify(self, *, decode: bool = True) -> VerifyReport:
+        """Check every committed file against the journal and the manifest (and decode frames)."""
+        problems = []
+        for frame in self.frames.values():
+            problem = self._check_frame(frame, decode=decode)
+            if problem:
+                problems.append(problem)
+        for rel, rec in self.files.items():
+            p = self.path / rel
+            if not p.is_file():
+                problems.append(f"{rel} is missing")
+            elif sha256_file(p) != rec["sha256"]:
+                problems.append(f"{rel} does not match its sha256")
+        manifest = {}
+        if self.manifest_path.exists():
+            for line in self.manifest_path.read_text("utf-8").splitlines():
+                sha, _, rel = line.partition("  ")
+                manifest[rel] = sha
+        expected = self._committed_paths()
+        for rel, sha in expected.items():
+            if manifest.get(rel) != sha:
+                problems.append(f"manifest: {rel} is missing or has another sha256")
+        for rel in sorted(set(manifest) - set(expected)):
+            problems.append(f"manifest: {rel} is listed but not committed")
+        if self.frames_dir.exists():
+            committed = {Path(f.file).name for f in self.frames.values()}
+            for p in sorted(self.frames_dir.iterdir()):
+                if p.name not in committed:
+                    problems.append(f"frames/{p.name} is not committed (a stray)")
+        return VerifyReport(self.name, len(self.frames), len(self.files), tuple(problems))
+
+    # -------------------------------------------------------------------------- closing
+    def close(self) -> None:
+        if self._journal_fd is not None:
+            os.close(self._journal_fd)
+            self._journal_fd = None
+        if self._lock_fd >= 0:
+            os.close(self._lock_fd)  # releases the flock
+            self._lock_fd = -1
+
+    def __enter__(self) -> Session:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _lock(path: Path, name: str) -> int:
+    fd = os.open(path / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        try:
+            holder = os.read(fd, 64).decode(errors="replace").strip() or "another process"
+        finally:
+            os.close(fd)
+        raise SessionError(
+            f"session {name} is in use by {holder}; two captures never share a session "
+            "(wait for it to finish, or pick another --session)"
+        ) from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"pid {os.getpid()}\n".encode(), 0)
+    return fd
+
+
+def open_session(
+    sessions_dir: str | Path,
+    name: str,
+    *,
+    create: bool = False,
+    info: Mapping[str, object] | None = None,
+) -> Session:
+    """Open (and lock) the session ``name`` under ``sessions_dir``.
+
+    ``create``: make it if it does not exist, recording ``info`` (plan, config, ...) in
+    session.json. An existing session is resumed: stray and in-flight files are removed, the last
+    committed frames re-verified and the manifest rebuilt. Raises SessionError if the name escapes
+    the folder, the session is locked by another process or does not exist (``create=False``).
+    """
+    path = session_path(sessions_dir, name)
+    exists = (path / "session.json").is_file()
+    if not exists and not create:
+        raise SessionError(f"session {name}: no such session in {path.parent}")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _disk_error("the session folder", exc, name) from exc
+    fd = _lock(path, name)
+    session = Session(path, fd)
+    try:
+        for sub in ("frames", "calibration", "reconstruct"):
+            (path / sub).mkdir(exist_ok=True)
+        if not (path / "session.json").is_file():
+            doc = {"format": FORMAT, "name": name, "created": time.time(), **(info or {})}
+            write_atomic(path / "session.json", json.dumps(doc, indent=2).encode())
+        else:
+            fmt = session.info().get("format")
+            if fmt != FORMAT:
+                raise SessionError(f"session {name}: format {fmt!r} is not {FORMAT!r}")
+        session._load(repair=True)
+        session.recovery_notes = session._recover()
+    except OSError as exc:
+        session.close()
+        raise _disk_error("the session", exc, name) from exc
+    except BaseException:
+        session.close()
+        raise
+    return session
+
+
+def list_sessions(sessions_dir: str | Path) -> list[dict]:
+    """Sessions under ``sessions_dir`` (no lock taken): name, frames committed, created, plan."""
+    root = Path(sessions_dir)
+    out = []
+    if not root.is_dir():
+        return out
+    for p in sorted(root.iterdir()):
+        info_path = p / "session.json"
+        if not info_path.is_file():
+            continue
+        try:
+            info = json.loads(info_path.read_text("utf-8"))
+            records, _ = read_journal(p / "journal.jsonl")
+        except (ValueError, SessionError):
+            out.append({"name": p.name, "frames": None, "state": "unreadable"})
+            continue
+        frames: set[str] = set()
+        for rec in records:
+            if rec["kind"] == "frame":
+                frames.add(rec["step"])
+            elif rec["kind"] == "void":
+                frames.discard(rec["step"])
+        out.append(
+            {
+                "name": p.name,
+                "frames": len(frames),
+                "planned": info.get("planned_frames"),
+                "plan": info.get("plan_name"),
+                "created": info.get("created"),
+                "state": info.get("state", "?"),
+            }
+        )
+    return out
+
+
+def frames_by_group(records: Iterable[FrameRecord]) -> dict[str, list[FrameRecord]]:
+    """Committed frames grouped by their exposure group (bracket), in commit order."""
+    groups: dict[str, list[FrameRecord]] = {}
+    for rec in records:
+        groups.setdefault(str(rec.record.get("group", rec.step)), []).append(rec)
+    return groups
+
+
+__all__ = [
+    "FORMAT",
+    "FrameRecord",
+    "Session",
+    "VerifyReport",
+    "frames_by_group",
+    "list_sessions",
+    "open_session",
+    "read_journal",
+    "session_path",
+    "sha256_file",
+    "verify_frame_file",
+    "write_atomic",
+]
