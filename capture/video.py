@@ -1,0 +1,275 @@
+"""Video files and frame sequences as linear images (the edge where multi-frame input is read).
+
+Two encodings are understood:
+
+``linear16``
+    What rig writes (`write_video`): lossless FFV1, 16-bit planar RGB (``gbrp16le``) in a
+    Matroska file, code value c meaning linear radiance ``c / 65535 * peak``; ``peak`` is stored
+    in the container metadata (``RIG_PEAK``, with ``RIG_ENCODING=linear16``). Round trips
+    exactly to 16-bit quantisation, so a chrome-ball probe keeps its highlights.
+``srgb8``
+    Any other video (H.264, MPEG-4, ...): decoded to 8-bit RGB and linearised with the sRGB
+    transfer function (colour-science's ``cctf_decoding``), scaled to [0, 1]. Clipped
+    highlights stay clipped: such a video gives only approximate lighting from a probe.
+
+A frame sequence is a directory (or list) of linear OpenEXR files, read in name order.
+Decoding goes through PyAV (``av``), the only module of rig that imports it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from capture.exr import read_exr
+from rig.errors import ConfigError, InputError
+
+ENCODINGS = ("linear16", "srgb8")
+VIDEO_SUFFIXES = (".mkv", ".mp4", ".mov", ".avi", ".webm", ".m4v")
+
+
+@dataclass(frozen=True)
+class VideoInfo:
+    """What a video holds: frame count (0 if the container does not say), rate in frames/s,
+    size in pixels, encoding (one of ENCODINGS) and peak radiance of code 65535 (linear16)."""
+
+    path: str
+    n_frames: int
+    fps: float
+    width: int
+    height: int
+    encoding: str
+    peak: float
+
+
+@dataclass(frozen=True, eq=False)
+class VideoFrame:
+    """One decoded frame: its index in the file, its time in s and linear RGB (H, W, 3) float32."""
+
+    index: int
+    time_s: float
+    image: np.ndarray
+
+
+def _open(path: Path):
+    import av
+
+    if not path.is_file():
+        raise InputError(f"{path}: no such video file")
+    try:
+        container = av.open(str(path))
+    except Exception as exc:  # PyAV raises its own error classes for unreadable files
+        raise InputError(f"{path}: not a readable video ({exc})") from exc
+    if not container.streams.video:
+        container.close()
+        raise InputError(f"{path}: has no video stream")
+    return container
+
+
+def _meta(container) -> dict[str, str]:
+    meta = {k.upper(): v for k, v in dict(container.metadata).items()}
+    stream = container.streams.video[0]
+    meta.update({k.upper(): v for k, v in dict(stream.metadata).items()})
+    return meta
+
+
+def video_info(path: str | Path) -> VideoInfo:
+    """Frame count, rate, size and encoding of a video file."""
+    path = Path(path)
+    with _open(path) as container:
+        stream = container.streams.video[0]
+        meta = _meta(container)
+        encoding = meta.get("RIG_ENCODING", "srgb8")
+        peak = float(meta.get("RIG_PEAK", "1"))
+        rate = stream.average_rate or stream.guessed_rate
+        return VideoInfo(
+            str(path),
+            int(stream.frames or 0),
+            float(rate) if rate else 0.0,
+            int(stream.codec_context.width),
+            int(stream.codec_context.height),
+            encoding if encoding in ENCODINGS else "srgb8",
+            peak,
+        )
+
+
+def read_video(
+    path: str | Path,
+    *,
+    step: int = 1,
+    start: int = 0,
+    stop: int | None = None,
+) -> Iterator[VideoFrame]:
+    """Decode frames start, start + step, ... (< stop) of a video as linear float32 RGB."""
+    import colour
+
+    path = Path(path)
+    if step < 1 or start < 0 or (stop is not None and stop < start):
+        raise ConfigError(
+            f"{path}: frame selection start={start} stop={stop} step={step} is invalid; "
+            "need start >= 0, stop >= start, step >= 1"
+        )
+    info = video_info(path)
+    with _open(path) as container:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        for i, frame in enumerate(container.decode(stream)):
+            if stop is not None and i >= stop:
+                break
+            if i < start or (i - start) % step:
+                continue
+            t = float(frame.time) if frame.time is not None else i / max(info.fps, 1e-9)
+            if info.encoding == "linear16":
+                code = frame.to_ndarray(format="rgb48le")
+                image = code.astype(np.float32) * np.float32(info.peak / 65535.0)
+            else:
+                code = frame.to_ndarray(format="rgb24")
+                image = np.asarray(
+                    colour.cctf_decoding(code.astype(np.float64) / 255.0, function="sRGB"),
+                    dtype=np.float32,
+                )
+            yield VideoFrame(i, t, image)
+
+
+def write_video(
+    path: str | Path,
+    images: Iterable[np.ndarray],
+    *,
+    fps: float = 10.0,
+    peak: float | None = None,
+    encoding: str = "linear16",
+) -> int:
+    """Write linear RGB images (H, W, 3) as a video; returns the number of frames written.
+
+    ``linear16``: lossless FFV1 (Matroska; use a ``.mkv`` name), code = round(L / peak * 65535),
+    ``peak`` defaults to twice the first image's maximum. ``srgb8``: lossless H.264 in RGB (libx264rgb, crf 0)
+    of the sRGB-encoded values clipped to [0, 1], 8 bits. Written to a temporary name, then
+    renamed, so a failure never leaves a half-written file.
+    """
+    import av
+    import colour
+
+    path = Path(path)
+    if encoding not in ENCODINGS:
+        raise ConfigError(f"video encoding {encoding!r} is unknown; valid: {', '.join(ENCODINGS)}")
+    if encoding == "linear16" and path.suffix.lower() != ".mkv":
+        raise ConfigError(f"{path}: linear16 videos are Matroska files; name it *.mkv")
+    if not (math.isfinite(fps) and fps > 0):
+        raise ConfigError(f"video rate {fps} frames/s must be > 0")
+    tmp = path.with_name(path.name + ".part" + path.suffix)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    n = 0
+    try:
+        with av.open(str(tmp), "w") as container:
+            stream = None
+            for image in images:
+                img = np.asarray(image, dtype=np.float64)
+                if img.ndim != 3 or img.shape[2] != 3 or not np.all(np.isfinite(img)):
+                    raise InputError(
+                        f"{path}: frame {n} has shape {img.shape} or non-finite values; "
+                        "expected finite (H, W, 3)"
+                    )
+                if stream is None:
+                    h, w = img.shape[:2]
+                    if encoding == "linear16":
+                        if peak is None:
+                            peak = 2.0 * float(img.max()) if img.max() > 0 else 1.0
+                        container.metadata["RIG_ENCODING"] = "linear16"
+                        container.metadata["RIG_PEAK"] = repr(float(peak))
+                        stream = container.add_stream("ffv1", rate=_rate(fps))
+                        stream.pix_fmt = "gbrp16le"
+                    else:
+                        if h % 2 or w % 2:
+                            raise InputError(f"{path}: srgb8 video needs an even size, not {w}x{h}")
+                        stream = container.add_stream(
+                            "libx264rgb", rate=_rate(fps), options={"crf": "0"}
+                        )
+                        stream.pix_fmt = "rgb24"
+                    stream.width, stream.height = w, h
+                elif img.shape[:2] != (stream.height, stream.width):
+                    raise InputError(
+                        f"{path}: frame {n} is {img.shape[1]}x{img.shape[0]}, the first was "
+                        f"{stream.width}x{stream.height}; all frames must have one size"
+                    )
+                if encoding == "linear16":
+                    code = np.rint(np.clip(img / peak, 0.0, 1.0) * 65535.0).astype(np.uint16)
+                    frame = av.VideoFrame.from_ndarray(code, format="rgb48le")
+                else:
+                    enc = colour.cctf_encoding(np.clip(img, 0.0, 1.0), function="sRGB")
+                    code = np.rint(enc * 255.0).astype(np.uint8)
+                    frame = av.VideoFrame.from_ndarray(code, format="rgb24")
+                for packet in stream.encode(frame):
+                    container.mux(packet)
+                n += 1
+            if stream is None:
+                raise InputError(f"{path}: no frames to write")
+            for packet in stream.encode():
+                container.mux(packet)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return n
+
+
+def _rate(fps: float):
+    from fractions import Fraction
+
+    return Fraction(fps).limit_denominator(1001)
+
+
+def sequence_paths(source: str | Path | Sequence[str | Path]) -> list[Path]:
+    """The EXR files of a frame sequence: a directory (``*.exr`` in name order), a glob
+    pattern, or an explicit list."""
+    if isinstance(source, str | Path):
+        p = Path(source)
+        if p.is_dir():
+            paths = sorted(p.glob("*.exr"))
+        elif any(ch in str(p) for ch in "*?["):
+            paths = sorted(Path(p.anchor or ".").glob(str(p.relative_to(p.anchor or "."))))
+        else:
+            paths = [p]
+    else:
+        paths = [Path(s) for s in source]
+    if not paths:
+        raise InputError(f"{source}: no EXR frames found")
+    return paths
+
+
+def read_sequence(
+    source: str | Path | Sequence[str | Path], *, step: int = 1, fps: float = 1.0
+) -> Iterator[VideoFrame]:
+    """Frames of an EXR sequence (every ``step``-th), times index / fps."""
+    if step < 1:
+        raise ConfigError(f"frame step {step} must be >= 1")
+    for i, p in enumerate(sequence_paths(source)):
+        if i % step == 0:
+            img = read_exr(p)
+            if img.ndim != 3 or img.shape[2] != 3:
+                raise InputError(f"{p}: a video frame must be RGB, got shape {img.shape}")
+            yield VideoFrame(i, i / fps, img)
+
+
+def read_frames(
+    source: str | Path | Sequence[str | Path], *, step: int = 1
+) -> Iterator[VideoFrame]:
+    """A video file or an EXR frame sequence, as linear frames (every ``step``-th)."""
+    if isinstance(source, str | Path) and Path(source).suffix.lower() in VIDEO_SUFFIXES:
+        return read_video(source, step=step)
+    return read_sequence(source, step=step)
+
+
+__all__ = [
+    "ENCODINGS",
+    "VideoFrame",
+    "VideoInfo",
+    "read_frames",
+    "read_sequence",
+    "read_video",
+    "sequence_paths",
+    "video_info",
+    "write_video",
+]
