@@ -1,4 +1,7 @@
-"""The forward renderer against closed forms (DESIGN.md section 2 image formation)."""
+"""The forward renderer against closed forms (DESIGN.md section 2 image formation), and the
+synthetic environments it is used with."""
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -13,7 +16,8 @@ from reconstruct import (
     render,
     render_sphere_normals,
 )
-from rig.errors import InputError
+from rig.errors import ConfigError, InputError
+from sim.environments import PRESETS, direction, features, make_environment, sun_power
 
 
 def _inside(n):
@@ -150,3 +154,65 @@ def test_bad_inputs():
         render(Lambert(), np.ones((4, 3)), env, dtype=np.float16)
     with pytest.raises(InputError, match="size=0"):
         render_sphere_normals(0)
+
+
+# --- synthetic environments (sim/environments.py) -------------------------------------------
+def test_environment_presets_build_and_are_seeded():
+    for name in PRESETS:
+        a = make_environment(name, height=32, seed=1)
+        assert a.radiance.shape == (32, 64, 3)
+        assert np.all(a.radiance >= 0) and np.all(np.isfinite(a.radiance))
+        np.testing.assert_array_equal(a.radiance, make_environment(name, 32, seed=1).radiance)
+        assert not np.array_equal(a.radiance, make_environment(name, 32, seed=2).radiance)
+    with pytest.raises(ConfigError, match=r"'beach' is not known; valid: sunny, sunset"):
+        make_environment("beach")
+    with pytest.raises(ConfigError, match=r"height=3"):
+        make_environment("sunny", height=3)
+
+
+@pytest.mark.parametrize("name", ["sunny", "sunset"])
+def test_sun_power_is_exact_at_every_height_and_located(name):
+    preset = PRESETS[name]
+    no_sun = dataclasses.replace(preset, sun=dataclasses.replace(preset.sun, irradiance=(0, 0, 0)))
+    feat = features(name, seed=0)
+    for h in (64, 128, 256):
+        env = make_environment(name, h)
+        sun = env.power() - make_environment(no_sun, h).power()
+        np.testing.assert_allclose(sun, sun_power(name), rtol=1e-12)
+        # the sun texels (brighter than any sky) are centred on the sun direction (< 1/4 texel)
+        rad = env.radiance.reshape(-1, 3)[:, 0]
+        w = np.where(rad > 100, rad, 0) * env.solid_angles
+        centre = w @ env.directions
+        ang = np.arccos(np.clip(centre @ feat.sun / np.linalg.norm(centre), -1, 1))
+        assert ang < 0.25 * np.pi / h
+    # a coarse resampling keeps the sun's energy (energy-preserving resampling)
+    fine = make_environment(name, 64)
+    np.testing.assert_allclose(fine.downsample(16).power(), fine.power(), rtol=1e-12)
+
+
+def test_features_are_where_the_blobs_and_softboxes_are():
+    for name in ("overcast", "studio"):
+        env = make_environment(name, 128, seed=3)
+        feat = features(name, seed=3)
+        assert (feat.sun is None) and feat.blobs.shape == (PRESETS[name].n_blobs, 3)
+        for c in [*feat.blobs, *feat.softboxes]:
+            side = np.cross(c, [0.0, 1.0, 0.0])
+            side /= np.linalg.norm(side)
+            away = np.cos(0.6) * c + np.sin(0.6) * side  # 34 deg away, same elevation
+            assert env.lookup(c).sum() > env.lookup(away).sum()
+    assert features("sunny").sun @ direction(45.0, 35.0) == pytest.approx(1.0)
+    np.testing.assert_allclose(direction(0.0, 90.0), [1.0, 0.0, 0.0], atol=1e-16)
+
+
+def test_lambert_top_under_cie_overcast_closed_form():
+    # CIE overcast L = Lz (1 + 2 sin e) / 3: irradiance on an up-facing surface is
+    # 2 pi Lz / 3 (1/2 + 2/3) = 7 pi Lz / 9, so a Lambertian pixel facing up shows albedo 7 Lz / 9.
+    # Tolerance: the lat-long quadrature bound (pi / H)^2; the 1-deg soft horizon changes the
+    # result by < 1e-4 relative.
+    p = dataclasses.replace(PRESETS["overcast"], n_blobs=0)
+    h = 128
+    env = make_environment(p, h)
+    up = np.array([[0.0, 1.0, 0.0]])
+    lz = np.asarray(p.zenith)
+    img = render(Lambert(0.6), up, env, views=up)
+    np.testing.assert_allclose(img[0], 0.6 * 7 / 9 * lz, rtol=(np.pi / h) ** 2)
