@@ -29,7 +29,7 @@ log = logging.getLogger(__name__)
 
 MODEL = "rig-lightstage"
 LEVEL_MAX = 65535
-_SET_CHUNK = 16  # channels per SET line (keeps a line well under protocol.MAX_LINE)
+_SET_CHUNK = 8  # channels per SET / ONLY line (short lines survive a noisy link)
 
 
 def pattern_names(
@@ -185,8 +185,15 @@ class LightStage:
         return np.array([int(a) for a in self.link.request("GET?").args]) / LEVEL_MAX
 
     def _send_all(self, levels: np.ndarray) -> None:
+        """Every channel at once, in the shortest form: FILL, ONLY (sparse) or LEVELS."""
         duty = [_duty(v) for v in levels]
-        self.link.request("LEVELS", *duty)
+        lit = [(ch, d) for ch, d in enumerate(duty) if d]
+        if len(set(duty)) == 1:
+            self.link.request("FILL", duty[0])
+        elif len(lit) <= _SET_CHUNK:
+            self.link.request("ONLY", *(f"{ch}={d}" for ch, d in lit))
+        else:
+            self.link.request("LEVELS", *duty)
         self._levels = np.array(duty, dtype=np.float64) / LEVEL_MAX
 
     # -- watchdog ------------------------------------------------------------------------

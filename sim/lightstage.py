@@ -121,7 +121,15 @@ class SimLightStage(SimDevice):
                 return err("RANGE", "0", str(LEVEL_MAX))
             self._duty[:] = duty
             return ok()
-        if word == "SET":
+        if word == "FILL":
+            duty = _ints(args)
+            if duty is None or len(duty) != 1:
+                return err("ARGS", "DUTY")
+            if not 0 <= duty[0] <= LEVEL_MAX:
+                return err("RANGE", "0", str(LEVEL_MAX))
+            self._duty[:] = duty[0]
+            return ok()
+        if word in ("SET", "ONLY"):
             pairs = []
             for a in args:
                 ch, _, d = a.partition("=")
@@ -129,13 +137,15 @@ class SimLightStage(SimDevice):
                 if nums is None:
                     return err("ARGS", "CH=DUTY")
                 pairs.append(nums)
-            if not pairs:
+            if not pairs and word == "SET":
                 return err("ARGS", "CH=DUTY")
             for ch, d in pairs:
                 if not 0 <= ch < k:
                     return err("CHANNEL", "0", str(k - 1))
                 if not 0 <= d <= LEVEL_MAX:
                     return err("RANGE", "0", str(LEVEL_MAX))
+            if word == "ONLY":
+                self._duty[:] = 0
             for ch, d in pairs:
                 self._duty[ch] = d
             return ok()

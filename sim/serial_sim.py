@@ -66,6 +66,12 @@ class SimConnector:
             self.port = SimPort(self, timeout=timeout)
             return self.port
 
+    def reboot_in(self, seconds: float) -> None:
+        """Reboot the device ``seconds`` from now (as seen by the open port), e.g. mid-move."""
+        with self.lock:
+            if self.port is not None:
+                self.port._reboot_at = self.clock.now() + seconds
+
     def unplug(self, down_s: float | None = None) -> None:
         """Disconnect now for ``down_s`` seconds (default: the fault plan's)."""
         with self.lock:
@@ -228,6 +234,11 @@ class PtyServer:
                 os.close(fd)
             except OSError:
                 pass
+
+    def reboot(self) -> None:
+        """Power-cycle the device now (from any thread)."""
+        with self.lock:
+            self.device.reboot()
 
     def _serve(self) -> None:
         clock = self.device.clock

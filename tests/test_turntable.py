@@ -1,0 +1,281 @@
+"""Transcript tests of the rig-protocol turntable driver: the exact bytes of every exchange.
+
+Lines are written out literally for the basic exchanges; longer fault scenarios build them with
+`ref_line`, a bit-by-bit CRC-16/CCITT-FALSE written here independently of rig.protocol.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from rig.errors import DeviceAlarm, DeviceError, DeviceTimeout, LimitError
+from rig.link import Link, Stopped
+from rig.protocol import crc16
+from rig.turntable import Turntable
+from sim.clock import VirtualClock
+from sim.scripted_port import ScriptedPort, ScriptError
+
+
+def ref_crc(data: bytes) -> int:
+    """CRC-16/CCITT-FALSE, bit by bit (poly 0x1021, init 0xFFFF, no reflection)."""
+    crc = 0xFFFF
+    for byte in data:
+        crc ^= byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else crc << 1
+            crc &= 0xFFFF
+    return crc
+
+
+def ref_line(text: str) -> bytes:
+    body = text.encode()
+    return body + b"*" + f"{ref_crc(body):04X}".encode() + b"\n"
+
+
+CONNECT = [
+    (b"1 HELLO*7DF0\n", b"1 OK rig-turntable 1.0 sim-1.0 TT0001*44C7\n"),
+    (b"2 LIMITS?*4FAD\n", b"2 OK -180.000 180.000*02A0\n"),
+    (b"3 SPEED 90.000 180.000*3412\n", b"3 OK 90.000 180.000*FEC2\n"),
+    (b"4 STATUS*35C3\n", b"4 OK IDLE 0.000 1*CAB1\n"),
+]
+MOVE_45 = (b"5 MOVE 45.000*9594\n", b"5 BUSY*CCD3\n5 DONE 45.000*9552\n")
+
+
+def table(pairs, retries: int = 3) -> tuple[Turntable, ScriptedPort]:
+    clock = VirtualClock()
+    port = ScriptedPort(pairs, clock)
+    link = Link(port, name="turntable", port="scripted", clock=clock, retries=retries)
+    t = Turntable(link)
+    t.connect()
+    return t, port
+
+
+def test_crc_is_ccitt_false():
+    # the published check value of CRC-16/CCITT-FALSE
+    assert crc16(b"123456789") == 0x29B1 == ref_crc(b"123456789")
+    assert ref_line("5 MOVE 45.000") == MOVE_45[0]
+
+
+def test_connect_and_absolute_move_exact_bytes():
+    t, port = table([*CONNECT, MOVE_45])
+    assert t.move_to(45.0) == 45.0
+    port.assert_done()
+    assert t.link.stats.retried == 0
+
+
+def test_busy_then_done_home():
+    t, port = table(
+        [*CONNECT, (b"5 HOME*D31B\n", b"5 BUSY*CCD3\n"), (None, b"5 DONE 0.000*F76B\n")]
+    )
+    t.home()
+    port.assert_done()
+
+
+def test_garbled_reply_is_resent_with_the_same_sequence_number():
+    bad = b"5 BUSY*CCD4\n"  # wrong checksum
+    t, port = table([*CONNECT, (MOVE_45[0], bad), MOVE_45])
+    assert t.move_to(45.0) == 45.0
+    port.assert_done()
+    assert t.link.stats.garbled == 1 and t.link.stats.retried == 1
+
+
+def test_nak_resends_the_line():
+    t, port = table([*CONNECT, (MOVE_45[0], b"! NAK*4559\n"), MOVE_45])
+    assert t.move_to(45.0) == 45.0
+    port.assert_done()
+    assert t.link.stats.naks == 1
+
+
+def test_stale_sequence_number_is_ignored():
+    stale = b"4 DONE 0.000*F41E\n"
+    t, port = table([*CONNECT, (MOVE_45[0], stale + MOVE_45[1])])
+    assert t.move_to(45.0) == 45.0
+    port.assert_done()
+    assert t.link.stats.stale == 1
+
+
+def test_no_reply_resends_then_device_replays():
+    t, port = table([*CONNECT, (MOVE_45[0], None), MOVE_45])
+    assert t.move_to(45.0) == 45.0
+    port.assert_done()
+
+
+def test_lost_done_is_recovered_by_asking_status():
+    t, port = table(
+        [
+            *CONNECT,
+            (MOVE_45[0], b"5 BUSY*CCD3\n"),
+            (b"6 STATUS*BA65\n", b"6 OK IDLE 45.000 1*8508\n"),
+        ]
+    )
+    assert t.move_to(45.0) == 45.0
+    port.assert_done()
+
+
+def test_retries_are_bounded():
+    silent = (ref_line("5 POS?"), None)
+    t, port = table([*CONNECT, silent, silent, silent, silent], retries=3)
+    with pytest.raises(DeviceTimeout, match=r"turntable: no valid reply to POS\? .*after 4 tries"):
+        t.position()
+    port.assert_done()
+
+
+def test_alarm_mid_move_raises_and_locks():
+    t, port = table([*CONNECT, (MOVE_45[0], b"5 BUSY*CCD3\n! ALARM STALL 20.000*BE79\n")])
+    with pytest.raises(DeviceAlarm, match=r"alarm STALL 20\.000 during MOVE"):
+        t.move_to(45.0)
+    port.assert_done()
+
+
+def test_boot_banner_mid_session_rehomes_then_repeats_the_absolute_move():
+    t, port = table(
+        [
+            *CONNECT,
+            (MOVE_45[0], b"! BOOT rig-turntable 1.0 sim-1.0 TT0001*D8F9\n"),
+            (ref_line("6 HELLO"), ref_line("6 OK rig-turntable 1.0 sim-1.0 TT0001")),
+            (ref_line("7 SPEED 90.000 180.000"), ref_line("7 OK 90.000 180.000")),
+            (ref_line("8 STATUS"), ref_line("8 OK IDLE 0.000 0")),
+            (ref_line("9 HOME"), ref_line("9 BUSY") + ref_line("9 DONE 0.000")),
+            (ref_line("10 MOVE 45.000"), ref_line("10 BUSY") + ref_line("10 DONE 45.000")),
+        ]
+    )
+    assert t.move_to(45.0) == 45.0
+    port.assert_done()
+    assert t.link.stats.reboots == 1 and t.link.stats.recovered >= 1
+
+
+def test_relative_move_is_never_repeated_after_an_unknown_outcome():
+    t, port = table(
+        [
+            *CONNECT,
+            (ref_line("5 POS?"), ref_line("5 OK 0.000")),
+            (ref_line("6 MOVEBY 10.000"), None),
+        ]
+    )
+    with pytest.raises(DeviceError, match="relative action is never repeated"):
+        t.move_by(10.0)
+    port.assert_done()  # exactly one MOVEBY went out
+
+
+def test_relative_move_is_resent_after_a_nak():
+    t, port = table(
+        [
+            *CONNECT,
+            (ref_line("5 POS?"), ref_line("5 OK 0.000")),
+            (ref_line("6 MOVEBY 10.000"), b"! NAK*4559\n"),
+            (ref_line("6 MOVEBY 10.000"), ref_line("6 BUSY") + ref_line("6 DONE 10.000")),
+        ]
+    )
+    assert t.move_by(10.0) == 10.0
+    port.assert_done()
+
+
+def test_relative_move_after_a_reboot_is_refused_not_repeated():
+    t, port = table(
+        [
+            *CONNECT,
+            (ref_line("5 POS?"), ref_line("5 OK 0.000")),
+            (ref_line("6 MOVEBY 10.000"), ref_line("! BOOT rig-turntable 1.0 sim-1.0 TT0001")),
+            (ref_line("7 HELLO"), ref_line("7 OK rig-turntable 1.0 sim-1.0 TT0001")),
+            (ref_line("8 SPEED 90.000 180.000"), ref_line("8 OK 90.000 180.000")),
+            (ref_line("9 STATUS"), ref_line("9 OK IDLE 0.000 0")),
+            (ref_line("10 HOME"), ref_line("10 BUSY") + ref_line("10 DONE 0.000")),
+        ]
+    )
+    with pytest.raises(DeviceError, match=r"reset during MOVEBY 10\.000; a relative action"):
+        t.move_by(10.0)
+    port.assert_done()
+
+
+def test_move_outside_limits_sends_nothing():
+    t, port = table(list(CONNECT))
+    with pytest.raises(
+        LimitError, match=r"turntable: 190 deg is outside the limits \[-180, 180\] deg"
+    ):
+        t.move_to(190.0)
+    with pytest.raises(LimitError, match="outside the limits"):
+        t.move_to(float("nan"))
+    port.assert_done()
+
+
+def test_not_homed_is_one_clear_error():
+    t, port = table([*CONNECT, (MOVE_45[0], b"5 ERR NOTHOMED*E1FD\n")])
+    with pytest.raises(
+        DeviceError, match=r"cannot move to 45 deg: not homed \(run `rig turntable home`\)"
+    ):
+        t.move_to(45.0)
+    port.assert_done()
+
+
+def test_emergency_stop_is_one_realtime_byte():
+    t, port = table([*CONNECT, (b"\x18", b"! STOPPED 12.500*1C53\n")])
+    t.stop()
+    assert port.written.endswith(b"\x18")
+    # the STOPPED report is consumed by the next exchange as an unprompted event
+    port.pairs.append((ref_line("5 POS?"), ref_line("5 OK 12.500")))
+    assert t.position() == 12.5
+    port.assert_done()
+    assert [f.word for f in t.link.stats.events] == ["STOPPED"]
+
+
+def test_spurious_stop_during_an_absolute_move_is_recovered():
+    t, port = table(
+        [
+            *CONNECT,
+            (MOVE_45[0], b"5 BUSY*CCD3\n! STOPPED 12.500*1C53\n"),
+            (ref_line("6 MOVE 45.000"), ref_line("6 BUSY") + ref_line("6 DONE 45.000")),
+        ]
+    )
+    assert t.move_to(45.0) == 45.0
+    port.assert_done()
+
+
+def test_requested_stop_ends_the_move():
+    clock = VirtualClock()
+    port = ScriptedPort([*CONNECT, (MOVE_45[0], b"5 BUSY*CCD3\n! STOPPED 12.500*1C53\n")], clock)
+    t = Turntable(Link(port, name="turntable", clock=clock))
+    t.connect()
+    t._stop_requested = True  # as if stop() had been called from another thread mid-move
+    original = t.link.request
+
+    def request(*a, **k):
+        t._stop_requested = True
+        return original(*a, **k)
+
+    t.link.request = request
+    with pytest.raises(Stopped, match=r"stopped at 12\.500"):
+        t.move_to(45.0)
+    port.assert_done()
+
+
+@pytest.mark.parametrize(
+    ("hello", "message"),
+    [
+        (
+            b"1 OK rig-lightstage 1.0 sim-1.0 LS0001*7E0B\n",
+            "answered as 'rig-lightstage' .*expected a 'rig-turntable'",
+        ),
+        (
+            b"1 OK rig-turntable 2.0 sim-2.0 TT0001*F57A\n",
+            "speaks protocol '2.0'; this host speaks 1.x",
+        ),
+    ],
+)
+def test_wrong_identity_or_version_is_refused(hello, message):
+    clock = VirtualClock()
+    port = ScriptedPort([(b"1 HELLO*7DF0\n", hello)], clock)
+    t = Turntable(Link(port, name="turntable", port="scripted", clock=clock))
+    with pytest.raises(DeviceError, match=message):
+        t.connect()
+    port.assert_done()
+
+
+def test_script_catches_unexpected_bytes():
+    clock = VirtualClock()
+    port = ScriptedPort([(b"1 HELLO*7DF0\n", None)], clock)
+    with pytest.raises(ScriptError, match="expected the host to send"):
+        port.write(b"1 HELLX")
+    port2 = ScriptedPort([(b"1 HELLO*7DF0\n", b"x\n")], clock)
+    port2.write(b"1 HELLO*7DF0\n")
+    with pytest.raises(ScriptError, match="left unread"):
+        port2.assert_done()
