@@ -18,6 +18,7 @@ from capture.plan import (
     pattern_channels,
     plan_from_toml,
 )
+from capture.process import ProcessReport, process_session
 from capture.raw import DEMOSAIC, DngTags, LinearImage, mosaic_to_linear, read_dng_tags, read_raw
 from capture.session import (
     FrameRecord,
@@ -43,6 +44,7 @@ __all__ = [
     "Move",
     "NoiseModel",
     "Plan",
+    "ProcessReport",
     "Request",
     "RunReport",
     "Session",
@@ -62,6 +64,7 @@ __all__ = [
     "parse_plan",
     "pattern_channels",
     "plan_from_toml",
+    "process_session",
     "read_dng_tags",
     "read_exr",
     "read_raw",

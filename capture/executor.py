@@ -21,6 +21,7 @@ import signal
 import sys
 import threading
 import time
+import uuid
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -77,6 +78,7 @@ class _State:
     pattern: str | None = None
     board: int | None = None
     environment: bool = False
+    reached: float | None = None  # the angle the turntable reported (deg)
 
 
 def plan_fingerprint(plan: Plan) -> str:
@@ -258,7 +260,9 @@ def run_plan(
                         if delay > 0:
                             sleep(delay)
                     t1 = clock()
-                    dest = session.incoming_path(step.step_id, suffix)
+                    # a unique in-flight name: a late write from a camera that timed out
+                    # can never land on the name a retry uses
+                    dest = session.incoming_path(f"{step.step_id}~{uuid.uuid4().hex[:8]}", suffix)
                     exposure = _expose_with_deadline(
                         bench.camera, step.exposure_s, dest, camera_timeout_s
                     )

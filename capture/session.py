@@ -377,20 +377,45 @@ class Session:
         self._append_manifest(rel, sha)
         return self.frames[step_id]
 
-    def commit_file(self, rel: str, data: bytes, **record: object) -> None:
-        """Write a non-frame file (e.g. ``processed/x.exr``, ``calibration/camera.json``)
-        atomically into the session and journal it (kind "file")."""
+    def _inside(self, rel: str) -> Path:
         path = (self.path / rel).resolve()
         if self.path.resolve() not in path.parents:
             raise SessionError(f"session {self.name}: {rel!r} would escape the session folder")
+        return path
+
+    def commit_file(self, rel: str, data: bytes, **record: object) -> None:
+        """Write a non-frame file (e.g. ``calibration/camera.json``) atomically into the session
+        and journal it (kind "file", with ``record``'s fields)."""
+        path = self._inside(rel)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             write_atomic(path, data)
         except OSError as exc:
             raise _disk_error(rel, exc, self.name) from exc
-        sha = hashlib.sha256(data).hexdigest()
-        self._append({**record, "kind": "file", "file": rel, "sha256": sha, "bytes": len(data)})
-        self._append_manifest(rel, sha)
+        self.record_file(rel, **record)
+
+    def record_file(self, rel: str, **record: object) -> None:
+        """Journal a file already written (atomically) at ``rel`` inside the session, e.g. by
+        capture.exr.write_exr: fsync, sha256, journal record (kind "file"), manifest line."""
+        path = self._inside(rel)
+        if not path.is_file():
+            raise SessionError(f"session {self.name}: cannot record {rel}: no such file")
+        try:
+            with open(path, "rb+") as f:
+                os.fsync(f.fileno())
+        except OSError as exc:
+            raise _disk_error(rel, exc, self.name) from exc
+        sha = sha256_file(path)
+        size = path.stat().st_size
+        replaced = rel in self.files
+        self._append({**record, "kind": "file", "file": rel, "sha256": sha, "bytes": size})
+        if replaced:  # keep one line per file (`sha256sum -c` would fail on the old one)
+            try:
+                self._write_manifest()
+            except OSError as exc:
+                raise _disk_error("the manifest", exc, self.name) from exc
+        else:
+            self._append_manifest(rel, sha)
 
     def frame_records(self) -> Iterator[FrameRecord]:
         """Committed frames in commit order."""

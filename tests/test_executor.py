@@ -100,7 +100,7 @@ class FakeCamera:
         if self.hang_after is not None and self.count >= self.hang_after:
             self.release.wait()  # the camera stopped answering
         self.count += 1
-        self.log.events.append(("expose", dest.stem, exposure_s))
+        self.log.events.append(("expose", dest.stem.split("~")[0], exposure_s))  # in-flight name
         mosaic = np.full((32, 48), 600 + int(100 * self.lights.levels.sum()), np.uint16)
         write_dng(
             dest,

@@ -1,0 +1,172 @@
+"""`rig process`: the HDR image of every exposure group of a session.
+
+For each group (the frames of one exposure bracket, ``group`` in the journal: one plan step at one
+turntable angle, one light pattern, one board view) the raw frames are decoded (capture.raw),
+merged (capture.hdr, noise-optimal when the sensor's noise is known), converted to the output
+colour space (capture.colour, from the DNG's ColorMatrix1 / AsShotNeutral) and written as
+
+    processed/<group>.exr        float32 RGB, linear, in "white levels per second": X / t with
+                                 X = (DN - black) / (white - black) of the camera (relative
+                                 radiance; the same scale for every group of the session)
+    processed/index.json         one entry per group: file, block, angle_deg, lights, board_view,
+                                 environment, exposures_s, frames, saturated_pixels, space, method
+
+Both are committed to the session (journal + manifest). The EXR header carries the same fields as
+string attributes (``rig:`` prefix, JSON values). A group whose source frames have not changed
+since it was last processed is skipped.
+
+The sensor noise model comes from session.json ``sensor`` (``gain_dn_per_e``, ``read_noise_dn``;
+the simulated bench records it) or the caller; without it the merge falls back to ``exposure``
+weights (optimal under shot noise alone) and says so.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from capture.colour import SPACES, camera_to_rgb
+from capture.exr import write_exr
+from capture.hdr import WEIGHTINGS, NoiseModel, merge_exposures
+from capture.raw import read_raw
+from capture.session import Session, frames_by_group
+from rig.errors import ConfigError, InputError
+
+UNITS = "camera white levels per second (relative radiance)"
+
+
+@dataclass(frozen=True)
+class ProcessReport:
+    """What :func:`process_session` did: groups written, skipped (unchanged) and notes."""
+
+    written: tuple[str, ...]
+    skipped: tuple[str, ...]
+    method: str
+    space: str
+    notes: tuple[str, ...]
+
+
+def noise_from_info(info: Mapping[str, object]) -> tuple[float, float] | None:
+    """(gain DN/e-, read noise DN) from session.json's ``sensor`` table, if recorded."""
+    sensor = info.get("sensor")
+    if not isinstance(sensor, Mapping):
+        return None
+    try:
+        return float(sensor["gain_dn_per_e"]), float(sensor["read_noise_dn"])
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def process_session(
+    session: Session,
+    *,
+    space: str = "ACEScg",
+    method: str | None = None,
+    demosaic: str = "bilinear",
+    noise: tuple[float, float] | None = None,
+    force: bool = False,
+    progress: bool = True,
+) -> ProcessReport:
+    """Write ``processed/<group>.exr`` for every exposure group of ``session`` (see module doc).
+
+    ``noise``: (gain in DN per electron, read noise in DN), else from session.json; ``method``:
+    an HDR weighting (default noise-optimal when the noise is known, else exposure).
+    """
+    from tqdm import tqdm
+
+    if space not in SPACES:
+        raise ConfigError(f"colour space {space!r} is unknown; valid: {', '.join(SPACES)}")
+    notes: list[str] = []
+    noise = noise or noise_from_info(session.info())
+    if method is None:
+        method = "noise-optimal" if noise else "exposure"
+        if noise is None:
+            notes.append(
+                "the sensor noise is not recorded in session.json: merged with 'exposure' "
+                "weights instead of noise-optimal ones"
+            )
+    if method not in WEIGHTINGS:
+        raise ConfigError(f"HDR method {method!r} is unknown; valid: {', '.join(WEIGHTINGS)}")
+    groups = frames_by_group(session.frame_records())
+    if not groups:
+        raise InputError(f"session {session.name}: no committed frames to process")
+    index_rel = "processed/index.json"
+    index_path = session.path / index_rel
+    index: dict[str, dict] = {}
+    if index_path.is_file() and index_rel in session.files:
+        index = json.loads(index_path.read_text("utf-8")).get("groups", {})
+    written, skipped = [], []
+    for group, frames in tqdm(
+        groups.items(), desc=f"process {session.name}", unit="group", file=sys.stderr,
+        disable=not progress,
+    ):  # fmt: skip
+        rel = f"processed/{group}.exr"
+        sources = [f.sha256 for f in frames]
+        old = index.get(group)
+        if (
+            not force
+            and old is not None
+            and old.get("sources") == sources
+            and old.get("space") == space
+            and old.get("method") == method
+            and rel in session.files
+        ):
+            skipped.append(group)
+            continue
+        images = [read_raw(session.path / f.file, method=demosaic) for f in frames]
+        times = [
+            img.exposure_s if img.exposure_s else float(f.record["exposure_s"])
+            for img, f in zip(images, frames, strict=True)
+        ]
+        model = None
+        if noise is not None:
+            scale = images[0].white_level - max(images[0].black_level)
+            model = NoiseModel(noise[0], noise[1], scale)
+        hdr = merge_exposures(
+            np.stack([im.rgb for im in images]),
+            times,
+            np.stack([im.saturated for im in images]),
+            method=method,
+            noise=model,
+        )
+        tags = images[0].tags
+        if space != "camera":
+            if tags is None or tags.color_matrix1 is None or tags.as_shot_neutral is None:
+                raise InputError(
+                    f"{frames[0].file}: no ColorMatrix1/AsShotNeutral tags to convert to {space}; "
+                    "process with --space camera"
+                )
+            rgb = camera_to_rgb(hdr.radiance, tags.color_matrix1, tags.as_shot_neutral, space)
+        else:
+            rgb = hdr.radiance
+        rec = frames[0].record
+        entry = {
+            "file": rel,
+            "block": rec.get("block"),
+            "angle_deg": rec.get("angle_deg"),
+            "lights": rec.get("lights"),
+            "board_view": rec.get("board_view"),
+            "environment": rec.get("environment"),
+            "exposures_s": list(hdr.exposures_s),
+            "frames": [f.file for f in frames],
+            "sources": sources,
+            "saturated_pixels": int((~hdr.valid).sum()),
+            "space": space,
+            "method": method,
+            "units": UNITS,
+        }
+        meta = {f"rig:{k}": json.dumps(v) for k, v in entry.items() if k != "sources"}
+        write_exr(session.path / rel, rgb, meta)
+        session.record_file(rel, group=group, what="hdr")
+        index[group] = entry
+        written.append(group)
+    doc = {"units": UNITS, "groups": index}
+    session.commit_file(index_rel, json.dumps(doc, indent=1, sort_keys=True).encode(), what="index")
+    return ProcessReport(tuple(written), tuple(skipped), method, space, tuple(notes))
+
+
+__all__ = ["UNITS", "ProcessReport", "noise_from_info", "process_session"]
