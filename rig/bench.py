@@ -162,6 +162,7 @@ def open_devices(
                 )
         table = _turntable_driver(config, None, None)
         try:
+            table.connect()  # the turntable answers (and is the right device) first
             lights = LightStage.from_url(
                 resolve_port(config.lightstage.port, "light stage"), config.lightstage
             )
@@ -171,7 +172,8 @@ def open_devices(
         devices = Devices(table, lights, None)
     devices.closers += [table.close, lights.close]
     try:
-        table.connect()
+        if sim:
+            table.connect()
         lights.connect()
         # the light stage's watchdog is fed while the turntable waits for long moves
         table.idle_hooks.append(lights.keepalive)

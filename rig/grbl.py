@@ -178,6 +178,16 @@ class GrblTurntable:
     def position(self) -> float:
         return self._status().position_deg
 
+    def status(self):
+        """State (IDLE / MOVING / HOLD / HOMING / ALARM), position (deg), homed."""
+        from rig.turntable import TurntableStatus
+
+        st = self._status()
+        state = {"Idle": "IDLE", "Run": "MOVING", "Hold": "HOLD", "Home": "HOMING"}.get(
+            st.state, st.state.upper()
+        )
+        return TurntableStatus(state, st.position_deg, self._homed and state != "ALARM")
+
     def stop(self) -> None:
         """Feed hold (``!``) now; a running `move_to` then resets the planner and raises."""
         self._stop_requested = True

@@ -119,6 +119,11 @@ class LightStage:
         return cls(link, config)
 
     @property
+    def identity(self) -> Identity | None:
+        """What the device said it is at the last handshake."""
+        return self.link.identity
+
+    @property
     def channels(self) -> int:
         return self.config.channels
 

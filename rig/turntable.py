@@ -64,6 +64,11 @@ class Turntable:
         return cls(link, cfg)
 
     @property
+    def identity(self) -> Identity | None:
+        """What the device said it is at the last handshake."""
+        return self.link.identity
+
+    @property
     def idle_hooks(self) -> list:
         """Callables run while the driver waits (the light stage's keep-alive)."""
         return self.link.idle_hooks

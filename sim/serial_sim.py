@@ -216,7 +216,8 @@ class PtyServer:
         self.lock = threading.Lock()
 
     def start(self) -> PtyServer:
-        self._thread.start()
+        if not self._thread.is_alive():
+            self._thread.start()
         return self
 
     def __enter__(self) -> PtyServer:

@@ -3,4 +3,6 @@
 Add a module here (one name per line) with a ``register(subparsers)`` function.
 """
 
-MODULES: list[str] = []
+MODULES: list[str] = [
+    "devices",
+]

@@ -1,0 +1,124 @@
+"""The device commands through rig.cli.main: output, exit codes, one-line errors, nothing moved."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from rig.cli import main
+from rig.config import load_config
+
+
+def run(capsys, *argv: str) -> tuple[int, str, str]:
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_status_sim(capsys):
+    code, out, err = run(capsys, "status", "--sim")
+    assert code == 0, err
+    assert "turntable    idle, 0.000 deg, homed" in out
+    assert "light stage  24 channels, 0 on" in out
+
+
+def test_devices_sim_names_both_devices(capsys):
+    code, out, _ = run(capsys, "devices", "--sim")
+    assert code == 0
+    assert "rig-turntable sim-1.0 (serial TT0001, protocol 1.0)" in out
+    assert "rig-lightstage" in out
+
+
+def test_turntable_move_and_home_sim(capsys):
+    code, out, _ = run(capsys, "turntable", "move", "45", "--sim")
+    assert (code, out.strip()) == (0, "turntable at 45.000 deg")
+    code, out, _ = run(capsys, "turntable", "home", "--sim")
+    assert (code, out.strip()) == (0, "turntable homed at 0.000 deg")
+
+
+def test_move_outside_limits_is_one_line_and_exit_1(capsys):
+    code, out, err = run(capsys, "turntable", "move", "190", "--sim")
+    assert code == 1 and out == ""
+    assert err == "rig turntable: error: turntable: 190 deg is outside the limits [-180, 180] deg\n"
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["lights", "set", "30", "1", "--sim"], "channel 30 does not exist; channels are 0..23"),
+        (["lights", "set", "3", "1.5", "--sim"], "level 1.5 of channel 3 is outside [0, 1]"),
+        (["lights", "pattern", "nope", "--sim"], "unknown pattern 'nope'; valid: all, off"),
+        (["status", "--config", "/nonexistent/rig.toml"], "no such configuration file"),
+        (["status"], "the port in <default bench> is 'sim'; pass --sim or set a real port"),
+    ],
+)
+def test_bad_input_gets_one_clear_line(capsys, argv, message):
+    code, _, err = run(capsys, *argv)
+    assert code == 1
+    assert message in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_lights_pattern_sim(capsys):
+    code, out, _ = run(capsys, "lights", "pattern", "ring:1", "--sim")
+    assert code == 0
+    assert "light stage: 8 on (8, 9, 10, 11, 12, 13, 14, 15)" in out
+
+
+def test_unknown_port_is_one_line(capsys, tmp_path):
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text(
+        '[turntable]\nport = "/dev/does-not-exist"\n[lightstage]\nport = "loop://"\n'
+        "channels = 1\npositions_m = [[0.0, 0.0, 1.0]]\n"
+    )
+    code, _, err = run(capsys, "status", "--config", str(cfg))
+    assert code == 1
+    assert err.startswith("rig status: error: turntable: cannot open port '/dev/does-not-exist'")
+    assert err.count("\n") == 1
+
+
+def test_wrong_device_on_the_port_is_refused(capsys, tmp_path):
+    from sim.clock import RealClock
+    from sim.lightstage import SimLightStage
+    from sim.serial_sim import serve_pty
+
+    stage = SimLightStage(RealClock(), boot_s=0.0)
+    with serve_pty(stage) as server:  # a light stage where the turntable should be
+        cfg = tmp_path / "rig.toml"
+        cfg.write_text(
+            f'[turntable]\nport = "{server.path}"\ntimeout_s = 0.3\n'
+            f'[lightstage]\nport = "{server.path}"\nchannels = 1\n'
+            "positions_m = [[0.0, 0.0, 1.0]]\n"
+        )
+        code, _, err = run(capsys, "turntable", "move", "10", "--config", str(cfg))
+    assert code == 1
+    assert "turntable: " in err and "answered as 'rig-lightstage'" in err
+    assert "expected a 'rig-turntable'" in err
+
+
+def test_sim_serve_then_real_serial_path(capsys, tmp_path):
+    written = tmp_path / "pty.toml"
+    result = {}
+    th = threading.Thread(
+        target=lambda: result.setdefault(
+            "code", main(["sim", "serve", "--write-config", str(written), "--duration", "3"])
+        )
+    )
+    th.start()
+    try:
+        for _ in range(200):
+            if written.exists() and written.stat().st_size:
+                break
+            time.sleep(0.01)
+        cfg = load_config(written)
+        assert cfg.turntable.port.startswith("/dev/")
+        assert main(["turntable", "home", "--config", str(written)]) == 0
+        assert main(["turntable", "move", "-30", "--config", str(written)]) == 0
+        assert main(["status", "--config", str(written)]) == 0
+    finally:
+        th.join(10)
+    out = capsys.readouterr().out
+    assert "turntable at -30.000 deg" in out
+    assert "turntable    idle, -30.000 deg, homed" in out
+    assert result["code"] == 0
