@@ -1,4 +1,7 @@
-"""calibrate: camera, light probes to environment maps, light directions, normals, turntable axis."""
+"""calibrate: camera, light probes to environment maps, light directions, normals, turntable axis.
+
+Pure functions on arrays returning frozen reports; file I/O lives in `calibrate.io` and the CLI.
+"""
 
 from calibrate.camera import (
     BoardDetection,
@@ -10,14 +13,71 @@ from calibrate.camera import (
     detect_board,
     detect_boards,
 )
+from calibrate.lights import (
+    LightCalibration,
+    angular_error_deg,
+    calibrate_lights,
+    diffuse_irradiance,
+    find_highlight,
+    highlight_to_ray,
+    intersect_dome,
+    refine_on_diffuse,
+    triangulate,
+)
+from calibrate.normals import (
+    METHODS,
+    PhotometricStereo,
+    near_light_vectors,
+    normal_error_deg,
+    photometric_stereo,
+    proxy_points,
+    sphere_normal_map,
+    view_map,
+)
+from calibrate.probe import (
+    ProbeEnvironment,
+    ProbeView,
+    ball_to_world,
+    environment_features,
+    probe_to_environment,
+)
+from calibrate.sphere import SphereFit, find_sphere, sphere_from_truth
+from calibrate.turntable import TurntableCalibration, calibrate_turntable
 
 __all__ = [
+    "METHODS",
     "BoardDetection",
     "BoardSpec",
     "CameraCalibration",
     "CameraModel",
+    "LightCalibration",
+    "PhotometricStereo",
+    "ProbeEnvironment",
+    "ProbeView",
+    "SphereFit",
+    "TurntableCalibration",
+    "angular_error_deg",
+    "ball_to_world",
     "board_pose",
     "calibrate_camera",
+    "calibrate_lights",
+    "calibrate_turntable",
     "detect_board",
     "detect_boards",
+    "diffuse_irradiance",
+    "environment_features",
+    "find_highlight",
+    "find_sphere",
+    "highlight_to_ray",
+    "intersect_dome",
+    "near_light_vectors",
+    "normal_error_deg",
+    "photometric_stereo",
+    "probe_to_environment",
+    "proxy_points",
+    "refine_on_diffuse",
+    "sphere_from_truth",
+    "sphere_normal_map",
+    "triangulate",
+    "view_map",
 ]

@@ -115,25 +115,49 @@ def board_poses(n, seed=0, distance=0.75):
 
 def render_balls(cam: CameraModel, balls, shade, *, ss=3, background=0.0):
     """(H, W, 3) image of spheres: balls = [(centre_world (3,), radius m)], shade(k, P, n, v) ->
-    (M, 3) radiance for ball k at surface points P (M, 3) with normals n and toward-camera v."""
+    (M, 3) radiance for ball k at surface points P (M, 3) with normals n and toward-camera v.
+
+    Only the pixels in each ball's bounding box are ray cast (ss x ss sub-pixel rays, box filter).
+    """
     w, h = cam.image_size
-    d = camera_rays(cam, ss) @ cam.R
-    O = cam.centre
-    out = np.full((len(d), 3), background, float)
-    best = np.full(len(d), np.inf)
-    for k, (c, r) in enumerate(balls):
-        oc = O - np.asarray(c, float)
-        b = d @ oc
-        disc = b**2 - (oc @ oc - r * r)
-        hit = disc > 0
-        s = -b[hit] - np.sqrt(disc[hit])
-        sel = np.flatnonzero(hit)[(s > 0) & (s < best[hit])]
-        s = -b[sel] - np.sqrt(disc[sel])
-        P = O + s[:, None] * d[sel]
-        n = (P - c) / r
-        out[sel] = shade(k, P, n, -d[sel])
-        best[sel] = s
-    return out.reshape(h, w, ss * ss, 3).mean(axis=2)
+    out = np.full((h, w, 3), background, float)
+    boxes = []
+    for c, r in balls:
+        u, v = cam.project(np.asarray(c, float))
+        rad = cam.K[0, 0] * r / np.linalg.norm(np.asarray(c, float) - cam.centre) * 1.3 + 4
+        boxes.append(
+            (
+                max(0, int(v - rad)),
+                min(h, int(v + rad) + 1),
+                max(0, int(u - rad)),
+                min(w, int(u + rad) + 1),
+            )
+        )
+    r0 = min(b[0] for b in boxes)
+    r1 = max(b[1] for b in boxes)
+    for b in boxes:
+        c0, c1 = b[2], b[3]
+        g = pixel_grid((w, h), ss)[b[0] : b[1], c0:c1].reshape(-1, 2)
+        d = cam.rays_world(g)
+        O = cam.centre
+        val = np.full((len(g), 3), background, float)
+        best = np.full(len(g), np.inf)
+        for k, (c, r) in enumerate(balls):
+            oc = O - np.asarray(c, float)
+            bb = d @ oc
+            disc = bb**2 - (oc @ oc - r * r)
+            s = -bb - np.sqrt(np.clip(disc, 0, None))
+            sel = np.flatnonzero((disc > 0) & (s > 0) & (s < best))
+            P = O + s[sel, None] * d[sel]
+            n = (P - c) / r
+            val[sel] = shade(k, P, n, -d[sel])
+            best[sel] = s[sel]
+        hit = np.isfinite(best).reshape(b[1] - b[0], c1 - c0, ss * ss).any(axis=2)
+        blk = val.reshape(b[1] - b[0], c1 - c0, ss * ss, 3).mean(axis=2)
+        region = out[b[0] : b[1], c0:c1]
+        region[hit] = blk[hit]
+    del r0, r1
+    return out
 
 
 def test_render_board_corners_match_projection():

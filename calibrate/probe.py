@@ -1,0 +1,272 @@
+"""Chrome-ball light probes to lat-long environment maps (DESIGN.md orientation).
+
+Each texel direction w (world) is traced back to the ball point that reflects it toward the
+camera: with P = C + R n on the ball and v the unit vector from P to the camera centre, the
+mirror condition is n = normalize(w + v). v depends on P, so the fixed point is iterated (it
+converges in a few steps because R << |C|). P is projected (with distortion) and the HDR image
+sampled bilinearly; every texel is supersampled. Orthographic shortcut (no camera): v = (0, 0, 1),
+n = normalize(w + v), with a warning.
+
+Views are merged with weights n . v (a grazing view of the ball stretches the map and mixes the
+rim), after removing each view's blind cone (texels within ``rim_cos`` of grazing) and the cone
+around the direction back toward the camera (the camera's own reflection). Texels no view sees
+are filled from their neighbours and reported in ``coverage``.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import map_coordinates
+
+from calibrate.sphere import SphereFit
+from reconstruct.envmap import Environment, latlong_directions
+from rig.errors import CalibrationError
+
+#: Below this fraction of the sphere seen, the report says to add a second probe view.
+GOOD_COVERAGE = 0.995
+
+
+@dataclass(frozen=True, eq=False)
+class ProbeView:
+    """One HDR image (H, W, 3) of the chrome ball with the ball located in it."""
+
+    image: np.ndarray
+    sphere: SphereFit
+
+
+@dataclass(frozen=True, eq=False)
+class ProbeEnvironment:
+    """The recovered environment and where it came from.
+
+    ``coverage`` (H, W) bool: texels some view saw (the rest were filled from neighbours);
+    ``weight`` (H, W): summed view weights; ``n_views`` views merged.
+    """
+
+    environment: Environment
+    coverage: np.ndarray
+    weight: np.ndarray
+    n_views: int
+    orthographic: bool
+
+    @property
+    def coverage_fraction(self) -> float:
+        """Solid-angle fraction of the sphere that a view saw."""
+        sin = np.sin(np.pi * (np.arange(self.coverage.shape[0]) + 0.5) / self.coverage.shape[0])
+        w = np.broadcast_to(sin[:, None], self.coverage.shape)
+        return float((w * self.coverage).sum() / w.sum())
+
+    def advice(self) -> list[str]:
+        out = []
+        if self.coverage_fraction < GOOD_COVERAGE:
+            out.append(
+                f"the ball saw {100 * self.coverage_fraction:.1f}% of the sphere of directions: "
+                "add a second probe view (camera or ball moved ~90 deg around) to fill the blind "
+                "cone behind the ball and the camera's reflection"
+            )
+        if self.orthographic:
+            out.append("no calibrated camera: run `rig calibrate camera` first")
+        return out
+
+
+def ball_to_world(
+    sphere: SphereFit, directions: np.ndarray, iterations: int = 6
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel (N, 2) at which the ball reflects each world direction (N, 3) toward the camera,
+    and the cosine n . v there (N,) (<= 0 where the direction is in the blind cone)."""
+    w = np.asarray(directions, float).reshape(-1, 3)
+    if sphere.camera is None:
+        v = np.array([0.0, 0.0, 1.0])
+        n = w + v
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        uv = np.column_stack(
+            [sphere.centre[0] + sphere.radius * n[:, 0], sphere.centre[1] - sphere.radius * n[:, 1]]
+        )
+        return uv, n @ v
+    cam = sphere.camera
+    wc = w @ cam.R.T  # camera frame
+    c = sphere.centre
+    v = -c / np.linalg.norm(c)
+    v = np.broadcast_to(v, wc.shape)
+    for _ in range(iterations):
+        n = wc + v
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        P = c + sphere.radius * n
+        v = -P / np.linalg.norm(P, axis=1, keepdims=True)
+    cosv = np.sum(n * v, axis=1)
+    return cam.project_camera(P), cosv
+
+
+def _sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    img = np.asarray(image, float)
+    if img.ndim == 2:
+        img = img[..., None]
+    coords = [uv[:, 1], uv[:, 0]]
+    return np.stack(
+        [
+            map_coordinates(img[..., c], coords, order=1, mode="nearest")
+            for c in range(img.shape[2])
+        ],
+        axis=1,
+    )
+
+
+def _fill_holes(L: np.ndarray, seen: np.ndarray, iterations: int = 400) -> np.ndarray:
+    """Fill unseen texels by repeated neighbour averaging (wraps in phi, clamps at the poles)."""
+    if seen.all() or not seen.any():
+        return L
+    out = np.where(seen[..., None], L, 0.0)
+    known = seen.astype(float)
+    for _ in range(iterations):
+        if known.min() > 0:
+            break
+        acc = np.zeros_like(out)
+        cnt = np.zeros_like(known)
+        for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            src = np.roll(out, dc, axis=1) if dc else out
+            k = np.roll(known, dc, axis=1) if dc else known
+            if dr:
+                src = (
+                    np.concatenate([src[:1], src[:-1]])
+                    if dr > 0
+                    else np.concatenate([src[1:], src[-1:]])
+                )
+                k = np.concatenate([k[:1], k[:-1]]) if dr > 0 else np.concatenate([k[1:], k[-1:]])
+            acc += src * k[..., None]
+            cnt += k
+        grow = (known == 0) & (cnt > 0)
+        out[grow] = acc[grow] / cnt[grow][:, None]
+        known = np.where(grow, 1.0, known)
+    return out
+
+
+def probe_to_environment(
+    views: Sequence[ProbeView],
+    height: int = 64,
+    *,
+    reflectance: float | Sequence[float] = 1.0,
+    rim_cos: float = 0.12,
+    camera_cone_deg: float = 0.0,
+    supersample: int = 3,
+    saturation: float | None = None,
+) -> ProbeEnvironment:
+    """Merge chrome-ball views into a lat-long Environment of size (height, 2 height, 3).
+
+    ``reflectance``: the ball's mirror reflectance (scalar or RGB); pixel values are divided by it.
+    ``rim_cos``: texels whose n . v is below this are not taken from that view (grazing rim and
+    blind cone). ``camera_cone_deg``: half-angle of the cone around the direction back toward the
+    camera that is dropped (the camera's own reflection; 0 keeps it). ``saturation``: pixels at
+    or above this level are not used (an HDR input has none).
+    """
+    if not views:
+        raise CalibrationError("probe: no chrome-ball view given")
+    ortho = any(v.sphere.camera is None for v in views)
+    if ortho:
+        warnings.warn(
+            "probe: no calibrated camera; unwrapping the ball orthographically (about 1-2 deg "
+            "error on axis at 0.5-1 m, far more near the rim)",
+            UserWarning,
+            stacklevel=2,
+        )
+    H, W = height, 2 * height
+    ss = int(supersample)
+    # sub-texel directions (H, W, ss*ss, 3) via a finer lat-long grid
+    fine = latlong_directions(H * ss, W * ss).reshape(H, ss, W, ss, 3)
+    fine = fine.transpose(0, 2, 1, 3, 4).reshape(-1, 3)
+    refl = np.broadcast_to(np.asarray(reflectance, float), (3,))
+    num = np.zeros((H * W, 3))
+    den = np.zeros(H * W)
+    for view in views:
+        img = np.asarray(view.image, float)
+        if img.ndim == 2:
+            img = np.repeat(img[..., None], 3, axis=2)
+        uv, cosv = ball_to_world(view.sphere, fine)
+        ok = cosv > rim_cos
+        if camera_cone_deg > 0:
+            s = view.sphere
+            back = (
+                np.array([0.0, 0.0, 1.0])
+                if s.camera is None
+                else (s.camera.centre - s.centre_world)
+                / np.linalg.norm(s.camera.centre - s.centre_world)
+            )
+            ok &= fine @ back < np.cos(np.radians(camera_cone_deg))
+        h, w = img.shape[:2]
+        ok &= (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
+        val = np.zeros((len(fine), 3))
+        val[ok] = _sample(img[..., :3], uv[ok]) / refl
+        if saturation is not None:
+            sat = np.zeros(len(fine), bool)
+            sat[ok] = np.any(_sample(img[..., :3], uv[ok]) >= saturation * 0.999, axis=1)
+            ok &= ~sat
+        wgt = np.where(ok, cosv, 0.0)
+        # per texel: average of its sub-samples seen by this view, weighted by n . v
+        wt = wgt.reshape(H * W, ss * ss)
+        num += np.einsum("ts,tsc->tc", wt, val.reshape(H * W, ss * ss, 3))
+        den += wt.sum(axis=1)
+    seen = den > 0
+    L = np.zeros((H * W, 3))
+    L[seen] = num[seen] / den[seen][:, None]
+    L = L.reshape(H, W, 3)
+    seen2 = seen.reshape(H, W)
+    if not seen2.any():
+        raise CalibrationError(
+            "probe: no environment direction could be read from the ball (is the ball in view "
+            "and the camera calibrated?)"
+        )
+    L = _fill_holes(L, seen2)
+    return ProbeEnvironment(
+        environment=Environment(np.clip(L, 0.0, None)),
+        coverage=seen2,
+        weight=den.reshape(H, W),
+        n_views=len(views),
+        orthographic=ortho,
+    )
+
+
+def environment_features(
+    env: Environment, *, top_fraction: float = 0.002, n_blobs: int = 0
+) -> np.ndarray:
+    """Directions (K, 3) of the brightest feature (a sun: radiance-weighted centroid of the top
+    ``top_fraction`` of the sphere) followed by up to ``n_blobs`` further local maxima of a
+    smoothed luminance map (coloured blobs), each as its radiance-weighted centroid."""
+    from scipy.ndimage import gaussian_filter, maximum_filter
+
+    lum = env.radiance @ np.array([0.2126, 0.7152, 0.0722])
+    d = latlong_directions(env.height, env.width)
+    dw = env.solid_angles.reshape(env.height, env.width)
+    order = np.argsort(lum.ravel())[::-1]
+    csum = np.cumsum(dw.ravel()[order])
+    top = order[: max(1, int(np.searchsorted(csum, top_fraction * 4 * np.pi)) + 1)]
+    wts = (lum.ravel() * dw.ravel())[top]
+    sun = (d.reshape(-1, 3)[top] * wts[:, None]).sum(axis=0)
+    feats = [sun / np.linalg.norm(sun)]
+    if n_blobs:
+        sm = gaussian_filter(lum, 2.0, mode=("nearest", "wrap"))
+        peaks = (sm == maximum_filter(sm, size=7, mode=("nearest", "wrap"))) & (sm > 0)
+        cand = np.argwhere(peaks)
+        vals = sm[peaks]
+        for i in np.argsort(vals)[::-1]:
+            r, c = cand[i]
+            p = d[r, c]
+            if any(np.degrees(np.arccos(np.clip(p @ f, -1, 1))) < 10 for f in feats):
+                continue
+            near = (d.reshape(-1, 3) @ p) > np.cos(np.radians(8))
+            wv = (sm.ravel() * dw.ravel()) * near
+            cen = (d.reshape(-1, 3) * wv[:, None]).sum(axis=0)
+            feats.append(cen / np.linalg.norm(cen))
+            if len(feats) > n_blobs:
+                break
+    return np.array(feats)
+
+
+__all__ = [
+    "ProbeEnvironment",
+    "ProbeView",
+    "ball_to_world",
+    "environment_features",
+    "probe_to_environment",
+]
