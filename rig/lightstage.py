@@ -103,8 +103,10 @@ class LightStage:
         self._watchdog_ms = round(config.watchdog_s * 1000)
         self._keepalive_thread: threading.Thread | None = None
         self._keepalive_stop = threading.Event()
+        self.watchdog_trips = 0
         link.expect_model = MODEL
         link.on_reset = self._restore
+        link.on_event = self._event
 
     @classmethod
     def from_url(cls, url: str, config: LightStageConfig, **kwargs: object) -> LightStage:
@@ -144,6 +146,12 @@ class LightStage:
         self.link.request("WATCHDOG", self._watchdog_ms)
         self.all_off()
         return ident
+
+    def _event(self, frame) -> None:
+        if frame.word == "ALARM" and frame.args[:1] == ("WATCHDOG",):
+            log.warning("%s: the watchdog turned every LED off (the host was silent)", self.name)
+            self.watchdog_trips += 1
+            self._levels[:] = 0.0
 
     def _restore(self) -> None:
         self.link.request("WATCHDOG", self._watchdog_ms)

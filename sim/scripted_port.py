@@ -16,6 +16,24 @@ from typing import Any
 import serial
 
 
+def ref_crc(data: bytes) -> int:
+    """CRC-16/CCITT-FALSE bit by bit (poly 0x1021, init 0xFFFF): an independent reference for
+    building expected transcripts, deliberately not `rig.protocol.crc16`."""
+    crc = 0xFFFF
+    for byte in data:
+        crc ^= byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else crc << 1
+            crc &= 0xFFFF
+    return crc
+
+
+def ref_line(text: str) -> bytes:
+    """The wire bytes of the rig-protocol line ``text`` (``"5 MOVE 45.000"``)."""
+    body = text.encode("ascii")
+    return body + b"*" + f"{ref_crc(body):04X}".encode() + b"\n"
+
+
 class ScriptError(AssertionError):
     """The conversation differed from the script."""
 
@@ -130,4 +148,4 @@ class ScriptedPort:
             raise ScriptError(f"reply bytes left unread: {bytes(self._rx)!r}")
 
 
-__all__ = ["ScriptError", "ScriptedPort"]
+__all__ = ["ScriptError", "ScriptedPort", "ref_crc", "ref_line"]

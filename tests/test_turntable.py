@@ -1,7 +1,7 @@
 """Transcript tests of the rig-protocol turntable driver: the exact bytes of every exchange.
 
 Lines are written out literally for the basic exchanges; longer fault scenarios build them with
-`ref_line`, a bit-by-bit CRC-16/CCITT-FALSE written here independently of rig.protocol.
+`sim.scripted_port.ref_line`, a bit-by-bit CRC-16/CCITT-FALSE independent of rig.protocol.
 """
 
 from __future__ import annotations
@@ -13,24 +13,7 @@ from rig.link import Link, Stopped
 from rig.protocol import crc16
 from rig.turntable import Turntable
 from sim.clock import VirtualClock
-from sim.scripted_port import ScriptedPort, ScriptError
-
-
-def ref_crc(data: bytes) -> int:
-    """CRC-16/CCITT-FALSE, bit by bit (poly 0x1021, init 0xFFFF, no reflection)."""
-    crc = 0xFFFF
-    for byte in data:
-        crc ^= byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else crc << 1
-            crc &= 0xFFFF
-    return crc
-
-
-def ref_line(text: str) -> bytes:
-    body = text.encode()
-    return body + b"*" + f"{ref_crc(body):04X}".encode() + b"\n"
-
+from sim.scripted_port import ScriptedPort, ScriptError, ref_crc, ref_line
 
 CONNECT = [
     (b"1 HELLO*7DF0\n", b"1 OK rig-turntable 1.0 sim-1.0 TT0001*44C7\n"),
