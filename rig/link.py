@@ -361,6 +361,10 @@ class Link:
             if item.seq is None:
                 self._unprompted(item, done, word)
                 continue
+            if not item.is_reply:
+                self.stats.stale += 1  # our own line echoed back (a loopback or an echoing tty)
+                log.debug("%s: ignoring a non-reply line %s", self.name, item)
+                continue
             if item.seq != seq:
                 self.stats.stale += 1
                 log.debug("%s: stale reply %s (waiting for seq %d)", self.name, item, seq)

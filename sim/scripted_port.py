@@ -52,6 +52,8 @@ class ScriptedPort:
         self.clock = clock
         self.timeout = timeout
         self.is_open = True
+        self.unplugged = False
+        """Set it to make every read and write raise `serial.SerialException` (a yanked cable)."""
         self.port = "scripted"
         self._next = 0
         self._partial = b""
@@ -68,6 +70,8 @@ class ScriptedPort:
     def write(self, data: bytes) -> int:
         if not self.is_open:
             raise serial.PortNotOpenError()
+        if self.unplugged:
+            raise serial.SerialException("scripted: device disconnected")
         self.written += data
         pending = self._partial + bytes(data)
         while pending:
@@ -110,6 +114,8 @@ class ScriptedPort:
     def _take(self, n_ready: Any) -> bytes:
         if not self.is_open:
             raise serial.PortNotOpenError()
+        if self.unplugged:
+            raise serial.SerialException("scripted: device disconnected")
         n = n_ready()
         if n == 0:
             # nothing more will come before the timeout: wait it out, return what there is
