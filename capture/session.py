@@ -493,6 +493,7 @@ def open_session(
     *,
     create: bool = False,
     info: Mapping[str, object] | None = None,
+    readonly: bool = False,
 ) -> Session:
     """Open (and lock) the session ``name`` under ``sessions_dir``.
 
@@ -500,11 +501,16 @@ def open_session(
     session.json. An existing session is resumed: stray and in-flight files are removed, the last
     committed frames re-verified and the manifest rebuilt. Raises SessionError if the name escapes
     the folder, the session is locked by another process or does not exist (``create=False``).
+    ``readonly``: no lock, no recovery, nothing written (for show / verify while a capture runs).
     """
     path = session_path(sessions_dir, name)
     exists = (path / "session.json").is_file()
     if not exists and not create:
         raise SessionError(f"session {name}: no such session in {path.parent}")
+    if readonly:
+        session = Session(path, -1)
+        session._load(repair=False)
+        return session
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

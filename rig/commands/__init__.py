@@ -5,4 +5,5 @@ Add a module here (one name per line) with a ``register(subparsers)`` function.
 
 MODULES: list[str] = [
     "devices",
+    "capture",
 ]

@@ -1,0 +1,368 @@
+"""`rig capture`, `rig process` and `rig session ls|show|verify`.
+
+Which bench ``rig capture`` uses:
+
+- ``--sim``, or no ``--config``: the simulated bench (sim.bench.make_sim_bench: simulated
+  turntable and light stage behind the real drivers, the simulated camera writing DNG files, a
+  simulated operator). ``--config rig.toml --sim`` simulates the bench that file describes.
+- ``--config rig.toml`` without ``--sim``: the real devices of that file (rig.bench.open_devices),
+  the camera named by ``--camera`` (or the file's ``[camera] driver``): ``gphoto2``,
+  ``video:INDEX|PATH`` or ``hotfolder:DIR`` (rig.cameras), and the person at the bench as the
+  operator (asked on the terminal).
+
+Sessions live in ``--sessions-dir`` (default: ``$RIG_SESSIONS_DIR`` or ./sessions). Rerunning the
+same ``rig capture --session NAME`` resumes after the last committed frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import ClassVar
+
+from capture import (
+    Bench,
+    check_plan,
+    dry_run,
+    list_sessions,
+    load_plan,
+    open_capture_session,
+    open_session,
+    run_plan,
+    session_path,
+)
+from capture.colour import SPACES
+from capture.hdr import WEIGHTINGS
+from capture.process import process_session
+from capture.raw import DEMOSAIC
+from rig.errors import ConfigError, RigError
+
+DNG_OVERHEAD = 8192  # bytes of tags and header beside the 16-bit mosaic (pidng writes ~1 KiB)
+
+
+def _sessions_dir(args: argparse.Namespace) -> Path:
+    return Path(args.sessions_dir or os.environ.get("RIG_SESSIONS_DIR") or "sessions")
+
+
+def _add_sessions_dir(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--sessions-dir",
+        metavar="DIR",
+        help="folder holding the sessions (default: $RIG_SESSIONS_DIR or ./sessions)",
+    )
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "capture",
+        help="run a capture plan into a session (resumes an interrupted one)",
+        description=__doc__.split("\n\n")[1] if __doc__ else None,
+    )
+    p.add_argument("--session", required=True, help="session name (a folder in --sessions-dir)")
+    p.add_argument("--plan", help="plan TOML (default: the embedded capture/defaults/plan.toml)")
+    p.add_argument("--config", help="bench rig.toml (default: the simulated default bench)")
+    p.add_argument("--sim", action="store_true", help="use the simulated bench")
+    p.add_argument("--camera", help="camera for a real bench: gphoto2, video:DEV, hotfolder:DIR")
+    p.add_argument("--dry-run", action="store_true", help="check the plan and print it; no motion")
+    p.add_argument("--seed", type=int, default=0, help="simulated bench seed (default 0)")
+    p.add_argument(
+        "--camera-timeout",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="seconds to wait for a frame before giving up (default 60)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_sessions_dir(p)
+    p.set_defaults(func=cmd_capture)
+
+    p = sub.add_parser("process", help="HDR images of every exposure group of a session")
+    p.add_argument("--session", required=True)
+    p.add_argument("--space", default="ACEScg", choices=SPACES, help="output colour space")
+    p.add_argument("--method", choices=list(WEIGHTINGS), help="HDR weighting (default: best known)")
+    p.add_argument("--demosaic", default="bilinear", choices=list(DEMOSAIC))
+    p.add_argument("--force", action="store_true", help="redo groups already processed")
+    p.add_argument("--no-progress", action="store_true")
+    _add_sessions_dir(p)
+    p.set_defaults(func=cmd_process)
+
+    p = sub.add_parser("session", help="list, show or verify sessions")
+    ss = p.add_subparsers(dest="session_command", metavar="ACTION", required=True)
+    q = ss.add_parser("ls", help="list the sessions")
+    _add_sessions_dir(q)
+    q.set_defaults(func=cmd_session_ls)
+    for name, func, text in (
+        ("show", cmd_session_show, "what a session holds"),
+        ("verify", cmd_session_verify, "check every committed file against its checksum"),
+    ):
+        q = ss.add_parser(name, help=text)
+        q.add_argument("session")
+        _add_sessions_dir(q)
+        q.set_defaults(func=func)
+
+
+# ------------------------------------------------------------------------------ benches
+class TerminalOperator:
+    """rig.roles.Operator for a real bench: asks the person at the bench on the terminal."""
+
+    TEXT: ClassVar[dict[str, str]] = {
+        "show-board": "place the calibration board in pose {view}",
+        "hide-board": "take the calibration board away",
+        "environment-on": "turn the environment lighting on",
+        "environment-off": "turn the environment lighting off",
+    }
+
+    def request(self, action: str, **details: object) -> None:
+        if action not in self.TEXT:
+            raise ConfigError(f"operator: unknown request {action!r}; known: {sorted(self.TEXT)}")
+        if not sys.stdin.isatty():
+            raise ConfigError(
+                f"operator: the plan needs someone to {self.TEXT[action].format(**details)}, "
+                "but there is no terminal to ask"
+            )
+        print(f"operator: {self.TEXT[action].format(**details)}, then press Enter", file=sys.stderr)
+        sys.stdin.readline()
+
+
+class _OpenBench:
+    """The bench for a capture and what closes it."""
+
+    def __init__(self, bench: Bench, kind: str, closers, extra: dict, frame_bytes: int, sim_cam):
+        self.bench, self.kind, self.closers, self.extra = bench, kind, closers, extra
+        self.frame_bytes, self.sim_camera = frame_bytes, sim_cam
+
+    def close(self) -> None:
+        for close in reversed(self.closers):
+            try:
+                close()
+            except RigError as exc:  # closing must not hide the capture's own outcome
+                print(f"rig capture: warning: {exc}", file=sys.stderr)
+
+
+def _open_sim(config, seed: int) -> _OpenBench:
+    from sim.bench import make_sim_bench
+
+    sb = make_sim_bench(config=config, seed=seed)
+    cam = sb.camera
+    bench = Bench(camera=cam, turntable=sb.turntable, lights=sb.lights, operator=sb.operator)
+    extra: dict = {}
+    sensor = getattr(cam, "sensor", None)
+    if sensor is not None:
+        extra["sensor"] = {
+            "gain_dn_per_e": float(sensor.gain),
+            "read_noise_dn": float(sensor.gain * sensor.read_noise_e),
+            "black_level": int(sensor.black_level),
+            "white_level": int(sensor.white_level),
+        }
+    width, height = cam.scene.camera.width, cam.scene.camera.height
+    closers = [cam.close]
+    if hasattr(sb, "close"):
+        closers.append(sb.close)
+    return _OpenBench(bench, "sim", closers, extra, width * height * 2 + DNG_OVERHEAD, cam)
+
+
+def _open_real(config, camera_spec: str | None) -> _OpenBench:
+    from rig.bench import open_devices
+    from rig.cameras import open_camera
+
+    spec = camera_spec or str(config.camera.get("driver", "") or "")
+    if not spec:
+        raise ConfigError(
+            "capture: a real bench needs a camera: pass --camera gphoto2|video:DEV|hotfolder:DIR "
+            "or set [camera] driver in rig.toml"
+        )
+    camera = open_camera(spec, config.camera)
+    try:
+        devices = open_devices(config, sim=False)
+    except BaseException:
+        camera.close()
+        raise
+    bench = Bench(
+        camera=camera,
+        turntable=devices.turntable,
+        lights=devices.lights,
+        operator=TerminalOperator(),
+    )
+    frame_bytes = int(config.camera.get("frame_bytes", 0) or getattr(camera, "frame_bytes", 0))
+    return _OpenBench(bench, spec, [devices.close, camera.close], {}, frame_bytes, None)
+
+
+def _free_bytes(path: Path) -> int:
+    p = path.resolve()
+    while not p.exists():
+        p = p.parent
+    return shutil.disk_usage(p).free
+
+
+# ------------------------------------------------------------------------------ commands
+def cmd_capture(args: argparse.Namespace) -> int:
+    from rig.config import load_config
+
+    config = load_config(args.config)
+    plan = load_plan(args.plan)
+    sim = args.sim or args.config is None
+    sessions = _sessions_dir(args)
+    channels = config.lightstage.channels
+    limits = dict(
+        channels=channels,
+        angle_limits_deg=(config.turntable.min_deg, config.turntable.max_deg),
+        bytes_free=_free_bytes(sessions),
+    )
+    if args.dry_run:
+        frame_bytes = 0
+        if sim:
+            from sim.scene import load_scene
+
+            cam = load_scene(None).camera
+            frame_bytes = cam.width * cam.height * 2 + DNG_OVERHEAD
+        else:
+            frame_bytes = int(config.camera.get("frame_bytes", 0))
+        report = dry_run(plan, frame_bytes=frame_bytes, **limits)
+        print(report.summary())
+        print(f"bench: {'simulated' if sim else config.source}; session: {sessions / args.session}")
+        return 0 if report.ok else 1
+    check_plan(plan, **limits)  # every limit, before anything moves
+    session_path(sessions, args.session)  # a bad name fails before any device opens
+    opened = _open_sim(config, args.seed) if sim else _open_real(config, args.camera)
+    try:
+        check_plan(plan, frame_bytes=opened.frame_bytes, **limits)
+        config_text = Path(args.config).read_text("utf-8") if args.config else ""
+        session = open_capture_session(
+            sessions, args.session, plan, channels=channels, config_text=config_text,
+            bench=opened.kind,
+        )  # fmt: skip
+        with session:
+            if opened.extra and "sensor" not in session.info():
+                session.update_info(**opened.extra)
+            resume = f"rig capture --session {args.session}" + _resume_flags(args)
+            try:
+                report = run_plan(
+                    plan,
+                    session,
+                    opened.bench,
+                    camera_timeout_s=args.camera_timeout,
+                    progress=not args.no_progress,
+                )
+            except RigError as exc:
+                done = len(session.frames)
+                print(f"rig capture: error: {exc}", file=sys.stderr)
+                print(
+                    f"rig capture: {done} frames are committed in {session.path}; "
+                    f"fix the cause and run `{resume}` to resume",
+                    file=sys.stderr,
+                )
+                return 1
+            for note in report.notes:
+                print(f"rig capture: {note}", file=sys.stderr)
+            if report.complete and opened.sim_camera is not None:
+                _write_truth(opened.sim_camera, session, plan, channels)
+    finally:
+        opened.close()
+    split = (
+        f"device {report.device_s:.1f} s, camera {report.camera_s:.1f} s, "
+        f"commit {report.commit_s:.1f} s"
+    )
+    if report.interrupted:
+        print(
+            f"rig capture: stopped after {report.committed} of {report.planned} frames "
+            f"({split}); resume with `{resume}`",
+            file=sys.stderr,
+        )
+        return 130
+    rate = report.taken / report.wall_s if report.wall_s > 0 else 0.0
+    print(
+        f"captured {report.taken} frames ({report.already} already there) into {session.path} "
+        f"in {report.wall_s:.1f} s ({rate:.1f} frames/s; {split})"
+    )
+    return 0
+
+
+def _resume_flags(args: argparse.Namespace) -> str:
+    flags = ""
+    for name in ("plan", "config", "camera", "sessions_dir"):
+        value = getattr(args, name)
+        if value:
+            flags += f" --{name.replace('_', '-')} {value}"
+    return flags + (" --sim" if args.sim else "")
+
+
+def _write_truth(camera, session, plan, channels: int) -> None:
+    """The simulator's ground truth beside the frames: <session>/truth/ (not committed)."""
+    target = session.path / "truth"
+    if (target / "scene.json").exists() or not hasattr(camera, "write_truth"):
+        return
+    angles = sorted({e.angle_deg for e in plan.exposures(channels)})
+    camera.write_truth(target, angles_deg=tuple(angles))
+
+
+def cmd_process(args: argparse.Namespace) -> int:
+    with open_session(_sessions_dir(args), args.session) as session:
+        report = process_session(
+            session,
+            space=args.space,
+            method=args.method,
+            demosaic=args.demosaic,
+            force=args.force,
+            progress=not args.no_progress,
+        )
+    for note in report.notes:
+        print(f"rig process: {note}", file=sys.stderr)
+    print(
+        f"processed {len(report.written)} groups ({len(report.skipped)} unchanged) into "
+        f"{session.path / 'processed'} ({report.space}, {report.method} weights)"
+    )
+    return 0
+
+
+def cmd_session_ls(args: argparse.Namespace) -> int:
+    rows = list_sessions(_sessions_dir(args))
+    if not rows:
+        print(f"no sessions in {_sessions_dir(args)}")
+        return 0
+    print(f"{'session':<24} {'frames':>13}  {'state':<10} {'plan':<12} created")
+    for r in rows:
+        frames = "?" if r["frames"] is None else f"{r['frames']}/{r.get('planned') or '?'}"
+        created = (
+            time.strftime("%Y-%m-%d %H:%M", time.localtime(r["created"]))
+            if r.get("created")
+            else ""
+        )
+        print(f"{r['name']:<24} {frames:>13}  {r['state']:<10} {r.get('plan') or '':<12} {created}")
+    return 0
+
+
+def cmd_session_show(args: argparse.Namespace) -> int:
+    with open_session(_sessions_dir(args), args.session, readonly=True) as session:
+        info = session.info()
+        frames = list(session.frame_records())
+        blocks: dict[str, int] = {}
+        for f in frames:
+            blocks[str(f.record.get("block", "?"))] = blocks.get(str(f.record.get("block")), 0) + 1
+        print(f"session {session.name} ({session.path})")
+        print(f"  plan {info.get('plan_name')!r}: {len(frames)} of {info.get('planned_frames')} "
+              f"frames committed, state {info.get('state')}, bench {info.get('bench') or '?'}")  # fmt: skip
+        for name, n in blocks.items():
+            print(f"  block {name}: {n} frames")
+        if frames:
+            print(f"  last committed: {frames[-1].step} ({frames[-1].file})")
+        print(f"  other files: {len(session.files)}")
+        if "sensor" in info:
+            print(f"  sensor: {json.dumps(info['sensor'])}")
+    return 0
+
+
+def cmd_session_verify(args: argparse.Namespace) -> int:
+    with open_session(_sessions_dir(args), args.session, readonly=True) as session:
+        report = session.verify()
+    for problem in report.problems:
+        print(f"  {problem}")
+    if report.ok:
+        print(f"session {report.session}: ok ({report.frames} frames, {report.files} other files)")
+        return 0
+    print(f"session {report.session}: {len(report.problems)} problems", file=sys.stderr)
+    return 1

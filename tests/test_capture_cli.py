@@ -1,0 +1,107 @@
+"""`rig capture --dry-run`, `rig process`, `rig session ls|show|verify` through rig.cli.main."""
+
+import numpy as np
+import pytest
+
+from capture import Bench, open_capture_session, plan_from_toml, run_plan
+from rig.cli import main
+from rig.roles import Exposure
+from sim.dng import write_dng
+
+PLAN = '[[block]]\nname = "b"\nlights = ["off"]\nexposures_s = [0.001, 0.004]\n'
+
+
+class FlatCamera:
+    def expose(self, exposure_s, dest):
+        write_dng(
+            dest,
+            np.full((32, 48), 512 + int(1e6 * exposure_s), np.uint16),
+            black_level=512,
+            white_level=16383,
+            color_matrix=np.eye(3),
+            as_shot_neutral=np.ones(3),
+            exposure_s=exposure_s,
+        )
+        return Exposure(dest, exposure_s)
+
+    def close(self):
+        pass
+
+
+@pytest.fixture
+def sessions(tmp_path):
+    plan = plan_from_toml(PLAN)
+    with open_capture_session(tmp_path, "s1", plan, channels=0) as s:
+        run_plan(plan, s, Bench(camera=FlatCamera()), progress=False)
+    return tmp_path
+
+
+def test_dry_run_of_the_default_plan(tmp_path, capsys):
+    assert main(["capture", "--session", "d", "--dry-run", "--sessions-dir", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "plan 'default': 119 frames" in out and "all limits checked: ok" in out
+    assert "MB a frame" in out and "bench: simulated" in out
+    assert list(tmp_path.iterdir()) == []  # a dry run writes nothing
+
+
+def test_dry_run_reports_a_limit(tmp_path, capsys):
+    plan = tmp_path / "p.toml"
+    plan.write_text('[[block]]\nname = "a"\nangles_deg = [200]\nlights = ["led:40"]\n')
+    args = ["capture", "--session", "d", "--dry-run", "--plan", str(plan)]
+    assert main([*args, "--sessions-dir", str(tmp_path)]) == 1
+    assert "PROBLEM: light stage: pattern 'led:40' uses LED 40" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--session", "../up"], "session name '../up' is not allowed"),
+        (["--session", "s", "--plan", "missing.toml"], "plan missing.toml: no such file"),
+    ],
+)
+def test_user_mistakes_get_one_line_and_no_traceback(tmp_path, capsys, extra, message):
+    assert main(["capture", *extra, "--sessions-dir", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_plan_outside_the_limits_moves_nothing(tmp_path, capsys):
+    plan = tmp_path / "p.toml"
+    plan.write_text('[[block]]\nname = "a"\nangles_deg = [190]\n')
+    assert (
+        main(["capture", "--session", "s", "--plan", str(plan), "--sessions-dir", str(tmp_path)])
+        == 1
+    )
+    err = capsys.readouterr().err
+    assert "turntable: 190 deg is outside the limits [-180, 180] deg" in err
+    assert not (tmp_path / "s").exists()
+
+
+def test_session_ls_show_verify(sessions, capsys):
+    d = ["--sessions-dir", str(sessions)]
+    assert main(["session", "ls", *d]) == 0
+    out = capsys.readouterr().out
+    assert "s1" in out and "2/2" in out and "complete" in out
+    assert main(["session", "show", "s1", *d]) == 0
+    out = capsys.readouterr().out
+    assert "2 of 2 frames committed" in out and "block b: 2 frames" in out
+    assert main(["session", "verify", "s1", *d]) == 0
+    assert "session s1: ok (2 frames" in capsys.readouterr().out
+    frame = sessions / "s1" / "frames" / "b-a0-off-e1.dng"
+    frame.write_bytes(frame.read_bytes()[:-1] + b"\x01")
+    assert main(["session", "verify", "s1", *d]) == 1
+    captured = capsys.readouterr()
+    assert "frames/b-a0-off-e1.dng does not match its sha256" in captured.out
+    assert "1 problems" in captured.err
+    assert main(["session", "show", "nope", *d]) == 1
+    assert "no such session" in capsys.readouterr().err
+
+
+def test_process_command(sessions, capsys):
+    d = ["--sessions-dir", str(sessions)]
+    assert main(["process", "--session", "s1", "--space", "camera", "--no-progress", *d]) == 0
+    out = capsys.readouterr()
+    assert "processed 1 groups (0 unchanged)" in out.out and "exposure weights" in out.out
+    assert "noise-optimal" in out.err  # says why it fell back
+    assert (sessions / "s1" / "processed" / "b-a0-off.exr").is_file()
+    assert main(["session", "verify", "s1", *d]) == 0
