@@ -250,13 +250,25 @@ def mosaic_to_linear(
     return fn(mosaic, site_black, channels, float(white_level))
 
 
-def read_raw(path: str | Path, *, method: str = "bilinear") -> LinearImage:
-    """Decode a raw file (rawpy) into a :class:`LinearImage` (see the module docstring)."""
+@dataclass(frozen=True)
+class RawMosaic:
+    """The raw data of a frame, undecoded: ``mosaic`` (H, W) uint16 DN, ``channels`` (H, W)
+    0/1/2 = R/G/B per site, ``black`` (H, W) DN per site, ``white`` DN."""
+
+    mosaic: np.ndarray
+    channels: np.ndarray
+    black: np.ndarray
+    white: float
+
+    def normalised(self) -> tuple[np.ndarray, np.ndarray]:
+        """((H, W) float64 (DN - black) / (white - black), (H, W) bool saturated sites)."""
+        x = (self.mosaic.astype(np.float64) - self.black) / (self.white - self.black)
+        return x, self.mosaic >= self.white
+
+
+def _decode(path: Path, postprocess: bool) -> tuple[RawMosaic, np.ndarray | None]:
     import rawpy
 
-    if method not in DEMOSAIC:
-        raise ConfigError(f"demosaic method {method!r} is unknown; valid: {', '.join(DEMOSAIC)}")
-    path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such raw file")
     try:
@@ -264,11 +276,11 @@ def read_raw(path: str | Path, *, method: str = "bilinear") -> LinearImage:
             # raw_image_visible is a view into LibRaw's memory: copy it inside the with block
             mosaic = np.array(raw.raw_image_visible, dtype=np.uint16, copy=True)
             desc = raw.color_desc.decode()
-            colors = np.array(raw.raw_colors_visible[:2, :2], copy=True)
+            colors = np.array(raw.raw_colors_visible, copy=True)
             black = np.array(raw.black_level_per_channel, dtype=float)
             white = float(raw.white_level)
             pp = None
-            if method == "rawpy":
+            if postprocess:
                 pp = raw.postprocess(
                     gamma=(1, 1),
                     no_auto_bright=True,
@@ -281,18 +293,33 @@ def read_raw(path: str | Path, *, method: str = "bilinear") -> LinearImage:
                 )
     except (rawpy.LibRawError, OSError) as exc:
         raise InputError(f"{path}: rawpy cannot decode it ({exc})") from exc
-    # LibRaw's colour indices -> R/G/B (color_desc is e.g. "RGBG": index 3 is the second green)
-    channels = np.array([[_CHANNEL[desc[int(c)]] for c in row] for row in colors])
-    site_black = black[colors]  # black_level_per_channel is indexed by colour index
+    # LibRaw's colour indices -> R/G/B (color_desc is e.g. "RGBG": index 3 is the second green);
+    # black_level_per_channel is indexed by colour index
+    to_rgb = np.array([_CHANNEL[c] for c in desc])
+    return RawMosaic(mosaic, to_rgb[colors], black[colors], white), pp
+
+
+def read_mosaic(path: str | Path) -> RawMosaic:
+    """The undecoded CFA data of a raw file (rawpy), for per-site work (HDR checks, noise)."""
+    return _decode(Path(path), False)[0]
+
+
+def read_raw(path: str | Path, *, method: str = "bilinear") -> LinearImage:
+    """Decode a raw file (rawpy) into a :class:`LinearImage` (see the module docstring)."""
+    if method not in DEMOSAIC:
+        raise ConfigError(f"demosaic method {method!r} is unknown; valid: {', '.join(DEMOSAIC)}")
+    path = Path(path)
+    raw, pp = _decode(path, method == "rawpy")
     tags = read_dng_tags(path) if path.suffix.lower() == ".dng" else None
     exposure = tags.exposure_s if tags is not None else None
+    site_black = raw.black[:2, :2].reshape(-1)
     if pp is not None:
         rgb = pp.astype(np.float32) / np.float32(65535.0)
-        sat = _saturation_full(mosaic >= white)
+        sat = _saturation_full(raw.mosaic >= raw.white)
     else:
-        rgb, sat = mosaic_to_linear(mosaic, channels, site_black.reshape(-1), white, method=method)
-    black_t = tuple(float(b) for b in site_black.reshape(-1))
-    return LinearImage(rgb, sat, exposure, black_t, white, tags)
+        rgb, sat = mosaic_to_linear(raw.mosaic, raw.channels, site_black, raw.white, method=method)
+    black_t = tuple(float(b) for b in site_black)
+    return LinearImage(rgb, sat, exposure, black_t, raw.white, tags)
 
 
 def bayer_channels(pattern: str, height: int, width: int) -> np.ndarray:
@@ -307,8 +334,10 @@ __all__ = [
     "DEMOSAIC",
     "DngTags",
     "LinearImage",
+    "RawMosaic",
     "bayer_channels",
     "mosaic_to_linear",
     "read_dng_tags",
+    "read_mosaic",
     "read_raw",
 ]

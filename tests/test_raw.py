@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from capture import mosaic_to_linear, read_dng_tags, read_raw
+from capture.raw import read_mosaic
 from rig.errors import ConfigError, InputError
 from sim.dng import write_dng
 from sim.sensor import SensorModel
@@ -124,3 +125,14 @@ def test_bad_inputs(tmp_path):
     (tmp_path / "bad.dng").write_bytes(b"II*\0garbage")
     with pytest.raises(InputError, match="rawpy cannot decode it"):
         read_raw(tmp_path / "bad.dng")
+
+
+def test_read_mosaic_is_the_sensor_data_bit_exactly(frame):
+    path, mosaic, _ = frame
+    raw = read_mosaic(path)
+    np.testing.assert_array_equal(raw.mosaic, mosaic)
+    np.testing.assert_array_equal(raw.channels, SENSOR.cfa_channels(H, W))
+    assert (raw.black == 512).all() and raw.white == 16383
+    x, sat = raw.normalised()
+    np.testing.assert_allclose(x, (mosaic - 512.0) / (16383 - 512))
+    assert not sat.any()
