@@ -54,8 +54,8 @@ def _positive(model: str, name: str, value, *, hi: float = np.inf) -> float:
     return v
 
 
-def _prepare(wi, wo) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Broadcast inputs; return (wi, wo, cos_i, cos_o, valid) in a float dtype.
+def _prepare(wi, wo) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(cos_i, cos_o, wi.wo, valid) of local directions, broadcast, in a float dtype.
 
     float32 inputs stay float32 (the renderer's low-memory mode); anything else is float64.
     """
@@ -66,24 +66,47 @@ def _prepare(wi, wo) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np
         dt = np.float64
     wi = wi.astype(dt, copy=False)
     wo = wo.astype(dt, copy=False)
-    ci = wi[..., 2]
-    co = wo[..., 2]
+    ci, co = np.broadcast_arrays(wi[..., 2], wo[..., 2])
+    dot = wi[..., 0] * wo[..., 0] + wi[..., 1] * wo[..., 1] + ci * co
     valid = (ci > 0) & (co > 0)
-    return wi, wo, ci, co, valid
+    return ci, co, dot, valid
 
 
-def _half(wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-    h = wi + wo
-    n = np.sqrt(np.sum(h * h, axis=-1, keepdims=True))
-    return h / np.where(n > 0, n, 1.0)
+def _half_cosines(ci: np.ndarray, co: np.ndarray, dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(cos theta_h, cos theta_d) = (n.h, wi.h) of h = (wi + wo) / |wi + wo| from dot products:
+    |wi + wo| = sqrt(2 + 2 wi.wo), n.h = (cos_i + cos_o) / |wi + wo|, wi.h = |wi + wo| / 2."""
+    s = np.sqrt(np.maximum(2.0 + 2.0 * dot, 0.0))
+    ch = np.minimum(np.maximum((ci + co) / np.where(s > 0, s, 1.0), 0.0), 1.0)
+    return ch, 0.5 * s
 
 
-def _colour(scalar: np.ndarray, rgb: RGB, dtype) -> np.ndarray:
-    return scalar[..., None] * np.asarray(rgb, dtype=dtype)
+Terms = list[tuple[np.ndarray | float, RGB]]
+
+
+class _Isotropic:
+    """Shared `eval` of the analytic models, which are sums of scalar kernels of
+    (cos_i, cos_o, wi.wo) times RGB constants: rho = sum_k kernel_k * rgb_k (see `terms`).
+
+    The renderer uses `terms` directly: each term of an image is then one matrix product."""
+
+    def terms(self, ci: np.ndarray, co: np.ndarray, dot: np.ndarray) -> Terms:
+        raise NotImplementedError
+
+    def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        ci, co, dot, valid = _prepare(wi, wo)
+        # invalid pairs are evaluated at the harmless wi = wo = n, then zeroed
+        one = np.ones((), ci.dtype)
+        ci_, co_, dot_ = (np.where(valid, a, one) for a in (ci, co, dot))
+        out = np.zeros((*valid.shape, 3), dtype=ci.dtype)
+        for kernel, rgb in self.terms(ci_, co_, dot_):
+            if any(rgb):
+                out += np.asarray(kernel, dtype=ci.dtype)[..., None] * np.asarray(rgb, ci.dtype)
+        out[~valid] = 0.0
+        return out
 
 
 @dataclass(frozen=True)
-class Lambert:
+class Lambert(_Isotropic):
     """Lambertian: rho = albedo / pi."""
 
     albedo: RGB = (0.5, 0.5, 0.5)
@@ -91,13 +114,12 @@ class Lambert:
     def __post_init__(self):
         object.__setattr__(self, "albedo", _rgb("lambert", "albedo", self.albedo))
 
-    def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-        wi, _, _, _, valid = _prepare(wi, wo)
-        return _colour(valid.astype(wi.dtype) / np.pi, self.albedo, wi.dtype)
+    def terms(self, ci, co, dot) -> Terms:
+        return [(1.0 / np.pi, self.albedo)]
 
 
 @dataclass(frozen=True)
-class BlinnPhong:
+class BlinnPhong(_Isotropic):
     """Energy-normalised Blinn-Phong:
     rho = diffuse / pi + specular (n + 8) / (8 pi) cos^n(theta_h), n = exponent.
 
@@ -114,22 +136,20 @@ class BlinnPhong:
         object.__setattr__(self, "specular", _rgb("blinn_phong", "specular", self.specular))
         object.__setattr__(self, "exponent", _positive("blinn_phong", "exponent", self.exponent))
 
-    def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-        wi, wo, _, _, valid = _prepare(wi, wo)
-        ch = np.clip(_half(wi, wo)[..., 2], 0.0, 1.0)
+    def terms(self, ci, co, dot) -> Terms:
+        ch, _ = _half_cosines(ci, co, dot)
         n = self.exponent
-        lobe = np.where(valid, (n + 8.0) / (8.0 * np.pi) * ch**n, 0.0).astype(wi.dtype)
-        diff = valid.astype(wi.dtype) / np.pi
-        return _colour(diff, self.diffuse, wi.dtype) + _colour(lobe, self.specular, wi.dtype)
+        return [(1.0 / np.pi, self.diffuse), ((n + 8.0) / (8.0 * np.pi) * ch**n, self.specular)]
 
 
 @dataclass(frozen=True)
-class Ward:
+class Ward(_Isotropic):
     """Isotropic Ward (1992) with its standard normalisation:
     rho = diffuse / pi + specular exp(-tan^2(theta_h) / alpha^2) / (4 pi alpha^2 sqrt(cos_i cos_o)).
 
-    The normalisation is exact only for small alpha near normal incidence; the 1/sqrt(cos_i cos_o)
-    factor makes the directional albedo exceed 1 at grazing angles (a known defect, see tests).
+    The normalisation is accurate only for small alpha near normal incidence; the
+    1/sqrt(cos_i cos_o) factor makes the directional albedo unbounded as wo reaches the horizon
+    (the known non-conservation at grazing angles, see tests).
     """
 
     diffuse: RGB = (0.5, 0.5, 0.5)
@@ -141,23 +161,19 @@ class Ward:
         object.__setattr__(self, "specular", _rgb("ward", "specular", self.specular))
         object.__setattr__(self, "alpha", _positive("ward", "alpha", self.alpha))
 
-    def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-        wi, wo, ci, co, valid = _prepare(wi, wo)
-        ch2 = np.clip(_half(wi, wo)[..., 2], 1e-12, 1.0) ** 2
-        tan2 = (1.0 - ch2) / ch2
+    def terms(self, ci, co, dot) -> Terms:
+        ch, _ = _half_cosines(ci, co, dot)
+        ch2 = np.square(np.maximum(ch, 1e-12))
         a2 = self.alpha**2
-        cc = np.where(valid, ci * co, 1.0)
-        lobe = np.exp(-tan2 / a2) / (4.0 * np.pi * a2 * np.sqrt(cc))
-        lobe = np.where(valid, lobe, 0.0).astype(wi.dtype)
-        diff = valid.astype(wi.dtype) / np.pi
-        return _colour(diff, self.diffuse, wi.dtype) + _colour(lobe, self.specular, wi.dtype)
+        lobe = np.exp((ch2 - 1.0) / (ch2 * a2)) / (4.0 * np.pi * a2 * np.sqrt(ci * co))
+        return [(1.0 / np.pi, self.diffuse), (lobe, self.specular)]
 
 
 FRESNEL = ("schlick", "none")
 
 
 @dataclass(frozen=True)
-class CookTorrance:
+class CookTorrance(_Isotropic):
     """Microfacet Cook-Torrance with the GGX distribution (Mitsuba 3's `roughconductor` lobe):
     rho = diffuse / pi + F D G / (4 cos_i cos_o), with
 
@@ -186,31 +202,24 @@ class CookTorrance:
 
     def distribution(self, cos_h: np.ndarray) -> np.ndarray:
         """GGX normal distribution D (1/sr) at cos(theta_h); integral of D cos(theta_h) dw = 1."""
-        c2 = np.asarray(cos_h) ** 2
+        c = np.asarray(cos_h)
         a2 = self.roughness**2
-        return a2 / (np.pi * (c2 * (a2 - 1.0) + 1.0) ** 2) * (np.asarray(cos_h) > 0)
+        return a2 / (np.pi * (c * c * (a2 - 1.0) + 1.0) ** 2) * (c > 0)
 
     def smith_g1(self, cos_w: np.ndarray) -> np.ndarray:
         """Smith masking G1 for GGX of a direction at cos(theta_w) > 0."""
-        c2 = np.clip(np.asarray(cos_w) ** 2, 1e-30, 1.0)
-        tan2 = (1.0 - c2) / c2
-        return 2.0 / (1.0 + np.sqrt(1.0 + self.roughness**2 * tan2))
+        c2 = np.minimum(np.maximum(np.square(cos_w), 1e-30), 1.0)
+        return 2.0 / (1.0 + np.sqrt(1.0 + self.roughness**2 * (1.0 - c2) / c2))
 
-    def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-        wi, wo, ci, co, valid = _prepare(wi, wo)
-        h = _half(wi, wo)
-        d = self.distribution(h[..., 2])
-        g = self.smith_g1(ci) * self.smith_g1(co)
-        cc = np.where(valid, 4.0 * ci * co, 1.0)
-        lobe = np.where(valid, d * g / cc, 0.0).astype(wi.dtype)
-        diff = valid.astype(wi.dtype) / np.pi
-        out = _colour(diff, self.diffuse, wi.dtype)
-        f0 = np.asarray(self.specular, dtype=wi.dtype)
+    def terms(self, ci, co, dot) -> Terms:
+        ch, cd = _half_cosines(ci, co, dot)
+        lobe = self.distribution(ch) * self.smith_g1(ci) * self.smith_g1(co) / (4.0 * ci * co)
         if self.fresnel == "none":
-            return out + lobe[..., None] * f0
-        cd = np.clip(np.sum(wi * h, axis=-1), 0.0, 1.0)
-        m5 = ((1.0 - cd) ** 5)[..., None]
-        return out + lobe[..., None] * (f0 + (1.0 - f0) * m5)
+            return [(1.0 / np.pi, self.diffuse), (lobe, self.specular)]
+        # Schlick: F0 + (1 - F0) m^5 = F0 * 1 + (1 - F0) * m^5, two separable terms
+        m5 = (1.0 - np.minimum(cd, 1.0)) ** 5  # cd = |wi + wo| / 2 >= 0
+        rest = tuple(1.0 - f for f in self.specular)
+        return [(1.0 / np.pi, self.diffuse), (lobe, self.specular), (lobe * m5, rest)]
 
 
 MODELS: dict[str, Callable[..., BRDF]] = {
@@ -260,7 +269,7 @@ def directional_albedo(
     flat = wo.reshape(-1, 3)
     out = np.empty((flat.shape[0], 3))
     for k, v in enumerate(flat):
-        out[k] = np.einsum("dc,d->c", brdf.eval(wi, v[None, :]), weight)
+        out[k] = weight @ brdf.eval(wi, v[None, :])
     return out.reshape(*lead, 3)
 
 

@@ -75,9 +75,11 @@ def render(
     (3,) direction for all pixels. Returns radiance (..., 3) with the leading shape of normals
     in `dtype` (float32 also computes in float32; sums are accumulated in float64).
 
-    Work is done in blocks of ``chunk_pixels`` pixels x ``PAIR_BUDGET / chunk_pixels`` directions
-    and only over pairs with n.w > 0, so the working memory is bounded by about 40 float64 values
-    per pair, ~170 MB at the default budget (2^19 pairs), whatever the image or map size.
+    Work is done in blocks of ``chunk_pixels`` pixels x ``PAIR_BUDGET / chunk_pixels``
+    directions, so the working memory is bounded whatever the image or map size: measured peak
+    (tracemalloc) ~50 MB for the analytic models (their `terms`: one matrix product per term)
+    and ~100 MB for any other BRDF (``eval`` on the pairs above each pixel's horizon) at the
+    default 2^19 pairs, plus the O(pixels) normals and output.
     ``progress``, if given, is called with the number of pixels finished after each pixel chunk.
     """
     n = np.asarray(normals, dtype=float)
@@ -109,32 +111,72 @@ def render(
     inside = np.flatnonzero(length >= 0.5)
     chunk = int(chunk_pixels)
     dblock = max(1, PAIR_BUDGET // chunk)
-    done = 0
+    chunk_fn = _chunk_terms if callable(getattr(brdf, "terms", None)) else _chunk_general
     for start in range(0, inside.size, chunk):
         idx = inside[start : start + chunk]
         nn = (flat[idx] / length[idx, None]).astype(dtype)
-        frames = tangent_frame(nn).astype(dtype)  # (p, 3, 3) rows t, b, n
-        if v_all is None:
-            wo = frames[:, :, 2].copy()  # local coordinates of v = (0, 0, 1)
-        else:
-            wo = np.einsum("pij,pj->pi", frames, v_all[idx].astype(dtype))
-        acc = np.zeros((idx.size, 3))
-        for d0 in range(0, dirs.shape[0], dblock):
-            dd = dirs[d0 : d0 + dblock]
-            local = np.einsum("pij,dj->pdi", frames, dd)  # (p, d, 3)
-            cos = local[..., 2]
-            pi_, di = np.nonzero(cos > 0)
-            if pi_.size == 0:
-                continue
-            rho = brdf.eval(local[pi_, di], wo[pi_])  # (M, 3)
-            contrib = rho * (cos[pi_, di])[:, None] * weights[d0 + di]
-            for c in range(3):
-                acc[:, c] += np.bincount(pi_, weights=contrib[:, c], minlength=idx.size)
-        out[idx] = acc
-        done += idx.size
+        vv = None if v_all is None else v_all[idx].astype(dtype)
+        out[idx] = chunk_fn(brdf, nn, vv, dirs, weights, dblock)
         if progress is not None:
             progress(idx.size)
     return out.reshape(*lead, 3).astype(dtype, copy=False)
+
+
+def _chunk_terms(brdf, nn, vv, dirs, weights, dblock) -> np.ndarray:
+    """Isotropic analytic BRDFs: rho = sum_k kernel_k(cos_i, cos_o, wi.wo) rgb_k, so each term
+    of a pixel block is one matrix product (kernel_k cos_i) @ (L dw rgb_k); no local frames."""
+    p = nn.shape[0]
+    one = np.ones((), nn.dtype)
+    co = (nn[:, 2] if vv is None else np.sum(nn * vv, axis=1))[:, None]  # (p, 1)
+    seen = co > 0
+    co_ = np.where(seen, co, one)
+    acc = np.zeros((p, 3))
+    for d0 in range(0, dirs.shape[0], dblock):
+        dd = dirs[d0 : d0 + dblock]
+        w = weights[d0 : d0 + dblock].astype(nn.dtype)
+        ci = nn @ dd.T  # (p, d)
+        valid = (ci > 0) & seen
+        if not valid.any():
+            continue
+        dot = dd[:, 2][None, :] if vv is None else vv @ dd.T  # wi.wo = d.v
+        ci_ = np.where(valid, ci, one)
+        dot_ = np.where(valid, dot, one)  # invalid pairs evaluated at wi = wo = n, weight 0
+        cosw = np.where(valid, ci, 0)
+        for kernel, rgb in brdf.terms(ci_, co_, dot_):
+            if any(rgb):
+                acc += (np.asarray(kernel, dtype=nn.dtype) * cosw) @ (w * np.asarray(rgb, nn.dtype))
+    return acc
+
+
+def _chunk_general(brdf, nn, vv, dirs, weights, dblock) -> np.ndarray:
+    """Any BRDF: local frames, ``eval`` on the pairs above each pixel's horizon only."""
+    p = nn.shape[0]
+    frames = tangent_frame(nn).astype(nn.dtype)  # (p, 3, 3) rows t, b, n
+    if vv is None:
+        wo = frames[:, :, 2].copy()  # local coordinates of v = (0, 0, 1)
+    else:
+        wo = np.einsum("pij,pj->pi", frames, vv)
+    acc = np.zeros((p, 3))
+    rows = np.arange(p)
+    for d0 in range(0, dirs.shape[0], dblock):
+        dd = dirs[d0 : d0 + dblock]
+        cos = nn @ dd.T  # (p, d): local z of every direction
+        mask = cos > 0
+        counts = mask.sum(axis=1)
+        if not counts.any():
+            continue
+        # local directions of the pairs above each pixel's horizon, pixel-major order
+        wi = np.stack(
+            [(frames[:, 0] @ dd.T)[mask], (frames[:, 1] @ dd.T)[mask], cos[mask]], axis=-1
+        )
+        pix = np.repeat(rows, counts)
+        di = np.broadcast_to(np.arange(dd.shape[0]), mask.shape)[mask]
+        rho = brdf.eval(wi, wo[pix])  # (M, 3)
+        contrib = rho * (wi[:, 2:3] * weights[d0 + di])
+        lit = counts > 0
+        starts = np.concatenate(([0], np.cumsum(counts)[:-1]))[lit]
+        acc[lit] += np.add.reduceat(contrib, starts, axis=0)
+    return acc
 
 
 __all__ = ["PAIR_BUDGET", "render", "render_sphere_normals"]
