@@ -7,10 +7,12 @@ import numpy as np
 import pytest
 
 from reconstruct import (
+    BlinnPhong,
     CookTorrance,
     Environment,
     Lambert,
     PointLights,
+    Ward,
     latlong_directions,
     latlong_solid_angles,
     render,
@@ -216,3 +218,37 @@ def test_lambert_top_under_cie_overcast_closed_form():
     lz = np.asarray(p.zenith)
     img = render(Lambert(0.6), up, env, views=up)
     np.testing.assert_allclose(img[0], 0.6 * 7 / 9 * lz, rtol=(np.pi / h) ** 2)
+
+
+class _EvalOnly:
+    """Any BRDF with only ``eval`` takes the renderer's general path (local frames)."""
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def eval(self, wi, wo):
+        return self.inner.eval(wi, wo)
+
+
+@pytest.mark.parametrize(
+    "brdf",
+    [
+        CookTorrance(0.1, (0.9, 0.5, 0.2), 0.25),
+        Ward(0.2, 0.3, 0.2),
+        BlinnPhong(0.1, 0.5, 30.0),
+    ],
+    ids=lambda b: type(b).__name__,
+)
+def test_general_path_equals_separable_terms_path(brdf):
+    rng = np.random.default_rng(4)
+    env = Environment(rng.random((8, 16, 3)))
+    n = render_sphere_normals(10)
+    views = rng.normal(size=n.shape) * 0.3 + [0.0, 0.0, 1.0]
+    views /= np.linalg.norm(views, axis=-1, keepdims=True)
+    for v in (None, views):
+        np.testing.assert_allclose(
+            render(_EvalOnly(brdf), n, env, v, chunk_pixels=13),
+            render(brdf, n, env, v),
+            rtol=1e-12,
+            atol=1e-15,
+        )
