@@ -41,7 +41,14 @@ from calibrate.probe import (
     environment_features,
     probe_to_environment,
 )
-from calibrate.sphere import SphereFit, find_sphere, sphere_from_truth
+from calibrate.sphere import (
+    SphereFit,
+    find_sphere,
+    find_spots,
+    mirror_ball_from_highlights,
+    mirror_points,
+    sphere_from_truth,
+)
 from calibrate.turntable import TurntableCalibration, calibrate_turntable
 
 __all__ = [
@@ -68,8 +75,11 @@ __all__ = [
     "environment_features",
     "find_highlight",
     "find_sphere",
+    "find_spots",
     "highlight_to_ray",
     "intersect_dome",
+    "mirror_ball_from_highlights",
+    "mirror_points",
     "near_light_vectors",
     "normal_error_deg",
     "photometric_stereo",

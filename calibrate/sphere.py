@@ -236,7 +236,9 @@ def find_sphere(
     return _fit_cone(edge, camera, radius_m, (w, h))
 
 
-def _refine_edge(lum: np.ndarray, cx: float, cy: float, r0: float) -> np.ndarray:
+def _refine_edge(
+    lum: np.ndarray, cx: float, cy: float, r0: float, max_slope: float = 0.1
+) -> np.ndarray:
     """Sub-pixel outline points: half-way crossing along radial profiles around (cx, cy)."""
     n_ang = int(np.clip(6 * r0, 90, 1440))
     ang = np.linspace(0, 2 * np.pi, n_ang, endpoint=False)
@@ -254,7 +256,13 @@ def _refine_edge(lum: np.ndarray, cx: float, cy: float, r0: float) -> np.ndarray
     lin = coef[0][:, None] + coef[1][:, None] * s[None, :]
     lout = np.median(prof[:, outer], axis=1)
     contrast = lin[:, np.searchsorted(s, 0.0)] - lout
+    level0 = np.maximum(lin[:, np.searchsorted(s, 0.0)], 1e-30)
+    # a steep inside profile (limb darkening under frontal light) biases the crossing: keep the
+    # profiles whose inside level is nearly flat when there are enough of them
+    flat = np.abs(coef[1]) / level0 < max_slope
     ok = contrast > 0.25 * np.median(np.abs(contrast))
+    if (ok & flat).sum() >= max(24, 0.25 * ok.sum()):
+        ok &= flat
     half = 0.5 * (lin + lout[:, None])
     pts = []
     for k in np.flatnonzero(ok):
@@ -314,6 +322,91 @@ def _fit_circle(edge, size) -> SphereFit:
     )
 
 
+def mirror_points(centre: np.ndarray, radius: float, lights: np.ndarray) -> np.ndarray:
+    """Points (K, 3) on a mirror ball (centre (3,), radius; camera frame, camera at the origin)
+    that reflect the points ``lights`` (K, 3) into the camera (fixed-point iteration of
+    n = normalize(normalize(L - P) + normalize(-P)))."""
+    c = np.asarray(centre, float)
+    L = np.asarray(lights, float).reshape(-1, 3)
+
+    def unit(v):
+        return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+    n = unit(unit(L - c) + unit(-c))
+    for _ in range(12):
+        P = c + radius * n
+        n = unit(unit(L - P) + unit(-P))
+    return c + radius * n
+
+
+def find_spots(
+    image: np.ndarray, *, size: int = 7, min_ratio: float = 0.05, exclude: np.ndarray | None = None
+) -> np.ndarray:
+    """Small isolated bright spots (highlights of point lights on a mirror ball): centroids
+    (N, 2) px of the connected regions of a white top-hat (size x size) above ``min_ratio`` of
+    its maximum, ignoring ``exclude`` (H, W) bool (e.g. the diffuse ball and the object)."""
+    lum = _luminance(image).astype(np.float32)
+    th = cv2.morphologyEx(lum, cv2.MORPH_TOPHAT, np.ones((size, size), np.uint8))
+    if exclude is not None:
+        th[exclude] = 0
+    top = float(th.max())
+    if top <= 0:
+        return np.zeros((0, 2))
+    mask = (th > min_ratio * top).astype(np.uint8)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    out = []
+    for i in range(1, n):
+        if stats[i, cv2.CC_STAT_AREA] > size * size:
+            continue  # not a spot
+        rr, cc = np.nonzero(lab == i)
+        w = th[rr, cc]
+        out.append(((cc * w).sum() / w.sum(), (rr * w).sum() / w.sum()))
+    return np.asarray(out, float).reshape(-1, 2)
+
+
+def mirror_ball_from_highlights(
+    highlights_px: np.ndarray,
+    light_positions_world: np.ndarray,
+    camera: CameraModel,
+    radius_m: float,
+    *,
+    initial_centre_world: np.ndarray | None = None,
+) -> SphereFit:
+    """Locate a mirror ball of known radius from the pixels (K, 2) where it reflects K point
+    lights of known (nominal) world positions (K, 3): least squares on the reprojected highlight
+    positions over the ball centre. For a chrome ball whose outline is invisible (its rim reflects
+    what lies right behind it, the same as the background next to it). The ``edge_rms_px`` of the
+    result is the highlight reprojection RMS."""
+    from scipy.optimize import least_squares
+
+    q = np.asarray(highlights_px, float).reshape(-1, 2)
+    L = np.asarray(light_positions_world, float).reshape(-1, 3) @ camera.R.T + camera.t
+    if len(q) < 3:
+        raise CalibrationError(
+            f"chrome ball: {len(q)} LED highlights found; at least 3 are needed to locate it"
+        )
+    if initial_centre_world is not None:
+        c0 = camera.R @ np.asarray(initial_centre_world, float) + camera.t
+    else:
+        ray = camera.rays_camera(q.mean(axis=0))
+        c0 = ray * float(np.linalg.norm(camera.t))
+
+    def resid(c):
+        return (camera.project_camera(mirror_points(c, radius_m, L)) - q).ravel()
+
+    sol = least_squares(resid, c0, x_scale=0.01)
+    r = resid(sol.x).reshape(-1, 2)
+    fit = sphere_from_truth(camera.R.T @ (sol.x - camera.t), radius_m, camera)
+    return SphereFit(
+        fit.centre,
+        fit.radius,
+        camera,
+        fit.edge_points,
+        float(np.sqrt(np.mean(np.sum(r**2, axis=1)))),
+        fit.image_size,
+    )
+
+
 def sphere_from_truth(centre_world: np.ndarray, radius_m: float, camera: CameraModel) -> SphereFit:
     """A SphereFit from known geometry (tests, or a bench with a measured ball position)."""
     c = camera.R @ np.asarray(centre_world, float) + camera.t
@@ -331,4 +424,11 @@ def sphere_from_truth(centre_world: np.ndarray, radius_m: float, camera: CameraM
     return SphereFit(c, float(radius_m), camera, camera.project_camera(rays), 0.0, fit.image_size)
 
 
-__all__ = ["SphereFit", "find_sphere", "sphere_from_truth"]
+__all__ = [
+    "SphereFit",
+    "find_sphere",
+    "find_spots",
+    "mirror_ball_from_highlights",
+    "mirror_points",
+    "sphere_from_truth",
+]

@@ -187,7 +187,7 @@ def led_frames(chrome_c, diffuse_c, r, albedo=0.8):
             return (albedo / np.pi * INTENSITY / d2 * cos)[:, None] * np.ones(3)
 
         # 10 x 10 samples per pixel: the LED's reflection is under a pixel wide
-        frames.append(render_balls(CAM, [(chrome_c, r), (diffuse_c, r)], shade, ss=10))
+        frames.append(render_balls(CAM, [(chrome_c, r), (diffuse_c, r)], shade, ss=(10, 3)))
     return frames
 
 
@@ -361,3 +361,20 @@ def test_turntable_needs_turning_views():
         calibrate_turntable([(R, np.zeros(3))], [0.0])
     with pytest.raises(CalibrationError, match="does not turn"):
         calibrate_turntable([(R, np.zeros(3)), (R, np.zeros(3))], [0.0, 30.0])
+
+
+def test_chrome_ball_located_from_its_highlights(lights_setup):
+    """A mirror ball whose outline is invisible is found from where it reflects known LEDs."""
+    from calibrate import find_spots, mirror_ball_from_highlights
+
+    frames, _, _, diffuse, chrome_c, _ = lights_setup
+    exclude = sphere_normal_map(diffuse, margin_px=-3.0).any(axis=2)
+    spots = [find_spots(f, exclude=exclude) for f in frames]
+    assert [len(s) for s in spots] == [1] * len(frames)
+    fit = mirror_ball_from_highlights(np.array([s[0] for s in spots]), LED_POS, CAM, 0.03)
+    # highlights are located to a fraction of a pixel: the centre to ~0.2 mm across the view
+    err = fit.centre_world - chrome_c
+    along = _unit(chrome_c - CAM.centre)
+    assert np.linalg.norm(err - (err @ along) * along) < 3e-4
+    assert abs(err @ along) < 3e-3
+    assert fit.edge_rms_px < 0.5

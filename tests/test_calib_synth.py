@@ -117,9 +117,11 @@ def render_balls(cam: CameraModel, balls, shade, *, ss=3, background=0.0):
     """(H, W, 3) image of spheres: balls = [(centre_world (3,), radius m)], shade(k, P, n, v) ->
     (M, 3) radiance for ball k at surface points P (M, 3) with normals n and toward-camera v.
 
-    Only the pixels in each ball's bounding box are ray cast (ss x ss sub-pixel rays, box filter).
+    Only the pixels in each ball's bounding box are ray cast (ss x ss sub-pixel rays, box filter;
+    ``ss`` may be one rate per ball).
     """
     w, h = cam.image_size
+    rates = [int(ss)] * len(balls) if np.ndim(ss) == 0 else [int(x) for x in ss]
     out = np.full((h, w, 3), background, float)
     boxes = []
     for c, r in balls:
@@ -133,9 +135,7 @@ def render_balls(cam: CameraModel, balls, shade, *, ss=3, background=0.0):
                 min(w, int(u + rad) + 1),
             )
         )
-    r0 = min(b[0] for b in boxes)
-    r1 = max(b[1] for b in boxes)
-    for b in boxes:
+    for b, ss in zip(boxes, rates, strict=True):
         c0, c1 = b[2], b[3]
         g = pixel_grid((w, h), ss)[b[0] : b[1], c0:c1].reshape(-1, 2)
         d = cam.rays_world(g)
@@ -156,7 +156,6 @@ def render_balls(cam: CameraModel, balls, shade, *, ss=3, background=0.0):
         blk = val.reshape(b[1] - b[0], c1 - c0, ss * ss, 3).mean(axis=2)
         region = out[b[0] : b[1], c0:c1]
         region[hit] = blk[hit]
-    del r0, r1
     return out
 
 
