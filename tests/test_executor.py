@@ -242,3 +242,56 @@ def test_timing_split_adds_up(tmp_path):
         r = run_plan(plan, s, bench, progress=False, sleep=lambda t: None)
     assert r.camera_s > 0 and r.commit_s > 0 and r.device_s >= 0
     assert r.device_s + r.camera_s + r.commit_s <= r.wall_s
+
+
+def test_disk_full_mid_capture_is_clear_and_resumable(tmp_path, monkeypatch):
+    import errno
+
+    plan = plan_from_toml(PLAN)
+    bench, _ = make_bench()
+    real_replace = os.replace
+    count = {"frames": 0}
+
+    def replace(src, dst):
+        if "/frames/" in str(dst):
+            count["frames"] += 1
+            if count["frames"] == 3:
+                raise OSError(errno.ENOSPC, "No space left on device")
+        return real_replace(src, dst)
+
+    with open_capture_session(tmp_path, "s", plan, channels=3) as s:
+        monkeypatch.setattr("capture.session.os.replace", replace)
+        with pytest.raises(SessionError, match="disk is full; nothing committed is lost"):
+            run_plan(plan, s, bench, progress=False, sleep=lambda t: None)
+        monkeypatch.undo()
+        assert len(s.frames) == 2
+    bench, _ = make_bench()
+    with open_capture_session(tmp_path, "s", plan, channels=3) as s:
+        report = run_plan(plan, s, bench, progress=False, sleep=lambda t: None)
+        assert report.already == 2 and report.complete and s.verify().ok
+
+
+def test_video_block_keeps_its_frame_rate(tmp_path):
+    plan = plan_from_toml(
+        '[[block]]\nname = "v"\nkind = "video"\nrate_hz = 10.0\nframes = 4\n'
+        'exposure_s = 0.01\nturntable_deg = [0, 30]\nlights = ["led:0"]\n'
+    )
+    bench, log = make_bench()
+    now = {"t": 100.0}
+
+    def sleep(dt):
+        now["t"] += dt
+
+    starts = []
+    real_expose = bench.camera.expose
+
+    def expose(exposure_s, dest):
+        starts.append(now["t"])
+        now["t"] += 0.03  # the camera takes 30 ms
+        return real_expose(exposure_s, dest)
+
+    bench.camera.expose = expose
+    with open_capture_session(tmp_path, "s", plan, channels=3) as s:
+        run_plan(plan, s, bench, progress=False, sleep=sleep, clock=lambda: now["t"])
+    assert np.allclose(np.diff(starts), 0.1)  # frames 1/rate apart although each took 30 ms
+    assert [e[1] for e in log.events if e[0] == "move"] == [0.0, 10.0, 20.0, 30.0]
