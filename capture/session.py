@@ -539,31 +539,24 @@ def open_session(
 
 
 def list_sessions(sessions_dir: str | Path) -> list[dict]:
-    """Sessions under ``sessions_dir`` (no lock taken): name, frames committed, created, plan."""
+    """Sessions under ``sessions_dir`` (read-only, no lock): name, frames committed, planned
+    frames, plan name, created (epoch s), state."""
     root = Path(sessions_dir)
     out = []
-    if not root.is_dir():
-        return out
-    for p in sorted(root.iterdir()):
-        info_path = p / "session.json"
-        if not info_path.is_file():
+    for p in sorted(root.iterdir()) if root.is_dir() else []:
+        if not (p / "session.json").is_file():
             continue
         try:
-            info = json.loads(info_path.read_text("utf-8"))
-            records, _ = read_journal(p / "journal.jsonl")
-        except (ValueError, SessionError):
+            with open_session(root, p.name, readonly=True) as s:
+                info = s.info()
+                frames = len(s.frames)
+        except SessionError:
             out.append({"name": p.name, "frames": None, "state": "unreadable"})
             continue
-        frames: set[str] = set()
-        for rec in records:
-            if rec["kind"] == "frame":
-                frames.add(rec["step"])
-            elif rec["kind"] == "void":
-                frames.discard(rec["step"])
         out.append(
             {
                 "name": p.name,
-                "frames": len(frames),
+                "frames": frames,
                 "planned": info.get("planned_frames"),
                 "plan": info.get("plan_name"),
                 "created": info.get("created"),
