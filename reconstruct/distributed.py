@@ -79,7 +79,7 @@ def accumulate_dask_folds(
     client: Any,
     n_folds: int = 1,
     dtype: Any = np.float64,
-    chunk_pixels: int = DEFAULT_CHUNK_PIXELS,
+    chunk_pixels: int | None = DEFAULT_CHUNK_PIXELS,
     batch_size: int = DEFAULT_BATCH_FRAMES,
     progress: Progress | None = None,
     assemble: Callable | None = None,
@@ -95,7 +95,7 @@ def accumulate_dask_folds(
     plan = batches(n, batch_size)
     kw = {
         "dtype": np.dtype(dtype),
-        "chunk_pixels": int(chunk_pixels),
+        "chunk_pixels": chunk_pixels,
         "n_folds": int(n_folds),
         "fold_by": fold_rule(n, n_folds),
         "assemble": assemble,

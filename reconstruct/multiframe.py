@@ -44,7 +44,18 @@ Progress = Callable[[int, int], None]
 
 MODES = ("auto", "stacked", "streamed")
 DEFAULT_BATCH_FRAMES = 8
-DEFAULT_CHUNK_PIXELS = 4096
+DEFAULT_CHUNK_PIXELS: int | None = None
+"""None: rows per chunk from `WORK_BUDGET_BYTES` and the lighting's number of directions."""
+WORK_BUDGET_BYTES = 32 << 20
+BYTES_PER_POINT = 256  # working memory of `system.assemble` per (pixel, direction), measured
+MAX_CHUNK_PIXELS = 8192
+
+
+def auto_chunk_pixels(lighting: Lighting, budget: int = WORK_BUDGET_BYTES) -> int:
+    """Rows of A assembled at once so that the assembly's working memory (about
+    BYTES_PER_POINT per pixel and lighting direction) stays near ``budget`` bytes."""
+    n_dirs = max(1, int(np.count_nonzero(np.any(lighting.weighted != 0, axis=1))))
+    return int(np.clip(budget // (BYTES_PER_POINT * n_dirs), 16, MAX_CHUNK_PIXELS))
 
 
 @dataclass(frozen=True, eq=False)
@@ -306,7 +317,7 @@ def frame_rows(
     basis: Any,
     *,
     dtype: Any = np.float64,
-    chunk_pixels: int = DEFAULT_CHUNK_PIXELS,
+    chunk_pixels: int | None = DEFAULT_CHUNK_PIXELS,
     pixels: slice | np.ndarray | None = None,
     assemble: Callable | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -332,13 +343,14 @@ def frame_normal_equations(
     basis: Any,
     *,
     dtype: Any = np.float64,
-    chunk_pixels: int = DEFAULT_CHUNK_PIXELS,
+    chunk_pixels: int | None = DEFAULT_CHUNK_PIXELS,
     rows: np.ndarray | None = None,
     assemble: Callable | None = None,
 ) -> NormalEquations:
     """A^T A, A^T b, b^T b of one frame (or of its pixels ``rows``, an index array), assembled
-    ``chunk_pixels`` rows at a time so that at most (C, chunk_pixels, J) of A exists at once."""
-    step = max(1, int(chunk_pixels))
+    ``chunk_pixels`` rows at a time (None: `auto_chunk_pixels`) so that at most
+    (C, chunk_pixels, J) of A exists at once."""
+    step = auto_chunk_pixels(frame.lighting) if chunk_pixels is None else max(1, int(chunk_pixels))
     idx = np.arange(frame.n_pixels) if rows is None else np.asarray(rows, dtype=int)
     total = None
     for start in range(0, len(idx), step):
@@ -404,7 +416,7 @@ def batch_normal_equations(
     basis: Any,
     *,
     dtype: Any = np.float64,
-    chunk_pixels: int = DEFAULT_CHUNK_PIXELS,
+    chunk_pixels: int | None = DEFAULT_CHUNK_PIXELS,
     n_folds: int = 1,
     fold_by: str = "frame",
     assemble: Callable | None = None,
@@ -477,7 +489,7 @@ def accumulate_folds(
     *,
     n_folds: int = 1,
     dtype: Any = np.float64,
-    chunk_pixels: int = DEFAULT_CHUNK_PIXELS,
+    chunk_pixels: int | None = DEFAULT_CHUNK_PIXELS,
     batch_size: int = DEFAULT_BATCH_FRAMES,
     progress: Progress | None = None,
     assemble: Callable | None = None,
@@ -517,7 +529,7 @@ def accumulate(
     basis: Any,
     *,
     dtype: Any = np.float64,
-    chunk_pixels: int = DEFAULT_CHUNK_PIXELS,
+    chunk_pixels: int | None = DEFAULT_CHUNK_PIXELS,
     batch_size: int = DEFAULT_BATCH_FRAMES,
     progress: Progress | None = None,
     assemble: Callable | None = None,
@@ -539,7 +551,7 @@ def stack_rows(
     basis: Any,
     *,
     dtype: Any = np.float64,
-    chunk_pixels: int = DEFAULT_CHUNK_PIXELS,
+    chunk_pixels: int | None = DEFAULT_CHUNK_PIXELS,
     progress: Progress | None = None,
     assemble: Callable | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -642,8 +654,9 @@ def choose_mode(
 
 # -- the fit ------------------------------------------------------------------------------------
 
-DEFAULT_LAMBDA_GRID = (1e-6, 1e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2)
-"""Candidate lambdas for ``lam='auto'``, as fractions of lambda_max."""
+DEFAULT_LAMBDA_GRID = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6)
+"""Candidate lambdas for ``lam='auto'``, as fractions of lambda_max (those of
+`reconstruct.fit.AUTO_FRACTIONS`, the single-image fit)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -653,7 +666,9 @@ class MultiFrameFit:
     coefficients (C, J); results the per-channel `SparsaResult`; lam (C,) the absolute
     lambda used and lambda_fraction the fraction of lambda_max (when chosen that way); choice the
     `ModeChoice` (which mode ran and why); cv_error (C, G) the held-out squared error per
-    candidate of ``lambda_grid`` (empty unless ``lam='auto'``); relative_residual (C,)
+    candidate of ``lambda_grid``, relative to the held-out b^T b and summed over folds (empty
+    unless ``lam='auto'``; the fraction with the smallest sum over channels is used for all
+    channels); relative_residual (C,)
     ||A x - b|| / ||b|| over all rows; n_frames, n_rows; timings in s (``assemble``, ``solve``).
     """
 
@@ -671,6 +686,42 @@ class MultiFrameFit:
     n_folds: int
     fold_by: str
     timings: dict
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def brdf(self):
+        """The fit as a `reconstruct.fit.FittedBRDF` (evaluates, renders, saves like a
+        single-image fit); its diagnostics carry the multi-frame ones under ``multiframe``."""
+        from reconstruct.fit import FittedBRDF
+
+        diag = self.diagnostics()
+        channels = []
+        for summary, rel in zip(diag["channels"], self.relative_residual, strict=True):
+            channels.append({**summary, "residual_rel": float(rel)})
+        out = {
+            "channels": channels,
+            "residual_rel": float(np.sqrt(np.mean(self.relative_residual**2))),
+            "multiframe": {k: v for k, v in diag.items() if k != "channels"},
+        }
+        if self.cv_error.size:
+            out["auto"] = {
+                "fractions": list(self.lambda_grid),
+                "holdout_error": self.cv_error.sum(axis=0).tolist(),
+                "chosen_fraction": self.lambda_fraction,
+            }
+        settings = {
+            "basis": getattr(self.basis, "name", type(self.basis).__name__),
+            "basis_params": dict(getattr(self.basis, "params", {})),
+            **self.settings,
+            "lambda_kind": "abs" if self.lambda_fraction is None else "fraction",
+            "lambda_value": float(self.lam[0])
+            if self.lambda_fraction is None
+            else self.lambda_fraction,
+            "pixels": self.n_rows,
+            "frames": self.n_frames,
+            "mode": self.choice.mode,
+        }
+        return FittedBRDF(self.basis, self.coefficients, settings, out)
 
     def diagnostics(self) -> dict:
         """JSON-able digest: mode and why, lambda choice, residual, per-channel solver summary."""
@@ -716,7 +767,7 @@ def fit_frames(
     mode: str = "auto",
     memory_limit: int | None = None,
     dtype: Any = np.float64,
-    chunk_pixels: int = DEFAULT_CHUNK_PIXELS,
+    chunk_pixels: int | None = DEFAULT_CHUNK_PIXELS,
     batch_size: int = DEFAULT_BATCH_FRAMES,
     n_folds: int = 4,
     lambda_grid: Sequence[float] = DEFAULT_LAMBDA_GRID,
@@ -817,23 +868,22 @@ def fit_frames(
         return Gram(ne.ata[c], ne.atb[c], float(ne.btb[c]), ne.n_rows)
 
     cv = np.zeros((C, len(grid))) if auto else np.zeros((C, 0))
-    fractions: list[float | None] = []
-    for c in range(C):
-        if auto:
-            assert folded is not None
+    fraction = value if kind == "fraction" else None
+    if auto:
+        assert folded is not None
+        for c in range(C):
             for k in range(K):
                 train, held = folded.without(k), folded.folds[k]
+                den = float(held.btb[c]) or 1.0
                 x = None
                 for g in sorted(grid, reverse=True):  # warm-started from the larger lambda
                     x = sparsa(gram=gram(train, c), lambda_fraction=g, x0=x, **opts).x
-                    cv[c, grid.index(g)] += held.channel_residual_sq(x, c)
-            fractions.append(grid[int(np.argmin(cv[c]))])
-        else:
-            fractions.append(value if kind == "fraction" else None)
+                    cv[c, grid.index(g)] += held.channel_residual_sq(x, c) / den
+        # one fraction for all channels, as the single-image fit does (errors relative per fold)
+        fraction = grid[int(np.argmin(cv.sum(axis=0)))]
     results = []
+    lam_c = {"lambda_fraction": fraction} if fraction is not None else {"lam": value}
     for c in range(C):
-        f = fractions[c]
-        lam_c = {"lambda_fraction": f} if f is not None else {"lam": value}
         if A is not None:
             r = sparsa(A[c], b[c], debias=debias, **lam_c, **opts)
         else:
@@ -850,13 +900,12 @@ def fit_frames(
         rel = total.relative_residual(X)
         rows_total = total.n_rows
     t2 = time.perf_counter()
-    frac = fractions[0] if len(set(fractions)) == 1 else None
     return MultiFrameFit(
         basis=basis,
         coefficients=X,
         results=tuple(results),
         lam=np.array([r.lam for r in results]),
-        lambda_fraction=frac,
+        lambda_fraction=fraction,
         choice=choice,
         lambda_grid=grid if auto else (),
         cv_error=cv,
@@ -866,6 +915,14 @@ def fit_frames(
         n_folds=K,
         fold_by=fold_by,
         timings={"assemble": t1 - t0, "solve": t2 - t1},
+        settings={
+            "lambda": str(lam),
+            "tol": tol,
+            "debias": debias,
+            "dtype": np.dtype(dtype).name,
+            "batch_frames": batch_size,
+            "cv_folds": K if auto else 0,
+        },
     )
 
 
@@ -930,6 +987,7 @@ __all__ = [
     "DEFAULT_CHUNK_PIXELS",
     "DEFAULT_LAMBDA_GRID",
     "MODES",
+    "WORK_BUDGET_BYTES",
     "FoldedNormalEquations",
     "Frame",
     "FrameSource",
@@ -938,6 +996,7 @@ __all__ = [
     "NormalEquations",
     "accumulate",
     "accumulate_folds",
+    "auto_chunk_pixels",
     "batch_normal_equations",
     "batches",
     "choose_mode",
