@@ -93,7 +93,13 @@ def mitsuba_eval(bsdf: dict[str, Any], wi: np.ndarray, wo: np.ndarray) -> np.nda
 
 
 def render_sphere_mitsuba(
-    bsdf: dict[str, Any], env: Environment, size: int = 128, spp: int = 256, seed: int = 0
+    bsdf: dict[str, Any],
+    env: Environment,
+    size: int = 128,
+    spp: int = 256,
+    seed: int = 0,
+    *,
+    upsample: int = 1,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Render a unit sphere with Mitsuba: returns (image (size, size, 3) float64, normals).
 
@@ -101,13 +107,23 @@ def render_sphere_mitsuba(
     ``env.radiance`` directly (float32 bitmap, identity to_world; orientations agree by DESIGN.md
     section 2). Pixels at the silhouette are partly covered in Mitsuba (box filter) but wholly
     inside or outside in the normal map: compare interior pixels.
+
+    Mitsuba interpolates the map bilinearly; `reconstruct.render` integrates each texel as a
+    constant. On a smooth map the two agree to O(texel^2); with a sun a few texels wide they
+    differ visibly on sharp lobes. ``upsample=k`` hands Mitsuba the map with each texel
+    replicated k x k (the same piecewise-constant radiance; interpolation then blends only a
+    1/k-texel band at texel edges), so Mitsuba renders the lighting our quadrature integrates.
     """
     mi = _mi()
     if int(size) != size or size < 1 or int(spp) != spp or spp < 1:
         raise ConfigError(f"mitsuba: size={size!r}, spp={spp!r}; expected integers >= 1")
-    rad = np.ascontiguousarray(env.radiance, dtype=np.float32)
+    if int(upsample) != upsample or upsample < 1:
+        raise ConfigError(f"mitsuba: upsample={upsample!r}; expected an integer >= 1")
+    rad = np.asarray(env.radiance, dtype=np.float32)
     if rad.shape[2] == 1:
-        rad = np.ascontiguousarray(np.repeat(rad, 3, axis=2))
+        rad = np.repeat(rad, 3, axis=2)
+    k = int(upsample)
+    rad = np.ascontiguousarray(np.repeat(np.repeat(rad, k, axis=0), k, axis=1))
     scene = mi.load_dict(
         {
             "type": "scene",

@@ -1,5 +1,7 @@
 """Our renderer and BRDFs against Mitsuba 3 (scalar_rgb), the independent reference."""
 
+import sys
+
 import numpy as np
 import pytest
 
@@ -11,7 +13,8 @@ from reconstruct import (
     latlong_directions,
     render,
 )
-from rig.errors import ConfigError
+from rig.errors import ConfigError, RigError
+from sim.environments import make_environment
 from sim.mitsuba import mitsuba_bsdf_for, mitsuba_eval, render_sphere_mitsuba
 
 # Mitsuba's scalar_rgb variant evaluates in float32: ~1e-7 relative per operation
@@ -48,6 +51,12 @@ def test_bsdf_mapping_refuses_models_without_an_equivalent():
         mitsuba_bsdf_for(BlinnPhong())
     with pytest.raises(ConfigError, match="no exact Mitsuba equivalent"):
         mitsuba_bsdf_for(CookTorrance(fresnel="schlick"))
+
+
+def test_missing_mitsuba_is_a_clear_error(monkeypatch):
+    monkeypatch.setitem(sys.modules, "mitsuba", None)  # makes `import mitsuba` fail
+    with pytest.raises(RigError, match=r"needs the 'mitsuba' package .*pip install"):
+        render_sphere_mitsuba(mitsuba_bsdf_for(Lambert()), _smooth_environment(4), size=4, spp=1)
 
 
 def _centroid(img):
@@ -94,7 +103,7 @@ def _smooth_environment(h):
     return Environment(rad)
 
 
-def _compare_within_noise(model, size, spp, env_h=64):
+def _compare_within_noise(model, size, spp, env=None, upsample=1):
     """Render with Mitsuba at two seeds, ours once; check agreement within Mitsuba's noise.
 
     Noise is estimated from the renders themselves: for independent seeds, E[(m0 - m1)^2] =
@@ -107,10 +116,10 @@ def _compare_within_noise(model, size, spp, env_h=64):
     systematic difference (Mitsuba interpolates the map bilinearly, we integrate texels as
     constants) is ~0.1-0.2% at a 64 x 128 map, below the standard error used here.
     """
-    env = _smooth_environment(env_h)
+    env = _smooth_environment(64) if env is None else env
     bsdf = mitsuba_bsdf_for(model)
-    m0, n = render_sphere_mitsuba(bsdf, env, size=size, spp=spp, seed=0)
-    m1, _ = render_sphere_mitsuba(bsdf, env, size=size, spp=spp, seed=1)
+    m0, n = render_sphere_mitsuba(bsdf, env, size=size, spp=spp, seed=0, upsample=upsample)
+    m1, _ = render_sphere_mitsuba(bsdf, env, size=size, spp=spp, seed=1, upsample=upsample)
     ours = render(model, n, env)
     c = -1 + (np.arange(size) + 0.5) * 2 / size
     x, y = np.meshgrid(c, -c)
@@ -135,4 +144,15 @@ def test_diffuse_sphere_matches_mitsuba():
 @pytest.mark.slow
 @pytest.mark.parametrize("roughness", [0.3, 0.12])
 def test_rough_conductor_sphere_matches_mitsuba(roughness):
-    _compare_within_noise(CookTorrance(0.0, (0.9, 0.7, 0.5), roughness, "none"), size=64, spp=64)
+    _compare_within_noise(CookTorrance(0.0, (0.9, 0.7, 0.5), roughness, "none"), size=48, spp=64)
+
+
+@pytest.mark.slow
+def test_sunny_environment_matches_mitsuba_with_replicated_texels():
+    # a 2-deg sun on a 64 x 128 map: Mitsuba's bilinear interpolation would blur the sun over
+    # ~3 texels; replicating each texel 4 x 4 gives Mitsuba the piecewise-constant map we
+    # integrate, and the renders agree within its noise
+    env = make_environment("sunny", 64)
+    _compare_within_noise(
+        CookTorrance(0.0, (0.95, 0.7, 0.4), 0.3, "none"), size=48, spp=128, env=env, upsample=4
+    )
