@@ -22,7 +22,9 @@ system matrix (`reconstruct.system`) uses the structure each basis exposes.
     warp: fine bins near the specular peak) and hat_a piecewise-linear hats on a uniform grid
     of u_h in [0, 1] (a = 0..n_theta_h-1). Swapping wi and wo keeps (theta_h, theta_d) and adds
     pi to phi_d, so only even harmonics of phi_d appear. Each point touches only two hats,
-    which the fast assembly exploits (a sparse-times-dense product). ``penalty`` grows with the
+    which the fast assembly exploits (a sparse-times-dense product). s is 1 (``lobe_scale=
+    "none"``) or the microfacet denominator 1 / (4 cos theta_i cos theta_o) with each cosine
+    floored at ``cos_floor`` (``"microfacet"``): symmetric, so still reciprocal. ``penalty`` grows with the
     theta_d and phi_d orders (``theta_d_penalty``, ``phi_d_penalty``): one sun and an
     orthographic view see each pixel at nearly one theta_d, so that dependence is mostly
     unobserved and must be paid for.
@@ -242,6 +244,8 @@ class HalfDiffBasis:
     n_phi_d: int = 1
     theta_d_penalty: float = 1.0
     phi_d_penalty: float = 1.0
+    lobe_scale: str = "none"
+    cos_floor: float = 0.05
     name: str = field(default="halfdiff", init=False)
 
     def __post_init__(self):
@@ -249,8 +253,13 @@ class HalfDiffBasis:
         object.__setattr__(self, "n_theta_h", chk("halfdiff", "n_theta_h", self.n_theta_h, 2, 512))
         object.__setattr__(self, "n_theta_d", chk("halfdiff", "n_theta_d", self.n_theta_d, 1, 64))
         object.__setattr__(self, "n_phi_d", chk("halfdiff", "n_phi_d", self.n_phi_d, 1, 64))
-        for key in ("theta_d_penalty", "phi_d_penalty"):
+        for key in ("theta_d_penalty", "phi_d_penalty", "cos_floor"):
             object.__setattr__(self, key, _check_float("halfdiff", key, getattr(self, key), 0.0))
+        if self.lobe_scale not in LOBE_SCALES:
+            raise ConfigError(
+                f"basis 'halfdiff': lobe_scale={self.lobe_scale!r} is unknown; valid: "
+                f"{', '.join(LOBE_SCALES)}"
+            )
 
     @property
     def n_functions(self) -> int:
@@ -264,7 +273,18 @@ class HalfDiffBasis:
             "n_phi_d": self.n_phi_d,
             "theta_d_penalty": self.theta_d_penalty,
             "phi_d_penalty": self.phi_d_penalty,
+            "lobe_scale": self.lobe_scale,
+            "cos_floor": self.cos_floor,
         }
+
+    def scale(self, cos_i: np.ndarray, cos_o: np.ndarray) -> np.ndarray:
+        """Factor (N,) every lobe (not the Lambertian term) is multiplied by: 1 for "none";
+        1 / (4 max(cos_i, f) max(cos_o, f)) for "microfacet" (f = cos_floor), the microfacet
+        denominator, symmetric in i and o so reciprocity is kept."""
+        if self.lobe_scale == "none":
+            return np.ones(np.shape(cos_i))
+        f = self.cos_floor
+        return 0.25 / (np.maximum(cos_i, f) * np.maximum(cos_o, f))
 
     def penalty(self) -> np.ndarray:
         """(J,) L1 weights: 1 for the Lambertian term and the theta_h-only lobes, growing by
@@ -288,10 +308,13 @@ class HalfDiffBasis:
         uh, cd, c2 = half_diff_cosines(wi, wo)
         hats = hat_values(uh, self.n_theta_h)  # (A, N)
         f = self.factors(cd, c2)  # (BM, N)
-        lobes = (hats[:, None, :] * f[None, :, :]).reshape(-1, len(uh))
+        lobes = (hats[:, None, :] * f[None, :, :]).reshape(self.n_functions - 1, len(uh))
+        lobes = lobes * self.scale(wi[:, 2], wo[:, 2])[None, :]
         out = np.concatenate([np.full((1, len(uh)), 1.0 / math.pi), lobes]).T
         return out * above[:, None]
 
+
+LOBE_SCALES = ("none", "microfacet")
 
 BASES: dict[str, Callable[..., Any]] = {"paper": PaperBasis, "halfdiff": HalfDiffBasis}
 DEFAULT_BASIS = "halfdiff"

@@ -187,17 +187,13 @@ def _soft(v, t):
     return np.sign(v) * np.maximum(np.abs(v) - t, 0.0)
 
 
-def _gap(op: _Operator, x, u, g, lam_w):
-    """(primal objective, relative duality gap) at x; the dual point is r scaled by s so that
-    |A^T (s r)| <= lam w, dual = s b^T r - s^2 / 2 ||r||^2."""
-    loss = op.loss(x, u)
-    primal = loss + float(np.sum(lam_w * np.abs(x)))
-    corr = np.abs(g)  # |A^T r|
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(corr > 0, lam_w / corr, np.inf)
-    s = min(1.0, float(np.min(ratio))) if ratio.size else 1.0
-    rr = 2.0 * loss
-    dual = s * op.btr(x) - 0.5 * s * s * rr
+def _gap(op: _Operator, x, loss, g, lam_w):
+    """(primal objective, relative duality gap) at x with loss = 1/2 ||A x - b||^2; the dual
+    point is r scaled by s so that |A^T (s r)| <= lam w, dual = s b^T r - s^2 / 2 ||r||^2."""
+    primal = loss + float(lam_w @ np.abs(x))
+    worst = float(np.max(np.abs(g) / lam_w)) if g.size else 0.0  # max |A^T r|_j / (lam w_j)
+    s = 1.0 if worst <= 1.0 else 1.0 / worst
+    dual = s * op.btr(x) - s * s * loss
     if primal <= 0:
         return primal, 0.0
     return primal, max(0.0, (primal - dual) / primal)
@@ -270,7 +266,7 @@ def sparsa(
     if lam_final >= lam_max and x0 is None:
         u = op.apply(z)
         g = op.grad(z, u)
-        p, gp = _gap(op, z, u, g, lam_final * lam_w_unit)
+        p, gp = _gap(op, z, op.loss(z, u), g, lam_final * lam_w_unit)
         return SparsaResult(
             np.zeros(J), np.array([p]), np.array([gp]), np.array([0]), "zero", 0,
             lam_final, lam_max, False,
@@ -289,7 +285,8 @@ def sparsa(
         stage_tol = tol if final_stage else max(tol, 1e-2)
         lw = lam_k * lam_w_unit
         alpha = 1.0
-        phi = op.loss(z, u) + float(np.sum(lw * np.abs(z)))
+        loss = op.loss(z, u)
+        phi = loss + float(lw @ np.abs(z))
         history = [phi]
         prev_phi = phi
         while iterations < max_iter:
@@ -303,7 +300,8 @@ def sparsa(
                     break
                 du = op.apply(dz)
                 u_new = u + du
-                phi_new = op.loss(z_new, u_new) + float(np.sum(lw * np.abs(z_new)))
+                loss_new = op.loss(z_new, u_new)
+                phi_new = loss_new + float(lw @ np.abs(z_new))
                 if phi_new <= max(history[-M_NONMONOTONE:]) - 0.5 * SIGMA * alpha * dz2:
                     break
                 alpha = min(ALPHA_MAX, 2.0 * alpha)
@@ -311,17 +309,17 @@ def sparsa(
                     break
             iterations += 1
             if dz2 == 0.0:
-                phi_new, u_new = phi, u
+                phi_new, u_new, loss_new = phi, u, loss
                 z_new = z
                 quad = 0.0
             else:
                 quad = op.quad(dz, du)
-            z, u, phi = z_new, u_new, phi_new
+            z, u, phi, loss = z_new, u_new, phi_new, loss_new
             g = op.grad(z, u)
             history.append(phi)
             if dz2 > 0:
                 alpha = min(ALPHA_MAX, max(ALPHA_MIN, quad / dz2))
-            primal, rel_gap = _gap(op, z, u, g, lw)
+            primal, rel_gap = _gap(op, z, loss, g, lw)
             if final_stage:
                 objs.append(primal)
                 gaps.append(rel_gap)
@@ -337,7 +335,7 @@ def sparsa(
             if iterations >= max_iter and not (final_stage and stop in ("gap", "objective")):
                 stop = "max_iter"
             if not final_stage:
-                primal, rel_gap = _gap(op, z, u, g, lam_final * lam_w_unit)
+                primal, rel_gap = _gap(op, z, loss, g, lam_final * lam_w_unit)
                 objs.append(primal)
                 gaps.append(rel_gap)
                 nnzs.append(int(np.count_nonzero(z)))

@@ -26,6 +26,7 @@ which rows were taken.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import scipy.sparse as sp
@@ -114,20 +115,22 @@ def assemble(
     chunk_pixels: int | None = None,
     pixels=None,
     rng=None,
+    progress: Callable[[int], object] | None = None,
 ) -> np.ndarray:
     """System matrix (C, P, J) for world normals (P, 3) and view directions (P, 3) toward the
     camera (None: orthographic (0, 0, 1)) under ``lighting`` (Environment or PointLights).
 
     Fast path by basis structure; bases without one fall back to `assemble_direct`.
-    ``chunk_pixels`` bounds working memory (default: ~200 MB per chunk).
+    ``chunk_pixels`` bounds working memory (default: ~200 MB per chunk). ``progress``, if given,
+    is called with the number of rows finished after each chunk.
     """
     dt = _check_dtype(dtype)
     n, v, d, w = _prepare(normals, views, lighting, pixels, rng)
     if isinstance(basis, PaperBasis):
-        return _assemble_paper(basis, n, v, d, w, dt, chunk_pixels)
+        return _assemble_paper(basis, n, v, d, w, dt, chunk_pixels, progress)
     if isinstance(basis, HalfDiffBasis):
-        return _assemble_halfdiff(basis, n, v, d, w, dt, chunk_pixels)
-    return _assemble_direct(basis, n, v, d, w, dt, chunk_pixels)
+        return _assemble_halfdiff(basis, n, v, d, w, dt, chunk_pixels, progress)
+    return _assemble_direct(basis, n, v, d, w, dt, chunk_pixels, progress)
 
 
 def assemble_direct(
@@ -148,12 +151,17 @@ def assemble_direct(
     return _assemble_direct(basis, n, v, d, w, dt, chunk_pixels)
 
 
+def _report(progress, sl: slice) -> None:
+    if progress is not None:
+        progress(sl.stop - sl.start)
+
+
 def _chunks(total: int, size: int):
     for start in range(0, total, size):
         yield slice(start, min(total, start + size))
 
 
-def _assemble_direct(basis, n, v, d, w, dt, chunk_pixels):
+def _assemble_direct(basis, n, v, d, w, dt, chunk_pixels, progress=None):
     P, C, J, D = n.shape[0], w.shape[1], basis.n_functions, d.shape[0]
     out = np.zeros((C, P, J), dtype=dt)
     size = chunk_pixels or max(1, _BUDGET_BYTES // max(1, 8 * D * (J + 8)))
@@ -165,10 +173,11 @@ def _assemble_direct(basis, n, v, d, w, dt, chunk_pixels):
         vals = basis.eval(wi.reshape(-1, 3), np.repeat(wo, D, axis=0)).reshape(p, D, J)
         cos = np.clip(wi[..., 2], 0.0, None)  # (p, D)
         out[:, sl, :] = np.einsum("dc,pd,pdj->cpj", w, cos, vals)
+        _report(progress, sl)
     return out
 
 
-def _assemble_paper(basis: PaperBasis, n, v, d, w, dt, chunk_pixels):
+def _assemble_paper(basis: PaperBasis, n, v, d, w, dt, chunk_pixels, progress=None):
     P, C = n.shape[0], w.shape[1]
     K, L, D = basis.n_cosines, basis.n_bands, d.shape[0]
     _, ms = sh_index(L)
@@ -193,10 +202,11 @@ def _assemble_paper(basis: PaperBasis, n, v, d, w, dt, chunk_pixels):
         for c in range(C):
             mom = np.matmul(x * wt[c][None, None, :], y)  # (p, K, M)
             out[c, sl] = mom[:, :, ms] * plm[:, None, :].astype(dt)
+        _report(progress, sl)
     return out.reshape(C, P, basis.n_functions)
 
 
-def _assemble_halfdiff(basis: HalfDiffBasis, n, v, d, w, dt, chunk_pixels):
+def _assemble_halfdiff(basis: HalfDiffBasis, n, v, d, w, dt, chunk_pixels, progress=None):
     P, C, D = n.shape[0], w.shape[1], d.shape[0]
     NA, BM = basis.n_theta_h, basis.n_theta_d * basis.n_phi_d
     out = np.zeros((C, P, basis.n_functions), dtype=dt)
@@ -217,6 +227,7 @@ def _assemble_halfdiff(basis: HalfDiffBasis, n, v, d, w, dt, chunk_pixels):
         uh, cd, c2 = half_diff_cosines(wia, wo[pp])
         a, t = hat_weights(uh, NA)
         fac = basis.factors(cd, c2)  # (BM, n_act)
+        lam = lam * basis.scale(cos, wo[pp, 2])[:, None]
         g = (lam.T[:, None, :] * fac[None, :, :]).reshape(C * BM, -1).T  # (n_act, C*BM)
         k = np.arange(len(pp))
         rows = np.concatenate([pp * NA + a, pp * NA + a + 1])
@@ -225,6 +236,7 @@ def _assemble_halfdiff(basis: HalfDiffBasis, n, v, d, w, dt, chunk_pixels):
         )
         res = np.asarray(s @ g).reshape(p, NA, C, BM)  # (p, A, C, BM)
         out[:, sl, 1:] = np.moveaxis(res, 2, 0).reshape(C, p, NA * BM)
+        _report(progress, sl)
     return out
 
 

@@ -18,6 +18,7 @@ def random_normals(rng, n):
 BASES = [
     ("paper", {"n_bands": 6, "n_cosines": 5}),
     ("halfdiff", {"n_theta_h": 7, "n_theta_d": 3, "n_phi_d": 2}),
+    ("halfdiff", {"n_theta_h": 5, "n_theta_d": 2, "lobe_scale": "microfacet"}),
 ]
 
 

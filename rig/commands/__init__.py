@@ -6,4 +6,6 @@ Add a module here (one name per line) with a ``register(subparsers)`` function.
 MODULES: list[str] = [
     "devices",
     "capture",
+    "reconstruct",
+    "calibrate",
 ]

@@ -1,0 +1,116 @@
+"""The BRDF file: one versioned ``.npz`` holding a `FittedBRDF` (read with allow_pickle=False).
+
+Keys (format version 1):
+
+``format``        "rig-brdf" (str)
+``version``       1 (int64)
+``basis``         basis name (str), ``basis_params`` its parameters (JSON str)
+``coefficients``  (C, J) float64, C = 3 (RGB) or 1
+``settings``      fit settings (JSON str), ``diagnostics`` per-channel results (JSON str)
+
+`save_brdf` writes to a temporary name in the same folder and renames (atomic); `load_brdf`
+raises `FormatError` naming the file for a wrong format, version or a missing key. `export_merl`
+tabulates the BRDF at the MERL bin centres (`reconstruct.merl.tabulate_merl`) and writes
+``.binary``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from reconstruct.bases import make_basis
+from reconstruct.fit import FittedBRDF
+from reconstruct.merl import tabulate_merl, write_merl
+from rig.errors import FormatError, InputError, RigError
+
+FORMAT = "rig-brdf"
+VERSION = 1
+KEYS = ("format", "version", "basis", "basis_params", "coefficients", "settings", "diagnostics")
+
+
+def _json(value) -> str:
+    return json.dumps(value, sort_keys=True, allow_nan=True, default=_default)
+
+
+def _default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"{type(o).__name__} is not JSON-serialisable")
+
+
+def save_brdf(path: str | Path, brdf: FittedBRDF) -> Path:
+    """Write ``brdf`` to ``path`` (.npz) atomically; returns the path."""
+    path = Path(path)
+    arrays = {
+        "format": np.array(FORMAT),
+        "version": np.array(VERSION, dtype=np.int64),
+        "basis": np.array(brdf.basis.name),
+        "basis_params": np.array(_json(brdf.basis.params)),
+        "coefficients": np.asarray(brdf.coefficients, dtype=np.float64),
+        "settings": np.array(_json(brdf.settings)),
+        "diagnostics": np.array(_json(brdf.diagnostics)),
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".part", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_brdf(path: str | Path) -> FittedBRDF:
+    """Read a BRDF file written by `save_brdf` (FormatError / InputError on a bad file)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such BRDF file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in KEYS if k not in z.files]
+            if "format" in z.files and str(z["format"]) != FORMAT:
+                raise FormatError(f"{path}: format {str(z['format'])!r} is not {FORMAT!r}")
+            if missing:
+                raise FormatError(f"{path}: BRDF file is missing key(s) {', '.join(missing)}")
+            version = int(z["version"])
+            if version != VERSION:
+                raise FormatError(
+                    f"{path}: BRDF file version {version} is not supported; this rig reads "
+                    f"version {VERSION}"
+                )
+            name = str(z["basis"])
+            params = json.loads(str(z["basis_params"]))
+            coefficients = np.array(z["coefficients"], dtype=np.float64)
+            settings = json.loads(str(z["settings"]))
+            diagnostics = json.loads(str(z["diagnostics"]))
+    except RigError:
+        raise
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+        raise FormatError(f"{path}: not a readable rig BRDF file ({exc})") from exc
+    try:
+        basis = make_basis(name, **params)
+        return FittedBRDF(basis, coefficients, settings, diagnostics)
+    except RigError as exc:
+        raise FormatError(f"{path}: {exc}") from exc
+
+
+def export_merl(brdf, path: str | Path) -> Path:
+    """Tabulate any BRDF (a `FittedBRDF` or a model) and write it as MERL ``.binary``."""
+    path = Path(path)
+    write_merl(path, tabulate_merl(brdf))
+    return path
+
+
+__all__ = ["FORMAT", "VERSION", "export_merl", "load_brdf", "save_brdf"]

@@ -1,0 +1,87 @@
+"""Physical plausibility of a BRDF: negativity, reciprocity, energy (white furnace). Pure numpy.
+
+`plausibility(brdf)` samples rho on a fixed grid of (wi, wo) pairs over the upper hemisphere and
+returns a frozen `PlausibilityReport`:
+
+* ``negative_fraction``: fraction of sampled values (all channels) below zero;
+* ``reciprocity_error``: max |rho(wi, wo) - rho(wo, wi)| / max |rho| over the samples;
+* ``albedo`` (n_incidence, C): directional albedo a(theta_i) = integral rho cos(theta_o) dwo at
+  the incidence angles ``incidence_deg`` (energy conservation asks a <= 1 everywhere).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from reconstruct.frames import from_spherical
+
+
+@dataclass(frozen=True, eq=False)
+class PlausibilityReport:
+    """See the module docstring. ``max_albedo`` is the largest albedo over angles and channels."""
+
+    negative_fraction: float
+    reciprocity_error: float
+    incidence_deg: np.ndarray
+    albedo: np.ndarray
+
+    @property
+    def max_albedo(self) -> float:
+        return float(np.max(self.albedo))
+
+    @property
+    def energy_conserving(self) -> bool:
+        return self.max_albedo <= 1.0 + 1e-3
+
+    def summary(self) -> dict:
+        return {
+            "negative_fraction": self.negative_fraction,
+            "reciprocity_error": self.reciprocity_error,
+            "incidence_deg": self.incidence_deg.tolist(),
+            "albedo": self.albedo.tolist(),
+            "max_albedo": self.max_albedo,
+        }
+
+
+def hemisphere_quadrature(n_theta: int, n_phi: int) -> tuple[np.ndarray, np.ndarray]:
+    """Directions (n_theta n_phi, 3) and weights cos(theta) dw: Gauss-Legendre in cos(theta) on
+    [0, 1] times the midpoint rule in phi; the weights sum to pi."""
+    x, w = np.polynomial.legendre.leggauss(n_theta)
+    mu, wmu = 0.5 * (x + 1.0), 0.5 * w
+    phi = 2.0 * np.pi * (np.arange(n_phi) + 0.5) / n_phi
+    d = from_spherical(np.arccos(mu)[:, None], phi[None, :]).reshape(-1, 3)
+    weights = (wmu * mu)[:, None] * np.full(n_phi, 2.0 * np.pi / n_phi)[None, :]
+    return d, weights.reshape(-1)
+
+
+def plausibility(
+    brdf, *, incidence_deg=(0, 15, 30, 45, 60, 75, 85), n_theta: int = 48, n_phi: int = 96
+) -> PlausibilityReport:
+    """Plausibility report of any BRDF with ``eval(wi, wo) -> (..., C)``."""
+    inc = np.asarray(incidence_deg, dtype=float)
+    wo_q, wts = hemisphere_quadrature(n_theta, n_phi)
+    albedo = []
+    values = []
+    for t in np.radians(inc):
+        wi = np.broadcast_to(from_spherical(t, 0.0), wo_q.shape)
+        rho = np.asarray(brdf.eval(wi, wo_q))
+        albedo.append(wts @ rho)
+        values.append(rho)
+    vals = np.concatenate(values)
+    # reciprocity on pseudo-random pairs away from the horizon (fixed seed: reproducible)
+    gen = np.random.default_rng(12345)
+    a = from_spherical(np.arccos(gen.uniform(0.05, 1, 4096)), gen.uniform(-np.pi, np.pi, 4096))
+    b = from_spherical(np.arccos(gen.uniform(0.05, 1, 4096)), gen.uniform(-np.pi, np.pi, 4096))
+    fwd, bwd = np.asarray(brdf.eval(a, b)), np.asarray(brdf.eval(b, a))
+    scale = max(float(np.max(np.abs(fwd))), float(np.max(np.abs(vals))), 1e-300)
+    return PlausibilityReport(
+        negative_fraction=float(np.mean(vals < 0)),
+        reciprocity_error=float(np.max(np.abs(fwd - bwd)) / scale),
+        incidence_deg=inc,
+        albedo=np.asarray(albedo),
+    )
+
+
+__all__ = ["PlausibilityReport", "hemisphere_quadrature", "plausibility"]

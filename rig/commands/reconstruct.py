@@ -1,0 +1,410 @@
+"""`rig reconstruct`, `rig render`, `rig brdf export|plot`: the sparse BRDF fit at the command line.
+
+``rig reconstruct`` is split so that other input sources plug in: an input function turns the
+arguments into `Measurements` (`measurements_from_images` reads --image/--normals/--env); the
+rest (fit, plausibility, summary, save) is `fit_and_save`, shared by every source.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from rig.errors import ConfigError, InputError
+
+DEFAULT_ENV_HEIGHT = 64
+DEFAULT_PIXELS = 10_000
+
+
+@dataclass(frozen=True, eq=False)
+class Measurements:
+    """What the fit needs: masked pixels b (P, 3), world normals (P, 3), views (P, 3) or None
+    (orthographic), the lighting (Environment / PointLights) and a description for the summary
+    and the file's settings."""
+
+    b: np.ndarray
+    normals: np.ndarray
+    views: np.ndarray | None
+    lighting: object
+    description: dict = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------------------------
+# reading inputs
+
+
+def _read_rgb(path: str, what: str) -> np.ndarray:
+    from capture.exr import read_exr
+
+    arr = read_exr(path)
+    if arr.ndim != 3 or arr.shape[2] != 3:
+        raise InputError(f"{path}: {what} has shape {arr.shape}; expected (H, W, 3) RGB")
+    return arr
+
+
+def read_environment(path: str, height: int | None):
+    """An `Environment` from a lat-long EXR, downsampled (energy preserving) to ``height``."""
+    from reconstruct.envmap import Environment
+
+    arr = _read_rgb(path, "environment map")
+    try:
+        env = Environment(arr)
+        if height is not None and height < env.height:
+            env = env.downsample(height)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from exc
+    return env
+
+
+def measurements_from_images(args: argparse.Namespace) -> Measurements:
+    """--image, --normals, --env -> Measurements (every check names the file at fault)."""
+    from reconstruct.fit import flatten_measurements
+
+    image = _read_rgb(args.image, "image")
+    normals = _read_rgb(args.normals, "normal map")
+    if image.shape != normals.shape:
+        raise InputError(
+            f"{args.image}: image is {image.shape[1]}x{image.shape[0]} but normal map "
+            f"{args.normals} is {normals.shape[1]}x{normals.shape[0]}; they must match"
+        )
+    if not np.all(np.isfinite(normals)):
+        raise InputError(f"{args.normals}: normal map contains NaN or infinite values")
+    env = read_environment(args.env, args.env_height)
+    try:
+        b, n, _, _ = flatten_measurements(image, normals)
+    except InputError as exc:
+        culprit = args.image if str(exc).startswith("image") else args.normals
+        raise InputError(f"{culprit}: {exc}") from exc
+    desc = {
+        "source": "images",
+        "image": str(args.image),
+        "normals": str(args.normals),
+        "env": str(args.env),
+        "env_size": [env.height, env.width],
+        "image_size": [image.shape[0], image.shape[1]],
+    }
+    return Measurements(b, n, None, env, desc)
+
+
+#: input sources of `rig reconstruct`: name -> (is it requested?, reader)
+SOURCES: dict[str, tuple[Callable[[argparse.Namespace], bool], Callable]] = {
+    "images": (lambda a: a.image is not None, measurements_from_images),
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# progress
+
+
+_STAGES = {"assemble": "system matrix", "lambda": "lambda (held out)", "solve": "SpaRSA"}
+
+
+class _Bars:
+    """tqdm bars (stderr) per stage, fed by the fit's progress(stage, advance, total) hook."""
+
+    def __init__(self, quiet: bool = False):
+        self.bars: dict = {}
+        self.quiet = quiet
+
+    def __call__(self, stage: str, advance: int, total: int) -> None:
+        from tqdm import tqdm
+
+        bar = self.bars.get(stage)
+        if bar is None:
+            unit = "px" if stage == "assemble" else "fit"
+            bar = tqdm(total=total, desc=_STAGES.get(stage, stage), unit=unit, file=sys.stderr,
+                       disable=self.quiet, leave=False)  # fmt: skip
+            self.bars[stage] = bar
+        bar.update(advance)
+
+    def close(self) -> None:
+        for bar in self.bars.values():
+            bar.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# rig reconstruct
+
+
+def _parse_basis_params(items: list[str] | None) -> dict:
+    params: dict = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--basis-param {item!r}: expected KEY=VALUE, e.g. n_theta_h=32")
+        try:
+            params[key] = json.loads(value)
+        except json.JSONDecodeError:
+            params[key] = value
+    return params
+
+
+def _lambda_arg(text: str):
+    from reconstruct.sparsa import parse_lambda
+
+    kind, value = parse_lambda(text)
+    return text if kind != "abs" else value
+
+
+def fit_and_save(meas: Measurements, args: argparse.Namespace) -> int:
+    """Fit, check plausibility, print the summary paragraph and save the BRDF file."""
+    from reconstruct.bases import make_basis
+    from reconstruct.brdffile import save_brdf
+    from reconstruct.fit import FittedBRDF, fit_brdf
+    from reconstruct.plausibility import plausibility
+
+    basis = make_basis(args.basis, **_parse_basis_params(args.basis_param))
+    bars = _Bars(getattr(args, "quiet", False))
+    try:
+        fitted = fit_brdf(
+            meas.b, meas.normals, meas.lighting, views=meas.views, basis=basis,
+            lam=_lambda_arg(args.lam), pixels=args.pixels, rng=args.seed,
+            dtype=np.float32 if args.float32 else np.float64, progress=bars,
+        )  # fmt: skip
+    finally:
+        bars.close()
+    report = plausibility(fitted)
+    settings = dict(fitted.settings, **{"input": meas.description, "seed": args.seed})
+    diagnostics = dict(fitted.diagnostics, plausibility=report.summary())
+    fitted = FittedBRDF(fitted.basis, fitted.coefficients, settings, diagnostics)
+    out = save_brdf(args.out, fitted)
+    print(_summary(fitted, report, meas, out))
+    return 0
+
+
+def _summary(fitted, report, meas: Measurements, out: Path) -> str:
+    d = fitted.diagnostics
+    res = ", ".join(f"{100 * c['residual_rel']:.2f}%" for c in d["channels"])
+    nnz = "/".join(str(k) for k in fitted.nnz)
+    s = fitted.settings
+    if "auto" in d:
+        lam = f"{d['auto']['chosen_fraction']:g} lambda_max (auto, held-out pixels)"
+    elif s["lambda_kind"] == "fraction":
+        lam = f"{s['lambda_value']:g} lambda_max"
+    else:
+        lam = f"{s['lambda_value']:g}"
+    src = meas.description.get("image", meas.description.get("source", "the input"))
+    return (
+        f"Fitted basis {fitted.basis.name!r} ({fitted.basis.n_functions} functions) to "
+        f"{s['pixels']} of {s['pixels_masked']} object pixels of {src}; fit residual (relative "
+        f"RMS, R/G/B) {res}; non-zero coefficients {nnz} of {fitted.basis.n_functions}; "
+        f"lambda {lam}. Plausibility: {100 * report.negative_fraction:.2f}% negative values, "
+        f"reciprocity error {report.reciprocity_error:.2g}, directional albedo at most "
+        f"{report.max_albedo:.3f} ({'energy conserving' if report.energy_conserving else 'gains energy'}). "
+        f"Wrote {out}."
+    )
+
+
+def cmd_reconstruct(args: argparse.Namespace) -> int:
+    chosen = [name for name, (wanted, _) in SOURCES.items() if wanted(args)]
+    if not chosen:
+        raise ConfigError("reconstruct: no input given; use --image with --normals and --env")
+    if len(chosen) > 1:
+        raise ConfigError(f"reconstruct: give one input source, not {', '.join(chosen)}")
+    if chosen == ["images"] and (args.normals is None or args.env is None):
+        raise ConfigError("reconstruct: --image needs --normals and --env")
+    meas = SOURCES[chosen[0]][1](args)
+    return fit_and_save(meas, args)
+
+
+# ---------------------------------------------------------------------------------------------
+# rig render / rig brdf
+
+
+def load_any_brdf(path: str):
+    """A BRDF from a rig `.npz` file or a MERL `.binary`."""
+    from reconstruct.brdffile import load_brdf
+    from reconstruct.merl import read_merl
+
+    p = Path(path)
+    if p.suffix == ".npz":
+        return load_brdf(p)
+    if p.suffix == ".binary":
+        return read_merl(p)
+    raise InputError(f"{path}: unknown BRDF file type {p.suffix!r}; expected .npz or .binary")
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from capture.exr import write_exr
+    from reconstruct.render import render
+
+    brdf = load_any_brdf(args.brdf)
+    normals = _read_rgb(args.normals, "normal map")
+    if not np.all(np.isfinite(normals)):
+        raise InputError(f"{args.normals}: normal map contains NaN or infinite values")
+    mask = np.linalg.norm(normals, axis=-1) >= 0.5
+    if not mask.any():
+        raise InputError(f"{args.normals}: the mask is empty (no normal has length >= 0.5)")
+    env = read_environment(args.env, args.env_height)
+    with tqdm(total=int(mask.sum()), desc="render", unit="px", file=sys.stderr) as bar:
+        image = render(brdf, normals, env, progress=bar.update)
+    write_exr(args.out, image.astype(np.float32), {"rig_brdf": str(args.brdf), "rig_env": args.env})
+    print(f"Rendered {args.brdf} on {args.normals} under {args.env}; wrote {args.out}.")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from reconstruct.brdffile import export_merl, load_brdf
+
+    if args.format != "merl":
+        raise ConfigError(f"brdf export: format {args.format!r} is unknown; valid formats: merl")
+    brdf = load_brdf(args.brdf)
+    export_merl(brdf, args.out)
+    print(f"Exported {args.brdf} as MERL .binary to {args.out}.")
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    brdf = load_any_brdf(args.brdf)
+    plot_brdf(brdf, args.out, title=Path(args.brdf).name, size=args.size)
+    print(f"Plotted {args.brdf} to {args.out}.")
+    return 0
+
+
+def plot_brdf(brdf, out: str | Path, *, title: str = "", size: int = 64) -> Path:
+    """A one-page figure: theta_h and theta_d slices, polar lobes in the plane of incidence at
+    several incidence angles, and spheres rendered under two environments (tone-mapped)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from reconstruct.frames import from_spherical, half_diff_to_io
+    from reconstruct.render import render, render_sphere_normals
+    from sim.environments import make_environment
+
+    fig, ax = plt.subplots(2, 3, figsize=(13, 8))
+    th = np.radians(np.linspace(0, 89.5, 180))
+    for td_deg in (5, 30, 60):
+        wi, wo = half_diff_to_io(th, np.radians(td_deg), np.pi / 2)
+        rho = brdf.eval(wi, wo)
+        ax[0, 0].semilogy(np.degrees(th), np.clip(rho[:, 1], 1e-4, None), label=f"θd={td_deg}°")
+    ax[0, 0].set(xlabel="θh (deg)", ylabel="ρ green (1/sr)", title="θh slices (φd = 90°)")
+    ax[0, 0].legend()
+    td = np.radians(np.linspace(0, 89.5, 180))
+    for th_deg in (0, 10, 30):
+        wi, wo = half_diff_to_io(np.radians(th_deg), td, np.pi / 2)
+        rho = brdf.eval(wi, wo)
+        ax[0, 1].semilogy(np.degrees(td), np.clip(rho[:, 1], 1e-4, None), label=f"θh={th_deg}°")
+    ax[0, 1].set(xlabel="θd (deg)", ylabel="ρ green (1/sr)", title="θd slices (φd = 90°)")
+    ax[0, 1].legend()
+    polar = fig.add_subplot(2, 3, 3, projection="polar")
+    ax[0, 2].remove()
+    ang = np.radians(np.linspace(-89, 89, 357))
+    for inc in (0, 30, 60):
+        wi = from_spherical(np.radians(inc), np.pi)
+        wo = from_spherical(np.abs(ang), np.where(ang >= 0, 0.0, np.pi))
+        rho = brdf.eval(np.broadcast_to(wi, wo.shape), wo)[:, 1] * np.cos(ang)
+        polar.plot(ang, np.clip(rho, 0, None), label=f"θi={inc}°")
+    polar.set_thetamin(-90)
+    polar.set_thetamax(90)
+    polar.set_theta_zero_location("N")
+    polar.set_title("lobes ρ cos θo, plane of incidence")
+    polar.legend(loc="lower right", fontsize=7)
+    normals = render_sphere_normals(size)
+    for k, name in enumerate(("studio", "sunset")):
+        img = render(brdf, normals, make_environment(name, height=32, seed=0))
+        ax[1, k].imshow(_tonemap(img))
+        ax[1, k].set(title=f"sphere under {name!r}", xticks=[], yticks=[])
+    ax[1, 2].axis("off")
+    fig.suptitle(title)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+    return out
+
+
+def _tonemap(img: np.ndarray) -> np.ndarray:
+    x = np.clip(img, 0.0, None)
+    x = x / (1.0 + x)
+    return np.clip(np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055), 0, 1)
+
+
+# ---------------------------------------------------------------------------------------------
+# parsers
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = 0
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a positive integer")
+    return v
+
+
+def _env_height(text: str) -> int:
+    v = _positive_int(text)
+    if v < 2:
+        raise argparse.ArgumentTypeError(f"{text!r}: the environment height must be >= 2")
+    return v
+
+
+def register(subparsers) -> None:
+    from reconstruct.bases import BASES, DEFAULT_BASIS
+
+    p = subparsers.add_parser(
+        "reconstruct", help="fit a sparse BRDF to an image with known normals and lighting"
+    )
+    p.add_argument("--image", help="linear HDR image of the object (EXR, RGB)")
+    p.add_argument("--normals", help="world-space normal map (EXR; length < 0.5 = background)")
+    p.add_argument("--env", help="lat-long environment map that lit the image (EXR)")
+    p.add_argument("--basis", default=DEFAULT_BASIS, choices=sorted(BASES),
+                   help=f"basis (default {DEFAULT_BASIS})")  # fmt: skip
+    p.add_argument("--basis-param", action="append", metavar="KEY=VALUE",
+                   help="basis parameter (repeatable), e.g. n_theta_h=32")  # fmt: skip
+    p.add_argument("--lambda", dest="lam", default="auto",
+                   help="auto (held-out pixels), a number, or a fraction like 0.001max")  # fmt: skip
+    p.add_argument("--pixels", type=_positive_int, default=DEFAULT_PIXELS,
+                   help=f"random object pixels used in the fit (default {DEFAULT_PIXELS})")  # fmt: skip
+    p.add_argument("--env-height", type=_env_height, default=DEFAULT_ENV_HEIGHT,
+                   help=f"environment resolution of the fit (default {DEFAULT_ENV_HEIGHT})")  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="pixel sampling seed (default 0)")
+    p.add_argument("--float32", action="store_true", help="assemble A in float32")
+    p.add_argument("--out", required=True, help="BRDF file to write (.npz)")
+    p.set_defaults(func=cmd_reconstruct)
+
+    r = subparsers.add_parser("render", help="render a BRDF on a normal map under an environment")
+    r.add_argument("--brdf", required=True, help="rig BRDF file (.npz) or MERL .binary")
+    r.add_argument("--normals", required=True, help="world-space normal map (EXR)")
+    r.add_argument("--env", required=True, help="lat-long environment map (EXR)")
+    r.add_argument("--env-height", type=_env_height, default=DEFAULT_ENV_HEIGHT,
+                   help=f"environment resolution (default {DEFAULT_ENV_HEIGHT})")  # fmt: skip
+    r.add_argument("--out", required=True, help="image to write (EXR)")
+    r.set_defaults(func=cmd_render)
+
+    b = subparsers.add_parser("brdf", help="BRDF files: export, plot")
+    bs = b.add_subparsers(dest="brdf_command", metavar="ACTION", required=True)
+    e = bs.add_parser("export", help="export a rig BRDF file to another format")
+    e.add_argument("brdf", help="rig BRDF file (.npz)")
+    e.add_argument("--format", default="merl", help="output format (merl)")
+    e.add_argument("--out", required=True, help="file to write (.binary)")
+    e.set_defaults(func=cmd_export)
+    pl = bs.add_parser("plot", help="plot slices, lobes and rendered spheres of a BRDF")
+    pl.add_argument("brdf", help="rig BRDF file (.npz) or MERL .binary")
+    pl.add_argument("--out", required=True, help="image to write (.png)")
+    pl.add_argument("--size", type=_positive_int, default=64, help="sphere size in pixels")
+    pl.set_defaults(func=cmd_plot)
+
+
+__all__ = [
+    "SOURCES",
+    "Measurements",
+    "fit_and_save",
+    "load_any_brdf",
+    "measurements_from_images",
+    "plot_brdf",
+    "read_environment",
+    "register",
+]

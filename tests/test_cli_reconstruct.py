@@ -1,0 +1,115 @@
+"""`rig reconstruct`, `rig render`, `rig brdf export|plot` on small files through rig.cli.main."""
+
+import numpy as np
+import pytest
+
+from capture.exr import read_exr, write_exr
+from reconstruct import Environment, make_brdf, render, render_sphere_normals
+from reconstruct.brdffile import load_brdf
+from reconstruct.merl import read_merl
+from rig.cli import main
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    rng = np.random.default_rng(0)
+    env = rng.random((8, 16, 3)).astype(np.float32) ** 3 * 4
+    normals = render_sphere_normals(20).astype(np.float32)
+    image = render(make_brdf("lambert", albedo=(0.5, 0.4, 0.3)), normals, Environment(env))
+    write_exr(d / "env.exr", env)
+    write_exr(d / "normals.exr", normals)
+    write_exr(d / "image.exr", image)
+    return d
+
+
+def test_reconstruct_then_render_reproduces_the_image(files, capsys):
+    d = files
+    rc = main(["reconstruct", "--image", str(d / "image.exr"), "--normals", str(d / "normals.exr"),
+               "--env", str(d / "env.exr"), "--basis-param", "n_theta_h=6", "--out",
+               str(d / "m.npz")])  # fmt: skip
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "fit residual" in out and "non-zero coefficients" in out and "Plausibility" in out
+    fitted = load_brdf(d / "m.npz")
+    np.testing.assert_allclose(fitted.coefficients[:, 0], [0.5, 0.4, 0.3], rtol=1e-3)
+    assert fitted.settings["input"]["image"].endswith("image.exr")
+    assert "plausibility" in fitted.diagnostics
+    rc = main(["render", "--brdf", str(d / "m.npz"), "--normals", str(d / "normals.exr"),
+               "--env", str(d / "env.exr"), "--out", str(d / "again.exr")])  # fmt: skip
+    assert rc == 0
+    again, original = read_exr(d / "again.exr"), read_exr(d / "image.exr")
+    np.testing.assert_allclose(again, original, rtol=2e-3, atol=1e-6)
+
+
+def test_export_merl_and_render_it_and_plot(files):
+    d = files
+    if not (d / "m.npz").exists():
+        assert main(["reconstruct", "--image", str(d / "image.exr"), "--normals",
+                     str(d / "normals.exr"), "--env", str(d / "env.exr"), "--lambda", "0.001max",
+                     "--out", str(d / "m.npz")]) == 0  # fmt: skip
+    assert main(["brdf", "export", str(d / "m.npz"), "--format", "merl", "--out",
+                 str(d / "m.binary")]) == 0  # fmt: skip
+    merl = read_merl(d / "m.binary")
+    wi = np.array([[0.3, 0.0, np.sqrt(1 - 0.09)]])
+    np.testing.assert_allclose(merl.eval(wi, wi), load_brdf(d / "m.npz").eval(wi, wi), rtol=0.02)
+    assert main(["render", "--brdf", str(d / "m.binary"), "--normals", str(d / "normals.exr"),
+                 "--env", str(d / "env.exr"), "--out", str(d / "merl.exr")]) == 0  # fmt: skip
+    assert read_exr(d / "merl.exr").shape == (20, 20, 3)
+    assert main(["brdf", "plot", str(d / "m.npz"), "--size", "16", "--out",
+                 str(d / "m.png")]) == 0  # fmt: skip
+    assert (d / "m.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def run_error(args, capsys):
+    rc = main(args)
+    err = capsys.readouterr().err
+    assert rc == 1 and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+    return err
+
+
+def test_bad_inputs_give_one_line_and_write_nothing(files, tmp_path, capsys):
+    d = files
+    small = tmp_path / "small.exr"
+    write_exr(small, np.ones((10, 10, 3), np.float32))
+    out = tmp_path / "m.npz"
+    base = ["reconstruct", "--normals", str(d / "normals.exr"), "--env", str(d / "env.exr"),
+            "--out", str(out)]  # fmt: skip
+    err = run_error([*base, "--image", str(small)], capsys)
+    assert "small.exr" in err and "must match" in err
+    nan = tmp_path / "nan.exr"
+    img = read_exr(d / "image.exr")
+    img[10, 10] = np.nan
+    write_exr(nan, img)
+    err = run_error([*base, "--image", str(nan)], capsys)
+    assert "nan.exr" in err and "NaN" in err
+    empty = tmp_path / "empty.exr"
+    write_exr(empty, np.zeros((20, 20, 3), np.float32))
+    err = run_error(["reconstruct", "--image", str(d / "image.exr"), "--normals", str(empty),
+                     "--env", str(d / "env.exr"), "--out", str(out)], capsys)  # fmt: skip
+    assert "empty.exr" in err and "mask is empty" in err
+    square = tmp_path / "square.exr"
+    write_exr(square, np.ones((8, 8, 3), np.float32))
+    err = run_error(["reconstruct", "--image", str(d / "image.exr"), "--normals",
+                     str(d / "normals.exr"), "--env", str(square), "--out", str(out)], capsys)  # fmt: skip
+    assert "square.exr" in err and "lat-long" in err
+    grey = tmp_path / "grey.exr"
+    write_exr(grey, np.ones((20, 20), np.float32))
+    err = run_error([*base, "--image", str(grey)], capsys)
+    assert "grey.exr" in err and "RGB" in err
+    junk = tmp_path / "junk.exr"
+    junk.write_bytes(b"nope")
+    err = run_error([*base, "--image", str(junk)], capsys)
+    assert "junk.exr" in err and "not a readable" in err
+    err = run_error([*base, "--image", str(d / "image.exr"), "--lambda", "lots"], capsys)
+    assert "lambda" in err
+    err = run_error([*base, "--image", str(d / "image.exr"), "--basis-param", "bogus=1"], capsys)
+    assert "halfdiff" in err
+    assert not out.exists() and not list(tmp_path.glob("*.part"))
+    err = run_error(["render", "--brdf", str(small), "--normals", str(d / "normals.exr"),
+                     "--env", str(d / "env.exr"), "--out", str(tmp_path / "x.exr")], capsys)  # fmt: skip
+    assert "unknown BRDF file type" in err
+    err = run_error(["brdf", "export", str(tmp_path / "none.npz"), "--out", str(tmp_path / "x")],
+                    capsys)  # fmt: skip
+    assert "no such BRDF file" in err
