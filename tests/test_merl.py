@@ -166,3 +166,19 @@ def test_format_errors_name_the_file(tmp_path):
     with pytest.raises(FormatError, match="NaN"):
         write_merl(tmp_path / "y.binary", nan)
     assert not (tmp_path / "x.binary").exists() and not (tmp_path / "y.binary").exists()
+
+
+def test_tabulated_lambert_renders_like_the_model():
+    # A constant BRDF tabulated: every looked-up bin holds albedo / pi except the near-horizon
+    # bins whose centre lies below the horizon (no data -> 0). So the tabulated render can only
+    # fall short of the analytic one, and only by the small cosine-weighted share of those bins.
+    from reconstruct import Environment, render, render_sphere_normals
+
+    rng = np.random.default_rng(5)
+    env = Environment(rng.random((16, 32, 3)) + 0.5)
+    n = render_sphere_normals(16)
+    lam = Lambert((0.3, 0.6, 0.9))
+    a, b = render(tabulate_merl(lam), n, env), render(lam, n, env)
+    assert np.all(a <= b * (1 + 1e-12))
+    ins = np.linalg.norm(n, axis=-1) > 0.5
+    assert np.all(a[ins] >= 0.98 * b[ins])
