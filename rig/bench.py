@@ -12,6 +12,7 @@ all off, and (by default) the turntable is homed.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -73,12 +74,17 @@ def make_sim_devices(
 ) -> SimDevices:
     """Simulated turntable + light stage built from ``config`` (not yet connected)."""
     from sim.clock import VirtualClock
+    from sim.faults import FaultInjector, FaultPlan
     from sim.lightstage import SimLightStage
     from sim.serial_sim import SimConnector
     from sim.turntable import SimTurntable
 
     clock = clock or VirtualClock()
     t, ls = config.turntable, config.lightstage
+    faults_t = faults_l = faults
+    if isinstance(faults, FaultPlan):  # independent fault streams per link
+        faults_t = FaultInjector(faults)
+        faults_l = FaultInjector(dataclasses.replace(faults, seed=faults.seed + 1))
     table = SimTurntable(
         clock,
         dialect=t.dialect,
@@ -100,10 +106,10 @@ def make_sim_devices(
         lightstage=stage,
         clock=clock,
         turntable_port=SimConnector(
-            table, faults, reboot_on_open=reboot_on_open, name="sim:turntable"
+            table, faults_t, reboot_on_open=reboot_on_open, name="sim:turntable"
         ),
         lightstage_port=SimConnector(
-            stage, faults, reboot_on_open=reboot_on_open, name="sim:lightstage"
+            stage, faults_l, reboot_on_open=reboot_on_open, name="sim:lightstage"
         ),
     )
 
@@ -176,7 +182,7 @@ def open_devices(
             table.connect()
         lights.connect()
         # the light stage's watchdog is fed while the turntable waits for long moves
-        table.idle_hooks.append(lights.keepalive)
+        table.idle_hooks.append(lights.keepalive_hook)
         if not sim:
             lights.start_keepalive()
         if home:

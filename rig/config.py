@@ -36,7 +36,7 @@ class TurntableConfig:
     dialect: str = "rig"
     port: str = "sim"
     baudrate: int = 115200
-    timeout_s: float = 1.0
+    timeout_s: float = 0.5
     retries: int = 3
     min_deg: float = -180.0
     max_deg: float = 180.0
@@ -56,7 +56,7 @@ class LightStageConfig:
 
     port: str = "sim"
     baudrate: int = 115200
-    timeout_s: float = 1.0
+    timeout_s: float = 0.25
     retries: int = 3
     watchdog_s: float = 2.0
     positions_m: tuple[tuple[float, float, float], ...] = ()
@@ -274,6 +274,11 @@ def _lightstage(data: Any, source: str) -> LightStageConfig:
         start = sum(len(p) for p in positions)
         rings.append(tuple(range(start, start + count)))
         positions.append(ring)
+    if watchdog_s < 4 * timeout_s:
+        raise ConfigError(
+            f"{source}: lightstage.watchdog_s = {watchdog_s:g} must be at least 4 x timeout_s "
+            f"= {4 * timeout_s:g} s, or a few lost lines would turn the LEDs off"
+        )
     if not positions:
         raise ConfigError(f"{source}: [lightstage] needs positions_m or [[lightstage.ring]] tables")
     allp = np.concatenate(positions, axis=0)

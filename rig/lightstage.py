@@ -8,7 +8,7 @@ Patterns (`pattern_levels`): ``all``, ``off``, ``led:K``, ``leds:A,B,C``, ``ring
 the configuration) and the names in ``[lightstage.patterns]`` of rig.toml, each at full level.
 
 Watchdog: the stage turns every LED off when no line arrives for ``watchdog_s``. `keepalive`
-sends PING when a third of that has passed since the last line; the link calls it while it waits
+sends PING when a quarter of that has passed since the last good reply; the link calls it while it waits
 (`Link.idle_hooks`), and `start_keepalive` runs it in a thread for long host-side pauses.
 """
 
@@ -30,6 +30,38 @@ log = logging.getLogger(__name__)
 MODEL = "rig-lightstage"
 LEVEL_MAX = 65535
 _SET_CHUNK = 8  # channels per SET / ONLY line (short lines survive a noisy link)
+
+
+def encode_runs(duty: Sequence[int] | np.ndarray) -> list[str]:
+    """The non-zero channels as wire tokens: ``CH=DUTY``, or ``A-B=DUTY`` for a run of equal
+    duties on consecutive channels. [0, 9, 9, 9, 0, 5] -> ["1-3=9", "5=5"]."""
+    out: list[str] = []
+    ch, n = 0, len(duty)
+    while ch < n:
+        d = int(duty[ch])
+        end = ch
+        while end + 1 < n and int(duty[end + 1]) == d:
+            end += 1
+        if d:
+            out.append(f"{ch}={d}" if end == ch else f"{ch}-{end}={d}")
+        ch = end + 1
+    return out
+
+
+def decode_runs(tokens: Sequence[str], channels: int) -> np.ndarray:
+    """(K,) duties from `encode_runs` tokens; raises ValueError on a malformed token."""
+    out = np.zeros(channels, dtype=np.int64)
+    for tok in tokens:
+        chans, eq, duty = tok.partition("=")
+        lo, dash, hi = chans.partition("-")
+        hi = hi if dash else lo
+        if not (eq and lo.isdigit() and hi.isdigit() and duty.isdigit()):
+            raise ValueError(tok)
+        a, b = int(lo), int(hi)
+        if not 0 <= a <= b < channels or int(duty) > LEVEL_MAX:
+            raise ValueError(tok)
+        out[a : b + 1] = int(duty)
+    return out
 
 
 def pattern_names(
@@ -169,11 +201,19 @@ class LightStage:
                 )
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise LimitError(f"{self.name}: level {v!r} of channel {ch} is outside [0, 1]")
-        for start in range(0, len(items), _SET_CHUNK):
-            chunk = items[start : start + _SET_CHUNK]
-            self.link.request("SET", *(f"{ch}={_duty(v)}" for ch, v in chunk))
-            for ch, v in chunk:
-                self._levels[ch] = _duty(v) / LEVEL_MAX
+        updated = np.round(self._levels * LEVEL_MAX).astype(np.int64)
+        mask = np.zeros(self.channels, dtype=bool)
+        for ch, v in items:
+            updated[ch] = _duty(v)
+            mask[ch] = True
+        # runs of equal duty on consecutive requested channels, a few per line
+        masked = np.where(mask, updated, 0)
+        tokens = encode_runs(masked)
+        zeros = [ch for ch in np.flatnonzero(mask) if updated[ch] == 0]
+        tokens += [f"{ch}=0" for ch in zeros]
+        for start in range(0, len(tokens), _SET_CHUNK):
+            self.link.request("SET", *tokens[start : start + _SET_CHUNK])
+        self._levels = updated / LEVEL_MAX
 
     def set_all(self, levels: Sequence[float] | np.ndarray) -> None:
         """Set every channel at once: (K,) levels in [0, 1]."""
@@ -195,27 +235,42 @@ class LightStage:
 
     def read_levels(self) -> np.ndarray:
         """(K,) levels the device reports now."""
-        return np.array([int(a) for a in self.link.request("GET?").args]) / LEVEL_MAX
+        args = self.link.request("GET?").args
+        try:
+            return decode_runs(args, self.channels) / LEVEL_MAX
+        except ValueError as exc:
+            raise DeviceError(
+                f"{self.name}: GET? answered {' '.join(args)!r}; bad token {exc}"
+            ) from None
 
     def _send_all(self, levels: np.ndarray) -> None:
         """Every channel at once, in the shortest form: FILL, ONLY (sparse) or LEVELS."""
         duty = [_duty(v) for v in levels]
-        lit = [(ch, d) for ch, d in enumerate(duty) if d]
+        runs = encode_runs(duty)
         if len(set(duty)) == 1:
             self.link.request("FILL", duty[0])
-        elif len(lit) <= _SET_CHUNK:
-            self.link.request("ONLY", *(f"{ch}={d}" for ch, d in lit))
+        elif len(runs) <= _SET_CHUNK:
+            self.link.request("ONLY", *runs)
         else:
             self.link.request("LEVELS", *duty)
         self._levels = np.array(duty, dtype=np.float64) / LEVEL_MAX
 
     # -- watchdog ------------------------------------------------------------------------
     def keepalive(self) -> None:
-        """PING if a third of the watchdog period has passed since the last line."""
+        """PING when a quarter of the watchdog period has passed since the last good reply;
+        with a short deadline, so a lost PING is resent well before the watchdog expires."""
         if self._watchdog_ms <= 0 or self.link.transport is None:
             return
-        if self.link.clock.now() - self.link.last_send >= self._watchdog_ms / 3000.0:
-            self.link.request("PING")
+        period = self._watchdog_ms / 1000.0
+        if self.link.clock.now() - self.link.last_reply >= period / 4:
+            self.link.request("PING", timeout_s=min(self.link.timeout_s, period / 8))
+
+    def keepalive_hook(self) -> None:
+        """`keepalive` for another device's wait loop: a failure is logged, never raised there."""
+        try:
+            self.keepalive()
+        except DeviceError as exc:
+            log.warning("%s: keep-alive failed: %s", self.name, exc)
 
     def start_keepalive(self) -> None:
         """Keep the watchdog fed from a background thread (real clock)."""
@@ -251,4 +306,12 @@ def _duty(v: float) -> int:
     return round(float(v) * LEVEL_MAX)
 
 
-__all__ = ["LEVEL_MAX", "MODEL", "LightStage", "pattern_levels", "pattern_names"]
+__all__ = [
+    "LEVEL_MAX",
+    "MODEL",
+    "LightStage",
+    "decode_runs",
+    "encode_runs",
+    "pattern_levels",
+    "pattern_names",
+]

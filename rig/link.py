@@ -103,7 +103,12 @@ class _Resend(Exception):
 
 
 class _Reset(Exception):
-    """The device rebooted or the transport was reopened: its volatile state is gone."""
+    """The device rebooted or the transport was reopened: its volatile state is gone.
+    ``not_executed``: the command in flight certainly did not run (ERR BOOTED)."""
+
+    def __init__(self, reason: str, not_executed: bool = False) -> None:
+        super().__init__(reason)
+        self.not_executed = not_executed
 
 
 class Refused(DeviceError):
@@ -168,6 +173,8 @@ class Link:
         self._wlock = threading.Lock()
         self._recovering = False
         self.last_send = self.clock.now()
+        self.last_reply = self.clock.now()
+        """Clock time of the last valid reply to one of our commands (s)."""
 
     # -- construction --------------------------------------------------------------------
     @classmethod
@@ -228,6 +235,7 @@ class Link:
                         raise  # the outer request restarts the recovery
                     troubled = True
                     reason = str(exc)
+                    repeatable = safe or exc.not_executed
                     while True:
                         resets += 1
                         if resets > self.retries + 1:
@@ -241,7 +249,7 @@ class Link:
                             break
                         except _Reset as again:
                             reason = str(again)
-                    if not safe:
+                    if not repeatable:
                         self.stats.failed += 1
                         raise DeviceError(
                             f"{self.name}: the device reset during {_show(word, args)}; "
@@ -290,6 +298,10 @@ class Link:
                 self.stats.retried += 1
                 log.debug("%s: resend seq %d (%s)", self.name, seq, exc)
         retried = attempt > 0
+        if reply.word == protocol.ERR and reply.args[:1] == ("BOOTED",):
+            # it rebooted and has not been greeted since (its BOOT line was lost): not executed
+            self.stats.reboots += 1
+            raise _Reset("the device answered ERR BOOTED", not_executed=True)
         if reply.word == protocol.ERR:
             raise Refused(_err_text(self.name, word, args, reply), reply)
         if reply.word == protocol.BUSY and long_s is not None:
@@ -339,6 +351,9 @@ class Link:
             except _Resend:
                 self.stats.retried += 1
                 continue
+            if st.word == protocol.ERR and st.args[:1] == ("BOOTED",):
+                self.stats.reboots += 1  # it rebooted during the action; the banner was lost
+                raise _Reset("the device answered ERR BOOTED during a long action")
             if st.word != protocol.OK or not st.args:
                 return None
             state = st.args[0]
@@ -346,6 +361,10 @@ class Link:
                 return None
             if state == "ALARM":
                 raise DeviceAlarm(f"{self.name}: in alarm (status {' '.join(st.args)})")
+            if st.args[2:3] == ("0",):
+                # idle but not homed after a long action: it reset and the banner was lost
+                self.stats.reboots += 1
+                raise _Reset("the device lost its home (an unseen reset)")
             return Frame(seq, protocol.DONE, st.args[1:2])
         return None
 
@@ -369,6 +388,7 @@ class Link:
                 self.stats.stale += 1
                 log.debug("%s: stale reply %s (waiting for seq %d)", self.name, item, seq)
                 continue
+            self.last_reply = self.clock.now()
             if item.word == protocol.BUSY and done:
                 continue  # a replayed BUSY while waiting for DONE
             return item
@@ -410,7 +430,7 @@ class Link:
         self.last_send = self.clock.now()
 
     def send_realtime(self, byte: bytes) -> None:
-        """Write one realtime byte (ESTOP) now, bypassing the exchange lock and the queue."""
+        """Write realtime bytes (ESTOP) now, bypassing the exchange lock and the queue."""
         with self._wlock:
             if self.transport is None:
                 raise DeviceDisconnected(f"{self.name}: the link is closed")

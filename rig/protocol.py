@@ -6,7 +6,8 @@ reply kind (``OK``, ``ERR``, ``BUSY``, ``DONE``, ``ALARM``, ``BOOT``, ``NAK``, `
 are printable ASCII tokens without spaces or ``*``; CRC is CRC-16/CCITT-FALSE (poly 0x1021, init
 0xFFFF, `binascii.crc_hqx`) of every byte before the ``*``, as four upper-case hex digits. Tokens
 are separated by exactly one space, so each frame has exactly one encoding. The emergency-stop byte
-`ESTOP` (0x18) bypasses the line queue; it is never part of a valid line.
+`ESTOP` (two 0x18 bytes in a row) bypasses the line queue; 0x18 is never part of a valid line,
+and a single 0x18 (which one corrupted byte can produce) is ignored.
 
 Any single corrupted byte makes its line invalid (a CRC-16 detects every burst of <= 16 bits, and
 the strict syntax catches a corrupted separator or terminator), so `Decoder` reports it as
@@ -23,8 +24,10 @@ from rig.errors import FormatError
 
 PROTOCOL_VERSION = "1.0"
 """major.minor; a host accepts a device with the same major version."""
-ESTOP = b"\x18"
-"""Emergency stop: acted on the moment it arrives, even in the middle of a line."""
+ESTOP_BYTE = 0x18
+ESTOP = bytes([ESTOP_BYTE, ESTOP_BYTE])
+"""Emergency stop: two CAN bytes in a row, acted on the moment the second arrives, even in the
+middle of a line. One alone is ignored: a single corrupted byte must not stop a device."""
 MAX_LINE = 250
 """Longest valid line in bytes, terminator included; longer input is garbled."""
 SEQ_MAX = 9999
@@ -183,6 +186,7 @@ __all__ = [
     "DONE",
     "ERR",
     "ESTOP",
+    "ESTOP_BYTE",
     "MAX_LINE",
     "NAK",
     "OK",

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 from rig import protocol
 from rig.config import TurntableConfig
-from rig.errors import DeviceAlarm, DeviceError, LimitError
+from rig.errors import DeviceAlarm, DeviceError, DeviceTimeout, LimitError
 from rig.link import Identity, Link, Refused, Stopped
 
 log = logging.getLogger(__name__)
@@ -45,6 +45,8 @@ class Turntable:
         self.name = link.name
         self._homed_by_host = False
         self._stop_requested = False
+        self._where: float | None = None  # the last angle this host established (deg)
+        self._pending: float | None = None  # the target of the absolute move in progress
         link.expect_model = MODEL
         link.on_reset = self._restore
 
@@ -86,7 +88,10 @@ class Turntable:
             )
         self.set_speed(c.speed_deg_s, c.accel_deg_s2)
         # a table homed before we took it over is kept homed across resets
-        self._homed_by_host = self._homed_by_host or self.status().homed
+        st = self.status()
+        if st.homed:
+            self._homed_by_host = True
+            self._where = st.position_deg
         return ident
 
     def set_speed(self, speed_deg_s: float, accel_deg_s2: float) -> None:
@@ -97,26 +102,49 @@ class Turntable:
         self._speed = (speed_deg_s, accel_deg_s2)
 
     def _restore(self) -> None:
-        """After a reset: speed again; re-home if we had homed and the table lost it."""
+        """After a reset: speed again; if the table lost its home, re-home and return to the
+        last angle this host established (unless an absolute move is about to be resent)."""
         speed = getattr(self, "_speed", (self.config.speed_deg_s, self.config.accel_deg_s2))
         self.link.request("SPEED", _fmt(speed[0]), _fmt(speed[1]))
         st = self.status()
         if self._homed_by_host and not st.homed:
             log.info("%s: lost its home after a reset: re-homing", self.name)
             self.link.request("HOME", long_s=self._travel_s(360.0) + 5.0)
+            back = self._where
+            if self._pending is None and back is not None and back != self.config.home_deg:
+                long_s = self._travel_s(abs(back - self.config.home_deg)) + 2.0
+                self.link.request("MOVE", _fmt(back), long_s=long_s)
 
     # -- Rotator -------------------------------------------------------------------------
     def home(self) -> None:
         """Home (blocks until done); clears an alarm."""
         self._stop_requested = False
-        self.link.request("HOME", long_s=self._travel_s(360.0) + 5.0)
+        self._where = None
+        for _ in range(self.config.retries + 1):
+            try:
+                self.link.request("HOME", long_s=self._travel_s(360.0) + 5.0)
+                break
+            except Refused as exc:
+                if exc.code != "MOVING":
+                    raise
+                self._wait_idle()  # a move this host gave up on is still running
+        else:
+            raise DeviceError(f"{self.name}: cannot home: the table keeps moving")
         self._homed_by_host = True
+        self._where = self.config.home_deg
 
     def move_to(self, angle_deg: float) -> float:
         """Absolute move (deg); blocks until done; returns the angle the table reports."""
         target = self._check(angle_deg)
         self._stop_requested = False
         long_s = self._travel_s(self.config.max_deg - self.config.min_deg) + 2.0
+        self._pending = target
+        try:
+            return self._move_to(target, long_s)
+        finally:
+            self._pending = None
+
+    def _move_to(self, target: float, long_s: float) -> float:
         for attempt in range(self.config.retries + 1):
             try:
                 done = self.link.request("MOVE", _fmt(target), long_s=long_s)
@@ -127,6 +155,14 @@ class Turntable:
                 self.link.stats.retried += 1
                 continue
             except Refused as exc:
+                if exc.code == "MOVING":  # not executed: wait for the table, then send again
+                    self._wait_idle()
+                    continue
+                if exc.code == "NOTHOMED" and self._homed_by_host:
+                    # it lost its home without us seeing the boot banner: re-check and restore
+                    log.warning("%s: lost its home (an unseen reset): restoring", self.name)
+                    self._restore()
+                    continue
                 raise self._refused(exc, f"move to {target:g} deg") from None
             reached = float(done.args[0]) if done.args else self.position()
             if abs(reached - target) > self.config.tolerance_deg:
@@ -135,6 +171,7 @@ class Turntable:
                 )
             if attempt:
                 self.link.stats.recovered += 1
+            self._where = reached
             return reached
         raise DeviceError(f"{self.name}: move to {target:g} deg kept being stopped; giving up")
 
@@ -150,7 +187,20 @@ class Turntable:
             done = self.link.request("MOVEBY", _fmt(delta_deg), safe=False, long_s=long_s)
         except Refused as exc:
             raise self._refused(exc, f"move by {delta_deg:g} deg") from None
-        return float(done.args[0]) if done.args else self.position()
+        except (DeviceAlarm, Stopped):
+            raise
+        except DeviceError as exc:
+            # outcome unknown: never repeated; let the table settle and say where it is
+            self._where = None
+            try:
+                st = self._wait_idle()
+            except DeviceError:
+                raise exc from None
+            self._where = st.position_deg
+            raise DeviceError(f"{exc}; the table is now at {st.position_deg:g} deg") from None
+        reached = float(done.args[0]) if done.args else self.position()
+        self._where = reached
+        return reached
 
     def position(self) -> float:
         return float(self.link.request("POS?").args[0])
@@ -160,12 +210,26 @@ class Turntable:
         return TurntableStatus(r.args[0], float(r.args[1]), r.args[2] == "1")
 
     def stop(self) -> None:
-        """Emergency stop: the ESTOP byte, bypassing the command queue (safe from any thread)."""
+        """Emergency stop: the ESTOP sequence, bypassing the command queue (safe from any
+        thread); sent twice, so one damaged byte cannot lose the stop."""
         self._stop_requested = True
-        self.link.send_realtime(protocol.ESTOP)
+        self.link.send_realtime(protocol.ESTOP + protocol.ESTOP)
 
     def close(self) -> None:
         self.link.close()
+
+    def _wait_idle(self) -> TurntableStatus:
+        """Poll STATUS until the table is not moving (deadline: a full-range move)."""
+        deadline = (
+            self.link.clock.now() + self._travel_s(self.config.max_deg - self.config.min_deg) + 5
+        )
+        while True:
+            st = self.status()
+            if st.state not in ("MOVING", "HOMING"):
+                return st
+            if self.link.clock.now() > deadline:
+                raise DeviceTimeout(f"{self.name}: still {st.state.lower()} after the longest move")
+            self.link.clock.sleep(0.05)
 
     # -- helpers -------------------------------------------------------------------------
     def _check(self, angle_deg: float, what: str | None = None) -> float:

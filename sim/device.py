@@ -23,7 +23,12 @@ Reply = Callable[[], list[bytes]]
 
 
 class SimDevice:
-    """Base of `SimTurntable` and `SimLightStage` (rig protocol); subclasses add commands."""
+    """Base of `SimTurntable` and `SimLightStage` (rig protocol); subclasses add commands.
+
+    Reply cache: a command whose sequence number, word and arguments equal the last one's is
+    answered from the cache, not executed again; queries (``...?``, STATUS, HELLO, PING) are
+    always answered afresh, so a resent query never reports a stale state.
+    """
 
     model = "rig-device"
     firmware = "sim-1.0"
@@ -35,6 +40,7 @@ class SimDevice:
         self.boot_s = boot_s
         self._out = bytearray()
         self._decoder = protocol.Decoder()
+        self._can_run = 0
         self._boot_done: float | None = None
         self._last: tuple[int, str, tuple[str, ...]] | None = None
         self._last_reply: Reply | None = None
@@ -44,6 +50,9 @@ class SimDevice:
         """Every command frame the device executed (replays of a cached reply are not here)."""
         self.replays = 0
         self.naks = 0
+        self.greeted = False
+        """False from power-up until the host's HELLO: until then every other command is
+        answered ``ERR BOOTED`` (so a host that missed the BOOT line still learns of it)."""
         self._emit_boot()
 
     # -- what the port calls -------------------------------------------------------------
@@ -56,8 +65,14 @@ class SimDevice:
         self.update()
         if self.booting:
             return  # a board that is still booting hears nothing
-        if protocol.ESTOP in data:
-            self.emergency_stop()
+        for b in data:  # realtime: two CAN bytes in a row, anywhere in the stream
+            if b == protocol.ESTOP_BYTE:
+                self._can_run += 1
+                if self._can_run == 2:
+                    self._can_run = 0
+                    self.emergency_stop()
+            else:
+                self._can_run = 0
         for item in self._decoder.feed(data):
             self.on_line()
             if isinstance(item, Garbled):
@@ -91,6 +106,7 @@ class SimDevice:
         self._out.clear()
         self._last = None
         self._last_reply = None
+        self.greeted = False
         self.on_reboot()
         self._emit_boot()
 
@@ -109,7 +125,7 @@ class SimDevice:
         self.send(None, protocol.BOOT, *self.identity())
 
     def emergency_stop(self) -> None:
-        """The ESTOP byte arrived."""
+        """The ESTOP sequence arrived."""
 
     def on_line(self) -> None:
         """Any line arrived (valid or not): keep-alive hook."""
@@ -139,8 +155,14 @@ class SimDevice:
         if frame.seq is None:
             self.send(None, protocol.ERR, "SEQ", "missing")
             return
+        if not self.greeted and frame.word != "HELLO":
+            self.send(frame.seq, protocol.ERR, "BOOTED")
+            return
+        if frame.word == "HELLO":
+            self.greeted = True
         key = (frame.seq, frame.word, frame.args)
-        if key == self._last and self._last_reply is not None:
+        query = frame.word.endswith("?") or frame.word in ("STATUS", "HELLO", "PING")
+        if key == self._last and self._last_reply is not None and not query:
             self.replays += 1
             log.debug("%s: replay of seq %d", self.model, frame.seq)
         else:

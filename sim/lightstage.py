@@ -71,6 +71,7 @@ class SimLightStage(SimDevice):
         if self.watchdog_s > 0 and np.any(self._duty > 0):
             if self.clock.now() >= self._last_line + self.watchdog_s:
                 self._duty[:] = 0
+                self._last = self._last_reply = None  # the state changed behind the cache
                 self.watchdog_trips += 1
                 self.send(None, protocol.ALARM, "WATCHDOG")
 
@@ -90,6 +91,9 @@ class SimLightStage(SimDevice):
 
     def emergency_stop(self) -> None:
         self._duty[:] = 0
+        # the state changed behind the cached reply: a resent command must run again
+        self._last = None
+        self._last_reply = None
         self.send(None, protocol.STOPPED, "0")
 
     # -- commands ------------------------------------------------------------------------
@@ -102,8 +106,10 @@ class SimLightStage(SimDevice):
             return ok(str(int(np.count_nonzero(self._duty))), str(round(self.watchdog_s * 1000)))
         if word == "CH?":
             return ok(str(k))
-        if word == "GET?":
-            return ok(*(str(int(d)) for d in self._duty))
+        if word == "GET?":  # the channels that are on, as CH=DUTY / A-B=DUTY (others are 0)
+            from rig.lightstage import encode_runs
+
+            return ok(*encode_runs(self._duty))
         if word == "OFF":
             self._duty[:] = 0
             return ok()
@@ -132,22 +138,21 @@ class SimLightStage(SimDevice):
         if word in ("SET", "ONLY"):
             pairs = []
             for a in args:
-                ch, _, d = a.partition("=")
-                nums = _ints((ch, d))
-                if nums is None:
-                    return err("ARGS", "CH=DUTY")
-                pairs.append(nums)
+                run = _run(a)
+                if run is None:
+                    return err("ARGS", "CH=DUTY", "A-B=DUTY")
+                pairs.append(run)
             if not pairs and word == "SET":
-                return err("ARGS", "CH=DUTY")
-            for ch, d in pairs:
-                if not 0 <= ch < k:
+                return err("ARGS", "CH=DUTY", "A-B=DUTY")
+            for lo, hi, d in pairs:
+                if not 0 <= lo <= hi < k:
                     return err("CHANNEL", "0", str(k - 1))
                 if not 0 <= d <= LEVEL_MAX:
                     return err("RANGE", "0", str(LEVEL_MAX))
             if word == "ONLY":
                 self._duty[:] = 0
-            for ch, d in pairs:
-                self._duty[ch] = d
+            for lo, hi, d in pairs:
+                self._duty[lo : hi + 1] = d
             return ok()
         return super().execute(frame)
 
@@ -173,6 +178,16 @@ class SimLightStage(SimDevice):
 
     def all_off(self) -> None:
         self._duty[:] = 0
+
+
+def _run(token: str) -> tuple[int, int, int] | None:
+    """``"5=100"`` -> (5, 5, 100); ``"8-15=65535"`` -> (8, 15, 65535); else None."""
+    chans, eq, duty = token.partition("=")
+    lo, dash, hi = chans.partition("-")
+    nums = _ints([lo, hi if dash else lo, duty])
+    if not eq or nums is None:
+        return None
+    return nums[0], nums[1], nums[2]
 
 
 def _ints(args: tuple[str, ...] | list[str]) -> list[int] | None:

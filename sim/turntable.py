@@ -116,6 +116,8 @@ class SimTurntable(SimDevice):
         self._grbl_waiting: list[str] = []  # deferred "ok"s: "home" or "dwell"
         self._grbl_relative = False
         self._grbl_hold_target: float | None = None
+        self.last_estop_at: float | None = None
+        """Clock time the last ESTOP byte arrived (s); the soak measures stop latency with it."""
         self.moves_started = 0
         """Moves the firmware began (homing included); the soak checks relative moves with it."""
         super().__init__(clock, serial_number=serial_number, boot_s=boot_s)
@@ -286,6 +288,7 @@ class SimTurntable(SimDevice):
             self._out += line
 
     def emergency_stop(self) -> None:
+        self.last_estop_at = self.clock.now()
         self.update()
         was_moving = self._motion is not None
         self._halt()

@@ -83,6 +83,10 @@ def test_file_with_explicit_positions(tmp_path):
             "clashes with a built-in",
         ),
         ({"lights": {}}, "unknown section"),
+        (
+            {"lightstage": {"positions_m": [[0, 0, 1]], "watchdog_s": 1.0, "timeout_s": 0.5}},
+            r"watchdog_s = 1 must be at least 4 x timeout_s = 2 s",
+        ),
     ],
 )
 def test_bad_values_name_the_key(data, message):

@@ -59,14 +59,37 @@ def test_patterns_use_the_shortest_command():
     port.assert_done()
 
 
-def test_large_set_is_split_into_short_lines():
+def test_large_set_is_split_into_short_lines_and_runs_are_compact():
+    duties = [round((c + 1) / 100 * 65535) for c in range(10)]
     pairs = [
-        (ref_line("5 SET " + " ".join(f"{c}=65535" for c in range(8))), ref_line("5 OK")),
-        (ref_line("6 SET " + " ".join(f"{c}=65535" for c in range(8, 10))), ref_line("6 OK")),
+        (ref_line("5 SET " + " ".join(f"{c}={duties[c]}" for c in range(8))), ref_line("5 OK")),
+        (ref_line("6 SET " + " ".join(f"{c}={duties[c]}" for c in range(8, 10))), ref_line("6 OK")),
+        (ref_line("7 SET 0-9=65535"), ref_line("7 OK")),
+        (ref_line("8 SET 2=0"), ref_line("8 OK")),
+        (ref_line("9 ONLY 8-15=65535"), ref_line("9 OK")),
+        (ref_line("10 GET?"), ref_line("10 OK 8-15=65535")),
     ]
     s, port, _ = stage([*CONNECT, *pairs])
+    s.set_levels({c: (c + 1) / 100 for c in range(10)})
     s.set_levels(dict.fromkeys(range(10), 1.0))
+    s.set_levels({2: 0.0})
+    assert np.flatnonzero(s.levels).tolist() == [0, 1, 3, 4, 5, 6, 7, 8, 9]
+    s.pattern("ring:1")
+    np.testing.assert_array_equal(np.flatnonzero(s.read_levels()), np.arange(8, 16))
     port.assert_done()
+
+
+def test_runs_round_trip():
+    from rig.lightstage import decode_runs, encode_runs
+
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        duty = rng.choice([0, 7, 65535], size=24)
+        np.testing.assert_array_equal(decode_runs(encode_runs(duty), 24), duty)
+    assert encode_runs([0, 9, 9, 9, 0, 5]) == ["1-3=9", "5=5"]
+    for bad in ("3", "5-2=1", "0-24=1", "1=65536", "a=1"):
+        with pytest.raises(ValueError):
+            decode_runs([bad], 24)
 
 
 def test_device_error_is_quoted():
@@ -79,10 +102,10 @@ def test_device_error_is_quoted():
 def test_keepalive_pings_only_when_due():
     s, port, clock = stage([*CONNECT, (ref_line("5 PING"), ref_line("5 OK"))])
     s.keepalive()  # just talked: nothing sent
-    clock.sleep(0.5)
-    s.keepalive()  # 0.5 s < 2 s / 3: nothing
+    clock.sleep(0.4)
+    s.keepalive()  # 0.4 s < 2 s / 4 since the last reply: nothing
     clock.sleep(0.2)
-    s.keepalive()  # 0.7 s >= 2 s / 3: one PING
+    s.keepalive()  # 0.6 s >= 2 s / 4: one PING
     port.assert_done()
 
 
@@ -91,14 +114,11 @@ def test_watchdog_alarm_is_recorded_and_the_host_view_follows():
         [
             *CONNECT,
             (ref_line("5 ONLY 3=65535"), ref_line("5 OK")),
-            (
-                ref_line("6 GET?"),
-                ref_line("! ALARM WATCHDOG") + ref_line("6 OK " + " ".join(["0"] * 24)),
-            ),
+            (ref_line("6 GET?"), ref_line("! ALARM WATCHDOG") + ref_line("6 OK")),
         ]
     )
     s.pattern("led:3")
-    assert s.read_levels().sum() == 0
+    assert s.read_levels().sum() == 0  # nothing listed: every channel off
     assert s.watchdog_trips == 1 and s.levels.sum() == 0
     port.assert_done()
 

@@ -133,11 +133,12 @@ def test_relative_move_is_never_repeated_after_an_unknown_outcome():
             *CONNECT,
             (ref_line("5 POS?"), ref_line("5 OK 0.000")),
             (ref_line("6 MOVEBY 10.000"), None),
+            (ref_line("7 STATUS"), ref_line("7 OK IDLE 10.000 1")),
         ]
     )
-    with pytest.raises(DeviceError, match="relative action is never repeated"):
+    with pytest.raises(DeviceError, match=r"never repeated.*; the table is now at 10 deg"):
         t.move_by(10.0)
-    port.assert_done()  # exactly one MOVEBY went out
+    port.assert_done()  # exactly one MOVEBY went out, then the state was read back
 
 
 def test_relative_move_is_resent_after_a_nak():
@@ -163,6 +164,7 @@ def test_relative_move_after_a_reboot_is_refused_not_repeated():
             (ref_line("8 SPEED 90.000 180.000"), ref_line("8 OK 90.000 180.000")),
             (ref_line("9 STATUS"), ref_line("9 OK IDLE 0.000 0")),
             (ref_line("10 HOME"), ref_line("10 BUSY") + ref_line("10 DONE 0.000")),
+            (ref_line("11 STATUS"), ref_line("11 OK IDLE 0.000 1")),
         ]
     )
     with pytest.raises(DeviceError, match=r"reset during MOVEBY 10\.000; a relative action"):
@@ -182,7 +184,8 @@ def test_move_outside_limits_sends_nothing():
 
 
 def test_not_homed_is_one_clear_error():
-    t, port = table([*CONNECT, (MOVE_45[0], b"5 ERR NOTHOMED*E1FD\n")])
+    unhomed = [*CONNECT[:3], (b"4 STATUS*35C3\n", ref_line("4 OK IDLE 0.000 0"))]
+    t, port = table([*unhomed, (MOVE_45[0], b"5 ERR NOTHOMED*E1FD\n")])
     with pytest.raises(
         DeviceError, match=r"cannot move to 45 deg: not homed \(run `rig turntable home`\)"
     ):
@@ -190,15 +193,45 @@ def test_not_homed_is_one_clear_error():
     port.assert_done()
 
 
-def test_emergency_stop_is_one_realtime_byte():
-    t, port = table([*CONNECT, (b"\x18", b"! STOPPED 12.500*1C53\n")])
+def test_lost_home_without_a_banner_is_restored_before_moving():
+    t, port = table(
+        [
+            *CONNECT,
+            (MOVE_45[0], b"5 ERR NOTHOMED*E1FD\n"),  # it rebooted; the BOOT line was lost
+            (ref_line("6 SPEED 90.000 180.000"), ref_line("6 OK 90.000 180.000")),
+            (ref_line("7 STATUS"), ref_line("7 OK IDLE 0.000 0")),
+            (ref_line("8 HOME"), ref_line("8 BUSY") + ref_line("8 DONE 0.000")),
+            (ref_line("9 MOVE 45.000"), ref_line("9 BUSY") + ref_line("9 DONE 45.000")),
+        ]
+    )
+    assert t.move_to(45.0) == 45.0
+    port.assert_done()
+
+
+def test_busy_table_is_waited_for_then_the_move_resent():
+    t, port = table(
+        [
+            *CONNECT,
+            (MOVE_45[0], ref_line("5 ERR MOVING")),
+            (ref_line("6 STATUS"), ref_line("6 OK MOVING 3.000 1")),
+            (ref_line("7 STATUS"), ref_line("7 OK IDLE 5.000 1")),
+            (ref_line("8 MOVE 45.000"), ref_line("8 BUSY") + ref_line("8 DONE 45.000")),
+        ]
+    )
+    assert t.move_to(45.0) == 45.0
+    port.assert_done()
+
+
+def test_emergency_stop_is_realtime_bytes_sent_twice():
+    stopped = b"! STOPPED 12.500*1C53\n"
+    t, port = table([*CONNECT, (b"\x18\x18", stopped), (b"\x18\x18", stopped)])
     t.stop()
-    assert port.written.endswith(b"\x18")
+    assert port.written.endswith(b"\x18\x18\x18\x18")
     # the STOPPED report is consumed by the next exchange as an unprompted event
     port.pairs.append((ref_line("5 POS?"), ref_line("5 OK 12.500")))
     assert t.position() == 12.5
     port.assert_done()
-    assert [f.word for f in t.link.stats.events] == ["STOPPED"]
+    assert [f.word for f in t.link.stats.events] == ["STOPPED", "STOPPED"]
 
 
 def test_spurious_stop_during_an_absolute_move_is_recovered():
@@ -262,3 +295,23 @@ def test_script_catches_unexpected_bytes():
     port2.write(b"1 HELLO*7DF0\n")
     with pytest.raises(ScriptError, match="left unread"):
         port2.assert_done()
+
+
+def test_err_booted_means_a_missed_reboot_restored_then_resent():
+    # the BOOT line was lost; the device refuses everything but HELLO until greeted
+    t, port = table(
+        [
+            *CONNECT,
+            (ref_line("5 POS?"), ref_line("5 OK 0.000")),
+            (ref_line("6 MOVEBY 10.000"), ref_line("6 ERR BOOTED")),
+            (ref_line("7 HELLO"), ref_line("7 OK rig-turntable 1.0 sim-1.0 TT0001")),
+            (ref_line("8 SPEED 90.000 180.000"), ref_line("8 OK 90.000 180.000")),
+            (ref_line("9 STATUS"), ref_line("9 OK IDLE 0.000 0")),
+            (ref_line("10 HOME"), ref_line("10 BUSY") + ref_line("10 DONE 0.000")),
+            # certainly not executed, so even a relative move may go out again
+            (ref_line("11 MOVEBY 10.000"), ref_line("11 BUSY") + ref_line("11 DONE 10.000")),
+        ]
+    )
+    assert t.move_by(10.0) == 10.0
+    port.assert_done()
+    assert t.link.stats.reboots == 1

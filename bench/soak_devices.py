@@ -1,0 +1,385 @@
+"""Fault soak and latency of the serial device layer (issue 3).
+
+Part 1 (in-process, virtual clock): N host operations (absolute and relative turntable moves,
+position queries, light patterns, single-channel levels, level read-backs) against the simulated
+turntable and light stage with 1% of bytes corrupted and 1% dropped in both directions, plus
+random disconnects and reboots. Every operation is checked against the simulated devices' physical
+state: a move reported done must have put the table at its target (else a WRONG move); no
+operation may move the table away from the angle the host last established; a relative move must
+be executed by the firmware at most once (else a DUPLICATED relative action); lights reported set
+must be what the stage shows. At the end the host closes (LEDs must be off) and, in a second run,
+simply goes silent (the watchdog must turn them off). The same faults are run twice side by side:
+with the link's bounded retries, and with retries = 0 (each garbled exchange fails at once).
+
+Part 2 (pty, real clock, no faults): round-trip latency of one command through the real pyserial
+path, and emergency-stop latency (stop() called -> the firmware has halted the table; and -> the
+host's move_to has returned Stopped).
+
+    python bench/soak_devices.py [--commands 10000] [--seed 1] [--write-docs]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import platform
+import re
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from rig.bench import open_devices
+from rig.config import load_config
+from rig.errors import RigError
+from rig.lightstage import LightStage
+from rig.link import Stopped
+from rig.turntable import Turntable
+from sim.clock import RealClock
+from sim.faults import FaultPlan
+from sim.lightstage import SimLightStage
+from sim.serial_sim import serve_pty
+from sim.turntable import SimTurntable
+
+TOL = 1e-3  # deg: the firmware reports to 0.001 deg
+
+
+def soak(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str, float]:
+    cfg = load_config(None)
+    cfg = dataclasses.replace(
+        cfg,
+        turntable=dataclasses.replace(cfg.turntable, retries=20),
+        lightstage=dataclasses.replace(cfg.lightstage, retries=20),
+    )
+    rng = np.random.default_rng(seed)
+    c = dict.fromkeys(
+        [
+            "ops",
+            "ops failed",
+            "moves ok",
+            "wrong moves",
+            "unasked motion",
+            "relative moves",
+            "relative refused",
+            "duplicated relative",
+            "light ops ok",
+            "wrong lights",
+            "open retries",
+        ],
+        0,
+    )
+    failures: dict[str, int] = {}
+    devices = None
+    for attempt in range(20):  # even the first handshake runs through the faults
+        try:
+            devices = open_devices(
+                cfg, sim=True, faults=dataclasses.replace(plan, seed=seed + attempt)
+            )
+            break
+        except RigError:
+            c["open retries"] += 1
+    assert devices is not None, "could not open the simulated bench through the faults"
+    table: Turntable = devices.turntable  # type: ignore[assignment]
+    lights: LightStage = devices.lights  # type: ignore[assignment]
+    sim_t, sim_l = devices.sim.turntable, devices.sim.lightstage
+    k = lights.channels
+    table.link.retries = lights.link.retries = retries  # (opened with retries, then the setting)
+
+    def moveby_executions() -> int:
+        return sum(1 for f in sim_t.executed if f.word == "MOVEBY")
+
+    for _ in tqdm(range(n_ops), desc="soak", file=sys.stderr, mininterval=1.0):
+        c["ops"] += 1
+        op = rng.choice(
+            ["move", "moveby", "pos", "pattern", "set", "get"], p=[0.3, 0.1, 0.1, 0.25, 0.15, 0.1]
+        )
+        try:
+            if op == "move":
+                target = float(np.round(rng.uniform(-180, 180), 3))
+                reached = table.move_to(target)
+                c["moves ok"] += 1
+                if abs(reached - target) > TOL or abs(sim_t.angle_deg - target) > TOL:
+                    c["wrong moves"] += 1
+                    print(
+                        f"WRONG move: target {target} reached {reached} physical {sim_t.angle_deg} fw {sim_t.firmware_deg} state {sim_t.state}",
+                        file=sys.stderr,
+                    )
+            elif op == "moveby":
+                c["relative moves"] += 1
+                here = sim_t.angle_deg
+                delta = float(np.round(rng.uniform(-20, 20), 3))
+                if not -180 <= here + delta <= 180:
+                    delta = -delta
+                before = moveby_executions()
+                try:
+                    table.move_by(delta)
+                    if abs(sim_t.angle_deg - (here + delta)) > TOL:
+                        c["wrong moves"] += 1
+                        print(
+                            f"WRONG moveby: here {here} delta {delta} physical {sim_t.angle_deg} fw {sim_t.firmware_deg} state {sim_t.state}",
+                            file=sys.stderr,
+                        )
+                except RigError:
+                    c["relative refused"] += 1
+                    raise
+                finally:
+                    c["duplicated relative"] += max(0, moveby_executions() - before - 1)
+            elif op == "pos":
+                if abs(table.position() - sim_t.firmware_deg) > TOL:
+                    c["wrong moves"] += 1
+            elif op == "pattern":
+                name = rng.choice(["led", "ring", "all", "off"], p=[0.7, 0.1, 0.1, 0.1])
+                name = {"led": f"led:{rng.integers(k)}", "ring": f"ring:{rng.integers(3)}"}.get(
+                    name, name
+                )
+                lights.pattern(str(name))
+                c["light ops ok"] += 1
+                if not np.array_equal(sim_l.levels, lights.levels):
+                    c["wrong lights"] += 1
+                    print(
+                        f"\nWRONG lights after pattern {name}: sim {np.flatnonzero(sim_l.levels)} host {np.flatnonzero(lights.levels)} trips {sim_l.watchdog_trips}",
+                        file=sys.stderr,
+                    )
+            elif op == "set":
+                lights.set_levels({int(rng.integers(k)): float(np.round(rng.uniform(0, 1), 3))})
+                c["light ops ok"] += 1
+                if not np.array_equal(sim_l.levels, lights.levels):
+                    c["wrong lights"] += 1
+                    print(
+                        f"\nWRONG lights after set: sim {sim_l.levels} host {lights.levels} trips {sim_l.watchdog_trips} boots {sim_l.boots}",
+                        file=sys.stderr,
+                    )
+            else:
+                got = lights.read_levels()
+                c["light ops ok"] += 1
+                if not np.array_equal(got, sim_l.levels):
+                    c["wrong lights"] += 1
+                    print(
+                        f"\nWRONG lights after get: sim {sim_l.levels} got {got}", file=sys.stderr
+                    )
+            # nothing may have moved the table away from where this host put it
+            where = table._where
+            if op in ("pos", "pattern", "set", "get") and where is not None:
+                if abs(sim_t.angle_deg - where) > TOL:
+                    c["unasked motion"] += 1
+                    print(
+                        f"\nunasked motion in {op}: host {where} table {sim_t.angle_deg} "
+                        f"state {sim_t.state} moving {sim_t.moving}",
+                        file=sys.stderr,
+                    )
+        except RigError as exc:
+            c["ops failed"] += 1
+            kind = _kind(exc)
+            failures[kind] = failures.get(kind, 0) + 1
+            if op in ("move", "moveby", "pos"):
+                try:  # re-establish a known state, as a capture would
+                    table.home()
+                except RigError:
+                    pass
+    link_t, link_l = table.link.stats, lights.link.stats
+    for name in (
+        "commands",
+        "sent",
+        "retried",
+        "recovered",
+        "failed",
+        "naks",
+        "garbled",
+        "stale",
+        "reboots",
+        "reconnects",
+    ):
+        c[f"link {name}"] = getattr(link_t, name) + getattr(link_l, name)
+    inj_t, inj_l = devices.sim.turntable_port.faults, devices.sim.lightstage_port.faults
+    c["bytes corrupted"] = inj_t.corrupted + inj_l.corrupted
+    c["bytes dropped"] = inj_t.dropped + inj_l.dropped
+    c["disconnects injected"] = inj_t.disconnects + inj_l.disconnects
+    c["reboots injected"] = inj_t.reboots + inj_l.reboots
+    c["device reboots"] = sim_t.boots + sim_l.boots
+    # the host stops: close (everything off), then check again after the watchdog period
+    c["LEDs lit before close"] = int(_try(lambda: lights.pattern("all")))
+    close_ok = _try(devices.close)
+    c["close raised"] = int(not close_ok)
+    c["LEDs on after close"] = int(np.count_nonzero(sim_l.levels))
+    devices.sim.clock.sleep(cfg.lightstage.watchdog_s + 0.1)
+    c["LEDs on after watchdog"] = int(np.count_nonzero(sim_l.levels))
+    c["failures"] = failures  # type: ignore[assignment]
+    return c
+
+
+def crash_run(seed: int, plan: FaultPlan) -> int:
+    """Light everything, then the host dies without closing: LEDs on after the watchdog period."""
+    cfg = dataclasses.replace(
+        load_config(None),
+        lightstage=dataclasses.replace(load_config(None).lightstage, retries=20),
+        turntable=dataclasses.replace(load_config(None).turntable, retries=20),
+    )
+    d = open_devices(cfg, sim=True, faults=dataclasses.replace(plan, seed=seed))
+    d.lights.pattern("all")
+    assert d.sim.lightstage.any_on
+    d.sim.clock.sleep(cfg.lightstage.watchdog_s + 0.1)  # nobody talks any more
+    return int(np.count_nonzero(d.sim.lightstage.levels))
+
+
+def _kind(exc: RigError) -> str:
+    """A failure's class, for counting: the device, the command word and what went wrong."""
+    text = str(exc)
+    who = text.split(":", 1)[0]
+    patterns = [
+        (
+            r"(MOVEBY|relative)",
+            "outcome is unknown",
+            "relative move not repeated (outcome unknown)",
+        ),
+        (r"MOVEBY", "reset during", "relative move not repeated (device reset)"),
+        (r"no valid reply to (\S+)", "", "no valid reply to {0} within the retries"),
+        (r"refused: '(\w+)", "", "refused: {0}"),
+        (r"(alarm \w+)", "", "{0}"),
+        (r"(did not come back)", "", "port {0}"),
+        (r"(keeps resetting)", "", "device {0}"),
+    ]
+    for pattern, must, label in patterns:
+        m = re.search(pattern, text)
+        if m and must in text:
+            return f"{who}: {label.format(*m.groups())}"
+    return f"{who}: {type(exc).__name__}: {text[:80]}"
+
+
+def _try(fn) -> bool:
+    try:
+        fn()
+        return True
+    except RigError:
+        return False
+
+
+def latency(n: int, n_stops: int) -> dict[str, float]:
+    cfg = load_config(None)
+    clock = RealClock()
+    sim_t = SimTurntable(clock, boot_s=0.0)
+    sim_l = SimLightStage(clock, boot_s=0.0)
+    out: dict[str, float] = {}
+    with serve_pty(sim_t) as st, serve_pty(sim_l) as sl:
+        table = Turntable.from_url(st.path, cfg.turntable)
+        lights = LightStage.from_url(sl.path, cfg.lightstage)
+        table.connect()
+        lights.connect()
+        table.home()
+        for label, fn in (
+            ("POS? round trip", table.position),
+            ("SET round trip", lambda: lights.set_levels({3: 0.5})),
+        ):
+            times = []
+            for _ in range(n):
+                t0 = time.perf_counter()
+                fn()
+                times.append(time.perf_counter() - t0)
+            out[f"{label} median ms"] = 1e3 * float(np.median(times))
+            out[f"{label} p99 ms"] = 1e3 * float(np.percentile(times, 99))
+        dev, host = [], []
+        rng = np.random.default_rng(0)
+        for i in range(n_stops):
+            table.move_to(-150.0 if i % 2 else 150.0)
+            result: dict[str, float] = {}
+
+            def run(target: float, result: dict[str, float] = result) -> None:
+                try:
+                    table.move_to(target)
+                except Stopped:
+                    result["host"] = time.monotonic()
+
+            th = threading.Thread(target=run, args=(150.0 if i % 2 else -150.0,))
+            th.start()
+            while not sim_t.moving:
+                time.sleep(0.0005)
+            time.sleep(float(rng.uniform(0.05, 0.3)))
+            t0 = time.monotonic()
+            table.stop()
+            th.join(10)
+            dev.append(sim_t.last_estop_at - t0)
+            host.append(result["host"] - t0)
+        out["ESTOP -> firmware halted median ms"] = 1e3 * float(np.median(dev))
+        out["ESTOP -> firmware halted max ms"] = 1e3 * float(np.max(dev))
+        out["ESTOP -> host sees STOPPED median ms"] = 1e3 * float(np.median(host))
+        out["ESTOP -> host sees STOPPED max ms"] = 1e3 * float(np.max(host))
+        table.close()
+        lights.close()
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--commands", type=int, default=10_000, help="host operations per soak")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--latency-n", type=int, default=2000)
+    ap.add_argument("--stops", type=int, default=40)
+    ap.add_argument(
+        "--write-docs", action="store_true", help="write the table into docs/benchmarks.md"
+    )
+    args = ap.parse_args()
+    plan = FaultPlan(
+        drop=0.01, corrupt=0.01, disconnect=0.0005, reboot=0.0005, down_s=0.5, seed=args.seed
+    )
+    t0 = time.perf_counter()
+    robust = soak(args.commands, args.seed, retries=20, plan=plan)
+    t_robust = time.perf_counter() - t0
+    naive = soak(args.commands, args.seed, retries=0, plan=plan)
+    crash = crash_run(args.seed, plan)
+    lat = latency(args.latency_n, args.stops)
+
+    keys = [k for k in robust if k != "failures"]
+    lines = [
+        f"Fault soak: {args.commands} host operations per run, in-process simulated devices on a "
+        f"virtual clock; faults per byte: {plan.corrupt:.0%} corrupted, {plan.drop:.0%} dropped "
+        f"(both directions); per host line: {plan.disconnect:.2%} disconnect ({plan.down_s} s), "
+        f"{plan.reboot:.2%} reboot (within 0.5 s, often mid-move); seed {args.seed}. "
+        f"Wall time of the recovering run: {t_robust:.1f} s.",
+        "",
+        "| count | bounded retries (20) | retries = 0 |",
+        "|---|---:|---:|",
+    ]
+    lines += [f"| {k} | {robust[k]} | {naive[k]} |" for k in keys]
+    lines += [
+        "",
+        f"Host dies without closing, all 24 LEDs lit: LEDs still on after the watchdog period: {crash}.",
+        "",
+        "Failures of the recovering run (an operation that raised; the host re-homed and went on):",
+        "",
+    ]
+    lines += [
+        f"- {n} x `{k}`" for k, n in sorted(robust["failures"].items(), key=lambda x: -x[1])
+    ] or ["- none"]  # type: ignore[union-attr]
+    lines += [
+        "",
+        f"Latency over a pty (real pyserial path, real clock, no faults; {args.latency_n} commands, "
+        f"{args.stops} emergency stops during 300-deg moves):",
+        "",
+        "| measure | ms |",
+        "|---|---:|",
+    ]
+    lines += [f"| {k.replace(' ms', '')} | {v:.3f} |" for k, v in lat.items()]
+    lines += [
+        "",
+        f"Machine: {platform.machine()}, 2 cores shared, Python {platform.python_version()}, "
+        f"{datetime.date.today().isoformat()}. Command: `python bench/soak_devices.py "
+        f"--commands {args.commands} --seed {args.seed} --write-docs`.",
+    ]
+    table_text = "\n".join(lines)
+    print(table_text)
+    if args.write_docs:
+        path = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
+        text = path.read_text(encoding="utf-8")
+        head = "## Serial devices: fault soak and latency (issue 3)\n"
+        start = text.index(head) + len(head)
+        nxt = text.find("\n## ", start)
+        nxt = len(text) if nxt < 0 else nxt
+        path.write_text(text[:start] + "\n" + table_text + "\n" + text[nxt:], encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
