@@ -181,3 +181,122 @@ def test_render_balls_centre_pixel_sees_ball_centre():
     u, v = cam.project(c)
     assert img[round(v), round(u), 0] == pytest.approx(1.0)
     assert img[0, 0, 0] == 0.0
+
+
+# ------------------------------------------------------------------ a whole synthetic bench
+CHROME_C = np.array([-0.12, -0.04, 0.05])
+DIFFUSE_C = np.array([0.12, -0.04, 0.05])
+BALL_R = 0.03
+OBJECT_R = 0.06
+OBJECT_ALBEDO = 0.5
+DIFFUSE_ALBEDO = 0.8
+LED_SUBSET = (0, 3, 6, 9, 12, 15, 19, 22)
+TURNTABLE_ANGLES = (-40.0, -20.0, 0.0, 20.0, 40.0)
+
+
+def rotation_y(deg):
+    a = np.radians(deg)
+    return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+
+def turntable_board_pose(cam: CameraModel, angle_deg, centre=(0.0, 0.0, 0.16)):
+    """Board -> camera pose of a board standing on the turntable, facing the camera at 0 deg."""
+    R0 = np.diag([1.0, -1.0, -1.0])  # board x -> +X, y -> -Y (down), z -> -Z
+    cols, rows = BOARD.squares
+    half = np.array([cols * BOARD.square_m / 2, rows * BOARD.square_m / 2, 0.0])
+    Ry = rotation_y(angle_deg)
+    R_bw = Ry @ R0
+    origin = Ry @ np.asarray(centre, float) - R_bw @ half
+    return cam.R @ R_bw, cam.R @ origin + cam.t
+
+
+def _led_shade(L, intensity=1.0, led_r=0.02):
+    def shade(k, P, n, v):
+        if k == 0:  # chrome: the mirror ray hits the LED sphere
+            d = 2 * np.sum(n * v, 1, keepdims=True) * n - v
+            oc = P - L
+            b = np.sum(d * oc, 1)
+            hit = (b * b - (np.sum(oc * oc, 1) - led_r**2) > 0) & (b < 0)
+            return np.where(hit, intensity / (np.pi * led_r**2), 0.0)[:, None] * np.ones(3)
+        albedo = DIFFUSE_ALBEDO if k == 1 else OBJECT_ALBEDO
+        to = L - P
+        d2 = np.sum(to * to, 1)
+        cos = np.clip(np.sum(n * to, 1) / np.sqrt(d2), 0, None)
+        return (albedo / np.pi * intensity / d2 * cos)[:, None] * np.ones(3)
+
+    return shade
+
+
+_BENCH = {}
+
+
+def synthetic_bench(env):
+    """Frames of a small synthetic bench seen by `camera()`: 8 board views, one board on the
+    turntable at 5 angles, 8 single-LED frames (default bench LEDs) and an environment frame
+    (chrome ball mirroring ``env``). Cached per process. Returns a dict of lists of
+    (entry, image) pairs ready for a session's processed/index.json."""
+    key = id(env)
+    if key in _BENCH:
+        return _BENCH[key]
+    from rig.config import load_config
+
+    cam = camera()
+    leds = np.asarray(load_config(None).lightstage.positions_m, float)
+    balls = [(CHROME_C, BALL_R), (DIFFUSE_C, BALL_R), (np.zeros(3), OBJECT_R)]
+    out = []
+    for i, (R, t) in enumerate(board_poses(12, seed=1)):
+        img = render_board(cam, R, t, ss=2, noise=0.003, rng=np.random.default_rng(i), blur=0.5)
+        out.append(({"block": "camera", "angle_deg": 0.0, "lights": "all", "board_view": i,
+                     "environment": False}, img))  # fmt: skip
+    for a in TURNTABLE_ANGLES:
+        R, t = turntable_board_pose(cam, a)
+        img = render_board(cam, R, t, ss=2, noise=0.003, rng=np.random.default_rng(99), blur=0.5)
+        out.append(({"block": "axis", "angle_deg": a, "lights": "all", "board_view": 12,
+                     "environment": False}, img))  # fmt: skip
+    for k in LED_SUBSET:
+        img = render_balls(cam, balls, _led_shade(leds[k]), ss=(8, 3, 2))
+        out.append(({"block": "lights", "angle_deg": 0.0, "lights": f"led:{k}",
+                     "board_view": None, "environment": False}, img))  # fmt: skip
+
+    def env_shade(k, P, n, v):
+        if k == 0:
+            return env.lookup(2 * np.sum(n * v, 1, keepdims=True) * n - v)
+        return np.full((len(P), 3), 0.5)
+
+    img = render_balls(cam, balls, env_shade, ss=(3, 1, 1))
+    out.append(({"block": "environment", "angle_deg": 0.0, "lights": "environment",
+                 "board_view": None, "environment": True}, img))  # fmt: skip
+    _BENCH[key] = (cam, leds, out)
+    return _BENCH[key]
+
+
+def write_session(sessions_dir, name, frames):
+    """A session whose processed/index.json lists the given (entry, image) pairs."""
+    import json
+
+    from capture.exr import write_exr
+    from capture.session import open_session
+
+    groups = {}
+    with open_session(sessions_dir, name, create=True) as s:
+        for i, (entry, img) in enumerate(frames):
+            g = f"{entry['block']}-{i:02d}"
+            rel = f"processed/{g}.exr"
+            write_exr(s.path / rel, np.asarray(img, np.float32))
+            s.record_file(rel, group=g, what="hdr")
+            groups[g] = {**entry, "file": rel}
+        s.commit_file("processed/index.json", json.dumps({"groups": groups}).encode())
+    return groups
+
+
+def sphere_pixels_normals(cam: CameraModel, centre, radius, mask):
+    """(rows, cols, normals (N, 3)) of the masked pixels' centres on a sphere, by ray casting."""
+    rows, cols = np.nonzero(mask)
+    d = cam.rays_world(np.column_stack([cols, rows]).astype(float))
+    oc = cam.centre - np.asarray(centre, float)
+    b = d @ oc
+    disc = b * b - (oc @ oc - radius**2)
+    ok = disc > 0
+    s = -b[ok] - np.sqrt(disc[ok])
+    n = (cam.centre + s[:, None] * d[ok] - centre) / radius
+    return rows[ok], cols[ok], n

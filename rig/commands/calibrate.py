@@ -1,0 +1,651 @@
+"""`rig calibrate camera|probe|lights|normals|turntable --session s1` (and `rig calibrate
+--session s1`: every step the session's frames allow, in dependency order).
+
+Inputs are the session's HDR images, ``processed/index.json`` (``rig process``; run here first
+if missing). Each step prints its quality report (and what to do when it is poor), writes its
+PNG and its files into ``calibration/``, atomically and only on success, and journals them:
+
+- camera:    ChArUco/chessboard views (index entries with a ``board_view``) -> camera.json
+- turntable: one board view shown at >= 2 turntable angles -> turntable.json, and the bench pose
+             (world -> camera) written into camera.json
+- lights:    single-LED frames ("led:K") -> lights.json, probes.json (chrome and diffuse balls:
+             the diffuse ball's outline, the chrome ball from its LED highlights)
+- probe:     environment frames + the chrome ball -> environment.exr (lat-long, DESIGN.md)
+- normals:   the object at each turntable angle: sphere outline or photometric stereo ->
+             normals.exr (first angle) and normals-a<angle>.exr (world normals, 0 outside)
+
+Bench constants a lab knows (ball radii, diffuse albedo, board) are options with the default
+bench's values; LED positions (nominal, to locate the chrome ball) and the dome radius come from
+the bench configuration (--config, default bench otherwise).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rig.errors import CalibrationError, ConfigError
+
+STEPS = ("camera", "turntable", "lights", "probe", "normals")
+
+
+def _sessions_dir(args: argparse.Namespace) -> Path:
+    return Path(args.sessions_dir or os.environ.get("RIG_SESSIONS_DIR") or "sessions")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "calibrate",
+        help="calibrate camera, turntable, lights, light probe and normals from a session",
+        description=__doc__.split("\n\n")[1] if __doc__ else None,
+    )
+    p.add_argument("step", nargs="?", choices=STEPS, help="one step (default: all that apply)")
+    p.add_argument("--session", required=True, help="session name (a folder in --sessions-dir)")
+    p.add_argument("--sessions-dir", metavar="DIR", help="default: $RIG_SESSIONS_DIR or ./sessions")
+    p.add_argument("--config", help="bench rig.toml (LED positions, dome); default bench if absent")
+    p.add_argument("--board", default="charuco", choices=("charuco", "chessboard"))
+    p.add_argument("--board-squares", default="11x8", help="squares COLSxROWS (default 11x8)")
+    p.add_argument("--board-square-m", type=float, default=0.030)
+    p.add_argument("--board-marker-m", type=float, default=0.022)
+    p.add_argument("--board-dictionary", default="DICT_5X5_100")
+    p.add_argument("--chrome-radius-m", type=float, default=0.035, help="chrome ball radius")
+    p.add_argument("--diffuse-radius-m", type=float, default=0.035, help="diffuse ball radius")
+    p.add_argument("--diffuse-albedo", type=float, default=0.8, help="diffuse ball albedo")
+    p.add_argument(
+        "--chrome-ball",
+        metavar="U,V,R",
+        help="the chrome ball's circle in pixels, if it cannot be found from LED highlights",
+    )
+    p.add_argument("--env-height", type=int, default=64, help="environment map height (px)")
+    p.add_argument(
+        "--camera-cone-deg", type=float, default=0.0, help="drop the camera's reflection cone"
+    )
+    p.add_argument(
+        "--normals", default="auto", choices=("auto", "sphere", "photometric"),
+        help="normal estimator for the object (auto: sphere if its outline fits one)",
+    )  # fmt: skip
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=cmd_calibrate)
+
+
+# ---------------------------------------------------------------------------------- inputs
+@dataclass
+class _Ctx:
+    session: object
+    args: argparse.Namespace
+    index: dict
+    calib: Path
+
+    def image(self, entry: dict) -> np.ndarray:
+        from capture.exr import read_exr
+
+        return np.asarray(read_exr(self.session.path / entry["file"]), float)
+
+    def progress(self, items, desc: str):
+        from tqdm import tqdm
+
+        return tqdm(items, desc=desc, file=sys.stderr, disable=self.args.no_progress, leave=False)
+
+    def commit(self, name: str, what: str) -> None:
+        self.session.record_file(f"calibration/{name}", what=what)
+
+
+def _board(args):
+    from calibrate import BoardSpec
+
+    try:
+        cols, rows = (int(x) for x in args.board_squares.lower().split("x"))
+    except ValueError:
+        raise ConfigError(
+            f"--board-squares {args.board_squares!r}: expected COLSxROWS, e.g. 11x8"
+        ) from None
+    return BoardSpec(
+        kind=args.board,
+        squares=(cols, rows),
+        square_m=args.board_square_m,
+        marker_m=args.board_marker_m,
+        dictionary=args.board_dictionary,
+    )
+
+
+def _entries(ctx: _Ctx, pred) -> list[dict]:
+    return [
+        {**e, "group": g} for g, e in sorted(ctx.index.items(), key=lambda kv: kv[0]) if pred(e)
+    ]
+
+
+def _board_entries(ctx):
+    return _entries(ctx, lambda e: e.get("board_view") is not None)
+
+
+def _led_of(e: dict) -> int | None:
+    lights = e.get("lights")
+    if isinstance(lights, str) and lights.startswith("led:") and not e.get("environment"):
+        try:
+            return int(lights[4:])
+        except ValueError:
+            return None
+    return None
+
+
+def _led_entries(ctx) -> dict[float, dict[int, dict]]:
+    out: dict[float, dict[int, dict]] = {}
+    for e in _entries(ctx, lambda e: e.get("board_view") is None and _led_of(e) is not None):
+        out.setdefault(float(e.get("angle_deg") or 0.0), {})[_led_of(e)] = e
+    return out
+
+
+def _env_entries(ctx):
+    return _entries(ctx, lambda e: e.get("environment") and e.get("board_view") is None)
+
+
+def _turntable_views(ctx) -> dict[int, list[dict]]:
+    by_view: dict[int, list[dict]] = {}
+    for e in _board_entries(ctx):
+        by_view.setdefault(int(e["board_view"]), []).append(e)
+    return {
+        v: es for v, es in by_view.items() if len({round(float(x["angle_deg"]), 3) for x in es}) > 1
+    }
+
+
+def _config(args):
+    from rig.config import load_config
+
+    return load_config(args.config)
+
+
+def _camera(ctx):
+    from calibrate.io import read_camera
+
+    cam, doc = read_camera(ctx.calib / "camera.json")
+    return cam, doc
+
+
+def _verdict(advice: list[str]) -> str:
+    if not advice:
+        return "quality: good"
+    return "quality: POOR\n" + "\n".join(f"  - {a}" for a in advice)
+
+
+# ------------------------------------------------------------------------------------ steps
+def step_camera(ctx: _Ctx) -> list[str]:
+    from calibrate import calibrate_camera, detect_board
+    from calibrate.io import camera_doc, write_json
+    from calibrate.plots import plot_camera
+
+    entries = _board_entries(ctx)
+    if not entries:
+        raise CalibrationError(
+            f"camera: session {ctx.session.name} has no board views; capture some (plan "
+            "board_views) and run `rig process`"
+        )
+    board = _board(ctx.args)
+    dets = [detect_board(ctx.image(e), board) for e in ctx.progress(entries, "detect board")]
+    cal = calibrate_camera(dets)
+    K = cal.camera.K
+    lines = [
+        f"camera: {len(cal.used)} of {len(entries)} views used"
+        + (f", rejected {[entries[i]['group'] for i in cal.rejected]}" if cal.rejected else ""),
+        f"  RMS {cal.rms:.3f} px, mean {cal.mean_error:.3f} px, 95th percentile "
+        f"{cal.p95_error:.3f} px, held-out RMS "
+        + ("n/a" if cal.holdout_rms is None else f"{cal.holdout_rms:.3f} px"),
+        f"  fx {K[0, 0]:.2f} +- {cal.std_intrinsics['fx']:.2f}, fy {K[1, 1]:.2f} +- "
+        f"{cal.std_intrinsics['fy']:.2f}, cx {K[0, 2]:.2f}, cy {K[1, 2]:.2f} px; dist "
+        + ", ".join(f"{d:.4f}" for d in cal.camera.dist),
+        f"  coverage {100 * cal.coverage_fraction:.0f}% of the image",
+    ]
+    missing = [e["group"] for e, d in zip(entries, dets, strict=True) if d is None]
+    if missing:
+        lines.append(f"  no board found in {missing}")
+    advice = cal.advice()
+    lines.append(_verdict(advice))
+    camera = cal.camera
+    pose_source = "assumed"
+    old = ctx.calib / "camera.json"
+    if old.is_file():  # keep a calibrated bench pose
+        try:
+            prev, doc = _camera(ctx)
+            if doc.get("pose_source") == "turntable":
+                camera, pose_source = camera.with_pose(prev.R, prev.t), "turntable"
+        except CalibrationError:
+            pass
+    plot_camera(cal, ctx.calib / "camera.png")
+    ctx.commit("camera.png", "report")
+    doc = camera_doc(
+        camera,
+        pose_source=pose_source,
+        board={"kind": board.kind, "squares": list(board.squares), "square_m": board.square_m,
+               "marker_m": board.marker_m, "dictionary": board.dictionary},
+        report={**cal.summary(), "views": [e["group"] for e in entries],
+                "per_view_rms_px": cal.per_view_rms.tolist(), "advice": advice},
+    )  # fmt: skip
+    write_json(ctx.calib / "camera.json", doc)
+    ctx.commit("camera.json", "camera")
+    return lines
+
+
+def step_turntable(ctx: _Ctx) -> list[str]:
+    from calibrate import board_pose, calibrate_turntable, detect_board
+    from calibrate.io import camera_doc, write_json
+    from calibrate.plots import plot_turntable
+
+    cam, doc = _camera(ctx)
+    views = _turntable_views(ctx)
+    if not views:
+        raise CalibrationError(
+            "turntable: no board view was shown at two or more turntable angles; capture one "
+            "board view on the turntable at several angles"
+        )
+    view, entries = max(views.items(), key=lambda kv: len(kv[1]))
+    board = _board(ctx.args)
+    poses, angles = [], []
+    for e in ctx.progress(entries, "board poses"):
+        det = detect_board(ctx.image(e), board)
+        if det is None:
+            continue
+        R, t, _ = board_pose(det, cam)
+        poses.append((R, t))
+        angles.append(float(e["angle_deg"]))
+    tt = calibrate_turntable(poses, angles)
+    advice = tt.advice()
+    centre = -tt.R_world_to_camera.T @ tt.t_world_to_camera
+    lines = [
+        f"turntable: board view {view} at {len(poses)} angles {angles}",
+        f"  axis (camera frame) {np.round(tt.axis, 5).tolist()}, angle scale {tt.scale:.5f}, "
+        f"offset {tt.offset_deg:.3f} deg, residual max {np.max(np.abs(tt.residual_deg)):.3f} deg",
+        f"  camera centre in the world frame {np.round(centre, 4).tolist()} m",
+        _verdict(advice),
+    ]
+    plot_turntable(tt, ctx.calib / "turntable.png")
+    ctx.commit("turntable.png", "report")
+    write_json(ctx.calib / "turntable.json", {"format": "rig-turntable/1", **tt.summary(),
+               "measured_deg": tt.measured_deg.tolist(), "commanded_deg": angles,
+               "residual_deg": tt.residual_deg.tolist(), "advice": advice})  # fmt: skip
+    ctx.commit("turntable.json", "turntable")
+    posed = cam.with_pose(tt.R_world_to_camera, tt.t_world_to_camera)
+    write_json(ctx.calib / "camera.json", {**doc, **camera_doc(posed, pose_source="turntable")})
+    ctx.commit("camera.json", "camera")
+    return lines
+
+
+def _round_blobs(image: np.ndarray, min_area: float = 200.0) -> list[tuple[float, float, float]]:
+    """(u, v, radius px) of round bright blobs, largest first."""
+    import cv2
+
+    lum = image.mean(axis=2) if image.ndim == 3 else image
+    top = np.percentile(lum[lum > 0], 99.5) if np.any(lum > 0) else 1.0
+    g = (np.clip(lum / top, 0, 1) ** (1 / 2.2) * 255).astype(np.uint8)
+    _, mask = cv2.threshold(g, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    out = []
+    for c in contours:
+        a = cv2.contourArea(c)
+        p = cv2.arcLength(c, True)
+        if a < min_area or p <= 0 or 4 * np.pi * a / p**2 < 0.7:
+            continue
+        (u, v), _ = cv2.minEnclosingCircle(c)
+        out.append((u, v, float(np.sqrt(a / np.pi)), a))
+    out.sort(key=lambda t: -t[3])
+    return [(u, v, r) for u, v, r, _ in out]
+
+
+def _probes(ctx: _Ctx, cam, led_frames: dict[int, np.ndarray], nominal: np.ndarray):
+    """Diffuse ball (outline of the max over LED frames) and chrome ball (LED highlights)."""
+    from calibrate import find_sphere, find_spots, mirror_ball_from_highlights, sphere_normal_map
+
+    args = ctx.args
+    stack = np.max(np.stack(list(led_frames.values())), axis=0)
+    blobs = _round_blobs(stack)
+    origin_px = cam.project(np.zeros(3))
+    if len(blobs) < 2:
+        raise CalibrationError(
+            "lights: the diffuse ball and the object are not both visible in the LED frames"
+        )
+    # the object sits on the turntable axis (the world origin); the diffuse ball is the next blob
+    obj = min(blobs, key=lambda b: np.hypot(b[0] - origin_px[0], b[1] - origin_px[1]))
+    rest = [b for b in blobs if b is not obj]
+    db = rest[0]
+    diffuse = find_sphere(
+        stack, camera=cam, radius_m=args.diffuse_radius_m, near_px=db[:2], name="diffuse ball"
+    )
+    exclude = np.zeros(stack.shape[:2], bool)
+    h, w = exclude.shape
+    yy, xx = np.mgrid[0:h, 0:w]
+    for u, v, r in blobs:
+        exclude |= (xx - u) ** 2 + (yy - v) ** 2 < (1.15 * r + 4) ** 2
+    exclude |= sphere_normal_map(diffuse, margin_px=-4.0).any(axis=2)
+    if args.chrome_ball:
+        try:
+            u, v, r = (float(x) for x in args.chrome_ball.split(","))
+        except ValueError:
+            raise ConfigError(
+                f"--chrome-ball {args.chrome_ball!r}: expected U,V,R pixels"
+            ) from None
+        chrome = _sphere_from_circle(cam, u, v, r, args.chrome_radius_m)
+        return chrome, diffuse, obj
+    ks, q = [], []
+    for k, img in led_frames.items():
+        spots = find_spots(img, exclude=exclude)
+        if len(spots):
+            lum = img.mean(axis=2) if img.ndim == 3 else img
+            best = max(spots, key=lambda s: lum[round(s[1]), round(s[0])])
+            ks.append(k)
+            q.append(best)
+    if len(ks) < 3:
+        raise CalibrationError(
+            f"lights: the chrome ball's LED highlights were found in {len(ks)} frames; at least "
+            "3 are needed (or give --chrome-ball U,V,R)"
+        )
+    chrome = mirror_ball_from_highlights(np.array(q), nominal[ks], cam, args.chrome_radius_m)
+    if chrome.edge_rms_px > 2.0:
+        raise CalibrationError(
+            f"lights: the LED highlights do not fit one chrome ball ({chrome.edge_rms_px:.1f} px "
+            "RMS); check the LED positions in the configuration or give --chrome-ball U,V,R"
+        )
+    return chrome, diffuse, obj
+
+
+def _sphere_from_circle(cam, u, v, r_px, radius_m):
+    from calibrate import sphere_from_truth
+
+    d = cam.rays_camera(np.array([u, v]))
+    alpha = np.arctan(r_px / cam.K[0, 0])
+    centre_cam = d * radius_m / np.sin(alpha)
+    return sphere_from_truth(cam.R.T @ (centre_cam - cam.t), radius_m, cam)
+
+
+def _load_led_frames(ctx, angle_entries: dict[int, dict]) -> dict[int, np.ndarray]:
+    return {k: ctx.image(e) for k, e in ctx.progress(sorted(angle_entries.items()), "LED frames")}
+
+
+def step_lights(ctx: _Ctx) -> list[str]:
+    from calibrate import calibrate_lights
+    from calibrate.io import lights_doc, write_json
+    from calibrate.plots import plot_lights
+
+    cam, camdoc = _camera(ctx)
+    leds = _led_entries(ctx)
+    if not leds:
+        raise CalibrationError("lights: the session has no single-LED frames (pattern led:K)")
+    angle = min(leds, key=abs)
+    frames = _load_led_frames(ctx, leds[angle])
+    nominal = np.asarray(_config(ctx.args).lightstage.positions_m, float)
+    if len(nominal) == 0:
+        raise CalibrationError("lights: the bench configuration lists no LED positions")
+    dome = float(np.mean(np.linalg.norm(nominal, axis=1)))
+    chrome, diffuse, _ = _probes(ctx, cam, frames, nominal)
+    ks = sorted(frames)
+    cal = calibrate_lights(
+        [frames[k] for k in ks], chrome, diffuse=diffuse,
+        diffuse_albedo=ctx.args.diffuse_albedo, dome_radius=dome,
+    )  # fmt: skip
+    advice = cal.advice()
+    if camdoc.get("pose_source") != "turntable":
+        advice.append("the bench pose is assumed: run `rig calibrate turntable` first")
+    full = _expand_lights(cal, ks, len(nominal))
+    dev = np.degrees(np.arccos(np.clip(np.sum(full.directions * _unit(nominal), axis=1), -1, 1)))[
+        full.found
+    ]
+    lines = [
+        f"lights: {int(cal.found.sum())} of {len(ks)} LEDs found (frames at {angle} deg)",
+        f"  chrome ball at {np.round(chrome.centre_world, 4).tolist()} m (highlight fit "
+        f"{chrome.edge_rms_px:.2f} px), diffuse ball at "
+        f"{np.round(diffuse.centre_world, 4).tolist()} m (outline {diffuse.edge_rms_px:.2f} px)",
+        f"  directions differ from the nominal layout by mean {dev.mean():.2f} deg, max "
+        f"{dev.max():.2f} deg",
+    ]
+    if cal.irradiance is not None:
+        irr = cal.irradiance[cal.found].mean(axis=1)
+        lines.append(
+            f"  irradiance at the object: {irr.min():.4g} .. {irr.max():.4g} (image units), "
+            f"shading fit residual max {np.nanmax(cal.fit_residual):.3f}"
+        )
+    lines.append(_verdict(advice))
+    plot_lights(full, ctx.calib / "lights.png")
+    ctx.commit("lights.png", "report")
+    probes = {"format": "rig-probes/1",
+              "chrome_ball": {"center_m": chrome.centre_world.tolist(),
+                              "radius_m": chrome.radius, "fit_px": chrome.edge_rms_px},
+              "diffuse_ball": {"center_m": diffuse.centre_world.tolist(),
+                               "radius_m": diffuse.radius, "albedo": ctx.args.diffuse_albedo,
+                               "fit_px": diffuse.edge_rms_px}}  # fmt: skip
+    write_json(ctx.calib / "probes.json", probes)
+    ctx.commit("probes.json", "probes")
+    write_json(ctx.calib / "lights.json", lights_doc(full, angle_deg=angle, advice=advice))
+    ctx.commit("lights.json", "lights")
+    return lines
+
+
+def _unit(v):
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _expand_lights(cal, ks: list[int], n: int):
+    """A LightCalibration indexed by LED channel 0..n-1 (channels without a frame: not found)."""
+    from calibrate import LightCalibration
+
+    def grow(a, fill, dtype=float):
+        if a is None:
+            return None
+        out = np.full((n, *np.shape(a)[1:]), fill, dtype=dtype)
+        out[ks] = a
+        return out
+
+    return LightCalibration(
+        ball_directions=grow(cal.ball_directions, 0.0),
+        positions=grow(cal.positions, np.nan),
+        directions=grow(cal.directions, 0.0),
+        irradiance=grow(cal.irradiance, 0.0),
+        reference=cal.reference,
+        found=grow(cal.found, False, bool),
+        highlight_px=grow(cal.highlight_px, np.nan),
+        fit_residual=grow(cal.fit_residual, np.nan),
+        refined=grow(cal.refined, False, bool),
+    )
+
+
+def _chrome_from_probes(ctx, cam):
+    from calibrate import sphere_from_truth
+    from calibrate.io import read_json
+
+    if ctx.args.chrome_ball:
+        u, v, r = (float(x) for x in ctx.args.chrome_ball.split(","))
+        return _sphere_from_circle(cam, u, v, r, ctx.args.chrome_radius_m)
+    doc = read_json(ctx.calib / "probes.json", "probes (run `rig calibrate lights` first)")
+    c = doc["chrome_ball"]
+    return sphere_from_truth(np.asarray(c["center_m"], float), float(c["radius_m"]), cam)
+
+
+def step_probe(ctx: _Ctx) -> list[str]:
+    from calibrate import ProbeView, environment_features, probe_to_environment
+    from calibrate.plots import plot_probe
+    from capture.exr import write_exr
+
+    cam, _ = _camera(ctx)
+    envs = _env_entries(ctx)
+    if not envs:
+        raise CalibrationError("probe: the session has no environment frames (pattern environment)")
+    chrome = _chrome_from_probes(ctx, cam)
+    # the balls do not move with the turntable: frames at other angles are the same view
+    e = min(envs, key=lambda x: abs(float(x.get("angle_deg") or 0.0)))
+    img = ctx.image(e)
+    rows, cols = chrome.pixels(margin_px=1.0)
+    vals = img[rows, cols].max(axis=1)
+    if vals.size == 0:
+        raise CalibrationError("probe: the chrome ball is outside the frame")
+    pe = probe_to_environment(
+        [ProbeView(img, chrome)], height=ctx.args.env_height,
+        camera_cone_deg=ctx.args.camera_cone_deg,
+    )  # fmt: skip
+    advice = pe.advice()
+    feats = environment_features(pe.environment)
+    sun = feats[0]
+    lines = [
+        f"probe: environment {pe.environment.height}x{pe.environment.width} from {e['group']}",
+        f"  the ball saw {100 * pe.coverage_fraction:.1f}% of the sphere; brightest feature at "
+        f"elevation {np.degrees(np.arcsin(sun[1])):.2f} deg, azimuth "
+        f"{np.degrees(np.arctan2(sun[0], sun[2])):.2f} deg (from +Z toward +X)",
+        f"  power (sum L dw) {np.round(pe.environment.power(), 4).tolist()}",
+        _verdict(advice),
+    ]
+    plot_probe(pe, ctx.calib / "probe.png", feats)
+    ctx.commit("probe.png", "report")
+    meta = {"rig:source": json.dumps(e["group"]), "rig:coverage": repr(pe.coverage_fraction),
+            "rig:orientation": "mitsuba-envmap (DESIGN.md section 2)"}  # fmt: skip
+    write_exr(ctx.calib / "environment.exr", pe.environment.radiance.astype(np.float32), meta)
+    ctx.commit("environment.exr", "environment")
+    return lines
+
+
+def step_normals(ctx: _Ctx) -> list[str]:
+    from calibrate import (
+        find_sphere,
+        near_light_vectors,
+        photometric_stereo,
+        proxy_points,
+        sphere_normal_map,
+    )
+    from calibrate.io import read_lights
+    from calibrate.plots import plot_normals
+    from capture.exr import write_exr
+
+    cam, _ = _camera(ctx)
+    leds = _led_entries(ctx)
+    if not leds:
+        raise CalibrationError("normals: the session has no single-LED frames (pattern led:K)")
+    lights = None
+    if (ctx.calib / "lights.json").is_file():
+        lights, _ = read_lights(ctx.calib / "lights.json")
+    lines = []
+    first = True
+    for angle in sorted(leds, key=lambda a: (abs(a), a)):
+        frames = _load_led_frames(ctx, leds[angle])
+        stack = np.max(np.stack(list(frames.values())), axis=0)
+        blobs = _round_blobs(stack)
+        if not blobs:
+            raise CalibrationError(f"normals: no object found in the LED frames at {angle} deg")
+        o = cam.project(np.zeros(3))
+        ob = min(blobs, key=lambda b: np.hypot(b[0] - o[0], b[1] - o[1]))
+        fit = find_sphere(stack, camera=cam, radius_m=None, near_px=ob[:2], name="object")
+        # the outline gives the centre's direction and the apparent size; the object sits on the
+        # turntable axis at the world origin, which fixes the scale
+        scale = float(np.linalg.norm(cam.t)) / float(np.linalg.norm(fit.centre))
+        obj = type(fit)(fit.centre * scale, scale, cam, fit.edge_points, fit.edge_rms_px,
+                        fit.image_size)  # fmt: skip
+        sphere_ok = fit.edge_rms_px < 0.25
+        method = ctx.args.normals
+        if method == "auto":
+            method = "sphere" if sphere_ok else "photometric"
+        ps = None
+        if method == "sphere":
+            normals = sphere_normal_map(obj, margin_px=0.5)
+            how = f"sphere outline (fit {fit.edge_rms_px:.2f} px)"
+        else:
+            if lights is None:
+                raise CalibrationError(
+                    "normals: photometric stereo needs calibrated lights; run `rig calibrate "
+                    "lights` first"
+                )
+            ks = [k for k in sorted(frames) if lights.found[k]]
+            mask = sphere_normal_map(obj, margin_px=-2.0).any(axis=2) & (
+                stack.mean(axis=2) > 0.02 * np.percentile(stack.mean(axis=2), 99.5)
+            )
+            pts = proxy_points(cam, mask, obj.centre_world, obj.radius)
+            if lights.positions is not None and np.all(np.isfinite(lights.positions[ks])):
+                S = near_light_vectors(pts, lights.positions[ks], lights.irradiance[ks])
+            else:
+                S = lights.directions[ks] * lights.irradiance[ks].mean(axis=1)[:, None]
+            ps = photometric_stereo(np.stack([frames[k] for k in ks]), S, mask)
+            normals = ps.normals
+            how = f"photometric stereo from {len(ks)} LEDs (median residual " + (
+                f"{np.median(ps.residual[ps.mask]):.3f})"
+            )
+        name = "normals.exr" if first else f"normals-a{angle:g}.exr"
+        write_exr(ctx.calib / name, normals.astype(np.float32),
+                  {"rig:angle_deg": repr(float(angle)), "rig:method": method})  # fmt: skip
+        ctx.commit(name, "normals")
+        png = name.replace(".exr", ".png")
+        plot_normals(normals, ctx.calib / png, ps)
+        ctx.commit(png, "report")
+        n_px = int((np.linalg.norm(normals, axis=2) > 0.5).sum())
+        lines.append(f"normals: {name} at {angle:g} deg: {n_px} pixels by {how}")
+        first = False
+    advice = []
+    if ctx.args.normals == "sphere" and not sphere_ok:
+        advice.append(
+            f"the object's outline is not a sphere ({fit.edge_rms_px:.2f} px): use --normals "
+            "photometric"
+        )
+    lines.append(_verdict(advice))
+    return lines
+
+
+RUNNERS = {
+    "camera": step_camera,
+    "turntable": step_turntable,
+    "lights": step_lights,
+    "probe": step_probe,
+    "normals": step_normals,
+}
+
+
+def _applicable(ctx: _Ctx) -> list[str]:
+    steps = []
+    if _board_entries(ctx):
+        steps.append("camera")
+    if _turntable_views(ctx):
+        steps.append("turntable")
+    if _led_entries(ctx):
+        steps.append("lights")
+    if _env_entries(ctx) and ("lights" in steps or ctx.args.chrome_ball):
+        steps.append("probe")
+    if _led_entries(ctx):
+        steps.append("normals")
+    return steps
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from capture.process import process_session
+    from capture.session import open_session
+
+    if args.env_height < 2:
+        raise ConfigError(f"--env-height {args.env_height}: must be at least 2")
+    session = open_session(_sessions_dir(args), args.session)
+    try:
+        index_path = session.path / "processed" / "index.json"
+        if not index_path.is_file():
+            print(f"calibrate: processing session {session.name} first", file=sys.stderr)
+            process_session(session, progress=not args.no_progress)
+        index = json.loads(index_path.read_text("utf-8")).get("groups", {})
+        calib = session.path / "calibration"
+        calib.mkdir(exist_ok=True)
+        ctx = _Ctx(session, args, index, calib)
+        steps = [args.step] if args.step else _applicable(ctx)
+        if not steps:
+            raise CalibrationError(
+                f"session {session.name}: nothing to calibrate (no board, LED or environment "
+                "frames in processed/index.json)"
+            )
+        failed = 0
+        for step in steps:
+            try:
+                lines = RUNNERS[step](ctx)
+            except CalibrationError as exc:
+                if args.step:
+                    raise
+                print(f"rig calibrate {step}: error: {exc}", file=sys.stderr)
+                failed += 1
+                continue
+            print("\n".join(lines))
+            print(f"  wrote {calib.relative_to(session.path)}/ ({step})")
+        return 1 if failed else 0
+    finally:
+        session.close()

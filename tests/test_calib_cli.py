@@ -1,0 +1,114 @@
+"""`rig calibrate` end to end on a session of synthetic frames (test_calib_synth), checked
+against the geometry the frames were ray-cast from."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from test_calib_geometry import ENV, SUN
+from test_calib_synth import (
+    BALL_R,
+    CHROME_C,
+    DIFFUSE_C,
+    K_TRUE,
+    LED_SUBSET,
+    OBJECT_R,
+    sphere_pixels_normals,
+    synthetic_bench,
+    write_session,
+)
+
+from calibrate import angular_error_deg, environment_features
+from calibrate.io import read_camera, read_lights
+from capture.exr import read_exr
+from reconstruct.envmap import Environment
+from rig.cli import main
+
+
+@pytest.fixture(scope="module")
+def calibrated(tmp_path_factory):
+    cam, leds, frames = synthetic_bench(ENV)
+    root = tmp_path_factory.mktemp("sessions")
+    write_session(root, "s1", frames)
+    code = main(["calibrate", "--session", "s1", "--sessions-dir", str(root), "--no-progress",
+                 "--chrome-radius-m", str(BALL_R), "--diffuse-radius-m", str(BALL_R)])  # fmt: skip
+    return cam, leds, root / "s1", code
+
+
+def test_all_steps_run(calibrated, capsys):
+    *_, path, code = calibrated
+    assert code == 0
+    for name in ("camera.json", "turntable.json", "lights.json", "probes.json",
+                 "environment.exr", "normals.exr", "camera.png", "lights.png", "probe.png",
+                 "turntable.png", "normals.png"):  # fmt: skip
+        assert (path / "calibration" / name).is_file(), name
+    # every file is journaled and in the manifest
+    manifest = (path / "manifest-sha256.txt").read_text()
+    assert "calibration/environment.exr" in manifest and "calibration/lights.json" in manifest
+
+
+def test_camera_and_bench_pose(calibrated):
+    cam, _, path, _ = calibrated
+    model, doc = read_camera(path / "calibration" / "camera.json")
+    np.testing.assert_allclose(np.diag(model.K)[:2], np.diag(K_TRUE)[:2], rtol=1e-3)
+    assert doc["report"]["rms_px"] < 0.2
+    assert doc["pose_source"] == "turntable"
+    # the turntable gives the bench pose: camera at (0, 0, 1) looking at the origin
+    np.testing.assert_allclose(model.centre, cam.centre, atol=3e-3)
+    np.testing.assert_allclose(model.R, cam.R, atol=2e-3)
+
+
+def test_lights_and_probes(calibrated):
+    _, leds, path, _ = calibrated
+    lights, _ = read_lights(path / "calibration" / "lights.json")
+    assert lights.found[list(LED_SUBSET)].all()
+    assert not lights.found[[k for k in range(len(leds)) if k not in LED_SUBSET]].any()
+    d = leds[list(LED_SUBSET)]
+    err = angular_error_deg(lights.directions[list(LED_SUBSET)], d)
+    assert err.mean() < 0.5
+    # intensity 1 at 1 m: irradiance 1 / |L|^2 at the object centre, every channel
+    expected = np.repeat(1.0 / np.sum(d**2, axis=1)[:, None], 3, axis=1)
+    np.testing.assert_allclose(lights.irradiance[list(LED_SUBSET)], expected, rtol=0.01)
+    probes = json.loads((path / "calibration" / "probes.json").read_text())
+    assert np.linalg.norm(np.array(probes["diffuse_ball"]["center_m"]) - DIFFUSE_C) < 2e-3
+    assert np.linalg.norm(np.array(probes["chrome_ball"]["center_m"]) - CHROME_C) < 5e-3
+
+
+def test_environment(calibrated):
+    *_, path, _ = calibrated
+    env = Environment(read_exr(path / "calibration" / "environment.exr"))
+    assert env.height == 64
+    assert angular_error_deg(environment_features(env)[0], SUN) < 1.0
+
+
+def test_normals_of_the_sphere(calibrated):
+    cam, _, path, _ = calibrated
+    n = read_exr(path / "calibration" / "normals.exr")
+    mask = np.linalg.norm(n, axis=2) > 0.5
+    rows, cols, truth = sphere_pixels_normals(cam, np.zeros(3), OBJECT_R, mask)
+    err = angular_error_deg(n[rows, cols], truth)
+    assert mask.sum() > 1000
+    assert err.mean() < 0.5
+
+
+def test_failed_step_leaves_files_alone(calibrated, capsys):
+    *_, path, _ = calibrated
+    before = (path / "calibration" / "camera.json").read_bytes()
+    root = path.parent
+    # a board that is not the one in the frames: no board found in any view
+    code = main(["calibrate", "camera", "--session", "s1", "--sessions-dir", str(root),
+                 "--no-progress", "--board-dictionary", "DICT_4X4_50"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "rig calibrate: error: camera calibration: the board was found in 0 of 17" in err
+    assert "Traceback" not in err
+    assert (path / "calibration" / "camera.json").read_bytes() == before
+
+
+def test_unknown_session_and_bad_option(tmp_path, capsys):
+    assert main(["calibrate", "--session", "nope", "--sessions-dir", str(tmp_path)]) == 1
+    assert "no such session" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["calibrate", "warp", "--session", "s1"])
