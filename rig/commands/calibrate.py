@@ -274,93 +274,6 @@ def step_turntable(ctx: _Ctx) -> list[str]:
     return lines
 
 
-def _round_blobs(image: np.ndarray, min_area: float = 200.0) -> list[tuple[float, float, float]]:
-    """(u, v, radius px) of round bright blobs, largest first."""
-    import cv2
-
-    lum = image.mean(axis=2) if image.ndim == 3 else image
-    top = np.percentile(lum[lum > 0], 99.5) if np.any(lum > 0) else 1.0
-    g = (np.clip(lum / top, 0, 1) ** (1 / 2.2) * 255).astype(np.uint8)
-    _, mask = cv2.threshold(g, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    out = []
-    for c in contours:
-        a = cv2.contourArea(c)
-        p = cv2.arcLength(c, True)
-        if a < min_area or p <= 0 or 4 * np.pi * a / p**2 < 0.7:
-            continue
-        (u, v), _ = cv2.minEnclosingCircle(c)
-        out.append((u, v, float(np.sqrt(a / np.pi)), a))
-    out.sort(key=lambda t: -t[3])
-    return [(u, v, r) for u, v, r, _ in out]
-
-
-def _probes(ctx: _Ctx, cam, led_frames: dict[int, np.ndarray], nominal: np.ndarray):
-    """Diffuse ball (outline of the max over LED frames) and chrome ball (LED highlights)."""
-    from calibrate import find_sphere, find_spots, mirror_ball_from_highlights, sphere_normal_map
-
-    args = ctx.args
-    stack = np.max(np.stack(list(led_frames.values())), axis=0)
-    blobs = _round_blobs(stack)
-    origin_px = cam.project(np.zeros(3))
-    if len(blobs) < 2:
-        raise CalibrationError(
-            "lights: the diffuse ball and the object are not both visible in the LED frames"
-        )
-    # the object sits on the turntable axis (the world origin); the diffuse ball is the next blob
-    obj = min(blobs, key=lambda b: np.hypot(b[0] - origin_px[0], b[1] - origin_px[1]))
-    rest = [b for b in blobs if b is not obj]
-    db = rest[0]
-    diffuse = find_sphere(
-        stack, camera=cam, radius_m=args.diffuse_radius_m, near_px=db[:2], name="diffuse ball"
-    )
-    exclude = np.zeros(stack.shape[:2], bool)
-    h, w = exclude.shape
-    yy, xx = np.mgrid[0:h, 0:w]
-    for u, v, r in blobs:
-        exclude |= (xx - u) ** 2 + (yy - v) ** 2 < (1.15 * r + 4) ** 2
-    exclude |= sphere_normal_map(diffuse, margin_px=-4.0).any(axis=2)
-    if args.chrome_ball:
-        try:
-            u, v, r = (float(x) for x in args.chrome_ball.split(","))
-        except ValueError:
-            raise ConfigError(
-                f"--chrome-ball {args.chrome_ball!r}: expected U,V,R pixels"
-            ) from None
-        chrome = _sphere_from_circle(cam, u, v, r, args.chrome_radius_m)
-        return chrome, diffuse, obj
-    ks, q = [], []
-    for k, img in led_frames.items():
-        spots = find_spots(img, exclude=exclude)
-        if len(spots):
-            lum = img.mean(axis=2) if img.ndim == 3 else img
-            best = max(spots, key=lambda s: lum[round(s[1]), round(s[0])])
-            ks.append(k)
-            q.append(best)
-    if len(ks) < 3:
-        raise CalibrationError(
-            f"lights: the chrome ball's LED highlights were found in {len(ks)} frames; at least "
-            "3 are needed (or give --chrome-ball U,V,R)"
-        )
-    chrome = mirror_ball_from_highlights(np.array(q), nominal[ks], cam, args.chrome_radius_m)
-    if chrome.edge_rms_px > 2.0:
-        raise CalibrationError(
-            f"lights: the LED highlights do not fit one chrome ball ({chrome.edge_rms_px:.1f} px "
-            "RMS); check the LED positions in the configuration or give --chrome-ball U,V,R"
-        )
-    return chrome, diffuse, obj
-
-
-def _sphere_from_circle(cam, u, v, r_px, radius_m):
-    from calibrate import sphere_from_truth
-
-    d = cam.rays_camera(np.array([u, v]))
-    alpha = np.arctan(r_px / cam.K[0, 0])
-    centre_cam = d * radius_m / np.sin(alpha)
-    return sphere_from_truth(cam.R.T @ (centre_cam - cam.t), radius_m, cam)
-
-
 def _load_led_frames(ctx, angle_entries: dict[int, dict]) -> dict[int, np.ndarray]:
     return {k: ctx.image(e) for k, e in ctx.progress(sorted(angle_entries.items()), "LED frames")}
 
@@ -369,6 +282,7 @@ def step_lights(ctx: _Ctx) -> list[str]:
     from calibrate import calibrate_lights
     from calibrate.io import lights_doc, write_json
     from calibrate.plots import plot_lights
+    from calibrate.probes import locate_probes
 
     cam, camdoc = _camera(ctx)
     leds = _led_entries(ctx)
@@ -380,7 +294,11 @@ def step_lights(ctx: _Ctx) -> list[str]:
     if len(nominal) == 0:
         raise CalibrationError("lights: the bench configuration lists no LED positions")
     dome = float(np.mean(np.linalg.norm(nominal, axis=1)))
-    chrome, diffuse, _ = _probes(ctx, cam, frames, nominal)
+    pr = locate_probes(
+        frames, cam, nominal, chrome_radius_m=ctx.args.chrome_radius_m,
+        diffuse_radius_m=ctx.args.diffuse_radius_m, chrome=_hand_chrome(ctx, cam),
+    )  # fmt: skip
+    chrome, diffuse = pr.chrome, pr.diffuse
     ks = sorted(frames)
     cal = calibrate_lights(
         [frames[k] for k in ks], chrome, diffuse=diffuse,
@@ -452,13 +370,28 @@ def _expand_lights(cal, ks: list[int], n: int):
     )
 
 
+def _hand_chrome(ctx, cam):
+    """The chrome ball's circle given with --chrome-ball U,V,R, or None."""
+    from calibrate.probes import sphere_from_circle
+
+    if not ctx.args.chrome_ball:
+        return None
+    try:
+        u, v, r = (float(x) for x in ctx.args.chrome_ball.split(","))
+    except ValueError:
+        raise ConfigError(
+            f"--chrome-ball {ctx.args.chrome_ball!r}: expected U,V,R pixels"
+        ) from None
+    return sphere_from_circle(cam, u, v, r, ctx.args.chrome_radius_m)
+
+
 def _chrome_from_probes(ctx, cam):
     from calibrate import sphere_from_truth
     from calibrate.io import read_json
 
-    if ctx.args.chrome_ball:
-        u, v, r = (float(x) for x in ctx.args.chrome_ball.split(","))
-        return _sphere_from_circle(cam, u, v, r, ctx.args.chrome_radius_m)
+    hand = _hand_chrome(ctx, cam)
+    if hand is not None:
+        return hand
     doc = read_json(ctx.calib / "probes.json", "probes (run `rig calibrate lights` first)")
     c = doc["chrome_ball"]
     return sphere_from_truth(np.asarray(c["center_m"], float), float(c["radius_m"]), cam)
@@ -515,6 +448,7 @@ def step_normals(ctx: _Ctx) -> list[str]:
     )
     from calibrate.io import read_lights
     from calibrate.plots import plot_normals
+    from calibrate.probes import object_and_diffuse_blobs
     from capture.exr import write_exr
 
     cam, _ = _camera(ctx)
@@ -529,11 +463,7 @@ def step_normals(ctx: _Ctx) -> list[str]:
     for angle in sorted(leds, key=lambda a: (abs(a), a)):
         frames = _load_led_frames(ctx, leds[angle])
         stack = np.max(np.stack(list(frames.values())), axis=0)
-        blobs = _round_blobs(stack)
-        if not blobs:
-            raise CalibrationError(f"normals: no object found in the LED frames at {angle} deg")
-        o = cam.project(np.zeros(3))
-        ob = min(blobs, key=lambda b: np.hypot(b[0] - o[0], b[1] - o[1]))
+        ob, _ = object_and_diffuse_blobs(stack, cam)
         fit = find_sphere(stack, camera=cam, radius_m=None, near_px=ob[:2], name="object")
         # the outline gives the centre's direction and the apparent size; the object sits on the
         # turntable axis at the world origin, which fixes the scale
