@@ -15,8 +15,9 @@ from reconstruct.envmap import Environment, PointLights
 from reconstruct.frames import tangent_frame
 from rig.errors import InputError
 
-#: direction-pixel pairs evaluated at once; bounds the renderer's working memory (see `render`).
-PAIR_BUDGET = 1 << 19
+#: direction-pixel pairs evaluated at once: bounds the working memory and keeps the temporaries
+#: in cache (2^16 was ~3x faster than 2^19 on this machine; see `render`).
+PAIR_BUDGET = 1 << 16
 
 
 def render_sphere_normals(size: int) -> np.ndarray:
@@ -77,9 +78,9 @@ def render(
 
     Work is done in blocks of ``chunk_pixels`` pixels x ``PAIR_BUDGET / chunk_pixels``
     directions, so the working memory is bounded whatever the image or map size: measured peak
-    (tracemalloc) ~50 MB for the analytic models (their `terms`: one matrix product per term)
-    and ~100 MB for any other BRDF (``eval`` on the pairs above each pixel's horizon) at the
-    default 2^19 pairs, plus the O(pixels) normals and output.
+    (tracemalloc, 96 x 96 sphere, 32 x 64 map) ~7 MB for the analytic models (their `terms`:
+    one matrix product per term) and ~16 MB for any other BRDF (``eval`` on the pairs above
+    each pixel's horizon) at the default 2^16 pairs, plus the O(pixels) normals and output.
     ``progress``, if given, is called with the number of pixels finished after each pixel chunk.
     """
     n = np.asarray(normals, dtype=float)
