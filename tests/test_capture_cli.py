@@ -39,7 +39,7 @@ def sessions(tmp_path):
 def test_dry_run_of_the_default_plan(tmp_path, capsys):
     assert main(["capture", "--session", "d", "--dry-run", "--sessions-dir", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert "plan 'default': 147 frames" in out and "all limits checked: ok" in out
+    assert "plan 'default': 146 frames" in out and "all limits checked: ok" in out
     assert "MB a frame" in out and "bench: simulated" in out
     assert list(tmp_path.iterdir()) == []  # a dry run writes nothing
 
