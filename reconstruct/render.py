@@ -86,6 +86,8 @@ def render(
     n = np.asarray(normals, dtype=float)
     if n.ndim < 2 or n.shape[-1] != 3:
         raise InputError(f"render: normals have shape {n.shape}; expected (H, W, 3) or (P, 3)")
+    if not np.all(np.isfinite(n)):
+        raise InputError("render: normals contain NaN or infinite values; expected finite vectors")
     if int(chunk_pixels) < 1:
         raise InputError(f"render: chunk_pixels={chunk_pixels!r}; expected an integer >= 1")
     dtype = np.dtype(dtype)
@@ -104,6 +106,8 @@ def render(
             raise InputError(
                 f"render: views have shape {v.shape}; expected {n.shape} (like the normals) or (3,)"
             )
+        if not np.all(np.isfinite(v)):
+            raise InputError("render: views contain NaN or infinite values")
         v_all = v.reshape(-1, 3)
     dirs, weights = _lighting(lighting)
     dirs = dirs.astype(dtype)

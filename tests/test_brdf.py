@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.integrate import quad
 
 from reconstruct import (
@@ -13,6 +15,7 @@ from reconstruct import (
     directional_albedo,
     make_brdf,
 )
+from reconstruct.brdf import FRESNEL
 from rig.errors import ConfigError
 
 # Gauss-Legendre x midpoint quadrature of `directional_albedo` on these smooth lobes converges
@@ -198,3 +201,50 @@ def test_registry_and_errors():
         CookTorrance(fresnel="fast")
     with pytest.raises(ConfigError, match=r"ward: specular=-1"):
         Ward(specular=-1)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    roughness=st.floats(0.05, 1.0),
+    theta_o=st.floats(0.0, 1.5),
+    f0=st.floats(0.0, 1.0),
+)
+def test_cook_torrance_never_creates_energy(roughness, theta_o, f0):
+    # any GGX/Smith lobe with F <= 1 reflects at most what arrives (white furnace <= 1); the
+    # quadrature (256 x 256) is accurate to < 1e-3 for roughness >= 0.05 away from grazing
+    wo = np.array([np.sin(theta_o), 0.0, np.cos(theta_o)])
+    for fresnel in FRESNEL:
+        a = directional_albedo(CookTorrance(0.0, f0, roughness, fresnel), wo)
+        assert np.all(a <= 1.0 + 1e-3) and np.all(a >= 0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    name=st.sampled_from(sorted(MODELS)),
+)
+def test_every_model_is_reciprocal_and_nonnegative(seed, name):
+    rng = np.random.default_rng(seed)
+    params = {
+        "lambert": {"albedo": rng.random(3)},
+        "blinn_phong": {
+            "diffuse": rng.random(3),
+            "specular": rng.random(3),
+            "exponent": rng.uniform(1, 500),
+        },
+        "ward": {
+            "diffuse": rng.random(3),
+            "specular": rng.random(3),
+            "alpha": rng.uniform(0.02, 1),
+        },
+        "cook_torrance": {
+            "diffuse": rng.random(3),
+            "specular": rng.random(3),
+            "roughness": rng.uniform(0.02, 1),
+        },
+    }[name]
+    b = make_brdf(name, **params)
+    wi, wo = _dirs(64, seed % 1000), _dirs(64, seed % 1000 + 1)
+    f = b.eval(wi, wo)
+    assert np.all(np.isfinite(f)) and np.all(f >= 0)
+    np.testing.assert_allclose(f, b.eval(wo, wi), rtol=1e-12)

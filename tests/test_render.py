@@ -154,6 +154,12 @@ def test_bad_inputs():
         render(Lambert(), np.ones((4, 3)), np.ones((4, 8, 3)))
     with pytest.raises(InputError, match="dtype float16"):
         render(Lambert(), np.ones((4, 3)), env, dtype=np.float16)
+    bad = np.ones((4, 3))
+    bad[2, 1] = np.nan
+    with pytest.raises(InputError, match="normals contain NaN"):
+        render(Lambert(), bad, env)
+    with pytest.raises(InputError, match="views contain NaN"):
+        render(Lambert(), np.ones((4, 3)), env, views=bad)
     with pytest.raises(InputError, match="size=0"):
         render_sphere_normals(0)
 
