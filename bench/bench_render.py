@@ -61,34 +61,38 @@ def main(argv=None) -> int:
     )
     print()
     print(
-        f"| env | material | ours vs Mitsuba, map {args.env_height} | ours vs Mitsuba, map "
-        f"{args.fit_height} | Mitsuba noise | ours wall / CPU s | Mitsuba wall / CPU s "
-        "| ours peak MB |"
+        f"| env | material | ours vs Mitsuba (map {args.env_height}) | excess over noise "
+        f"| ours on map {args.fit_height} vs Mitsuba | Mitsuba noise | ours wall / CPU s "
+        "| Mitsuba wall / CPU s (2 seeds) | ours peak MB |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for env_name in args.envs.split(","):
         env = make_environment(env_name, args.env_height)
         coarse = make_environment(env_name, args.fit_height)
         for name, model in MATERIALS.items():
             bsdf = mitsuba_bsdf_for(model)
-            (m0, normals), mw, mc = _timed(
-                lambda bsdf=bsdf, env=env: render_sphere_mitsuba(
-                    bsdf, env, size=args.size, spp=args.spp, seed=0
-                )
-            )
-            m1, _ = render_sphere_mitsuba(bsdf, env, size=args.size, spp=args.spp, seed=1)
-            ref = 0.5 * (m0 + m1)
+
+            def both(bsdf=bsdf, env=env):
+                return [
+                    render_sphere_mitsuba(bsdf, env, size=args.size, spp=args.spp, seed=s)
+                    for s in (0, 1)
+                ]
+
+            ((m0, normals), (m1, _)), mw, mc = _timed(both)
+            ref = 0.5 * (m0 + m1)[interior]
             tracemalloc.start()
             ours, ow, oc = _timed(lambda model=model, env=env, nm=normals: render(model, nm, env))
             _, peak = tracemalloc.get_traced_memory()
             tracemalloc.stop()
             ours_c = render(model, normals, coarse)
-            noise = float(np.sqrt(np.mean((m0 - m1)[interior] ** 2)) / 2) / float(
-                np.sqrt(np.mean(ref[interior] ** 2))
-            )
+            scale = float(np.sqrt(np.mean(ref**2)))
+            # the mean of two seeds has noise variance E[(m0 - m1)^2] / 4
+            noise = float(np.sqrt(np.mean((m0 - m1)[interior] ** 2)) / 2) / scale
+            err = _rel_rmse(ours[interior], ref)
+            excess = float(np.sqrt(max(err**2 - noise**2, 0.0)))
             print(
-                f"| {env_name} | {name} | {_rel_rmse(ours[interior], ref[interior]):.2%} "
-                f"| {_rel_rmse(ours_c[interior], ref[interior]):.2%} | {noise:.2%} "
+                f"| {env_name} | {name} | {err:.2%} | {excess:.2%} "
+                f"| {_rel_rmse(ours_c[interior], ref):.2%} | {noise:.2%} "
                 f"| {ow:.1f} / {oc:.1f} | {mw:.1f} / {mc:.1f} | {peak / 1e6:.0f} |",
                 flush=True,
             )
