@@ -5,6 +5,10 @@ LOCAL unit directions wi, wo (..., 3) (z = normal, both pointing away from the s
 wi_z <= 0 or wo_z <= 0. Colour parameters are RGB 3-tuples (a scalar is grey). The diffuse term
 of every model is ``diffuse / pi`` added to its specular lobe (no Fresnel coupling between them).
 
+The analytic models are isotropic sums of scalar kernels of (cos_i, cos_o, wi.wo) times RGB
+constants; ``terms(cos_i, cos_o, dot)`` exposes them so the renderer (and anyone assembling
+linear systems) can turn each term into one matrix product.
+
 Models are registered by name in `MODELS`; `make_brdf(name, **params)` builds one.
 `directional_albedo` is the white-furnace integral used to check energy conservation.
 """
@@ -31,7 +35,10 @@ class BRDF(Protocol):
 
 def _rgb(model: str, name: str, value, *, lo: float = 0.0, hi: float = np.inf) -> RGB:
     """Validate a colour parameter (scalar or 3 values) into an RGB tuple within [lo, hi]."""
-    arr = np.asarray(value, dtype=float).reshape(-1)
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        arr = np.array([np.nan])
     if arr.size == 1:
         arr = np.repeat(arr, 3)
     if arr.size != 3 or not np.all(np.isfinite(arr)) or np.any(arr < lo) or np.any(arr > hi):

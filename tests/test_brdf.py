@@ -199,6 +199,8 @@ def test_registry_and_errors():
         Lambert((1, 2))
     with pytest.raises(ConfigError, match=r"fresnel='fast' is not known; valid: schlick, none"):
         CookTorrance(fresnel="fast")
+    with pytest.raises(ConfigError, match=r"lambert: albedo='grey' is not allowed"):
+        make_brdf("lambert", albedo="grey")
     with pytest.raises(ConfigError, match=r"ward: specular=-1"):
         Ward(specular=-1)
 
