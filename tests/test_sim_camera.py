@@ -1,0 +1,175 @@
+"""The simulated camera against closed forms, OpenCV's camera model and its own ground truth."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from types import MappingProxyType
+
+import cv2
+import numpy as np
+import pytest
+import rawpy
+from scipy import ndimage
+
+from capture.exr import read_exr
+from reconstruct.envmap import Environment, latlong_directions
+from rig.errors import InputError
+from rig.roles import Camera, Exposure
+from sim.camera import SceneState, SimCamera
+from sim.scene import load_scene
+
+
+def small_scene(scale: float = 0.4, **changes):
+    """The default scene at a smaller image size (same field of view), for fast tests."""
+    sc = load_scene()
+    k = np.array(sc.K) * scale
+    k[2, 2] = 1.0
+    w, h = int(sc.width * scale) // 2 * 2, int(sc.height * scale) // 2 * 2
+    return dataclasses.replace(sc, width=w, height=h, K=tuple(map(tuple, k)), **changes)
+
+
+def levels(scene, *on):
+    lv = [0.0] * len(scene.led_positions)
+    for k in on:
+        lv[k] = 1.0
+    return tuple(lv)
+
+
+def test_camera_satisfies_the_role_and_writes_a_decodable_dng(tmp_path):
+    sc = small_scene()
+    cam = SimCamera(sc, SceneState(levels=levels(sc, 4)))
+    assert isinstance(cam, Camera)
+    exp = cam.expose(0.01, tmp_path / "frame.dng")
+    assert isinstance(exp, Exposure) and exp.path == tmp_path / "frame.dng"
+    assert exp.exposure_s == 0.01 and exp.gain == cam.sensor.gain
+    with rawpy.imread(str(exp.path)) as raw:
+        visible = raw.raw_image_visible.copy()
+    assert visible.shape == (sc.height, sc.width)
+    assert visible.max() > cam.sensor.black_level + 100  # something is lit
+    cam.close()
+
+
+def test_same_seed_gives_identical_dng_bytes_and_another_seed_does_not(tmp_path):
+    sc = small_scene()
+    st = SceneState(levels=levels(sc, 3, 11))
+    paths = []
+    for i, seed in enumerate((5, 5, 6)):
+        cam = SimCamera(sc, st, seed=seed)
+        paths.append(cam.expose(0.02, tmp_path / f"f{i}.dng").path)
+    a, b, c = (p.read_bytes() for p in paths)
+    assert a == b and a != c
+
+
+def test_lambertian_sphere_under_one_led_matches_the_closed_form_at_the_sub_light_point():
+    albedo = 0.6
+    sc = small_scene(
+        scale=0.5,
+        material=MappingProxyType({"model": "lambert", "albedo": albedo}),
+    )
+    k = 4  # an LED of the lowest ring, near the camera's side
+    p = sc.leds[k]
+    x = sc.radius * p / np.linalg.norm(p)  # sub-light point: its normal points at the LED
+    cam = SimCamera(sc, SceneState(levels=levels(sc, k)))
+    img = cam.radiance()
+    u, v = sc.camera.project(x[None])[0]
+    # bilinear read at the projected point: the shading is flat to first order there
+    value = cv2.getRectSubPix(img.astype(np.float32), (1, 1), (float(u), float(v)))[0, 0]
+    expected = albedo / math.pi * sc.led_intensity / np.sum((p - x) ** 2)
+    # tolerance: second-order fall-off of cos and 1/r^2 within half a pixel (~1e-4)
+    np.testing.assert_allclose(value, expected, rtol=1e-3)
+
+
+def test_diffuse_ball_under_a_uniform_environment_is_albedo_times_radiance():
+    sc = small_scene()
+    sc = dataclasses.replace(sc, environment=MappingProxyType({"render_height": 32}))
+    radiance = 0.7
+    env = Environment(np.full((64, 128, 3), radiance))
+    cam = SimCamera(sc, SceneState(environment_on=True), environment=env)
+    img = cam.radiance()
+    gt = cam.ground_truth()
+    inner = ndimage.binary_erosion(gt["coverage"]["diffuse_ball"] == 1.0, iterations=4)
+    vals = img[inner]
+    assert inner.sum() > 100
+    # lat-long midpoint quadrature of the cosine over a 32x64 map errs by up to ~0.1% with the
+    # normal's position relative to the texel grid (measured max 0.09%)
+    expected = np.broadcast_to(np.asarray(sc.diffuse_albedo) * radiance, vals.shape)
+    np.testing.assert_allclose(vals, expected, rtol=2e-3)
+    # the background shows the environment itself
+    bg = ndimage.binary_erosion(gt["coverage"]["background"] == 1.0, iterations=4)
+    # (to the ~1e-6 by which the PSF's pixel-grid and sub-pixel-grid discretisations differ
+    # around the chrome ball; measured max 8e-7)
+    np.testing.assert_allclose(img[bg], np.full(img[bg].shape, radiance), rtol=2e-6)
+
+
+def test_chrome_ball_centre_reflects_the_direction_back_toward_the_camera():
+    sc = small_scene()
+    # an environment whose radiance encodes direction: L(d) = 1 + d (per channel x, y, z)
+    h = 256
+    d = latlong_directions(h, 2 * h)
+    env = Environment(1.0 + d)
+    cam = SimCamera(sc, SceneState(environment_on=True), environment=env)
+    img = cam.radiance()
+    c = np.array(sc.chrome_center)
+    u, v = sc.camera.project(c[None])[0]
+    value = cv2.getRectSubPix(img.astype(np.float32), (1, 1), (float(u), float(v)))[0, 0]
+    to_camera = sc.camera.position - c
+    to_camera /= np.linalg.norm(to_camera)
+    # the ball's centre pixel sees the point whose normal faces the camera: the mirror sends
+    # the view ray straight back. Tolerance: the reflected direction turns by ~2 / (ball radius
+    # in px) per pixel, plus bilinear map error.
+    ball_px = sc.K[0][0] * sc.chrome_radius / np.linalg.norm(sc.camera.position - c)
+    np.testing.assert_allclose(value - 1.0, to_camera, atol=2.0 / ball_px, strict=False)
+
+
+def test_led_highlight_on_the_chrome_ball_is_where_the_mirror_law_puts_it():
+    sc = small_scene(scale=1.0)
+    k = 12
+    cam = SimCamera(sc, SceneState(levels=levels(sc, k)))
+    img = cam.radiance().sum(axis=2)
+    gt = cam.ground_truth()
+    ball = gt["masks"]["chrome_ball"]
+    sel = np.where(ball, img, 0.0)  # only this LED's highlight is lit on the ball
+    rows, cols = np.nonzero(sel > 0)
+    wts = sel[rows, cols]
+    assert rows.size <= 60  # a sub-pixel highlight spread by the lens PSF
+    centroid = np.array([np.sum(cols * wts), np.sum(rows * wts)]) / wts.sum()
+    # mirror point: the normal bisects the directions to the camera and to the LED
+    c = np.array(sc.chrome_center)
+    n = None
+    for _ in range(50):  # fixed point on the ball (the directions depend on the point)
+        x = c if n is None else c + sc.chrome_radius * n
+        a = sc.camera.position - x
+        b = sc.leds[k] - x
+        n = a / np.linalg.norm(a) + b / np.linalg.norm(b)
+        n /= np.linalg.norm(n)
+    expected = sc.camera.project((c + sc.chrome_radius * n)[None])[0]
+    # tolerance: 8x8 samples per pixel place the ~0.3 px highlight to ~1/8 px / sqrt(#samples),
+    # the 0.6 px PSF makes its sampled centroid unbiased (aliasing ~1e-3 px)
+    np.testing.assert_allclose(centroid, expected, atol=0.03)
+
+
+def test_ground_truth_and_write_truth(tmp_path):
+    sc = small_scene()
+    cam = SimCamera(sc, SceneState(), environment=Environment(np.ones((16, 32, 3))))
+    gt = cam.ground_truth(SceneState(angle_deg=30.0))
+    n = gt["normals"]
+    m = gt["masks"]["object"]
+    assert m.sum() > 1000 and np.allclose(np.linalg.norm(n[m], axis=1), 1.0)
+    assert np.all(np.sum(n[m] * gt["views"][m], axis=1) > 0)  # facing the camera
+    assert np.all(n[~m] == 0)
+    path = cam.write_truth(tmp_path, angles_deg=(0.0, 30.0))
+    doc = json.loads(path.read_text())
+    assert doc["chrome_ball"]["radius"] == sc.chrome_radius
+    np.testing.assert_allclose(doc["camera"]["K"], np.array(sc.K))
+    written = read_exr(tmp_path / doc["normals"]["30.0"])
+    np.testing.assert_array_equal(written, n.astype(np.float32))
+    assert (tmp_path / "environment.exr").is_file()
+
+
+def test_bad_state_is_refused():
+    sc = small_scene()
+    cam = SimCamera(sc, SceneState(levels=(1.0, 2.0)))
+    with pytest.raises(InputError, match="LED levels"):
+        cam.radiance()
