@@ -62,6 +62,7 @@ def soak(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str, floa
             "ops failed",
             "moves ok",
             "wrong moves",
+            "wrong positions",
             "unasked motion",
             "relative moves",
             "relative refused",
@@ -104,10 +105,7 @@ def soak(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str, floa
                 c["moves ok"] += 1
                 if abs(reached - target) > TOL or abs(sim_t.angle_deg - target) > TOL:
                     c["wrong moves"] += 1
-                    print(
-                        f"WRONG move: target {target} reached {reached} physical {sim_t.angle_deg} fw {sim_t.firmware_deg} state {sim_t.state}",
-                        file=sys.stderr,
-                    )
+                    _report(f"move to {target}", sim_t.angle_deg, reached)
             elif op == "moveby":
                 c["relative moves"] += 1
                 here = sim_t.angle_deg
@@ -119,18 +117,16 @@ def soak(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str, floa
                     table.move_by(delta)
                     if abs(sim_t.angle_deg - (here + delta)) > TOL:
                         c["wrong moves"] += 1
-                        print(
-                            f"WRONG moveby: here {here} delta {delta} physical {sim_t.angle_deg} fw {sim_t.firmware_deg} state {sim_t.state}",
-                            file=sys.stderr,
-                        )
+                        _report(f"move by {delta} from {here}", sim_t.angle_deg, here + delta)
                 except RigError:
                     c["relative refused"] += 1
                     raise
                 finally:
                     c["duplicated relative"] += max(0, moveby_executions() - before - 1)
             elif op == "pos":
-                if abs(table.position() - sim_t.firmware_deg) > TOL:
-                    c["wrong moves"] += 1
+                got = table.position()
+                if not sim_t.moving and abs(got - sim_t.firmware_deg) > TOL:
+                    c["wrong positions"] += 1
             elif op == "pattern":
                 name = rng.choice(["led", "ring", "all", "off"], p=[0.7, 0.1, 0.1, 0.1])
                 name = {"led": f"led:{rng.integers(k)}", "ring": f"ring:{rng.integers(3)}"}.get(
@@ -140,37 +136,25 @@ def soak(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str, floa
                 c["light ops ok"] += 1
                 if not np.array_equal(sim_l.levels, lights.levels):
                     c["wrong lights"] += 1
-                    print(
-                        f"\nWRONG lights after pattern {name}: sim {np.flatnonzero(sim_l.levels)} host {np.flatnonzero(lights.levels)} trips {sim_l.watchdog_trips}",
-                        file=sys.stderr,
-                    )
+                    _report(f"pattern {name}", sim_l.levels, lights.levels)
             elif op == "set":
                 lights.set_levels({int(rng.integers(k)): float(np.round(rng.uniform(0, 1), 3))})
                 c["light ops ok"] += 1
                 if not np.array_equal(sim_l.levels, lights.levels):
                     c["wrong lights"] += 1
-                    print(
-                        f"\nWRONG lights after set: sim {sim_l.levels} host {lights.levels} trips {sim_l.watchdog_trips} boots {sim_l.boots}",
-                        file=sys.stderr,
-                    )
+                    _report("set", sim_l.levels, lights.levels)
             else:
                 got = lights.read_levels()
                 c["light ops ok"] += 1
                 if not np.array_equal(got, sim_l.levels):
                     c["wrong lights"] += 1
-                    print(
-                        f"\nWRONG lights after get: sim {sim_l.levels} got {got}", file=sys.stderr
-                    )
+                    _report("get", sim_l.levels, got)
             # nothing may have moved the table away from where this host put it
             where = table._where
             if op in ("pos", "pattern", "set", "get") and where is not None:
                 if abs(sim_t.angle_deg - where) > TOL:
                     c["unasked motion"] += 1
-                    print(
-                        f"\nunasked motion in {op}: host {where} table {sim_t.angle_deg} "
-                        f"state {sim_t.state} moving {sim_t.moving}",
-                        file=sys.stderr,
-                    )
+                    _report(f"table moved during {op}", sim_t.angle_deg, where)
         except RigError as exc:
             c["ops failed"] += 1
             kind = _kind(exc)
@@ -225,6 +209,11 @@ def crash_run(seed: int, plan: FaultPlan) -> int:
     return int(np.count_nonzero(d.sim.lightstage.levels))
 
 
+def _report(what: str, device: object, host: object) -> None:
+    """A violation, to stderr, for whoever reads the run (the counts go in the table)."""
+    print(f"\nVIOLATION {what}: device {device!r} host {host!r}", file=sys.stderr)
+
+
 def _kind(exc: RigError) -> str:
     """A failure's class, for counting: the device, the command word and what went wrong."""
     text = str(exc)
@@ -259,8 +248,10 @@ def _try(fn) -> bool:
 
 def latency(n: int, n_stops: int) -> dict[str, float]:
     cfg = load_config(None)
+    fast = {"speed_deg_s": 720.0, "accel_deg_s2": 7200.0}  # the stop latency does not depend on it
+    cfg = dataclasses.replace(cfg, turntable=dataclasses.replace(cfg.turntable, **fast))
     clock = RealClock()
-    sim_t = SimTurntable(clock, boot_s=0.0)
+    sim_t = SimTurntable(clock, boot_s=0.0, **fast)
     sim_l = SimLightStage(clock, boot_s=0.0)
     out: dict[str, float] = {}
     with serve_pty(sim_t) as st, serve_pty(sim_l) as sl:
@@ -283,7 +274,6 @@ def latency(n: int, n_stops: int) -> dict[str, float]:
         dev, host = [], []
         rng = np.random.default_rng(0)
         for i in range(n_stops):
-            table.move_to(-150.0 if i % 2 else 150.0)
             result: dict[str, float] = {}
 
             def run(target: float, result: dict[str, float] = result) -> None:
@@ -296,7 +286,7 @@ def latency(n: int, n_stops: int) -> dict[str, float]:
             th.start()
             while not sim_t.moving:
                 time.sleep(0.0005)
-            time.sleep(float(rng.uniform(0.05, 0.3)))
+            time.sleep(float(rng.uniform(0.02, 0.2)))
             t0 = time.monotonic()
             table.stop()
             th.join(10)
@@ -356,7 +346,7 @@ def main() -> int:
     lines += [
         "",
         f"Latency over a pty (real pyserial path, real clock, no faults; {args.latency_n} commands, "
-        f"{args.stops} emergency stops during 300-deg moves):",
+        f"{args.stops} emergency stops at random times during moves of up to 300 deg at 720 deg/s):",
         "",
         "| measure | ms |",
         "|---|---:|",

@@ -136,6 +136,7 @@ class LightStage:
         self._keepalive_thread: threading.Thread | None = None
         self._keepalive_stop = threading.Event()
         self.watchdog_trips = 0
+        self._unsure = False
         link.expect_model = MODEL
         link.on_reset = self._restore
         link.on_event = self._event
@@ -206,13 +207,16 @@ class LightStage:
         for ch, v in items:
             updated[ch] = _duty(v)
             mask[ch] = True
+        if self._unsure:  # a failed command left the stage's state unknown: send all of it
+            self._send_all(updated / LEVEL_MAX)
+            return
         # runs of equal duty on consecutive requested channels, a few per line
         masked = np.where(mask, updated, 0)
         tokens = encode_runs(masked)
         zeros = [ch for ch in np.flatnonzero(mask) if updated[ch] == 0]
         tokens += [f"{ch}=0" for ch in zeros]
         for start in range(0, len(tokens), _SET_CHUNK):
-            self.link.request("SET", *tokens[start : start + _SET_CHUNK])
+            self._request("SET", *tokens[start : start + _SET_CHUNK])
         self._levels = updated / LEVEL_MAX
 
     def set_all(self, levels: Sequence[float] | np.ndarray) -> None:
@@ -230,8 +234,18 @@ class LightStage:
         self._send_all(pattern_levels(name, self.channels, c.patterns, c.rings))
 
     def all_off(self) -> None:
-        self.link.request("OFF")
+        self._request("OFF")
         self._levels[:] = 0.0
+        self._unsure = False
+
+    def _request(self, word: str, *args: object) -> None:
+        """A command that changes levels; if it fails, the stage's state is unknown until the
+        next command that sets every channel."""
+        try:
+            self.link.request(word, *args)
+        except DeviceError:
+            self._unsure = True
+            raise
 
     def read_levels(self) -> np.ndarray:
         """(K,) levels the device reports now."""
@@ -248,12 +262,13 @@ class LightStage:
         duty = [_duty(v) for v in levels]
         runs = encode_runs(duty)
         if len(set(duty)) == 1:
-            self.link.request("FILL", duty[0])
+            self._request("FILL", duty[0])
         elif len(runs) <= _SET_CHUNK:
-            self.link.request("ONLY", *runs)
+            self._request("ONLY", *runs)
         else:
-            self.link.request("LEVELS", *duty)
+            self._request("LEVELS", *duty)
         self._levels = np.array(duty, dtype=np.float64) / LEVEL_MAX
+        self._unsure = False
 
     # -- watchdog ------------------------------------------------------------------------
     def keepalive(self) -> None:

@@ -179,3 +179,19 @@ def test_pattern_levels():
     ]:
         with pytest.raises(LimitError, match=msg):
             pattern_levels(bad, k, pats, rings)
+
+
+def test_after_a_failed_command_the_next_set_sends_every_channel():
+    s, port, _ = stage(
+        [
+            *CONNECT,
+            (ref_line("5 ONLY 3=65535"), ref_line("5 ERR RANGE 0 65535")),
+            (ref_line("6 ONLY 4=65535"), ref_line("6 OK")),
+            (ref_line("7 SET 5=65535"), ref_line("7 OK")),
+        ]
+    )
+    with pytest.raises(DeviceError):
+        s.pattern("led:3")
+    s.set_levels({4: 1.0})  # state unknown: the whole state goes out, as ONLY
+    s.set_levels({5: 1.0})  # known again: a partial SET
+    port.assert_done()
