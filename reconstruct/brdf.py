@@ -97,6 +97,9 @@ class _Isotropic:
     The renderer uses `terms` directly: each term of an image is then one matrix product."""
 
     def terms(self, ci: np.ndarray, co: np.ndarray, dot: np.ndarray) -> Terms:
+        """[(kernel, rgb), ...] with rho = sum kernel * rgb for broadcastable cos_i, cos_o in
+        (0, 1] and wi.wo in [-1, 1] (kernels must stay finite for any such inputs, consistent
+        or not: the renderer gives pairs below a horizon weight 0 but still evaluates them)."""
         raise NotImplementedError
 
     def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:

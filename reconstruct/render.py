@@ -144,10 +144,11 @@ def _chunk_terms(brdf, nn, vv, dirs, weights, dblock) -> np.ndarray:
         if not valid.any():
             continue
         dot = dd[:, 2][None, :] if vv is None else vv @ dd.T  # wi.wo = d.v
+        # pairs below a horizon get cos_i = 1 (kernels stay finite for any cos in (0, 1] and
+        # dot in [-1, 1]) and weight 0; dot keeps its (1, d) shape for the orthographic view
         ci_ = np.where(valid, ci, one)
-        dot_ = np.where(valid, dot, one)  # invalid pairs evaluated at wi = wo = n, weight 0
         cosw = np.where(valid, ci, 0)
-        for kernel, rgb in brdf.terms(ci_, co_, dot_):
+        for kernel, rgb in brdf.terms(ci_, co_, dot):
             if any(rgb):
                 acc += (np.asarray(kernel, dtype=nn.dtype) * cosw) @ (w * np.asarray(rgb, nn.dtype))
     return acc
