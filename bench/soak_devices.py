@@ -273,7 +273,7 @@ def latency(n: int, n_stops: int) -> dict[str, float]:
             out[f"{label} p99 ms"] = 1e3 * float(np.percentile(times, 99))
         dev, host = [], []
         rng = np.random.default_rng(0)
-        for i in range(n_stops):
+        for _ in range(n_stops):
             result: dict[str, float] = {}
 
             def run(target: float, result: dict[str, float] = result) -> None:
@@ -282,16 +282,20 @@ def latency(n: int, n_stops: int) -> dict[str, float]:
                 except Stopped:
                     result["host"] = time.monotonic()
 
-            th = threading.Thread(target=run, args=(150.0 if i % 2 else -150.0,))
+            target = -150.0 if sim_t.angle_deg > 0 else 150.0  # >= 150 deg: about 0.3 s
+            th = threading.Thread(target=run, args=(target,))
             th.start()
             while not sim_t.moving:
                 time.sleep(0.0005)
-            time.sleep(float(rng.uniform(0.02, 0.2)))
+            time.sleep(float(rng.uniform(0.01, 0.15)))
             t0 = time.monotonic()
             table.stop()
             th.join(10)
+            if "host" not in result:  # the move ended before the stop: not a stop trial
+                continue
             dev.append(sim_t.last_estop_at - t0)
             host.append(result["host"] - t0)
+        out["stop trials"] = float(len(dev))
         out["ESTOP -> firmware halted median ms"] = 1e3 * float(np.median(dev))
         out["ESTOP -> firmware halted max ms"] = 1e3 * float(np.max(dev))
         out["ESTOP -> host sees STOPPED median ms"] = 1e3 * float(np.median(host))
@@ -351,7 +355,10 @@ def main() -> int:
         "| measure | ms |",
         "|---|---:|",
     ]
-    lines += [f"| {k.replace(' ms', '')} | {v:.3f} |" for k, v in lat.items()]
+    lines += [
+        f"| {k.replace(' ms', '')} | {v:.3f} |" if k.endswith("ms") else f"| {k} | {v:.0f} |"
+        for k, v in lat.items()
+    ]
     lines += [
         "",
         f"Machine: {platform.machine()}, 2 cores shared, Python {platform.python_version()}, "
