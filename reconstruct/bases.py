@@ -29,10 +29,15 @@ system matrix (`reconstruct.system`) uses the structure each basis exposes.
     orthographic view see each pixel at nearly one theta_d, so that dependence is mostly
     unobserved and must be paid for.
 
-The default (`DEFAULT_BASIS`) is chosen by measured prediction accuracy under novel lighting
-(bench/bench_reconstruct_accuracy.py, docs/benchmarks.md): ``halfdiff`` predicted novel lighting
-better than ``paper`` on every glossy material measured there, and the paper basis, with
-spherical harmonics up to l = L - 1 in theta_o, cannot represent a narrow lobe without ringing.
+The default (`DEFAULT_BASIS` = ``halfdiff`` with ``lobe_scale="microfacet"``, cos_floor 0.2) is
+chosen by measured prediction accuracy under novel lighting (bench/bench_reconstruct_accuracy.py,
+docs/benchmarks.md). One sun and an orthographic view show each pixel's highlight at one
+theta_d, so how a lobe changes with theta_d must come from the prior: dividing the lobes by the
+microfacet denominator 4 cos theta_i cos theta_o extrapolates it the way real glossy BRDFs do.
+On noise-free renders of a GGX metal (roughness 0.1) fitted under "sunny", the error under
+"studio" (whose rim light sits at theta_d ~ 75 deg) fell from 21% (lobe_scale "none") to 2.9%;
+at roughness 0.3 from 15% to 3.2%. cos_floor 0.2 was as good as 0.05 at roughness 0.1 and
+better at 0.3, and keeps noisy rim pixels from being amplified.
 """
 
 from __future__ import annotations
@@ -244,8 +249,8 @@ class HalfDiffBasis:
     n_phi_d: int = 1
     theta_d_penalty: float = 1.0
     phi_d_penalty: float = 1.0
-    lobe_scale: str = "none"
-    cos_floor: float = 0.05
+    lobe_scale: str = "microfacet"
+    cos_floor: float = 0.2
     name: str = field(default="halfdiff", init=False)
 
     def __post_init__(self):

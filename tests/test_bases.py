@@ -112,13 +112,20 @@ def test_halfdiff_is_reciprocal_and_isotropic():
 
 
 def test_halfdiff_lambert_term_and_hats():
-    b = make_basis("halfdiff", n_theta_h=5, n_theta_d=2, n_phi_d=1)
+    b = make_basis("halfdiff", n_theta_h=5, n_theta_d=2, n_phi_d=1, lobe_scale="none")
     rng = np.random.default_rng(5)
     wi, wo = hemisphere(rng, 40), hemisphere(rng, 40)
     vals = b.eval(wi, wo)
     np.testing.assert_allclose(vals[:, 0], 1 / np.pi)
     # hats are a partition of unity: the theta_d-order-0 lobes sum to 1
     np.testing.assert_allclose(vals[:, 1::2].sum(axis=1), 1.0, atol=1e-12)
+    # the microfacet scale divides every lobe (not the Lambertian term) by 4 cos_i cos_o
+    mf = make_basis("halfdiff", n_theta_h=5, n_theta_d=2, lobe_scale="microfacet", cos_floor=0.2)
+    scale = 0.25 / (np.maximum(wi[:, 2], 0.2) * np.maximum(wo[:, 2], 0.2))
+    np.testing.assert_allclose(mf.eval(wi, wo)[:, 1:], vals[:, 1:] * scale[:, None], rtol=1e-12)
+    np.testing.assert_allclose(mf.eval(wi, wo)[:, 0], 1 / np.pi)
+    with pytest.raises(ConfigError, match="lobe_scale"):
+        make_basis("halfdiff", lobe_scale="fresnel")
     u = rng.uniform(0, 1, 100)
     i, t = hat_weights(u, 7)
     dense = hat_values(u, 7)

@@ -1,0 +1,212 @@
+"""Speed and memory of the fit, side by side in one run (issue 2).
+
+1. System matrix: fast `assemble` vs the direct per-function quadrature `assemble_direct`, paper
+   basis L = K = 16 (2176 functions), 64 x 128 environment, 10,000 pixels. The direct reference is
+   timed on a pixel subset (rows are independent, so its cost is exactly linear in pixels) and
+   scaled; both are compared on that subset (max |fast - direct|).
+2. Solvers, time to a 1e-6 relative objective on the same A, b (one channel of a real fit system):
+   SpaRSA (matrix and normal-equation input), scikit-learn Lasso, celer, skglm and FISTA (below).
+   f* is the best objective any solver reaches at its tightest setting; each solver is run with
+   tightening tolerances and the first run within 1e-6 of f* is reported.
+3. `rig reconstruct` end to end on a 512 x 512 sphere image (default settings).
+Peak memory: tracemalloc peak of each step (numpy buffers included).
+
+    python bench/bench_reconstruct_speed.py [--pixels 10000] [--direct-pixels 40]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import tempfile
+import time
+import tracemalloc
+import warnings
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+from capture.exr import write_exr
+from reconstruct import (
+    CookTorrance,
+    Gram,
+    assemble,
+    assemble_direct,
+    make_basis,
+    render,
+    render_sphere_normals,
+    sparsa,
+)
+from rig.cli import main as rig_main
+from sim.environments import make_environment
+
+
+def measured(fn):
+    """(result, wall seconds, peak traced MiB)."""
+    tracemalloc.start()
+    t = time.perf_counter()
+    out = fn()
+    dt = time.perf_counter() - t
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return out, dt, peak / 2**20
+
+
+def sphere_normals(n_pixels: int, rng) -> np.ndarray:
+    normals = render_sphere_normals(256).reshape(-1, 3)
+    normals = normals[np.linalg.norm(normals, axis=1) > 0.5]
+    return normals[np.sort(rng.choice(len(normals), n_pixels, replace=False))]
+
+
+def fista(A, b, lam, tol, max_iter=200_000):
+    """FISTA (Beck & Teboulle 2009) with a constant step 1/L, L = ||A||_2^2; stops when the
+    relative change of x falls below tol."""
+    L = np.linalg.norm(A, 2) ** 2
+    x = np.zeros(A.shape[1])
+    y, t = x.copy(), 1.0
+    for _ in range(max_iter):
+        g = A.T @ (A @ y - b)
+        v = y - g / L
+        x_new = np.sign(v) * np.maximum(np.abs(v) - lam / L, 0.0)
+        t_new = 0.5 * (1 + np.sqrt(1 + 4 * t * t))
+        y = x_new + (t - 1) / t_new * (x_new - x)
+        done = np.linalg.norm(x_new - x) <= tol * max(np.linalg.norm(x_new), 1e-300)
+        x, t = x_new, t_new
+        if done:
+            break
+    return x
+
+
+def solvers(A, b, lam):
+    from celer import Lasso as CelerLasso
+    from skglm import Lasso as SkglmLasso
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.linear_model import Lasso
+
+    n = A.shape[0]
+    gram = Gram.from_matrix(A, b)
+
+    def sk(tol):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            return (
+                Lasso(alpha=lam / n, fit_intercept=False, tol=tol, max_iter=100_000).fit(A, b).coef_
+            )
+
+    def ce(tol):
+        return (
+            CelerLasso(alpha=lam / n, fit_intercept=False, tol=tol, max_iter=1000).fit(A, b).coef_
+        )
+
+    def sg(tol):
+        return (
+            SkglmLasso(alpha=lam / n, fit_intercept=False, tol=tol, max_iter=1000).fit(A, b).coef_
+        )
+
+    return {
+        "SpaRSA (A, b)": lambda tol: sparsa(A, b, lam=lam, tol=tol, max_iter=100_000).x,
+        "SpaRSA (A^T A, A^T b)": lambda tol: (
+            sparsa(gram=gram, lam=lam, tol=tol, max_iter=100_000).x
+        ),
+        "scikit-learn Lasso": sk,
+        "celer": ce,
+        "skglm": sg,
+        "FISTA": lambda tol: fista(A, b, lam, tol),
+    }
+
+
+def bench_solvers(A, b, lam, label):
+    def obj(x):
+        return 0.5 * float(np.sum((A @ x - b) ** 2)) + lam * float(np.sum(np.abs(x)))
+
+    runs = solvers(A, b, lam)
+    tols = [1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-12]
+    results = {}
+    for name, fn in runs.items():
+        results[name] = []
+        for tol in tols:
+            x, dt, mem = measured(lambda fn=fn, tol=tol: fn(tol))
+            results[name].append((tol, obj(x), dt, mem, int(np.count_nonzero(x))))
+    fstar = min(r[1] for rs in results.values() for r in rs)
+    print(f"\n{label}: A {A.shape[0]} x {A.shape[1]}, lambda = {lam:.3g}, f* = {fstar:.10g}\n")
+    print("| solver | time to 1e-6 rel. objective (s) | setting | nnz | peak MiB |")
+    print("|---|---|---|---|---|")
+    for name, rs in results.items():
+        hit = next((r for r in rs if r[1] <= fstar * (1 + 1e-6)), None)
+        if hit is None:
+            best = min(rs, key=lambda r: r[1])
+            print(f"| {name} | not reached (best {best[1] / fstar - 1:.1e} rel.) | | | |")
+        else:
+            print(f"| {name} | {hit[2]:.3f} | tol={hit[0]:g} | {hit[4]} | {hit[3]:.1f} |")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--pixels", type=int, default=10_000)
+    ap.add_argument("--direct-pixels", type=int, default=40)
+    ap.add_argument("--env-height", type=int, default=64)
+    ap.add_argument("--skip", default="", help="comma list of parts to skip: matrix,solvers,cli")
+    args = ap.parse_args(argv)
+    skip = set(filter(None, args.skip.split(",")))
+    rng = np.random.default_rng(0)
+    env = make_environment("sunny", height=args.env_height, seed=0)
+    print(
+        f"machine: {platform.machine()}, 2 cores (shared with other jobs), python "
+        f"{platform.python_version()}, numpy {np.__version__}, {datetime.now(UTC):%Y-%m-%d %H:%M} UTC"
+    )
+    normals = sphere_normals(args.pixels, rng)
+    if "matrix" not in skip:
+        basis = make_basis("paper", n_bands=16, n_cosines=16)
+        sub = normals[: args.direct_pixels]
+        A, t_fast, m_fast = measured(lambda: assemble(basis, normals, None, env))
+        As, t_fs, _ = measured(lambda: assemble(basis, sub, None, env))
+        Ad, t_dir, m_dir = measured(lambda: assemble_direct(basis, sub, None, env))
+        err = float(np.max(np.abs(As - Ad)) / np.max(np.abs(Ad)))
+        scale = args.pixels / args.direct_pixels
+        del A
+        print(f"\nSystem matrix, paper basis L=K=16 ({basis.n_functions} functions), "
+              f"{args.env_height}x{2 * args.env_height} map, {args.pixels} pixels, float64\n")  # fmt: skip
+        print("| assembly | time (s) | peak MiB | note |")
+        print("|---|---|---|---|")
+        print(f"| fast `assemble` | {t_fast:.2f} | {m_fast:.0f} | output A itself is "
+              f"{3 * args.pixels * basis.n_functions * 8 / 2**20:.0f} MiB |")  # fmt: skip
+        print(f"| direct `assemble_direct` | {t_dir * scale:.1f} (extrapolated) | {m_dir:.0f} | "
+              f"measured {t_dir:.2f} s on {args.direct_pixels} pixels x {scale:.0f} |")  # fmt: skip
+        print(f"| speed-up | {t_dir * scale / t_fast:.0f}x | | on the subset: "
+              f"{t_dir / t_fs:.0f}x; max rel. difference {err:.1e} |")  # fmt: skip
+        hd = make_basis("halfdiff")
+        _, t_h, m_h = measured(lambda: assemble(hd, normals, None, env))
+        _, t_hd, _ = measured(lambda: assemble_direct(hd, sub, None, env))
+        print(f"| halfdiff ({hd.n_functions} functions) fast | {t_h:.2f} | {m_h:.0f} | direct "
+              f"{t_hd * scale:.1f} s extrapolated ({t_hd * scale / t_h:.0f}x) |")  # fmt: skip
+    if "solvers" not in skip:
+        img_normals = normals[:4000]
+        truth = CookTorrance((0.3, 0.15, 0.1), (0.5, 0.5, 0.5), 0.2, "none")
+        b = render(truth, img_normals, env)[:, 1]
+        for basis in (make_basis("halfdiff"), make_basis("paper", n_bands=8, n_cosines=8)):
+            A = assemble(basis, img_normals, None, env)[1]
+            lam = 1e-3 * float(np.max(np.abs(A.T @ b)))
+            bench_solvers(A, b, lam, f"Solvers, {basis.name} basis (green channel of a fit)")
+    if "cli" not in skip:
+        with tempfile.TemporaryDirectory() as tmp:
+            d = Path(tmp)
+            n512 = render_sphere_normals(512)
+            img = render(CookTorrance((0.3, 0.15, 0.1), (0.5, 0.5, 0.5), 0.2, "none"), n512, env)
+            big = make_environment("sunny", height=256, seed=0)
+            write_exr(d / "normals.exr", n512)
+            write_exr(d / "image.exr", img)
+            write_exr(d / "env.exr", np.asarray(big.radiance, np.float32))
+            argv = ["reconstruct", "--image", str(d / "image.exr"), "--normals",
+                    str(d / "normals.exr"), "--env", str(d / "env.exr"), "--out", str(d / "m.npz")]  # fmt: skip
+            rc, t, mem = measured(lambda: rig_main(argv))
+            print("\n`rig reconstruct` end to end, 512x512 sphere image, 256x512 map (defaults: "
+                  "--pixels 10000 --env-height 64 --lambda auto)\n")  # fmt: skip
+            print("| command | exit | wall (s) | peak MiB |")
+            print("|---|---|---|---|")
+            print(f"| rig reconstruct | {rc} | {t:.1f} | {mem:.0f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
