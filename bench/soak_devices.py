@@ -339,6 +339,20 @@ def main() -> int:
     lines += [f"| {k} | {robust[k]} | {naive[k]} |" for k in keys]
     lines += [
         "",
+        "What the rows mean: *ops* are host operations (the driver calls a capture makes); "
+        "*wrong moves*: a move reported done with the table elsewhere (checked against the "
+        "simulated table's physical angle); *wrong positions*: a position read at rest that "
+        "differs from the table's; *unasked motion*: the table not where this host last put it "
+        "after a non-motion operation; *duplicated relative*: a relative move the firmware "
+        "executed more than once; *wrong lights*: levels the host believes set that the stage "
+        "does not show. *relative refused* counts relative moves whose outcome became unknown "
+        "(a garbled or lost reply): by design they are never repeated; the driver waits for the "
+        "table to stop and raises with its position. *link* rows are protocol exchanges summed "
+        "over both links (commands include re-handshakes and keep-alive PINGs; *sent* counts "
+        "lines; *recovered*: commands that succeeded after a resend, a reboot or a reconnect). "
+        "With retries = 0 the same faults make most operations fail, but the safety counts stay "
+        "at zero: a failure is reported, never a wrong state.",
+        "",
         f"Host dies without closing, all 24 LEDs lit: LEDs still on after the watchdog period: {crash}.",
         "",
         "Failures of the recovering run (an operation that raised; the host re-homed and went on):",

@@ -61,9 +61,29 @@ def test_bad_input_gets_one_clear_line(capsys, argv, message):
 
 
 def test_lights_pattern_sim(capsys):
-    code, out, _ = run(capsys, "lights", "pattern", "ring:1", "--sim")
+    code, out, _ = run(capsys, "lights", "pattern", "ring:1", "--sim", "--hold", "5")
     assert code == 0
     assert "light stage: 8 on (8, 9, 10, 11, 12, 13, 14, 15)" in out
+    assert "every LED off again as rig exits" in out
+
+
+def test_lights_hold_keeps_the_watchdog_fed(monkeypatch, capsys):
+    import rig.bench
+
+    seen = {}
+    real_open = rig.bench.open_devices
+
+    def spy(*a, **k):
+        seen["devices"] = d = real_open(*a, **k)
+        return d
+
+    monkeypatch.setattr(rig.bench, "open_devices", spy)
+    code, _, _ = run(capsys, "lights", "set", "3", "1", "--sim", "--hold", "10")
+    d = seen["devices"]
+    assert code == 0
+    assert d.sim.clock.now() >= 10.0  # held 10 s (simulated) with a 2 s watchdog...
+    assert d.sim.lightstage.watchdog_trips == 0  # ...without it ever tripping
+    assert not d.sim.lightstage.any_on  # and off once the command ended
 
 
 def test_unknown_port_is_one_line(capsys, tmp_path):

@@ -46,11 +46,21 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("lights", help="set LED channels, light a pattern, or all off")
     lsub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
-    s = lsub.add_parser("set", parents=[common], help="channel CH (0-based) to VALUE in [0, 1]")
+    hold = argparse.ArgumentParser(add_help=False)
+    hold.add_argument(
+        "--hold",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="keep the lights on for S seconds (Ctrl-C ends early); they go off when rig exits",
+    )
+    s = lsub.add_parser(
+        "set", parents=[common, hold], help="channel CH (0-based) to VALUE in [0, 1]"
+    )
     s.add_argument("channel", type=int, metavar="CH")
     s.add_argument("value", type=float, metavar="VALUE")
     s.set_defaults(func=cmd_lights)
-    s = lsub.add_parser("pattern", parents=[common], help="light a named pattern")
+    s = lsub.add_parser("pattern", parents=[common, hold], help="light a named pattern")
     s.add_argument(
         "name", metavar="NAME", help="all, off, led:K, leds:A,B, ring:R or a rig.toml name"
     )
@@ -170,7 +180,12 @@ def cmd_turntable(args: argparse.Namespace) -> int:
             dev.turntable.home()
             print(f"turntable homed at {dev.turntable.position():.3f} deg")
         elif args.action == "move":
-            reached = dev.turntable.move_to(args.deg)
+            try:
+                reached = dev.turntable.move_to(args.deg)
+            except KeyboardInterrupt:  # Ctrl-C during the move is an emergency stop
+                dev.turntable.stop()
+                print("turntable: emergency stop (Ctrl-C)", file=sys.stderr)
+                raise
             print(f"turntable at {reached:.3f} deg")
         else:
             dev.turntable.stop()
@@ -199,19 +214,30 @@ def cmd_lights(args: argparse.Namespace) -> int:
             dev.lights.all_off()
         lit = [i for i, v in enumerate(dev.lights.levels) if v > 0]
         print(f"light stage: {len(lit)} on" + (f" ({', '.join(map(str, lit))})" if lit else ""))
-        if args.sim:
-            print("(simulated: the bench closes and every LED goes off when this command exits)")
-        else:
-            _keep_lit(dev)
+        hold = getattr(args, "hold", 0.0)
+        if lit and hold > 0:
+            print(f"holding for {hold:g} s (Ctrl-C ends early)", file=sys.stderr, flush=True)
+            try:
+                _hold(dev, hold, args.sim)
+            except KeyboardInterrupt:
+                pass
+        if lit:
+            print(
+                "light stage: every LED off again as rig exits (the stage never stays lit "
+                "without a host)"
+            )
     return 0
 
 
-def _keep_lit(dev) -> None:
-    """Real stage: the watchdog would turn the LEDs off once we stop talking; say so."""
-    print(
-        f"note: the stage turns everything off {dev.lights.config.watchdog_s:g} s after the host "
-        "goes silent (watchdog); use a capture plan to hold lights on"
-    )
+def _hold(dev, seconds: float, sim: bool) -> None:
+    """Keep the lights on for ``seconds``, feeding the watchdog (simulated: on its clock)."""
+    clock = dev.sim.clock if sim else None
+    now = clock.now if clock else time.monotonic
+    pause = clock.sleep if clock else time.sleep
+    end = now() + seconds
+    while now() < end:
+        dev.lights.keepalive()
+        pause(0.05)
 
 
 def cmd_sim_serve(args: argparse.Namespace) -> int:
