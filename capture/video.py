@@ -14,6 +14,13 @@ Two encodings are understood:
 
 A frame sequence is a directory (or list) of linear OpenEXR files, read in name order.
 Decoding goes through PyAV (``av``), the only module of rig that imports it.
+
+For multi-frame fits (`probe_video`), a video of a static object with a chrome ball in view is
+turned into frames: the ball is located once (`calibrate.sphere.find_sphere`; perspective when
+the camera is calibrated), each subsampled frame's lighting is read off the ball
+(`calibrate.probe.probe_to_environment`), frames are kept by the novelty of their lighting
+(`reconstruct.multiframe.select_by_novelty`), and a lazy `VideoFrames` source decodes the kept
+frames again when the fit asks for them (so the pixels of all frames are never held at once).
 """
 
 from __future__ import annotations
@@ -215,6 +222,187 @@ def write_video(
     return n
 
 
+@dataclass(frozen=True)
+class ProbeSpec:
+    """Where the chrome ball is and how to read it: ``roi`` (x0, y0, x1, y1) px or ``near_px``
+    (u, v) to pick the ball (None: the largest round blob), ``radius_m`` its radius (with a
+    calibrated ``camera``, a `calibrate.camera.CameraModel`), ``reflectance`` of the mirror,
+    ``env_height`` of the environment read per frame."""
+
+    roi: tuple[int, int, int, int] | None = None
+    near_px: tuple[float, float] | None = None
+    radius_m: float | None = None
+    camera: object | None = None
+    reflectance: float = 1.0
+    env_height: int = 16
+
+
+def parse_probe(text: str) -> dict:
+    """``auto``, ``x0,y0,x1,y1`` (a region of interest around the ball) or ``u,v`` (a pixel on
+    the ball) -> keyword arguments of `ProbeSpec`."""
+    t = text.strip().lower()
+    if t == "auto":
+        return {}
+    try:
+        nums = [float(v) for v in t.split(",")]
+    except ValueError:
+        nums = []
+    if len(nums) == 4 and nums[0] < nums[2] and nums[1] < nums[3] and min(nums) >= 0:
+        return {"roi": tuple(round(v) for v in nums)}
+    if len(nums) == 2 and min(nums) >= 0:
+        return {"near_px": (nums[0], nums[1])}
+    raise ConfigError(
+        f"--probe {text!r}: expected 'auto', a region 'x0,y0,x1,y1' (pixels, x0 < x1, y0 < y1) "
+        "or a pixel 'u,v' on the chrome ball"
+    )
+
+
+def _pixel_views(camera, mask: np.ndarray) -> np.ndarray | None:
+    """Unit directions (P, 3) from the object's pixels toward a calibrated camera (world)."""
+    if camera is None:
+        return None
+    rows, cols = np.nonzero(mask)
+    uv = np.stack([cols + 0.5, rows + 0.5], axis=1).astype(float)
+    rays = camera.rays_camera(uv) @ camera.R  # camera -> world: R^T r, row-vector form
+    return -rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+
+class VideoFrames:
+    """A lazy `reconstruct.multiframe.FrameSource` over chosen frames of a video: frame ``i``
+    is video frame ``indices[i]`` (decoded on demand, in order where possible), its object
+    pixels, the normals, views and the lighting read from the ball. Picklable and cheap: it
+    carries paths, the masked normals and the small per-frame environments, not the pixels."""
+
+    def __init__(self, source, indices, environments, normals, mask, views, *, step=1):
+        self.source = source
+        self.indices = [int(i) for i in indices]
+        self.environments = [np.asarray(e, dtype=np.float32) for e in environments]
+        self.normals = np.asarray(normals, dtype=float)
+        self.mask = np.asarray(mask, dtype=bool)
+        self.views = None if views is None else np.asarray(views, dtype=float)
+        self.n_rows = len(self.indices) * int(self.mask.sum())
+        self._reader = None
+        self._pos = -1
+        self._current = None
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state.update(_reader=None, _pos=-1, _current=None)
+        return state
+
+    def image(self, i: int) -> np.ndarray:
+        """The linear image (H, W, 3) of chosen frame i."""
+        target = self.indices[i]
+        if self._reader is None or self._pos > target:
+            self._reader = iter(read_frames(self.source))
+            self._pos, self._current = -1, None
+        while self._pos < target:
+            try:
+                f = next(self._reader)
+            except StopIteration:
+                raise InputError(f"{self.source}: frame {target} is past the end") from None
+            self._pos, self._current = f.index, f.image
+        return self._current
+
+    def load(self, i: int):
+        from reconstruct.envmap import Environment
+        from reconstruct.multiframe import Frame
+
+        img = self.image(i)
+        if img.shape[:2] != self.mask.shape:
+            raise InputError(
+                f"{self.source}: frame {self.indices[i]} is {img.shape[1]}x{img.shape[0]}, the "
+                f"normal map {self.mask.shape[1]}x{self.mask.shape[0]}; they must match"
+            )
+        return Frame(
+            img[self.mask],
+            self.normals,
+            Environment(self.environments[i]),
+            views=self.views,
+            name=f"frame {self.indices[i]}",
+        )
+
+
+def probe_video(
+    source: str | Path | Sequence[str | Path],
+    normal_map: np.ndarray,
+    probe: ProbeSpec,
+    *,
+    step: int = 1,
+    max_frames: int | None = None,
+    min_novelty: float = 0.0,
+    progress=None,
+) -> tuple[VideoFrames, dict]:
+    """Frames of a video (or EXR sequence) for a multi-frame fit, with lighting from the ball.
+
+    normal_map (H, W, 3) world normals of the object (length < 0.5 outside); every ``step``-th
+    frame is probed; frames are then chosen greedily by the novelty of their lighting (at most
+    ``max_frames``, each at least ``min_novelty`` novel). ``progress(done, None)`` per frame
+    read. Returns the lazy source and a JSON-able report (frames read, chosen, ball).
+    """
+    from calibrate.probe import ProbeView, probe_to_environment
+    from calibrate.sphere import find_sphere
+    from reconstruct.multiframe import lighting_signature, select_by_novelty
+
+    nm = np.asarray(normal_map, dtype=float)
+    length = np.linalg.norm(np.nan_to_num(nm), axis=2)
+    mask = length >= 0.5
+    if not mask.any():
+        raise InputError("normal map: the mask is empty (no normal has length >= 0.5)")
+    normals = nm[mask] / length[mask][:, None]
+    sphere = None
+    indices, envs, sigs = [], [], []
+    for n_read, frame in enumerate(read_frames(source, step=step), start=1):
+        if frame.image.shape[:2] != mask.shape:
+            raise InputError(
+                f"{source}: frame {frame.index} is {frame.image.shape[1]}x{frame.image.shape[0]}"
+                f", the normal map {mask.shape[1]}x{mask.shape[0]}; they must match"
+            )
+        if sphere is None:  # the ball is fixed in view: locate it once
+            sphere = find_sphere(
+                frame.image,
+                camera=probe.camera,
+                radius_m=probe.radius_m,
+                roi=probe.roi,
+                near_px=probe.near_px,
+                name="chrome ball",
+            )
+        pe = probe_to_environment(
+            [ProbeView(frame.image, sphere)], probe.env_height, reflectance=probe.reflectance
+        )
+        indices.append(frame.index)
+        envs.append(pe.environment.radiance)
+        sigs.append(lighting_signature(pe.environment, height=min(8, probe.env_height)))
+        if progress is not None:
+            progress(n_read, None)
+    if not indices:
+        raise InputError(f"{source}: no frames read")
+    chosen = select_by_novelty(np.stack(sigs), max_frames=max_frames, min_novelty=min_novelty)
+    views = _pixel_views(probe.camera, mask)
+    frames = VideoFrames(
+        source if isinstance(source, str | Path) else [str(p) for p in source],
+        [indices[k] for k in chosen],
+        [envs[k] for k in chosen],
+        normals,
+        mask,
+        views,
+    )
+    report = {
+        "frames_read": len(indices),
+        "frames_used": len(chosen),
+        "step": step,
+        "min_novelty": min_novelty,
+        "max_frames": max_frames,
+        "ball_px": [float(v) for v in sphere.centre_px()] + [sphere.outline_radius_px()],
+        "env_height": probe.env_height,
+        "perspective": probe.camera is not None,
+    }
+    return frames, report
+
+
 def _rate(fps: float):
     from fractions import Fraction
 
@@ -264,8 +452,12 @@ def read_frames(
 
 __all__ = [
     "ENCODINGS",
+    "ProbeSpec",
     "VideoFrame",
+    "VideoFrames",
     "VideoInfo",
+    "parse_probe",
+    "probe_video",
     "read_frames",
     "read_sequence",
     "read_video",

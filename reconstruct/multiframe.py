@@ -18,8 +18,9 @@ the batch partials are summed along a fixed binary tree (`tree_sum`). `reconstru
 runs the very same batches and tree as Dask tasks, which is why a Dask run equals the
 single-process run to rounding (in practice bit for bit).
 
-A frame's rows are weighted by ``sqrt(weight)`` (``weight`` = 1 / noise variance, relative), so
-the least-squares term is sum_f weight_f ||A_f x - b_f||^2.
+A frame's rows are weighted by ``sqrt(weight)`` (``weight`` = 1 / noise variance, relative: one
+number per frame, or one per pixel (P,) for shot noise, see `shot_noise_weights`), so the
+least-squares term is sum_f sum_p weight_fp (A_fp x - b_fp)^2.
 
 Pure numpy: no files, no printing; ``progress`` callbacks report frames done.
 """
@@ -65,14 +66,15 @@ class Frame:
     pixels (P, C) linear radiance; normals (P, 3) world unit normals; views (P, 3) world unit
     directions toward the camera, or None for the default orthographic camera (0, 0, 1);
     lighting an `Environment` or `PointLights` with C channels; weight > 0 the relative inverse
-    noise variance of the frame (rows are scaled by sqrt(weight)).
+    noise variance of the frame, a number or one per pixel (P,) (rows are scaled by
+    sqrt(weight)).
     """
 
     pixels: np.ndarray
     normals: np.ndarray
     lighting: Lighting
     views: np.ndarray | None = None
-    weight: float = 1.0
+    weight: float | np.ndarray = 1.0
     name: str = ""
 
     def __post_init__(self):
@@ -115,10 +117,13 @@ class Frame:
                     f"with P = {n.shape[0]}"
                 )
             object.__setattr__(self, "views", v)
-        w = float(self.weight)
-        if not (math.isfinite(w) and w > 0):
-            raise InputError(f"{who}: weight {self.weight!r} must be a finite number > 0")
-        object.__setattr__(self, "weight", w)
+        w = np.asarray(self.weight, dtype=float)
+        if w.shape not in ((), (n.shape[0],)) or not np.all(np.isfinite(w)) or np.any(w <= 0):
+            raise InputError(
+                f"{who}: weight must be a finite number > 0 or {n.shape[0]} of them (one per "
+                f"pixel), got shape {w.shape}"
+            )
+        object.__setattr__(self, "weight", float(w) if w.ndim == 0 else w)
 
     @property
     def n_pixels(self) -> int:
@@ -168,6 +173,16 @@ class Frame:
             v = v if v.shape == (3,) else v[sel]
         n = nm[sel] / length[sel][:, None]
         return cls(img[sel], n, lighting, views=v, weight=weight, name=name)
+
+
+def shot_noise_weights(pixels: np.ndarray, floor: float = 0.01) -> np.ndarray:
+    """Per-pixel weights (P,) for shot-noise-limited pixels (P, C): variance grows with the
+    signal, so weight = 1 / max(mean over channels, floor x the frame's mean), normalised to a
+    mean of 1. Keeps a frame's few highlight pixels from outweighing the rest of it."""
+    s = np.asarray(pixels, dtype=float).mean(axis=1)
+    ref = max(float(s.mean()), np.finfo(float).tiny)
+    w = 1.0 / np.maximum(s, floor * ref)
+    return w / w.mean()
 
 
 def turntable_frame(
@@ -331,7 +346,11 @@ def frame_rows(
     views = None if frame.views is None else frame.views[sel]
     A = assemble(basis, normals, views, frame.lighting, dtype=dtype, chunk_pixels=chunk_pixels)
     b = frame.pixels[sel].T.astype(dtype)
-    if frame.weight != 1.0:
+    if isinstance(frame.weight, np.ndarray):
+        s = np.sqrt(frame.weight[sel])
+        A = A * s[None, :, None].astype(A.dtype)
+        b = b * s[None, :].astype(b.dtype)
+    elif frame.weight != 1.0:
         s = math.sqrt(frame.weight)
         A = A * np.asarray(s, dtype=A.dtype)
         b = b * np.asarray(s, dtype=b.dtype)
@@ -1009,6 +1028,7 @@ __all__ = [
     "get_frame",
     "lighting_signature",
     "select_by_novelty",
+    "shot_noise_weights",
     "stack_rows",
     "stacked_bytes",
     "tree_split",

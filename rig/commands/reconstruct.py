@@ -374,6 +374,9 @@ def register(subparsers) -> None:
     p.add_argument("--float32", action="store_true", help="assemble A in float32")
     p.add_argument("--out", required=True, help="BRDF file to write (.npz)")
     p.set_defaults(func=cmd_reconstruct)
+    from rig.commands.reconstruct_sources import install  # --session / --video (issue 6)
+
+    install(p, cmd_reconstruct)
 
     r = subparsers.add_parser("render", help="render a BRDF on a normal map under an environment")
     r.add_argument("--brdf", required=True, help="rig BRDF file (.npz) or MERL .binary")
