@@ -8,6 +8,7 @@ import time
 import pytest
 
 from rig.cli import main
+from rig.commands.devices import SERVE_STOP
 from rig.config import load_config
 
 
@@ -122,7 +123,7 @@ def test_sim_serve_then_real_serial_path(capsys, tmp_path):
     result = {}
     th = threading.Thread(
         target=lambda: result.setdefault(
-            "code", main(["sim", "serve", "--write-config", str(written), "--duration", "3"])
+            "code", main(["sim", "serve", "--write-config", str(written), "--duration", "60"])
         )
     )
     th.start()
@@ -137,6 +138,7 @@ def test_sim_serve_then_real_serial_path(capsys, tmp_path):
         assert main(["turntable", "move", "-30", "--config", str(written)]) == 0
         assert main(["status", "--config", str(written)]) == 0
     finally:
+        SERVE_STOP.set()
         th.join(10)
     out = capsys.readouterr().out
     assert "turntable at -30.000 deg" in out

@@ -25,11 +25,12 @@ from sim.turntable import SimTurntable
 FAST = {"speed_deg_s": 720.0, "accel_deg_s2": 7200.0}
 
 
-def fast_config(dialect: str = "rig", watchdog_s: float = 2.0, retries: int = 3):
+def fast_config(dialect: str = "rig", watchdog_s: float = 2.0, retries: int = 3, fast: bool = True):
     cfg = load_config(None)
+    speeds = FAST if fast else {}
     return dataclasses.replace(
         cfg,
-        turntable=dataclasses.replace(cfg.turntable, dialect=dialect, retries=retries, **FAST),
+        turntable=dataclasses.replace(cfg.turntable, dialect=dialect, retries=retries, **speeds),
         lightstage=dataclasses.replace(cfg.lightstage, watchdog_s=watchdog_s, retries=retries),
     )
 
@@ -37,8 +38,10 @@ def fast_config(dialect: str = "rig", watchdog_s: float = 2.0, retries: int = 3)
 class Bench:
     """Drivers + the simulated devices behind them, whichever way they are connected."""
 
-    def __init__(self, mode: str, dialect: str = "rig", watchdog_s: float = 2.0) -> None:
-        cfg = fast_config(dialect, watchdog_s)
+    def __init__(
+        self, mode: str, dialect: str = "rig", watchdog_s: float = 2.0, fast: bool = True
+    ) -> None:
+        cfg = fast_config(dialect, watchdog_s, fast=fast)
         self.mode = mode
         self.servers = []
         if mode == "inproc":
@@ -48,7 +51,7 @@ class Bench:
             self.clock = self.devices.sim.clock
         else:
             self.clock = RealClock()
-            self.sim_table = SimTurntable(self.clock, dialect=dialect, **FAST)
+            self.sim_table = SimTurntable(self.clock, dialect=dialect, **(FAST if fast else {}))
             self.sim_stage = SimLightStage(self.clock, watchdog_s=watchdog_s)
             self.servers = [serve_pty(self.sim_table), serve_pty(self.sim_stage)]
             cls = GrblTurntable if dialect == "grbl" else Turntable
@@ -165,7 +168,7 @@ def test_grbl_home_move_and_limits(grbl_bench):
 
 
 def test_emergency_stop_over_a_pty():
-    b = Bench("pty")
+    b = Bench("pty", fast=False)  # 90 deg/s: the stop lands mid-move even on a busy machine
     try:
         b.turntable.home()
         result = {}

@@ -7,11 +7,15 @@ from __future__ import annotations
 import argparse
 import re
 import sys
+import threading
 import time
 from pathlib import Path
 
 from rig.config import BenchConfig, load_config, resolve_port
 from rig.errors import ConfigError, LimitError, RigError
+
+SERVE_STOP = threading.Event()
+"""Set it to end a running `rig sim serve` from another thread (as Ctrl-C does)."""
 
 
 def _common() -> argparse.ArgumentParser:
@@ -281,8 +285,9 @@ def cmd_sim_serve(args: argparse.Namespace) -> int:
             print(f"wrote {args.write_config}", flush=True)
         print("serving; Ctrl-C to stop", file=sys.stderr, flush=True)
         end = None if args.duration is None else time.monotonic() + args.duration
-        while end is None or time.monotonic() < end:
-            time.sleep(0.05)
+        SERVE_STOP.clear()
+        while (end is None or time.monotonic() < end) and not SERVE_STOP.wait(0.05):
+            pass
     except KeyboardInterrupt:
         pass
     finally:
