@@ -4,7 +4,10 @@ For each material (the Mitsuba-expressible ones: Lambert, GGX conductors, diffus
 synthetic environment, render a sphere with Mitsuba (reference; two seeds, to estimate its own
 noise) and with `reconstruct.render` on the same map and on a coarser map (the fit resolution),
 then print one markdown table: relative RMSE of ours vs Mitsuba over interior pixels, Mitsuba's
-own noise on the same scale, wall and CPU time, and our peak traced memory.
+own noise on the same scale and the excess of our error over that noise (our render's own error
+plus the lighting mismatch: Mitsuba interpolates the map bilinearly, we integrate texels as
+constants; the next column removes most of the mismatch by handing Mitsuba 4x4-replicated
+texels), wall and CPU time, and our peak traced memory.
 
     python bench/bench_render.py [--size 64] [--env-height 128] [--fit-height 64] [--spp 512]
 """
@@ -62,10 +65,11 @@ def main(argv=None) -> int:
     print()
     print(
         f"| env | material | ours vs Mitsuba (map {args.env_height}) | excess over noise "
+        "| excess, Mitsuba on 4x4-replicated texels "
         f"| ours on map {args.fit_height} vs Mitsuba | Mitsuba noise | ours wall / CPU s "
         "| Mitsuba wall / CPU s (2 seeds) | ours peak MB |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for env_name in args.envs.split(","):
         env = make_environment(env_name, args.env_height)
         coarse = make_environment(env_name, args.fit_height)
@@ -85,13 +89,21 @@ def main(argv=None) -> int:
             _, peak = tracemalloc.get_traced_memory()
             tracemalloc.stop()
             ours_c = render(model, normals, coarse)
+            r0, _ = render_sphere_mitsuba(bsdf, env, args.size, args.spp, 0, upsample=4)
+            r1, _ = render_sphere_mitsuba(bsdf, env, args.size, args.spp, 1, upsample=4)
+            ref4 = 0.5 * (r0 + r1)[interior]
+            noise4 = float(np.sqrt(np.mean((r0 - r1)[interior] ** 2)) / 2) / float(
+                np.sqrt(np.mean(ref4**2))
+            )
+            err4 = _rel_rmse(ours[interior], ref4)
+            excess4 = float(np.sqrt(max(err4**2 - noise4**2, 0.0)))
             scale = float(np.sqrt(np.mean(ref**2)))
             # the mean of two seeds has noise variance E[(m0 - m1)^2] / 4
             noise = float(np.sqrt(np.mean((m0 - m1)[interior] ** 2)) / 2) / scale
             err = _rel_rmse(ours[interior], ref)
             excess = float(np.sqrt(max(err**2 - noise**2, 0.0)))
             print(
-                f"| {env_name} | {name} | {err:.2%} | {excess:.2%} "
+                f"| {env_name} | {name} | {err:.2%} | {excess:.2%} | {excess4:.2%} "
                 f"| {_rel_rmse(ours_c[interior], ref):.2%} | {noise:.2%} "
                 f"| {ow:.1f} / {oc:.1f} | {mw:.1f} / {mc:.1f} | {peak / 1e6:.0f} |",
                 flush=True,
