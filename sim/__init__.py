@@ -17,7 +17,7 @@ from sim.mitsuba import mitsuba_bsdf_for, mitsuba_eval, render_sphere_mitsuba
 from sim.scene import SimScene, load_scene
 from sim.scripted_port import ScriptedPort
 from sim.sensor import SensorModel
-from sim.serial_sim import PtyServer, SimConnector, SimPort, serve_pty
+from sim.serial_sim import PtyServer, SimConnector, SimPort, TcpServer, serve_pty
 from sim.turntable import SimTurntable
 
 __all__ = [
@@ -39,6 +39,7 @@ __all__ = [
     "SimPort",
     "SimScene",
     "SimTurntable",
+    "TcpServer",
     "VirtualClock",
     "features",
     "load_scene",

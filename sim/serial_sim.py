@@ -10,7 +10,8 @@ until ``down_s`` has passed; re-opening may reboot the board (``reboot_on_open``
 Arduino).
 
 `PtyServer` serves a device on a pseudo-terminal (`pty.openpty`; its path is ``os.ttyname`` of the
-slave side), in a thread on the real clock, so the real pyserial code path runs.
+slave side), in a thread on the real clock, so the real pyserial code path runs; `TcpServer` does
+the same on a TCP port for ``socket://`` URLs.
 """
 
 from __future__ import annotations
@@ -268,9 +269,76 @@ class PtyServer:
                     return
 
 
+class TcpServer:
+    """Serve one simulated device (on a `RealClock`) on a TCP port of 127.0.0.1, one client at a
+    time, so ``socket://127.0.0.1:PORT`` URLs run the real pyserial socket transport."""
+
+    def __init__(
+        self,
+        device: SimDevice,
+        faults: FaultPlan | FaultInjector | None = None,
+        port: int = 0,
+    ) -> None:
+        import socket
+
+        if getattr(device.clock, "virtual", False):
+            raise ValueError("TcpServer: a device on a socket must run on a RealClock")
+        self.device = device
+        self.faults = faults if isinstance(faults, FaultInjector) else FaultInjector(faults)
+        self._listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._listener.bind(("127.0.0.1", port))
+        self._listener.listen(1)
+        self.port = self._listener.getsockname()[1]
+        self.url = f"socket://127.0.0.1:{self.port}"
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name=f"tcp {self.port}", daemon=True)
+
+    def start(self) -> TcpServer:
+        if not self._thread.is_alive():
+            self._thread.start()
+        return self
+
+    def __enter__(self) -> TcpServer:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        self._listener.close()
+
+    def _serve(self) -> None:
+        clock = self.device.clock
+        while not self._stop.is_set():
+            readable, _, _ = select.select([self._listener], [], [], 0.05)
+            if not readable:
+                continue
+            conn, _ = self._listener.accept()
+            with conn:
+                while not self._stop.is_set():
+                    nxt = self.device.next_event_time()
+                    wait = 0.01 if nxt is None else min(max(nxt - clock.now(), 0.0), 0.01)
+                    readable, _, _ = select.select([conn], [], [], wait)
+                    if readable:
+                        data = conn.recv(4096)
+                        if not data:
+                            break  # the client went away; wait for the next one
+                        self.device.receive(self.faults.bytes(data))
+                    out = self.device.read_output()
+                    if out:
+                        try:
+                            conn.sendall(self.faults.bytes(out))
+                        except OSError:
+                            break
+
+
 def serve_pty(device: SimDevice, faults: FaultPlan | None = None) -> PtyServer:
     """Start serving ``device`` on a new pty; read its path from ``.path``; ``.close()`` ends."""
     return PtyServer(device, faults).start()
 
 
-__all__ = ["PtyServer", "SimConnector", "SimPort", "serve_pty"]
+__all__ = ["PtyServer", "SimConnector", "SimPort", "TcpServer", "serve_pty"]

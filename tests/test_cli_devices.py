@@ -144,3 +144,14 @@ def test_sim_serve_then_real_serial_path(capsys, tmp_path):
     assert "turntable at -30.000 deg" in out
     assert "turntable    idle, -30.000 deg, homed" in out
     assert result["code"] == 0
+
+
+def test_grbl_dialect_status_and_move_sim(capsys, tmp_path):
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text('[turntable]\ndialect = "grbl"\n')
+    code, out, err = run(capsys, "turntable", "move", "-60", "--sim", "--config", str(cfg))
+    assert (code, out.strip()) == (0, "turntable at -60.000 deg"), err
+    code, out, _ = run(capsys, "status", "--sim", "--config", str(cfg))
+    assert code == 0 and "turntable    idle, 0.000 deg, homed" in out
+    code, out, _ = run(capsys, "devices", "--sim", "--config", str(cfg))
+    assert "grbl 1.1h.20190825 (serial TT0001, protocol grbl-1.1)" in out

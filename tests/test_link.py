@@ -43,6 +43,24 @@ def test_spy_url_traces_the_traffic(capsys):
     assert "TX" in text and "RX" in text and "HELLO" in text
 
 
+def test_socket_url_drives_a_simulated_turntable():
+    from rig.config import TurntableConfig
+    from sim.serial_sim import TcpServer
+    from sim.turntable import SimTurntable
+
+    fast = {"speed_deg_s": 720.0, "accel_deg_s2": 7200.0}
+    table = SimTurntable(RealClock(), boot_s=0.0, **fast)
+    with TcpServer(table) as server:
+        t = Turntable.from_url(server.url, TurntableConfig(**fast))
+        try:
+            assert t.connect().model == "rig-turntable"
+            t.home()
+            assert t.move_to(-33.0) == -33.0
+            assert table.angle_deg == pytest.approx(-33.0)
+        finally:
+            t.close()
+
+
 def test_exclusive_access_to_a_port():
     with serve_pty(SimLightStage(RealClock(), boot_s=0.0)) as server:
         first = Link.from_url(server.path, name="light stage")

@@ -276,3 +276,15 @@ def test_byte_faults_never_cause_a_wrong_move():
     finally:
         d.close()
     assert not d.sim.lightstage.any_on
+
+
+def test_grbl_board_reset_mid_move_rehomes_and_repeats_the_move():
+    b = Bench("inproc", dialect="grbl")
+    try:
+        b.turntable.home()
+        b.devices.sim.turntable_port.reboot_in(0.1)
+        assert b.turntable.move_to(120.0) == pytest.approx(120.0)
+        assert b.sim_table.angle_deg == pytest.approx(120.0)
+        assert b.sim_table.boots == 1 and b.turntable.resets_seen == 1
+    finally:
+        b.close()

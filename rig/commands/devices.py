@@ -78,7 +78,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="serve simulated devices on pseudo-terminals until Ctrl-C",
         parents=[_common()],
     )
-    s.add_argument("--write-config", type=Path, help="write a rig.toml that points at the ptys")
+    s.add_argument("--write-config", type=Path, help="write a rig.toml that points at the ports")
+    s.add_argument(
+        "--tcp", action="store_true", help="serve on TCP ports (socket:// URLs) instead of ptys"
+    )
     s.add_argument("--duration", type=float, help="stop after this many seconds")
     s.add_argument("--corrupt", type=float, default=0.0, help="probability a byte is corrupted")
     s.add_argument("--drop", type=float, default=0.0, help="probability a byte is dropped")
@@ -248,7 +251,7 @@ def cmd_sim_serve(args: argparse.Namespace) -> int:
     from sim.clock import RealClock
     from sim.faults import FaultPlan
     from sim.lightstage import SimLightStage
-    from sim.serial_sim import PtyServer
+    from sim.serial_sim import PtyServer, TcpServer
     from sim.turntable import SimTurntable
 
     config = _config(args)
@@ -270,18 +273,18 @@ def cmd_sim_serve(args: argparse.Namespace) -> int:
     stage = SimLightStage(
         clock, channels=ls.channels, watchdog_s=ls.watchdog_s, patterns=ls.patterns, rings=ls.rings
     )
-    servers = [PtyServer(table, faults).start(), PtyServer(stage, faults).start()]
+    if args.tcp:
+        tcp = [TcpServer(table, faults).start(), TcpServer(stage, faults).start()]
+        servers, ports = tcp, [srv.url for srv in tcp]
+    else:
+        ptys = [PtyServer(table, faults).start(), PtyServer(stage, faults).start()]
+        servers, ports = ptys, [srv.path for srv in ptys]
     try:
-        print(f"turntable    {servers[0].path}   ({table.model}, dialect {t.dialect})", flush=True)
-        print(
-            f"light stage  {servers[1].path}   ({stage.model}, {stage.channels} channels)",
-            flush=True,
-        )
+        print(f"turntable    {ports[0]}   ({table.model}, dialect {t.dialect})", flush=True)
+        print(f"light stage  {ports[1]}   ({stage.model}, {stage.channels} channels)", flush=True)
         if args.write_config:
             text = _config_text(args.config)
-            args.write_config.write_text(
-                _with_ports(text, servers[0].path, servers[1].path), encoding="utf-8"
-            )
+            args.write_config.write_text(_with_ports(text, ports[0], ports[1]), encoding="utf-8")
             print(f"wrote {args.write_config}", flush=True)
         print("serving; Ctrl-C to stop", file=sys.stderr, flush=True)
         end = None if args.duration is None else time.monotonic() + args.duration
