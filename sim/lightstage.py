@@ -164,7 +164,7 @@ class SimLightStage(SimDevice):
                     f"sim light stage: channel {ch} does not exist (0..{self.channels - 1})"
                 )
             if not 0.0 <= v <= 1.0:
-                raise LimitError(f"sim light stage: level {v} of channel {ch} is outside [0, 1]")
+                raise LimitError(f"sim light stage: level {v:g} of channel {ch} is outside [0, 1]")
         for ch, v in levels.items():
             self._duty[ch] = round(v * LEVEL_MAX)
         self._last_line = self.clock.now()

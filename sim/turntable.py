@@ -250,8 +250,8 @@ class SimTurntable(SimDevice):
         self.update()
         if not self.min_deg <= angle_deg <= self.max_deg:
             raise LimitError(
-                f"sim turntable: {angle_deg} deg is outside the limits "
-                f"[{self.min_deg}, {self.max_deg}] deg"
+                f"sim turntable: {angle_deg:g} deg is outside the limits "
+                f"[{self.min_deg:g}, {self.max_deg:g}] deg"
             )
         if self.state == "ALARM":
             raise DeviceAlarm(f"sim turntable: in alarm {self._alarm_code}; home it first")

@@ -288,3 +288,24 @@ def test_grbl_board_reset_mid_move_rehomes_and_repeats_the_move():
         assert b.sim_table.boots == 1 and b.turntable.resets_seen == 1
     finally:
         b.close()
+
+
+def test_drivers_and_simulated_devices_satisfy_the_roles():
+    from rig.roles import Lights, Rotator
+    from sim.clock import VirtualClock
+
+    for dialect in ("rig", "grbl"):
+        d = open_devices(fast_config(dialect), sim=True)
+        try:
+            assert isinstance(d.turntable, Rotator) and isinstance(d.lights, Lights)
+        finally:
+            d.close()
+    clock = VirtualClock()
+    table, stage = SimTurntable(clock), SimLightStage(clock)
+    assert isinstance(table, Rotator) and isinstance(stage, Lights)
+    table.home()  # the in-process models obey the roles directly too (no serial)
+    assert table.move_to(12.5) == 12.5 and table.angle_deg == 12.5
+    stage.pattern("led:2")
+    assert stage.levels.tolist() == [0.0, 0.0, 1.0] + [0.0] * 21
+    with pytest.raises(LimitError, match="sim turntable: 200 deg is outside"):
+        table.move_to(200.0)
