@@ -179,14 +179,16 @@ def _softbox(b: Softbox, d: np.ndarray) -> np.ndarray:
     return mask[..., None] * np.asarray(b.radiance)
 
 
-def _sun_coverage(sun: Sun, height: int, width: int, sub: int = 8) -> tuple[np.ndarray, float]:
+def _sun_coverage(sun: Sun, height: int, width: int) -> tuple[np.ndarray, float]:
     """(H, W) fraction of each texel's solid angle inside the sun disc, and the disc's solid
-    angle in sr. Only texels near the disc are supersampled (sub x sub, weighted by sin theta)."""
+    angle in sr. Only texels near the disc are supersampled (sub x sub, weighted by sin theta,
+    with sub >= 8 and sub-samples at most a quarter of the disc radius apart)."""
     c = direction(sun.elevation, sun.azimuth)
     r = np.radians(sun.radius_deg)
     d = latlong_directions(height, width)
     ang = np.arccos(np.clip(d @ c, -1.0, 1.0))
     texel = np.pi / height
+    sub = max(8, int(np.ceil(4.0 * texel / r)))
     near = np.argwhere(ang < r + 3.0 * texel)
     cov = np.zeros((height, width))
     o = (np.arange(sub) + 0.5) / sub

@@ -183,16 +183,16 @@ def test_sun_power_is_exact_at_every_height_and_located(name):
     preset = PRESETS[name]
     no_sun = dataclasses.replace(preset, sun=dataclasses.replace(preset.sun, irradiance=(0, 0, 0)))
     feat = features(name, seed=0)
-    for h in (64, 128, 256):
+    for h in (4, 16, 64, 128, 256):
         env = make_environment(name, h)
         sun = env.power() - make_environment(no_sun, h).power()
         np.testing.assert_allclose(sun, sun_power(name), rtol=1e-12)
-        # the sun texels (brighter than any sky) are centred on the sun direction (< 1/4 texel)
-        rad = env.radiance.reshape(-1, 3)[:, 0]
-        w = np.where(rad > 100, rad, 0) * env.solid_angles
-        centre = w @ env.directions
+        # the sun's texels are centred on the sun direction: to 1/4 texel once the disc spans
+        # several texels, else within the half-diagonal of the one texel that holds it
+        sun_rad = (env.radiance - make_environment(no_sun, h).radiance).reshape(-1, 3)[:, 0]
+        centre = (sun_rad * env.solid_angles) @ env.directions
         ang = np.arccos(np.clip(centre @ feat.sun / np.linalg.norm(centre), -1, 1))
-        assert ang < 0.25 * np.pi / h
+        assert ang < (0.25 if h >= 64 else 0.75) * np.pi / h
     # a coarse resampling keeps the sun's energy (energy-preserving resampling)
     fine = make_environment(name, 64)
     np.testing.assert_allclose(fine.downsample(16).power(), fine.power(), rtol=1e-12)
