@@ -163,6 +163,11 @@ class LightStage:
         return self.config.channels
 
     @property
+    def led_positions(self) -> np.ndarray:
+        """(K, 3) LED positions in metres, world frame (from the configuration)."""
+        return self.config.led_positions
+
+    @property
     def levels(self) -> np.ndarray:
         """(K,) levels this host last set (a copy)."""
         return self._levels.copy()

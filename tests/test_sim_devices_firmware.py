@@ -148,3 +148,32 @@ def test_grbl_realtime_bytes():
     port.write(b"\x18")  # reset while moving: alarm 3, position lost
     assert port.read_until(b"\n") == b"ALARM:3\r\n"
     assert table.state == "ALARM" and not table.homed
+
+
+def test_injected_latency_delays_replies_and_a_late_reply_is_resent_for():
+    from rig.link import Link
+    from sim.faults import FaultPlan
+
+    stage = SimLightStage(VirtualClock(), boot_s=0.0)
+    conn = SimConnector(stage, FaultPlan(latency_s=0.1))
+    clock = stage.clock
+    link = Link(conn.open(), name="light stage", clock=clock, timeout_s=0.25)
+    t0 = clock.now()
+    link.hello()
+    assert clock.now() - t0 == pytest.approx(0.1)  # one reply, 100 ms late
+    slow = SimConnector(SimLightStage(VirtualClock(), boot_s=0.0), FaultPlan(latency_s=0.3))
+    port = slow.open()
+    assert port.read_until(b"\n").startswith(b"! BOOT")  # the banner, 0.3 s late
+    link = Link(port, name="light stage", clock=slow.clock, timeout_s=0.25, retries=2)
+    ident = link.hello()  # later than the deadline: resent, the late reply still counts
+    assert ident.model == "rig-lightstage" and link.stats.retried == 1
+
+
+def test_led_positions_reach_the_driver():
+    from rig.bench import open_devices
+    from rig.config import load_config
+
+    with open_devices(sim=True) as d:
+        np_positions = d.lights.led_positions
+        assert np_positions.shape == (24, 3)
+        assert (np_positions == load_config(None).lightstage.led_positions).all()
