@@ -70,6 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera", help="camera for a real bench: gphoto2, video:DEV, hotfolder:DIR")
     p.add_argument("--dry-run", action="store_true", help="check the plan and print it; no motion")
     p.add_argument("--seed", type=int, default=0, help="simulated bench seed (default 0)")
+    p.add_argument("--scene", help="simulated scene TOML (default: sim/defaults/scene.toml)")
     p.add_argument(
         "--camera-timeout",
         type=float,
@@ -144,10 +145,12 @@ class _OpenBench:
                 print(f"rig capture: warning: {exc}", file=sys.stderr)
 
 
-def _open_sim(config, seed: int) -> _OpenBench:
+def _open_sim(config, seed: int, scene_path: str | None) -> _OpenBench:
     from sim.bench import make_sim_bench
+    from sim.scene import load_scene
 
-    sb = make_sim_bench(config=config, seed=seed)
+    scene = load_scene(scene_path, led_positions=config.lightstage.led_positions)
+    sb = make_sim_bench(config=config, scene=scene, seed=seed)
     cam = sb.camera
     bench = Bench(camera=cam, turntable=sb.turntable, lights=sb.lights, operator=sb.operator)
     extra: dict = {}
@@ -159,11 +162,8 @@ def _open_sim(config, seed: int) -> _OpenBench:
             "black_level": int(sensor.black_level),
             "white_level": int(sensor.white_level),
         }
-    width, height = cam.scene.camera.width, cam.scene.camera.height
-    closers = [cam.close]
-    if hasattr(sb, "close"):
-        closers.append(sb.close)
-    return _OpenBench(bench, "sim", closers, extra, width * height * 2 + DNG_OVERHEAD, cam)
+    width, height = cam.scene.width, cam.scene.height
+    return _OpenBench(bench, "sim", [sb.close], extra, width * height * 2 + DNG_OVERHEAD, cam)
 
 
 def _open_real(config, camera_spec: str | None) -> _OpenBench:
@@ -218,8 +218,8 @@ def cmd_capture(args: argparse.Namespace) -> int:
         if sim:
             from sim.scene import load_scene
 
-            cam = load_scene(None).camera
-            frame_bytes = cam.width * cam.height * 2 + DNG_OVERHEAD
+            scene = load_scene(args.scene, led_positions=config.lightstage.led_positions)
+            frame_bytes = scene.width * scene.height * 2 + DNG_OVERHEAD
         else:
             frame_bytes = int(config.camera.get("frame_bytes", 0))
         report = dry_run(plan, frame_bytes=frame_bytes, **limits)
@@ -228,7 +228,9 @@ def cmd_capture(args: argparse.Namespace) -> int:
         return 0 if report.ok else 1
     check_plan(plan, **limits)  # every limit, before anything moves
     session_path(sessions, args.session)  # a bad name fails before any device opens
-    opened = _open_sim(config, args.seed) if sim else _open_real(config, args.camera)
+    if args.scene and not sim:
+        raise ConfigError("capture: --scene describes the simulated bench; add --sim")
+    opened = _open_sim(config, args.seed, args.scene) if sim else _open_real(config, args.camera)
     try:
         check_plan(plan, frame_bytes=opened.frame_bytes, **limits)
         config_text = Path(args.config).read_text("utf-8") if args.config else ""
@@ -284,7 +286,7 @@ def cmd_capture(args: argparse.Namespace) -> int:
 
 def _resume_flags(args: argparse.Namespace) -> str:
     flags = ""
-    for name in ("plan", "config", "camera", "sessions_dir"):
+    for name in ("plan", "config", "camera", "scene", "sessions_dir"):
         value = getattr(args, name)
         if value:
             flags += f" --{name.replace('_', '-')} {value}"

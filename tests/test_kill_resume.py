@@ -1,0 +1,209 @@
+"""Kill-and-resume: SIGKILL `rig capture --sim` at 20 seeded random moments, resume each time.
+
+Afterwards every planned frame is present exactly once, the journal parses to its last byte, the
+manifest verifies, nothing is left in flight and every frame decodes (no half-written frame).
+
+The first kill and the final resume run `python -m rig capture` as a fresh interpreter; the other
+kills fork this (already imported) test process into a child that runs the same
+``rig.cli.main([...])``, so each cycle costs the capture and not ~3 s of interpreter start and
+imports. Either way the victim is a separate process killed with SIGKILL.
+"""
+
+import contextlib
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from importlib import resources
+
+import numpy as np
+import pytest
+
+from capture import load_plan, open_session
+from capture.session import read_journal
+
+PLAN = """
+name = "kill"
+[[block]]
+name = "k"
+angles_deg = [0, 20, 40]
+lights = ["led:0", "led:1", "leds:2,3", "led:5"]
+exposures_s = [0.01, 0.04, 0.002]
+[[block]]
+name = "env"
+lights = ["environment"]
+exposures_s = [0.001, 0.004]
+"""
+KILLS = 20
+
+
+def small_scene(tmp_path):
+    """The default scene at 160x120 with light supersampling, so a frame takes milliseconds."""
+    text = resources.files("sim").joinpath("defaults/scene.toml").read_text("utf-8")
+    subs = {
+        r"^width = \d+": "width = 160",
+        r"^height = \d+": "height = 120",
+        r"^fx = [\d.]+": "fx = 220.0",
+        r"^fy = [\d.]+": "fy = 220.0",
+        r"^cx = [\d.]+": "cx = 80.6",
+        r"^cy = [\d.]+": "cy = 59.4",
+        r"^supersample_edge = \d+": "supersample_edge = 1",
+        r"^supersample_board = \d+": "supersample_board = 1",
+        r"^supersample_chrome = \d+": "supersample_chrome = 2",
+        r"^texels_per_square = \d+": "texels_per_square = 8",
+        r"^height = 128": "height = 32",
+    }
+    for pattern, repl in subs.items():
+        text, n = re.subn(pattern, repl, text, count=1, flags=re.M)
+        assert n == 1, pattern
+    path = tmp_path / "scene.toml"
+    path.write_text(text)
+    return path
+
+
+_procs = {}  # pid -> Popen of the fresh interpreters
+_status = {}  # pid -> wait status of forked children already reaped
+
+
+def _spawn_python(cmd):
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _procs[proc.pid] = proc
+    return proc.pid
+
+
+def _fork_main(argv):
+    from rig.cli import main
+    from sim.bench import make_sim_bench  # noqa: F401  (imported once, before forking)
+    from sim.sensor import default_color_matrix
+
+    default_color_matrix()  # warm the cached colour matrices (colour-science is slow to import)
+    pid = os.fork()
+    if pid == 0:  # the child: the capture, with its output discarded
+        code = 1
+        try:
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, 1)
+            os.dup2(null, 2)
+            code = main(argv)
+        finally:
+            os._exit(code)
+    return pid
+
+
+def _running(pid):
+    if pid in _procs:
+        return _procs[pid].poll() is None
+    if pid in _status:
+        return False
+    done, status = os.waitpid(pid, os.WNOHANG)
+    if done:
+        _status[pid] = status
+    return not done
+
+
+def _kill(pid):
+    """SIGKILL pid if it still runs; returns the signal that ended it, 0 for a clean exit."""
+    if pid in _procs:
+        proc = _procs.pop(pid)
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+        code = proc.wait()
+        return -code if code < 0 else (1000 + code if code else 0)
+    if pid not in _status:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+        _status[pid] = os.waitpid(pid, 0)[1]
+    status = _status.pop(pid)
+    if os.WIFSIGNALED(status):
+        return os.WTERMSIG(status)
+    return 1000 + os.WEXITSTATUS(status) if os.WEXITSTATUS(status) else 0
+
+
+def _holds_lock(lock, pid):
+    try:
+        return lock.read_text().strip() == f"pid {pid}"
+    except OSError:
+        return False
+
+
+@pytest.mark.slow
+def test_sigkill_at_random_moments_then_resume(tmp_path):
+    plan_path = tmp_path / "plan.toml"
+    plan_path.write_text(PLAN)
+    planned = [e.step_id for e in load_plan(plan_path).exposures(24)]
+    sessions = tmp_path / "sessions"
+    cmd = [
+        sys.executable, "-m", "rig", "capture", "--sim", "--session", "k", "--no-progress",
+        "--plan", str(plan_path), "--scene", str(small_scene(tmp_path)),
+        "--sessions-dir", str(sessions),
+    ]  # fmt: skip
+    rng = np.random.default_rng(20261212)
+    lock = sessions / "k" / ".lock"
+    journal = sessions / "k" / "journal.jsonl"
+    committed_before = []
+    for i in range(KILLS):
+        pid = _spawn_python(cmd) if i == 0 else _fork_main(cmd[3:])
+        # a random moment after the capture has locked its session (the frames are flowing)
+        while _running(pid) and not _holds_lock(lock, pid):
+            time.sleep(0.002)
+        time.sleep(rng.uniform(0.0, 0.5))
+        status = _kill(pid)
+        assert status in (signal.SIGKILL, 0), status  # killed, or ended on its own successfully
+        records, _ = read_journal(journal)
+        committed_before.append(len({r["step"] for r in records if r["kind"] == "frame"}))
+    # the kills landed in the middle of the capture, not only before or after it
+    mid = sum(0 < n < len(planned) for n in committed_before)
+    assert mid >= 5, committed_before
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+
+    root = sessions / "k"
+    frames = sorted(p.name for p in (root / "frames").iterdir())
+    assert frames == sorted(f"{s}.dng" for s in planned)  # each planned frame exactly once
+    records, valid = read_journal(journal)
+    assert valid == journal.stat().st_size  # the journal parses to its last byte
+    live: dict[str, int] = {}
+    for r in records:
+        if r["kind"] == "frame":
+            live[r["step"]] = live.get(r["step"], 0) + 1
+        elif r["kind"] == "void":
+            live[r["step"]] -= 1
+    assert live == dict.fromkeys(planned, 1)
+    assert not any((root / ".incoming").iterdir())
+    with open_session(sessions, "k") as s:
+        report = s.verify(decode=True)  # sha256 of every frame + rawpy decodes each
+        assert report.ok, report.problems
+        assert report.frames == len(planned)
+        assert s.info()["state"] == "complete"
+    lines = (root / "manifest-sha256.txt").read_text().splitlines()
+    assert sorted(line.split("  ")[1] for line in lines) == sorted(
+        f"frames/{s}.dng" for s in planned
+    )
+
+
+def test_ctrl_c_stops_after_the_frame_in_flight_and_says_how_to_resume(tmp_path):
+    plan_path = tmp_path / "plan.toml"
+    plan_path.write_text(PLAN)
+    sessions = tmp_path / "sessions"
+    cmd = [
+        sys.executable, "-m", "rig", "capture", "--sim", "--session", "c", "--no-progress",
+        "--plan", str(plan_path), "--scene", str(small_scene(tmp_path)),
+        "--sessions-dir", str(sessions),
+    ]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    journal = sessions / "c" / "journal.jsonl"
+    while proc.poll() is None and not (journal.exists() and journal.stat().st_size > 0):
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "stopping after the frame in flight" in err
+    assert "resume with `rig capture --session c --plan" in err and "Traceback" not in err
+    records, _ = read_journal(journal)
+    n = len(records)
+    assert 0 < n < 38
+    with open_session(sessions, "c") as s:
+        assert s.verify().ok and len(s.frames) == n
+        assert s.recovery_notes == []  # it stopped cleanly: nothing in flight was left behind
