@@ -120,3 +120,14 @@ def test_any_single_corrupted_byte_is_detected(frames, data):
 @given(frame=FRAME)
 def test_round_trip(frame):
     assert decode_all(frame.encode()) == [frame]
+
+
+def test_every_example_line_in_the_protocol_document_is_valid():
+    import re
+    from pathlib import Path
+
+    doc = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
+    lines = re.findall(r"^[<>] (\S.*?\*[0-9A-F]{4})(?:\s|$)", doc.read_text(), re.M)
+    assert len(lines) > 30
+    for text in lines:
+        assert isinstance(parse_line(text.encode()), Frame), text
