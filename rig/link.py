@@ -220,8 +220,9 @@ class Link:
 
         ``safe``: may be repeated after a reboot / unknown outcome (absolute moves, queries);
         ``long_s``: the action answers BUSY then DONE within this many seconds.
-        Raises `DeviceError` on an ERR reply (``.frame`` holds it), `DeviceAlarm`, `Stopped`,
-        `DeviceTimeout` after the retries, `DeviceDisconnected` if the port does not come back.
+        Raises `Refused` on an ERR reply (``.frame`` and ``.code`` hold it), `DeviceAlarm`,
+        `Stopped`, `DeviceTimeout` after the retries, `DeviceDisconnected` if the port does not
+        come back, `DeviceError` when an unsafe command's outcome became unknown.
         """
         with self._lock:
             self.stats.commands += 1
