@@ -83,6 +83,8 @@ class GrblTurntable:
         self.identity: Identity | None = None
         self._homed = False
         self._stop_requested = False
+        self._where: float | None = None  # the last angle this host established (deg)
+        self._pending: float | None = None  # the target of the move in progress
         self._lines: list[str] = []
         self._buf = bytearray()
         self._wlock = threading.Lock()
@@ -105,6 +107,12 @@ class GrblTurntable:
     # -- setup ---------------------------------------------------------------------------
     def connect(self) -> Identity:
         """Wake the board, check it is GRBL 1.1, set speed and acceleration."""
+        try:
+            return self._connect()
+        except _Reset:  # the banner of the reset that opening the port caused
+            return self._connect()
+
+    def _connect(self) -> Identity:
         self._write(b"\r\n\r\n")
         self._drain(0.3)
         info = self._command("$I")
@@ -127,8 +135,10 @@ class GrblTurntable:
     def home(self) -> None:
         """``$H`` (blocks until the homing cycle ends); clears an alarm."""
         self._stop_requested = False
-        self._command("$H", timeout_s=self._travel_s(360.0) + 10.0)
+        self._where = None
+        self._once_more(lambda: self._command("$H", timeout_s=self._travel_s(360.0) + 10.0))
         self._homed = True
+        self._where = self.config.home_deg
 
     def move_to(self, angle_deg: float) -> float:
         c = self.config
@@ -138,9 +148,18 @@ class GrblTurntable:
                 f"[{c.min_deg:g}, {c.max_deg:g}] deg"
             )
         self._stop_requested = False
+        self._pending = float(angle_deg)
+        try:
+            return self._move_with_recovery(float(angle_deg))
+        finally:
+            self._pending = None
+
+    def _move_with_recovery(self, target: float) -> float:
         for attempt in range(2):
             try:
-                return self._move(float(angle_deg))
+                reached = self._move(target)
+                self._where = reached
+                return reached
             except _Reset:
                 self.resets_seen += 1
                 if attempt:
@@ -176,13 +195,13 @@ class GrblTurntable:
             self.clock.sleep(self.poll_s)
 
     def position(self) -> float:
-        return self._status().position_deg
+        return self._once_more(self._status).position_deg
 
     def status(self):
         """State (IDLE / MOVING / HOLD / HOMING / ALARM), position (deg), homed."""
         from rig.turntable import TurntableStatus
 
-        st = self._status()
+        st = self._once_more(self._status)
         state = {"Idle": "IDLE", "Run": "MOVING", "Hold": "HOLD", "Home": "HOMING"}.get(
             st.state, st.state.upper()
         )
@@ -312,11 +331,28 @@ class GrblTurntable:
         self._buf.clear()
         self._lines.clear()
 
+    def _once_more(self, action: Any) -> Any:
+        """Run ``action``; if the board reset meanwhile, recover and run it once more (for
+        actions that are safe to repeat: homing and queries)."""
+        try:
+            return action()
+        except _Reset:
+            self.resets_seen += 1
+            log.warning("%s: the board reset: re-handshaking", self.name)
+        try:
+            self._recover()
+            return action()
+        except _Reset:
+            raise DeviceError(f"{self.name}: the board keeps resetting") from None
+
     def _recover(self) -> None:
         self._drain(0.5)  # the rest of the banner; the board may still be booting
         self.connect()
         if self._homed:
-            self.home()
+            self._command("$H", timeout_s=self._travel_s(360.0) + 10.0)
+            back = self._where
+            if self._pending is None and back is not None and back != self.config.home_deg:
+                self._move(back)  # back where this host had put it
 
     def _travel_s(self, distance_deg: float) -> float:
         v, a = self.config.speed_deg_s, self.config.accel_deg_s2

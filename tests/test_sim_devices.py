@@ -309,3 +309,17 @@ def test_drivers_and_simulated_devices_satisfy_the_roles():
     assert stage.levels.tolist() == [0.0, 0.0, 1.0] + [0.0] * 21
     with pytest.raises(LimitError, match="sim turntable: 200 deg is outside"):
         table.move_to(200.0)
+
+
+def test_grbl_disconnect_during_a_query_recovers():
+    b = Bench("inproc", dialect="grbl")
+    try:
+        b.turntable.home()
+        b.turntable.move_to(30.0)
+        b.devices.sim.turntable_port.unplug(down_s=0.5)  # replugging reboots the board
+        # re-homed after the reset, and back where this host had put it
+        assert b.turntable.position() == pytest.approx(30.0)
+        assert b.turntable.resets_seen == 1 and b.sim_table.homed
+        assert b.sim_table.angle_deg == pytest.approx(30.0)
+    finally:
+        b.close()
