@@ -260,7 +260,7 @@ def test_unprompted_alarm_is_seen_by_the_next_move():
         b.close()
 
 
-def test_byte_faults_never_cause_a_wrong_move():
+def test_byte_faults_never_cause_a_wrong_move_or_wrong_lights():
     from sim.faults import FaultPlan
 
     # 2% of bytes damaged: a 40-byte exchange fails ~55% of the time, so allow many resends
@@ -271,8 +271,10 @@ def test_byte_faults_never_cause_a_wrong_move():
         for target in rng.uniform(-180, 180, 60).round(3):
             assert d.turntable.move_to(float(target)) == pytest.approx(target, abs=1e-3)
             assert d.sim.turntable.angle_deg == pytest.approx(target, abs=1e-3)
+            d.lights.pattern(f"led:{rng.integers(24)}")
+            np.testing.assert_array_equal(d.sim.lightstage.levels, d.lights.levels)
         assert d.sim.turntable_port.faults.corrupted > 0
-        assert d.turntable.link.stats.retried > 0
+        assert d.turntable.link.stats.retried > 0 and d.lights.link.stats.retried > 0
     finally:
         d.close()
     assert not d.sim.lightstage.any_on
