@@ -247,21 +247,23 @@ def test_spurious_stop_during_an_absolute_move_is_recovered():
 
 
 def test_requested_stop_ends_the_move():
-    clock = VirtualClock()
-    port = ScriptedPort([*CONNECT, (MOVE_45[0], b"5 BUSY*CCD3\n! STOPPED 12.500*1C53\n")], clock)
-    t = Turntable(Link(port, name="turntable", clock=clock))
-    t.connect()
-    t._stop_requested = True  # as if stop() had been called from another thread mid-move
-    original = t.link.request
-
-    def request(*a, **k):
-        t._stop_requested = True
-        return original(*a, **k)
-
-    t.link.request = request
+    stopped = b"! STOPPED 12.500*1C53\n"
+    t, port = table(
+        [
+            *CONNECT,
+            (MOVE_45[0], b"5 BUSY*CCD3\n"),
+            (b"\x18\x18", stopped),  # the stop, sent while the host waits for DONE
+            (b"\x18\x18", stopped),
+            (ref_line("6 POS?"), ref_line("6 OK 12.500")),
+        ]
+    )
+    # stop() as another thread would call it mid-move: here from the link's wait loop
+    t.idle_hooks.append(lambda: None if t._stop_requested else t.stop())
     with pytest.raises(Stopped, match=r"stopped at 12\.500"):
         t.move_to(45.0)
+    assert t.position() == 12.5  # reads the second STOPPED report on the way
     port.assert_done()
+    assert [f.word for f in t.link.stats.events] == ["STOPPED", "STOPPED"]
 
 
 @pytest.mark.parametrize(
