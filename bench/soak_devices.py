@@ -150,7 +150,7 @@ def soak(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str, floa
                     c["wrong lights"] += 1
                     _report("get", sim_l.levels, got)
             # nothing may have moved the table away from where this host put it
-            where = table._where
+            where = table.established_deg
             if op in ("pos", "pattern", "set", "get") and where is not None:
                 if abs(sim_t.angle_deg - where) > TOL:
                     c["unasked motion"] += 1

@@ -66,6 +66,11 @@ class Turntable:
         return cls(link, cfg)
 
     @property
+    def established_deg(self) -> float | None:
+        """The last angle this host established (homed or moved to), None when unknown."""
+        return self._where
+
+    @property
     def identity(self) -> Identity | None:
         """What the device said it is at the last handshake."""
         return self.link.identity
