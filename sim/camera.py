@@ -116,8 +116,8 @@ class _Samples:
     center_id: np.ndarray  # (H, W) target id at pixel centres
     # {target: (sample indices, one representative sample per pixel, sample -> representative)}:
     # smooth shading (LEDs, environment) is computed once per (pixel, target) at the pixel's
-    # first sample on that target and shared by its other samples; coverage and texture stay
-    # per sample
+    # sample on that target nearest its centre and shared by its other samples; coverage and
+    # texture stay per sample
     reps: dict
     # samples of the chrome ball's rate binned on a sub-pixel grid (see _fine_grid), or None
     fine: dict | None
@@ -441,10 +441,16 @@ class SimCamera:
                     h,
                     sc.psf_sigma_px,
                 )
+        # distance of each sample from its pixel's centre (stratified s x s offsets)
+        r_all = cat["rate"]
+        sub_r, sub_c = np.divmod(cat["sub"], r_all)
+        off2 = ((sub_r + 0.5) / r_all - 0.5) ** 2 + ((sub_c + 0.5) / r_all - 0.5) ** 2
         reps = {}
         for ident in (OBJECT, DIFFUSE, BOARD):
             idx = np.flatnonzero(tid == ident)
             if idx.size:
+                # representative: the pixel's sample on this target nearest the pixel centre
+                idx = idx[np.lexsort((off2[idx], pix[idx]))]
                 _, first, inverse = np.unique(pix[idx], return_index=True, return_inverse=True)
                 reps[ident] = (idx, idx[first], inverse.reshape(-1))
         g = _Samples(

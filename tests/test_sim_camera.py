@@ -173,3 +173,77 @@ def test_bad_state_is_refused():
     cam = SimCamera(sc, SceneState(levels=(1.0, 2.0)))
     with pytest.raises(InputError, match="LED levels"):
         cam.radiance()
+
+
+def test_charuco_board_is_detected_at_sub_pixel_accuracy_in_a_rendered_frame():
+    sc = load_scene()
+    view = 5  # tilted about two axes, off-centre
+    cam = SimCamera(sc, SceneState(levels=levels(sc, 3, 11), board_view=view))
+    y = cam.radiance().mean(axis=2)
+    gray = np.clip(y / np.percentile(y, 99) * 230.0, 0, 255).astype(np.uint8)
+    board = sc.board.opencv_board()
+    detector = cv2.aruco.CharucoDetector(
+        board, cv2.aruco.CharucoParameters(), cv2.aruco.DetectorParameters()
+    )
+    corners, ids, _, _ = detector.detectBoard(gray)
+    assert ids is not None and len(ids) >= 60  # of the 70 inner corners
+    truth = np.array(cam.ground_truth()["board"]["corners_px"])[ids.ravel()]
+    err = np.linalg.norm(corners.reshape(-1, 2) - truth, axis=1)
+    # calibration needs RMS <= 0.2 px; the detector's own sub-pixel refinement on an 8-bit
+    # image of an anti-aliased board lands within ~0.05 px of the projected corners
+    assert err.mean() < 0.1 and err.max() < 0.3
+
+
+def test_lambertian_ellipsoid_under_a_distant_led_follows_its_ground_truth_normals():
+    albedo = 0.5
+    sc = small_scene(
+        shape="ellipsoid",
+        near_field=False,
+        material=MappingProxyType({"model": "lambert", "albedo": albedo}),
+        psf_sigma_px=0.0,
+    )
+    k = 11
+    cam = SimCamera(sc, SceneState(angle_deg=35.0, levels=levels(sc, k)))
+    img = cam.radiance()
+    gt = cam.ground_truth()
+    # away from the outline, where each pixel is shaded once at its centre (at the outline the
+    # shading is taken at the sub-sample nearest the centre, whose normal differs slightly)
+    inner = ndimage.binary_erosion(gt["coverage"]["object"] == 1.0, iterations=2)
+    assert inner.sum() > 1000
+    light = gt["lights"]["directions_from_object"][k]
+    irr = gt["lights"]["irradiance_at_object"][k]
+    expected = albedo / math.pi * irr * np.clip(gt["normals"][inner] @ light, 0.0, None)
+    np.testing.assert_allclose(img[inner][:, 1], expected, rtol=1e-9, atol=1e-12)
+    # and it is not a sphere: its outline differs from the one at another turntable angle
+    other = cam.ground_truth(SceneState(angle_deg=-35.0, levels=levels(sc, k)))
+    assert np.sum(other["masks"]["object"] != gt["masks"]["object"]) > 100
+
+
+def test_silhouette_coverage_equals_the_projected_disc_area():
+    sc = small_scene(scale=0.5, dist=(0.0, 0.0, 0.0, 0.0, 0.0), psf_sigma_px=0.0)
+    cam = SimCamera(sc, SceneState())
+    cov = cam.ground_truth()["coverage"]["object"]
+    d = np.linalg.norm(sc.camera.position)
+    rho = sc.K[0][0] * sc.radius / math.sqrt(d * d - sc.radius**2)  # on-axis sphere outline
+    partial = (cov > 0) & (cov < 1)
+    assert partial.sum() > 50  # edges are anti-aliased
+    # 4x4 samples per edge pixel: coverage errors of +-1/32 average out over the outline
+    assert cov.sum() == pytest.approx(math.pi * rho**2, rel=2e-3)
+
+
+def test_raw_frames_decode_to_the_rendered_radiance(tmp_path):
+    sc = small_scene()
+    cam = SimCamera(sc, SceneState(levels=levels(sc, 3, 4, 11, 12)))
+    rad = cam.radiance()
+    exp = cam.expose(0.02, tmp_path / "f.dng")
+    with rawpy.imread(str(exp.path)) as raw:
+        dn = raw.raw_image_visible.astype(float)
+    gt = cam.ground_truth()
+    inner = ndimage.binary_erosion(gt["coverage"]["diffuse_ball"] == 1.0, iterations=3)
+    mean = cam.sensor.expected_dn(rad, 0.02)
+    sel = inner & (mean < cam.sensor.white_level * 0.9)
+    assert sel.sum() > 100
+    resid = (dn[sel] - mean[sel]) / np.sqrt(cam.sensor.dn_variance(mean[sel]))
+    # standardised residuals of a correct noise model: mean ~ 0 +- 5/sqrt(n), variance ~ 1
+    assert abs(resid.mean()) < 5.0 / np.sqrt(sel.sum())
+    assert resid.var() == pytest.approx(1.0, abs=5.0 * np.sqrt(2.0 / sel.sum()))
