@@ -105,3 +105,43 @@ def test_process_command(sessions, capsys):
     assert "noise-optimal" in out.err  # says why it fell back
     assert (sessions / "s1" / "processed" / "b-a0-off.exr").is_file()
     assert main(["session", "verify", "s1", *d]) == 0
+
+
+def test_capture_and_process_on_the_simulated_bench_recovers_its_radiance(tmp_path, capsys):
+    from test_kill_resume import small_scene
+
+    from capture import read_exr
+    from rig.config import load_config
+    from sim.camera import SceneState
+    from sim.scene import load_scene
+    from sim.sensor import SensorModel
+
+    plan = tmp_path / "p.toml"
+    plan.write_text(
+        '[[block]]\nname = "l"\nlights = ["led:4"]\nexposures_s = [0.0005, 0.004, 0.032]\n'
+    )
+    scene_path = small_scene(tmp_path)
+    d = ["--sessions-dir", str(tmp_path / "s")]
+    args = ["capture", "--sim", "--session", "e", "--plan", str(plan), "--scene", str(scene_path)]
+    assert main([*args, "--no-progress", *d]) == 0
+    assert "captured 3 frames" in capsys.readouterr().out
+    root = tmp_path / "s" / "e"
+    assert (root / "truth" / "scene.json").is_file()  # the simulator's ground truth beside it
+    assert main(["process", "--session", "e", "--space", "sRGB", "--no-progress", *d]) == 0
+    img = read_exr(root / "processed" / "l-a0-led04.exr")
+    # the truth: the radiance the simulated camera rendered, in the merge's units
+    from sim.camera import SimCamera
+
+    config = load_config(None)
+    scene = load_scene(scene_path, led_positions=config.lightstage.led_positions)
+    levels = tuple(1.0 if k == 4 else 0.0 for k in range(config.lightstage.channels))
+    radiance = SimCamera(scene, SceneState()).radiance(SceneState(0.0, levels))
+    s = SensorModel()
+    truth = radiance * s.gain * s.electrons_per_unit / (s.white_level - s.black_level)
+    # smooth, well-lit pixels (away from edges, where demosaicing interpolates across them)
+    lum = truth[..., 1]
+    smooth = (lum > 0.2 * lum.max()) & (np.abs(np.gradient(lum)[0]) < 0.02 * lum.max())
+    smooth &= np.abs(np.gradient(lum)[1]) < 0.02 * lum.max()
+    assert smooth.sum() > 200
+    rel = np.abs(img[smooth] / truth[smooth] - 1)
+    assert np.median(rel) < 0.02
