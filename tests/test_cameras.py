@@ -271,6 +271,8 @@ def test_hot_folder_takes_only_new_complete_files(tmp_path):
 def test_open_camera_errors(tmp_path):
     with pytest.raises(ConfigError, match="camera 'webcam' is unknown; valid: gphoto2"):
         open_camera("webcam")
+    with pytest.raises(ConfigError, match=r"unknown option\(s\) \['speed'\].*'stable_s'"):
+        open_camera(f"hotfolder:{tmp_path}", {"speed": 3})
     with pytest.raises(ConfigError, match="no such folder"):
         open_camera(f"hotfolder:{tmp_path}/nope")
     with pytest.raises(ConfigError, match="no such file"):

@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Mapping
 
 from rig.cameras.gphoto import GPhoto2Camera
@@ -22,6 +23,15 @@ from rig.roles import Camera
 CAMERAS = ("gphoto2", "video", "hotfolder")
 
 
+def _check_options(kind: str, options: Mapping[str, object], init, skip: tuple[str, ...]) -> None:
+    allowed = [p for p in inspect.signature(init).parameters if p not in ("self", *skip)]
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ConfigError(
+            f"camera {kind!r}: unknown option(s) {unknown} in [camera]; allowed: {allowed}"
+        )
+
+
 def open_camera(spec: str, options: Mapping[str, object] | None = None) -> Camera:
     """A camera from ``"gphoto2"``, ``"video:0"``, ``"video:clip.mp4"`` or ``"hotfolder:DIR"``."""
     options = dict(options or {})
@@ -29,15 +39,18 @@ def open_camera(spec: str, options: Mapping[str, object] | None = None) -> Camer
     options.pop("frame_bytes", None)
     kind, _, arg = spec.partition(":")
     if kind == "gphoto2":
+        _check_options(kind, options, GPhoto2Camera.__init__, skip=("gp", "camera"))
         return GPhoto2Camera.open(**options)
     if kind == "video":
         if not arg:
             raise ConfigError("camera 'video' needs a device index or file: video:0, video:a.mp4")
+        _check_options(kind, options, VideoCamera.__init__, skip=("capture", "name"))
         source: int | str = int(arg) if arg.isdigit() else arg
         return VideoCamera.open(source, **options)
     if kind == "hotfolder":
         if not arg:
             raise ConfigError("camera 'hotfolder' needs a folder: hotfolder:/path/to/incoming")
+        _check_options(kind, options, HotFolderCamera.__init__, skip=("folder", "clock", "sleep"))
         return HotFolderCamera(arg, **options)
     raise ConfigError(
         f"camera {spec!r} is unknown; valid: gphoto2, video:INDEX|PATH, hotfolder:DIR"
