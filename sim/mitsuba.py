@@ -44,8 +44,9 @@ def mitsuba_bsdf_for(model: BRDF) -> dict[str, Any]:
 
     `Lambert` -> ``diffuse``; `CookTorrance(fresnel="none")` -> ``roughconductor`` (GGX,
     alpha = roughness, material "none", specular_reflectance = specular); with a non-zero
-    diffuse term the two are summed as a ``blendbsdf`` of weight 1/2 with both doubled.
-    Anything else has no exact Mitsuba equivalent: ConfigError.
+    diffuse term the two are summed as a ``blendbsdf`` (weight w, reflectances divided by
+    1 - w and w), which needs max(diffuse) + max(specular) <= 1. Anything else has no exact
+    Mitsuba equivalent: ConfigError.
     """
     if isinstance(model, Lambert):
         return {"type": "diffuse", "reflectance": _rgb(model.albedo)}
@@ -59,11 +60,21 @@ def mitsuba_bsdf_for(model: BRDF) -> dict[str, Any]:
         }
         if not any(model.diffuse):
             return conductor
-        conductor["specular_reflectance"] = _rgb(2.0 * np.asarray(model.specular))
+        # rho = (1 - w) [d / (1 - w)] / pi + w [s / w] lobe; Mitsuba wants both reflectances in
+        # [0, 1], i.e. max(s) <= w <= 1 - max(d): take the middle of that interval
+        d, sp = np.asarray(model.diffuse), np.asarray(model.specular)
+        lo, hi = sp.max(), 1.0 - d.max()
+        if lo > hi:
+            raise ConfigError(
+                f"mitsuba: {model!r} has max(diffuse) + max(specular) = {d.max() + lo:g} > 1; "
+                "Mitsuba's blendbsdf can only sum reflectances up to 1"
+            )
+        w = 0.5 * (lo + hi)
+        conductor["specular_reflectance"] = _rgb(sp / w)
         return {
             "type": "blendbsdf",
-            "weight": 0.5,
-            "a": {"type": "diffuse", "reflectance": _rgb(2.0 * np.asarray(model.diffuse))},
+            "weight": float(w),
+            "a": {"type": "diffuse", "reflectance": _rgb(d / (1.0 - w))},
             "b": conductor,
         }
     raise ConfigError(

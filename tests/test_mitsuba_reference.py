@@ -36,8 +36,9 @@ def _dirs(n, seed):
         CookTorrance(0.0, (0.9, 0.6, 0.3), 0.3, "none"),
         CookTorrance(0.0, (0.95, 0.9, 0.8), 0.08, "none"),
         CookTorrance((0.2, 0.1, 0.05), (0.4, 0.5, 0.3), 0.15, "none"),
+        CookTorrance((0.6, 0.3, 0.1), (0.35, 0.4, 0.2), 0.2, "none"),
     ],
-    ids=["lambert", "ggx-0.3", "ggx-0.08", "diffuse+ggx"],
+    ids=["lambert", "ggx-0.3", "ggx-0.08", "diffuse+ggx", "bright-diffuse+ggx"],
 )
 def test_brdf_values_equal_mitsuba(model):
     wi, wo = _dirs(300, 1), _dirs(300, 2)
@@ -51,6 +52,8 @@ def test_bsdf_mapping_refuses_models_without_an_equivalent():
         mitsuba_bsdf_for(BlinnPhong())
     with pytest.raises(ConfigError, match="no exact Mitsuba equivalent"):
         mitsuba_bsdf_for(CookTorrance(fresnel="schlick"))
+    with pytest.raises(ConfigError, match=r"max\(diffuse\) \+ max\(specular\) = 1.3 > 1"):
+        mitsuba_bsdf_for(CookTorrance(0.5, 0.8, 0.2, "none"))
 
 
 def test_missing_mitsuba_is_a_clear_error(monkeypatch):
