@@ -101,24 +101,27 @@ def snapshot(state: Any, n_leds: int) -> SceneState:
 
 @dataclass(frozen=True, eq=False)
 class _Samples:
-    """Sub-pixel samples of one geometry: pixel index, weight, ray, hit target and hit data."""
+    """Sub-pixel samples of one geometry, compact: what shading needs and nothing per sample
+    that is only needed per pixel."""
 
-    pix: np.ndarray  # (N,) flat pixel index
+    pix: np.ndarray  # (N,) int32 flat pixel index of each sample
     w: np.ndarray  # (N,) box-filter weight 1 / s^2
-    dirs: np.ndarray  # (N, 3) world unit ray directions (away from the camera)
-    tid: np.ndarray  # (N,) target id
-    points: np.ndarray  # (N, 3) hit points (nan for background)
-    normals: np.ndarray  # (N, 3) world normals at the hit (0 for background / LEDs)
-    board_albedo: np.ndarray  # (N,) printed albedo where tid == BOARD, else 0
-    chrome_led: np.ndarray  # (N,) LED index hit by the chrome reflection, -1 if none
-    chrome_dirs: np.ndarray  # (N, 3) reflected directions where tid == CHROME
-    board_normal: np.ndarray | None  # (3,) board normal toward the viewer, if shown
-    center_id: np.ndarray  # (H, W) target id at pixel centres
-    # {target: (sample indices, one representative sample per pixel, sample -> representative)}:
+    tid: np.ndarray  # (N,) int8 target id
+    # {target: (sample indices (M,), sample -> representative (M,), representative points,
+    # normals and view directions (R, 3))} for the object, the diffuse ball and the board:
     # smooth shading (LEDs, environment) is computed once per (pixel, target) at the pixel's
     # sample on that target nearest its centre and shared by its other samples; coverage and
     # texture stay per sample
     reps: dict
+    board_albedo: np.ndarray | None  # (M,) float32 printed albedo of reps[BOARD]'s samples
+    board_normal: np.ndarray | None  # (3,) board normal toward the viewer, if shown
+    chrome_idx: np.ndarray  # (C,) samples on the chrome ball
+    chrome_led: np.ndarray  # (C,) int16 LED hit by their reflection, -1 if none
+    chrome_dirs: np.ndarray  # (C, 3) float32 reflected directions
+    bg_idx: np.ndarray  # (B,) samples that hit nothing
+    bg_dirs: np.ndarray  # (B, 3) float32 their ray directions
+    led_idx: dict  # {k: samples that see LED k's sphere directly}
+    center_id: np.ndarray  # (H, W) target id at pixel centres
     # samples of the chrome ball's rate binned on a sub-pixel grid (see _fine_grid), or None
     fine: dict | None
 
@@ -446,30 +449,44 @@ class SimCamera:
         sub_r, sub_c = np.divmod(cat["sub"], r_all)
         off2 = ((sub_r + 0.5) / r_all - 0.5) ** 2 + ((sub_c + 0.5) / r_all - 0.5) ** 2
         reps = {}
+        board_albedo = None
         for ident in (OBJECT, DIFFUSE, BOARD):
             idx = np.flatnonzero(tid == ident)
             if idx.size:
                 # representative: the pixel's sample on this target nearest the pixel centre
                 idx = idx[np.lexsort((off2[idx], pix[idx]))]
                 _, first, inverse = np.unique(pix[idx], return_index=True, return_inverse=True)
-                reps[ident] = (idx, idx[first], inverse.reshape(-1))
+                rep = idx[first]
+                reps[ident] = (
+                    idx.astype(np.int32),
+                    inverse.reshape(-1).astype(np.int32),
+                    cat["points"][rep],
+                    cat["normals"][rep],
+                    -cat["dirs"][rep],
+                )
+                if ident == BOARD:
+                    board_albedo = cat["board_albedo"][idx].astype(np.float32)
+        chrome_idx = np.flatnonzero(tid == CHROME)
+        bg_idx = np.flatnonzero(tid == BACKGROUND)
+        led_idx = {int(k - LED0): np.flatnonzero(tid == k) for k in np.unique(tid[tid >= LED0])}
         g = _Samples(
-            pix,
-            cat["w"],
-            cat["dirs"],
-            tid,
-            cat["points"],
-            cat["normals"],
-            cat["board_albedo"],
-            cat["chrome_led"],
-            cat["chrome_dirs"],
-            None if board is None else board.normal,
-            idmap,
-            reps,
-            fine,
+            pix=pix.astype(np.int32),
+            w=cat["w"],
+            tid=tid.astype(np.int8),
+            reps=reps,
+            board_albedo=board_albedo,
+            board_normal=None if board is None else board.normal,
+            chrome_idx=chrome_idx,
+            chrome_led=cat["chrome_led"][chrome_idx].astype(np.int16),
+            chrome_dirs=cat["chrome_dirs"][chrome_idx].astype(np.float32),
+            bg_idx=bg_idx,
+            bg_dirs=cat["dirs"][bg_idx].astype(np.float32),
+            led_idx=led_idx,
+            center_id=idmap,
+            fine=fine,
         )
         self._geometry[key] = g
-        while len(self._geometry) > 4:
+        while len(self._geometry) > 3:
             self._geometry.popitem(last=False)
         return g
 
@@ -613,12 +630,13 @@ class SimCamera:
         colour = np.asarray(sc.led_color)
         lit = np.flatnonzero(levels > 0)
         # smooth terms: once per (pixel, target) at a representative sample (see _Samples.reps)
-        for ident, (idx, rep, inverse) in g.reps.items():
-            val = np.zeros((rep.size, 3))
-            pts, nrm = g.points[rep], g.normals[rep]
+        for ident, (idx, inverse, pts, nrm, views) in g.reps.items():
+            if lit.size == 0:
+                break
+            val = np.zeros((pts.shape[0], 3))
             if ident == OBJECT:
                 frames = tangent_frame(nrm)
-                wo = to_local(frames, -g.dirs[rep])
+                wo = to_local(frames, views)
             for k in lit:
                 wi, irr = _led_light(sc, sc.leds[k], pts)
                 cos = np.clip(np.sum(wi * nrm, axis=1), 0.0, None)
@@ -630,35 +648,33 @@ class SimCamera:
                 else:  # board: irradiance / pi, times the printed albedo per sample below
                     val += e / math.pi
             if ident == BOARD:
-                out[idx] = val[inverse] * g.board_albedo[idx, None]
+                out[idx] = val[inverse] * g.board_albedo[:, None]
             else:
                 out[idx] = val[inverse]
         # LED spheres seen directly
         for k in lit:
-            m = g.tid == LED0 + k
-            out[m] += sc.led_radiance * levels[k] * colour
+            m = g.led_idx.get(int(k))
+            if m is not None:
+                out[m] += sc.led_radiance * levels[k] * colour
         # chrome ball: LED reflections per sample (they are sub-pixel)
-        chrome = np.flatnonzero(g.tid == CHROME)
-        hits = g.chrome_led[chrome]
-        on = hits >= 0
-        out[chrome[on]] += (
-            sc.chrome_reflectance * sc.led_radiance * levels[hits[on]][:, None] * colour
+        on = g.chrome_led >= 0
+        out[g.chrome_idx[on]] += (
+            sc.chrome_reflectance * sc.led_radiance * levels[g.chrome_led[on]][:, None] * colour
         )
-        miss = chrome[~on]
-        bg = np.flatnonzero(g.tid == BACKGROUND)
+        miss = g.chrome_idx[~on]
         if st.environment_on:
             env = self.environment
-            out[miss] += sc.chrome_reflectance * env.lookup(g.chrome_dirs[miss])
-            out[bg] += env.lookup(g.dirs[bg])
+            out[miss] += sc.chrome_reflectance * env.lookup(g.chrome_dirs[~on].astype(float))
+            out[g.bg_idx] += env.lookup(g.bg_dirs.astype(float))
             out += self._environment_shading(g, st)
         else:
             out[miss] += sc.chrome_reflectance * sc.background
-            out[bg] += sc.background
+            out[g.bg_idx] += sc.background
         return out
 
     def _environment_shading(self, g: _Samples, st: SceneState) -> np.ndarray:
         """(N, 3) environment contribution on the object, the diffuse ball and the board,
-        by quadrature over the shading environment (reconstruct.render.render)."""
+        by quadrature (reconstruct.render.render) over `shading_lighting`."""
         key = (round(float(st.angle_deg), 9), st.board_view)
         cached = self._env_shading.get(key)
         if cached is not None and cached.shape[0] == g.pix.size:
@@ -667,19 +683,19 @@ class SimCamera:
         for lighting in self.shading_lighting:
             if lighting is None:
                 continue
-            for ident, (idx, rep, inverse) in g.reps.items():
+            for ident, (idx, inverse, _, nrm, views) in g.reps.items():
                 if ident == BOARD:
                     if g.board_normal is None:
                         continue
                     cos = np.clip(lighting.directions @ g.board_normal, 0.0, None)
                     irradiance = (lighting.weighted * cos[:, None]).sum(axis=0)
-                    out[idx] += (g.board_albedo[idx] / math.pi)[:, None] * irradiance
+                    out[idx] += (g.board_albedo / math.pi)[:, None] * irradiance
                     continue
                 brdf = self._brdf if ident == OBJECT else self._ball_brdf
-                val = render(brdf, g.normals[rep], lighting, -g.dirs[rep], dtype=np.float32)
+                val = render(brdf, nrm, lighting, views, dtype=np.float32)
                 out[idx] += val[inverse]
         self._env_shading[key] = out
-        while len(self._env_shading) > 4:
+        while len(self._env_shading) > 2:
             self._env_shading.popitem(last=False)
         return out
 
