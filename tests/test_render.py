@@ -258,3 +258,24 @@ def test_general_path_equals_separable_terms_path(brdf):
             rtol=1e-12,
             atol=1e-15,
         )
+
+
+@pytest.mark.parametrize("general", [False, True], ids=["terms", "general"])
+def test_working_memory_does_not_grow_with_the_image(general):
+    # Beyond the per-pixel arrays (normals copy, lengths, indices, output: at most 12 float64
+    # per pixel), the renderer's blocks have a fixed size, so the traced peak may grow by at
+    # most 12 x 8 bytes per added pixel.
+    import tracemalloc
+
+    env = Environment(np.random.default_rng(0).random((8, 16, 3)))
+    ct = CookTorrance(0.1, 0.04, 0.3)
+    brdf = _EvalOnly(ct) if general else ct
+    peaks = []
+    for npix in (8_000, 24_000):
+        n = np.random.default_rng(1).normal(size=(npix, 3))
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        tracemalloc.start()
+        render(brdf, n, env)
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+    assert peaks[1] - peaks[0] <= 12 * 8 * 16_000
