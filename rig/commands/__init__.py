@@ -8,4 +8,7 @@ MODULES: list[str] = [
     "capture",
     "reconstruct",
     "calibrate",
+    "report",
+    "run",
+    "setup",
 ]
