@@ -1,0 +1,96 @@
+"""`rig report --session s1`: a self-contained HTML page (or a PNG contact sheet) of a session."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("report", help="an HTML report (or PNG contact sheet) of a session")
+    p.add_argument("--session", required=True, help="session name (a folder in --sessions-dir)")
+    p.add_argument(
+        "--sessions-dir",
+        help="folder holding the sessions (default: $RIG_SESSIONS_DIR or ./sessions)",
+    )
+    p.add_argument("--brdf", help="BRDF file to report on (default: the newest reconstruct/*.npz)")
+    p.add_argument("--format", choices=("html", "png"), default="html")
+    p.add_argument("--out", help="output file (default: <session>/reconstruct/report.html|png)")
+    p.set_defaults(func=cmd_report)
+
+
+def sessions_dir(args: argparse.Namespace) -> Path:
+    return Path(args.sessions_dir or os.environ.get("RIG_SESSIONS_DIR") or "sessions")
+
+
+def contact_sheet(page, width: int = 1600) -> np.ndarray:
+    """All the page's figures tiled into one uint8 RGB image, in page order."""
+    import cv2
+
+    tiles = []
+    for s in page.sections:
+        for f in s.figures:
+            img = cv2.imdecode(np.frombuffer(f.png, np.uint8), cv2.IMREAD_COLOR)
+            if img is not None:
+                tiles.append(img)
+    col_w = width // 3
+    rows, row, used = [], [], 0
+    for t in tiles:
+        t = cv2.resize(
+            t, (col_w, max(1, round(t.shape[0] * col_w / t.shape[1]))), interpolation=cv2.INTER_AREA
+        )
+        row.append(t)
+        if len(row) == 3:
+            rows.append(row)
+            row = []
+        used += 1
+    if row:
+        rows.append(row)
+    lines = []
+    for r in rows:
+        h = max(t.shape[0] for t in r)
+        canvas = np.full((h, width, 3), 255, np.uint8)
+        for k, t in enumerate(r):
+            canvas[: t.shape[0], k * col_w : k * col_w + t.shape[1]] = t
+        lines.append(canvas)
+    sheet = np.concatenate(lines, axis=0) if lines else np.full((10, width, 3), 255, np.uint8)
+    return sheet[..., ::-1]  # BGR -> RGB
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from rig.report.html import image_png, render_page
+    from rig.report.session_report import build_report
+
+    root = sessions_dir(args) / args.session
+    bar = tqdm(desc="report", unit="step", file=sys.stderr, leave=False)
+
+    def progress(stage: str) -> None:
+        bar.set_postfix_str(stage)
+        bar.update(1)
+
+    page, numbers = build_report(root, Path(args.brdf) if args.brdf else None, progress)
+    bar.close()
+    out_dir = root / "reconstruct"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    out = Path(args.out) if args.out else out_dir / f"report.{args.format}"
+    tmp = out.with_name(out.name + ".part")
+    if args.format == "html":
+        tmp.write_text(render_page(page), "utf-8")
+    else:
+        tmp.write_bytes(image_png(contact_sheet(page)))
+    tmp.replace(out)
+    numbers_path = out.with_suffix(".json")
+    numbers_path.write_text(json.dumps(numbers, indent=1, sort_keys=True), "utf-8")
+    n_fig = sum(len(s.figures) for s in page.sections)
+    missing = [s.title for s in page.sections if s.status == "missing"]
+    print(f"wrote {out} ({n_fig} figures, {len(page.sections)} sections) and {numbers_path.name}")
+    if missing:
+        print("not available: " + "; ".join(missing))
+    return 0

@@ -1,0 +1,453 @@
+"""`rig report`: one self-contained page about a session — what was captured, how well each
+calibration step went, the recovered environment, measured vs fitted images with error maps,
+the material under other lighting, BRDF slices and lobes, SpaRSA's convergence and the
+plausibility checks, each figure with its numbers.
+
+Everything is read from the session folder (DESIGN.md section 4); nothing is recomputed that a
+step already wrote, except the renders of the fitted material. `build_report` returns the page
+and a flat dict of the figures' numbers (also written as ``reconstruct/report.json``).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from rig.errors import InputError
+from rig.report.html import Figure, Page, Section, figure_png, image_png
+
+CALIBRATION_STEPS = ("camera", "turntable", "lights", "probe", "normals")
+NOVEL_ENVIRONMENTS = ("sunny", "sunset")
+#: frames shown as measured / fitted / error
+SHOWN_FRAMES = 4
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, list | tuple):
+        if len(v) > 6:
+            return f"[{len(v)} values]"
+        return "[" + ", ".join(_fmt(x) for x in v) + "]"
+    return str(v)
+
+
+def _scalars(doc: dict, prefix: str = "", depth: int = 0) -> list[tuple[str, object]]:
+    """Flatten the short scalar fields of a JSON document (for tables)."""
+    out: list[tuple[str, object]] = []
+    for k, v in doc.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, bool | int | float) or (isinstance(v, str) and len(v) < 80):
+            out.append((key, v))
+        elif isinstance(v, list) and 0 < len(v) <= 6 and all(isinstance(x, int | float) for x in v):
+            out.append((key, v))
+        elif isinstance(v, dict) and depth < 1:
+            out.extend(_scalars(v, key + ".", depth + 1))
+    return out
+
+
+def _read_json(path: Path) -> dict:
+    return json.loads(path.read_text("utf-8"))
+
+
+def _thumb(image: np.ndarray, width: int = 320) -> np.ndarray:
+    import cv2
+
+    h, w = image.shape[:2]
+    if w <= width:
+        return image
+    return cv2.resize(image, (width, round(h * width / w)), interpolation=cv2.INTER_AREA)
+
+
+# ---------------------------------------------------------------------------------------------
+# sections
+
+
+def capture_section(root: Path, numbers: dict) -> Section:
+    from capture.exr import read_exr
+
+    info = _read_json(root / "session.json")
+    frames = [
+        json.loads(line)
+        for line in (root / "journal.jsonl").read_text("utf-8").splitlines()
+        if line.strip() and json.loads(line).get("kind") == "frame"
+    ]
+    blocks: dict[str, int] = {}
+    for f in frames:
+        blocks[f.get("block", "?")] = blocks.get(f.get("block", "?"), 0) + 1
+    angles = sorted({float(f.get("angle_deg") or 0.0) for f in frames})
+    patterns = sorted({str(f.get("lights")) for f in frames})
+    numbers["capture.frames"] = len(frames)
+    table = [
+        ("plan", str(info.get("plan_name", "?"))),
+        ("frames", str(len(frames))),
+        ("blocks", ", ".join(f"{b}: {n}" for b, n in blocks.items())),
+        ("turntable angles (deg)", ", ".join(f"{a:g}" for a in angles)),
+        (
+            "light patterns",
+            f"{len(patterns)} ({', '.join(patterns[:6])}{', ...' if len(patterns) > 6 else ''})",
+        ),
+    ]
+    figures = []
+    index_path = root / "processed" / "index.json"
+    if index_path.is_file():
+        groups = _read_json(index_path).get("groups", {})
+        first_of_block: dict[str, str] = {}
+        for name in sorted(groups):
+            first_of_block.setdefault(groups[name].get("block", "?"), name)
+        for block, name in first_of_block.items():
+            g = groups[name]
+            img = read_exr(root / g["file"])
+            figures.append(
+                Figure(f"{block}", image_png(_thumb(img)), name,
+                       [("lights", str(g.get("lights"))), ("angle", f"{g.get('angle_deg')} deg"),
+                        ("exposures", _fmt(g.get("exposures_s")))]),
+            )  # fmt: skip
+        numbers["capture.processed_groups"] = len(groups)
+    return Section("Capture", f"Session {info.get('name', root.name)!r}: what the bench recorded.",
+                   figures, table)  # fmt: skip
+
+
+def calibration_sections(root: Path, numbers: dict) -> list[Section]:
+    calib = root / "calibration"
+    out = []
+    for step in CALIBRATION_STEPS:
+        js = calib / ("lights.json" if step == "lights" else f"{step}.json")
+        pngs = sorted(calib.glob(f"{step}*.png"))
+        if step == "probe":
+            js = calib / "probes.json"
+        if not pngs and not js.is_file():
+            out.append(
+                Section(f"Calibration: {step}", "not calibrated in this session", status="missing")
+            )
+            continue
+        doc = _read_json(js) if js.is_file() else {}
+        rows = _scalars(doc)[:14]
+        for k, v in rows:
+            if isinstance(v, int | float) and not isinstance(v, bool):
+                numbers[f"calibration.{step}.{k}"] = v
+        quality = str(
+            doc.get("quality", doc.get("report", {}).get("quality", ""))
+            if isinstance(doc.get("report", {}), dict)
+            else ""
+        )
+        status = "warn" if quality.lower().startswith("poor") else "ok"
+        figs = [Figure(p.stem, p.read_bytes(), "") for p in pngs]
+        out.append(
+            Section(f"Calibration: {step}", quality, figs, [(k, _fmt(v)) for k, v in rows], status)
+        )
+    return out
+
+
+def environment_section(root: Path, numbers: dict) -> Section:
+    from capture.exr import read_exr
+    from reconstruct.envmap import Environment
+
+    path = root / "calibration" / "environment.exr"
+    if not path.is_file():
+        return Section("Recovered environment", "no calibration/environment.exr", status="missing")
+    env = Environment(read_exr(path))
+    figs = [Figure("from the chrome ball", image_png(env.radiance), f"{env.height}x{env.width} lat-long",
+                   [("power (sum L dw)", _fmt([float(x) for x in env.power()]))])]  # fmt: skip
+    truth = root / "truth" / "environment.exr"
+    if truth.is_file():
+        true_env = Environment(read_exr(truth))
+        if true_env.height >= env.height:
+            true_env = true_env.downsample(env.height)
+        figs.append(
+            Figure("simulator's ground truth", image_png(true_env.radiance), "same resolution")
+        )
+    numbers["environment.height"] = env.height
+    return Section(
+        "Recovered environment", "Lat-long map, fixed orientation (docs/formats.md).", figs
+    )
+
+
+def _session_frames(root: Path):
+    from rig.commands.reconstruct_sources import frames_from_session
+
+    args = SimpleNamespace(sessions_dir=str(root.parent), session=root.name, pixels=None, seed=0,
+                           env_height=None)  # fmt: skip
+    inp = frames_from_session(args)
+    return getattr(inp.frames, "source", inp.frames)
+
+
+def _predict(brdf, normals, views, lighting) -> np.ndarray:
+    """Predicted radiance (P, C) with the fast system matrix (A @ x per channel)."""
+    from reconstruct.system import assemble
+
+    A = assemble(brdf.basis, normals, views, lighting)
+    coef = np.broadcast_to(brdf.coefficients, (A.shape[0], brdf.coefficients.shape[1]))
+    return np.stack([A[c] @ coef[c] for c in range(A.shape[0])], axis=1)
+
+
+def _rel_rmse(pred: np.ndarray, ref: np.ndarray) -> float:
+    return float(np.sqrt(np.mean((pred - ref) ** 2)) / max(np.sqrt(np.mean(ref**2)), 1e-300))
+
+
+def fit_sections(
+    root: Path, brdf_path: Path, numbers: dict, progress: Callable[[str], None]
+) -> list[Section]:
+    from reconstruct.brdffile import load_brdf
+    from reconstruct.plausibility import plausibility
+    from rig.commands.reconstruct import plot_brdf
+
+    brdf = load_brdf(brdf_path)
+    sections = []
+    diag = brdf.diagnostics or {}
+    settings = brdf.settings or {}
+    rows = [("basis", f"{brdf.basis.name} ({brdf.basis.n_functions} functions)"),
+            ("non-zeros per channel", _fmt(brdf.nnz))]  # fmt: skip
+    rows += [(k, _fmt(v)) for k, v in _scalars(settings)[:8]]
+    rows += [
+        (k, _fmt(v)) for k, v in _scalars({k: v for k, v in diag.items() if k != "channels"})[:10]
+    ]
+    if "residual_rel" in diag:
+        numbers["fit.residual_rel"] = float(diag["residual_rel"])
+
+    # measured vs fitted, per frame
+    progress("measured vs fitted")
+    try:
+        source = _session_frames(root)
+    except InputError as exc:
+        source = None
+        sections.append(Section("Measured vs fitted", str(exc), status="missing"))
+    if source is not None:
+        errors, figs = [], []
+        n = len(source)
+        show = set(np.linspace(0, n - 1, min(SHOWN_FRAMES, n)).round().astype(int).tolist())
+        for i in range(n):
+            fr = source.load(i)
+            pred = _predict(brdf, fr.normals, fr.views, fr.lighting)
+            errors.append(_rel_rmse(pred, fr.pixels))
+            if i in show:
+                figs.append(_measured_vs_fitted(source, i, fr, pred, errors[-1]))
+        errors = np.asarray(errors)
+        numbers["fit.frames"] = int(n)
+        numbers["fit.frame_rel_rmse_median"] = float(np.median(errors))
+        numbers["fit.frame_rel_rmse_max"] = float(errors.max())
+        figs.insert(0, Figure("relative RMSE per frame", _error_bars(errors, source), "",
+                              [("median", f"{np.median(errors):.2%}"), ("max", f"{errors.max():.2%}")]))  # fmt: skip
+        sections.append(Section("Measured vs fitted", f"Every usable frame of the session ({n}) rendered "
+                                "with the fitted BRDF under its own calibrated lighting.", figs))  # fmt: skip
+
+    progress("novel lighting")
+    sections.append(novel_lighting_section(root, brdf, numbers))
+
+    progress("BRDF plots")
+    tmp = root / "reconstruct" / ".report-brdf.png"
+    plot_brdf(brdf, tmp, title=brdf_path.name)
+    sections.append(Section("BRDF slices and lobes", "theta_h / theta_d slices, polar lobes at several "
+                            "incidences, spheres under two environments.",
+                            [Figure("fitted BRDF", tmp.read_bytes(), brdf_path.name)], rows))  # fmt: skip
+    tmp.unlink()
+
+    sections.append(convergence_section(diag, numbers))
+
+    progress("plausibility")
+    rep = plausibility(brdf)
+    summ = rep.summary()
+    for k, v in summ.items():
+        if isinstance(v, int | float) and not isinstance(v, bool):
+            numbers[f"plausibility.{k}"] = v
+    status = "ok" if rep.energy_conserving else "warn"
+    sections.append(Section("Plausibility", "Negative values, reciprocity and directional albedo "
+                            "(white furnace) of the fitted BRDF.", [_albedo_plot(rep)],
+                            [(k, _fmt(v)) for k, v in summ.items()], status))  # fmt: skip
+    return sections
+
+
+def _measured_vs_fitted(source, i, fr, pred, err) -> Figure:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    mask = None
+    if hasattr(source, "_normals") and hasattr(source, "entries"):
+        mask, _ = source._normals(source.entries[i]["angle"])
+    if mask is None or mask.sum() != len(fr.pixels):
+        side = int(np.ceil(np.sqrt(len(fr.pixels))))
+        mask = np.zeros(side * side, bool)
+        mask[: len(fr.pixels)] = True
+        mask = mask.reshape(side, side)
+    rows, cols = np.nonzero(mask)
+    r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+
+    def img(values):
+        out = np.zeros((*mask.shape, values.shape[1]))
+        out[mask] = values
+        return out[r0:r1, c0:c1]
+
+    from rig.report.html import tonemap
+
+    meas, fit = img(fr.pixels), img(pred)
+    scale = (
+        0.9 / max(np.percentile(fr.pixels[fr.pixels > 0], 99), 1e-12)
+        if np.any(fr.pixels > 0)
+        else 1.0
+    )
+    err_map = np.linalg.norm(fit - meas, axis=2) / max(
+        np.percentile(np.linalg.norm(fr.pixels, axis=1), 99), 1e-12
+    )
+    fig, ax = plt.subplots(1, 3, figsize=(9, 3.2))
+    ax[0].imshow(tonemap(meas, exposure=scale))
+    ax[0].set_title("measured")
+    ax[1].imshow(tonemap(fit, exposure=scale))
+    ax[1].set_title("fitted")
+    im = ax[2].imshow(err_map, cmap="magma", vmin=0, vmax=0.2)
+    ax[2].set_title("|error| / p99")
+    fig.colorbar(im, ax=ax[2], fraction=0.046)
+    for a in ax:
+        a.axis("off")
+    return Figure(fr.name or f"frame {i}", figure_png(fig), "", [("relative RMSE", f"{err:.2%}")])
+
+
+def _error_bars(errors: np.ndarray, source) -> bytes:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 2.6))
+    ax.bar(np.arange(len(errors)), errors * 100, color="#3b7dd8")
+    ax.set_xlabel("frame")
+    ax.set_ylabel("relative RMSE (%)")
+    ax.grid(alpha=0.3)
+    return figure_png(fig)
+
+
+def novel_lighting_section(root: Path, brdf, numbers: dict) -> Section:
+    """The fitted material on a sphere under environments it was never seen in; beside the
+    simulator's true material when the session has ground truth."""
+    from reconstruct.brdf import make_brdf
+    from reconstruct.render import render, render_sphere_normals
+    from sim.environments import make_environment
+
+    size = 96
+    normals = render_sphere_normals(size)
+    mask = np.linalg.norm(normals, axis=2) > 0.5
+    truth = None
+    scene = root / "truth" / "scene.json"
+    if scene.is_file():
+        mat = dict(_read_json(scene).get("object", {}).get("material", {}))
+        if mat:
+            truth = make_brdf(mat.pop("model"), **mat)
+    figs = []
+    for name in NOVEL_ENVIRONMENTS:
+        env = make_environment(name, height=32, seed=0)
+        pred = np.zeros((size, size, 3))
+        pred[mask] = _predict(brdf, normals[mask], None, env)
+        nums = []
+        images = [pred]
+        if truth is not None:
+            ref = render(truth, normals, env)
+            # the fit is in the session's units and colour space: compare after the best scale
+            # per channel (exposure and white balance), which a novel-lighting test cannot know
+            s = np.sum(pred[mask] * ref[mask], axis=0) / np.maximum(
+                np.sum(pred[mask] ** 2, axis=0), 1e-300
+            )
+            err = _rel_rmse(pred[mask] * s, ref[mask])
+            numbers[f"novel.{name}.rel_rmse_vs_truth"] = err
+            nums.append(("relative RMSE vs true material (per-channel scale)", f"{err:.2%}"))
+            images.append(pred * s)
+            images.append(ref)
+        figs.append(Figure(f"under '{name}'", image_png(np.concatenate(images[::-1] if truth is not None else images, axis=1)),
+                           "true | fitted" if truth is not None else "fitted", nums))  # fmt: skip
+    text = "Sphere renders of the fitted BRDF under environments not used in the fit."
+    return Section("Material under other lighting", text, figs)
+
+
+def convergence_section(diag: dict, numbers: dict) -> Section:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    channels = diag.get("channels") or []
+    hist = [c for c in channels if isinstance(c, dict) and c.get("history")]
+    rows = []
+    for k, c in enumerate(channels):
+        if isinstance(c, dict):
+            rows.append((f"channel {k}", f"{c.get('iterations')} iterations, stop: {c.get('stop_reason')}, "
+                         f"gap {_fmt(c.get('gap'))}, nnz {c.get('nnz')}"))  # fmt: skip
+            if c.get("iterations") is not None:
+                numbers[f"sparsa.channel{k}.iterations"] = c.get("iterations")
+    if not hist:
+        return Section(
+            "SpaRSA convergence",
+            "the BRDF file holds no per-iteration history",
+            table=rows,
+            status="missing",
+        )
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3))
+    for k, c in enumerate(hist):
+        h = c["history"]
+        ax[0].semilogy(
+            np.asarray(h["objective"]) - min(h["objective"]) + 1e-16, label=f"channel {k}"
+        )
+        ax[1].semilogy(np.maximum(np.asarray(h["gap"], float), 1e-16), label=f"channel {k}")
+    ax[0].set_title("objective - final")
+    ax[1].set_title("relative duality gap")
+    for a in ax:
+        a.set_xlabel("iteration")
+        a.grid(alpha=0.3)
+        a.legend()
+    return Section("SpaRSA convergence", "Per colour channel, all continuation stages.",
+                   [Figure("convergence", figure_png(fig))], rows)  # fmt: skip
+
+
+def _albedo_plot(rep) -> Figure:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3))
+    alb = np.asarray(rep.albedo)
+    for c, col in enumerate(("r", "g", "b")[: alb.shape[1]]):
+        ax.plot(rep.incidence_deg, alb[:, c], col + "-o", ms=3)
+    ax.axhline(1.0, color="k", lw=0.8, ls="--")
+    ax.set_xlabel("incidence (deg)")
+    ax.set_ylabel("directional albedo")
+    ax.grid(alpha=0.3)
+    return Figure(
+        "white furnace", figure_png(fig), "directional albedo per channel; <= 1 conserves energy"
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def build_report(
+    root: Path, brdf_path: Path | None = None, progress: Callable[[str], None] | None = None
+):
+    """(Page, numbers) for the session at ``root``; ``brdf_path`` defaults to the newest
+    ``reconstruct/*.npz``."""
+    root = Path(root)
+    progress = progress or (lambda stage: None)
+    if not (root / "session.json").is_file():
+        raise InputError(f"report: {root} is not a session (no session.json); see `rig session ls`")
+    numbers: dict = {}
+    progress("capture")
+    sections = [capture_section(root, numbers)]
+    progress("calibration")
+    sections += calibration_sections(root, numbers)
+    sections.append(environment_section(root, numbers))
+    if brdf_path is None:
+        found = sorted((root / "reconstruct").glob("*.npz"), key=lambda p: p.stat().st_mtime)
+        brdf_path = found[-1] if found else None
+    if brdf_path is None:
+        sections.append(Section("Reconstruction", "no BRDF file in reconstruct/ (run `rig reconstruct "
+                                f"--session {root.name}`)", status="missing"))  # fmt: skip
+    else:
+        sections += fit_sections(root, Path(brdf_path), numbers, progress)
+    page = Page(f"rig report: session {root.name}", f"{root}", tuple(sections))
+    return page, numbers
+
+
+__all__ = ["build_report"]
