@@ -889,32 +889,43 @@ def _fine_grid(pix, sub, samples, s: int, w: int, h: int, sigma: float) -> dict:
     fr = (rows - r0) * s + sub_r
     fc = (cols - c0) * s + sub_c
     shape = ((r1 - r0) * s, (c1 - c0) * s)
+    kernel = _pixel_psf(sigma * s)  # the same construction as the pixel grid's, per fine cell
     return {
         "samples": samples,
         "flat": fr * shape[1] + fc,
         "shape": shape,
         "origin": (r0, c0),
         "rate": s,
+        "rows_op": _blur_and_bin(shape[0], s, kernel),
+        "cols_op": _blur_and_bin(shape[1], s, kernel),
     }
+
+
+def _blur_and_bin(n_fine: int, s: int, kernel: np.ndarray) -> np.ndarray:
+    """(n_fine // s, n_fine) matrix of one axis of `_fine_image`'s filter: correlate with
+    ``kernel`` (odd length, zero outside the grid, as ``ndimage.correlate1d(mode="constant")``)
+    and then sum each run of s fine cells into its pixel. Only the pixel outputs are formed, so
+    applying it costs 1/s of filtering the fine grid and binning afterwards."""
+    r = kernel.size // 2
+    fine_out = np.arange(n_fine // s)[:, None] * s + np.arange(s)[None, :]  # (pixels, s)
+    tap = np.arange(n_fine)[None, None, :] - fine_out[..., None] + r  # kernel index per input
+    inside = (tap >= 0) & (tap < kernel.size)
+    return np.where(inside, kernel[np.clip(tap, 0, kernel.size - 1)], 0.0).sum(axis=1)
 
 
 def _fine_image(fine: dict, contrib: np.ndarray, h: int, w: int, sigma: float) -> np.ndarray:
     """(H, W, 3) image of sub-pixel contributions (N, 3): Gaussian PSF of sigma px applied on
     the fine grid, then integrated over each pixel (box), i.e. the same box x Gaussian filter
-    as the rest of the image without quantising positions to pixel centres."""
+    as the rest of the image without quantising positions to pixel centres. Per channel this is
+    ``rows_op @ grid @ cols_op.T`` with the separable operators of `_blur_and_bin`."""
     s = fine["rate"]
     fh, fw = fine["shape"]
-    kernel = _pixel_psf(sigma * s)  # the same construction as the pixel grid's, per fine cell
     out = np.zeros((h, w, 3))
     r0, c0 = fine["origin"]
+    rows_op, cols_op = fine["rows_op"], fine["cols_op"]
     for c in range(3):
         grid = np.bincount(fine["flat"], weights=contrib[:, c], minlength=fh * fw)
-        grid = grid.reshape(fh, fw)
-        for axis in (0, 1):
-            grid = ndimage.correlate1d(grid, kernel, axis=axis, mode="constant")
-        out[r0 : r0 + fh // s, c0 : c0 + fw // s, c] = grid.reshape(fh // s, s, fw // s, s).sum(
-            axis=(1, 3)
-        )
+        out[r0 : r0 + fh // s, c0 : c0 + fw // s, c] = rows_op @ grid.reshape(fh, fw) @ cols_op.T
     return out
 
 

@@ -247,3 +247,34 @@ def test_raw_frames_decode_to_the_rendered_radiance(tmp_path):
     # standardised residuals of a correct noise model: mean ~ 0 +- 5/sqrt(n), variance ~ 1
     assert abs(resid.mean()) < 5.0 / np.sqrt(sel.sum())
     assert resid.var() == pytest.approx(1.0, abs=5.0 * np.sqrt(2.0 / sel.sum()))
+
+
+def test_fine_grid_filter_is_blur_then_bin_on_the_fine_grid():
+    """`_fine_image` forms only pixel outputs; it must equal the direct route: Gaussian (as
+    ndimage.correlate1d, zero outside) over the whole fine grid, then sum each s x s block."""
+    from sim.camera import _fine_grid, _fine_image, _pixel_psf
+
+    rng = np.random.default_rng(3)
+    h, w, s, sigma = 40, 50, 8, 0.6
+    rows, cols = np.mgrid[12:22, 15:30]  # a patch well inside the image
+    pix = rng.choice((rows * w + cols).ravel(), size=60, replace=False)
+    pix = np.repeat(pix, s * s)
+    sub = np.tile(np.arange(s * s), pix.size // (s * s))
+    samples = np.arange(pix.size)
+    fine = _fine_grid(pix, sub, samples, s, w, h, sigma)
+    contrib = rng.exponential(size=(pix.size, 3))
+    got = _fine_image(fine, contrib, h, w, sigma)
+
+    fh, fw = fine["shape"]
+    r0, c0 = fine["origin"]
+    ref = np.zeros((h, w, 3))
+    kernel = _pixel_psf(sigma * s)
+    for c in range(3):
+        grid = np.bincount(fine["flat"], weights=contrib[:, c], minlength=fh * fw).reshape(fh, fw)
+        for axis in (0, 1):
+            grid = ndimage.correlate1d(grid, kernel, axis=axis, mode="constant")
+        ref[r0 : r0 + fh // s, c0 : c0 + fw // s, c] = grid.reshape(fh // s, s, fw // s, s).sum(
+            axis=(1, 3)
+        )
+    assert ref.sum() == pytest.approx(contrib.sum(), rel=1e-12)  # the padding holds the PSF
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12 * ref.max())
