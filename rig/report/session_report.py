@@ -112,34 +112,112 @@ def capture_section(root: Path, numbers: dict) -> Section:
                    figures, table)  # fmt: skip
 
 
+def _angle_deg(a, b) -> np.ndarray:
+    """Angle (deg) between unit vectors (..., 3)."""
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    return np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
+
+
+def _truth(root: Path) -> dict | None:
+    path = root / "truth" / "scene.json"
+    return _read_json(path) if path.is_file() else None
+
+
+def _camera_rows(doc: dict, truth: dict | None) -> list[tuple[str, object]]:
+    rep = doc.get("report", {})
+    K = np.asarray(doc["camera"]["K"], float)
+    rows = [(k, rep[k]) for k in ("rms_px", "mean_px", "p95_px", "holdout_rms_px", "views_used",
+                                  "coverage_fraction") if k in rep]  # fmt: skip
+    rows += [("fx_px", float(K[0, 0])), ("fy_px", float(K[1, 1])), ("pose", doc.get("pose_source"))]
+    if truth is not None:
+        fx = float(np.asarray(truth["camera"]["K"])[0, 0])
+        rows.append(("fx_error_vs_truth_rel", abs(float(K[0, 0]) - fx) / fx))
+    return rows
+
+
+def _lights_rows(doc: dict, truth: dict | None) -> list[tuple[str, object]]:
+    L = doc["lights"]
+    found = np.asarray(L["found"], bool)
+    rows: list[tuple[str, object]] = [("leds_found", int(found.sum())), ("leds", int(found.size))]
+    irr = np.asarray(L["irradiance"], float)[found]
+    if irr.size:
+        rows.append(("irradiance_spread_rel", float(irr.std() / max(irr.mean(), 1e-300))))
+    if truth is not None and found.any():
+        err = _angle_deg(np.asarray(L["directions"])[found],
+                         np.asarray(truth["lights"]["directions_from_object"])[found])  # fmt: skip
+        rows += [("direction_error_mean_deg", float(err.mean())),
+                 ("direction_error_max_deg", float(err.max()))]  # fmt: skip
+    return rows
+
+
+def _probe_rows(doc: dict, truth: dict | None) -> list[tuple[str, object]]:
+    rows: list[tuple[str, object]] = []
+    for ball in ("chrome_ball", "diffuse_ball"):
+        if ball in doc:
+            rows.append((f"{ball}.outline_fit_px", doc[ball].get("fit_px")))
+            if truth is not None:
+                d = np.asarray(doc[ball]["center_m"]) - np.asarray(truth[ball]["center"])
+                rows.append((f"{ball}.centre_error_mm", float(np.linalg.norm(d) * 1e3)))
+    return rows
+
+
+def _normals_rows(root: Path, truth: dict | None) -> list[tuple[str, object]]:
+    from capture.exr import read_exr
+
+    n = read_exr(root / "calibration" / "normals.exr")
+    mask = np.linalg.norm(n, axis=2) >= 0.5
+    rows: list[tuple[str, object]] = [("pixels", int(mask.sum()))]
+    ref_path = root / "truth" / "normals-0.00deg.exr"
+    if truth is not None and ref_path.is_file():
+        ref = read_exr(ref_path)
+        both = mask & (np.linalg.norm(ref, axis=2) >= 0.5)
+        if both.any():
+            err = _angle_deg(n[both], ref[both])
+            rows += [("error_vs_truth_mean_deg", float(err.mean())),
+                     ("error_vs_truth_p95_deg", float(np.percentile(err, 95)))]  # fmt: skip
+    return rows
+
+
 def calibration_sections(root: Path, numbers: dict) -> list[Section]:
+    """One section per calibration step: its figures (the PNG the step wrote), its quality
+    numbers and, on the simulated bench, its error against the simulator's ground truth."""
     calib = root / "calibration"
+    truth = _truth(root)
+    files = {"camera": "camera.json", "turntable": "turntable.json", "lights": "lights.json",
+             "probe": "probes.json", "normals": "normals.exr"}  # fmt: skip
     out = []
     for step in CALIBRATION_STEPS:
-        js = calib / ("lights.json" if step == "lights" else f"{step}.json")
+        path = calib / files[step]
         pngs = sorted(calib.glob(f"{step}*.png"))
-        if step == "probe":
-            js = calib / "probes.json"
-        if not pngs and not js.is_file():
-            out.append(
-                Section(f"Calibration: {step}", "not calibrated in this session", status="missing")
-            )
+        if not path.is_file():
+            out.append(Section(f"Calibration: {step}", f"not calibrated in this session (run `rig "
+                               f"calibrate {step} --session {root.name}`)", status="missing"))  # fmt: skip
             continue
-        doc = _read_json(js) if js.is_file() else {}
-        rows = _scalars(doc)[:14]
+        doc = _read_json(path) if path.suffix == ".json" else {}
+        try:
+            if step == "camera":
+                rows = _camera_rows(doc, truth)
+            elif step == "lights":
+                rows = _lights_rows(doc, truth)
+            elif step == "probe":
+                rows = _probe_rows(doc, truth)
+            elif step == "normals":
+                rows = _normals_rows(root, truth)
+            else:
+                rows = [(k, v) for k, v in _scalars(doc) if k != "format"]
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            rows = [("unreadable", f"{path.name}: {exc}")]
         for k, v in rows:
             if isinstance(v, int | float) and not isinstance(v, bool):
                 numbers[f"calibration.{step}.{k}"] = v
-        quality = str(
-            doc.get("quality", doc.get("report", {}).get("quality", ""))
-            if isinstance(doc.get("report", {}), dict)
-            else ""
-        )
-        status = "warn" if quality.lower().startswith("poor") else "ok"
+        advice = doc.get("advice") or (doc.get("report") or {}).get("advice") or []
+        text = "; ".join(advice) if advice else "quality: good"
         figs = [Figure(p.stem, p.read_bytes(), "") for p in pngs]
-        out.append(
-            Section(f"Calibration: {step}", quality, figs, [(k, _fmt(v)) for k, v in rows], status)
-        )
+        out.append(Section(f"Calibration: {step}", text, figs, [(k, _fmt(v)) for k, v in rows],
+                           "warn" if advice else "ok"))  # fmt: skip
     return out
 
 
@@ -151,19 +229,38 @@ def environment_section(root: Path, numbers: dict) -> Section:
     if not path.is_file():
         return Section("Recovered environment", "no calibration/environment.exr", status="missing")
     env = Environment(read_exr(path))
-    figs = [Figure("from the chrome ball", image_png(env.radiance), f"{env.height}x{env.width} lat-long",
-                   [("power (sum L dw)", _fmt([float(x) for x in env.power()]))])]  # fmt: skip
+    power = env.power()
+    rows = [
+        ("size", f"{env.height}x{env.width} lat-long"),
+        ("power (sum L dw)", _fmt([float(x) for x in power])),
+    ]
+    figs = [Figure("from the chrome ball", image_png(env.radiance), "")]
     truth = root / "truth" / "environment.exr"
     if truth.is_file():
         true_env = Environment(read_exr(truth))
-        if true_env.height >= env.height:
+        if true_env.height > env.height:
             true_env = true_env.downsample(env.height)
         figs.append(
             Figure("simulator's ground truth", image_png(true_env.radiance), "same resolution")
         )
+        lum, tlum = env.radiance.mean(axis=2).ravel(), true_env.radiance.mean(axis=2).ravel()
+        dirs = env.directions.reshape(-1, 3)
+        err = float(_angle_deg(dirs[np.argmax(lum)], dirs[np.argmax(tlum)]))
+        # the map is in the session's image units: one scale (the median ratio), then the
+        # median relative error per texel (robust to the few texels a sun smears over)
+        e, t = env.radiance.mean(axis=2).ravel(), true_env.radiance.mean(axis=2).ravel()
+        ok = (e > 0) & (t > 0)
+        rel = float("nan")
+        if ok.any():
+            scale = float(np.median(t[ok] / e[ok]))
+            rel = float(np.median(np.abs(scale * e[ok] - t[ok]) / t[ok]))
+        numbers["environment.brightest_direction_error_deg"] = err
+        numbers["environment.radiance_median_rel_error_vs_truth"] = rel
+        rows += [("brightest texel vs truth (deg)", f"{err:.2f}"),
+                 ("median relative radiance error per texel vs truth (after one scale)", f"{rel:.2%}")]  # fmt: skip
     numbers["environment.height"] = env.height
     return Section(
-        "Recovered environment", "Lat-long map, fixed orientation (docs/formats.md).", figs
+        "Recovered environment", "Lat-long map, fixed orientation (docs/formats.md).", figs, rows
     )
 
 
