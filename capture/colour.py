@@ -46,12 +46,26 @@ def camera_to_rgb(
         raise InputError(f"colour: image of shape {img.shape}; expected (..., 3)")
     if space == "camera":
         return img.astype(np.float32)
+    m = camera_to_rgb_matrix(color_matrix1, as_shot_neutral, space)
+    return np.asarray(img @ m.T, dtype=np.float32)
+
+
+def camera_to_rgb_matrix(
+    color_matrix1: np.ndarray, as_shot_neutral: np.ndarray, space: str = "ACEScg"
+) -> np.ndarray:
+    """(3, 3) camera RGB -> linear ``space`` ("ACEScg", "sRGB"): colour-science's XYZ_to_RGB
+    (D65, Bradford), which is linear, applied to the columns of `camera_to_xyz_matrix`; so a whole
+    image costs one 3 x 3 product per pixel instead of colour-science's per-pixel chain."""
+    if space not in SPACES or space == "camera":
+        raise ConfigError(f"colour space {space!r} has no matrix; valid: ACEScg, sRGB")
     import colour
 
-    xyz = img @ camera_to_xyz_matrix(color_matrix1, as_shot_neutral).T
+    to_xyz = camera_to_xyz_matrix(color_matrix1, as_shot_neutral)
     d65 = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D65"]
-    rgb = colour.XYZ_to_RGB(xyz, space, illuminant=d65, chromatic_adaptation_transform="Bradford")
-    return np.asarray(rgb, dtype=np.float32)
+    rows = colour.XYZ_to_RGB(
+        to_xyz.T, space, illuminant=d65, chromatic_adaptation_transform="Bradford"
+    )  # row j: the image of camera basis vector j
+    return np.asarray(rows, dtype=float).T
 
 
-__all__ = ["SPACES", "camera_to_rgb", "camera_to_xyz_matrix"]
+__all__ = ["SPACES", "camera_to_rgb", "camera_to_rgb_matrix", "camera_to_xyz_matrix"]

@@ -23,11 +23,16 @@ weights (optimal under shot noise alone) and says so.
 from __future__ import annotations
 
 import json
+import os
 import sys
+from collections import deque
 from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
+from tqdm import tqdm
 
 from capture.colour import SPACES, camera_to_rgb
 from capture.exr import write_exr
@@ -70,14 +75,15 @@ def process_session(
     noise: tuple[float, float] | None = None,
     force: bool = False,
     progress: bool = True,
+    workers: int | None = None,
 ) -> ProcessReport:
     """Write ``processed/<group>.exr`` for every exposure group of ``session`` (see module doc).
 
     ``noise``: (gain in DN per electron, read noise in DN), else from session.json; ``method``:
-    an HDR weighting (default noise-optimal when the noise is known, else exposure).
+    an HDR weighting (default noise-optimal when the noise is known, else exposure);
+    ``workers``: groups processed at once (default: one per core, at most 2; the outputs do not
+    depend on it).
     """
-    from tqdm import tqdm
-
     if space not in SPACES:
         raise ConfigError(f"colour space {space!r} is unknown; valid: {', '.join(SPACES)}")
     notes: list[str] = []
@@ -100,73 +106,112 @@ def process_session(
     if index_path.is_file() and index_rel in session.files:
         index = json.loads(index_path.read_text("utf-8")).get("groups", {})
     written, skipped = [], []
-    for group, frames in tqdm(
-        groups.items(), desc=f"process {session.name}", unit="group", file=sys.stderr,
-        disable=not progress,
-    ):  # fmt: skip
+    todo = []
+    for group, frames in groups.items():
         rel = f"processed/{group}.exr"
-        sources = [f.sha256 for f in frames]
         old = index.get(group)
         if (
             not force
             and old is not None
-            and old.get("sources") == sources
+            and old.get("sources") == [f.sha256 for f in frames]
             and old.get("space") == space
             and old.get("method") == method
             and rel in session.files
         ):
             skipped.append(group)
-            continue
-        images = [read_raw(session.path / f.file, method=demosaic) for f in frames]
-        times = [
-            img.exposure_s if img.exposure_s else float(f.record["exposure_s"])
-            for img, f in zip(images, frames, strict=True)
-        ]
-        model = None
-        if noise is not None:
-            scale = images[0].white_level - max(images[0].black_level)
-            model = NoiseModel(noise[0], noise[1], scale)
-        hdr = merge_exposures(
-            np.stack([im.rgb for im in images]),
-            times,
-            np.stack([im.saturated for im in images]),
-            method=method,
-            noise=model,
-        )
-        tags = images[0].tags
-        if space != "camera":
-            if tags is None or tags.color_matrix1 is None or tags.as_shot_neutral is None:
-                raise InputError(
-                    f"{frames[0].file}: no ColorMatrix1/AsShotNeutral tags to convert to {space}; "
-                    "process with --space camera"
-                )
-            rgb = camera_to_rgb(hdr.radiance, tags.color_matrix1, tags.as_shot_neutral, space)
         else:
-            rgb = hdr.radiance
-        rec = frames[0].record
-        entry = {
-            "file": rel,
-            "block": rec.get("block"),
-            "angle_deg": rec.get("angle_deg"),
-            "lights": rec.get("lights"),
-            "board_view": rec.get("board_view"),
-            "environment": rec.get("environment"),
-            "exposures_s": list(hdr.exposures_s),
-            "frames": [f.file for f in frames],
-            "sources": sources,
-            "saturated_pixels": int((~hdr.valid).sum()),
-            "space": space,
-            "method": method,
-            "units": UNITS,
-        }
-        meta = {f"rig:{k}": json.dumps(v) for k, v in entry.items() if k != "sources"}
-        write_exr(session.path / rel, rgb, meta)
-        session.record_file(rel, group=group, what="hdr")
-        index[group] = entry
-        written.append(group)
+            todo.append((group, frames))
+    workers = _workers(workers, len(todo))
+    job = partial(
+        _process_group, root=session.path, space=space, method=method, demosaic=demosaic,
+        noise=noise,
+    )  # fmt: skip
+    bar = tqdm(
+        total=len(groups), initial=len(skipped), desc=f"process {session.name}", unit="group",
+        file=sys.stderr, disable=not progress,
+    )  # fmt: skip
+    # groups are independent: `workers` threads decode, merge and write them (numpy, OpenCV,
+    # LibRaw and the EXR encoder release the GIL); this thread records each in plan order, so the
+    # journal and index.json are the same whatever the number of workers
+    with bar, ThreadPoolExecutor(max_workers=workers) as pool:
+        pending: deque = deque()
+        for item in todo:
+            pending.append((item[0], pool.submit(job, *item)))
+            if len(pending) > workers:
+                _record(session, index, written, *pending.popleft())
+                bar.update(1)
+        while pending:
+            _record(session, index, written, *pending.popleft())
+            bar.update(1)
     doc = {"units": UNITS, "groups": index}
     session.commit_file(index_rel, json.dumps(doc, indent=1, sort_keys=True).encode(), what="index")
     return ProcessReport(tuple(written), tuple(skipped), method, space, tuple(notes))
+
+
+def _workers(workers: int | None, jobs: int) -> int:
+    if workers is None:
+        workers = min(2, os.cpu_count() or 1)
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"process: workers={workers!r} is not allowed; expected an integer >= 1")
+    return max(1, min(workers, jobs))
+
+
+def _record(session: Session, index: dict, written: list, group: str, future) -> None:
+    entry = future.result()
+    session.record_file(entry["file"], group=group, what="hdr")
+    index[group] = entry
+    written.append(group)
+
+
+def _process_group(group, frames, *, root, space, method, demosaic, noise) -> dict:
+    """Decode, merge, convert and write one group's EXR; returns its index entry (not recorded)."""
+    rel = f"processed/{group}.exr"
+    images = [read_raw(root / f.file, method=demosaic) for f in frames]
+    times = [
+        img.exposure_s if img.exposure_s else float(f.record["exposure_s"])
+        for img, f in zip(images, frames, strict=True)
+    ]
+    model = None
+    if noise is not None:
+        scale = images[0].white_level - max(images[0].black_level)
+        model = NoiseModel(noise[0], noise[1], scale)
+    hdr = merge_exposures(
+        np.stack([im.rgb for im in images]),
+        times,
+        np.stack([im.saturated for im in images]),
+        method=method,
+        noise=model,
+    )
+    tags = images[0].tags
+    del images
+    if space != "camera":
+        if tags is None or tags.color_matrix1 is None or tags.as_shot_neutral is None:
+            raise InputError(
+                f"{frames[0].file}: no ColorMatrix1/AsShotNeutral tags to convert to {space}; "
+                "process with --space camera"
+            )
+        rgb = camera_to_rgb(hdr.radiance, tags.color_matrix1, tags.as_shot_neutral, space)
+    else:
+        rgb = hdr.radiance
+    rec = frames[0].record
+    entry = {
+        "file": rel,
+        "block": rec.get("block"),
+        "angle_deg": rec.get("angle_deg"),
+        "lights": rec.get("lights"),
+        "board_view": rec.get("board_view"),
+        "environment": rec.get("environment"),
+        "exposures_s": list(hdr.exposures_s),
+        "frames": [f.file for f in frames],
+        "sources": [f.sha256 for f in frames],
+        "saturated_pixels": int((~hdr.valid).sum()),
+        "space": space,
+        "method": method,
+        "units": UNITS,
+    }
+    meta = {f"rig:{k}": json.dumps(v) for k, v in entry.items() if k != "sources"}
+    write_exr(root / rel, rgb, meta)
+    return entry
 
 
 __all__ = ["UNITS", "ProcessReport", "noise_from_info", "process_session"]

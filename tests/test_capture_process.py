@@ -7,6 +7,7 @@ import pytest
 
 from capture import Bench, open_capture_session, plan_from_toml, read_exr, run_plan
 from capture.process import UNITS, process_session
+from rig.errors import ConfigError
 from rig.roles import Exposure
 from sim.dng import write_dng
 from sim.sensor import SensorModel
@@ -139,3 +140,18 @@ def test_without_a_noise_model_it_says_so(session):
     session.update_info(sensor=None)
     report = process_session(session, progress=False)
     assert report.method == "exposure" and "noise-optimal" in report.notes[0]
+
+
+def test_parallel_workers_write_the_same_files_in_the_same_order(session):
+    def outputs():
+        return {p.name: p.read_bytes() for p in sorted((session.path / "processed").glob("*.exr"))}
+
+    one = process_session(session, progress=False, force=True, workers=1)
+    files_one = outputs()
+    two = process_session(session, progress=False, force=True, workers=2)
+    files_two = outputs()
+    assert one.written == two.written == ("b-a0-off", "one-a0-off")  # plan order either way
+    assert files_one == files_two and len(files_one) == 2  # byte for byte
+    assert session.verify().ok
+    with pytest.raises(ConfigError, match=r"workers=0 is not allowed; expected an integer >= 1"):
+        process_session(session, progress=False, force=True, workers=0)

@@ -40,3 +40,14 @@ def test_camera_space_is_identity_and_errors():
         camera_to_rgb(RGB, np.eye(3), np.ones(3), "XYZ")
     with pytest.raises(InputError, match="singular"):
         camera_to_xyz_matrix(np.zeros((3, 3)), np.ones(3))
+
+
+@pytest.mark.parametrize("space", ["ACEScg", "sRGB"])
+def test_one_matrix_equals_colour_sciences_per_pixel_chain(space):
+    cam = np.random.default_rng(5).uniform(0.0, 3.0, (4, 7, 3))
+    out = camera_to_rgb(cam, SENSOR.color_matrix, SENSOR.as_shot_neutral, space)
+    xyz = cam @ camera_to_xyz_matrix(SENSOR.color_matrix, SENSOR.as_shot_neutral).T
+    d65 = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D65"]
+    ref = colour.XYZ_to_RGB(xyz, space, illuminant=d65, chromatic_adaptation_transform="Bradford")
+    assert out.shape == cam.shape and out.dtype == np.float32
+    np.testing.assert_allclose(out, ref, rtol=1e-6, atol=1e-7)  # float32 output
