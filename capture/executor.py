@@ -16,6 +16,7 @@ DeviceTimeout; any device error propagates. Everything committed stays; rerunnin
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import signal
 import sys
@@ -27,7 +28,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from capture.plan import Expose, Move, Plan, Request, SetLights, Step
-from capture.session import Session, open_session
+from capture.session import Session, disk_error, open_session
 from rig.errors import ConfigError, DeviceError, DeviceTimeout, SessionError
 from rig.roles import Camera, Exposure, Lights, Operator, Rotator
 
@@ -150,8 +151,11 @@ class _Stopper:
             signal.signal(sig, old)
 
 
-def _expose_with_deadline(camera: Camera, exposure_s: float, dest: Path, timeout_s: float):
-    """camera.expose in a worker thread; DeviceTimeout if no frame within timeout_s."""
+def _expose_with_deadline(
+    camera: Camera, exposure_s: float, dest: Path, timeout_s: float, session_name: str = "?"
+):
+    """camera.expose in a worker thread; DeviceTimeout if no frame within timeout_s, SessionError
+    if the disk is full."""
     box: dict[str, object] = {}
 
     def work():
@@ -172,6 +176,10 @@ def _expose_with_deadline(camera: Camera, exposure_s: float, dest: Path, timeout
         err = box["error"]
         if isinstance(err, DeviceError | SessionError | ConfigError):
             raise err
+        if isinstance(err, OSError) and err.errno in (errno.ENOSPC, errno.EDQUOT):
+            with contextlib.suppress(OSError):
+                dest.unlink()  # whatever part of the frame the camera managed to write
+            raise disk_error(f"the camera's frame {dest.name}", err, session_name) from err
         raise DeviceError(f"camera: exposing failed ({err!r})") from err  # type: ignore[misc]
     result = box.get("result")
     if not isinstance(result, Exposure):
@@ -264,7 +272,7 @@ def run_plan(
                     # can never land on the name a retry uses
                     dest = session.incoming_path(f"{step.step_id}~{uuid.uuid4().hex[:8]}", suffix)
                     exposure = _expose_with_deadline(
-                        bench.camera, step.exposure_s, dest, camera_timeout_s
+                        bench.camera, step.exposure_s, dest, camera_timeout_s, session.name
                     )
                     t2 = clock()
                     record = asdict(step)

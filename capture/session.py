@@ -97,7 +97,7 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def _disk_error(what: str, exc: OSError, name: str) -> SessionError:
+def disk_error(what: str, exc: OSError, name: str) -> SessionError:
     reason = "the disk is full" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else str(exc)
     return SessionError(
         f"session {name}: cannot write {what}: {reason}; nothing committed is lost. "
@@ -310,7 +310,7 @@ class Session:
                 with contextlib.suppress(OSError):
                     size = os.fstat(self._journal_fd).st_size
                     os.ftruncate(self._journal_fd, size - written)
-            raise _disk_error("the journal", exc, self.name) from exc
+            raise disk_error("the journal", exc, self.name) from exc
         self._apply(record)
 
     def _apply(self, record: Mapping[str, object]) -> None:
@@ -333,7 +333,7 @@ class Session:
                 os.fsync(f.fileno())
         except OSError as exc:
             # the journal already holds the commit; the manifest is rebuilt from it on reopen
-            raise _disk_error("the manifest", exc, self.name) from exc
+            raise disk_error("the manifest", exc, self.name) from exc
 
     # -------------------------------------------------------------------------- frames
     def is_committed(self, step_id: str) -> bool:
@@ -365,7 +365,7 @@ class Session:
         except OSError as exc:
             with contextlib.suppress(OSError):
                 src.unlink()
-            raise _disk_error(f"frame {step_id}", exc, self.name) from exc
+            raise disk_error(f"frame {step_id}", exc, self.name) from exc
         except SessionError:
             with contextlib.suppress(OSError):
                 src.unlink()
@@ -391,7 +391,7 @@ class Session:
             path.parent.mkdir(parents=True, exist_ok=True)
             write_atomic(path, data)
         except OSError as exc:
-            raise _disk_error(rel, exc, self.name) from exc
+            raise disk_error(rel, exc, self.name) from exc
         self.record_file(rel, **record)
 
     def record_file(self, rel: str, **record: object) -> None:
@@ -404,7 +404,7 @@ class Session:
             with open(path, "rb+") as f:
                 os.fsync(f.fileno())
         except OSError as exc:
-            raise _disk_error(rel, exc, self.name) from exc
+            raise disk_error(rel, exc, self.name) from exc
         sha = sha256_file(path)
         size = path.stat().st_size
         replaced = rel in self.files
@@ -413,7 +413,7 @@ class Session:
             try:
                 self._write_manifest()
             except OSError as exc:
-                raise _disk_error("the manifest", exc, self.name) from exc
+                raise disk_error("the manifest", exc, self.name) from exc
         else:
             self._append_manifest(rel, sha)
 
@@ -514,7 +514,7 @@ def open_session(
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise _disk_error("the session folder", exc, name) from exc
+        raise disk_error("the session folder", exc, name) from exc
     fd = _lock(path, name)
     session = Session(path, fd)
     try:
@@ -531,7 +531,7 @@ def open_session(
         session.recovery_notes = session._recover()
     except OSError as exc:
         session.close()
-        raise _disk_error("the session", exc, name) from exc
+        raise disk_error("the session", exc, name) from exc
     except BaseException:
         session.close()
         raise

@@ -271,6 +271,56 @@ def test_disk_full_mid_capture_is_clear_and_resumable(tmp_path, monkeypatch):
         assert report.already == 2 and report.complete and s.verify().ok
 
 
+def test_disk_full_while_the_camera_writes_is_clear_and_resumable(tmp_path, monkeypatch):
+    """The camera's own DNG write (the biggest write of a frame) hits a full disk half-way."""
+    import builtins
+    import errno
+
+    plan = plan_from_toml(PLAN)
+    bench, _ = make_bench()
+    count = {"files": 0}
+
+    class HalfWritten:
+        def __init__(self, f):
+            self.f = f
+
+        def write(self, data):
+            self.f.write(data[: len(data) // 2])
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        def __getattr__(self, name):
+            return getattr(self.f, name)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.f.close()
+
+    def full_open(path, mode="r", *args, **kw):
+        f = builtins.open(path, mode, *args, **kw)
+        if "w" in mode:
+            count["files"] += 1
+            if count["files"] == 3:
+                return HalfWritten(f)
+        return f
+
+    with open_capture_session(tmp_path, "s", plan, channels=3) as s:
+        monkeypatch.setattr("sim.dng.open", full_open, raising=False)
+        with pytest.raises(SessionError) as info:
+            run_plan(plan, s, bench, progress=False, sleep=lambda t: None)
+        monkeypatch.undo()
+        msg = str(info.value)
+        assert "cannot write the camera's frame" in msg and "the disk is full" in msg
+        assert "nothing committed is lost" in msg and "rig capture --session s" in msg
+        assert len(s.frames) == 2 and s.verify().ok
+        assert list(s.incoming_dir.iterdir()) == []  # the half-written frame is gone
+    bench, _ = make_bench()
+    with open_capture_session(tmp_path, "s", plan, channels=3) as s:
+        report = run_plan(plan, s, bench, progress=False, sleep=lambda t: None)
+        assert report.already == 2 and report.complete and s.verify(decode=True).ok
+
+
 def test_video_block_keeps_its_frame_rate(tmp_path):
     plan = plan_from_toml(
         '[[block]]\nname = "v"\nkind = "video"\nrate_hz = 10.0\nframes = 4\n'
