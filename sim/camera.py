@@ -609,15 +609,20 @@ class SimCamera:
         undistorted normalised coordinates of the pixel-centre grid (the map is smooth: the
         interpolation error is below 1e-4 px for the default distortion; see tests)."""
         self._centre_rays()
-        col = uv[:, 0] + 1.0
-        row = uv[:, 1] + 1.0
-        xy = np.stack(
-            [
-                ndimage.map_coordinates(self._plane[..., c], [row, col], order=1, mode="nearest")
-                for c in range(2)
-            ],
-            axis=1,
-        )
+        plane = self._plane  # (H + 2, W + 2, 2), one pixel of border
+        gh, gw = plane.shape[:2]
+        # bilinear, as ndimage.map_coordinates(order=1, mode="nearest"), as four gathers
+        row = np.clip(uv[:, 1] + 1.0, 0.0, gh - 1.0)
+        col = np.clip(uv[:, 0] + 1.0, 0.0, gw - 1.0)
+        r0 = np.minimum(row.astype(np.intp), gh - 2)
+        c0 = np.minimum(col.astype(np.intp), gw - 2)
+        fr = (row - r0)[:, None]
+        fc = (col - c0)[:, None]
+        flat = plane.reshape(-1, 2)
+        i = r0 * gw + c0
+        top = flat[i] + fc * (flat[i + 1] - flat[i])
+        bottom = flat[i + gw] + fc * (flat[i + gw + 1] - flat[i + gw])
+        xy = top + fr * (bottom - top)
         d_cam = np.concatenate([xy, np.ones((xy.shape[0], 1))], axis=1)
         d = d_cam @ self.scene.camera.R
         return d / np.linalg.norm(d, axis=1, keepdims=True)

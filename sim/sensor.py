@@ -124,11 +124,20 @@ class SensorModel:
     def mean_electrons(self, radiance: np.ndarray, exposure_s: float) -> np.ndarray:
         """(H, W) expected electrons per photosite (before noise and full-well clipping)."""
         rad = _check_radiance(radiance)
-        cam = rad @ self.camera_from_srgb.T
+        m = self.camera_from_srgb
         h, w = rad.shape[:2]
-        ch = self.cfa_channels(h, w)
-        mosaic = np.take_along_axis(cam, ch[..., None], axis=2)[..., 0]
-        return np.clip(mosaic, 0.0, None) * (self.electrons_per_unit * float(exposure_s))
+        mosaic = np.empty((h, w))
+        # per site of the 2x2 CFA tile, only the camera channel that site records
+        for dr, row in enumerate(CFA_RGGB):
+            for dc, channel in enumerate(row):
+                site = rad[dr::2, dc::2]
+                mosaic[dr::2, dc::2] = (
+                    site[..., 0] * m[channel, 0]
+                    + site[..., 1] * m[channel, 1]
+                    + site[..., 2] * m[channel, 2]
+                )
+        np.clip(mosaic, 0.0, None, out=mosaic)
+        return mosaic * (self.electrons_per_unit * float(exposure_s))
 
     def expose_to_raw(
         self, radiance: np.ndarray, exposure_s: float, rng: np.random.Generator

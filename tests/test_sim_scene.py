@@ -162,3 +162,22 @@ def test_bad_scene_files_are_one_clear_error(tmp_path, old, new, word):
 def test_missing_scene_file_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError, match="cannot read"):
         load_scene(tmp_path / "nope.toml")
+
+
+def test_sub_pixel_rays_are_bilinear_in_the_undistorted_plane(scene):
+    from scipy import ndimage
+
+    cam = SimCamera(scene, SceneState())
+    rng = np.random.default_rng(5)
+    uv = rng.uniform([-0.5, -0.5], [scene.width - 0.5, scene.height - 0.5], size=(3000, 2))
+    uv[:4] = [[-0.5, -0.5], [scene.width - 0.5, scene.height - 0.5], [0, 0], [3, 7]]
+    got = cam._subpixel_rays(uv)
+    xy = np.stack(
+        [
+            ndimage.map_coordinates(cam._plane[..., c], [uv[:, 1] + 1, uv[:, 0] + 1], order=1)
+            for c in range(2)
+        ],
+        axis=1,
+    )
+    d = np.concatenate([xy, np.ones((len(uv), 1))], axis=1) @ scene.camera.R
+    np.testing.assert_allclose(got, d / np.linalg.norm(d, axis=1, keepdims=True), atol=1e-14)

@@ -102,3 +102,14 @@ def test_bad_radiance_and_exposure_are_refused():
         s.expose_to_raw(np.zeros((4, 4)), 0.01, rng)
     with pytest.raises(ConfigError, match="exposure"):
         s.expose_to_raw(np.zeros((4, 4, 3)), -1.0, rng)
+
+
+def test_each_site_records_its_cfa_channel_of_the_camera_rgb():
+    s = SensorModel()
+    rad = np.random.default_rng(4).uniform(-0.01, 0.5, (6, 8, 3))  # negatives clip to 0
+    e = s.mean_electrons(rad, 0.02)
+    cam = rad @ s.camera_from_srgb.T  # every channel everywhere, then the site's channel
+    ch = s.cfa_channels(6, 8)
+    ref = np.clip(np.take_along_axis(cam, ch[..., None], axis=2)[..., 0], 0.0, None)
+    np.testing.assert_allclose(e, ref * s.electrons_per_unit * 0.02, rtol=1e-12, atol=1e-9)
+    assert ch[0, 0] == 0 and ch[0, 1] == 1 and ch[1, 0] == 1 and ch[1, 1] == 2  # RGGB
