@@ -8,8 +8,10 @@ missing), so after a failure or Ctrl-C the same command carries on where it stop
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
+from pathlib import Path
 
 from rig.errors import RigError
 
@@ -32,7 +34,19 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="folder holding the sessions (default: $RIG_SESSIONS_DIR or ./sessions)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--redo", action="store_true", help="rerun calibrate and reconstruct even if up to date"
+    )
     p.set_defaults(func=run)
+
+
+def session_root(args: argparse.Namespace) -> Path:
+    base = args.sessions_dir or os.environ.get("RIG_SESSIONS_DIR") or "sessions"
+    return Path(base) / args.session
+
+
+def brdf_path(args: argparse.Namespace) -> Path:
+    return session_root(args) / "reconstruct" / "brdf.npz"
 
 
 def steps(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
@@ -55,22 +69,48 @@ def steps(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         ("capture", capture),
         ("process", ["process", *common, *quiet]),
         ("calibrate", calibrate),
-        ("reconstruct", ["reconstruct", *common]),
+        ("reconstruct", ["reconstruct", *common, "--out", str(brdf_path(args))]),
         ("report", ["report", *common]),
     ]
+
+
+def _newest(paths) -> float:
+    return max((p.stat().st_mtime for p in paths if p.is_file()), default=0.0)
+
+
+def up_to_date(name: str, root: Path) -> bool:
+    """Whether step ``name`` already holds results newer than its inputs (then `rig run` does not
+    redo it). Capture and process are always run: they resume and skip what is done themselves."""
+    calib = root / "calibration"
+    if name == "calibrate":
+        outputs = [calib / n for n in ("camera.json", "lights.json", "probes.json",
+                                       "environment.exr", "normals.exr")]  # fmt: skip
+        index = root / "processed" / "index.json"
+        return (
+            all(p.is_file() for p in outputs)
+            and index.is_file()
+            and (min(p.stat().st_mtime for p in outputs) >= index.stat().st_mtime)
+        )
+    if name == "reconstruct":
+        brdf = root / "reconstruct" / "brdf.npz"
+        inputs = [*calib.glob("*.json"), *calib.glob("*.exr"), root / "processed" / "index.json"]
+        return brdf.is_file() and brdf.stat().st_mtime >= _newest(inputs)
+    return False
 
 
 def run(args: argparse.Namespace) -> int:
     from rig.cli import main
 
     plan = steps(args)
+    root = session_root(args)
     t_start = time.monotonic()
     for k, (name, argv) in enumerate(plan, 1):
-        print(
-            f"\n== rig run [{k}/{len(plan)}] {name}: rig {' '.join(argv)}",
-            file=sys.stderr,
-            flush=True,
-        )
+        if not args.redo and up_to_date(name, root):
+            print(f"\n== rig run [{k}/{len(plan)}] {name}: up to date (--redo to run it again)",
+                  file=sys.stderr, flush=True)  # fmt: skip
+            continue
+        print(f"\n== rig run [{k}/{len(plan)}] {name}: rig {' '.join(argv)}",
+              file=sys.stderr, flush=True)  # fmt: skip
         t0 = time.monotonic()
         code = main(argv)
         if code != 0:
@@ -79,8 +119,8 @@ def run(args: argparse.Namespace) -> int:
                 f"`rig run --session {args.session}`: finished steps are not redone"
             )
         print(f"== {name} done in {time.monotonic() - t0:.1f} s", file=sys.stderr, flush=True)
-    print(
-        f"\nrig run: session {args.session!r} done in {time.monotonic() - t_start:.0f} s",
-        file=sys.stderr,
-    )
+    report = root / "reconstruct" / "report.html"
+    print(f"\nrig run: session {args.session!r} done in {time.monotonic() - t_start:.0f} s")
+    print(f"  material: {brdf_path(args)}")
+    print(f"  report:   {report.resolve().as_uri()}  (open it in a browser)")
     return 0
