@@ -209,11 +209,14 @@ def run_plan(
     sleep: Callable[[float], None] = time.sleep,
     clock: Callable[[], float] = time.perf_counter,
     stop_after: int | None = None,
+    settle_sleep: Callable[[float], None] | None = None,
 ) -> RunReport:
     """Run ``plan`` into ``session`` on ``bench``; returns a :class:`RunReport`.
 
     Frames already committed in the session are skipped (resume). ``stop_after`` stops after that
-    many new frames (as a Ctrl-C would). Raises DeviceError / DeviceTimeout / SessionError on a
+    many new frames (as a Ctrl-C would). ``settle_sleep`` waits out the plan's ``settle_s``
+    after a light change (default ``sleep``; a simulated bench passes its virtual clock's, so
+    its LEDs settle without real waiting). Raises DeviceError / DeviceTimeout / SessionError on a
     fault; the session keeps every frame committed before it.
     """
     from tqdm import tqdm
@@ -261,7 +264,7 @@ def run_plan(
                         report.interrupted = True
                         break
                     t0 = clock()
-                    reached = _sync(bench, want, have, plan.settle_s, sleep)
+                    reached = _sync(bench, want, have, plan.settle_s, settle_sleep or sleep)
                     if step.time_s is not None:  # video: keep the frame rate
                         base = video_t0.setdefault(step.block, clock() - step.time_s)
                         delay = base + step.time_s - clock()

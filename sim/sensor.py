@@ -38,12 +38,20 @@ _CAMERA_MATRIX_D65 = (
 CFA_RGGB = ((0, 1), (1, 2))  # channel index (R=0, G=1, B=2) of each photosite of the 2x2 tile
 
 
+# linear sRGB (D65) -> CIE XYZ as IEC 61966-2-1:1999 publishes it (4 decimals), the matrix
+# colour-science's "sRGB" colourspace uses (a test checks they are equal); written out here so
+# that the simulated camera does not import colour-science (seconds of start-up) to build it
+_SRGB_TO_XYZ = (
+    (0.4124, 0.3576, 0.1805),
+    (0.2126, 0.7152, 0.0722),
+    (0.0193, 0.1192, 0.9505),
+)
+
+
 @cache
 def srgb_to_xyz_matrix() -> np.ndarray:
-    """(3, 3) linear sRGB (D65) to CIE XYZ, from colour-science."""
-    import colour
-
-    return np.array(colour.RGB_COLOURSPACES["sRGB"].matrix_RGB_to_XYZ, dtype=float)
+    """(3, 3) linear sRGB (D65) to CIE XYZ (IEC 61966-2-1, as colour-science's sRGB)."""
+    return np.array(_SRGB_TO_XYZ, dtype=float)
 
 
 @cache

@@ -145,3 +145,35 @@ def test_capture_and_process_on_the_simulated_bench_recovers_its_radiance(tmp_pa
     assert smooth.sum() > 200
     rel = np.abs(img[smooth] / truth[smooth] - 1)
     assert np.median(rel) < 0.02
+
+
+def test_simulated_leds_settle_on_the_simulators_clock(tmp_path, capsys, monkeypatch):
+    """A plan's settle_s is waited out on the simulated bench's virtual clock, never in real time
+    (the default `sleep` fails the test if the capture calls it)."""
+    from test_kill_resume import small_scene
+
+    import rig.commands.capture as cc
+    from sim.clock import VirtualClock
+
+    plan = tmp_path / "p.toml"
+    plan.write_text(
+        'settle_s = 600.0\n[[block]]\nname = "l"\nlights = ["led:4", "led:5"]\n'
+        "exposures_s = [0.004]\n"
+    )
+    seen = {}
+    real_run_plan = cc.run_plan
+
+    def run_plan(*a, **kw):
+        def real_sleep(seconds):
+            raise AssertionError(f"the simulated capture slept {seconds} s of real time")
+
+        seen["settle"] = kw["settle_sleep"]
+        return real_run_plan(*a, sleep=real_sleep, **kw)
+
+    monkeypatch.setattr(cc, "run_plan", run_plan)
+    args = ["capture", "--sim", "--session", "v", "--plan", str(plan), "--no-progress"]
+    args += ["--scene", str(small_scene(tmp_path)), "--sessions-dir", str(tmp_path / "s")]
+    assert main(args) == 0
+    assert "captured 2 frames" in capsys.readouterr().out
+    clock = seen["settle"].__self__
+    assert isinstance(clock, VirtualClock) and clock.now() >= 2 * 600.0  # two light changes

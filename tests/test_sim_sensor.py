@@ -113,3 +113,10 @@ def test_each_site_records_its_cfa_channel_of_the_camera_rgb():
     ref = np.clip(np.take_along_axis(cam, ch[..., None], axis=2)[..., 0], 0.0, None)
     np.testing.assert_allclose(e, ref * s.electrons_per_unit * 0.02, rtol=1e-12, atol=1e-9)
     assert ch[0, 0] == 0 and ch[0, 1] == 1 and ch[1, 0] == 1 and ch[1, 1] == 2  # RGGB
+
+
+def test_srgb_matrix_is_colour_sciences():
+    import colour
+
+    m = np.array(colour.RGB_COLOURSPACES["sRGB"].matrix_RGB_to_XYZ, dtype=float)
+    assert np.array_equal(srgb_to_xyz_matrix(), m)

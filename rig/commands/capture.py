@@ -133,9 +133,13 @@ class TerminalOperator:
 class _OpenBench:
     """The bench for a capture and what closes it."""
 
-    def __init__(self, bench: Bench, kind: str, closers, extra: dict, frame_bytes: int, sim_cam):
+    def __init__(
+        self, bench: Bench, kind: str, closers, extra: dict, frame_bytes: int, sim_cam,
+        settle_sleep=None,
+    ):  # fmt: skip
         self.bench, self.kind, self.closers, self.extra = bench, kind, closers, extra
         self.frame_bytes, self.sim_camera = frame_bytes, sim_cam
+        self.settle_sleep = settle_sleep  # None: wait in real time
 
     def close(self) -> None:
         for close in reversed(self.closers):
@@ -163,7 +167,11 @@ def _open_sim(config, seed: int, scene_path: str | None) -> _OpenBench:
             "white_level": int(sensor.white_level),
         }
     width, height = cam.scene.width, cam.scene.height
-    return _OpenBench(bench, "sim", [sb.close], extra, width * height * 2 + DNG_OVERHEAD, cam)
+    # the simulated light stage settles on the simulator's (virtual) clock, like its motion
+    return _OpenBench(
+        bench, "sim", [sb.close], extra, width * height * 2 + DNG_OVERHEAD, cam,
+        settle_sleep=sb.devices.sim.clock.sleep,
+    )  # fmt: skip
 
 
 def _open_real(config, camera_spec: str | None) -> _OpenBench:
@@ -249,6 +257,7 @@ def cmd_capture(args: argparse.Namespace) -> int:
                     opened.bench,
                     camera_timeout_s=args.camera_timeout,
                     progress=not args.no_progress,
+                    settle_sleep=opened.settle_sleep,
                 )
             except RigError as exc:
                 done = len(session.frames)
