@@ -28,6 +28,9 @@ from rig.errors import ConfigError, InputError
 #: lambda fractions (of lambda_max) tried by lam="auto", largest first (warm-started path)
 AUTO_FRACTIONS = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6)
 HOLDOUT_FRACTION = 0.2
+#: SpaRSA also stops when its best objective falls by less than this fraction over the last
+#: `reconstruct.sparsa.OBJECTIVE_WINDOW` iterations (the duality gap is a loose certificate here)
+TOL_OBJECTIVE = 1e-7
 PATIENCE = 2  # lam='auto' stops the path after this many fractions without improvement
 EVAL_BLOCK = 1 << 22  # basis values evaluated at once in FittedBRDF.eval
 
@@ -199,11 +202,12 @@ def fit_system(
     for c in range(C):
         Ac = A[c if A.shape[0] > 1 else 0].astype(float, copy=False)
         spec = f"{value}max" if kind == "fraction" else value
+        kw = {"lam": spec, "weights": weights, "tol": tol, "tol_objective": TOL_OBJECTIVE,
+              "debias": debias}  # fmt: skip
         if _use_gram(Ac):
-            res = sparsa(gram=Gram.from_matrix(Ac, b[c]), lam=spec, weights=weights, tol=tol,
-                         debias=debias)  # fmt: skip
+            res = sparsa(gram=Gram.from_matrix(Ac, b[c]), **kw)
         else:
-            res = sparsa(Ac, b[c], lam=spec, weights=weights, tol=tol, debias=debias)
+            res = sparsa(Ac, b[c], **kw)
         coefs.append(res.x)
         summary = res.summary()
         summary["residual_rel"] = _rel(Ac @ res.x, b[c])
@@ -239,7 +243,9 @@ def fit_gram(
     weights = basis.penalty()
     coefs, diag = [], {"channels": []}
     for g in grams:
-        res = sparsa(gram=g, lam=lam, weights=weights, tol=tol, debias=debias)
+        res = sparsa(
+            gram=g, lam=lam, weights=weights, tol=tol, tol_objective=TOL_OBJECTIVE, debias=debias
+        )
         coefs.append(res.x)
         s = res.summary()
         loss = 0.5 * (res.x @ g.ata @ res.x) - res.x @ g.atb + 0.5 * g.btb
@@ -288,7 +294,7 @@ def _choose_fraction(A, b, weights, gen, tol, debias, progress):
         for c, (At, bt, gram, Av, bv) in enumerate(problems):
             kw = {"gram": gram} if gram is not None else {"A": At, "b": bt}
             res: SparsaResult = sparsa(**kw, lam=f"{f}max", weights=weights, tol=tol,
-                                       debias=debias, x0=x0[c])  # fmt: skip
+                                       tol_objective=TOL_OBJECTIVE, debias=debias, x0=x0[c])  # fmt: skip
             x0[c] = res.x
             r = Av @ res.x - bv
             err += float(r @ r) / (float(bv @ bv) or 1.0)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import os
 import tempfile
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -73,7 +74,7 @@ class MerlBRDF:
     """A tabulated MERL BRDF. ``table`` (3, 90, 90, 180) float64 in the FILE's units (multiply
     by `SCALES` for 1/sr); negative entries mean no data. ``eval`` looks up the nearest bin like
     the reference ``lookup_brdf_val`` and returns rho (..., 3) in 1/sr, 0 below the horizon and
-    in bins without data."""
+    in bins without data (a bin with a negative value in any channel)."""
 
     table: np.ndarray
 
@@ -91,11 +92,17 @@ class MerlBRDF:
         wi, wo = np.broadcast_arrays(np.asarray(wi, dtype=float), np.asarray(wo, dtype=float))
         th, td, pd = half_diff(wi, wo)
         ih, idd, ip = bin_indices(th, td, pd)
-        flat = self.table.reshape(3, -1)
-        k = ip + N_PHI_D * (idd + N_THETA_D * ih)
-        vals = np.moveaxis(flat[:, k], 0, -1) * SCALES
+        vals = self._rows[ip + N_PHI_D * (idd + N_THETA_D * ih)]
         ok = (wi[..., 2] > 0) & (wo[..., 2] > 0)
-        return np.where(ok[..., None] & (vals >= 0), vals, 0.0)
+        return np.where(ok[..., None], vals, 0.0)
+
+    @cached_property
+    def _rows(self) -> np.ndarray:
+        """(1,458,000, 3) rho in 1/sr per flat bin index, no-data bins 0: one row per lookup."""
+        rows = self.table.reshape(3, -1).T * SCALES
+        return np.ascontiguousarray(
+            np.where(np.all(self.table >= 0, axis=0).reshape(-1, 1), rows, 0.0)
+        )
 
     @property
     def valid(self) -> np.ndarray:

@@ -12,7 +12,8 @@ Wright, Nowak & Figueiredo, "Sparse reconstruction by separable approximation", 
 * continuation: x = 0 is optimal for lam >= lam_max = ||A^T b / w||_inf; stages use
   ``lam_k = max(lam, 0.2 ||A^T r / w||_inf)``, warm-started;
 * stop on the relative duality gap (primal - dual) / primal <= tol (the dual point is the
-  residual scaled into the dual feasible set), or when the objective stops changing;
+  residual scaled into the dual feasible set), or on the relative objective change over the
+  last iterations (``tol_objective``), or when the objective stops changing;
 * optional debiasing: conjugate gradients on the least squares restricted to the support;
 * column scaling: the problem is solved in z = s x with s_j = ||A_j|| (unit columns, the weights
   become w_j / s_j), which is the same problem, better conditioned.
@@ -36,6 +37,9 @@ M_NONMONOTONE = 5
 SIGMA = 0.01
 ALPHA_MIN, ALPHA_MAX = 1e-30, 1e30
 CONTINUATION_FACTOR = 0.2
+OBJECTIVE_WINDOW = 10
+#: `SparsaResult.summary` keeps at most this many points of the per-iteration history
+HISTORY_POINTS = 200
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,9 +80,11 @@ class Gram:
 
 @dataclass(frozen=True, eq=False)
 class SparsaResult:
-    """Outcome of `sparsa`: coefficients x (J,), per-iteration objective, relative duality gap
-    and non-zero count (arrays of the same length), why it stopped, total iterations, the
-    penalty lam used and lam_max (x = 0 for lam >= lam_max)."""
+    """Outcome of `sparsa`: coefficients x (J,); objective, relative duality gap and non-zero
+    count after every iteration of every continuation stage, all measured at the final lam
+    (arrays of length ``iterations``; one entry, for x = 0, when lam >= lam_max and no
+    iteration ran); why it stopped; total iterations; the penalty lam used and lam_max (x = 0
+    for lam >= lam_max). The history is that of the SpaRSA iterate (before any debiasing)."""
 
     x: np.ndarray
     objective: np.ndarray
@@ -98,8 +104,29 @@ class SparsaResult:
     def final_gap(self) -> float:
         return float(self.gap[-1]) if len(self.gap) else float("nan")
 
+    @property
+    def iteration(self) -> np.ndarray:
+        """Iteration number of each history entry (1..iterations; 0 for the x = 0 shortcut)."""
+        n = len(self.objective)
+        return np.arange(self.iterations - n + 1, self.iterations + 1)
+
+    def history(self, max_points: int = HISTORY_POINTS) -> dict:
+        """The per-iteration history as plain lists, evenly downsampled to at most
+        ``max_points`` entries (the first and the last always kept): {"iteration": [int],
+        "objective": [float], "gap": [float], "nnz": [int]}."""
+        n = len(self.objective)
+        if max_points < 2:
+            raise ConfigError(f"sparsa history: max_points={max_points} must be >= 2")
+        idx = np.unique(np.round(np.linspace(0, n - 1, min(n, max_points))).astype(int))
+        return {
+            "iteration": [int(v) for v in self.iteration[idx]],
+            "objective": [float(v) for v in self.objective[idx]],
+            "gap": [float(v) for v in self.gap[idx]],
+            "nnz": [int(v) for v in self.nnz[idx]],
+        }
+
     def summary(self) -> dict:
-        """JSON-able digest (no arrays)."""
+        """JSON-able digest: final values and the downsampled `history` (plain lists)."""
         return {
             "stop_reason": self.stop_reason,
             "iterations": self.iterations,
@@ -109,6 +136,7 @@ class SparsaResult:
             "relative_gap": self.final_gap,
             "nnz": int(np.count_nonzero(self.x)),
             "debiased": self.debiased,
+            "history": self.history(),
         }
 
 
@@ -208,6 +236,7 @@ def sparsa(
     lambda_fraction: float | None = None,
     weights: np.ndarray | None = None,
     tol: float = 1e-4,
+    tol_objective: float | None = None,
     max_iter: int = 5000,
     continuation: bool = True,
     debias: bool = False,
@@ -219,6 +248,11 @@ def sparsa(
     Give ``A`` (n, J) and ``b`` (n,), or ``gram``. ``lam``: absolute (float) or a fraction of
     lam_max as a string ``'0.01max'``; or ``lambda_fraction=``. ``weights`` (J,) > 0: per
     coefficient L1 weights (default 1). ``tol``: relative duality gap to stop at.
+    ``tol_objective``: also stop (reason "objective") once the objective has fallen by less than
+    this fraction over the last `OBJECTIVE_WINDOW` iterations (the best objective so far;
+    intermediate continuation stages use max(tol_objective, 1e-3)). The
+    residual-scaled dual point is a loose certificate at small lambda (the objective can be
+    within 1e-9 of optimal while the gap still reads 1e-3), so fits use both.
     """
     if gram is None:
         if A is None or b is None:
@@ -241,6 +275,8 @@ def sparsa(
         raise ConfigError(f"sparsa: weights must be {J} finite numbers > 0")
     if not (0 < tol < 1):
         raise ConfigError(f"sparsa: tol={tol} must lie in (0, 1)")
+    if tol_objective is not None and not (0 < tol_objective < 1):
+        raise ConfigError(f"sparsa: tol_objective={tol_objective} must be None or lie in (0, 1)")
     # column scaling (a zero column stays zero and, with scale 1, its coefficient stays 0)
     scale = np.where(colnorm > 0, colnorm, 1.0) if scale_columns else np.ones(J)
     op = _Operator(A, b, gram, scale)
@@ -288,6 +324,7 @@ def sparsa(
         loss = op.loss(z, u)
         phi = loss + float(lw @ np.abs(z))
         history = [phi]
+        best = [phi]  # best objective so far (the acceptance is non-monotone)
         prev_phi = phi
         while iterations < max_iter:
             # one SpaRSA iteration with safeguarded acceptance
@@ -323,24 +360,36 @@ def sparsa(
             if final_stage:
                 objs.append(primal)
                 gaps.append(rel_gap)
-                nnzs.append(int(np.count_nonzero(z)))
+            else:  # the history is measured at the final lambda in every stage
+                p_final, gap_final = _gap(op, z, loss, g, lam_final * lam_w_unit)
+                objs.append(p_final)
+                gaps.append(gap_final)
+            nnzs.append(int(np.count_nonzero(z)))
             if rel_gap <= stage_tol:
                 stop = "gap"
                 break
             if dz2 == 0.0 or abs(prev_phi - phi) <= 1e-15 * max(abs(phi), 1e-300):
                 stop = "objective"
                 break
+            best.append(min(best[-1], phi))
+            obj_tol = None if tol_objective is None else (
+                tol_objective if final_stage else max(tol_objective, 1e-3))  # fmt: skip
+            if (
+                obj_tol is not None
+                and len(best) > OBJECTIVE_WINDOW
+                and best[-OBJECTIVE_WINDOW - 1] - best[-1] <= obj_tol * abs(best[-1])
+            ):
+                stop = "objective"
+                break
             prev_phi = phi
         if final_stage or iterations >= max_iter:
             if iterations >= max_iter and not (final_stage and stop in ("gap", "objective")):
                 stop = "max_iter"
-            if not final_stage:
-                primal, rel_gap = _gap(op, z, loss, g, lam_final * lam_w_unit)
-                objs.append(primal)
-                gaps.append(rel_gap)
-                nnzs.append(int(np.count_nonzero(z)))
             break
-        lam_k = max(lam_final, CONTINUATION_FACTOR * float(np.max(np.abs(g) / lam_w_unit)))
+        lam_k = max(
+            lam_final,
+            CONTINUATION_FACTOR * min(lam_k, float(np.max(np.abs(g) / lam_w_unit))),
+        )
         stop = "max_iter"
 
     if debias and np.any(z != 0):

@@ -5,6 +5,7 @@ import pytest
 
 from reconstruct import Environment, make_brdf, render, render_sphere_normals
 from reconstruct.bases import make_basis
+from reconstruct.brdffile import load_brdf, save_brdf
 from reconstruct.fit import FittedBRDF, fit_brdf, fit_gram, fit_system
 from reconstruct.sparsa import Gram
 from reconstruct.system import assemble
@@ -103,3 +104,34 @@ def test_bad_inputs(scene):
         fit_brdf(image, normals, env, lam="much")
     with pytest.raises(ConfigError, match="valid bases"):
         fit_brdf(image, normals, env, basis="nope")
+
+
+def test_diagnostics_carry_the_sparsa_history_through_the_brdf_file(scene, tmp_path):
+    env, normals = scene
+    image = render(make_brdf("ward", specular=0.1, alpha=0.2), normals, env)
+    basis = make_basis("halfdiff", n_theta_h=8)
+    mask = np.linalg.norm(normals, axis=-1) > 0.5
+    A = assemble(basis, normals[mask], None, env)
+    b = image[mask].T
+    direct = fit_system(A, b, basis, lam="0.001max", tol=1e-9)
+    streamed = fit_gram([Gram.from_matrix(A[c], b[c]) for c in range(3)], basis,
+                        lam="0.001max", tol=1e-9)  # fmt: skip
+    for fitted in (direct, streamed):
+        for c, ch in enumerate(fitted.diagnostics["channels"]):
+            h = ch["history"]
+            assert set(h) == {"iteration", "objective", "gap", "nnz"}
+            assert 2 <= len(h["iteration"]) <= 200 and h["iteration"][0] == 1
+            assert h["iteration"][-1] == ch["iterations"]
+            assert h["objective"][-1] == ch["objective"] and h["gap"][-1] == ch["relative_gap"]
+            # the last entry is the objective of the returned coefficients
+            x = fitted.coefficients[c]
+            lam = ch["lambda"]
+            f = 0.5 * np.sum((A[c] @ x - b[c]) ** 2) + lam * basis.penalty() @ np.abs(x)
+            assert h["objective"][-1] == pytest.approx(f, rel=1e-9)
+            assert h["nnz"][-1] == np.count_nonzero(x)
+        back = load_brdf(save_brdf(tmp_path / "m.npz", fitted))
+        assert back.diagnostics == fitted.diagnostics
+        assert (
+            back.diagnostics["channels"][1]["history"]
+            == fitted.diagnostics["channels"][1]["history"]
+        )

@@ -113,6 +113,13 @@ def test_below_horizon_and_no_data_are_zero():
     wi, wo = half_diff_to_io(th, td, pd)
     np.testing.assert_allclose(m.eval(wi, wo), SCALES)
     assert np.all(m.eval(wi * [1, 1, -1], wo) == 0)
+    # a bin without data in one channel has no data: all three channels read 0, like `valid`
+    table[1, 7, 30, 90] = -1.0
+    m = MerlBRDF(table)
+    assert not m.valid[7, 30, 90] and m.valid[7, 30, 91]
+    th, td, pd = (a[7, 30, 90:92] for a in bin_centres())
+    wi, wo = half_diff_to_io(th, td, pd)
+    np.testing.assert_array_equal(m.eval(wi, wo), [[0.0, 0.0, 0.0], SCALES])
 
 
 @pytest.mark.parametrize(

@@ -1,10 +1,12 @@
 """SpaRSA against scikit-learn's Lasso, exact sparse recovery, matrix vs normal-equation inputs."""
 
+import json
+
 import numpy as np
 import pytest
 from sklearn.linear_model import Lasso
 
-from reconstruct.sparsa import Gram, parse_lambda, sparsa
+from reconstruct.sparsa import HISTORY_POINTS, OBJECTIVE_WINDOW, Gram, parse_lambda, sparsa
 from rig.errors import ConfigError
 
 
@@ -14,6 +16,16 @@ def problem(seed, n=150, J=60, k=6, noise=0.05, spread=30.0):
     x = np.zeros(J)
     x[rng.choice(J, k, replace=False)] = rng.normal(size=k)
     return A, A @ x + noise * rng.normal(size=n)
+
+
+def smooth_problem(seed, n=300, J=120):
+    """Strongly correlated smooth columns (like a BRDF basis): the duality gap closes slowly."""
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, n)
+    A = np.cos(np.outer(t, np.arange(J)) * np.pi / 2) + 0.01 * rng.normal(size=(n, J))
+    x = np.zeros(J)
+    x[rng.choice(J, 10, replace=False)] = rng.normal(size=10)
+    return A, A @ x + 0.01 * rng.normal(size=n)
 
 
 def objective(A, b, lam, x):
@@ -124,3 +136,76 @@ def test_bad_arguments():
         sparsa(A, b, lam=1.0, weights=-np.ones(5))
     assert parse_lambda("0.5max") == ("fraction", 0.5)
     assert parse_lambda(2) == ("abs", 2.0)
+
+
+def test_history_is_every_iterate_measured_at_the_final_lambda():
+    # sparsa is deterministic, so a run stopped by max_iter=k ends at the k-th iterate of the
+    # full run: the full run's history entry k must be that iterate's objective and non-zeros
+    A, b = problem(12)
+    lam = 0.003 * np.max(np.abs(A.T @ b))
+    full = sparsa(A, b, lam=lam, tol=1e-10)
+    n = full.iterations
+    assert n > 5 and len(full.objective) == len(full.gap) == len(full.nnz) == n
+    np.testing.assert_array_equal(full.iteration, np.arange(1, n + 1))
+    for k in sorted({1, 2, 3, n // 3, n // 2, n - 1}):  # early ones are in continuation stages
+        part = sparsa(A, b, lam=lam, tol=1e-10, max_iter=k)
+        assert part.iterations == k and part.stop_reason == "max_iter"
+        assert full.objective[k - 1] == pytest.approx(objective(A, b, lam, part.x), rel=1e-12)
+        assert full.nnz[k - 1] == np.count_nonzero(part.x)
+        assert 0 <= full.gap[k - 1] <= 1
+
+
+def test_summary_history_is_downsampled_plain_json():
+    A, b = smooth_problem(0)
+    long = sparsa(A, b, lam="1e-4max", tol=1e-12)
+    assert long.iterations > 3 * HISTORY_POINTS  # so that downsampling happens
+    A, b = problem(13)
+    for res in (long, sparsa(A, b, lam="0.01max", tol=1e-6)):
+        h = res.summary()["history"]
+        assert set(h) == {"iteration", "objective", "gap", "nnz"}
+        n = min(res.iterations, HISTORY_POINTS)
+        assert all(len(v) == n for v in h.values())
+        assert h["iteration"][0] == 1 and h["iteration"][-1] == res.iterations
+        assert h["iteration"] == sorted(set(h["iteration"]))
+        k = np.asarray(h["iteration"]) - 1
+        assert h["objective"] == res.objective[k].tolist() and h["gap"] == res.gap[k].tolist()
+        assert h["nnz"] == res.nnz[k].tolist()
+        assert all(type(v) is int for v in h["iteration"] + h["nnz"])
+        assert all(type(v) is float for v in h["objective"] + h["gap"])
+        assert json.loads(json.dumps(h)) == h
+    # evenly spaced: no gap between kept iterations wider than the ideal spacing rounded up
+    steps = np.diff(long.summary()["history"]["iteration"])
+    assert steps.max() <= np.ceil((long.iterations - 1) / (HISTORY_POINTS - 1))
+    zero = sparsa(A, b, lam=2 * np.max(np.abs(A.T @ b)))
+    assert zero.summary()["history"] == {
+        "iteration": [0], "objective": [0.5 * float(b @ b)], "gap": [0.0], "nnz": [0],
+    }  # fmt: skip
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("continuation", [False, True])
+def test_relative_objective_stop(seed, continuation):
+    A, b = smooth_problem(seed)
+    lam = 1e-4 * np.max(np.abs(A.T @ b))
+    ref = Lasso(alpha=lam / len(b), fit_intercept=False, tol=1e-14, max_iter=500_000).fit(A, b)
+    f_ref = objective(A, b, lam, ref.coef_)
+    kw = {"lam": lam, "tol": 1e-12, "continuation": continuation, "max_iter": 100_000}
+    tight = sparsa(A, b, **kw)
+    res = sparsa(A, b, tol_objective=1e-9, **kw)
+    loose = sparsa(A, b, tol_objective=1e-6, **kw)
+    assert res.stop_reason == loose.stop_reason == "objective"
+    # the gap alone would not have stopped it yet, and the objective is within 1e-6 anyway
+    assert res.final_gap > 1e-6
+    assert abs(res.final_objective - f_ref) <= 1e-6 * f_ref
+    assert abs(tight.final_objective - f_ref) <= 1e-10 * f_ref
+    # the rule: the best objective fell by <= tol_objective (relative) over the last window
+    w = OBJECTIVE_WINDOW
+    for r, t in ((res, 1e-9), (loose, 1e-6)):
+        best = np.minimum.accumulate(r.objective)
+        assert best[-w - 1] - best[-1] <= t * best[-1]
+    # a looser tolerance stops no closer to the optimum
+    assert loose.final_objective >= res.final_objective - 1e-12 * f_ref
+    if not continuation:  # one stage: only the final rule acts, so it can only stop sooner
+        assert loose.iterations <= res.iterations < tight.iterations
+    with pytest.raises(ConfigError, match="tol_objective"):
+        sparsa(A, b, lam=lam, tol_objective=0.0)
