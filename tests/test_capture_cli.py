@@ -41,6 +41,10 @@ def test_dry_run_of_the_default_plan(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "plan 'default': 146 frames" in out and "all limits checked: ok" in out
     assert "MB a frame" in out and "bench: simulated" in out
+    # the disk it needs: 146 frames of the default 800 x 600 16-bit mosaic + the DNG overhead
+    frame = 800 * 600 * 2 + 8192
+    assert f"disk: {146 * frame / 1e6:.1f} MB ({frame / 1e6:.2f} MB a frame)" in out
+    assert "9 turntable moves, 66 light changes, 28 operator requests" in out
     assert list(tmp_path.iterdir()) == []  # a dry run writes nothing
 
 
