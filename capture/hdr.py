@@ -73,7 +73,7 @@ def _w_uniform(x, t, rate, noise):
 
 
 def _w_exposure(x, t, rate, noise):
-    return np.broadcast_to(t, x.shape).astype(float)
+    return np.broadcast_to(np.asarray(t, dtype=float), x.shape)  # read-only view, no copy
 
 
 def _w_hat(x, t, rate, noise):
@@ -87,9 +87,11 @@ def _w_noise_optimal(x, t, rate, noise):
             "read noise in DN); pass noise=NoiseModel(...) or use method='exposure'"
         )
     s = noise.scale_dn
-    signal_dn = np.clip(rate, 0.0, None) * t * s  # expected signal of each sample, DN
-    var_x = (noise.gain_dn_per_e * signal_dn + noise.read_noise_dn**2) / s**2
-    return t**2 / var_x
+    # variance of X: (gain * expected signal in DN + read noise^2) / scale^2, formed in place
+    var_x = np.clip(rate, 0.0, None) * (noise.gain_dn_per_e * s) * t
+    var_x += noise.read_noise_dn**2
+    var_x /= s**2
+    return np.divide(t**2, var_x, out=var_x)
 
 
 WEIGHTINGS: dict[str, Weighting] = {
@@ -101,9 +103,11 @@ WEIGHTINGS: dict[str, Weighting] = {
 
 
 def _weighted_rate(x, t, use, w):
-    w = np.where(use, w, 0.0)
+    w = w * use  # a new array: saturated samples weigh 0
     wsum = w.sum(axis=0)
-    num = (w * x / t).sum(axis=0)
+    w *= x
+    w /= t
+    num = w.sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
         rate = np.where(wsum > 0, num / np.where(wsum > 0, wsum, 1.0), 0.0)
     return rate, wsum
