@@ -10,13 +10,14 @@ pixels). The baseline is the paper's foil: the matching parametric model (Cook-T
 renderer as forward model), then rendered the same way. Mitsuba's own noise is shown (two seeds).
 
     python bench/bench_reconstruct_accuracy.py [--size 64] [--env-height 64] [--spp 256]
-        [--bases "halfdiff;halfdiff:lobe_scale=microfacet;paper"]
+        [--bases "halfdiff;halfdiff:lobe_scale=none;paper"]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 from datetime import UTC, datetime
@@ -35,6 +36,23 @@ MATERIALS = {
     "plastic r=0.1": CookTorrance((0.5, 0.2, 0.1), (0.05, 0.05, 0.05), 0.1, "none"),
     "plastic r=0.3": CookTorrance((0.5, 0.2, 0.1), (0.05, 0.05, 0.05), 0.3, "none"),
 }
+
+
+def machine() -> str:
+    """'N cores (nproc), CPU model (lscpu "Model name"), python, numpy, UTC date' for the tables."""
+    model = "unknown CPU"
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (
+        f"{len(os.sched_getaffinity(0))} cores (nproc; shared with other jobs), {model}, "
+        f"python {platform.python_version()}, numpy {np.__version__}, "
+        f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC"
+    )
 
 
 def rel_rmse(a, ref, mask) -> float:
@@ -57,8 +75,11 @@ def parse_bases(text: str) -> list[tuple[str, str, dict]]:
     return out
 
 
-def fit_parametric(image, normals, env, mask, rng, n_pixels=600) -> CookTorrance:
-    """Cook-Torrance (diffuse RGB, specular RGB, roughness) by scipy least_squares."""
+def fit_parametric(image, normals, env, mask, rng, n_pixels=300, max_nfev=30):
+    """Cook-Torrance (diffuse RGB, specular RGB, roughness) by scipy least_squares (trf, finite
+    difference Jacobian) on ``n_pixels`` random interior pixels, three roughness starts of at
+    most ``max_nfev`` iterations each. Returns (model, iterations used, whether the best start
+    met scipy's convergence test)."""
     idx = np.flatnonzero(mask.reshape(-1))
     idx = np.sort(rng.choice(idx, size=min(n_pixels, idx.size), replace=False))
     n = normals.reshape(-1, 3)[idx]
@@ -71,14 +92,15 @@ def fit_parametric(image, normals, env, mask, rng, n_pixels=600) -> CookTorrance
     def resid(p):
         return ((render(model(p), n, env) - b) / scale).ravel()
 
-    best = None
+    best, nfev = None, 0
     for r0 in (0.05, 0.2, 0.5):  # a few starts: the roughness valley is not convex
         p0 = np.r_[np.full(3, 0.3), np.full(3, 0.3), r0]
         sol = least_squares(resid, p0, bounds=(np.r_[np.zeros(6), 0.01], np.r_[np.full(6, 2), 1]),
-                            x_scale="jac", max_nfev=200)  # fmt: skip
+                            x_scale="jac", max_nfev=max_nfev)  # fmt: skip
+        nfev += sol.nfev
         if best is None or sol.cost < best.cost:
             best = sol
-    return model(best.x)
+    return model(best.x), nfev, bool(best.status > 0)
 
 
 def main(argv=None) -> int:
@@ -88,9 +110,17 @@ def main(argv=None) -> int:
     ap.add_argument("--spp", type=int, default=256)
     ap.add_argument("--fit-env", default="sunny")
     ap.add_argument("--novel", default="sunset,studio")
-    ap.add_argument("--bases", default="halfdiff;halfdiff:lobe_scale=microfacet;paper")
+    ap.add_argument("--bases", default="halfdiff;halfdiff:lobe_scale=none;paper")
     ap.add_argument("--materials", default=",".join(MATERIALS))
     ap.add_argument("--pixels", type=int, default=None)
+    ap.add_argument(
+        "--baseline",
+        choices=("yes", "no", "only"),
+        default="yes",
+        help="the NLLS baseline rows: with the sparse fits, without, or alone",
+    )
+    ap.add_argument("--nlls-pixels", type=int, default=300)
+    ap.add_argument("--nlls-iterations", type=int, default=30, help="per start (3 starts)")
     args = ap.parse_args(argv)
     novel = args.novel.split(",")
     bases = parse_bases(args.bases)
@@ -102,8 +132,7 @@ def main(argv=None) -> int:
     interior = np.sqrt(x * x + y * y) < 1 - 2.0 / args.size
 
     print(
-        f"machine: {platform.machine()}, 2 cores (shared), python {platform.python_version()}, "
-        f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC; sphere {args.size}x{args.size}, maps "
+        f"machine: {machine()}; sphere {args.size}x{args.size}, maps "
         f"{args.env_height}x{2 * args.env_height} (Mitsuba gets them replicated 4x4: the same "
         f"piecewise-constant radiance), {args.spp} spp; fit under {args.fit_env!r}, predict "
         f"{', '.join(repr(n) for n in novel)}; relative RMSE over interior pixels\n"
@@ -125,7 +154,7 @@ def main(argv=None) -> int:
         # the fit sees the interior pixels of the Mitsuba image
         img = np.where(fit_mask[..., None], ref[args.fit_env], 0.0)
         nrm = np.where(fit_mask[..., None], normals, 0.0)
-        for label, name, params in bases:
+        for label, name, params in bases if args.baseline != "only" else ():
             t = time.perf_counter()
             fitted = fit_brdf(img, nrm, envs[args.fit_env], basis=name, basis_params=params,
                               lam="auto", pixels=args.pixels, rng=0)  # fmt: skip
@@ -134,13 +163,18 @@ def main(argv=None) -> int:
             nnz = "/".join(map(str, fitted.nnz))
             print(f"| {mat} | {label} | {fitted.diagnostics['residual_rel']:.3f} | "
                   + " | ".join(f"{e:.3f}" for e in errs) + f" | {nnz} | {dt:.1f} |", flush=True)  # fmt: skip
+        if args.baseline == "no":
+            print(f"| {mat} | (Mitsuba noise, per image) | | {noise_rel:.4f} | | | |", flush=True)
+            continue
         t = time.perf_counter()
-        par = fit_parametric(img, nrm, envs[args.fit_env], fit_mask, np.random.default_rng(0))
+        par, nfev, conv = fit_parametric(img, nrm, envs[args.fit_env], fit_mask,
+                                         np.random.default_rng(0), args.nlls_pixels,
+                                         args.nlls_iterations)  # fmt: skip
         dt = time.perf_counter() - t
         own = rel_rmse(render(par, normals, envs[args.fit_env]), ref[args.fit_env], interior)
         errs = [rel_rmse(render(par, normals, envs[k]), ref[k], interior) for k in novel]
         print(f"| {mat} | baseline: Cook-Torrance NLLS | {own:.3f} | "
-              + " | ".join(f"{e:.3f}" for e in errs) + f" | 7 params | {dt:.1f} |")  # fmt: skip
+              + " | ".join(f"{e:.3f}" for e in errs) + f" | 7 params ({nfev} it., {'converged' if conv else 'iteration cap'}) | {dt:.1f} |")  # fmt: skip
         print(f"| {mat} | (Mitsuba noise, per image) | | {noise_rel:.4f} | | | |", flush=True)
     return 0
 

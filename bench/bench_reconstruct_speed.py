@@ -9,7 +9,8 @@
    f* is the best objective any solver reaches at its tightest setting; each solver is run with
    tightening tolerances and the first run within 1e-6 of f* is reported.
 3. `rig reconstruct` end to end on a 512 x 512 sphere image (default settings).
-Peak memory: tracemalloc peak of each step (numpy buffers included).
+Peak memory: tracemalloc peak of each step (numpy buffers included). Solver and CLI times come
+from untraced runs; their peak memory from a second, traced run of the same setting.
 
     python bench/bench_reconstruct_speed.py [--pixels 10000] [--direct-pixels 40]
 """
@@ -17,6 +18,7 @@ Peak memory: tracemalloc peak of each step (numpy buffers included).
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import tempfile
 import time
@@ -42,8 +44,34 @@ from rig.cli import main as rig_main
 from sim.environments import make_environment
 
 
+def machine() -> str:
+    """'N cores (nproc), CPU model (lscpu "Model name"), python, numpy, UTC date' for the tables."""
+    model = "unknown CPU"
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (
+        f"{len(os.sched_getaffinity(0))} cores (nproc; shared with other jobs), {model}, "
+        f"python {platform.python_version()}, numpy {np.__version__}, "
+        f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC"
+    )
+
+
+def timed(fn):
+    """(result, wall seconds, CPU seconds of this process), without tracing (tracemalloc slows
+    Python-level loops). On a shared machine wall time includes waiting for a core; CPU time
+    is the work done (summed over threads)."""
+    t, c = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - t, time.process_time() - c
+
+
 def measured(fn):
-    """(result, wall seconds, peak traced MiB)."""
+    """(result, wall seconds, peak traced MiB); the time includes tracemalloc's overhead."""
     tracemalloc.start()
     t = time.perf_counter()
     out = fn()
@@ -126,19 +154,23 @@ def bench_solvers(A, b, lam, label):
     for name, fn in runs.items():
         results[name] = []
         for tol in tols:
-            x, dt, mem = measured(lambda fn=fn, tol=tol: fn(tol))
-            results[name].append((tol, obj(x), dt, mem, int(np.count_nonzero(x))))
+            x, dt, cpu = timed(lambda fn=fn, tol=tol: fn(tol))
+            results[name].append((tol, obj(x), dt, int(np.count_nonzero(x)), cpu))
     fstar = min(r[1] for rs in results.values() for r in rs)
     print(f"\n{label}: A {A.shape[0]} x {A.shape[1]}, lambda = {lam:.3g}, f* = {fstar:.10g}\n")
-    print("| solver | time to 1e-6 rel. objective (s) | setting | nnz | peak MiB |")
-    print("|---|---|---|---|---|")
+    print("| solver | time to 1e-6 rel. objective: wall (s) | CPU (s) | setting | nnz | peak MiB |")
+    print("|---|---|---|---|---|---|")
     for name, rs in results.items():
         hit = next((r for r in rs if r[1] <= fstar * (1 + 1e-6)), None)
         if hit is None:
             best = min(rs, key=lambda r: r[1])
-            print(f"| {name} | not reached (best {best[1] / fstar - 1:.1e} rel.) | | | |")
+            print(f"| {name} | not reached (best {best[1] / fstar - 1:.1e} rel.) | | | | |")
         else:
-            print(f"| {name} | {hit[2]:.3f} | tol={hit[0]:g} | {hit[4]} | {hit[3]:.1f} |")
+            # peak memory of that setting, in a second (traced) run
+            _, _, mem = measured(lambda name=name, tol=hit[0]: runs[name](tol))
+            print(
+                f"| {name} | {hit[2]:.3f} | {hit[4]:.3f} | tol={hit[0]:g} | {hit[3]} | {mem:.1f} |"
+            )
 
 
 def main(argv=None) -> int:
@@ -151,10 +183,7 @@ def main(argv=None) -> int:
     skip = set(filter(None, args.skip.split(",")))
     rng = np.random.default_rng(0)
     env = make_environment("sunny", height=args.env_height, seed=0)
-    print(
-        f"machine: {platform.machine()}, 2 cores (shared with other jobs), python "
-        f"{platform.python_version()}, numpy {np.__version__}, {datetime.now(UTC):%Y-%m-%d %H:%M} UTC"
-    )
+    print(f"machine: {machine()}")
     normals = sphere_normals(args.pixels, rng)
     if "matrix" not in skip:
         basis = make_basis("paper", n_bands=16, n_cosines=16)
@@ -199,12 +228,14 @@ def main(argv=None) -> int:
             write_exr(d / "env.exr", np.asarray(big.radiance, np.float32))
             argv = ["reconstruct", "--image", str(d / "image.exr"), "--normals",
                     str(d / "normals.exr"), "--env", str(d / "env.exr"), "--out", str(d / "m.npz")]  # fmt: skip
-            rc, t, mem = measured(lambda: rig_main(argv))
             print("\n`rig reconstruct` end to end, 512x512 sphere image, 256x512 map (defaults: "
                   "--pixels 10000 --env-height 64 --lambda auto)\n")  # fmt: skip
-            print("| command | exit | wall (s) | peak MiB |")
-            print("|---|---|---|---|")
-            print(f"| rig reconstruct | {rc} | {t:.1f} | {mem:.0f} |")
+            print("| run | exit | wall (s) | CPU (s) | peak MiB |")
+            print("|---|---|---|---|---|")
+            rc, t, cpu = timed(lambda: rig_main(argv))
+            print(f"| rig reconstruct (untraced) | {rc} | {t:.1f} | {cpu:.1f} | |", flush=True)
+            rc, t, mem = measured(lambda: rig_main(argv))  # peak memory: a second, traced run
+            print(f"| rig reconstruct (tracemalloc) | {rc} | {t:.1f} | | {mem:.0f} |")
     return 0
 
 
