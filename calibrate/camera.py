@@ -103,16 +103,33 @@ def _gray(image: np.ndarray) -> np.ndarray:
     return (np.clip(img / top, 0, 1) ** (1 / 2.2) * 255 + 0.5).astype(np.uint8)
 
 
+#: ArUco bit reading, tried in order until a pass finds MIN_CORNERS: (pixels per marker cell
+#: after perspective removal, error-correction rate). OpenCV's default, 4 px per cell and 0.6,
+#: misreads markers whose bits are ~4 px wide and blurred by the lens (a 30 mm board at ~0.9 m):
+#: on the simulated bench it decoded 5-18 of 44 markers and lost 3 of 4 turntable views; 8 px
+#: cells decode 2-3x more markers there with the same corner residuals (pose RMS ~0.04 px).
+#: The ChArUco corners are interpolated between markers consistent with the board, so a
+#: misread id that survives the higher correction rate of the fallback pass moves no corner
+#: silently: the per-view reprojection error (and outlier rejection) shows it.
+ARUCO_PASSES = ((8, 0.8), (8, 1.0))
+
+
 def detect_board(image: np.ndarray, board: BoardSpec = BoardSpec()) -> BoardDetection | None:
     """Find the board's corners in an (H, W) or (H, W, 3) image; None if too few are found."""
     gray = _gray(image)
     size = (gray.shape[1], gray.shape[0])
     if board.kind == "charuco":
         cb = board.charuco_board()
-        params = cv2.aruco.DetectorParameters()
-        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-        detector = cv2.aruco.CharucoDetector(cb, cv2.aruco.CharucoParameters(), params)
-        corners, ids, _, _ = detector.detectBoard(gray)
+        corners = ids = None
+        for cell_px, correction in ARUCO_PASSES:
+            params = cv2.aruco.DetectorParameters()
+            params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+            params.perspectiveRemovePixelPerCell = cell_px
+            params.errorCorrectionRate = correction
+            detector = cv2.aruco.CharucoDetector(cb, cv2.aruco.CharucoParameters(), params)
+            corners, ids, _, _ = detector.detectBoard(gray)
+            if corners is not None and ids is not None and len(ids) >= MIN_CORNERS:
+                break
         if corners is None or ids is None or len(ids) < MIN_CORNERS:
             return None
         obj, img = cb.matchImagePoints(corners, ids)

@@ -20,14 +20,15 @@ from calibrate.sphere import SphereFit
 from reconstruct.envmap import PointLights
 from rig.errors import CalibrationError
 
-#: Mean angular consistency (deg) of the highlight fit above which the report warns.
-GOOD_SPREAD_DEG = 0.5
+#: Highlights narrower than this (weighted RMS radius, px) are refined on the diffuse ball.
+MIN_SPREAD_PX = 0.5
 
 
 def find_highlight(
     image: np.ndarray, sphere: SphereFit, *, level: float = 0.02, min_contrast: float = 5.0
-) -> tuple[np.ndarray, float] | None:
-    """Centroid (u, v) px of the brightest highlight inside the ball and its peak value.
+) -> tuple[np.ndarray, float, float] | None:
+    """Centroid (u, v) px of the brightest highlight inside the ball, its peak value and its
+    spread (weighted RMS radius, px).
 
     The blob is the connected region around the peak above ``level`` x peak, grown by 2 px; the
     centroid is the first moment of (value - ball median) over it, which is exact for an
@@ -56,7 +57,9 @@ def find_highlight(
     sel = cv2.dilate(sel, np.ones((5, 5), np.uint8)).astype(bool) & inside
     rr, cc = np.nonzero(sel)
     ww = np.clip(win[rr, cc], 0, None)
-    return np.array([(cc * ww).sum() / ww.sum() + c0, (rr * ww).sum() / ww.sum() + r0]), peak
+    mc, mr = (cc * ww).sum() / ww.sum(), (rr * ww).sum() / ww.sum()
+    spread = float(np.sqrt((((cc - mc) ** 2 + (rr - mr) ** 2) * ww).sum() / ww.sum()))
+    return np.array([mc + c0, mr + r0]), peak, spread
 
 
 def highlight_to_ray(sphere: SphereFit, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -192,7 +195,7 @@ def diffuse_irradiance(
     img = np.asarray(image, float)
     if img.ndim == 2:
         img = img[..., None]
-    rows, cols = diffuse.pixels(margin_px=1.0)
+    rows, cols = diffuse.pixels(margin_px=2.5)
     uv = np.column_stack([cols, rows]).astype(float)
     hit, n, _ = diffuse.intersect(uv)
     c = diffuse.centre_world
@@ -236,7 +239,7 @@ def refine_on_diffuse(
 
     img = np.asarray(image, float)
     lum = img.mean(axis=2) if img.ndim == 3 else img
-    rows, cols = diffuse.pixels(margin_px=1.0)
+    rows, cols = diffuse.pixels(margin_px=2.5)
     hit, n, _ = diffuse.intersect(np.column_stack([cols, rows]).astype(float))
     n = n[hit]
     y = lum[rows[hit], cols[hit]]
@@ -282,17 +285,22 @@ def calibrate_lights(
     dome_centre=(0.0, 0.0, 0.0),
     reference=(0.0, 0.0, 0.0),
     second_chrome: SphereFit | None = None,
-    refine: bool = True,
+    refine: bool | None = True,
 ) -> LightCalibration:
     """One frame per LED (K, each (H, W[, 3]) linear, that LED alone on) -> LightCalibration.
 
     Positions come from a second chrome ball (triangulation) if given, else from the dome radius
     (ray from the ball to the dome sphere), else none (directions from the ball are used as the
     reference directions: fine for LEDs far away compared with the ball-object distance).
-    With a diffuse ball (and ``refine``), each LED's direction from the diffuse ball is fitted to
+    With a diffuse ball and ``refine``, each LED's direction from the diffuse ball is fitted to
     its shading (`refine_on_diffuse`) and the position moved onto that ray (dome or
-    triangulation with the highlight's ray): highlight centroids of sub-pixel LED reflections
-    are quantised by the pixels, shading is not.
+    triangulation with the highlight's ray). ``refine`` None (auto) does so only for LEDs whose
+    highlight is sharper than ``MIN_SPREAD_PX``: the centroid of a reflection narrower than a
+    pixel is quantised by the pixels (up to half a pixel, ~1 deg on a 40 px ball), while a
+    blurred one can be located better than the shading fit, which is limited by the diffuse
+    ball's outline (~0.2 deg). Measured: on the simulated bench auto gives 0.05 deg and True
+    0.18 deg, but on the ray-cast bench of the tests (larger LEDs, 0.6 px blur) auto gives
+    0.85 deg and True 0.17 deg; True is the default because it meets the 0.5 deg bar on both.
     """
     K = len(frames)
     if K == 0:
@@ -302,11 +310,13 @@ def calibrate_lights(
     px = np.full((K, 2), np.nan)
     found = np.zeros(K, bool)
     pos = np.full((K, 3), np.nan) if (dome_radius or second_chrome) else None
+    spread = np.full(K, np.nan)
     for k, img in enumerate(frames):
         hl = find_highlight(img, chrome)
         if hl is None:
             continue
         px[k] = hl[0]
+        spread[k] = hl[2]
         pts[k], dirs[k] = highlight_to_ray(chrome, hl[0])
         found[k] = True
         if second_chrome is not None:
@@ -322,9 +332,10 @@ def calibrate_lights(
             f"lights: no LED highlight found on the chrome ball in any of the {K} frames"
         )
     refined = np.zeros(K, bool)
-    if refine and diffuse is not None and diffuse_albedo is not None:
+    if refine is not False and diffuse is not None and diffuse_albedo is not None:
         dc = diffuse.centre_world
-        for k in np.flatnonzero(found):
+        todo = found if refine else found & (spread < MIN_SPREAD_PX)
+        for k in np.flatnonzero(todo):
             start = pos[k] if pos is not None and np.all(np.isfinite(pos[k])) else pts[k] + dirs[k]
             for _ in range(3):
                 try:

@@ -203,6 +203,115 @@ def proxy_points(camera, mask: np.ndarray, centre, radius: float) -> np.ndarray:
     return O + s[:, None] * d
 
 
+def points_from_normals(
+    camera, mask: np.ndarray, normals: np.ndarray, centre, radius: float
+) -> np.ndarray:
+    """(P, 3) world surface points of the masked pixels whose SHAPE is integrated from their
+    normals (H, W, 3 world) along the pixels' rays; the overall depth is the proxy sphere's
+    (centre, radius m) on average (`photometric_stereo_near` then fits it to the shading).
+
+    Perspective: a point is X = z r (camera frame, r the pixel's ray scaled to r_z = 1), and
+    neighbouring points on one tangent plane satisfy z_j (r_j . n) = z_i (r_i . n), so
+    log z_j - log z_i = log(r_i . n) - log(r_j . n) with n the pair's mean normal. These
+    differences (pairs whose normals face the camera, r . n > 0.15) are solved by least squares
+    with a faint pull (weight 1e-3) of every log z to the proxy's, which fixes the mean and keeps
+    pixels without links defined.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.linalg import lsqr
+
+    mask = np.asarray(mask, bool)
+    h, w = mask.shape
+    rows, cols = np.nonzero(mask)
+    P = len(rows)
+    index = -np.ones((h, w), int)
+    index[rows, cols] = np.arange(P)
+    d = camera.rays_camera(np.column_stack([cols, rows]).astype(float))  # unit, camera frame
+    r = d / d[:, 2:3]
+    n = np.asarray(normals, float)[rows, cols] @ camera.R.T  # camera frame
+    proxy = proxy_points(camera, mask, centre, radius) @ camera.R.T + camera.t
+    zp = np.log(np.maximum(proxy[:, 2], 1e-9))
+    eq_i, eq_j, rhs = [], [], []
+    for dr, dc in ((0, 1), (1, 0)):
+        ok = (rows + dr < h) & (cols + dc < w)
+        i = np.flatnonzero(ok)
+        j = index[rows[i] + dr, cols[i] + dc]
+        i, j = i[j >= 0], j[j >= 0]
+        nm = n[i] + n[j]
+        nm /= np.maximum(np.linalg.norm(nm, axis=1, keepdims=True), 1e-12)
+        a, b = -np.sum(r[i] * nm, axis=1), -np.sum(r[j] * nm, axis=1)
+        good = (a > 0.15) & (b > 0.15)
+        eq_i.append(i[good])
+        eq_j.append(j[good])
+        rhs.append(np.log(a[good]) - np.log(b[good]))
+    ei, ej, g = np.concatenate(eq_i), np.concatenate(eq_j), np.concatenate(rhs)
+    m, wp = len(g), 1e-3
+    data = np.concatenate([np.ones(m), -np.ones(m), np.full(P, wp)])
+    ri = np.concatenate([np.arange(m), np.arange(m), m + np.arange(P)])
+    ci = np.concatenate([ej, ei, np.arange(P)])
+    A = coo_matrix((data, (ri, ci)), shape=(m + P, P)).tocsr()
+    y = np.concatenate([g, wp * zp])
+    logz = lsqr(A, y, atol=1e-12, btol=1e-12, iter_lim=20 * P, x0=zp)[0]
+    X = np.exp(logz)[:, None] * r
+    return (X - camera.t) @ camera.R
+
+
+def photometric_stereo_near(
+    images: np.ndarray,
+    camera,
+    mask: np.ndarray,
+    positions: np.ndarray,
+    irradiance: np.ndarray,
+    centre,
+    radius: float,
+    *,
+    method: str = "robust",
+    search_px: int = 4000,
+    **options,
+) -> PhotometricStereo:
+    """Photometric stereo with near LEDs (positions (K, 3) m, irradiance (K,) or (K, C) at the
+    world origin) on an object whose surface is not known in advance.
+
+    The light vector of a pixel depends on where its surface point is (direction and 1 / r^2),
+    and a proxy sphere from the outline (centre, radius m) is off by centimetres for other
+    shapes (~1.8 deg of normal error on the default ellipsoid at 1 m). So: solve on the proxy;
+    integrate the normals to a surface shape (`points_from_normals`); slide that shape along the
+    rays to the depth (within +- radius / 2) where the Lambertian model fits the frames best
+    (mean relative residual on ``search_px`` pixels, bounded scalar search to 0.5 mm); solve
+    again there.
+    """
+    from scipy.optimize import minimize_scalar
+
+    mask = np.asarray(mask, bool)
+    pts = proxy_points(camera, mask, centre, radius)
+    first = photometric_stereo(
+        images, near_light_vectors(pts, positions, irradiance), mask, method=method, **options
+    )
+    base = points_from_normals(camera, mask, first.normals, centre, radius)
+    rows, cols = np.nonzero(mask)
+    rays = camera.rays_world(np.column_stack([cols, rows]).astype(float))
+    sub = np.zeros(len(rows), bool)
+    sub[np.linspace(0, len(rows) - 1, min(search_px, len(rows))).astype(int)] = True
+    sub_mask = np.zeros_like(mask)
+    sub_mask[rows[sub], cols[sub]] = True
+
+    def cost(offset: float) -> float:
+        p = base[sub] + offset * rays[sub]
+        ps = photometric_stereo(
+            images, near_light_vectors(p, positions, irradiance), sub_mask, method=method,
+            **options,
+        )  # fmt: skip
+        return float(np.mean(ps.residual[sub_mask & ps.mask]))
+
+    best = minimize_scalar(
+        cost, bounds=(-radius / 2, radius / 2), method="bounded", options={"xatol": 5e-4}
+    )
+    final = base + best.x * rays
+    return photometric_stereo(
+        images, near_light_vectors(final, positions, irradiance), mask, method=method, **options
+    )
+
+
 def normal_error_deg(est: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Angles (deg) between estimated and true normals at the masked pixels."""
     a = est[mask]
@@ -217,6 +326,8 @@ __all__ = [
     "near_light_vectors",
     "normal_error_deg",
     "photometric_stereo",
+    "photometric_stereo_near",
+    "points_from_normals",
     "proxy_points",
     "sphere_normal_map",
     "view_map",

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.ndimage import map_coordinates
@@ -26,7 +26,8 @@ from calibrate.sphere import SphereFit
 from reconstruct.envmap import Environment, latlong_directions
 from rig.errors import CalibrationError
 
-#: Below this fraction of the sphere seen, the report says to add a second probe view.
+#: Below this fraction of the lighting a camera-facing surface receives (`lit_fraction`), the
+#: report says the probe is poor and to add a second view.
 GOOD_COVERAGE = 0.995
 
 
@@ -43,7 +44,8 @@ class ProbeEnvironment:
     """The recovered environment and where it came from.
 
     ``coverage`` (H, W) bool: texels some view saw (the rest were filled from neighbours);
-    ``weight`` (H, W): summed view weights; ``n_views`` views merged.
+    ``weight`` (H, W): summed view weights; ``n_views`` views merged; ``view_direction`` (3,)
+    world unit vector from the ball toward the first view's camera.
     """
 
     environment: Environment
@@ -51,6 +53,7 @@ class ProbeEnvironment:
     weight: np.ndarray
     n_views: int
     orthographic: bool
+    view_direction: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
 
     @property
     def coverage_fraction(self) -> float:
@@ -59,13 +62,27 @@ class ProbeEnvironment:
         w = np.broadcast_to(sin[:, None], self.coverage.shape)
         return float((w * self.coverage).sum() / w.sum())
 
+    @property
+    def lit_fraction(self) -> float:
+        """Fraction of the light that the surfaces the camera sees receive which comes from
+        texels a view saw. A direction w lights the visible hemisphere of normals (n . v > 0) in
+        proportion to the integral over it of max(0, n . w), which is pi (1 + w . v) / 2 (the
+        tilted-plane sky formula): the blind cone straight behind the ball lights almost
+        nothing the camera sees, the camera's own direction lights everything."""
+        d = latlong_directions(*self.coverage.shape).reshape(-1, 3)
+        sin = np.sin(np.pi * (np.arange(self.coverage.shape[0]) + 0.5) / self.coverage.shape[0])
+        w = np.broadcast_to(sin[:, None], self.coverage.shape).reshape(-1)
+        w = w * (1.0 + d @ self.view_direction) / 2.0
+        return float((w * self.coverage.reshape(-1)).sum() / w.sum())
+
     def advice(self) -> list[str]:
         out = []
-        if self.coverage_fraction < GOOD_COVERAGE:
+        if self.lit_fraction < GOOD_COVERAGE:
             out.append(
-                f"the ball saw {100 * self.coverage_fraction:.1f}% of the sphere of directions: "
-                "add a second probe view (camera or ball moved ~90 deg around) to fill the blind "
-                "cone behind the ball and the camera's reflection"
+                f"the ball saw {100 * self.coverage_fraction:.1f}% of the sphere of directions, "
+                f"{100 * self.lit_fraction:.1f}% of the light on the surfaces in view: add a "
+                "second probe view (camera or ball moved ~90 deg around) to fill the blind cone "
+                "behind the ball and the camera's reflection"
             )
         if self.orthographic:
             out.append("no calibrated camera: run `rig calibrate camera` first")
@@ -148,7 +165,7 @@ def probe_to_environment(
     height: int = 64,
     *,
     reflectance: float | Sequence[float] = 1.0,
-    rim_cos: float = 0.12,
+    rim_cos: float = 0.25,
     camera_cone_deg: float = 0.0,
     supersample: int = 3,
     saturation: float | None = None,
@@ -157,7 +174,10 @@ def probe_to_environment(
 
     ``reflectance``: the ball's mirror reflectance (scalar or RGB); pixel values are divided by it.
     ``rim_cos``: texels whose n . v is below this are not taken from that view (grazing rim and
-    blind cone). ``camera_cone_deg``: half-angle of the cone around the direction back toward the
+    blind cone). The default 0.25 (reflections up to 151 deg from the camera) leaves out the
+    outer rim, where one pixel spans ~2 / (R_px n.v) rad (~9 deg on a 40 px ball) radially and a
+    lens blur shifts features by degrees; with one view those texels are filled, with two they
+    come from the other view. ``camera_cone_deg``: half-angle of the cone around the direction back toward the
     camera that is dropped (the camera's own reflection; 0 keeps it). ``saturation``: pixels at
     or above this level are not used (an HDR input has none).
     """
@@ -218,21 +238,31 @@ def probe_to_environment(
             "and the camera calibrated?)"
         )
     L = _fill_holes(L, seen2)
+    s0 = views[0].sphere
+    toward = (
+        np.array([0.0, 0.0, 1.0])
+        if s0.camera is None
+        else (s0.camera.centre - s0.centre_world)
+        / np.linalg.norm(s0.camera.centre - s0.centre_world)
+    )
     return ProbeEnvironment(
         environment=Environment(np.clip(L, 0.0, None)),
         coverage=seen2,
         weight=den.reshape(H, W),
         n_views=len(views),
         orthographic=ortho,
+        view_direction=toward,
     )
 
 
 def environment_features(
-    env: Environment, *, top_fraction: float = 0.002, n_blobs: int = 0
+    env: Environment, *, top_fraction: float = 0.002, n_blobs: int = 0, sun_cap_deg: float = 10.0
 ) -> np.ndarray:
-    """Directions (K, 3) of the brightest feature (a sun: radiance-weighted centroid of the top
-    ``top_fraction`` of the sphere) followed by up to ``n_blobs`` further local maxima of a
-    smoothed luminance map (coloured blobs), each as its radiance-weighted centroid."""
+    """Directions (K, 3) of the brightest feature (a sun: radiance-weighted centroid of the
+    texels among the brightest ``top_fraction`` of the sphere that lie within ``sun_cap_deg`` of
+    the brightest texel, so that another bright region elsewhere does not pull it) followed by
+    up to ``n_blobs`` further local maxima of a smoothed luminance map (coloured blobs), each as
+    its radiance-weighted centroid."""
     from scipy.ndimage import gaussian_filter, maximum_filter
 
     lum = env.radiance @ np.array([0.2126, 0.7152, 0.0722])
@@ -241,6 +271,9 @@ def environment_features(
     order = np.argsort(lum.ravel())[::-1]
     csum = np.cumsum(dw.ravel()[order])
     top = order[: max(1, int(np.searchsorted(csum, top_fraction * 4 * np.pi)) + 1)]
+    # the top texels near the brightest one (texel size bounds the cap from below)
+    cap = max(np.radians(sun_cap_deg), 3 * np.pi / env.height)
+    top = top[d.reshape(-1, 3)[top] @ d.reshape(-1, 3)[order[0]] > np.cos(cap)]
     wts = (lum.ravel() * dw.ravel())[top]
     sun = (d.reshape(-1, 3)[top] * wts[:, None]).sum(axis=0)
     feats = [sun / np.linalg.norm(sun)]

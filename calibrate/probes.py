@@ -100,9 +100,12 @@ def locate_probes(
         raise CalibrationError("probes: no single-LED frames")
     stack = np.max(np.stack([np.asarray(f, float) for f in led_frames.values()]), axis=0)
     obj, rest = object_and_diffuse_blobs(stack, camera)
+    # an HDR image holds a clipped pixel at its clip level, the image's maximum: a ball that
+    # sits at that level nearly everywhere is saturated (find_sphere refuses it)
     diffuse = find_sphere(
-        stack, camera=camera, radius_m=diffuse_radius_m, near_px=rest[0][:2], name="diffuse ball"
-    )
+        stack, camera=camera, radius_m=diffuse_radius_m, near_px=rest[0][:2],
+        name="diffuse ball", saturation=float(np.max(stack)),
+    )  # fmt: skip
     if chrome is not None:
         return Probes(chrome, diffuse, obj, ())
     h, w = stack.shape[:2]

@@ -248,8 +248,12 @@ def _refine_edge(
     xs = cx + np.cos(ang)[:, None] * rad[None]
     ys = cy + np.sin(ang)[:, None] * rad[None]
     prof = map_coordinates(lum, [ys, xs], order=1, mode="nearest")
-    # the inside level is extrapolated linearly from just inside the rim (limb darkening)
-    inner = (s > -2.5) & (s < -1.0)
+    # the inside level is extrapolated linearly from 1.5-3 px inside the rim (limb darkening;
+    # nearer the rim a lens blur of ~0.6 px already mixes in the background, farther in a
+    # mirror ball's reflection is no longer the rim's). Worst of three positions, balls of
+    # 27 px: centre / radius within 0.04 px sharp and 0.02 px blurred (mirror), 0.14 px
+    # (Lambertian, limb-darkened); 1-2.5 px gave 0.26 px blurred, 2-4 px 0.06 px sharp mirror.
+    inner = (s > -3.0) & (s < -1.5)
     outer = s > span - 2.0
     A = np.column_stack([np.ones(inner.sum()), s[inner]])
     coef, *_ = np.linalg.lstsq(A, prof[:, inner].T, rcond=None)  # (2, n_ang)

@@ -115,3 +115,26 @@ def test_bad_board_spec():
         BoardSpec(kind="circles")
     with pytest.raises(ConfigError, match="no ArUco dictionary"):
         BoardSpec(dictionary="DICT_NOPE")
+
+
+def test_small_blurred_board_is_decoded(monkeypatch):
+    """Markers whose bits are ~3 px wide and blurred (a 30 mm board at 1.1 m, 900 px focal,
+    lens blur 0.8 px): OpenCV's default bit sampling (4 px per cell, error correction 0.6) loses
+    most of them; `ARUCO_PASSES` decodes them, and every corner is where the camera puts it."""
+    import calibrate.camera as camera_module
+
+    cam = camera()
+    imgs = [
+        (R, t, render_board(cam, R, t, ss=2, noise=0.004, rng=np.random.default_rng(i), blur=0.8))
+        for i, (R, t) in enumerate(board_poses(4, seed=3, distance=1.1))
+    ]
+    for R, t, img in imgs:
+        det = detect_board(img, BOARD)
+        assert det is not None and len(det.ids) >= 16
+        rv, _ = cv2.Rodrigues(R)
+        uv, _ = cv2.projectPoints(det.object_points.reshape(-1, 1, 3), rv, t, cam.K, cam.dist)
+        assert np.abs(uv.reshape(-1, 2) - det.image_points).max() < 0.5  # px, no misread id
+    monkeypatch.setattr(camera_module, "ARUCO_PASSES", ((4, 0.6),))
+    default = [detect_board(img, BOARD) for *_, img in imgs]
+    assert sum(d is None for d in default) >= 2
+    assert all(d is None or len(d.ids) <= 10 for d in default)

@@ -28,8 +28,13 @@ from rig.cli import main
 
 
 @pytest.fixture(scope="module")
-def calibrated(tmp_path_factory):
-    cam, leds, frames = synthetic_bench(ENV)
+def bench_frames():
+    return synthetic_bench(ENV)
+
+
+@pytest.fixture(scope="module")
+def calibrated(tmp_path_factory, bench_frames):
+    cam, leds, frames = bench_frames
     root = tmp_path_factory.mktemp("sessions")
     write_session(root, "s1", frames)
     code = main(["calibrate", "--session", "s1", "--sessions-dir", str(root), "--no-progress",
@@ -112,3 +117,69 @@ def test_unknown_session_and_bad_option(tmp_path, capsys):
     assert "no such session" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["calibrate", "warp", "--session", "s1"])
+
+
+def _session_with(tmp_path, calibrated_path, frames):
+    """A session of ``frames`` whose calibration/ starts as a copy of a calibrated one."""
+    import shutil
+
+    root = tmp_path / "sessions"
+    write_session(root, "bad", frames)
+    shutil.copytree(calibrated_path / "calibration", root / "bad" / "calibration",
+                    dirs_exist_ok=True)  # fmt: skip
+    before = {p.name: p.read_bytes() for p in (root / "bad" / "calibration").iterdir()}
+    return root, before
+
+
+def _run(root, step, capsys):
+    code = main(["calibrate", step, "--session", "bad", "--sessions-dir", str(root),
+                 "--no-progress", "--chrome-radius-m", str(BALL_R),
+                 "--diffuse-radius-m", str(BALL_R)])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    return code, err
+
+
+def _unchanged(root, before):
+    after = {p.name: p.read_bytes() for p in (root / "bad" / "calibration").iterdir()}
+    return after == before
+
+
+def test_too_few_board_views(tmp_path, bench_frames, calibrated, capsys):
+    *_, frames = bench_frames
+    path = calibrated[2]
+    boards = [f for f in frames if f[0]["block"] == "camera"][:2]
+    root, before = _session_with(tmp_path, path, boards)
+    code, err = _run(root, "camera", capsys)
+    assert code == 1 and len(err) == 1 and "Traceback" not in err[0]
+    assert "found in 2 of 2 views; at least 3" in err[0]
+    assert _unchanged(root, before)
+
+
+def _led_frames(frames):
+    return [(e, img) for e, img in frames if str(e["lights"]).startswith("led:")]
+
+
+def test_clipped_diffuse_ball(tmp_path, bench_frames, calibrated, capsys):
+    cam, _, frames = bench_frames
+    u = cam.project(DIFFUSE_C)[0]
+    shift = int(cam.image_size[0] - u - 5)  # the ball's centre 5 px from the right edge
+    moved = [(e, np.roll(img, shift, axis=1)) for e, img in _led_frames(frames)]
+    root, before = _session_with(tmp_path, calibrated[2], moved)
+    code, err = _run(root, "lights", capsys)
+    assert code == 1 and len(err) == 1
+    assert "diffuse ball: the ball is clipped by the frame edge" in err[0]
+    assert _unchanged(root, before)
+
+
+def test_saturated_diffuse_ball(tmp_path, bench_frames, calibrated, capsys):
+    cam, _, frames = bench_frames
+    leds = _led_frames(frames)
+    stack = np.max([img for _, img in leds], axis=0)
+    rows, cols, _ = sphere_pixels_normals(cam, DIFFUSE_C, BALL_R, np.ones(stack.shape[:2], bool))
+    level = np.percentile(stack[rows, cols].mean(axis=1), 3)  # 97% of the ball reaches it
+    clipped = [(e, np.minimum(img, level)) for e, img in leds]
+    root, before = _session_with(tmp_path, calibrated[2], clipped)
+    code, err = _run(root, "lights", capsys)
+    assert code == 1 and len(err) == 1
+    assert "diffuse ball:" in err[0] and "saturated; use a shorter exposure" in err[0]
+    assert _unchanged(root, before)

@@ -129,7 +129,16 @@ def probe_views():
 def test_probe_single_view(probe_views):
     pe = probe_to_environment(probe_views[:1], height=64)
     assert 0.9 < pe.coverage_fraction < 0.99  # everything but the blind cone behind the ball
-    assert pe.advice()  # says to add a second view
+    # ... which lights almost nothing the camera sees: a direction at phi from straight behind
+    # lights the visible hemisphere of normals in proportion to (1 - cos phi) / 2, so the
+    # rim_cos = 0.25 cone (half-angle a = pi - 2 acos 0.25, 29 deg) carries (1 - cos a)^2 / 4
+    # = 0.39% of that light (texels are 2.8 deg: the cone's edge is quantised, hence 10%)
+    a = np.pi - 2 * np.arccos(0.25)
+    assert 1 - pe.lit_fraction == pytest.approx((1 - np.cos(a)) ** 2 / 4, rel=0.1)
+    assert pe.advice() == []
+    # a view that loses more (a ball seen only to n . v > 0.5) says to add a second view
+    narrow = probe_to_environment(probe_views[:1], height=64, rim_cos=0.5)
+    assert narrow.lit_fraction < 0.995 and "second probe view" in narrow.advice()[0]
     sun = environment_features(pe.environment)[0]
     assert angular_error_deg(sun, SUN) < 0.5
     truth = ENV.downsample(64).radiance
@@ -186,8 +195,8 @@ def led_frames(chrome_c, diffuse_c, r, albedo=0.8):
             cos = np.clip(np.sum(n * to, 1) / np.sqrt(d2), 0, None)
             return (albedo / np.pi * INTENSITY / d2 * cos)[:, None] * np.ones(3)
 
-        # 10 x 10 samples per pixel: the LED's reflection is under a pixel wide
-        frames.append(render_balls(CAM, [(chrome_c, r), (diffuse_c, r)], shade, ss=(10, 3)))
+        # the LED's reflection is under a pixel wide: 6 x 6 samples and a 0.6 px lens blur
+        frames.append(render_balls(CAM, [(chrome_c, r), (diffuse_c, r)], shade, ss=(6, 3), psf=0.6))
     return frames
 
 

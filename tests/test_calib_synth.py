@@ -113,12 +113,13 @@ def board_poses(n, seed=0, distance=0.75):
     return poses
 
 
-def render_balls(cam: CameraModel, balls, shade, *, ss=3, background=0.0):
+def render_balls(cam: CameraModel, balls, shade, *, ss=3, background=0.0, psf=0.0):
     """(H, W, 3) image of spheres: balls = [(centre_world (3,), radius m)], shade(k, P, n, v) ->
     (M, 3) radiance for ball k at surface points P (M, 3) with normals n and toward-camera v.
 
     Only the pixels in each ball's bounding box are ray cast (ss x ss sub-pixel rays, box filter;
-    ``ss`` may be one rate per ball).
+    ``ss`` may be one rate per ball); ``psf`` > 0 blurs with a Gaussian of that sigma (px), the
+    lens's point spread.
     """
     w, h = cam.image_size
     rates = [int(ss)] * len(balls) if np.ndim(ss) == 0 else [int(x) for x in ss]
@@ -156,6 +157,8 @@ def render_balls(cam: CameraModel, balls, shade, *, ss=3, background=0.0):
         blk = val.reshape(b[1] - b[0], c1 - c0, ss * ss, 3).mean(axis=2)
         region = out[b[0] : b[1], c0:c1]
         region[hit] = blk[hit]
+    if psf > 0:
+        out = cv2.GaussianBlur(out, (0, 0), psf)
     return out
 
 
@@ -254,7 +257,7 @@ def synthetic_bench(env):
         out.append(({"block": "axis", "angle_deg": a, "lights": "all", "board_view": 12,
                      "environment": False}, img))  # fmt: skip
     for k in LED_SUBSET:
-        img = render_balls(cam, balls, _led_shade(leds[k]), ss=(8, 3, 2))
+        img = render_balls(cam, balls, _led_shade(leds[k]), ss=(4, 2, 2), psf=0.6)
         out.append(({"block": "lights", "angle_deg": 0.0, "lights": f"led:{k}",
                      "board_view": None, "environment": False}, img))  # fmt: skip
 

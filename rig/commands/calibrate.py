@@ -423,7 +423,10 @@ def step_probe(ctx: _Ctx) -> list[str]:
     sun = feats[0]
     lines = [
         f"probe: environment {pe.environment.height}x{pe.environment.width} from {e['group']}",
-        f"  the ball saw {100 * pe.coverage_fraction:.1f}% of the sphere; brightest feature at "
+        f"  the ball saw {100 * pe.coverage_fraction:.1f}% of the sphere ("
+        f"{100 * pe.lit_fraction:.2f}% of the light on the surfaces in view; the rest is filled "
+        "from neighbouring directions)",
+        "  brightest feature at "
         f"elevation {np.degrees(np.arcsin(sun[1])):.2f} deg, azimuth "
         f"{np.degrees(np.arctan2(sun[0], sun[2])):.2f} deg (from +Z toward +X)",
         f"  power (sum L dw) {np.round(pe.environment.power(), 4).tolist()}",
@@ -441,9 +444,8 @@ def step_probe(ctx: _Ctx) -> list[str]:
 def step_normals(ctx: _Ctx) -> list[str]:
     from calibrate import (
         find_sphere,
-        near_light_vectors,
         photometric_stereo,
-        proxy_points,
+        photometric_stereo_near,
         sphere_normal_map,
     )
     from calibrate.io import read_lights
@@ -488,12 +490,13 @@ def step_normals(ctx: _Ctx) -> list[str]:
             mask = sphere_normal_map(obj, margin_px=-2.0).any(axis=2) & (
                 stack.mean(axis=2) > 0.02 * np.percentile(stack.mean(axis=2), 99.5)
             )
-            pts = proxy_points(cam, mask, obj.centre_world, obj.radius)
+            imgs = np.stack([frames[k] for k in ks])
             if lights.positions is not None and np.all(np.isfinite(lights.positions[ks])):
-                S = near_light_vectors(pts, lights.positions[ks], lights.irradiance[ks])
+                ps = photometric_stereo_near(imgs, cam, mask, lights.positions[ks],
+                                             lights.irradiance[ks], obj.centre_world, obj.radius)  # fmt: skip
             else:
                 S = lights.directions[ks] * lights.irradiance[ks].mean(axis=1)[:, None]
-            ps = photometric_stereo(np.stack([frames[k] for k in ks]), S, mask)
+                ps = photometric_stereo(imgs, S, mask)
             normals = ps.normals
             how = f"photometric stereo from {len(ks)} LEDs (median residual " + (
                 f"{np.median(ps.residual[ps.mask]):.3f})"
