@@ -49,7 +49,7 @@ from reconstruct.render import render
 from rig.errors import ConfigError, InputError
 from rig.roles import Exposure
 from sim.dng import write_dng
-from sim.scene import SimScene
+from sim.scene import SimScene, rowdot, rowmat
 from sim.sensor import SensorModel
 
 #: target ids in hit maps and masks
@@ -571,7 +571,7 @@ class SimCamera:
                     + math.asin(min(1.0, sc.chrome_radius / dist))
                     + 1e-3
                 )
-                sel = np.flatnonzero(r @ (u / dist) > math.cos(min(cone, math.pi)))
+                sel = np.flatnonzero(rowdot(r, u / dist) > math.cos(min(cone, math.pi)))
                 if sel.size == 0:
                     continue
                 tk = _led_sphere(sc, k).intersect(points[m[sel]], r[sel])
@@ -624,7 +624,7 @@ class SimCamera:
         bottom = flat[i + gw] + fc * (flat[i + gw + 1] - flat[i + gw])
         xy = top + fr * (bottom - top)
         d_cam = np.concatenate([xy, np.ones((xy.shape[0], 1))], axis=1)
-        d = d_cam @ self.scene.camera.R
+        d = rowmat(d_cam, self.scene.camera.R)
         return d / np.linalg.norm(d, axis=1, keepdims=True)
 
     def _shade(self, g: _Samples, st: SceneState) -> np.ndarray:
@@ -941,7 +941,7 @@ def _cone(origin: np.ndarray, dirs: np.ndarray, center: np.ndarray, radius: floa
     if dist <= radius:
         return np.arange(dirs.shape[0])
     cos_cone = math.cos(math.asin(radius / dist) + 1e-6)
-    return np.flatnonzero(dirs @ (v / dist) >= cos_cone)
+    return np.flatnonzero(rowdot(dirs, v / dist) >= cos_cone)
 
 
 def _led_sphere(scene: SimScene, k: int):

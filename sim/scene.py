@@ -34,6 +34,17 @@ SHAPES = ("sphere", "ellipsoid")
 MOUNTS = ("world", "turntable")
 
 
+def rowdot(a: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(N,) a @ v for a (N, 3) and v (3,), written out: on millions of rows this is as fast as
+    BLAS and never starts BLAS threads (which only add CPU on a busy 2-core machine)."""
+    return a[..., 0] * v[0] + a[..., 1] * v[1] + a[..., 2] * v[2]
+
+
+def rowmat(a: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """(N, 3) a @ m for a (N, 3) and m (3, 3), written out like `rowdot`."""
+    return a[..., 0:1] * m[0] + a[..., 1:2] * m[1] + a[..., 2:3] * m[2]
+
+
 def rotation_y(angle_deg: float) -> np.ndarray:
     """(3, 3) right-handed rotation about +Y by angle_deg (the turntable's)."""
     a = math.radians(angle_deg)
@@ -135,8 +146,8 @@ class Ellipsoid:
         """Nearest positive ray parameter t (N,) of rays origin (3,) or (N, 3) + t dirs (N, 3);
         inf where the ray misses (directions need not be unit; t is in their units)."""
         inv = 1.0 / self.semi_axes
-        o = (np.asarray(origin, dtype=float) - self.center) @ self.rotation * inv
-        d = np.asarray(dirs, dtype=float) @ self.rotation * inv
+        o = rowmat(np.asarray(origin, dtype=float) - self.center, self.rotation) * inv
+        d = rowmat(np.asarray(dirs, dtype=float), self.rotation) * inv
         a = np.sum(d * d, axis=-1)
         b = np.sum(o * d, axis=-1)
         c = np.sum(o * o, axis=-1) - 1.0
@@ -150,8 +161,8 @@ class Ellipsoid:
 
     def normal(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) outward world unit normals at surface points (N, 3)."""
-        q = (np.asarray(points, dtype=float) - self.center) @ self.rotation
-        g = (q / self.semi_axes**2) @ self.rotation.T
+        q = rowmat(np.asarray(points, dtype=float) - self.center, self.rotation)
+        g = rowmat(q / self.semi_axes**2, self.rotation.T)
         return g / np.linalg.norm(g, axis=-1, keepdims=True)
 
 
@@ -181,13 +192,13 @@ class BoardPlane:
         """Ray parameter t (N,) (inf for a miss) and board coordinates (N, 2) in m."""
         d = np.asarray(dirs, dtype=float)
         n = self.normal
-        dn = d @ n
+        dn = rowdot(d, n)
         o = np.asarray(origin, dtype=float)
         with np.errstate(divide="ignore", invalid="ignore"):
             t = ((self.origin - o) @ n) / dn
         p = o + t[:, None] * d
         rel = p - self.origin
-        xy = np.stack([rel @ self.ex, rel @ self.ey], axis=1)
+        xy = np.stack([rowdot(rel, self.ex), rowdot(rel, self.ey)], axis=1)
         m = self.margin
         inside = (
             (np.abs(dn) > 1e-12)

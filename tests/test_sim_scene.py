@@ -181,3 +181,13 @@ def test_sub_pixel_rays_are_bilinear_in_the_undistorted_plane(scene):
     )
     d = np.concatenate([xy, np.ones((len(uv), 1))], axis=1) @ scene.camera.R
     np.testing.assert_allclose(got, d / np.linalg.norm(d, axis=1, keepdims=True), atol=1e-14)
+
+
+def test_written_out_row_products_equal_matmul():
+    from sim.scene import rowdot, rowmat
+
+    rng = np.random.default_rng(6)
+    a, v, m = rng.normal(size=(1000, 3)), rng.normal(size=3), rng.normal(size=(3, 3))
+    np.testing.assert_allclose(rowdot(a, v), a @ v, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(rowmat(a, m), a @ m, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(rowmat(v, m), v @ m, rtol=0, atol=1e-14)  # one row
