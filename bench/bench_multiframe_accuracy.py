@@ -6,8 +6,10 @@ Spheres (orthographic, DESIGN.md camera) of the glossy materials of the single-i
 "captured" two ways and fitted with the same basis and lambda rule:
 
 * single image: one frame under the ``sunny`` environment (`reconstruct.fit.fit_brdf`);
-* light stage: one frame per LED of the default bench (24 LEDs, three rings at 15/40/65 deg on
-  the 1 m dome, as distant point lights; `reconstruct.multiframe.fit_frames`).
+* light stage: one frame per LED, as distant point lights (`reconstruct.multiframe.fit_frames`),
+  for two stages: the default bench (24 LEDs, three rings at 15/40/65 deg elevation) and a
+  denser dome that also lights from below the horizon (96 LEDs: 8 rings from -30 to 80 deg x
+  12 azimuths).
 
 Both are then rendered under two environments neither fit saw (``studio`` and ``overcast``)
 and compared with the renderer's image of the true material there (relative RMSE over the
@@ -56,10 +58,7 @@ MATERIALS = {
         {"diffuse": (0.5, 0.1, 0.1), "specular": (0.04, 0.04, 0.04), "roughness": 0.3},
     ),
 }
-BASES = {
-    "halfdiff (default)": ("halfdiff", {}),
-    "halfdiff td4 pd2": ("halfdiff", {"n_theta_h": 24, "n_theta_d": 4, "n_phi_d": 2}),
-}
+BASES = {"halfdiff (default)": ("halfdiff", {})}
 FIT_ENV, NOVEL_ENVS = "sunny", ("studio", "overcast")
 
 
@@ -67,6 +66,14 @@ def led_lights(irradiance: float = 3.0) -> list[PointLights]:
     """One PointLights per LED of the default bench, as seen from the object at the origin."""
     pos = load_config(None).lightstage.led_positions
     return [PointLights(p[None], np.full((1, 3), irradiance)) for p in pos]
+
+
+def dome_lights(irradiance: float = 3.0) -> list[PointLights]:
+    """96 LEDs: 8 rings at -30..80 deg elevation x 12 azimuths (30 deg apart)."""
+    el = np.repeat(np.radians(np.linspace(-30.0, 80.0, 8)), 12)
+    az = np.tile(np.radians(np.arange(12) * 30.0), 8)
+    d = np.stack([np.cos(el) * np.sin(az), np.sin(el), np.cos(el) * np.cos(az)], axis=1)
+    return [PointLights(x[None], np.full((1, 3), irradiance)) for x in d]
 
 
 def rel_rmse(pred: np.ndarray, truth: np.ndarray) -> float:
@@ -90,7 +97,7 @@ def main(argv=None) -> int:
     normals = nm[mask]
     fit_env = make_environment(FIT_ENV, args.env_height)
     novel = {n: make_environment(n, args.env_height) for n in NOVEL_ENVS}
-    leds = led_lights()
+    stages = {"24 LEDs": led_lights(), "96 LEDs": dome_lights()}
 
     def noisy(img):
         return img * (1 + args.noise * rng.normal(size=img.shape)) if args.noise else img
@@ -100,36 +107,35 @@ def main(argv=None) -> int:
         brdf = make_brdf(model, **params)
         truth = {n: render(brdf, normals, env) for n, env in novel.items()}
         single_img = noisy(render(brdf, nm, fit_env))
-        frames = [Frame.from_image(noisy(render(brdf, nm, L)), nm, L) for L in leds]
         for bname, (basis_name, bparams) in BASES.items():
             basis = make_basis(basis_name, **bparams)
             t = time.perf_counter()
             single = fit_brdf(single_img, nm, fit_env, basis=basis, lam="auto", rng=0)
-            t_single = time.perf_counter() - t
-            t = time.perf_counter()
-            multi = fit_frames(frames, basis, lam="auto", tol=1e-4)
-            t_multi = time.perf_counter() - t
-            errs_s = [rel_rmse(predict(basis, single.coefficients, normals, e), truth[n])
-                      for n, e in novel.items()]  # fmt: skip
-            errs_m = [rel_rmse(predict(basis, multi.coefficients, normals, e), truth[n])
-                      for n, e in novel.items()]  # fmt: skip
-            rows.append((mname, bname, *errs_s, *errs_m, multi.lambda_fraction,
-                         multi.choice.mode, t_single, t_multi))  # fmt: skip
-            print(f"  {mname:14s} {bname:20s} single {errs_s} multi {errs_m}", file=sys.stderr)
+            times = [time.perf_counter() - t]
+            errs = [rel_rmse(predict(basis, single.coefficients, normals, e), truth[n])
+                    for n, e in novel.items()]  # fmt: skip
+            for leds in stages.values():
+                frames = [Frame.from_image(noisy(render(brdf, nm, L)), nm, L) for L in leds]
+                t = time.perf_counter()
+                multi = fit_frames(frames, basis, lam="auto", tol=1e-4)
+                times.append(time.perf_counter() - t)
+                errs += [rel_rmse(predict(basis, multi.coefficients, normals, e), truth[n])
+                         for n, e in novel.items()]  # fmt: skip
+            rows.append((mname, bname, errs, times))
+            print(f"  {mname:14s} {bname:20s} {np.round(errs, 4)}", file=sys.stderr, flush=True)
 
     n_pix = int(mask.sum())
     print(f"# issue 6 accuracy: {platform.machine()}, {__import__('os').cpu_count()} cores, "
           f"python {platform.python_version()}, {datetime.now(UTC):%Y-%m-%d %H:%M} UTC")  # fmt: skip
     print(f"# sphere {args.size}x{args.size} ({n_pix} px), env {args.env_height}x"
-          f"{2 * args.env_height}, fit env {FIT_ENV}, {len(leds)} LED frames, noise {args.noise}")  # fmt: skip
-    h = (f"| material | basis | single image: {NOVEL_ENVS[0]} | single: {NOVEL_ENVS[1]} | "
-         f"{len(leds)} LEDs: {NOVEL_ENVS[0]} | {len(leds)} LEDs: {NOVEL_ENVS[1]} | "
-         "lambda (x max) | mode | fit time single / multi (s) |")  # fmt: skip
-    print(h)
-    print("|" + "---|" * 9)
-    for r in rows:
-        print(f"| {r[0]} | {r[1]} | {r[2]:.1%} | {r[3]:.1%} | {r[4]:.1%} | {r[5]:.1%} | "
-              f"{r[6]:g} | {r[7]} | {r[8]:.2f} / {r[9]:.2f} |")  # fmt: skip
+          f"{2 * args.env_height}, fit env {FIT_ENV}, noise {args.noise}; relative RMSE under "
+          "novel lighting")  # fmt: skip
+    cols = [f"{cap}: {env}" for cap in ("single image", *stages) for env in NOVEL_ENVS]
+    print("| material | basis | " + " | ".join(cols) + " | fit time single / 24 / 96 (s) |")
+    print("|" + "---|" * (3 + len(cols)))
+    for m, b, errs, times in rows:
+        cells = " | ".join(f"{e:.1%}" for e in errs)
+        print(f"| {m} | {b} | {cells} | " + " / ".join(f"{t:.1f}" for t in times) + " |")
     return 0
 
 

@@ -227,7 +227,8 @@ class ProbeSpec:
     """Where the chrome ball is and how to read it: ``roi`` (x0, y0, x1, y1) px or ``near_px``
     (u, v) to pick the ball (None: the largest round blob), ``radius_m`` its radius (with a
     calibrated ``camera``, a `calibrate.camera.CameraModel`), ``reflectance`` of the mirror,
-    ``env_height`` of the environment read per frame."""
+    ``env_height`` of the environment read per frame; ``sphere`` a `calibrate.sphere.SphereFit`
+    already known (from ``calibration/probes.json``): then the ball is not searched for."""
 
     roi: tuple[int, int, int, int] | None = None
     near_px: tuple[float, float] | None = None
@@ -235,14 +236,31 @@ class ProbeSpec:
     camera: object | None = None
     reflectance: float = 1.0
     env_height: int = 16
+    sphere: object | None = None
 
 
-def parse_probe(text: str) -> dict:
-    """``auto``, ``x0,y0,x1,y1`` (a region of interest around the ball) or ``u,v`` (a pixel on
-    the ball) -> keyword arguments of `ProbeSpec`."""
+def parse_probe(text: str, camera=None) -> dict:
+    """``auto``, ``x0,y0,x1,y1`` (a region of interest around the ball), ``u,v`` (a pixel on
+    the ball) or a ``probes.json`` of `rig calibrate lights` (the ball's calibrated centre and
+    radius; needs the calibrated ``camera``) -> keyword arguments of `ProbeSpec`."""
     t = text.strip().lower()
     if t == "auto":
         return {}
+    if t.endswith(".json"):
+        from calibrate.io import read_json
+        from calibrate.sphere import sphere_from_truth
+
+        if camera is None:
+            raise ConfigError(f"--probe {text}: a probes.json needs the calibrated --camera")
+        doc = read_json(text, "probes")
+        try:
+            c = doc["chrome_ball"]
+            sphere = sphere_from_truth(
+                np.asarray(c["center_m"], float), float(c["radius_m"]), camera
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"{text}: no usable chrome_ball entry ({exc})") from exc
+        return {"sphere": sphere, "radius_m": float(c["radius_m"])}
     try:
         nums = [float(v) for v in t.split(",")]
     except ValueError:
@@ -262,7 +280,7 @@ def _pixel_views(camera, mask: np.ndarray) -> np.ndarray | None:
     if camera is None:
         return None
     rows, cols = np.nonzero(mask)
-    uv = np.stack([cols + 0.5, rows + 0.5], axis=1).astype(float)
+    uv = np.stack([cols, rows], axis=1).astype(float)  # OpenCV: integer coordinates = centres
     rays = camera.rays_camera(uv) @ camera.R  # camera -> world: R^T r, row-vector form
     return -rays / np.linalg.norm(rays, axis=1, keepdims=True)
 
@@ -353,7 +371,7 @@ def probe_video(
     if not mask.any():
         raise InputError("normal map: the mask is empty (no normal has length >= 0.5)")
     normals = nm[mask] / length[mask][:, None]
-    sphere = None
+    sphere = probe.sphere
     indices, envs, sigs = [], [], []
     for n_read, frame in enumerate(read_frames(source, step=step), start=1):
         if frame.image.shape[:2] != mask.shape:

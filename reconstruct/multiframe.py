@@ -8,7 +8,10 @@ frame contributes P rows of the system A x = b of every colour channel (A from
 
 Two ways to hold the rows, chosen by `choose_mode` from the size of the stacked A:
 
-* ``stacked``: all rows in memory, A (C, N, J) and b (C, N); SpaRSA works on A itself.
+* ``stacked``: all rows in memory, A (C, N, J) and b (C, N): the folds of lambda's
+  cross-validation are cut from the rows and the fit's residual is computed from A itself;
+  SpaRSA iterates on A, or on A^T A formed in one product when A is tall (N >= 2 J, each
+  iteration then costs J^2 instead of 2 N J, as in `reconstruct.fit`).
 * ``streamed``: the normal equations A^T A (C, J, J), A^T b (C, J) and b^T b (C,) summed frame
   by frame (`NormalEquations`), so memory is O(C J^2) however many frames there are; SpaRSA only
   needs products with A^T A (||A dx||^2 = dx^T A^T A dx).
@@ -903,7 +906,11 @@ def fit_frames(
     results = []
     lam_c = {"lambda_fraction": fraction} if fraction is not None else {"lam": value}
     for c in range(C):
-        if A is not None:
+        if A is not None and A.shape[1] >= 2 * J:
+            # tall stacked A: iterate on its normal equations (J^2 per product instead of
+            # 2 N J, as `reconstruct.fit` does); the residual below still comes from A
+            r = sparsa(gram=Gram.from_matrix(A[c], b[c]), debias=debias, **lam_c, **opts)
+        elif A is not None:
             r = sparsa(A[c], b[c], debias=debias, **lam_c, **opts)
         else:
             assert total is not None

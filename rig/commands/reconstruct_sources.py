@@ -32,6 +32,8 @@ import numpy as np
 from rig.errors import ConfigError, InputError
 
 DEFAULT_SESSIONS_DIR = "sessions"
+#: where ``rig reconstruct --session S`` writes the BRDF when no --out is given (in the session)
+SESSION_BRDF = "reconstruct/brdf.npz"
 DEFAULT_MIN_NOVELTY = 0.0
 DEFAULT_VIDEO_ENV_HEIGHT = 16
 
@@ -104,14 +106,14 @@ def frames_from_video(args: argparse.Namespace) -> FrameInput:
         from calibrate.io import read_camera
 
         camera, _ = read_camera(args.camera)
-    if camera is not None and args.probe_radius is None:
-        raise ConfigError("reconstruct: with --camera, give the ball's --probe-radius in metres")
-    spec = ProbeSpec(
-        **parse_probe(args.probe),
-        radius_m=args.probe_radius,
-        camera=camera,
-        env_height=args.probe_env_height,
-    )
+    probe = parse_probe(args.probe, camera)
+    probe.setdefault("radius_m", args.probe_radius)
+    if camera is not None and probe["radius_m"] is None:
+        raise ConfigError(
+            "reconstruct: with --camera, give the ball's --probe-radius in metres or --probe "
+            "calibration/probes.json"
+        )
+    spec = ProbeSpec(**probe, camera=camera, env_height=args.probe_env_height)
     bar = _bar("probe frames", "frame", None, args)
     try:
         frames, report = probe_video(
@@ -141,10 +143,21 @@ def frames_from_video(args: argparse.Namespace) -> FrameInput:
 # --session
 
 
+def sessions_dir(args: argparse.Namespace) -> Path:
+    """--sessions-dir, else $RIG_SESSIONS_DIR, else ./sessions (as `rig capture`)."""
+    import os
+
+    return Path(
+        getattr(args, "sessions_dir", None)
+        or os.environ.get("RIG_SESSIONS_DIR")
+        or DEFAULT_SESSIONS_DIR
+    )
+
+
 class SessionFrames:
     """A lazy `FrameSource` over usable groups of a processed, calibrated session."""
 
-    def __init__(self, root, entries, normals, lights, env_path, views, env_height=None):
+    def __init__(self, root, entries, normals, lights, env_path, views, env_height=None, keep=None):
         self.root = root
         self.entries = entries  # {"file", "angle", "kind": "leds"|"environment", "leds": [...]}
         self.normal_files = normals  # angle -> normals EXR path
@@ -152,6 +165,7 @@ class SessionFrames:
         self.env_path = env_path
         self.views = views  # angle -> (P, 3) world views, or None
         self.env_height = env_height
+        self.keep = keep  # angle -> indices of the masked pixels fitted (--pixels), or None
         self._cache: dict = {}
 
     def __len__(self) -> int:
@@ -197,7 +211,12 @@ class SessionFrames:
             d, irr = self.lights
             lighting = PointLights(d[e["leds"]], irr[e["leds"]])
         views = None if self.views is None else self.views[e["angle"]]
-        return Frame(img[mask], normals, lighting, views=views, name=Path(e["file"]).stem)
+        pixels = img[mask]
+        keep = None if self.keep is None else self.keep.get(e["angle"])
+        if keep is not None:
+            pixels, normals = pixels[keep], normals[keep]
+            views = None if views is None else views[keep]
+        return Frame(pixels, normals, lighting, views=views, name=Path(e["file"]).stem)
 
 
 def _led_indices(pattern: str | None, n_leds: int) -> list[int] | None:
@@ -217,7 +236,7 @@ def frames_from_session(args: argparse.Namespace) -> FrameInput:
     from calibrate.io import read_camera, read_lights
     from capture.video import _pixel_views
 
-    root = Path(args.sessions_dir) / args.session
+    root = sessions_dir(args) / args.session
     if not (root / "session.json").is_file():
         raise InputError(f"session {args.session!r}: no session at {root} (see `rig session ls`)")
     index_path = root / "processed" / "index.json"
@@ -293,11 +312,20 @@ def frames_from_session(args: argparse.Namespace) -> FrameInput:
     if camera is not None:
         views = {a: _pixel_views(camera, m) for a, m in masks.items()}
     light_arrays = None if lights is None else (lights[0], lights[1])
+    # the same number of random pixels (--pixels) of every frame, drawn once per turntable angle
+    keep, n_rows = {}, 0
+    for a, m in masks.items():
+        n_a = int(m.sum())
+        if args.pixels is not None and args.pixels < n_a:
+            rng = np.random.default_rng([args.seed, len(keep)])
+            keep[a] = np.sort(rng.choice(n_a, size=args.pixels, replace=False))
+    for e in entries:
+        n_rows += len(keep[e["angle"]]) if e["angle"] in keep else int(masks[e["angle"]].sum())
     frames = SessionFrames(
-        str(root), entries, normals, light_arrays, str(env_path), views, args.env_height
+        str(root), entries, normals, light_arrays, str(env_path), views, args.env_height, keep
     )
-    sizes = {int(m.sum()) for m in masks.values()}
-    n_masked = min(sizes)
+    frames.n_rows = n_rows
+    n_masked = int(np.mean([int(masks[e["angle"]].sum()) for e in entries]))
     desc = {
         "source": f"session {args.session}",
         "session": str(root),
@@ -306,8 +334,6 @@ def frames_from_session(args: argparse.Namespace) -> FrameInput:
         "angles_deg": sorted(normals),
         "perspective": camera is not None,
     }
-    if len(sizes) == 1:
-        frames = _subsample(frames, n_masked, args.pixels, args.seed)
     return FrameInput(frames, n_masked, desc)
 
 
@@ -382,9 +408,11 @@ def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
     engine = "on Dask" if use_dask else "in this process"
     cv = (f"; lambda chosen on held-out {result.fold_by}s ({result.n_folds} folds)"
           if result.cv_error.size else "")  # fmt: skip
+    head = _summary(fitted, report, meas, out)
+    if result.cv_error.size:  # the single-image wording; here the folds may be whole frames
+        head = head.replace("(auto, held-out pixels)", f"(auto, held-out {result.fold_by}s)")
     print(
-        _summary(fitted, report, meas, out)
-        + f" Multi-frame: {n} frames ({result.n_rows:,} rows), {result.choice.mode} mode "
+        head + f" Multi-frame: {n} frames ({result.n_rows:,} rows), {result.choice.mode} mode "
         f"{engine} because {result.choice.reason}{cv}."
     )
     return 0
@@ -432,11 +460,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--session", help="fit every usable frame of this session (processed, calibrated)"
     )
-    g.add_argument("--sessions-dir", default=DEFAULT_SESSIONS_DIR,
-                   help=f"folder of sessions (default {DEFAULT_SESSIONS_DIR!r})")  # fmt: skip
+    g.add_argument("--sessions-dir", metavar="DIR",
+                   help=f"folder of sessions (default: $RIG_SESSIONS_DIR or ./{DEFAULT_SESSIONS_DIR})")  # fmt: skip
     g.add_argument("--video", help="video file or folder of EXR frames with a chrome ball in view")
     g.add_argument("--probe", default="auto",
-                   help="the chrome ball in the video: auto, x0,y0,x1,y1 (region) or u,v (pixel)")  # fmt: skip
+                   help="the chrome ball in the video: auto, x0,y0,x1,y1 (region), u,v (pixel) "
+                        "or calibration/probes.json (with --camera)")  # fmt: skip
     g.add_argument(
         "--probe-radius", type=float, help="chrome ball radius in metres (with --camera)"
     )
@@ -465,6 +494,12 @@ def install(p: argparse.ArgumentParser, single_image: Callable[[argparse.Namespa
     """Add the multi-frame options to the ``reconstruct`` parser; ``--session`` / ``--video``
     run here, everything else goes to ``single_image`` (the single-image command)."""
     add_arguments(p)
+    for action in p._actions:  # --out: optional with --session (a default place in the session)
+        if action.dest == "out":
+            action.required = False
+            action.help = (
+                f"BRDF file to write (.npz); with --session default <session>/{SESSION_BRDF}"
+            )
 
     def command(args: argparse.Namespace) -> int:
         chosen = [name for name, (wanted, _) in FRAME_SOURCES.items() if wanted(args)]
@@ -477,6 +512,13 @@ def install(p: argparse.ArgumentParser, single_image: Callable[[argparse.Namespa
             )
         if len(chosen) > 1:
             raise ConfigError(f"reconstruct: give one input source, not {', '.join(chosen)}")
+        if args.out is None:
+            if chosen != ["session"]:
+                raise ConfigError(
+                    f"reconstruct: --{chosen[0]} needs --out FILE.npz (the BRDF file to write); "
+                    f"only --session has a default (<session>/{SESSION_BRDF})"
+                )
+            args.out = str(sessions_dir(args) / args.session / SESSION_BRDF)
         if chosen == ["image"]:
             return single_image(args)
         inp = FRAME_SOURCES[chosen[0]][1](args)
