@@ -35,6 +35,9 @@ DEFAULT_SESSIONS_DIR = "sessions"
 #: where ``rig reconstruct --session S`` writes the BRDF when no --out is given (in the session)
 SESSION_BRDF = "reconstruct/brdf.npz"
 DEFAULT_MIN_NOVELTY = 0.0
+#: --pixels of a multi-frame input: random object pixels per frame (50 frames of the default
+#: plan -> 100,000 rows for the 49 functions of the default basis)
+DEFAULT_FRAME_PIXELS = 2000
 DEFAULT_VIDEO_ENV_HEIGHT = 16
 
 
@@ -494,11 +497,18 @@ def install(p: argparse.ArgumentParser, single_image: Callable[[argparse.Namespa
     """Add the multi-frame options to the ``reconstruct`` parser; ``--session`` / ``--video``
     run here, everything else goes to ``single_image`` (the single-image command)."""
     add_arguments(p)
-    for action in p._actions:  # --out: optional with --session (a default place in the session)
-        if action.dest == "out":
+    single_pixels = p.get_default("pixels")
+    for action in p._actions:
+        if action.dest == "out":  # optional with --session (a default place in the session)
             action.required = False
             action.help = (
                 f"BRDF file to write (.npz); with --session default <session>/{SESSION_BRDF}"
+            )
+        elif action.dest == "pixels":  # per frame for multi-frame inputs, with its own default
+            action.default = None
+            action.help = (
+                f"random object pixels used in the fit (default {single_pixels}; per frame with "
+                f"--session / --video, default {DEFAULT_FRAME_PIXELS})"
             )
 
     def command(args: argparse.Namespace) -> int:
@@ -519,6 +529,8 @@ def install(p: argparse.ArgumentParser, single_image: Callable[[argparse.Namespa
                     f"only --session has a default (<session>/{SESSION_BRDF})"
                 )
             args.out = str(sessions_dir(args) / args.session / SESSION_BRDF)
+        if args.pixels is None:
+            args.pixels = single_pixels if chosen == ["image"] else DEFAULT_FRAME_PIXELS
         if chosen == ["image"]:
             return single_image(args)
         inp = FRAME_SOURCES[chosen[0]][1](args)
