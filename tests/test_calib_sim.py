@@ -97,6 +97,7 @@ def test_environment_from_the_chrome_ball(scene, led_frames, lights):
     assert np.median(rel[pe.coverage]) <= 0.05
 
 
+@pytest.mark.slow  # 24 frames rendered per shape, then a depth search of the near-light solve
 @pytest.mark.parametrize(
     ("material", "shape", "bar_deg"),
     [
