@@ -24,6 +24,10 @@ CALIBRATION_STEPS = ("camera", "turntable", "lights", "probe", "normals")
 NOVEL_ENVIRONMENTS = ("sunny", "sunset")
 #: frames shown as measured / fitted / error
 SHOWN_FRAMES = 4
+#: random object pixels per frame behind the per-frame error statistics
+STAT_PIXELS = 4000
+#: environment resolution of the report's re-renders (the fit's default is 64 rows)
+REPORT_ENV_HEIGHT = 32
 
 
 def _fmt(v) -> str:
@@ -264,11 +268,11 @@ def environment_section(root: Path, numbers: dict) -> Section:
     )
 
 
-def _session_frames(root: Path):
+def _session_frames(root: Path, pixels: int | None, env_height: int | None = REPORT_ENV_HEIGHT):
     from rig.commands.reconstruct_sources import frames_from_session
 
-    args = SimpleNamespace(sessions_dir=str(root.parent), session=root.name, pixels=None, seed=0,
-                           env_height=None)  # fmt: skip
+    args = SimpleNamespace(sessions_dir=str(root.parent), session=root.name, pixels=pixels, seed=0,
+                           env_height=env_height)  # fmt: skip
     inp = frames_from_session(args)
     return getattr(inp.frames, "source", inp.frames)
 
@@ -309,26 +313,34 @@ def fit_sections(
     # measured vs fitted, per frame
     progress("measured vs fitted")
     try:
-        source = _session_frames(root)
+        source = _session_frames(root, STAT_PIXELS)
+        full = _session_frames(root, None)
     except InputError as exc:
         source = None
         sections.append(Section("Measured vs fitted", str(exc), status="missing"))
     if source is not None:
         errors, figs = [], []
         n = len(source)
-        show = set(np.linspace(0, n - 1, min(SHOWN_FRAMES, n)).round().astype(int).tolist())
+        show = np.linspace(0, n - 1, min(SHOWN_FRAMES, n)).round().astype(int).tolist()
+        sq_err = sq_ref = 0.0
         for i in range(n):
             fr = source.load(i)
             pred = _predict(brdf, fr.normals, fr.views, fr.lighting)
             errors.append(_rel_rmse(pred, fr.pixels))
-            if i in show:
-                figs.append(_measured_vs_fitted(source, i, fr, pred, errors[-1]))
+            sq_err += float(np.sum((pred - fr.pixels) ** 2))
+            sq_ref += float(np.sum(fr.pixels**2))
+        for i in show:
+            fr = full.load(i)
+            pred = _predict(brdf, fr.normals, fr.views, fr.lighting)
+            figs.append(_measured_vs_fitted(full, i, fr, pred, _rel_rmse(pred, fr.pixels)))
         errors = np.asarray(errors)
         numbers["fit.frames"] = int(n)
         numbers["fit.frame_rel_rmse_median"] = float(np.median(errors))
         numbers["fit.frame_rel_rmse_max"] = float(errors.max())
+        numbers["fit.pooled_rel_rmse"] = float(np.sqrt(sq_err / max(sq_ref, 1e-300)))
         figs.insert(0, Figure("relative RMSE per frame", _error_bars(errors, source), "",
-                              [("median", f"{np.median(errors):.2%}"), ("max", f"{errors.max():.2%}")]))  # fmt: skip
+                              [("median", f"{np.median(errors):.2%}"), ("max", f"{errors.max():.2%}"),
+                               ("all frames pooled", f"{numbers['fit.pooled_rel_rmse']:.2%}")]))  # fmt: skip
         sections.append(Section("Measured vs fitted", f"Every usable frame of the session ({n}) rendered "
                                 "with the fitted BRDF under its own calibrated lighting.", figs))  # fmt: skip
 
@@ -471,7 +483,7 @@ def convergence_section(diag: dict, numbers: dict) -> Section:
     for k, c in enumerate(channels):
         if isinstance(c, dict):
             rows.append((f"channel {k}", f"{c.get('iterations')} iterations, stop: {c.get('stop_reason')}, "
-                         f"gap {_fmt(c.get('gap'))}, nnz {c.get('nnz')}"))  # fmt: skip
+                         f"relative gap {_fmt(c.get('relative_gap'))}, nnz {c.get('nnz')}"))  # fmt: skip
             if c.get("iterations") is not None:
                 numbers[f"sparsa.channel{k}.iterations"] = c.get("iterations")
     if not hist:
@@ -484,17 +496,18 @@ def convergence_section(diag: dict, numbers: dict) -> Section:
     fig, ax = plt.subplots(1, 2, figsize=(9, 3))
     for k, c in enumerate(hist):
         h = c["history"]
-        ax[0].semilogy(
-            np.asarray(h["objective"]) - min(h["objective"]) + 1e-16, label=f"channel {k}"
-        )
-        ax[1].semilogy(np.maximum(np.asarray(h["gap"], float), 1e-16), label=f"channel {k}")
-    ax[0].set_title("objective - final")
+        it = np.asarray(h.get("iteration", range(len(h["objective"]))), float)
+        obj = np.asarray(h["objective"], float)
+        ax[0].semilogy(it, (obj - obj.min()) / max(abs(obj.min()), 1e-300) + 1e-16,
+                       label=f"channel {k}")  # fmt: skip
+        ax[1].semilogy(it, np.maximum(np.asarray(h["gap"], float), 1e-16), label=f"channel {k}")
+    ax[0].set_title("(objective - final) / final")
     ax[1].set_title("relative duality gap")
     for a in ax:
         a.set_xlabel("iteration")
         a.grid(alpha=0.3)
         a.legend()
-    return Section("SpaRSA convergence", "Per colour channel, all continuation stages.",
+    return Section("SpaRSA convergence", "Per colour channel at the final lambda (SpaRSA with continuation; history downsampled).",
                    [Figure("convergence", figure_png(fig))], rows)  # fmt: skip
 
 
