@@ -28,8 +28,10 @@ ARTIFACTS = ROOT / "artifacts"
 
 #: what the figures in docs/benchmarks.md support for the default simulated session
 CAMERA_RMS_PX = 0.2  # issue 5 target, met on the simulated bench
-FRAME_REL_RMSE = 0.10  # measured vs fitted, median over the session's frames
-NOVEL_REL_RMSE = 0.10  # the fitted material vs the true one under environments not in the fit
+FIT_REL_RMSE = 0.10  # measured vs fitted, all frames pooled (6.4% measured on the default session)
+#: the fitted material vs the true one under environments not in the fit: the multi-frame
+#: benchmark's 3% target, doubled as issue 5 allows a chain calibrated from the frames themselves
+NOVEL_REL_RMSE = 0.06
 
 
 def readme_commands() -> list[str]:
@@ -88,7 +90,7 @@ def test_readme_main_command_end_to_end(tmp_path):
     html_path = session / "reconstruct" / "report.html"
     numbers = json.loads((session / "reconstruct" / "report.json").read_text())
     assert numbers["capture.frames"] == len(frames)
-    assert numbers["fit.frame_rel_rmse_median"] <= FRAME_REL_RMSE
+    assert numbers["fit.pooled_rel_rmse"] <= FIT_REL_RMSE
     for env_name in ("sunny", "sunset"):
         assert numbers[f"novel.{env_name}.rel_rmse_vs_truth"] <= NOVEL_REL_RMSE
     assert numbers["plausibility.negative_fraction"] <= 0.01
