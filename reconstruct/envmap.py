@@ -122,7 +122,10 @@ class Environment:
         rows = _overlap(self.height, height)
         cols = _overlap(self.width, width)
         fine = self.radiance * latlong_solid_angles(self.height, self.width)[..., None]
-        coarse = np.einsum("ai,ijc,bj->abc", rows, fine, cols)
+        # rows (h, H) @ fine (H, W, C) @ cols^T (W, w) as two BLAS contractions (a plain einsum
+        # of the three operands loops over all h x w x H x W terms)
+        coarse = np.tensordot(np.tensordot(rows, fine, axes=(1, 0)), cols, axes=(1, 1))
+        coarse = coarse.transpose(0, 2, 1)
         return Environment(coarse / latlong_solid_angles(height, width)[..., None])
 
     def rotated_y(self, angle_rad: float) -> Environment:
