@@ -39,6 +39,16 @@ exposures_s = [0.001, 0.004]
 KILLS = 20
 
 
+def _committed(journal) -> int:
+    """Frames journaled so far (a torn last line is not counted)."""
+    try:
+        text = journal.read_text("utf-8")
+    except FileNotFoundError:
+        return 0
+    return sum(1 for line in text.splitlines(keepends=True)
+               if line.endswith("\n") and '"kind": "frame"' in line)  # fmt: skip
+
+
 def small_scene(tmp_path):
     """The default scene at 160x120 with light supersampling, so a frame takes milliseconds."""
     text = resources.files("sim").joinpath("defaults/scene.toml").read_text("utf-8")
@@ -145,10 +155,15 @@ def test_sigkill_at_random_moments_then_resume(tmp_path):
     committed_before = []
     for i in range(KILLS):
         pid = _spawn_python(cmd) if i == 0 else _fork_main(cmd[3:])
-        # a random moment after the capture has locked its session (the frames are flowing)
+        # a random moment after the capture has locked its session (the frames are flowing):
+        # once 0-2 more frames are committed, then a random fraction of a frame's time, so the
+        # kills spread over the whole plan however fast this machine captures
         while _running(pid) and not _holds_lock(lock, pid):
             time.sleep(0.002)
-        time.sleep(rng.uniform(0.0, 0.5))
+        target = _committed(journal) + int(rng.integers(0, 3))
+        while _running(pid) and _committed(journal) < target:
+            time.sleep(0.002)
+        time.sleep(rng.uniform(0.0, 0.1))
         status = _kill(pid)
         assert status in (signal.SIGKILL, 0), status  # killed, or ended on its own successfully
         records, _ = read_journal(journal)
