@@ -17,10 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import time
-from datetime import UTC, datetime
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -38,21 +35,7 @@ MATERIALS = {
 }
 
 
-def machine() -> str:
-    """'N cores (nproc), CPU model (lscpu "Model name"), python, numpy, UTC date' for the tables."""
-    model = "unknown CPU"
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return (
-        f"{len(os.sched_getaffinity(0))} cores (nproc; shared with other jobs), {model}, "
-        f"python {platform.python_version()}, numpy {np.__version__}, "
-        f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC"
-    )
+from _machine import machine  # noqa: E402  (bench/ is the script's folder)
 
 
 def rel_rmse(a, ref, mask) -> float:

@@ -18,16 +18,14 @@ from untraced runs; their peak memory from a second, traced run of the same sett
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import tempfile
 import time
 import tracemalloc
 import warnings
-from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
+from _machine import machine
 
 from capture.exr import write_exr
 from reconstruct import (
@@ -42,23 +40,6 @@ from reconstruct import (
 )
 from rig.cli import main as rig_main
 from sim.environments import make_environment
-
-
-def machine() -> str:
-    """'N cores (nproc), CPU model (lscpu "Model name"), python, numpy, UTC date' for the tables."""
-    model = "unknown CPU"
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return (
-        f"{len(os.sched_getaffinity(0))} cores (nproc; shared with other jobs), {model}, "
-        f"python {platform.python_version()}, numpy {np.__version__}, "
-        f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC"
-    )
 
 
 def timed(fn):
