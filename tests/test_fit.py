@@ -67,13 +67,18 @@ def test_pixel_subsampling_and_seed(scene):
     )
 
 
-def test_gram_fit_matches_matrix_fit(scene):
+@pytest.fixture
+def ward_system(scene):
+    """(basis, A, b) of a Ward sphere under the test environment."""
     env, normals = scene
     image = render(make_brdf("ward", specular=0.1, alpha=0.2), normals, env)
     basis = make_basis("halfdiff", n_theta_h=8)
     mask = np.linalg.norm(normals, axis=-1) > 0.5
-    A = assemble(basis, normals[mask], None, env)
-    b = image[mask].T
+    return basis, assemble(basis, normals[mask], None, env), image[mask].T
+
+
+def test_gram_fit_matches_matrix_fit(ward_system):
+    basis, A, b = ward_system
     direct = fit_system(A, b, basis, lam="0.001max", tol=1e-9)
     grams = [Gram.from_matrix(A[c], b[c]) for c in range(3)]
     streamed = fit_gram(grams, basis, lam="0.001max", tol=1e-9)
@@ -106,13 +111,8 @@ def test_bad_inputs(scene):
         fit_brdf(image, normals, env, basis="nope")
 
 
-def test_diagnostics_carry_the_sparsa_history_through_the_brdf_file(scene, tmp_path):
-    env, normals = scene
-    image = render(make_brdf("ward", specular=0.1, alpha=0.2), normals, env)
-    basis = make_basis("halfdiff", n_theta_h=8)
-    mask = np.linalg.norm(normals, axis=-1) > 0.5
-    A = assemble(basis, normals[mask], None, env)
-    b = image[mask].T
+def test_diagnostics_carry_the_sparsa_history_through_the_brdf_file(ward_system, tmp_path):
+    basis, A, b = ward_system
     direct = fit_system(A, b, basis, lam="0.001max", tol=1e-9)
     streamed = fit_gram([Gram.from_matrix(A[c], b[c]) for c in range(3)], basis,
                         lam="0.001max", tol=1e-9)  # fmt: skip

@@ -23,20 +23,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from rig.commands import sessions_dir
 from rig.errors import CalibrationError, ConfigError
 
 STEPS = ("camera", "turntable", "lights", "probe", "normals")
-
-
-def _sessions_dir(args: argparse.Namespace) -> Path:
-    return Path(args.sessions_dir or os.environ.get("RIG_SESSIONS_DIR") or "sessions")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -551,7 +547,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
     if args.env_height < 2:
         raise ConfigError(f"--env-height {args.env_height}: must be at least 2")
-    session = open_session(_sessions_dir(args), args.session)
+    session = open_session(sessions_dir(args), args.session)
     try:
         index_path = session.path / "processed" / "index.json"
         if not index_path.is_file():

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import sys
 import time
@@ -40,13 +39,10 @@ from capture.colour import SPACES
 from capture.hdr import WEIGHTINGS
 from capture.process import process_session
 from capture.raw import DEMOSAIC
+from rig.commands import sessions_dir
 from rig.errors import ConfigError, RigError
 
 DNG_OVERHEAD = 8192  # bytes of tags and header beside the 16-bit mosaic (pidng writes ~1 KiB)
-
-
-def _sessions_dir(args: argparse.Namespace) -> Path:
-    return Path(args.sessions_dir or os.environ.get("RIG_SESSIONS_DIR") or "sessions")
 
 
 def _add_sessions_dir(p: argparse.ArgumentParser) -> None:
@@ -214,7 +210,7 @@ def cmd_capture(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     plan = load_plan(args.plan)
     sim = args.sim or args.config is None
-    sessions = _sessions_dir(args)
+    sessions = sessions_dir(args)
     channels = config.lightstage.channels
     limits = dict(
         channels=channels,
@@ -312,7 +308,7 @@ def _write_truth(camera, session, plan, channels: int) -> None:
 
 
 def cmd_process(args: argparse.Namespace) -> int:
-    with open_session(_sessions_dir(args), args.session) as session:
+    with open_session(sessions_dir(args), args.session) as session:
         report = process_session(
             session,
             space=args.space,
@@ -331,9 +327,9 @@ def cmd_process(args: argparse.Namespace) -> int:
 
 
 def cmd_session_ls(args: argparse.Namespace) -> int:
-    rows = list_sessions(_sessions_dir(args))
+    rows = list_sessions(sessions_dir(args))
     if not rows:
-        print(f"no sessions in {_sessions_dir(args)}")
+        print(f"no sessions in {sessions_dir(args)}")
         return 0
     print(f"{'session':<24} {'frames':>13}  {'state':<10} {'plan':<12} created")
     for r in rows:
@@ -348,7 +344,7 @@ def cmd_session_ls(args: argparse.Namespace) -> int:
 
 
 def cmd_session_show(args: argparse.Namespace) -> int:
-    with open_session(_sessions_dir(args), args.session, readonly=True) as session:
+    with open_session(sessions_dir(args), args.session, readonly=True) as session:
         info = session.info()
         frames = list(session.frame_records())
         blocks: dict[str, int] = {}
@@ -368,7 +364,7 @@ def cmd_session_show(args: argparse.Namespace) -> int:
 
 
 def cmd_session_verify(args: argparse.Namespace) -> int:
-    with open_session(_sessions_dir(args), args.session, readonly=True) as session:
+    with open_session(sessions_dir(args), args.session, readonly=True) as session:
         report = session.verify()
     for problem in report.problems:
         print(f"  {problem}")

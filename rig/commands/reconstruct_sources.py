@@ -29,6 +29,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from rig.commands import sessions_dir
 from rig.errors import ConfigError, InputError
 
 DEFAULT_SESSIONS_DIR = "sessions"
@@ -144,17 +145,6 @@ def frames_from_video(args: argparse.Namespace) -> FrameInput:
 
 # ---------------------------------------------------------------------------------------------
 # --session
-
-
-def sessions_dir(args: argparse.Namespace) -> Path:
-    """--sessions-dir, else $RIG_SESSIONS_DIR, else ./sessions (as `rig capture`)."""
-    import os
-
-    return Path(
-        getattr(args, "sessions_dir", None)
-        or os.environ.get("RIG_SESSIONS_DIR")
-        or DEFAULT_SESSIONS_DIR
-    )
 
 
 class SessionFrames:

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from rig.commands import sessions_dir
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -24,10 +25,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_report)
 
 
-def sessions_dir(args: argparse.Namespace) -> Path:
-    return Path(args.sessions_dir or os.environ.get("RIG_SESSIONS_DIR") or "sessions")
-
-
 def contact_sheet(page, width: int = 1600) -> np.ndarray:
     """All the page's figures tiled into one uint8 RGB image, in page order."""
     import cv2
@@ -39,7 +36,7 @@ def contact_sheet(page, width: int = 1600) -> np.ndarray:
             if img is not None:
                 tiles.append(img)
     col_w = width // 3
-    rows, row, used = [], [], 0
+    rows, row = [], []
     for t in tiles:
         t = cv2.resize(
             t, (col_w, max(1, round(t.shape[0] * col_w / t.shape[1]))), interpolation=cv2.INTER_AREA
@@ -48,7 +45,6 @@ def contact_sheet(page, width: int = 1600) -> np.ndarray:
         if len(row) == 3:
             rows.append(row)
             row = []
-        used += 1
     if row:
         rows.append(row)
     lines = []

@@ -8,11 +8,11 @@ missing), so after a failure or Ctrl-C the same command carries on where it stop
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
 
+from rig.commands import sessions_dir
 from rig.errors import RigError
 
 
@@ -41,8 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def session_root(args: argparse.Namespace) -> Path:
-    base = args.sessions_dir or os.environ.get("RIG_SESSIONS_DIR") or "sessions"
-    return Path(base) / args.session
+    return sessions_dir(args) / args.session
 
 
 def brdf_path(args: argparse.Namespace) -> Path:

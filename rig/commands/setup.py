@@ -5,12 +5,12 @@ what is wrong and what to do about it."""
 from __future__ import annotations
 
 import argparse
-import os
 import shutil
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from rig.commands import sessions_dir
 from rig.errors import ConfigError, RigError
 
 #: free space doctor asks for beyond what the plan needs (processing writes EXRs beside the raws)
@@ -237,7 +237,7 @@ def cmd_doctor(args: argparse.Namespace) -> int:
         plan = None
     checks += _check_devices(config, sim)
     checks.append(_check_camera(config, sim))
-    sessions = Path(args.sessions_dir or os.environ.get("RIG_SESSIONS_DIR") or "sessions")
+    sessions = sessions_dir(args)
     if plan is not None:
         checks.append(_check_disk(plan, config, sessions.resolve(), sim))
     for c in checks:

@@ -73,13 +73,11 @@ def _thumb(image: np.ndarray, width: int = 320) -> np.ndarray:
 
 def capture_section(root: Path, numbers: dict) -> Section:
     from capture.exr import read_exr
+    from capture.session import open_session
 
-    info = _read_json(root / "session.json")
-    frames = [
-        json.loads(line)
-        for line in (root / "journal.jsonl").read_text("utf-8").splitlines()
-        if line.strip() and json.loads(line).get("kind") == "frame"
-    ]
+    with open_session(root.parent, root.name, readonly=True) as session:
+        info = session.info()
+        frames = [f.record for f in session.frame_records()]  # committed, voided ones left out
     blocks: dict[str, int] = {}
     for f in frames:
         blocks[f.get("block", "?")] = blocks.get(f.get("block", "?"), 0) + 1
@@ -441,11 +439,9 @@ def novel_lighting_section(root: Path, brdf, numbers: dict) -> Section:
     normals = render_sphere_normals(size)
     mask = np.linalg.norm(normals, axis=2) > 0.5
     truth = None
-    scene = root / "truth" / "scene.json"
-    if scene.is_file():
-        mat = dict(_read_json(scene).get("object", {}).get("material", {}))
-        if mat:
-            truth = make_brdf(mat.pop("model"), **mat)
+    mat = dict((_truth(root) or {}).get("object", {}).get("material", {}))
+    if mat:
+        truth = make_brdf(mat.pop("model"), **mat)
     figs = []
     for name in NOVEL_ENVIRONMENTS:
         env = make_environment(name, height=32, seed=0)
