@@ -41,12 +41,7 @@ KILLS = 20
 
 def _committed(journal) -> int:
     """Frames journaled so far (a torn last line is not counted)."""
-    try:
-        text = journal.read_text("utf-8")
-    except FileNotFoundError:
-        return 0
-    return sum(1 for line in text.splitlines(keepends=True)
-               if line.endswith("\n") and '"kind": "frame"' in line)  # fmt: skip
+    return sum(r["kind"] == "frame" for r in read_journal(journal)[0])
 
 
 def small_scene(tmp_path):

@@ -29,7 +29,7 @@ def test_init_writes_a_bench_and_plan_that_parse(tmp_path, capsys):
     assert (cfg.lightstage.led_positions == default.lightstage.led_positions).all()
     mine, builtin = load_plan(tmp_path / "plan.toml"), load_plan(None)
     assert (mine.name, mine.blocks) == (builtin.name, builtin.blocks)
-    # every line that is not a comment is valid TOML on its own file: comments explain, not hide
+    # the commented file is still plain TOML to any reader
     assert tomllib.loads((tmp_path / "rig.toml").read_text())["turntable"]["dialect"] == "rig"
 
 
