@@ -94,7 +94,6 @@ def solvers(A, b, lam):
     from sklearn.linear_model import Lasso
 
     n = A.shape[0]
-    gram = Gram.from_matrix(A, b)
 
     def sk(tol):
         with warnings.catch_warnings():
@@ -115,8 +114,8 @@ def solvers(A, b, lam):
 
     return {
         "SpaRSA (A, b)": lambda tol: sparsa(A, b, lam=lam, tol=tol, max_iter=100_000).x,
-        "SpaRSA (A^T A, A^T b)": lambda tol: (
-            sparsa(gram=gram, lam=lam, tol=tol, max_iter=100_000).x
+        "SpaRSA (A^T A, A^T b; forming them included)": lambda tol: (
+            sparsa(gram=Gram.from_matrix(A, b), lam=lam, tol=tol, max_iter=100_000).x
         ),
         "scikit-learn Lasso": sk,
         "celer": ce,

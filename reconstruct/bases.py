@@ -285,11 +285,13 @@ class HalfDiffBasis:
     def scale(self, cos_i: np.ndarray, cos_o: np.ndarray) -> np.ndarray:
         """Factor (N,) every lobe (not the Lambertian term) is multiplied by: 1 for "none";
         1 / (4 max(cos_i, f) max(cos_o, f)) for "microfacet" (f = cos_floor), the microfacet
-        denominator, symmetric in i and o so reciprocity is kept."""
+        denominator, symmetric in i and o so reciprocity is kept. With f = 0 a direction on or
+        below the horizon (where every function is zero) gets 0, not a division by zero."""
         if self.lobe_scale == "none":
             return np.ones(np.shape(cos_i))
         f = self.cos_floor
-        return 0.25 / (np.maximum(cos_i, f) * np.maximum(cos_o, f))
+        den = np.maximum(cos_i, f) * np.maximum(cos_o, f)
+        return np.divide(0.25, den, out=np.zeros(np.shape(den)), where=den > 0)
 
     def penalty(self) -> np.ndarray:
         """(J,) L1 weights: 1 for the Lambertian term and the theta_h-only lobes, growing by

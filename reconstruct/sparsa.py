@@ -1,7 +1,8 @@
-"""SpaRSA for the weighted lasso ``min_x 1/2 ||A x - b||^2 + lam sum_j w_j |x_j|`` (pure numpy).
+"""SpaRSA for the weighted lasso ``min_x 1/2 ||A x - b||^2 + lam sum_j w_j |x_j|`` (numba loop).
 
 Wright, Nowak & Figueiredo, "Sparse reconstruction by separable approximation", IEEE TSP 2009
-(and their SpaRSA.m 2.0), as NOTES.md summarises:
+(and their SpaRSA.m 2.0), as NOTES.md summarises (the iterations run compiled, in
+`reconstruct.kernels.sparsa_loop`; this module validates, scales, debiases and reports):
 
 * step ``x+ = S(x - g / alpha, lam w / alpha)``, g = A^T (A x - b), S the soft threshold;
 * alpha from Barzilai-Borwein, ``||A dx||^2 / ||dx||^2``, clipped to [1e-30, 1e30], reset to 1 at
@@ -31,7 +32,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from reconstruct.kernels import (
+    STOP_GAP,
+    STOP_MAX_ITER,
+    STOP_OBJECTIVE,
+    lasso_gap,
+    sparsa_loop,
+)
 from rig.errors import ConfigError, InputError
+
+_STOP_REASONS = {STOP_MAX_ITER: "max_iter", STOP_GAP: "gap", STOP_OBJECTIVE: "objective"}
 
 M_NONMONOTONE = 5
 SIGMA = 0.01
@@ -170,8 +180,8 @@ def parse_lambda(spec) -> tuple[str, float]:
 
 
 class _Operator:
-    """x -> image of x (A x for a matrix, A^T A x for a Gram) and the quantities built on it,
-    all in the column-scaled variables."""
+    """The problem in the column-scaled variables: the matrix A (or the Gram A^T A), A^T b and
+    b^T b that the compiled loop (`reconstruct.kernels.sparsa_loop`) works on."""
 
     def __init__(self, A, b, gram: Gram | None, scale: np.ndarray):
         self.scale = scale
@@ -185,46 +195,6 @@ class _Operator:
             self.G = gram.ata / np.outer(scale, scale)
             self.atb = gram.atb / scale
             self.btb = gram.btb
-
-    def apply(self, x):
-        return self.A @ x if self.A is not None else self.G @ x
-
-    def grad(self, x, u):
-        """A^T (A x - b)."""
-        if self.A is not None:
-            return self.A.T @ (u - self.b)
-        return u - self.atb
-
-    def loss(self, x, u):
-        """1/2 ||A x - b||^2 (>= 0)."""
-        if self.A is not None:
-            r = u - self.b
-            return 0.5 * float(r @ r)
-        return max(0.0, 0.5 * (float(x @ u) - 2.0 * float(self.atb @ x) + self.btb))
-
-    def quad(self, dx, du):
-        """||A dx||^2."""
-        return float(du @ du) if self.A is not None else float(dx @ du)
-
-    def btr(self, x):
-        """b^T r with r = b - A x."""
-        return self.btb - float(self.atb @ x)
-
-
-def _soft(v, t):
-    return np.sign(v) * np.maximum(np.abs(v) - t, 0.0)
-
-
-def _gap(op: _Operator, x, loss, g, lam_w):
-    """(primal objective, relative duality gap) at x with loss = 1/2 ||A x - b||^2; the dual
-    point is r scaled by s so that |A^T (s r)| <= lam w, dual = s b^T r - s^2 / 2 ||r||^2."""
-    primal = loss + float(lam_w @ np.abs(x))
-    worst = float(np.max(np.abs(g) / lam_w)) if g.size else 0.0  # max |A^T r|_j / (lam w_j)
-    s = 1.0 if worst <= 1.0 else 1.0 / worst
-    dual = s * op.btr(x) - s * s * loss
-    if primal <= 0:
-        return primal, 0.0
-    return primal, max(0.0, (primal - dual) / primal)
 
 
 def sparsa(
@@ -298,105 +268,27 @@ def sparsa(
 
     z = np.zeros(J) if x0 is None else np.asarray(x0, dtype=float).reshape(J) * scale
     z[dead] = 0.0
-    objs, gaps, nnzs = [], [], []
-    if lam_final >= lam_max and x0 is None:
-        u = op.apply(z)
-        g = op.grad(z, u)
-        p, gp = _gap(op, z, op.loss(z, u), g, lam_final * lam_w_unit)
+    if lam_final >= lam_max and x0 is None:  # x = 0 is optimal: residual b, gradient -A^T b
+        p, gp = lasso_gap(op.atb, op.btb, z, 0.5 * op.btb, -op.atb, lam_final * lam_w_unit)
         return SparsaResult(
             np.zeros(J), np.array([p]), np.array([gp]), np.array([0]), "zero", 0,
             lam_final, lam_max, False,
         )  # fmt: skip
 
-    u = op.apply(z)
-    g = op.grad(z, u)
-    iterations = 0
-    stop = "max_iter"
-    if continuation:
-        lam_k = max(lam_final, CONTINUATION_FACTOR * float(np.max(np.abs(g) / lam_w_unit)))
-    else:
-        lam_k = lam_final
-    while True:
-        final_stage = lam_k <= lam_final
-        stage_tol = tol if final_stage else max(tol, 1e-2)
-        lw = lam_k * lam_w_unit
-        alpha = 1.0
-        loss = op.loss(z, u)
-        phi = loss + float(lw @ np.abs(z))
-        history = [phi]
-        best = [phi]  # best objective so far (the acceptance is non-monotone)
-        prev_phi = phi
-        while iterations < max_iter:
-            # one SpaRSA iteration with safeguarded acceptance
-            while True:
-                z_new = _soft(z - g / alpha, lw / alpha)
-                z_new[dead] = 0.0
-                dz = z_new - z
-                dz2 = float(dz @ dz)
-                if dz2 == 0.0:
-                    break
-                du = op.apply(dz)
-                u_new = u + du
-                loss_new = op.loss(z_new, u_new)
-                phi_new = loss_new + float(lw @ np.abs(z_new))
-                if phi_new <= max(history[-M_NONMONOTONE:]) - 0.5 * SIGMA * alpha * dz2:
-                    break
-                alpha = min(ALPHA_MAX, 2.0 * alpha)
-                if alpha >= ALPHA_MAX:
-                    break
-            iterations += 1
-            if dz2 == 0.0:
-                phi_new, u_new, loss_new = phi, u, loss
-                z_new = z
-                quad = 0.0
-            else:
-                quad = op.quad(dz, du)
-            z, u, phi, loss = z_new, u_new, phi_new, loss_new
-            g = op.grad(z, u)
-            history.append(phi)
-            if dz2 > 0:
-                alpha = min(ALPHA_MAX, max(ALPHA_MIN, quad / dz2))
-            primal, rel_gap = _gap(op, z, loss, g, lw)
-            if final_stage:
-                objs.append(primal)
-                gaps.append(rel_gap)
-            else:  # the history is measured at the final lambda in every stage
-                p_final, gap_final = _gap(op, z, loss, g, lam_final * lam_w_unit)
-                objs.append(p_final)
-                gaps.append(gap_final)
-            nnzs.append(int(np.count_nonzero(z)))
-            if rel_gap <= stage_tol:
-                stop = "gap"
-                break
-            if dz2 == 0.0 or abs(prev_phi - phi) <= 1e-15 * max(abs(phi), 1e-300):
-                stop = "objective"
-                break
-            best.append(min(best[-1], phi))
-            obj_tol = None if tol_objective is None else (
-                tol_objective if final_stage else max(tol_objective, 1e-3))  # fmt: skip
-            if (
-                obj_tol is not None
-                and len(best) > OBJECTIVE_WINDOW
-                and best[-OBJECTIVE_WINDOW - 1] - best[-1] <= obj_tol * abs(best[-1])
-            ):
-                stop = "objective"
-                break
-            prev_phi = phi
-        if final_stage or iterations >= max_iter:
-            if iterations >= max_iter and not (final_stage and stop in ("gap", "objective")):
-                stop = "max_iter"
-            break
-        lam_k = max(
-            lam_final,
-            CONTINUATION_FACTOR * min(lam_k, float(np.max(np.abs(g) / lam_w_unit))),
-        )
-        stop = "max_iter"
+    M = op.G if op.A is None else op.A
+    z, objs, gaps, nnzs, iterations, code = sparsa_loop(
+        op.A is None, np.ascontiguousarray(M), np.zeros(0) if op.A is None else op.b,
+        op.atb, op.btb, lam_w_unit, float(lam_final), dead, z, float(tol),
+        -1.0 if tol_objective is None else float(tol_objective), int(max_iter), bool(continuation),
+        M_NONMONOTONE, SIGMA, ALPHA_MIN, ALPHA_MAX, CONTINUATION_FACTOR, OBJECTIVE_WINDOW,
+    )  # fmt: skip
+    stop = _STOP_REASONS[code]
 
     if debias and np.any(z != 0):
         z = _debias(op, z)
     x = z / scale
     return SparsaResult(
-        x, np.asarray(objs), np.asarray(gaps), np.asarray(nnzs, dtype=int), stop, iterations,
+        x, objs.copy(), gaps.copy(), nnzs.astype(int), stop, int(iterations),
         float(lam_final), lam_max, bool(debias),
     )  # fmt: skip
 

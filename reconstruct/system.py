@@ -1,4 +1,4 @@
-"""The system matrix A of the sparse BRDF fit (DESIGN.md section 3), pure numpy/scipy.
+"""The system matrix A of the sparse BRDF fit (DESIGN.md section 3), pure numpy (and numba for the halfdiff loop).
 
 ``A[c, p, j] = sum_d W[d, c] B_j(w_d, v_p) max(0, n_p . w_d)`` with W = lighting.weighted
 (radiance x solid angle for an `Environment`, irradiance for `PointLights`), one matrix per colour
@@ -11,9 +11,9 @@ channel c because the lighting differs per channel; the image is b[c] = A[c] @ x
   (one small batched matrix product over lighting directions, Chebyshev recurrences for the
   cosines) times a per-pixel table of Legendre values: K + M one-dimensional tables per
   direction instead of K L (L+1)/2 function values.
-* ``halfdiff``: every (pixel, direction) point touches two theta_h hats only, so a row is a sparse
-  (hats) times dense (theta_d / phi_d factors x weights) product; points below the horizon are
-  dropped before any work.
+* ``halfdiff``: every (pixel, direction) point touches two theta_h hats only; one compiled loop
+  per pixel (`reconstruct.kernels`, numba, parallel over pixels) adds each point into those two
+  hats' theta_d / phi_d terms; points below either horizon are skipped.
 
 `assemble_direct` is the straightforward per-function quadrature through ``basis.eval``: the
 reference for tests and benchmarks only.
@@ -25,22 +25,21 @@ which rows were taken.
 
 from __future__ import annotations
 
-import math
+import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-import scipy.sparse as sp
 
 from reconstruct.bases import (
     HalfDiffBasis,
     PaperBasis,
     chebyshev_cos,
-    half_diff_cosines,
-    hat_weights,
     sh_index,
     sh_legendre,
 )
 from reconstruct.frames import tangent_frame
+from reconstruct.kernels import halfdiff_rows_into
 from rig.errors import ConfigError, InputError
 
 _BUDGET_BYTES = 192 * 2**20  # working memory per chunk
@@ -207,37 +206,28 @@ def _assemble_paper(basis: PaperBasis, n, v, d, w, dt, chunk_pixels, progress=No
 
 
 def _assemble_halfdiff(basis: HalfDiffBasis, n, v, d, w, dt, chunk_pixels, progress=None):
-    P, C, D = n.shape[0], w.shape[1], d.shape[0]
-    NA, BM = basis.n_theta_h, basis.n_theta_d * basis.n_phi_d
-    out = np.zeros((C, P, basis.n_functions), dtype=dt)
-    size = chunk_pixels or max(1, _BUDGET_BYTES // max(1, 8 * D * (2 * C * BM + 24)))
-    for sl in _chunks(P, size):
-        frames = tangent_frame(n[sl])  # (p, 3, 3)
-        p = frames.shape[0]
-        wi = (frames.reshape(p * 3, 3) @ d.T).reshape(p, 3, D)  # local light directions
-        wo = np.einsum("pij,pj->pi", frames, v[sl])  # (p, 3)
-        active = (wi[:, 2, :] > 0) & (wo[:, 2] > 0)[:, None]
-        pp, dd = np.nonzero(active)
-        wia = wi[pp, :, dd]  # (n_act, 3)
-        cos = wia[:, 2]
-        lam = w[dd] * cos[:, None]  # (n_act, C)
-        out[:, sl, 0] = (
-            np.stack([np.bincount(pp, weights=lam[:, c], minlength=p) for c in range(C)]) / math.pi
-        )
-        uh, cd, c2 = half_diff_cosines(wia, wo[pp])
-        a, t = hat_weights(uh, NA)
-        fac = basis.factors(cd, c2)  # (BM, n_act)
-        lam = lam * basis.scale(cos, wo[pp, 2])[:, None]
-        g = (lam.T[:, None, :] * fac[None, :, :]).reshape(C * BM, -1).T  # (n_act, C*BM)
-        k = np.arange(len(pp))
-        rows = np.concatenate([pp * NA + a, pp * NA + a + 1])
-        s = sp.csr_array(
-            (np.concatenate([1.0 - t, t]), (rows, np.concatenate([k, k]))), shape=(p * NA, len(pp))
-        )
-        res = np.asarray(s @ g).reshape(p, NA, C, BM)  # (p, A, C, BM)
-        out[:, sl, 1:] = np.moveaxis(res, 2, 0).reshape(C, p, NA * BM)
-        _report(progress, sl)
-    return out
+    P, C = n.shape[0], w.shape[1]
+    out = np.zeros((C, P, basis.n_functions), dtype=np.float64)
+    size = chunk_pixels or 512  # the kernel needs no working memory; blocks pace the progress
+
+    def rows(sl: slice) -> np.ndarray:
+        block = np.zeros((C, sl.stop - sl.start, basis.n_functions))
+        halfdiff_rows_into(tangent_frame(n[sl]), v[sl], d, w, basis, block)
+        return block
+
+    # the compiled loop releases the GIL: one thread per core, blocks in order
+    with ThreadPoolExecutor(max_workers=_cores()) as pool:
+        for sl, block in zip(list(_chunks(P, size)), pool.map(rows, _chunks(P, size)), strict=True):
+            out[:, sl] = block
+            _report(progress, sl)
+    return out.astype(dt, copy=False)
+
+
+def _cores() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
 
 
 __all__ = ["assemble", "assemble_direct", "select_pixels"]

@@ -19,6 +19,8 @@ BASES = [
     ("paper", {"n_bands": 6, "n_cosines": 5}),
     ("halfdiff", {"n_theta_h": 7, "n_theta_d": 3, "n_phi_d": 2}),
     ("halfdiff", {"n_theta_h": 5, "n_theta_d": 2, "lobe_scale": "microfacet"}),
+    ("halfdiff", {"n_theta_h": 6, "n_theta_d": 1, "n_phi_d": 3, "lobe_scale": "none"}),
+    ("halfdiff", {"n_theta_h": 4, "n_theta_d": 4, "cos_floor": 0.0}),
 ]
 
 
@@ -35,6 +37,18 @@ def test_fast_equals_direct_float64(name, params, views):
     assert fast.shape == (3, 60, basis.n_functions)
     np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-10 * np.abs(ref).max())
     assert np.abs(ref).max() > 0.1
+
+
+@pytest.mark.parametrize(("name", "params"), BASES)
+def test_degenerate_geometry_equals_direct(name, params):
+    """Half vector on the normal (light = view = normal), grazing light, light behind."""
+    n = np.array([[0.0, 0.0, 1.0], [0.0, 0.6, 0.8], [0.0, 0.0, 1.0]])
+    dirs = np.array([[0.0, 0.0, 1.0], [0.0, 0.6, 0.8], [1.0, 0.0, 1e-9], [0.0, 0.0, -1.0]])
+    lights = PointLights(dirs, np.ones((4, 3)))
+    views = np.array([[0.0, 0.0, 1.0], [0.0, 0.6, 0.8], [0.0, 0.0, 1.0]])
+    basis = make_basis(name, **params)
+    ref = assemble_direct(basis, n, views, lights)
+    np.testing.assert_allclose(assemble(basis, n, views, lights), ref, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize(("name", "params"), BASES)

@@ -1,0 +1,281 @@
+"""Compiled inner loops of the system-matrix assembly (numba; pure functions on arrays).
+
+The halfdiff rows touch every (pixel, lighting direction) pair: ~40 million points for 10,000
+pixels under a 64 x 128 map. As numpy array expressions each point costs a dozen temporaries and
+a sparse scatter; one fused loop per pixel does the same arithmetic in registers. The loop
+releases the GIL, so callers run pixel blocks on threads (`reconstruct.system`); numba's own
+parallel layer is not used: its GNU OpenMP backend kills a forked child that calls it again.
+
+`halfdiff_rows` is the same arithmetic as `reconstruct.bases.half_diff_cosines`, `hat_weights`,
+`HalfDiffBasis.factors` and `HalfDiffBasis.scale`, point by point; tests compare it with the
+direct per-function quadrature through `HalfDiffBasis.eval`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def halfdiff_rows(frames, views, dirs, weights, n_theta_h, n_theta_d, n_phi_d, cos_floor, out):
+    """Accumulate halfdiff system-matrix rows into ``out`` (C, P, J), zero on entry.
+
+    frames (P, 3, 3): rows (t, b, n) of each pixel's tangent frame; views (P, 3) world unit
+    directions to the camera; dirs (D, 3) world unit lighting directions; weights (D, C)
+    radiance x solid angle (or irradiance) per channel. ``cos_floor < 0`` means lobe_scale
+    "none"; otherwise the microfacet scale 1 / (4 max(cos_i, f) max(cos_o, f)).
+    """
+    n_pix = frames.shape[0]
+    n_dir = dirs.shape[0]
+    n_ch = weights.shape[1]
+    bm = n_theta_d * n_phi_d
+    half_pi = 0.5 * math.pi
+    inv_pi = 1.0 / math.pi
+    for p in range(n_pix):
+        f = frames[p]
+        vx, vy, vz = views[p, 0], views[p, 1], views[p, 2]
+        ox = f[0, 0] * vx + f[0, 1] * vy + f[0, 2] * vz
+        oy = f[1, 0] * vx + f[1, 1] * vy + f[1, 2] * vz
+        oz = f[2, 0] * vx + f[2, 1] * vy + f[2, 2] * vz
+        if oz <= 0.0:
+            continue
+        gb = np.empty(n_theta_d)
+        gm = np.empty(n_phi_d)
+        if cos_floor >= 0.0:
+            so = max(oz, cos_floor)
+        else:
+            so = 1.0
+        for k in range(n_dir):
+            dx0, dy0, dz0 = dirs[k, 0], dirs[k, 1], dirs[k, 2]
+            iz = f[2, 0] * dx0 + f[2, 1] * dy0 + f[2, 2] * dz0
+            if iz <= 0.0:
+                continue
+            ix = f[0, 0] * dx0 + f[0, 1] * dy0 + f[0, 2] * dz0
+            iy = f[1, 0] * dx0 + f[1, 1] * dy0 + f[1, 2] * dz0
+            # half vector and the angles (as in bases.half_diff_cosines)
+            sx, sy, sz = ix + ox, iy + oy, iz + oz
+            ns = math.sqrt(sx * sx + sy * sy + sz * sz)
+            if ns <= 0.0:
+                ns = 1.0
+            hx, hy, hz = sx / ns, sy / ns, sz / ns
+            cd = min(1.0, max(-1.0, ix * hx + iy * hy + iz * hz))
+            uh = math.sqrt(math.acos(min(1.0, max(-1.0, hz))) / half_pi)
+            hxy = math.sqrt(hx * hx + hy * hy)
+            if hxy > 1e-12:
+                cph, sph = hx / hxy, hy / hxy
+            else:
+                cph, sph = 1.0, 0.0
+            ddx = ix * (hz * cph) + iy * (hz * sph) + iz * (-hxy)
+            ddy = ix * (-sph) + iy * cph
+            r2 = ddx * ddx + ddy * ddy
+            c2 = (ddx * ddx - ddy * ddy) / r2 if r2 > 1e-300 else 1.0
+            # hats on u_h (as in bases.hat_weights)
+            g = min(1.0, max(0.0, uh)) * (n_theta_h - 1)
+            a = min(int(g), n_theta_h - 2)  # g >= 0: truncation is the floor
+            t = g - a
+            # factor tables cos(2 b theta_d), cos(2 m phi_d) by Chebyshev recurrences
+            x2 = 2.0 * cd * cd - 1.0
+            for b in range(n_theta_d):
+                gb[b] = 1.0 if b == 0 else (x2 if b == 1 else 2.0 * x2 * gb[b - 1] - gb[b - 2])
+            for m in range(n_phi_d):
+                gm[m] = 1.0 if m == 0 else (c2 if m == 1 else 2.0 * c2 * gm[m - 1] - gm[m - 2])
+            if cos_floor >= 0.0:
+                scale = 0.25 / (max(iz, cos_floor) * so)
+            else:
+                scale = 1.0
+            j0 = 1 + a * bm
+            for c in range(n_ch):
+                lam = weights[k, c] * iz
+                out[c, p, 0] += lam * inv_pi
+                lo = lam * scale * (1.0 - t)
+                hi = lam * scale * t
+                for b in range(n_theta_d):
+                    for m in range(n_phi_d):
+                        fac = gb[b] * gm[m]
+                        j = j0 + b * n_phi_d + m
+                        out[c, p, j] += lo * fac
+                        out[c, p, j + bm] += hi * fac
+
+
+def halfdiff_rows_into(frames, views, dirs, weights, basis, out) -> None:
+    """`halfdiff_rows` for a `HalfDiffBasis` (``out`` (C, P, J) float64, zeroed).
+
+    Inputs are passed as writeable C-contiguous float64 (numba compiles one version per array
+    type, and a read-only array is another type: this keeps it to the one cached version)."""
+    floor = -1.0 if basis.lobe_scale == "none" else float(basis.cos_floor)
+
+    def arr(x):
+        return np.require(x, dtype=np.float64, requirements=["C", "W"])
+
+    halfdiff_rows(
+        arr(frames),
+        arr(views),
+        arr(dirs),
+        arr(weights),
+        int(basis.n_theta_h),
+        int(basis.n_theta_d),
+        int(basis.n_phi_d),
+        floor,
+        out,
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# SpaRSA iterations (reconstruct.sparsa validates, scales and wraps; this is the loop itself)
+
+STOP_MAX_ITER, STOP_GAP, STOP_OBJECTIVE = 0, 1, 2
+
+
+@njit(cache=True)
+def _matvec(M, x):
+    return np.dot(M, x)
+
+
+@njit(cache=True)
+def lasso_gap(atb, btb, x, loss, g, lam_w):
+    """(primal, relative duality gap) at x; the dual point is the residual scaled into the dual
+    feasible set: s = min(1, 1 / max_j |A^T r|_j / lam w_j), dual = s b^T r - s^2 loss."""
+    primal = loss + np.dot(lam_w, np.abs(x))
+    worst = np.max(np.abs(g) / lam_w) if g.size else 0.0
+    s = 1.0 if worst <= 1.0 else 1.0 / worst
+    dual = s * (btb - np.dot(atb, x)) - s * s * loss
+    if primal <= 0.0:
+        return primal, 0.0
+    return primal, max(0.0, (primal - dual) / primal)
+
+
+@njit(cache=True)
+def _loss(gram, b, atb, btb, x, u):
+    """1/2 ||A x - b||^2 from u = A x (matrix) or u = A^T A x (Gram)."""
+    if gram:
+        return max(0.0, 0.5 * (np.dot(x, u) - 2.0 * np.dot(atb, x) + btb))
+    r = u - b
+    return 0.5 * np.dot(r, r)
+
+
+@njit(cache=True)
+def _grad(gram, M, b, atb, u):
+    """A^T (A x - b)."""
+    if gram:
+        return u - atb
+    return np.dot(u - b, M)
+
+
+@njit(cache=True)
+def sparsa_loop(
+    gram, M, b, atb, btb, lam_w_unit, lam_final, dead, z, tol, tol_objective, max_iter,
+    continuation, m_nonmonotone, sigma, alpha_min, alpha_max, cont_factor, window,
+):  # fmt: skip
+    """SpaRSA with BB steps, safeguarded non-monotone acceptance and continuation, in the
+    column-scaled variables z (modified in place and returned).
+
+    ``gram``: M is A^T A (J, J) (else A (n, J) with b). ``tol_objective < 0``: no objective
+    stop. Returns (z, objectives, gaps, nnz per iteration (measured at lam_final), iterations,
+    stop code `STOP_*`).
+    """
+    objs = np.empty(max_iter)
+    gaps = np.empty(max_iter)
+    nnzs = np.empty(max_iter, dtype=np.int64)
+    hist = np.empty(max_iter + 1)  # objectives of the current stage, for the acceptance test
+    best = np.empty(max_iter + 1)  # best objective so far in the stage
+    u = _matvec(M, z)
+    g = _grad(gram, M, b, atb, u)
+    z_new, u_new, du = z.copy(), u.copy(), u.copy()
+    loss_new = phi_new = 0.0
+    iterations = 0
+    stop = STOP_MAX_ITER
+    lam_k = lam_final
+    if continuation:
+        lam_k = max(lam_final, cont_factor * np.max(np.abs(g) / lam_w_unit))
+    while True:
+        final_stage = lam_k <= lam_final
+        stage_tol = tol if final_stage else max(tol, 1e-2)
+        obj_tol = -1.0
+        if tol_objective > 0:
+            obj_tol = tol_objective if final_stage else max(tol_objective, 1e-3)
+        lw = lam_k * lam_w_unit
+        lw_final = lam_final * lam_w_unit
+        alpha = 1.0
+        loss = _loss(gram, b, atb, btb, z, u)
+        phi = loss + np.dot(lw, np.abs(z))
+        hist[0] = phi
+        n_hist = 1
+        best[0] = phi
+        n_best = 1
+        prev_phi = phi
+        while iterations < max_iter:
+            ref = hist[max(0, n_hist - m_nonmonotone) : n_hist].max()
+            while True:
+                v = z - g / alpha
+                z_new = np.sign(v) * np.maximum(np.abs(v) - lw / alpha, 0.0)
+                z_new[dead] = 0.0
+                dz = z_new - z
+                dz2 = np.dot(dz, dz)
+                if dz2 == 0.0:
+                    break
+                du = _matvec(M, dz)
+                u_new = u + du
+                loss_new = _loss(gram, b, atb, btb, z_new, u_new)
+                phi_new = loss_new + np.dot(lw, np.abs(z_new))
+                if phi_new <= ref - 0.5 * sigma * alpha * dz2:
+                    break
+                alpha = min(alpha_max, 2.0 * alpha)
+                if alpha >= alpha_max:
+                    break
+            iterations += 1
+            if dz2 == 0.0:
+                quad = 0.0
+            else:
+                quad = np.dot(du, du) if not gram else np.dot(dz, du)
+                z, u, phi, loss = z_new, u_new, phi_new, loss_new
+            g = _grad(gram, M, b, atb, u)
+            hist[n_hist] = phi
+            n_hist += 1
+            if dz2 > 0.0:
+                alpha = min(alpha_max, max(alpha_min, quad / dz2))
+            primal, rel_gap = lasso_gap(atb, btb, z, loss, g, lw)
+            k = iterations - 1
+            if final_stage:
+                objs[k], gaps[k] = primal, rel_gap
+            else:  # the history is measured at the final lambda in every stage
+                objs[k], gaps[k] = lasso_gap(atb, btb, z, loss, g, lw_final)
+            nnzs[k] = np.count_nonzero(z)
+            if rel_gap <= stage_tol:
+                stop = STOP_GAP
+                break
+            if dz2 == 0.0 or abs(prev_phi - phi) <= 1e-15 * max(abs(phi), 1e-300):
+                stop = STOP_OBJECTIVE
+                break
+            best[n_best] = min(best[n_best - 1], phi)
+            n_best += 1
+            if (
+                obj_tol > 0
+                and n_best > window
+                and best[n_best - window - 1] - best[n_best - 1] <= obj_tol * abs(best[n_best - 1])
+            ):
+                stop = STOP_OBJECTIVE
+                break
+            prev_phi = phi
+        if final_stage or iterations >= max_iter:
+            if iterations >= max_iter and not (
+                final_stage and (stop == STOP_GAP or stop == STOP_OBJECTIVE)
+            ):
+                stop = STOP_MAX_ITER
+            break
+        lam_k = max(lam_final, cont_factor * min(lam_k, np.max(np.abs(g) / lam_w_unit)))
+        stop = STOP_MAX_ITER
+    return z, objs[:iterations], gaps[:iterations], nnzs[:iterations], iterations, stop
+
+
+__all__ = [
+    "STOP_GAP",
+    "STOP_MAX_ITER",
+    "STOP_OBJECTIVE",
+    "halfdiff_rows",
+    "halfdiff_rows_into",
+    "lasso_gap",
+    "sparsa_loop",
+]
