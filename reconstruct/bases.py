@@ -321,13 +321,128 @@ class HalfDiffBasis:
         return out * above[:, None]
 
 
+THETA_D_TERMS = ("cos", "hat")
+
+
+@dataclass(frozen=True)
+class HalfDiffThetaDBasis:
+    """``halfdiff`` with a finer theta_d dependence, for captures that observe theta_d widely
+    (light stages with LEDs behind the object, many environments):
+    ``hat_a(sqrt(theta_h/(pi/2))) g_b(theta_d) cos(2 m phi_d)`` times the same lobe scale, plus
+    the Lambertian 1/pi, with g_b either ``cos(b theta_d)`` (``theta_d="cos"``, b = 0..n-1: every
+    harmonic, where ``halfdiff`` has only the even ones cos(2 b theta_d)) or piecewise-linear hats
+    on a uniform grid of theta_d in [0, pi/2] (``theta_d="hat"``).
+
+    Why: a Fresnel rise such as Schlick's (1 - cos theta_d)^5 is a polynomial of degree 5 in
+    cos theta_d, so six ``cos`` terms hold it exactly, while in cos 2 theta_d = 2 cos^2 theta_d - 1
+    it has a square-root branch at theta_d = 90 deg and the even series converges slowly (see
+    docs/benchmarks.md, issue 6). Any function of theta_d is unchanged by swapping wi and wo, so
+    the basis stays reciprocal. Unlike ``halfdiff`` it is not extrapolated safely beyond the
+    theta_d the capture saw (hats there are unobserved): `reconstruct.multiframe.frames_basis`
+    picks it only when the frames reach grazing theta_d.
+
+    J = 1 + n_theta_h * n_theta_d * n_phi_d, ordered as ``halfdiff``. The fast assembly of
+    `reconstruct.system` does not know this basis: it is assembled by the direct per-function
+    quadrature (`reconstruct.system.assemble_direct`), cheap for point lights (one direction a
+    pixel), slow for large environment maps.
+    """
+
+    n_theta_h: int = 24
+    n_theta_d: int = 6
+    n_phi_d: int = 1
+    theta_d: str = "cos"
+    theta_d_penalty: float = 0.0
+    phi_d_penalty: float = 1.0
+    lobe_scale: str = "microfacet"
+    cos_floor: float = 0.2
+    name: str = field(default="halfdiff_td", init=False)
+
+    def __post_init__(self):
+        chk, who = _check_int, "halfdiff_td"
+        object.__setattr__(self, "n_theta_h", chk(who, "n_theta_h", self.n_theta_h, 2, 512))
+        lo_d = 2 if self.theta_d == "hat" else 1
+        object.__setattr__(self, "n_theta_d", chk(who, "n_theta_d", self.n_theta_d, lo_d, 64))
+        object.__setattr__(self, "n_phi_d", chk(who, "n_phi_d", self.n_phi_d, 1, 64))
+        for key in ("theta_d_penalty", "phi_d_penalty", "cos_floor"):
+            object.__setattr__(self, key, _check_float(who, key, getattr(self, key), 0.0))
+        if self.theta_d not in THETA_D_TERMS:
+            raise ConfigError(
+                f"basis {who!r}: theta_d={self.theta_d!r} is unknown; valid: "
+                f"{', '.join(THETA_D_TERMS)}"
+            )
+        if self.lobe_scale not in LOBE_SCALES:
+            raise ConfigError(
+                f"basis {who!r}: lobe_scale={self.lobe_scale!r} is unknown; valid: "
+                f"{', '.join(LOBE_SCALES)}"
+            )
+
+    @property
+    def n_functions(self) -> int:
+        return 1 + self.n_theta_h * self.n_theta_d * self.n_phi_d
+
+    @property
+    def params(self) -> dict:
+        return {
+            "n_theta_h": self.n_theta_h,
+            "n_theta_d": self.n_theta_d,
+            "n_phi_d": self.n_phi_d,
+            "theta_d": self.theta_d,
+            "theta_d_penalty": self.theta_d_penalty,
+            "phi_d_penalty": self.phi_d_penalty,
+            "lobe_scale": self.lobe_scale,
+            "cos_floor": self.cos_floor,
+        }
+
+    def scale(self, cos_i: np.ndarray, cos_o: np.ndarray) -> np.ndarray:
+        """The lobe scale of `HalfDiffBasis.scale` (same ``lobe_scale`` and ``cos_floor``)."""
+        if self.lobe_scale == "none":
+            return np.ones(np.shape(cos_i))
+        f = self.cos_floor
+        return 0.25 / (np.maximum(cos_i, f) * np.maximum(cos_o, f))
+
+    def penalty(self) -> np.ndarray:
+        """(J,) L1 weights: 1 + ``theta_d_penalty`` b + ``phi_d_penalty`` m (b the cosine order,
+        or the hat index for ``theta_d="hat"``), 1 for the Lambertian term."""
+        b = np.arange(self.n_theta_d)[:, None]
+        m = np.arange(self.n_phi_d)[None, :]
+        w = 1.0 + self.theta_d_penalty * b + self.phi_d_penalty * m
+        return np.concatenate([[1.0], np.tile(w.reshape(-1), self.n_theta_h)])
+
+    def factors(self, cd: np.ndarray, c2: np.ndarray) -> np.ndarray:
+        """(n_theta_d * n_phi_d, N) products g_b(theta_d) cos(2 m phi_d) from cos theta_d and
+        cos 2 phi_d."""
+        cd = np.clip(cd, 0.0, 1.0)  # theta_d <= pi/2 for directions above the horizon
+        if self.theta_d == "cos":
+            gb = chebyshev_cos(cd, self.n_theta_d)
+        else:
+            gb = hat_values(np.arccos(cd) / (0.5 * math.pi), self.n_theta_d)
+        gm = chebyshev_cos(c2, self.n_phi_d)
+        return (gb[:, None, :] * gm[None, :, :]).reshape(self.n_theta_d * self.n_phi_d, -1)
+
+    def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        """(N, J) values in 1/sr at N local direction pairs (..., 3) (broadcast, flattened)."""
+        wi, wo = _local_pairs(wi, wo)
+        above = (wi[:, 2] > 0) & (wo[:, 2] > 0)
+        uh, cd, c2 = half_diff_cosines(wi, wo)
+        hats = hat_values(uh, self.n_theta_h)  # (A, N)
+        f = self.factors(cd, c2)  # (BM, N)
+        lobes = (hats[:, None, :] * f[None, :, :]).reshape(self.n_functions - 1, len(uh))
+        lobes = lobes * self.scale(wi[:, 2], wo[:, 2])[None, :]
+        out = np.concatenate([np.full((1, len(uh)), 1.0 / math.pi), lobes]).T
+        return out * above[:, None]
+
+
 LOBE_SCALES = ("none", "microfacet")
 
-BASES: dict[str, Callable[..., Any]] = {"paper": PaperBasis, "halfdiff": HalfDiffBasis}
+BASES: dict[str, Callable[..., Any]] = {
+    "paper": PaperBasis,
+    "halfdiff": HalfDiffBasis,
+    "halfdiff_td": HalfDiffThetaDBasis,
+}
 DEFAULT_BASIS = "halfdiff"
 
 
-def make_basis(name: str, **params) -> PaperBasis | HalfDiffBasis:
+def make_basis(name: str, **params) -> PaperBasis | HalfDiffBasis | HalfDiffThetaDBasis:
     """The basis registered as ``name`` with its parameters (ConfigError lists valid names)."""
     if name not in BASES:
         raise ConfigError(f"basis {name!r} is unknown; valid bases are {', '.join(sorted(BASES))}")
@@ -341,6 +456,7 @@ __all__ = [
     "BASES",
     "DEFAULT_BASIS",
     "HalfDiffBasis",
+    "HalfDiffThetaDBasis",
     "PaperBasis",
     "chebyshev_cos",
     "cos_phi_d",

@@ -29,7 +29,7 @@ def hemisphere(rng, n):
 
 def test_registry_names_and_errors():
     assert set(BASES) >= {"paper", "halfdiff"} and DEFAULT_BASIS in BASES
-    with pytest.raises(ConfigError, match="valid bases are halfdiff, paper"):
+    with pytest.raises(ConfigError, match="valid bases are halfdiff, halfdiff_td, paper"):
         make_basis("wavelets")
     with pytest.raises(ConfigError, match="n_bands"):
         make_basis("paper", n_bands=0)
@@ -37,7 +37,7 @@ def test_registry_names_and_errors():
         make_basis("halfdiff", order=3)
 
 
-@pytest.mark.parametrize("name", ["paper", "halfdiff"])
+@pytest.mark.parametrize("name", ["paper", "halfdiff", "halfdiff_td"])
 def test_params_rebuild_the_same_basis(name):
     b = make_basis(name)
     again = make_basis(name, **b.params)
@@ -78,7 +78,7 @@ def test_paper_basis_is_the_seed_formula():
                                    atol=1e-12)  # fmt: skip
 
 
-@pytest.mark.parametrize("name", ["paper", "halfdiff"])
+@pytest.mark.parametrize("name", ["paper", "halfdiff", "halfdiff_td"])
 def test_zero_below_the_horizon(name):
     b = make_basis(name)
     rng = np.random.default_rng(2)
@@ -137,3 +137,70 @@ def test_halfdiff_penalty_grows_with_theta_d_and_phi_d_order():
     b = make_basis("halfdiff", n_theta_h=2, n_theta_d=2, n_phi_d=2, theta_d_penalty=3,
                    phi_d_penalty=5)  # fmt: skip
     np.testing.assert_array_equal(b.penalty(), [1, 1, 6, 4, 9, 1, 6, 4, 9])
+
+
+@pytest.mark.parametrize("kind", ["cos", "hat"])
+def test_halfdiff_td_is_reciprocal_isotropic_and_the_formula(kind):
+    b = make_basis("halfdiff_td", n_theta_h=6, n_theta_d=5, n_phi_d=2, theta_d=kind,
+                   lobe_scale="none")  # fmt: skip
+    rng = np.random.default_rng(7)
+    wi, wo = hemisphere(rng, 300), hemisphere(rng, 300)
+    vals = b.eval(wi, wo)
+    np.testing.assert_allclose(vals, b.eval(wo, wi), atol=1e-10)
+    c, s = np.cos(0.4), np.sin(0.4)
+    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    np.testing.assert_allclose(b.eval(wi @ rot.T, wo @ rot.T), vals, atol=1e-10)
+    # the formula, from the Rusinkiewicz angles of reconstruct.frames (independent code)
+    th, td, pd = half_diff(wi, wo)
+    hats = hat_values(np.sqrt(th / (np.pi / 2)), 6)
+    if kind == "cos":
+        g = np.cos(np.arange(5)[:, None] * td)
+    else:  # hats on theta_d / (pi/2), nodes 0, 1/4, ..., 1
+        g = np.clip(1 - np.abs(td / (np.pi / 2) * 4 - np.arange(5)[:, None]), 0, None)
+    m = np.cos(2 * np.arange(2)[:, None] * pd)
+    ref = (hats[:, None, None] * g[None, :, None] * m[None, None, :]).reshape(60, -1).T
+    np.testing.assert_allclose(vals[:, 1:], ref, atol=1e-9)
+    np.testing.assert_allclose(vals[:, 0], 1 / np.pi)
+
+
+def test_halfdiff_td_cosines_hold_a_schlick_fresnel_rise_exactly():
+    # (1 - cos theta_d)^5 is a degree-5 polynomial of cos theta_d: six cos(b theta_d) terms span
+    # it; the even cos(2 b theta_d) terms of `halfdiff` do not (square-root branch at 90 deg)
+    td = np.linspace(0.0, np.pi / 2, 200)
+    schlick = (1 - np.cos(td)) ** 5
+    odd_even = np.cos(np.arange(6)[:, None] * td).T
+    even = np.cos(2 * np.arange(6)[:, None] * td).T
+    res_td = np.linalg.lstsq(odd_even, schlick, rcond=None)[0] @ odd_even.T - schlick
+    res_even = np.linalg.lstsq(even, schlick, rcond=None)[0] @ even.T - schlick
+    assert np.max(np.abs(res_td)) < 1e-12
+    assert np.max(np.abs(res_even)) > 1e-4
+    # and the basis's cos terms are exactly those functions of theta_d
+    b = make_basis("halfdiff_td", n_theta_h=2, n_theta_d=6, n_phi_d=1)
+    f = b.factors(np.cos(td), np.ones_like(td))
+    np.testing.assert_allclose(f.T, odd_even, atol=1e-12)
+
+
+def test_halfdiff_td_bad_parameters():
+    with pytest.raises(ConfigError, match="theta_d='legendre' is unknown; valid: cos, hat"):
+        make_basis("halfdiff_td", theta_d="legendre")
+    with pytest.raises(ConfigError, match=r"n_theta_d=1 is not an integer in \[2, 64\]"):
+        make_basis("halfdiff_td", theta_d="hat", n_theta_d=1)
+    with pytest.raises(ConfigError, match="lobe_scale"):
+        make_basis("halfdiff_td", lobe_scale="smith")
+    b = make_basis("halfdiff_td", n_theta_h=2, n_theta_d=2, n_phi_d=2, theta_d_penalty=3,
+                   phi_d_penalty=5)  # fmt: skip
+    np.testing.assert_array_equal(b.penalty(), [1, 1, 6, 4, 9, 1, 6, 4, 9])
+
+
+def test_halfdiff_td_system_matrix_equals_the_direct_quadrature():
+    from reconstruct.envmap import PointLights
+    from reconstruct.render import render_sphere_normals
+    from reconstruct.system import assemble, assemble_direct
+    from sim.environments import make_environment
+
+    nm = render_sphere_normals(12)
+    n = nm[np.linalg.norm(nm, axis=2) > 0.5]
+    b = make_basis("halfdiff_td", n_theta_h=5, n_theta_d=4, n_phi_d=2)
+    for light in (make_environment("studio", 8), PointLights([[0.3, 0.4, 0.8]], [[1, 2, 3]])):
+        np.testing.assert_allclose(assemble(b, n, None, light), assemble_direct(b, n, None, light),
+                                   rtol=1e-12, atol=1e-14)  # fmt: skip
