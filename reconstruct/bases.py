@@ -431,6 +431,74 @@ class HalfDiffThetaDBasis:
         out = np.concatenate([np.full((1, len(uh)), 1.0 / math.pi), lobes]).T
         return out * above[:, None]
 
+    def assemble(
+        self,
+        normals: np.ndarray,
+        views: np.ndarray | None,
+        lighting: Any,
+        *,
+        dtype: Any = np.float64,
+        chunk_pixels: int | None = None,
+    ) -> np.ndarray:
+        """System-matrix rows A (C, P, J) of this basis, the same sum as
+        `reconstruct.system.assemble_direct` (``A[c, p, j] = sum_d W[d, c] B_j(w_d, v_p)
+        max(0, n_p . w_d)``) with the structure of ``halfdiff``: each (pixel, direction) point
+        touches two theta_h hats only, so a row is a sparse (hats) times dense (theta_d / phi_d
+        factors x weights) product, and points below either horizon are dropped first.
+
+        normals (P, 3) world unit normals; views None (the default camera (0, 0, 1)) or (P, 3);
+        lighting an `Environment` or `PointLights`. ``reconstruct.system.assemble`` does not
+        know this basis (it would take the slow direct path): `reconstruct.multiframe` calls
+        this method instead.
+        """
+        import scipy.sparse as sp
+
+        from reconstruct.frames import tangent_frame
+
+        n = np.asarray(normals, dtype=float)
+        n = n / np.linalg.norm(n, axis=1, keepdims=True)
+        v = np.broadcast_to(
+            np.array([0.0, 0.0, 1.0]) if views is None else np.asarray(views, float), n.shape
+        )
+        v = v / np.linalg.norm(v, axis=1, keepdims=True)
+        d = np.asarray(lighting.directions, dtype=float)
+        w = np.asarray(lighting.weighted, dtype=float)
+        w = w[:, None] if w.ndim == 1 else w
+        keep = np.any(w != 0, axis=1)
+        d, w = d[keep], w[keep]
+        P, C, D = n.shape[0], w.shape[1], d.shape[0]
+        NA, BM = self.n_theta_h, self.n_theta_d * self.n_phi_d
+        out = np.zeros((C, P, self.n_functions), dtype=dtype)
+        size = chunk_pixels or max(1, (192 << 20) // max(1, 8 * D * (2 * C * BM + 24)))
+        for start in range(0, P, size):
+            sl = slice(start, min(P, start + size))
+            frames = tangent_frame(n[sl])  # (p, 3, 3)
+            p = frames.shape[0]
+            wi = (frames.reshape(p * 3, 3) @ d.T).reshape(p, 3, D)  # local light directions
+            wo = np.einsum("pij,pj->pi", frames, v[sl])  # (p, 3)
+            pp, dd = np.nonzero((wi[:, 2, :] > 0) & (wo[:, 2] > 0)[:, None])
+            wia = wi[pp, :, dd]  # (n_act, 3)
+            cos = wia[:, 2]
+            lam = w[dd] * cos[:, None]  # (n_act, C)
+            out[:, sl, 0] = (
+                np.stack([np.bincount(pp, weights=lam[:, c], minlength=p) for c in range(C)])
+                / math.pi
+            )
+            uh, cd, c2 = half_diff_cosines(wia, wo[pp])
+            a, t = hat_weights(uh, NA)
+            fac = self.factors(cd, c2)  # (BM, n_act)
+            lam = lam * self.scale(cos, wo[pp, 2])[:, None]
+            g = (lam.T[:, None, :] * fac[None, :, :]).reshape(C * BM, -1).T  # (n_act, C*BM)
+            k = np.arange(len(pp))
+            rows = np.concatenate([pp * NA + a, pp * NA + a + 1])
+            s = sp.csr_array(
+                (np.concatenate([1.0 - t, t]), (rows, np.concatenate([k, k]))),
+                shape=(p * NA, len(pp)),
+            )
+            res = np.asarray(s @ g).reshape(p, NA, C, BM)
+            out[:, sl, 1:] = np.moveaxis(res, 2, 0).reshape(C, p, NA * BM)
+        return out
+
 
 LOBE_SCALES = ("none", "microfacet")
 

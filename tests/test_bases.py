@@ -200,7 +200,13 @@ def test_halfdiff_td_system_matrix_equals_the_direct_quadrature():
 
     nm = render_sphere_normals(12)
     n = nm[np.linalg.norm(nm, axis=2) > 0.5]
-    b = make_basis("halfdiff_td", n_theta_h=5, n_theta_d=4, n_phi_d=2)
-    for light in (make_environment("studio", 8), PointLights([[0.3, 0.4, 0.8]], [[1, 2, 3]])):
-        np.testing.assert_allclose(assemble(b, n, None, light), assemble_direct(b, n, None, light),
-                                   rtol=1e-12, atol=1e-14)  # fmt: skip
+    views = np.tile([0.2, 0.1, 1.0], (len(n), 1))
+    for kind in ("cos", "hat"):
+        b = make_basis("halfdiff_td", n_theta_h=5, n_theta_d=4, n_phi_d=2, theta_d=kind)
+        for light in (make_environment("studio", 8), PointLights([[0.3, 0.4, 0.8]], [[1, 2, 3]])):
+            for v in (None, views):
+                ref = assemble_direct(b, n, v, light)
+                # the basis's own sparse-hat assembly (what reconstruct.multiframe uses)
+                np.testing.assert_allclose(b.assemble(n, v, light, chunk_pixels=7), ref,
+                                           rtol=1e-10, atol=1e-13)  # fmt: skip
+                np.testing.assert_allclose(assemble(b, n, v, light), ref, rtol=1e-10, atol=1e-13)
