@@ -11,12 +11,18 @@ Spheres (orthographic, DESIGN.md camera) of the glossy materials of the single-i
   denser dome that also lights from below the horizon (96 LEDs: 8 rings from -30 to 80 deg x
   12 azimuths).
 
+The single-image fit always uses the single-image default basis. The light-stage fits use
+``--basis``: ``default`` (that same basis), ``auto`` (the multi-frame default,
+`reconstruct.multiframe.frames_basis`, chosen per stage by how widely its frames observe
+theta_d) or ``both`` (one row each, in one run).
+
 Both are then rendered under two environments neither fit saw (``studio`` and ``overcast``)
 and compared with the renderer's image of the true material there (relative RMSE over the
 sphere's pixels and channels, ||pred - truth|| / ||truth||). Frames and truth are rendered by
 `reconstruct.render` (checked against Mitsuba 3 in tests/test_render.py).
 
 Run: python bench/bench_multiframe_accuracy.py [--size 64] [--env-height 32] [--noise 0.0]
+     [--basis default|auto|both] [--materials "metal r=0.15,plastic r=0.1"]
 """
 
 from __future__ import annotations
@@ -33,9 +39,8 @@ from reconstruct.bases import make_basis
 from reconstruct.brdf import make_brdf
 from reconstruct.envmap import PointLights
 from reconstruct.fit import fit_brdf
-from reconstruct.multiframe import Frame, fit_frames
+from reconstruct.multiframe import Frame, assemble_rows, fit_frames, frames_basis
 from reconstruct.render import render, render_sphere_normals
-from reconstruct.system import assemble
 from rig.config import load_config
 from sim.environments import make_environment
 
@@ -58,7 +63,7 @@ MATERIALS = {
         {"diffuse": (0.5, 0.1, 0.1), "specular": (0.04, 0.04, 0.04), "roughness": 0.3},
     ),
 }
-BASES = {"halfdiff (default)": ("halfdiff", {})}
+BASIS_CHOICES = ("default", "auto", "both")
 FIT_ENV, NOVEL_ENVS = "sunny", ("studio", "overcast")
 
 
@@ -81,7 +86,7 @@ def rel_rmse(pred: np.ndarray, truth: np.ndarray) -> float:
 
 
 def predict(basis, coefficients, normals, env) -> np.ndarray:
-    A = assemble(basis, normals, None, env)
+    A = assemble_rows(basis, normals, None, env)
     return np.einsum("cpj,cj->pc", A, coefficients)
 
 
@@ -90,7 +95,17 @@ def main(argv=None) -> int:
     ap.add_argument("--size", type=int, default=64, help="sphere image size in pixels")
     ap.add_argument("--env-height", type=int, default=32, help="environment height (texels)")
     ap.add_argument("--noise", type=float, default=0.0, help="relative Gaussian noise per pixel")
+    ap.add_argument("--basis", choices=BASIS_CHOICES, default="both",
+                    help="light-stage basis: the single-image default, the multi-frame auto "
+                    "choice, or both")  # fmt: skip
+    ap.add_argument("--materials", default=",".join(MATERIALS),
+                    help="comma-separated subset of: " + ", ".join(MATERIALS))  # fmt: skip
     args = ap.parse_args(argv)
+    names = [m.strip() for m in args.materials.split(",") if m.strip()]
+    unknown = [m for m in names if m not in MATERIALS]
+    if unknown or not names:
+        ap.error(f"--materials: unknown {unknown}; valid: {', '.join(MATERIALS)}")
+    kinds = ["default", "auto"] if args.basis == "both" else [args.basis]
     rng = np.random.default_rng(0)
     nm = render_sphere_normals(args.size)
     mask = np.linalg.norm(nm, axis=2) > 0.5
@@ -98,31 +113,43 @@ def main(argv=None) -> int:
     fit_env = make_environment(FIT_ENV, args.env_height)
     novel = {n: make_environment(n, args.env_height) for n in NOVEL_ENVS}
     stages = {"24 LEDs": led_lights(), "96 LEDs": dome_lights()}
+    default = make_basis("halfdiff")
+    chosen: dict[str, str] = {}
 
     def noisy(img):
         return img * (1 + args.noise * rng.normal(size=img.shape)) if args.noise else img
 
+    def describe(basis) -> str:
+        p = ", ".join(f"{k}={v}" for k, v in basis.params.items() if k.startswith("n_") or
+                      k == "theta_d")  # fmt: skip
+        return f"{basis.name} ({p})"
+
     rows = []
-    for mname, (model, params) in MATERIALS.items():
+    for mname in names:
+        model, params = MATERIALS[mname]
         brdf = make_brdf(model, **params)
         truth = {n: render(brdf, normals, env) for n, env in novel.items()}
-        single_img = noisy(render(brdf, nm, fit_env))
-        for bname, (basis_name, bparams) in BASES.items():
-            basis = make_basis(basis_name, **bparams)
-            t = time.perf_counter()
-            single = fit_brdf(single_img, nm, fit_env, basis=basis, lam="auto", rng=0)
-            times = [time.perf_counter() - t]
-            errs = [rel_rmse(predict(basis, single.coefficients, normals, e), truth[n])
-                    for n, e in novel.items()]  # fmt: skip
-            for leds in stages.values():
-                frames = [Frame.from_image(noisy(render(brdf, nm, L)), nm, L) for L in leds]
+        t = time.perf_counter()
+        single = fit_brdf(noisy(render(brdf, nm, fit_env)), nm, fit_env, basis=default,
+                          lam="auto", rng=0)  # fmt: skip
+        t_single = time.perf_counter() - t
+        single_errs = [rel_rmse(predict(default, single.coefficients, normals, e), truth[n])
+                       for n, e in novel.items()]  # fmt: skip
+        frames = {s: [Frame.from_image(noisy(render(brdf, nm, L)), nm, L) for L in leds]
+                  for s, leds in stages.items()}  # fmt: skip
+        for kind in kinds:
+            errs, times = list(single_errs), [t_single]
+            for sname, fr in frames.items():
+                basis = default if kind == "default" else frames_basis(fr)
+                chosen[f"{kind}, {sname}"] = describe(basis)
                 t = time.perf_counter()
-                multi = fit_frames(frames, basis, lam="auto", tol=1e-4)
+                multi = fit_frames(fr, basis, lam="auto", tol=1e-4)
                 times.append(time.perf_counter() - t)
                 errs += [rel_rmse(predict(basis, multi.coefficients, normals, e), truth[n])
                          for n, e in novel.items()]  # fmt: skip
-            rows.append((mname, bname, errs, times))
-            print(f"  {mname:14s} {bname:20s} {np.round(errs, 4)}", file=sys.stderr, flush=True)
+            rows.append((mname, kind, errs, times))
+            print(f"  {mname:14s} {kind:8s} {np.round(errs, 4)} {np.round(times, 1)}",
+                  file=sys.stderr, flush=True)  # fmt: skip
 
     n_pix = int(mask.sum())
     print(f"# issue 6 accuracy: {platform.machine()}, {__import__('os').cpu_count()} cores, "
@@ -130,8 +157,12 @@ def main(argv=None) -> int:
     print(f"# sphere {args.size}x{args.size} ({n_pix} px), env {args.env_height}x"
           f"{2 * args.env_height}, fit env {FIT_ENV}, noise {args.noise}; relative RMSE under "
           "novel lighting")  # fmt: skip
+    print(f"# single image: {describe(default)}")
+    for key, desc in chosen.items():
+        print(f"# light stage basis ({key}): {desc}")
     cols = [f"{cap}: {env}" for cap in ("single image", *stages) for env in NOVEL_ENVS]
-    print("| material | basis | " + " | ".join(cols) + " | fit time single / 24 / 96 (s) |")
+    print("| material | light-stage basis | " + " | ".join(cols)
+          + " | fit time single / 24 / 96 (s) |")  # fmt: skip
     print("|" + "---|" * (3 + len(cols)))
     for m, b, errs, times in rows:
         cells = " | ".join(f"{e:.1%}" for e in errs)

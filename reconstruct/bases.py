@@ -29,6 +29,13 @@ system matrix (`reconstruct.system`) uses the structure each basis exposes.
     orthographic view see each pixel at nearly one theta_d, so that dependence is mostly
     unobserved and must be paid for.
 
+``halfdiff_td``
+    ``halfdiff`` with a finer theta_d dependence: every harmonic cos(b theta_d) (``theta_d=
+    "cos"``, which holds a Schlick Fresnel rise exactly) or hats in theta_d (``"hat"``), for
+    captures that observe theta_d widely (a light stage with LEDs behind the object). It brings
+    its own sparse-hat assembly (`HalfDiffThetaDBasis.assemble`, used by
+    `reconstruct.multiframe`); `reconstruct.system.assemble` treats it by the direct quadrature.
+
 The default (`DEFAULT_BASIS` = ``halfdiff`` with ``lobe_scale="microfacet"``, cos_floor 0.2) is
 chosen by measured prediction accuracy under novel lighting (bench/bench_reconstruct_accuracy.py,
 docs/benchmarks.md). One sun and an orthographic view show each pixel's highlight at one
@@ -336,8 +343,10 @@ class HalfDiffThetaDBasis:
     Why: a Fresnel rise such as Schlick's (1 - cos theta_d)^5 is a polynomial of degree 5 in
     cos theta_d, so six ``cos`` terms hold it exactly, while in cos 2 theta_d = 2 cos^2 theta_d - 1
     it has a square-root branch at theta_d = 90 deg and the even series converges slowly (see
-    docs/benchmarks.md, issue 6). Any function of theta_d is unchanged by swapping wi and wo, so
-    the basis stays reciprocal. Unlike ``halfdiff`` it is not extrapolated safely beyond the
+    docs/benchmarks.md, issue 6). But the cos(b theta_d) are nearly collinear over [0, 90] deg,
+    which slows SpaRSA (on a 96-LED dome it stopped far from their least-squares fit); the hats
+    are well conditioned and are what `reconstruct.multiframe.frames_basis` uses. Any function
+    of theta_d is unchanged by swapping wi and wo, so the basis stays reciprocal. Unlike ``halfdiff`` it is not extrapolated safely beyond the
     theta_d the capture saw (hats there are unobserved): `reconstruct.multiframe.frames_basis`
     picks it only when the frames reach grazing theta_d.
 

@@ -324,10 +324,28 @@ class NormalEquations:
         return np.sqrt(self.residual_sq(x) / np.maximum(self.btb, np.finfo(float).tiny))
 
 
-def _default_assemble():
-    from reconstruct.system import assemble  # the fit engineer's fast assembly
+def assemble_rows(
+    basis: Any,
+    normals: np.ndarray,
+    views: np.ndarray | None,
+    lighting: Lighting,
+    *,
+    dtype: Any = np.float64,
+    chunk_pixels: int | None = None,
+) -> np.ndarray:
+    """System-matrix rows A (C, P, J): the basis's own ``assemble`` method when it has one
+    (``halfdiff_td``, which `reconstruct.system.assemble` would only do by the slow direct
+    quadrature), else `reconstruct.system.assemble` (the fit engineer's fast assembly)."""
+    own = getattr(basis, "assemble", None)
+    if callable(own):
+        return own(normals, views, lighting, dtype=dtype, chunk_pixels=chunk_pixels)
+    from reconstruct.system import assemble
 
-    return assemble
+    return assemble(basis, normals, views, lighting, dtype=dtype, chunk_pixels=chunk_pixels)
+
+
+def _default_assemble():
+    return assemble_rows
 
 
 def frame_rows(
@@ -674,6 +692,63 @@ def choose_mode(
     return ModeChoice(chosen, reason, need, limit, n_rows, n_frames)
 
 
+# -- the multi-frame default basis --------------------------------------------------------------
+
+GRAZING_THETA_D_DEG = 60.0
+"""Frames "reach grazing theta_d" when some pixel sees light at a difference angle >= this."""
+POWER_FRACTION = 0.01
+"""Lighting directions carrying less than this fraction of a frame's strongest direction's power
+(channel mean of the quadrature weight) do not count as observed."""
+WIDE_THETA_D_BASIS = (
+    "halfdiff_td",
+    {"n_theta_h": 24, "n_theta_d": 8, "n_phi_d": 2, "theta_d": "hat"},
+)
+NARROW_THETA_D_BASIS = ("halfdiff", {"n_theta_h": 24, "n_theta_d": 4, "n_phi_d": 2})
+
+
+def theta_d_reach(frames: Frames) -> float:
+    """The largest difference angle theta_d (degrees) any frame observes: for each frame, half
+    the largest angle between a lighting direction that carries >= `POWER_FRACTION` of its
+    strongest direction's power and a view direction of the frame (for a pixel whose normal is
+    the half vector of the two, theta_d is exactly that half angle). Loads every frame."""
+    reach = 0.0
+    for i in range(len(frames)):
+        f = get_frame(frames, i)
+        power = np.abs(f.lighting.weighted).mean(axis=1)
+        d = f.lighting.directions[power >= POWER_FRACTION * power.max()]
+        v = np.array([[0.0, 0.0, 1.0]]) if f.views is None else np.unique(f.views, axis=0)
+        cos = np.clip(d @ v.T, -1.0, 1.0)
+        reach = max(reach, 0.5 * math.degrees(math.acos(float(cos.min()))))
+    return reach
+
+
+def frames_basis(frames: Frames) -> Any:
+    """The default basis of a multi-frame fit, chosen by how widely the frames observe theta_d.
+
+    * one frame: the single-image default (`reconstruct.bases.DEFAULT_BASIS`, its defaults);
+    * frames reaching grazing theta_d (`theta_d_reach` >= `GRAZING_THETA_D_DEG`, e.g. a dome
+      with LEDs behind the object): `WIDE_THETA_D_BASIS`, ``halfdiff_td`` with 8 hats in
+      theta_d (12.9 deg apart, so a Fresnel rise toward grazing is followed) and cos(2 m
+      phi_d), m < 2. Hats rather than the cos(b theta_d) terms: those span a Schlick rise
+      exactly but are nearly collinear over [0, 90] deg, and SpaRSA did not reach their least-
+      squares fit (6.2% / 7.6% against 1.9% / 4.9% for hats on the r = 0.1 plastic, 96 LEDs);
+    * otherwise (e.g. the default bench, LEDs in front only, theta_d <= 45 deg):
+      `NARROW_THETA_D_BASIS`, ``halfdiff`` with cos(2 b theta_d), b < 4 and cos(2 m phi_d),
+      m < 2, which extrapolates smoothly past the theta_d the frames saw.
+
+    Measured on the simulated bench (bench/bench_multiframe_accuracy.py, docs/benchmarks.md).
+    The choice is recorded in the fit's BRDF file like any basis (its name and params).
+    """
+    from reconstruct.bases import DEFAULT_BASIS, make_basis
+
+    if len(frames) < 2:
+        return make_basis(DEFAULT_BASIS)
+    name, params = (
+        WIDE_THETA_D_BASIS if theta_d_reach(frames) >= GRAZING_THETA_D_DEG else NARROW_THETA_D_BASIS
+    )
+    return make_basis(name, **params)
+
+
 # -- the fit ------------------------------------------------------------------------------------
 
 DEFAULT_LAMBDA_GRID = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6)
@@ -808,6 +883,8 @@ def fit_frames(
     normal equations are then accumulated as Dask tasks (streamed mode). ``lam``: a number,
     ``'FRACTIONmax'`` or ``'auto'`` (K-fold cross-validation over ``lambda_grid`` fractions of
     lambda_max, folds of whole frames when there are >= K frames: held-out lighting).
+    ``basis``: a basis object, a registered name (its defaults) or ``'auto'``: chosen from the
+    frames by `frames_basis` (how widely they observe theta_d).
     """
     from reconstruct.sparsa import Gram, parse_lambda, sparsa
 
@@ -815,6 +892,10 @@ def fit_frames(
     n = len(frames)
     if n == 0:
         raise InputError("multi-frame fit: no frames")
+    if isinstance(basis, str):
+        from reconstruct.bases import make_basis
+
+        basis = frames_basis(frames) if basis == "auto" else make_basis(basis)
     first = get_frame(frames, 0)
     C, J = first.n_channels, int(basis.n_functions)
     n_rows = count_rows(frames)
@@ -1012,6 +1093,7 @@ __all__ = [
     "DEFAULT_BATCH_FRAMES",
     "DEFAULT_CHUNK_PIXELS",
     "DEFAULT_LAMBDA_GRID",
+    "GRAZING_THETA_D_DEG",
     "MODES",
     "WORK_BUDGET_BYTES",
     "FoldedNormalEquations",
@@ -1022,6 +1104,7 @@ __all__ = [
     "NormalEquations",
     "accumulate",
     "accumulate_folds",
+    "assemble_rows",
     "auto_chunk_pixels",
     "batch_normal_equations",
     "batches",
@@ -1032,12 +1115,14 @@ __all__ = [
     "fold_rule",
     "frame_normal_equations",
     "frame_rows",
+    "frames_basis",
     "get_frame",
     "lighting_signature",
     "select_by_novelty",
     "shot_noise_weights",
     "stack_rows",
     "stacked_bytes",
+    "theta_d_reach",
     "tree_split",
     "tree_sum",
     "turntable_frame",

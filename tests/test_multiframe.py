@@ -7,15 +7,18 @@ from reconstruct.bases import make_basis
 from reconstruct.brdf import make_brdf
 from reconstruct.envmap import Environment, PointLights
 from reconstruct.multiframe import (
+    GRAZING_THETA_D_DEG,
     Frame,
     NormalEquations,
     accumulate,
     accumulate_folds,
     choose_mode,
     fit_frames,
+    frames_basis,
     lighting_signature,
     select_by_novelty,
     stack_rows,
+    theta_d_reach,
     tree_split,
     tree_sum,
     turntable_frame,
@@ -224,3 +227,55 @@ def test_bad_frames_get_clear_errors(sphere):
         fit_frames([], BASIS)
     with pytest.raises(ConfigError, match="lambda"):
         fit_frames([Frame(np.ones((len(normals), 3)), normals, lights)], BASIS, lam="much")
+
+
+def _lit(normals, direction, views=None):
+    lights = PointLights(np.asarray(direction)[None], [[1.0, 1.0, 1.0]])
+    return Frame(np.ones((len(normals), 3)), normals, lights, views=views)
+
+
+def test_theta_d_reach_is_half_the_widest_light_to_view_angle(sphere):
+    _, normals = sphere
+    for gamma in (30.0, 100.0, 170.0):
+        g = np.radians(gamma)
+        frames = [_lit(normals, [0.0, np.sin(g), np.cos(g)]), _lit(normals, [0.0, 0.0, 1.0])]
+        assert theta_d_reach(frames) == pytest.approx(gamma / 2, abs=1e-9)
+    # a view turned toward the light shrinks the angle: light at +X, view 30 deg from +X
+    v = np.array([np.cos(np.radians(30)), 0.0, np.sin(np.radians(30))])
+    assert theta_d_reach([_lit(normals, [1.0, 0, 0], views=v)]) == pytest.approx(15.0, abs=1e-9)
+    # environment texels below 1% of the strongest one's power are not "observed"
+    radiance = np.full((4, 8, 3), 1e-4)
+    d = Environment(radiance).directions
+    front = int(np.argmax(d[:, 2]))  # texel closest to the view
+    radiance.reshape(-1, 3)[front] = 1.0
+    env = Environment(radiance)
+    w = env.weighted.mean(axis=1)
+    assert np.all(w[np.arange(len(w)) != front] < 0.01 * w[front])
+    want = 0.5 * np.degrees(np.arccos(d[front, 2]))
+    assert theta_d_reach([Frame(np.ones((len(normals), 3)), normals, env)]) == pytest.approx(want)
+
+
+def test_multiframe_default_basis_follows_the_theta_d_reach(sphere):
+    _, normals = sphere
+    az = np.radians(np.linspace(-60, 60, 16))
+    el = np.radians(30.0)
+    front = [_lit(normals, [np.cos(el) * np.sin(a), np.sin(el), np.cos(el) * np.cos(a)])
+             for a in az]  # fmt: skip
+    assert theta_d_reach(front) < GRAZING_THETA_D_DEG
+    narrow = frames_basis(front)
+    assert (narrow.name, narrow.n_theta_d, narrow.n_phi_d) == ("halfdiff", 4, 2)
+    back = [*front, _lit(normals, [0.0, np.sin(el), -np.cos(el)])]  # behind the object
+    assert theta_d_reach(back) == pytest.approx(90 - 15, abs=1e-9)
+    wide = frames_basis(back)
+    assert (wide.name, wide.theta_d, wide.n_theta_d, wide.n_phi_d) == ("halfdiff_td", "hat", 8, 2)
+    # one frame: the single-image default, unchanged
+    assert frames_basis(back[:1]).params == make_basis("halfdiff").params
+    # fit_frames(basis="auto") fits in that basis and records it like any basis
+    fit = fit_frames(back, "auto", lam="1e-3max", tol=1e-3)
+    assert fit.basis.params == wide.params and fit.coefficients.shape == (3, wide.n_functions)
+    settings = fit.brdf.settings
+    assert settings["basis"] == "halfdiff_td" and settings["basis_params"] == wide.params
+    assert (
+        fit_frames(front[:4], "halfdiff", lam="1e-3max").basis.params
+        == make_basis("halfdiff").params
+    )
