@@ -18,15 +18,21 @@ import math
 import numpy as np
 from numba import njit
 
+THETA_D_EVEN, THETA_D_COS, THETA_D_HAT = 0, 1, 2
+
 
 @njit(cache=True, nogil=True, boundscheck=False)
-def halfdiff_rows(frames, views, dirs, weights, n_theta_h, n_theta_d, n_phi_d, cos_floor, out):
+def halfdiff_rows(
+    frames, views, dirs, weights, n_theta_h, n_theta_d, theta_d_kind, n_phi_d, cos_floor, out
+):
     """Accumulate halfdiff system-matrix rows into ``out`` (C, P, J), zero on entry.
 
     frames (P, 3, 3): rows (t, b, n) of each pixel's tangent frame; views (P, 3) world unit
     directions to the camera; dirs (D, 3) world unit lighting directions; weights (D, C)
     radiance x solid angle (or irradiance) per channel. ``cos_floor < 0`` means lobe_scale
     "none"; otherwise the microfacet scale 1 / (4 max(cos_i, f) max(cos_o, f)).
+    ``theta_d_kind``: the theta_d factors g_b, `THETA_D_EVEN` cos(2 b theta_d) (``halfdiff``),
+    `THETA_D_COS` cos(b theta_d) or `THETA_D_HAT` hats on theta_d / (pi/2) (``halfdiff_td``).
     """
     n_pix = frames.shape[0]
     n_dir = dirs.shape[0]
@@ -77,9 +83,17 @@ def halfdiff_rows(frames, views, dirs, weights, n_theta_h, n_theta_d, n_phi_d, c
             a = min(int(g), n_theta_h - 2)  # g >= 0: truncation is the floor
             t = g - a
             # factor tables cos(2 b theta_d), cos(2 m phi_d) by Chebyshev recurrences
-            x2 = 2.0 * cd * cd - 1.0
-            for b in range(n_theta_d):
-                gb[b] = 1.0 if b == 0 else (x2 if b == 1 else 2.0 * x2 * gb[b - 1] - gb[b - 2])
+            if theta_d_kind == THETA_D_HAT:
+                gd = math.acos(min(1.0, max(0.0, cd))) / half_pi * (n_theta_d - 1)
+                for b in range(n_theta_d):
+                    gb[b] = max(0.0, 1.0 - abs(gd - b))
+            else:
+                if theta_d_kind == THETA_D_EVEN:
+                    x2 = 2.0 * cd * cd - 1.0  # cos 2 theta_d
+                else:
+                    x2 = min(1.0, max(0.0, cd))  # theta_d <= pi/2 above the horizon
+                for b in range(n_theta_d):
+                    gb[b] = 1.0 if b == 0 else (x2 if b == 1 else 2.0 * x2 * gb[b - 1] - gb[b - 2])
             for m in range(n_phi_d):
                 gm[m] = 1.0 if m == 0 else (c2 if m == 1 else 2.0 * c2 * gm[m - 1] - gm[m - 2])
             if cos_floor >= 0.0:
@@ -101,11 +115,13 @@ def halfdiff_rows(frames, views, dirs, weights, n_theta_h, n_theta_d, n_phi_d, c
 
 
 def halfdiff_rows_into(frames, views, dirs, weights, basis, out) -> None:
-    """`halfdiff_rows` for a `HalfDiffBasis` (``out`` (C, P, J) float64, zeroed).
+    """`halfdiff_rows` for a ``halfdiff`` or ``halfdiff_td`` basis (``out`` (C, P, J) float64,
+    zeroed).
 
     Inputs are passed as writeable C-contiguous float64 (numba compiles one version per array
     type, and a read-only array is another type: this keeps it to the one cached version)."""
     floor = -1.0 if basis.lobe_scale == "none" else float(basis.cos_floor)
+    kind = {"cos": THETA_D_COS, "hat": THETA_D_HAT}.get(getattr(basis, "theta_d", ""), THETA_D_EVEN)
 
     def arr(x):
         return np.require(x, dtype=np.float64, requirements=["C", "W"])
@@ -117,6 +133,7 @@ def halfdiff_rows_into(frames, views, dirs, weights, basis, out) -> None:
         arr(weights),
         int(basis.n_theta_h),
         int(basis.n_theta_d),
+        kind,
         int(basis.n_phi_d),
         floor,
         out,

@@ -11,7 +11,7 @@ channel c because the lighting differs per channel; the image is b[c] = A[c] @ x
   (one small batched matrix product over lighting directions, Chebyshev recurrences for the
   cosines) times a per-pixel table of Legendre values: K + M one-dimensional tables per
   direction instead of K L (L+1)/2 function values.
-* ``halfdiff``: every (pixel, direction) point touches two theta_h hats only; one compiled loop
+* ``halfdiff`` and ``halfdiff_td``: every (pixel, direction) point touches two theta_h hats only; one compiled loop
   per pixel (`reconstruct.kernels`, numba, parallel over pixels) adds each point into those two
   hats' theta_d / phi_d terms; points below either horizon are skipped.
 
@@ -33,6 +33,7 @@ import numpy as np
 
 from reconstruct.bases import (
     HalfDiffBasis,
+    HalfDiffThetaDBasis,
     PaperBasis,
     chebyshev_cos,
     sh_index,
@@ -127,7 +128,7 @@ def assemble(
     n, v, d, w = _prepare(normals, views, lighting, pixels, rng)
     if isinstance(basis, PaperBasis):
         return _assemble_paper(basis, n, v, d, w, dt, chunk_pixels, progress)
-    if isinstance(basis, HalfDiffBasis):
+    if isinstance(basis, (HalfDiffBasis, HalfDiffThetaDBasis)):
         return _assemble_halfdiff(basis, n, v, d, w, dt, chunk_pixels, progress)
     return _assemble_direct(basis, n, v, d, w, dt, chunk_pixels, progress)
 
@@ -205,7 +206,9 @@ def _assemble_paper(basis: PaperBasis, n, v, d, w, dt, chunk_pixels, progress=No
     return out.reshape(C, P, basis.n_functions)
 
 
-def _assemble_halfdiff(basis: HalfDiffBasis, n, v, d, w, dt, chunk_pixels, progress=None):
+def _assemble_halfdiff(
+    basis: HalfDiffBasis | HalfDiffThetaDBasis, n, v, d, w, dt, chunk_pixels, progress=None
+):
     P, C = n.shape[0], w.shape[1]
     out = np.zeros((C, P, basis.n_functions), dtype=np.float64)
     size = chunk_pixels or 512  # the kernel needs no working memory; blocks pace the progress

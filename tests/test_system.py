@@ -21,6 +21,8 @@ BASES = [
     ("halfdiff", {"n_theta_h": 5, "n_theta_d": 2, "lobe_scale": "microfacet"}),
     ("halfdiff", {"n_theta_h": 6, "n_theta_d": 1, "n_phi_d": 3, "lobe_scale": "none"}),
     ("halfdiff", {"n_theta_h": 4, "n_theta_d": 4, "cos_floor": 0.0}),
+    ("halfdiff_td", {"n_theta_h": 6, "n_theta_d": 5, "n_phi_d": 2, "theta_d": "cos"}),
+    ("halfdiff_td", {"n_theta_h": 5, "n_theta_d": 4, "theta_d": "hat", "lobe_scale": "none"}),
 ]
 
 
