@@ -701,7 +701,7 @@ POWER_FRACTION = 0.01
 (channel mean of the quadrature weight) do not count as observed."""
 WIDE_THETA_D_BASIS = (
     "halfdiff_td",
-    {"n_theta_h": 24, "n_theta_d": 8, "n_phi_d": 2, "theta_d": "hat"},
+    {"n_theta_h": 24, "n_theta_d": 8, "n_phi_d": 2, "theta_d": "hat", "cos_floor": 0.02},
 )
 NARROW_THETA_D_BASIS = ("halfdiff", {"n_theta_h": 24, "n_theta_d": 4, "n_phi_d": 2})
 
@@ -728,8 +728,10 @@ def frames_basis(frames: Frames) -> Any:
     * one frame: the single-image default (`reconstruct.bases.DEFAULT_BASIS`, its defaults);
     * frames reaching grazing theta_d (`theta_d_reach` >= `GRAZING_THETA_D_DEG`, e.g. a dome
       with LEDs behind the object): `WIDE_THETA_D_BASIS`, ``halfdiff_td`` with 8 hats in
-      theta_d (12.9 deg apart, so a Fresnel rise toward grazing is followed) and cos(2 m
-      phi_d), m < 2. Hats rather than the cos(b theta_d) terms: those span a Schlick rise
+      theta_d (12.9 deg apart, so a Fresnel rise toward grazing is followed), cos(2 m
+      phi_d), m < 2, and the microfacet scale floored at cos 0.02 instead of 0.2 (the rim
+      pixels that see grazing theta_d have cos theta_o < 0.2; r = 0.1 plastic under overcast
+      3.8% -> 2.9%; on noise-free frames, a low floor amplifies rim noise). Hats rather than the cos(b theta_d) terms: those span a Schlick rise
       exactly but are nearly collinear over [0, 90] deg, and SpaRSA did not reach their least-
       squares fit (6.2% / 7.6% against 1.9% / 4.9% for hats on the r = 0.1 plastic, 96 LEDs);
     * otherwise (e.g. the default bench, LEDs in front only, theta_d <= 45 deg):

@@ -268,6 +268,7 @@ def test_multiframe_default_basis_follows_the_theta_d_reach(sphere):
     assert theta_d_reach(back) == pytest.approx(90 - 15, abs=1e-9)
     wide = frames_basis(back)
     assert (wide.name, wide.theta_d, wide.n_theta_d, wide.n_phi_d) == ("halfdiff_td", "hat", 8, 2)
+    assert wide.cos_floor == 0.02
     # one frame: the single-image default, unchanged
     assert frames_basis(back[:1]).params == make_basis("halfdiff").params
     # fit_frames(basis="auto") fits in that basis and records it like any basis
