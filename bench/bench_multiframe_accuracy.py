@@ -121,7 +121,7 @@ def main(argv=None) -> int:
 
     def describe(basis) -> str:
         p = ", ".join(f"{k}={v}" for k, v in basis.params.items() if k.startswith("n_") or
-                      k == "theta_d")  # fmt: skip
+                      k in ("theta_d", "cos_floor"))  # fmt: skip
         return f"{basis.name} ({p})"
 
     rows = []
