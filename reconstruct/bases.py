@@ -32,9 +32,8 @@ system matrix (`reconstruct.system`) uses the structure each basis exposes.
 ``halfdiff_td``
     ``halfdiff`` with a finer theta_d dependence: every harmonic cos(b theta_d) (``theta_d=
     "cos"``, which holds a Schlick Fresnel rise exactly) or hats in theta_d (``"hat"``), for
-    captures that observe theta_d widely (a light stage with LEDs behind the object). It brings
-    its own sparse-hat assembly (`HalfDiffThetaDBasis.assemble`, used by
-    `reconstruct.multiframe`); `reconstruct.system.assemble` treats it by the direct quadrature.
+    captures that observe theta_d widely (a light stage with LEDs behind the object); the
+    multi-frame default when the frames reach grazing theta_d (`reconstruct.multiframe`).
 
 The default (`DEFAULT_BASIS` = ``halfdiff`` with ``lobe_scale="microfacet"``, cos_floor 0.2) is
 chosen by measured prediction accuracy under novel lighting (bench/bench_reconstruct_accuracy.py,
@@ -350,10 +349,8 @@ class HalfDiffThetaDBasis:
     theta_d the capture saw (hats there are unobserved): `reconstruct.multiframe.frames_basis`
     picks it only when the frames reach grazing theta_d.
 
-    J = 1 + n_theta_h * n_theta_d * n_phi_d, ordered as ``halfdiff``. The fast assembly of
-    `reconstruct.system` does not know this basis: it is assembled by the direct per-function
-    quadrature (`reconstruct.system.assemble_direct`), cheap for point lights (one direction a
-    pixel), slow for large environment maps.
+    J = 1 + n_theta_h * n_theta_d * n_phi_d, ordered as ``halfdiff``; `reconstruct.system`
+    assembles it with the same compiled loop as ``halfdiff`` (through `factors`' definition).
     """
 
     n_theta_h: int = 24
@@ -439,74 +436,6 @@ class HalfDiffThetaDBasis:
         lobes = lobes * self.scale(wi[:, 2], wo[:, 2])[None, :]
         out = np.concatenate([np.full((1, len(uh)), 1.0 / math.pi), lobes]).T
         return out * above[:, None]
-
-    def assemble(
-        self,
-        normals: np.ndarray,
-        views: np.ndarray | None,
-        lighting: Any,
-        *,
-        dtype: Any = np.float64,
-        chunk_pixels: int | None = None,
-    ) -> np.ndarray:
-        """System-matrix rows A (C, P, J) of this basis, the same sum as
-        `reconstruct.system.assemble_direct` (``A[c, p, j] = sum_d W[d, c] B_j(w_d, v_p)
-        max(0, n_p . w_d)``) with the structure of ``halfdiff``: each (pixel, direction) point
-        touches two theta_h hats only, so a row is a sparse (hats) times dense (theta_d / phi_d
-        factors x weights) product, and points below either horizon are dropped first.
-
-        normals (P, 3) world unit normals; views None (the default camera (0, 0, 1)) or (P, 3);
-        lighting an `Environment` or `PointLights`. ``reconstruct.system.assemble`` does not
-        know this basis (it would take the slow direct path): `reconstruct.multiframe` calls
-        this method instead.
-        """
-        import scipy.sparse as sp
-
-        from reconstruct.frames import tangent_frame
-
-        n = np.asarray(normals, dtype=float)
-        n = n / np.linalg.norm(n, axis=1, keepdims=True)
-        v = np.broadcast_to(
-            np.array([0.0, 0.0, 1.0]) if views is None else np.asarray(views, float), n.shape
-        )
-        v = v / np.linalg.norm(v, axis=1, keepdims=True)
-        d = np.asarray(lighting.directions, dtype=float)
-        w = np.asarray(lighting.weighted, dtype=float)
-        w = w[:, None] if w.ndim == 1 else w
-        keep = np.any(w != 0, axis=1)
-        d, w = d[keep], w[keep]
-        P, C, D = n.shape[0], w.shape[1], d.shape[0]
-        NA, BM = self.n_theta_h, self.n_theta_d * self.n_phi_d
-        out = np.zeros((C, P, self.n_functions), dtype=dtype)
-        size = chunk_pixels or max(1, (192 << 20) // max(1, 8 * D * (2 * C * BM + 24)))
-        for start in range(0, P, size):
-            sl = slice(start, min(P, start + size))
-            frames = tangent_frame(n[sl])  # (p, 3, 3)
-            p = frames.shape[0]
-            wi = (frames.reshape(p * 3, 3) @ d.T).reshape(p, 3, D)  # local light directions
-            wo = np.einsum("pij,pj->pi", frames, v[sl])  # (p, 3)
-            pp, dd = np.nonzero((wi[:, 2, :] > 0) & (wo[:, 2] > 0)[:, None])
-            wia = wi[pp, :, dd]  # (n_act, 3)
-            cos = wia[:, 2]
-            lam = w[dd] * cos[:, None]  # (n_act, C)
-            out[:, sl, 0] = (
-                np.stack([np.bincount(pp, weights=lam[:, c], minlength=p) for c in range(C)])
-                / math.pi
-            )
-            uh, cd, c2 = half_diff_cosines(wia, wo[pp])
-            a, t = hat_weights(uh, NA)
-            fac = self.factors(cd, c2)  # (BM, n_act)
-            lam = lam * self.scale(cos, wo[pp, 2])[:, None]
-            g = (lam.T[:, None, :] * fac[None, :, :]).reshape(C * BM, -1).T  # (n_act, C*BM)
-            k = np.arange(len(pp))
-            rows = np.concatenate([pp * NA + a, pp * NA + a + 1])
-            s = sp.csr_array(
-                (np.concatenate([1.0 - t, t]), (rows, np.concatenate([k, k]))),
-                shape=(p * NA, len(pp)),
-            )
-            res = np.asarray(s @ g).reshape(p, NA, C, BM)
-            out[:, sl, 1:] = np.moveaxis(res, 2, 0).reshape(C, p, NA * BM)
-        return out
 
 
 LOBE_SCALES = ("none", "microfacet")

@@ -333,12 +333,8 @@ def assemble_rows(
     dtype: Any = np.float64,
     chunk_pixels: int | None = None,
 ) -> np.ndarray:
-    """System-matrix rows A (C, P, J): the basis's own ``assemble`` method when it has one
-    (``halfdiff_td``, which `reconstruct.system.assemble` would only do by the slow direct
-    quadrature), else `reconstruct.system.assemble` (the fit engineer's fast assembly)."""
-    own = getattr(basis, "assemble", None)
-    if callable(own):
-        return own(normals, views, lighting, dtype=dtype, chunk_pixels=chunk_pixels)
+    """System-matrix rows A (C, P, J): `reconstruct.system.assemble` (the fit engineer's fast
+    assembly, compiled for ``halfdiff`` and ``halfdiff_td``)."""
     from reconstruct.system import assemble
 
     return assemble(basis, normals, views, lighting, dtype=dtype, chunk_pixels=chunk_pixels)

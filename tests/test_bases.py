@@ -206,7 +206,4 @@ def test_halfdiff_td_system_matrix_equals_the_direct_quadrature():
         for light in (make_environment("studio", 8), PointLights([[0.3, 0.4, 0.8]], [[1, 2, 3]])):
             for v in (None, views):
                 ref = assemble_direct(b, n, v, light)
-                # the basis's own sparse-hat assembly (what reconstruct.multiframe uses)
-                np.testing.assert_allclose(b.assemble(n, v, light, chunk_pixels=7), ref,
-                                           rtol=1e-10, atol=1e-13)  # fmt: skip
                 np.testing.assert_allclose(assemble(b, n, v, light), ref, rtol=1e-10, atol=1e-13)
