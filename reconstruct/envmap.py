@@ -151,6 +151,8 @@ class PointLights:
     def __post_init__(self):
         d = np.atleast_2d(np.asarray(self.directions, dtype=float))
         e = np.asarray(self.irradiance, dtype=float)
+        if e.ndim == 0:  # one grey irradiance for every light
+            e = np.full((d.shape[0], 3), float(e))
         if e.ndim == 1:
             e = (
                 np.repeat(e[:, None], 3, axis=1)

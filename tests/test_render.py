@@ -100,6 +100,15 @@ def test_point_lights_and_flat_normals():
     np.testing.assert_allclose(img, expect, rtol=1e-12, atol=1e-15)
 
 
+def test_point_lights_irradiance_shapes():
+    d = np.array([[0.0, 0.0, 1.0], [0.0, 0.6, 0.8]])
+    grey = PointLights(d, 2.0)  # one number: the same grey irradiance for every light
+    np.testing.assert_array_equal(grey.irradiance, np.full((2, 3), 2.0))
+    np.testing.assert_array_equal(PointLights(d, [1.0, 3.0]).irradiance, [[1.0] * 3, [3.0] * 3])
+    with pytest.raises(InputError, match="do not match"):
+        PointLights(d, np.ones((3, 3)))
+
+
 def test_views_and_specular_peak():
     # a mirror-like lobe peaks where the light reflects into the view: for light at +Z and the
     # orthographic view (0,0,1) that is the sphere centre; with per-pixel views equal to
