@@ -6,13 +6,14 @@
    scaled; both are compared on that subset (max |fast - direct|).
 2. Solvers, time to a 1e-6 relative objective on the same A, b (one channel of a real fit system):
    SpaRSA (matrix and normal-equation input), scikit-learn Lasso, celer, skglm and FISTA (below).
-   f* is the best objective any solver reaches at its tightest setting; each solver is run with
-   tightening tolerances and the first run within 1e-6 of f* is reported.
+   f* is the best objective of tight reference runs and of every run; each solver is run with
+   tightening tolerances until within 1e-6 of f* (reported) or one run exceeds --solver-budget.
 3. `rig reconstruct` end to end on a 512 x 512 sphere image (default settings).
 Peak memory: tracemalloc peak of each step (numpy buffers included). Solver and CLI times come
 from untraced runs; their peak memory from a second, traced run of the same setting.
 
     python bench/bench_reconstruct_speed.py [--pixels 10000] [--direct-pixels 40]
+        [--solver-budget 120] [--skip matrix,solvers,cli]
 """
 
 from __future__ import annotations
@@ -124,19 +125,28 @@ def solvers(A, b, lam):
     }
 
 
-def bench_solvers(A, b, lam, label):
+def bench_solvers(A, b, lam, label, budget_s):
+    """Each solver at tightening tolerances until its objective is within 1e-6 of f*, or a
+    single run takes longer than ``budget_s`` (then: not reached). f* is the best objective of
+    tight reference runs (SpaRSA and skglm at 1e-12) and of every run seen; a hit is counted
+    against the final f*."""
+
     def obj(x):
         return 0.5 * float(np.sum((A @ x - b) ** 2)) + lam * float(np.sum(np.abs(x)))
 
     runs = solvers(A, b, lam)
+    fstar = min(obj(runs[name](1e-12)) for name in ("SpaRSA (A, b)", "skglm"))
     tols = [1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-12]
     results = {}
     for name, fn in runs.items():
         results[name] = []
         for tol in tols:
             x, dt, cpu = timed(lambda fn=fn, tol=tol: fn(tol))
-            results[name].append((tol, obj(x), dt, int(np.count_nonzero(x)), cpu))
-    fstar = min(r[1] for rs in results.values() for r in rs)
+            f = obj(x)
+            fstar = min(fstar, f)
+            results[name].append((tol, f, dt, int(np.count_nonzero(x)), cpu))
+            if f <= fstar * (1 + 1e-6) or dt > budget_s:
+                break
     print(f"\n{label}: A {A.shape[0]} x {A.shape[1]}, lambda = {lam:.3g}, f* = {fstar:.10g}\n")
     print("| solver | time to 1e-6 rel. objective: wall (s) | CPU (s) | setting | nnz | peak MiB |")
     print("|---|---|---|---|---|---|")
@@ -144,7 +154,8 @@ def bench_solvers(A, b, lam, label):
         hit = next((r for r in rs if r[1] <= fstar * (1 + 1e-6)), None)
         if hit is None:
             best = min(rs, key=lambda r: r[1])
-            print(f"| {name} | not reached (best {best[1] / fstar - 1:.1e} rel.) | | | | |")
+            print(f"| {name} | not reached (best {best[1] / fstar - 1:.1e} rel.; last run "
+                  f"{rs[-1][2]:.1f} s at tol={rs[-1][0]:g}) | | | | |")  # fmt: skip
         else:
             # peak memory of that setting, in a second (traced) run
             _, _, mem = measured(lambda name=name, tol=hit[0]: runs[name](tol))
@@ -158,6 +169,8 @@ def main(argv=None) -> int:
     ap.add_argument("--pixels", type=int, default=10_000)
     ap.add_argument("--direct-pixels", type=int, default=40)
     ap.add_argument("--env-height", type=int, default=64)
+    ap.add_argument("--solver-budget", type=float, default=120.0,
+                    help="seconds: a solver whose single run takes longer stops tightening")  # fmt: skip
     ap.add_argument("--skip", default="", help="comma list of parts to skip: matrix,solvers,cli")
     args = ap.parse_args(argv)
     skip = set(filter(None, args.skip.split(",")))
@@ -196,7 +209,13 @@ def main(argv=None) -> int:
         for basis in (make_basis("halfdiff"), make_basis("paper", n_bands=8, n_cosines=8)):
             A = assemble(basis, img_normals, None, env)[1]
             lam = 1e-3 * float(np.max(np.abs(A.T @ b)))
-            bench_solvers(A, b, lam, f"Solvers, {basis.name} basis (green channel of a fit)")
+            bench_solvers(
+                A,
+                b,
+                lam,
+                f"Solvers, {basis.name} basis (green channel of a fit)",
+                args.solver_budget,
+            )
     if "cli" not in skip:
         with tempfile.TemporaryDirectory() as tmp:
             d = Path(tmp)
