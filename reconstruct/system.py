@@ -227,6 +227,12 @@ def _assemble_halfdiff(
 
 
 def _cores() -> int:
+    """Threads for the compiled loops: ``RIG_NUM_THREADS`` if set, else the usable cores."""
+    env = os.environ.get("RIG_NUM_THREADS", "").strip()
+    if env:
+        if not env.isdigit() or int(env) < 1:
+            raise ConfigError(f"RIG_NUM_THREADS={env!r} is not allowed; use a whole number >= 1")
+        return int(env)
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not on Linux

@@ -101,3 +101,17 @@ def test_bad_inputs():
         assemble(basis, np.eye(3), None, env, dtype=np.int32)
     with pytest.raises(ConfigError, match=r"indices must lie in \[0, 2\]"):
         assemble(basis, np.eye(3), None, env, pixels=np.array([5]))
+
+
+def test_thread_count_from_environment(monkeypatch):
+    rng = np.random.default_rng(3)
+    env = Environment(rng.random((8, 16, 3)))
+    n = random_normals(rng, 40)
+    basis = make_basis("halfdiff")
+    monkeypatch.setenv("RIG_NUM_THREADS", "1")
+    one = assemble(basis, n, None, env, chunk_pixels=7)
+    monkeypatch.setenv("RIG_NUM_THREADS", "3")
+    np.testing.assert_array_equal(assemble(basis, n, None, env, chunk_pixels=7), one)
+    monkeypatch.setenv("RIG_NUM_THREADS", "two")
+    with pytest.raises(ConfigError, match="RIG_NUM_THREADS='two'"):
+        assemble(basis, n, None, env)
