@@ -65,6 +65,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     basis = make_basis("halfdiff")
     counts = [int(c) for c in args.frames.split(",")]
+    # warm-up: numba loads (or compiles) the compiled loops on first use; not part of a frame
+    accumulate(TurntableFrames(1, args.size, args.env_height), basis)
     rows = []
     for n in counts:
         src = TurntableFrames(n, args.size, args.env_height)
