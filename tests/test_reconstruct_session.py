@@ -78,6 +78,22 @@ def test_session_fit_uses_every_usable_frame_and_writes_the_session_brdf(tmp_pat
     np.testing.assert_allclose(load_brdf(streamed).coefficients, fitted.coefficients, atol=1e-6)
 
 
+def test_session_fit_with_the_multi_frame_default_basis(tmp_path, capsys):
+    make_session(tmp_path / "s1")
+    argv = ["reconstruct", "--session", "s1", "--sessions-dir", str(tmp_path), "--basis", "auto",
+            "--lambda", "1e-4max"]  # fmt: skip
+    assert main(argv) == 0
+    # the session's LEDs go all round (azimuth 0-270 deg, some behind the object), so the
+    # frames reach grazing theta_d and the rule takes the theta_d hats of a backlit dome
+    fitted = load_brdf(tmp_path / "s1" / "reconstruct" / "brdf.npz")
+    assert fitted.basis.name == "halfdiff_td"
+    assert (fitted.basis.theta_d, fitted.basis.n_theta_d, fitted.basis.n_phi_d) == ("hat", 8, 2)
+    assert fitted.diagnostics["residual_rel"] < 0.05
+    capsys.readouterr()
+    assert main([*argv, "--basis-param", "n_theta_h=8"]) != 0
+    assert "--basis-param: not allowed with --basis auto" in capsys.readouterr().err
+
+
 def test_session_errors_name_the_problem(tmp_path, capsys):
     assert main(["reconstruct", "--session", "nope", "--sessions-dir", str(tmp_path)]) != 0
     assert "session 'nope': no session at" in capsys.readouterr().err

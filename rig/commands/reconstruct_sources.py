@@ -353,12 +353,17 @@ def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
     from reconstruct.bases import make_basis
     from reconstruct.brdffile import save_brdf
     from reconstruct.fit import FittedBRDF
-    from reconstruct.multiframe import count_rows, fit_frames, get_frame
+    from reconstruct.multiframe import count_rows, fit_frames, frames_basis, get_frame
     from reconstruct.plausibility import plausibility
     from rig.commands.reconstruct import _lambda_arg, _parse_basis_params, _summary
 
-    basis = make_basis(args.basis, **_parse_basis_params(args.basis_param))
     frames = inp.frames
+    if args.basis == "auto":
+        if args.basis_param:
+            raise ConfigError("--basis-param: not allowed with --basis auto (the rule sets them)")
+        basis = frames_basis(frames)
+    else:
+        basis = make_basis(args.basis, **_parse_basis_params(args.basis_param))
     n = len(frames)
     C = get_frame(frames, 0).n_channels
     kw = {
