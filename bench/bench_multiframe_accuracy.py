@@ -100,7 +100,12 @@ def main(argv=None) -> int:
                     "choice, or both")  # fmt: skip
     ap.add_argument("--materials", default=",".join(MATERIALS),
                     help="comma-separated subset of: " + ", ".join(MATERIALS))  # fmt: skip
+    ap.add_argument("--novel", default=",".join(NOVEL_ENVS),
+                    help="comma-separated prediction environments (not the fit's, sunny)")  # fmt: skip
     args = ap.parse_args(argv)
+    novel_envs = tuple(n.strip() for n in args.novel.split(",") if n.strip())
+    if not novel_envs or FIT_ENV in novel_envs:
+        ap.error(f"--novel: {args.novel!r}; give environments other than {FIT_ENV!r}")
     names = [m.strip() for m in args.materials.split(",") if m.strip()]
     unknown = [m for m in names if m not in MATERIALS]
     if unknown or not names:
@@ -111,7 +116,7 @@ def main(argv=None) -> int:
     mask = np.linalg.norm(nm, axis=2) > 0.5
     normals = nm[mask]
     fit_env = make_environment(FIT_ENV, args.env_height)
-    novel = {n: make_environment(n, args.env_height) for n in NOVEL_ENVS}
+    novel = {n: make_environment(n, args.env_height) for n in novel_envs}
     stages = {"24 LEDs": led_lights(), "96 LEDs": dome_lights()}
     default = make_basis("halfdiff")
     chosen: dict[str, str] = {}
@@ -160,7 +165,7 @@ def main(argv=None) -> int:
     print(f"# single image: {describe(default)}")
     for key, desc in chosen.items():
         print(f"# light stage basis ({key}): {desc}")
-    cols = [f"{cap}: {env}" for cap in ("single image", *stages) for env in NOVEL_ENVS]
+    cols = [f"{cap}: {env}" for cap in ("single image", *stages) for env in novel_envs]
     print("| material | light-stage basis | " + " | ".join(cols)
           + " | fit time single / 24 / 96 (s) |")  # fmt: skip
     print("|" + "---|" * (3 + len(cols)))
