@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -180,6 +180,11 @@ def _check_float(name: str, key: str, value: Any, lo: float) -> float:
     return v
 
 
+def _check_choice(name: str, key: str, value: Any, valid) -> None:
+    if value not in valid:
+        raise ConfigError(f"basis {name!r}: {key}={value!r} is unknown; valid: {', '.join(valid)}")
+
+
 def _local_pairs(wi, wo) -> tuple[np.ndarray, np.ndarray]:
     wi = np.asarray(wi, dtype=float)
     wo = np.asarray(wo, dtype=float)
@@ -266,11 +271,7 @@ class HalfDiffBasis:
         object.__setattr__(self, "n_phi_d", chk("halfdiff", "n_phi_d", self.n_phi_d, 1, 64))
         for key in ("theta_d_penalty", "phi_d_penalty", "cos_floor"):
             object.__setattr__(self, key, _check_float("halfdiff", key, getattr(self, key), 0.0))
-        if self.lobe_scale not in LOBE_SCALES:
-            raise ConfigError(
-                f"basis 'halfdiff': lobe_scale={self.lobe_scale!r} is unknown; valid: "
-                f"{', '.join(LOBE_SCALES)}"
-            )
+        _check_choice("halfdiff", "lobe_scale", self.lobe_scale, LOBE_SCALES)
 
     @property
     def n_functions(self) -> int:
@@ -278,15 +279,8 @@ class HalfDiffBasis:
 
     @property
     def params(self) -> dict:
-        return {
-            "n_theta_h": self.n_theta_h,
-            "n_theta_d": self.n_theta_d,
-            "n_phi_d": self.n_phi_d,
-            "theta_d_penalty": self.theta_d_penalty,
-            "phi_d_penalty": self.phi_d_penalty,
-            "lobe_scale": self.lobe_scale,
-            "cos_floor": self.cos_floor,
-        }
+        """Every constructor argument (the dataclass fields but the name), in field order."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.init}
 
     def scale(self, cos_i: np.ndarray, cos_o: np.ndarray) -> np.ndarray:
         """Factor (N,) every lobe (not the Lambertian term) is multiplied by: 1 for "none";
@@ -371,48 +365,16 @@ class HalfDiffThetaDBasis:
         object.__setattr__(self, "n_phi_d", chk(who, "n_phi_d", self.n_phi_d, 1, 64))
         for key in ("theta_d_penalty", "phi_d_penalty", "cos_floor"):
             object.__setattr__(self, key, _check_float(who, key, getattr(self, key), 0.0))
-        if self.theta_d not in THETA_D_TERMS:
-            raise ConfigError(
-                f"basis {who!r}: theta_d={self.theta_d!r} is unknown; valid: "
-                f"{', '.join(THETA_D_TERMS)}"
-            )
-        if self.lobe_scale not in LOBE_SCALES:
-            raise ConfigError(
-                f"basis {who!r}: lobe_scale={self.lobe_scale!r} is unknown; valid: "
-                f"{', '.join(LOBE_SCALES)}"
-            )
+        _check_choice(who, "theta_d", self.theta_d, THETA_D_TERMS)
+        _check_choice(who, "lobe_scale", self.lobe_scale, LOBE_SCALES)
 
-    @property
-    def n_functions(self) -> int:
-        return 1 + self.n_theta_h * self.n_theta_d * self.n_phi_d
-
-    @property
-    def params(self) -> dict:
-        return {
-            "n_theta_h": self.n_theta_h,
-            "n_theta_d": self.n_theta_d,
-            "n_phi_d": self.n_phi_d,
-            "theta_d": self.theta_d,
-            "theta_d_penalty": self.theta_d_penalty,
-            "phi_d_penalty": self.phi_d_penalty,
-            "lobe_scale": self.lobe_scale,
-            "cos_floor": self.cos_floor,
-        }
-
-    def scale(self, cos_i: np.ndarray, cos_o: np.ndarray) -> np.ndarray:
-        """The lobe scale of `HalfDiffBasis.scale` (same ``lobe_scale`` and ``cos_floor``)."""
-        if self.lobe_scale == "none":
-            return np.ones(np.shape(cos_i))
-        f = self.cos_floor
-        return 0.25 / (np.maximum(cos_i, f) * np.maximum(cos_o, f))
-
-    def penalty(self) -> np.ndarray:
-        """(J,) L1 weights: 1 + ``theta_d_penalty`` b + ``phi_d_penalty`` m (b the cosine order,
-        or the hat index for ``theta_d="hat"``), 1 for the Lambertian term."""
-        b = np.arange(self.n_theta_d)[:, None]
-        m = np.arange(self.n_phi_d)[None, :]
-        w = 1.0 + self.theta_d_penalty * b + self.phi_d_penalty * m
-        return np.concatenate([[1.0], np.tile(w.reshape(-1), self.n_theta_h)])
+    # the same J, parameters, lobe scale, L1 weights (b: the cosine order or the theta_d hat
+    # index) and evaluation as halfdiff; only `factors`, the theta_d terms, differ
+    n_functions = HalfDiffBasis.n_functions
+    params = HalfDiffBasis.params
+    scale = HalfDiffBasis.scale
+    penalty = HalfDiffBasis.penalty
+    eval = HalfDiffBasis.eval
 
     def factors(self, cd: np.ndarray, c2: np.ndarray) -> np.ndarray:
         """(n_theta_d * n_phi_d, N) products g_b(theta_d) cos(2 m phi_d) from cos theta_d and
@@ -424,18 +386,6 @@ class HalfDiffThetaDBasis:
             gb = hat_values(np.arccos(cd) / (0.5 * math.pi), self.n_theta_d)
         gm = chebyshev_cos(c2, self.n_phi_d)
         return (gb[:, None, :] * gm[None, :, :]).reshape(self.n_theta_d * self.n_phi_d, -1)
-
-    def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-        """(N, J) values in 1/sr at N local direction pairs (..., 3) (broadcast, flattened)."""
-        wi, wo = _local_pairs(wi, wo)
-        above = (wi[:, 2] > 0) & (wo[:, 2] > 0)
-        uh, cd, c2 = half_diff_cosines(wi, wo)
-        hats = hat_values(uh, self.n_theta_h)  # (A, N)
-        f = self.factors(cd, c2)  # (BM, N)
-        lobes = (hats[:, None, :] * f[None, :, :]).reshape(self.n_functions - 1, len(uh))
-        lobes = lobes * self.scale(wi[:, 2], wo[:, 2])[None, :]
-        out = np.concatenate([np.full((1, len(uh)), 1.0 / math.pi), lobes]).T
-        return out * above[:, None]
 
 
 LOBE_SCALES = ("none", "microfacet")
