@@ -35,10 +35,10 @@ from tqdm import tqdm
 
 from rig.bench import open_devices
 from rig.config import load_config
+from rig.devices.lightstage import LightStage
+from rig.devices.link import Stopped
+from rig.devices.turntable import Turntable
 from rig.errors import RigError
-from rig.lightstage import LightStage
-from rig.link import Stopped
-from rig.turntable import Turntable
 from sim.clock import RealClock
 from sim.faults import FaultPlan
 from sim.lightstage import SimLightStage

@@ -1,6 +1,6 @@
 """Runs a plan's steps against the bench's roles and commits every frame into a session.
 
-The executor knows devices only through rig.roles (Rotator, Lights, Camera, Operator), never a
+The executor knows devices only through rig.devices.roles (Rotator, Lights, Camera, Operator), never a
 concrete driver. It walks the plan's steps keeping the bench state the plan asks for; state
 changes (moves, lights, operator requests) are applied lazily, right before the next frame that
 is not yet committed, so a resumed capture skips committed frames and restores exactly the state
@@ -29,8 +29,8 @@ from pathlib import Path
 
 from capture.plan import Expose, Move, Plan, Request, SetLights, Step
 from capture.session import Session, disk_error, open_session
+from rig.devices.roles import Camera, Exposure, Lights, Operator, Rotator
 from rig.errors import ConfigError, DeviceError, DeviceTimeout, SessionError
-from rig.roles import Camera, Exposure, Lights, Operator, Rotator
 
 
 @dataclass

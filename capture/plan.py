@@ -73,7 +73,7 @@ class SetLights:
 
 @dataclass(frozen=True)
 class Request:
-    """Ask the operator (rig.roles.Operator) for an action, e.g. "show-board" view=3."""
+    """Ask the operator (rig.devices.roles.Operator) for an action, e.g. "show-board" view=3."""
 
     action: str
     view: int | None = None

@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from rig.config import BenchConfig, load_config, resolve_port
+from rig.devices.link import Link
+from rig.devices.roles import Lights, Rotator
 from rig.errors import ConfigError, RigError
-from rig.link import Link
-from rig.roles import Lights, Rotator
 
 
 @dataclass
@@ -127,7 +127,7 @@ def open_devices(
     ``home`` (default: True when simulated, False for real hardware) homes the turntable once
     connected. ``faults`` (a `sim.faults.FaultPlan`) applies to the simulated links.
     """
-    from rig.lightstage import LightStage
+    from rig.devices.lightstage import LightStage
 
     config = config or load_config(None)
     home = sim if home is None else home
@@ -197,12 +197,12 @@ def _turntable_driver(config: BenchConfig, link: Link | None, sim_port: Any) -> 
     """The driver of the configured dialect on ``link`` (or on its configured port)."""
     cfg = config.turntable
     if cfg.dialect == "grbl":
-        from rig.grbl import GrblTurntable
+        from rig.devices.grbl import GrblTurntable
 
         if link is None and sim_port is not None:
             return GrblTurntable(sim_port.open(), cfg, clock=sim_port.clock, reopen=sim_port.open)
         return GrblTurntable.from_url(resolve_port(cfg.port, "turntable"), cfg)
-    from rig.turntable import Turntable
+    from rig.devices.turntable import Turntable
 
     if link is not None:
         return Turntable(link, cfg)

@@ -7,10 +7,10 @@ in-process simulated ports on a virtual clock), a `SimOperator` for what no moto
 
 ```
 sb = make_sim_bench()
-sb.turntable.move_to(30.0)               # rig.roles.Rotator (deg)
-sb.lights.set_levels({4: 1.0})           # rig.roles.Lights (levels in [0, 1])
-sb.operator.request("show-board", view=2)  # rig.roles.Operator
-sb.camera.expose(0.01, Path("f.dng"))    # rig.roles.Camera -> Exposure (a real DNG)
+sb.turntable.move_to(30.0)               # rig.devices.roles.Rotator (deg)
+sb.lights.set_levels({4: 1.0})           # rig.devices.roles.Lights (levels in [0, 1])
+sb.operator.request("show-board", view=2)  # rig.devices.roles.Operator
+sb.camera.expose(0.01, Path("f.dng"))    # rig.devices.roles.Camera -> Exposure (a real DNG)
 sb.close()
 ```
 
@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 
 from rig.config import BenchConfig, load_config
+from rig.devices.roles import Lights, Rotator
 from rig.errors import ConfigError
-from rig.roles import Lights, Rotator
 from sim.camera import SimCamera
 from sim.scene import SimScene, load_scene
 from sim.sensor import SensorModel
@@ -60,7 +60,7 @@ class BenchState:
 class SimOperator:
     """The person at the simulated bench: places the board, turns the environment on and off.
 
-    Satisfies `rig.roles.Operator`; every request is checked and recorded in ``history``.
+    Satisfies `rig.devices.roles.Operator`; every request is checked and recorded in ``history``.
     """
 
     state: BenchState

@@ -1,7 +1,7 @@
 """The simulated camera: ray-casts the scene state, shades it with reconstruct's BRDFs, and
 exposes it through the sensor model into real DNG files.
 
-`SimCamera(scene, state, sensor=SensorModel(), seed=0)` satisfies `rig.roles.Camera`. ``state`` is
+`SimCamera(scene, state, sensor=SensorModel(), seed=0)` satisfies `rig.devices.roles.Camera`. ``state`` is
 anything with ``angle_deg`` (turntable, deg), ``levels`` (K,) LED levels in [0, 1],
 ``environment_on`` (bool) and ``board_view`` (int | None); it is read at every exposure.
 
@@ -46,8 +46,8 @@ from reconstruct.brdf import Lambert
 from reconstruct.envmap import Environment, PointLights
 from reconstruct.frames import tangent_frame, to_local
 from reconstruct.render import render
+from rig.devices.roles import Exposure
 from rig.errors import ConfigError, InputError
-from rig.roles import Exposure
 from sim.dng import write_dng
 from sim.scene import SimScene, rowdot, rowmat
 from sim.sensor import SensorModel

@@ -13,8 +13,8 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 
-from rig import protocol
-from rig.protocol import Frame, Garbled
+from rig.devices import protocol
+from rig.devices.protocol import Frame, Garbled
 from sim.clock import Clock
 
 log = logging.getLogger(__name__)

@@ -15,9 +15,9 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from rig import protocol
+from rig.devices import protocol
+from rig.devices.protocol import Frame
 from rig.errors import LimitError
-from rig.protocol import Frame
 from sim.clock import Clock
 from sim.device import Reply, SimDevice
 
@@ -107,7 +107,7 @@ class SimLightStage(SimDevice):
         if word == "CH?":
             return ok(str(k))
         if word == "GET?":  # the channels that are on, as CH=DUTY / A-B=DUTY (others are 0)
-            from rig.lightstage import encode_runs
+            from rig.devices.lightstage import encode_runs
 
             return ok(*encode_runs(self._duty))
         if word == "OFF":
@@ -170,7 +170,7 @@ class SimLightStage(SimDevice):
         self._last_line = self.clock.now()
 
     def pattern(self, name: str) -> None:
-        from rig.lightstage import pattern_levels
+        from rig.devices.lightstage import pattern_levels
 
         levels = pattern_levels(name, self.channels, self._patterns, self._rings)
         self._duty[:] = np.round(levels * LEVEL_MAX).astype(np.int64)

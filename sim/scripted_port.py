@@ -18,7 +18,7 @@ import serial
 
 def ref_crc(data: bytes) -> int:
     """CRC-16/CCITT-FALSE bit by bit (poly 0x1021, init 0xFFFF): an independent reference for
-    building expected transcripts, deliberately not `rig.protocol.crc16`."""
+    building expected transcripts, deliberately not `rig.devices.protocol.crc16`."""
     crc = 0xFFFF
     for byte in data:
         crc ^= byte << 8

@@ -18,9 +18,9 @@ import math
 import re
 from dataclasses import dataclass
 
-from rig import protocol
+from rig.devices import protocol
+from rig.devices.protocol import Frame
 from rig.errors import DeviceAlarm, DeviceError, LimitError
-from rig.protocol import Frame
 from sim.clock import Clock
 from sim.device import Reply, SimDevice
 

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from capture import Bench, open_capture_session, plan_from_toml, read_raw, run_plan
-from rig.cameras import GPhoto2Camera, HotFolderCamera, VideoCamera, open_camera
-from rig.cameras.gphoto import parse_shutter
+from rig.devices.cameras import GPhoto2Camera, HotFolderCamera, VideoCamera, open_camera
+from rig.devices.cameras.gphoto import parse_shutter
+from rig.devices.roles import Camera
 from rig.errors import ConfigError, DeviceError, DeviceTimeout
-from rig.roles import Camera
 from sim.dng import dng_bytes
 
 SHUTTERS = ["bulb", "30", "2", "1", "0.5", "1/4", "1/60", "1/250", "1/320", "1/1000", "1/4000"]

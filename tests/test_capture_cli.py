@@ -5,7 +5,7 @@ import pytest
 
 from capture import Bench, open_capture_session, plan_from_toml, run_plan
 from rig.cli import main
-from rig.roles import Exposure
+from rig.devices.roles import Exposure
 from sim.dng import write_dng
 
 PLAN = '[[block]]\nname = "b"\nlights = ["off"]\nexposures_s = [0.001, 0.004]\n'

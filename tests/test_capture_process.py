@@ -7,8 +7,8 @@ import pytest
 
 from capture import Bench, open_capture_session, plan_from_toml, read_exr, run_plan
 from capture.process import UNITS, process_session
+from rig.devices.roles import Exposure
 from rig.errors import ConfigError
-from rig.roles import Exposure
 from sim.dng import write_dng
 from sim.sensor import SensorModel
 

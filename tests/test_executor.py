@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from capture import Bench, open_capture_session, plan_from_toml, run_plan
+from rig.devices.roles import Camera, Exposure, Lights, Operator, Rotator
 from rig.errors import DeviceTimeout, SessionError
-from rig.roles import Camera, Exposure, Lights, Operator, Rotator
 from sim.dng import write_dng
 
 PLAN = """

@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 
 from rig.config import TurntableConfig
+from rig.devices.grbl import GrblTurntable
+from rig.devices.link import Stopped
 from rig.errors import DeviceAlarm, DeviceError, LimitError
-from rig.grbl import GrblTurntable
-from rig.link import Stopped
 from sim.clock import VirtualClock
 from sim.scripted_port import ScriptedPort
 

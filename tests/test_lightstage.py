@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from rig.config import load_config
+from rig.devices.lightstage import LightStage, pattern_levels
+from rig.devices.link import Link
 from rig.errors import DeviceError, LimitError
-from rig.lightstage import LightStage, pattern_levels
-from rig.link import Link
 from sim.clock import VirtualClock
 from sim.scripted_port import ScriptedPort, ref_line
 
@@ -80,7 +80,7 @@ def test_large_set_is_split_into_short_lines_and_runs_are_compact():
 
 
 def test_runs_round_trip():
-    from rig.lightstage import decode_runs, encode_runs
+    from rig.devices.lightstage import decode_runs, encode_runs
 
     rng = np.random.default_rng(0)
     for _ in range(50):

@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 import serial
 
+from rig.devices.link import Link
+from rig.devices.turntable import Turntable
 from rig.errors import DeviceDisconnected, DeviceError, DeviceTimeout
-from rig.link import Link
-from rig.turntable import Turntable
 from sim.clock import RealClock, VirtualClock
 from sim.lightstage import SimLightStage
 from sim.scripted_port import ScriptedPort, ref_line

@@ -7,8 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rig.errors import FormatError
-from rig.protocol import (
+from rig.devices.protocol import (
     MAX_LINE,
     Decoder,
     Frame,
@@ -18,6 +17,7 @@ from rig.protocol import (
     next_seq,
     parse_line,
 )
+from rig.errors import FormatError
 
 TOKEN = st.text(
     alphabet=st.characters(min_codepoint=0x21, max_codepoint=0x7E, blacklist_characters="*"),
@@ -56,7 +56,7 @@ def test_bad_lines_are_garbled(line, reason):
 
 
 def test_non_canonical_tokens_are_garbled_even_with_a_right_crc():
-    from rig.protocol import crc16
+    from rig.devices.protocol import crc16
 
     for body in (b"12  MOVE 45", b"012 MOVE 45", b"12 move 45", b"0 MOVE"):
         line = body + b"*" + b"%04X" % crc16(body)

@@ -15,8 +15,8 @@ from scipy import ndimage
 
 from capture.exr import read_exr
 from reconstruct.envmap import Environment, latlong_directions
+from rig.devices.roles import Camera, Exposure
 from rig.errors import InputError
-from rig.roles import Camera, Exposure
 from sim.camera import SceneState, SimCamera
 from sim.scene import load_scene
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import tifffile
 
+from rig.devices.roles import Camera, Lights, Operator, Rotator
 from rig.errors import ConfigError
-from rig.roles import Camera, Lights, Operator, Rotator
 from sim.bench import make_sim_bench
 from sim.scene import load_scene
 

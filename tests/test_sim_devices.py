@@ -12,11 +12,11 @@ import pytest
 
 from rig.bench import open_devices
 from rig.config import load_config
+from rig.devices.grbl import GrblTurntable
+from rig.devices.lightstage import LightStage
+from rig.devices.link import Stopped
+from rig.devices.turntable import Turntable
 from rig.errors import DeviceAlarm, LimitError
-from rig.grbl import GrblTurntable
-from rig.lightstage import LightStage
-from rig.link import Stopped
-from rig.turntable import Turntable
 from sim.clock import RealClock
 from sim.lightstage import SimLightStage
 from sim.serial_sim import serve_pty
@@ -293,7 +293,7 @@ def test_grbl_board_reset_mid_move_rehomes_and_repeats_the_move():
 
 
 def test_drivers_and_simulated_devices_satisfy_the_roles():
-    from rig.roles import Lights, Rotator
+    from rig.devices.roles import Lights, Rotator
     from sim.clock import VirtualClock
 
     for dialect in ("rig", "grbl"):

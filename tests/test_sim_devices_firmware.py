@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from rig.protocol import decode_all, encode_frame
+from rig.devices.protocol import decode_all, encode_frame
 from sim.clock import VirtualClock
 from sim.lightstage import SimLightStage
 from sim.serial_sim import SimConnector
@@ -151,7 +151,7 @@ def test_grbl_realtime_bytes():
 
 
 def test_injected_latency_delays_replies_and_a_late_reply_is_resent_for():
-    from rig.link import Link
+    from rig.devices.link import Link
     from sim.faults import FaultPlan
 
     stage = SimLightStage(VirtualClock(), boot_s=0.0)

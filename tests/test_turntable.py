@@ -1,17 +1,17 @@
 """Transcript tests of the rig-protocol turntable driver: the exact bytes of every exchange.
 
 Lines are written out literally for the basic exchanges; longer fault scenarios build them with
-`sim.scripted_port.ref_line`, a bit-by-bit CRC-16/CCITT-FALSE independent of rig.protocol.
+`sim.scripted_port.ref_line`, a bit-by-bit CRC-16/CCITT-FALSE independent of rig.devices.protocol.
 """
 
 from __future__ import annotations
 
 import pytest
 
+from rig.devices.link import Link, Stopped
+from rig.devices.protocol import crc16
+from rig.devices.turntable import Turntable
 from rig.errors import DeviceAlarm, DeviceError, DeviceTimeout, LimitError
-from rig.link import Link, Stopped
-from rig.protocol import crc16
-from rig.turntable import Turntable
 from sim.clock import VirtualClock
 from sim.scripted_port import ScriptedPort, ScriptError, ref_crc, ref_line
 

@@ -7,7 +7,7 @@ Which bench ``rig capture`` uses:
   simulated operator). ``--config rig.toml --sim`` simulates the bench that file describes.
 - ``--config rig.toml`` without ``--sim``: the real devices of that file (rig.bench.open_devices),
   the camera named by ``--camera`` (or the file's ``[camera] driver``): ``gphoto2``,
-  ``video:INDEX|PATH`` or ``hotfolder:DIR`` (rig.cameras), and the person at the bench as the
+  ``video:INDEX|PATH`` or ``hotfolder:DIR`` (rig.devices.cameras), and the person at the bench as the
   operator (asked on the terminal).
 
 Sessions live in ``--sessions-dir`` (default: ``$RIG_SESSIONS_DIR`` or ./sessions). Rerunning the
@@ -105,7 +105,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 # ------------------------------------------------------------------------------ benches
 class TerminalOperator:
-    """rig.roles.Operator for a real bench: asks the person at the bench on the terminal."""
+    """rig.devices.roles.Operator for a real bench: asks the person at the bench on the terminal."""
 
     TEXT: ClassVar[dict[str, str]] = {
         "show-board": "place the calibration board in pose {view}",
@@ -172,7 +172,7 @@ def _open_sim(config, seed: int, scene_path: str | None) -> _OpenBench:
 
 def _open_real(config, camera_spec: str | None) -> _OpenBench:
     from rig.bench import open_devices
-    from rig.cameras import open_camera
+    from rig.devices.cameras import open_camera
 
     spec = camera_spec or str(config.camera.get("driver", "") or "")
     if not spec:

@@ -136,7 +136,7 @@ def _probe(device: str, timeout_s: float) -> str:
     """Who answers a HELLO (rig protocol) or $I (GRBL) on ``device``; never raises."""
     import serial
 
-    from rig import protocol
+    from rig.devices import protocol
 
     try:
         with serial.serial_for_url(device, baudrate=115200, timeout=timeout_s, exclusive=True) as s:

@@ -126,7 +126,7 @@ class Check:
 def _check_devices(config, sim: bool) -> list[Check]:
     from rig.bench import _turntable_driver, open_devices
     from rig.config import resolve_port
-    from rig.lightstage import LightStage
+    from rig.devices.lightstage import LightStage
 
     if sim:
         try:
@@ -171,7 +171,7 @@ def _check_camera(config, sim: bool) -> Check:
     if not spec:
         return Check("camera", False, f"no [camera] driver in {config.source}",
                      "set driver = gphoto2 | video:INDEX | hotfolder:DIR")  # fmt: skip
-    from rig.cameras import open_camera
+    from rig.devices.cameras import open_camera
 
     try:
         cam = open_camera(spec, config.camera)

@@ -1,6 +1,6 @@
-"""The turntable driver over the rig protocol (docs/protocol.md); satisfies `rig.roles.Rotator`.
+"""The turntable driver over the rig protocol (docs/protocol.md); satisfies `rig.devices.roles.Rotator`.
 
-``Turntable(link, config)`` wraps an injected `rig.link.Link`; `Turntable.from_url` opens one.
+``Turntable(link, config)`` wraps an injected `rig.devices.link.Link`; `Turntable.from_url` opens one.
 Every argument is checked against the configured limits before anything is sent, so a move
 outside them raises `LimitError` and nothing moves. Angles in degrees, speeds in deg/s.
 
@@ -17,10 +17,10 @@ import logging
 import math
 from dataclasses import dataclass
 
-from rig import protocol
 from rig.config import TurntableConfig
+from rig.devices import protocol
+from rig.devices.link import Identity, Link, Refused, Stopped
 from rig.errors import DeviceAlarm, DeviceError, DeviceTimeout, LimitError
-from rig.link import Identity, Link, Refused, Stopped
 
 log = logging.getLogger(__name__)
 

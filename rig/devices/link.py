@@ -25,9 +25,9 @@ from typing import Any, Protocol
 
 import serial
 
-from rig import protocol
+from rig.devices import protocol
+from rig.devices.protocol import Frame, Garbled
 from rig.errors import DeviceAlarm, DeviceDisconnected, DeviceError, DeviceTimeout
-from rig.protocol import Frame, Garbled
 
 log = logging.getLogger(__name__)
 

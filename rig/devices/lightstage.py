@@ -1,4 +1,4 @@
-"""The LED light-stage driver over the rig protocol; satisfies `rig.roles.Lights`.
+"""The LED light-stage driver over the rig protocol; satisfies `rig.devices.roles.Lights`.
 
 Channels are 0-based; an intensity is in [0, 1] and goes on the wire as a 16-bit duty
 (round(level * 65535)). The driver keeps the levels it asked for, so after a reboot or a
@@ -22,8 +22,8 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from rig.config import LightStageConfig
+from rig.devices.link import Identity, Link
 from rig.errors import DeviceError, LimitError
-from rig.link import Identity, Link
 
 log = logging.getLogger(__name__)
 

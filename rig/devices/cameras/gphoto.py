@@ -27,8 +27,8 @@ from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
+from rig.devices.roles import Exposure
 from rig.errors import ConfigError, DeviceError, DeviceTimeout
-from rig.roles import Exposure
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +46,7 @@ def parse_shutter(text: str) -> float | None:
 
 
 class GPhoto2Camera:
-    """rig.roles.Camera over python-gphoto2 (the module is passed in, so tests use a fake)."""
+    """rig.devices.roles.Camera over python-gphoto2 (the module is passed in, so tests use a fake)."""
 
     suffix = ".raw"  # the real extension is the camera's (Exposure.path says which)
 

@@ -1,4 +1,4 @@
-"""A turntable on GRBL 1.1 firmware (G-code over serial); satisfies `rig.roles.Rotator`.
+"""A turntable on GRBL 1.1 firmware (G-code over serial); satisfies `rig.devices.roles.Rotator`.
 
 The table is GRBL's X axis, configured in degrees (steps per degree in ``$100``), so ``MPos`` X
 is the angle. Each line is answered ``ok`` or ``error:N``; ``ALARM:N`` can arrive unprompted and
@@ -22,8 +22,8 @@ from typing import Any
 import serial
 
 from rig.config import TurntableConfig
+from rig.devices.link import Identity, Stopped
 from rig.errors import DeviceAlarm, DeviceDisconnected, DeviceError, DeviceTimeout, LimitError
-from rig.link import Identity, Stopped
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +70,7 @@ class GrblTurntable:
         port: str = "?",
         poll_s: float = 0.05,
     ) -> None:
-        from rig.link import _MonotonicClock
+        from rig.devices.link import _MonotonicClock
 
         self.transport = transport
         self.config = config or TurntableConfig(dialect="grbl")
@@ -199,7 +199,7 @@ class GrblTurntable:
 
     def status(self):
         """State (IDLE / MOVING / HOLD / HOMING / ALARM), position (deg), homed."""
-        from rig.turntable import TurntableStatus
+        from rig.devices.turntable import TurntableStatus
 
         st = self._once_more(self._status)
         state = {"Idle": "IDLE", "Run": "MOVING", "Hold": "HOLD", "Home": "HOMING"}.get(

@@ -1,4 +1,4 @@
-"""A hot folder as rig.roles.Camera: frames dropped into a folder by another program.
+"""A hot folder as rig.devices.roles.Camera: frames dropped into a folder by another program.
 
 `HotFolderCamera(folder)` remembers the files already there; each ``expose`` waits for a NEW
 file with one of ``suffixes`` whose size is non-zero and unchanged for ``stable_s`` seconds (the
@@ -15,8 +15,8 @@ import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
+from rig.devices.roles import Exposure
 from rig.errors import ConfigError, DeviceTimeout
-from rig.roles import Exposure
 
 DEFAULT_SUFFIXES = (".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf", ".orf", ".rw2", ".tif", ".png")
 

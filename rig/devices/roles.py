@@ -1,6 +1,6 @@
 """Device roles: what capture code may ask of the bench, never a concrete driver.
 
-Real drivers (rig.turntable, rig.lightstage, rig.cameras) and simulated devices (sim) both satisfy
+Real drivers (rig.devices.turntable, rig.devices.lightstage, rig.devices.cameras) and simulated devices (sim) both satisfy
 these structurally. Angles are in degrees at this layer; intensities are in [0, 1].
 """
 

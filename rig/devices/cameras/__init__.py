@@ -1,4 +1,4 @@
-"""Camera drivers behind rig.roles.Camera (the simulated camera is sim.camera.SimCamera).
+"""Camera drivers behind rig.devices.roles.Camera (the simulated camera is sim.camera.SimCamera).
 
 ``open_camera(spec, options)`` builds one by name (registry ``CAMERAS``):
 
@@ -14,11 +14,11 @@ from __future__ import annotations
 import inspect
 from collections.abc import Mapping
 
-from rig.cameras.gphoto import GPhoto2Camera
-from rig.cameras.hotfolder import HotFolderCamera
-from rig.cameras.video import VideoCamera
+from rig.devices.cameras.gphoto import GPhoto2Camera
+from rig.devices.cameras.hotfolder import HotFolderCamera
+from rig.devices.cameras.video import VideoCamera
+from rig.devices.roles import Camera
 from rig.errors import ConfigError
-from rig.roles import Camera
 
 CAMERAS = ("gphoto2", "video", "hotfolder")
 

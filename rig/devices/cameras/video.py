@@ -1,4 +1,4 @@
-"""A video device or file through OpenCV, as rig.roles.Camera (8-bit frames saved as PNG).
+"""A video device or file through OpenCV, as rig.devices.roles.Camera (8-bit frames saved as PNG).
 
 Right after a light change a video device still hands out frames it buffered before the change
 (NOTES.md), so each exposure first drops ``drop_frames`` frames (``grab`` without decoding), then
@@ -15,12 +15,12 @@ from typing import Any
 
 import cv2
 
+from rig.devices.roles import Exposure
 from rig.errors import ConfigError, DeviceError, DeviceTimeout
-from rig.roles import Exposure
 
 
 class VideoCamera:
-    """rig.roles.Camera over a ``cv2.VideoCapture``-like object (grab, retrieve, set, release)."""
+    """rig.devices.roles.Camera over a ``cv2.VideoCapture``-like object (grab, retrieve, set, release)."""
 
     suffix = ".png"
 
