@@ -15,12 +15,13 @@ pixels are refitted with it.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from reconstruct.bases import DEFAULT_BASIS, make_basis
+from reconstruct.colourspace import canonical_space, convert_rgb
 from reconstruct.sparsa import Gram, SparsaResult, parse_lambda, sparsa
 from reconstruct.system import assemble, select_pixels
 from rig.errors import ConfigError, InputError
@@ -42,13 +43,16 @@ class FittedBRDF:
     """A fitted BRDF: ``rho(wi, wo) = basis.eval(wi, wo) @ coefficients[c]`` in 1/sr.
 
     basis: a basis object (`reconstruct.bases`); coefficients (C, J), C = 3 (or 1: grey);
-    settings and diagnostics: JSON-able dicts (what was asked; what happened per channel).
+    settings and diagnostics: JSON-able dicts (what was asked; what happened per channel);
+    colour_space: the linear RGB space of the coefficients (`reconstruct.colourspace.SPACES`):
+    the space of the images and lighting it was fitted from.
     """
 
     basis: Any
     coefficients: np.ndarray
     settings: dict = field(default_factory=dict)
     diagnostics: dict = field(default_factory=dict)
+    colour_space: str = "linear-sRGB"
 
     def __post_init__(self):
         c = np.atleast_2d(np.asarray(self.coefficients, dtype=float))
@@ -59,6 +63,18 @@ class FittedBRDF:
                 "expected (3, J) or (1, J)"
             )
         object.__setattr__(self, "coefficients", c)
+        object.__setattr__(
+            self, "colour_space", canonical_space(self.colour_space, who="fitted BRDF")
+        )
+
+    def in_space(self, space: str) -> FittedBRDF:
+        """The same BRDF with its coefficients in linear RGB ``space`` (exact: rho is linear in
+        the coefficients, so converting every function's RGB weights converts rho)."""
+        space = canonical_space(space, who="fitted BRDF")
+        if space == self.colour_space:
+            return self
+        coef = convert_rgb(self.coefficients.T, self.colour_space, space).T
+        return replace(self, coefficients=coef, colour_space=space)
 
     def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         """rho (..., 3) in 1/sr at local directions wi, wo (..., 3); 0 below the horizon."""

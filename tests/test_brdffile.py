@@ -1,16 +1,19 @@
 """BRDF file round trip, format errors, MERL export, plausibility report."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from reconstruct import make_brdf
 from reconstruct.bases import make_basis
 from reconstruct.brdffile import export_merl, load_brdf, save_brdf
+from reconstruct.colourspace import convert_rgb
 from reconstruct.fit import FittedBRDF
 from reconstruct.frames import half_diff_to_io
 from reconstruct.merl import SCALES, bin_centres, read_merl
 from reconstruct.plausibility import plausibility
-from rig.errors import FormatError, InputError
+from rig.errors import ConfigError, FormatError, InputError
 
 
 def fitted(name="halfdiff", **params):
@@ -29,18 +32,46 @@ def test_round_trip_is_exact(tmp_path, name, params):
     assert g.basis == f.basis
     np.testing.assert_array_equal(g.coefficients, f.coefficients)
     assert g.settings == f.settings and g.diagnostics == f.diagnostics
+    assert g.colour_space == f.colour_space == "linear-sRGB"
     assert not list(tmp_path.glob("*.part"))
     with np.load(path, allow_pickle=False) as z:  # readable without pickle
-        assert str(z["format"]) == "rig-brdf" and int(z["version"]) == 1
+        assert str(z["format"]) == "rig-brdf" and int(z["version"]) == 2
+        assert str(z["colour_space"]) == "linear-sRGB" and str(z["units"]) == "1/sr"
+
+
+def test_colour_space_round_trip_and_exact_conversion(tmp_path):
+    f = replace(fitted(), colour_space="ACEScg")
+    g = load_brdf(save_brdf(tmp_path / "m.npz", f))
+    assert g.colour_space == "ACEScg"
+    # rho is linear in the coefficients: converting them converts rho at every direction
+    wi, wo = half_diff_to_io(np.array([0.2, 0.7]), np.array([0.4, 1.1]), np.array([0.3, 2.0]))
+    srgb = g.in_space("sRGB")
+    assert srgb.colour_space == "linear-sRGB"
+    expected = convert_rgb(g.eval(wi, wo), "ACEScg", "linear-sRGB")
+    np.testing.assert_allclose(srgb.eval(wi, wo), expected, rtol=1e-12, atol=1e-15)
+    # the ACEScg white (1, 1, 1) is the sRGB white: Bradford adaptation keeps neutrals neutral
+    # (to 2e-4: colour-science states the ACES white point's chromaticity to 4 decimals)
+    np.testing.assert_allclose(convert_rgb(np.ones(3), "ACEScg", "sRGB"), np.ones(3), atol=2e-4)
+    with pytest.raises(ConfigError, match=r"'XYZ' is not a known linear RGB space"):
+        replace(f, colour_space="XYZ")
+
+
+def test_version_1_files_are_refused_with_a_refit_hint(tmp_path):
+    path = save_brdf(tmp_path / "m.npz", fitted())
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files if k not in ("colour_space", "units")}
+    np.savez(tmp_path / "v1.npz", **{**arrays, "version": np.array(1)})
+    with pytest.raises(FormatError, match="version 1 does not record its colour space; refit"):
+        load_brdf(tmp_path / "v1.npz")
 
 
 def test_wrong_version_and_missing_key(tmp_path):
     path = save_brdf(tmp_path / "m.npz", fitted())
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files}
-    np.savez(tmp_path / "v2.npz", **{**arrays, "version": np.array(2)})
-    with pytest.raises(FormatError, match="version 2 is not supported"):
-        load_brdf(tmp_path / "v2.npz")
+    np.savez(tmp_path / "v3.npz", **{**arrays, "version": np.array(3)})
+    with pytest.raises(FormatError, match="version 3 is not supported"):
+        load_brdf(tmp_path / "v3.npz")
     del arrays["coefficients"]
     np.savez(tmp_path / "missing.npz", **arrays)
     with pytest.raises(FormatError, match=r"missing key.*coefficients"):
