@@ -118,7 +118,9 @@ def load_brdf(path: str | Path) -> FittedBRDF:
             coefficients = np.array(z["coefficients"], dtype=np.float64)
             space = str(z["colour_space"])
             if str(z["units"]) != BRDF_UNITS:
-                raise FormatError(f"{path}: BRDF units {str(z['units'])!r}; expected {BRDF_UNITS!r}")
+                raise FormatError(
+                    f"{path}: BRDF units {str(z['units'])!r}; expected {BRDF_UNITS!r}"
+                )
             settings = json.loads(str(z["settings"]))
             diagnostics = json.loads(str(z["diagnostics"]))
     except RigError:

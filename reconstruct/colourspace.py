@@ -14,7 +14,7 @@ BRDF values are in 1/sr, radiance in the unit of the frames (``UNITS``).
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
@@ -37,7 +37,7 @@ def canonical_space(name: str, *, who: str = "colour space") -> str:
     return space
 
 
-@lru_cache(maxsize=None)
+@cache
 def _matrix(src: str, dst: str) -> np.ndarray:
     import colour
 
