@@ -27,15 +27,12 @@ from typing import Any
 
 import numpy as np
 
-from reconstruct.multiframe import (
+from reconstruct.multiframe.frames import Frame, Frames, FrameSource, Progress
+from reconstruct.multiframe.normal_equations import (
     DEFAULT_BATCH_FRAMES,
     DEFAULT_CHUNK_PIXELS,
     FoldedNormalEquations,
-    Frame,
-    Frames,
-    FrameSource,
     NormalEquations,
-    Progress,
     batch_normal_equations,
     batches,
     fold_rule,

@@ -4,6 +4,10 @@ Pixel (row i, col j) of an H x W map is the direction
 ``theta = pi (i + 0.5) / H, phi = 2 pi (j + 0.5) / W,
 d = (sin theta sin phi, cos theta, -sin theta cos phi)``, solid angle (2 pi / W)(pi / H) sin theta.
 Values are linear radiance (W sr^-1 m^-2 or any consistent unit), shape (H, W, C).
+
+Lighting types (each exposes ``directions`` and ``weighted`` quadrature terms): `Environment`
+(distant, a map), `PointLights` (distant point lights) and `NearLights` (point lights at known
+positions: per-point directions and 1/r^2 falloff from `NearLights.at`).
 """
 
 from __future__ import annotations
@@ -179,6 +183,74 @@ class PointLights:
         return self.irradiance.sum(axis=0)
 
 
+@dataclass(frozen=True, eq=False)
+class NearLights:
+    """Point lights at known positions (calibrated LEDs): near-field lighting (DESIGN.md section 2).
+
+    positions (K, 3) world metres; irradiance (K, C) each light delivers at normal incidence at
+    ``reference`` (3,) (the object centre, where calibration measured it). At a surface point x
+    light k arrives from ``(p_k - x) / |p_k - x|`` with irradiance
+    ``E_k |p_k - reference|^2 / |p_k - x|^2`` (an isotropic point source). ``directions`` and
+    ``weighted`` are the distant approximation at the reference point (what `PointLights` holds),
+    for code that only needs the lighting's overall shape; `at` gives the exact per-point terms.
+    """
+
+    positions: np.ndarray
+    irradiance: np.ndarray
+    reference: np.ndarray
+
+    def __post_init__(self):
+        p = np.atleast_2d(np.asarray(self.positions, dtype=float))
+        ref = np.asarray(self.reference, dtype=float).reshape(-1)
+        if p.ndim != 2 or p.shape[1] != 3 or ref.shape != (3,):
+            raise InputError(
+                f"near lights: positions {np.shape(self.positions)} and reference "
+                f"{np.shape(self.reference)}; expected (K, 3) and (3,) in metres"
+            )
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(ref))):
+            raise InputError("near lights: positions and reference must be finite")
+        distant = PointLights(p - ref, self.irradiance)  # validates the irradiance's shape
+        if np.any(np.linalg.norm(p - ref, axis=1) < 1e-6):
+            raise InputError("near lights: a light sits at the reference point")
+        object.__setattr__(self, "positions", p)
+        object.__setattr__(self, "reference", ref)
+        object.__setattr__(self, "irradiance", distant.irradiance)
+        object.__setattr__(self, "_distant", distant)
+
+    @property
+    def directions(self) -> np.ndarray:
+        """(K, 3) unit directions toward each light from the reference point."""
+        return self._distant.directions
+
+    @property
+    def weighted(self) -> np.ndarray:
+        """(K, C) irradiance at the reference point."""
+        return self.irradiance
+
+    def power(self) -> np.ndarray:
+        return self.irradiance.sum(axis=0)
+
+    def distant(self) -> PointLights:
+        """The distant approximation: every point lit as the reference point is."""
+        return self._distant
+
+    def at(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-point lighting at surface points (P, 3) m: unit directions (P, K, 3) toward each
+        light and irradiance (P, K, C) with the 1/r^2 falloff."""
+        x = np.asarray(points, dtype=float)
+        if x.ndim != 2 or x.shape[1] != 3 or not np.all(np.isfinite(x)):
+            raise InputError(
+                f"near lights: surface points of shape {x.shape}; expected finite (P, 3) metres"
+            )
+        to = self.positions[None, :, :] - x[:, None, :]  # (P, K, 3)
+        r2 = np.einsum("pkj,pkj->pk", to, to)
+        if np.any(r2 < 1e-12):
+            raise InputError("near lights: a surface point coincides with a light")
+        ref2 = np.sum((self.positions - self.reference) ** 2, axis=1)  # (K,)
+        dirs = to / np.sqrt(r2)[..., None]
+        return dirs, self.irradiance[None, :, :] * (ref2[None, :] / r2)[..., None]
+
+
 def _overlap(n_fine: int, n_coarse: int) -> np.ndarray:
     """(n_coarse, n_fine) fraction of each fine cell covered by each coarse cell on [0, 1]."""
     fe = np.linspace(0.0, 1.0, n_fine + 1)
@@ -190,6 +262,7 @@ def _overlap(n_fine: int, n_coarse: int) -> np.ndarray:
 
 __all__ = [
     "Environment",
+    "NearLights",
     "PointLights",
     "direction_to_latlong",
     "latlong_directions",

@@ -28,15 +28,17 @@ def halfdiff_rows(
     """Accumulate halfdiff system-matrix rows into ``out`` (C, P, J), zero on entry.
 
     frames (P, 3, 3): rows (t, b, n) of each pixel's tangent frame; views (P, 3) world unit
-    directions to the camera; dirs (D, 3) world unit lighting directions; weights (D, C)
-    radiance x solid angle (or irradiance) per channel. ``cos_floor < 0`` means lobe_scale
+    directions to the camera; dirs (Q, D, 3) world unit lighting directions; weights (Q, D, C)
+    radiance x solid angle (or irradiance) per channel; Q = 1 (every pixel lit alike) or P (each
+    pixel its own terms: near-field lights). ``cos_floor < 0`` means lobe_scale
     "none"; otherwise the microfacet scale 1 / (4 max(cos_i, f) max(cos_o, f)).
     ``theta_d_kind``: the theta_d factors g_b, `THETA_D_EVEN` cos(2 b theta_d) (``halfdiff``),
     `THETA_D_COS` cos(b theta_d) or `THETA_D_HAT` hats on theta_d / (pi/2) (``halfdiff_td``).
     """
     n_pix = frames.shape[0]
-    n_dir = dirs.shape[0]
-    n_ch = weights.shape[1]
+    n_dir = dirs.shape[1]
+    n_ch = weights.shape[2]
+    per_pixel = dirs.shape[0] > 1
     bm = n_theta_d * n_phi_d
     half_pi = 0.5 * math.pi
     inv_pi = 1.0 / math.pi
@@ -54,8 +56,9 @@ def halfdiff_rows(
             so = max(oz, cos_floor)
         else:
             so = 1.0
+        q = p if per_pixel else 0
         for k in range(n_dir):
-            dx0, dy0, dz0 = dirs[k, 0], dirs[k, 1], dirs[k, 2]
+            dx0, dy0, dz0 = dirs[q, k, 0], dirs[q, k, 1], dirs[q, k, 2]
             iz = f[2, 0] * dx0 + f[2, 1] * dy0 + f[2, 2] * dz0
             if iz <= 0.0:
                 continue
@@ -102,7 +105,7 @@ def halfdiff_rows(
                 scale = 1.0
             j0 = 1 + a * bm
             for c in range(n_ch):
-                lam = weights[k, c] * iz
+                lam = weights[q, k, c] * iz
                 out[c, p, 0] += lam * inv_pi
                 lo = lam * scale * (1.0 - t)
                 hi = lam * scale * t
@@ -116,7 +119,7 @@ def halfdiff_rows(
 
 def halfdiff_rows_into(frames, views, dirs, weights, basis, out) -> None:
     """`halfdiff_rows` for a ``halfdiff`` or ``halfdiff_td`` basis (``out`` (C, P, J) float64,
-    zeroed).
+    zeroed); ``dirs``, ``weights`` (D, 3), (D, C) shared or (P, D, 3), (P, D, C) per pixel.
 
     Inputs are passed as writeable C-contiguous float64 (numba compiles one version per array
     type, and a read-only array is another type: this keeps it to the one cached version)."""
@@ -126,6 +129,8 @@ def halfdiff_rows_into(frames, views, dirs, weights, basis, out) -> None:
     def arr(x):
         return np.require(x, dtype=np.float64, requirements=["C", "W"])
 
+    if np.ndim(dirs) == 2:
+        dirs, weights = np.asarray(dirs)[None], np.asarray(weights)[None]
     halfdiff_rows(
         arr(frames),
         arr(views),

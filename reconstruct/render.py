@@ -1,7 +1,9 @@
 """The forward renderer: image formation of DESIGN.md section 2 by quadrature (pure numpy).
 
-``I(p) = sum_d L_d dw_d rho(w_d, v_p) max(0, n_p . w_d)``: distant lighting, no shadowing or
-interreflection (a convex object), any BRDF with ``eval(wi, wo)`` in local coordinates.
+``I(p) = sum_d L_d dw_d rho(w_d, v_p) max(0, n_p . w_d)``: no shadowing or interreflection (a
+convex object), any BRDF with ``eval(wi, wo)`` in local coordinates. Distant lighting (an
+`Environment`, `PointLights`) shares its terms between pixels; `NearLights` gives each pixel's
+surface point its own directions and 1/r^2 irradiances (``points``).
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from collections.abc import Callable
 import numpy as np
 
 from reconstruct.brdf import BRDF
-from reconstruct.envmap import Environment, PointLights
+from reconstruct.envmap import Environment, NearLights, PointLights
 from reconstruct.frames import tangent_frame
 from rig.errors import InputError
 
@@ -41,10 +43,10 @@ def render_sphere_normals(size: int) -> np.ndarray:
 
 
 def _lighting(lighting) -> tuple[np.ndarray, np.ndarray]:
-    if not isinstance(lighting, (Environment, PointLights)):
+    if not isinstance(lighting, (Environment, PointLights, NearLights)):
         raise InputError(
             f"render: lighting of type {type(lighting).__name__} is not supported; "
-            "expected an Environment or PointLights"
+            "expected an Environment, PointLights or NearLights"
         )
     dirs = np.asarray(lighting.directions, dtype=float)
     w = np.asarray(lighting.weighted, dtype=float)
@@ -59,21 +61,23 @@ def _lighting(lighting) -> tuple[np.ndarray, np.ndarray]:
 def render(
     brdf: BRDF,
     normals: np.ndarray,
-    lighting: Environment | PointLights,
+    lighting: Environment | PointLights | NearLights,
     views: np.ndarray | None = None,
     *,
+    points: np.ndarray | None = None,
     chunk_pixels: int = 4096,
     dtype=np.float64,
     progress: Callable[[int], object] | None = None,
 ) -> np.ndarray:
-    """Render a BRDF on given normals under distant lighting.
+    """Render a BRDF on given normals under distant or near-field lighting.
 
     normals: (H, W, 3) or (P, 3) world unit normals; a vector shorter than 0.5 is outside the
     object (output 0 there). lighting: an `Environment` or `PointLights`; the quadrature runs
     over ``lighting.directions`` (D, 3) with weights ``lighting.weighted`` (D, C) (L dw for a map,
     irradiance for point lights). views: None for the orthographic camera at +Z (v = (0, 0, 1)),
     or world unit view directions (toward the camera) with the leading shape of normals, or one
-    (3,) direction for all pixels. Returns radiance (..., 3) with the leading shape of normals
+    (3,) direction for all pixels. points: the world surface points (m) with the leading shape
+    of normals, needed by `NearLights`. Returns radiance (..., 3) with the leading shape of normals
     in `dtype` (float32 also computes in float32; sums are accumulated in float64).
 
     Work is done in blocks of ``chunk_pixels`` pixels x ``PAIR_BUDGET / chunk_pixels``
@@ -110,6 +114,14 @@ def render(
             raise InputError("render: views contain NaN or infinite values")
         v_all = v.reshape(-1, 3)
     dirs, weights = _lighting(lighting)
+    near = isinstance(lighting, NearLights)
+    if near:
+        if points is None or np.shape(points) != n.shape:
+            raise InputError(
+                f"render: near lights need the surface points (m) of the pixels, shaped like the "
+                f"normals {n.shape}; got {None if points is None else np.shape(points)}"
+            )
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
     dirs = dirs.astype(dtype)
     out = np.zeros((npix, 3))
     length = np.linalg.norm(flat, axis=1)
@@ -121,7 +133,10 @@ def render(
         idx = inside[start : start + chunk]
         nn = (flat[idx] / length[idx, None]).astype(dtype)
         vv = None if v_all is None else v_all[idx].astype(dtype)
-        out[idx] = chunk_fn(brdf, nn, vv, dirs, weights, dblock)
+        if near:
+            out[idx] = _chunk_near(brdf, nn, vv, *lighting.at(pts[idx]))
+        else:
+            out[idx] = chunk_fn(brdf, nn, vv, dirs, weights, dblock)
         if progress is not None:
             progress(idx.size)
     return out.reshape(*lead, 3).astype(dtype, copy=False)
@@ -183,6 +198,17 @@ def _chunk_general(brdf, nn, vv, dirs, weights, dblock) -> np.ndarray:
         starts = np.concatenate(([0], np.cumsum(counts)[:-1]))[lit]
         acc[lit] += np.add.reduceat(contrib, starts, axis=0)
     return acc
+
+
+def _chunk_near(brdf, nn, vv, dirs, weights) -> np.ndarray:
+    """Near lights: each pixel's own K directions (p, K, 3) and irradiances (p, K, C)."""
+    p, k = dirs.shape[:2]
+    frames = tangent_frame(nn.astype(float))  # (p, 3, 3) rows t, b, n
+    wi = np.einsum("pij,pkj->pki", frames, dirs)  # (p, K, 3) local
+    wo = frames[:, :, 2] if vv is None else np.einsum("pij,pj->pi", frames, vv)
+    rho = brdf.eval(wi.reshape(-1, 3), np.repeat(wo, k, axis=0)).reshape(p, k, -1)
+    cos = np.clip(wi[..., 2], 0.0, None)[..., None]
+    return np.sum(rho * cos * weights, axis=1) * np.ones(3)
 
 
 __all__ = ["PAIR_BUDGET", "render", "render_sphere_normals"]

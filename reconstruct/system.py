@@ -2,7 +2,9 @@
 
 ``A[c, p, j] = sum_d W[d, c] B_j(w_d, v_p) max(0, n_p . w_d)`` with W = lighting.weighted
 (radiance x solid angle for an `Environment`, irradiance for `PointLights`), one matrix per colour
-channel c because the lighting differs per channel; the image is b[c] = A[c] @ x[c].
+channel c because the lighting differs per channel; the image is b[c] = A[c] @ x[c]. For
+`NearLights` the directions and weights are each pixel's own (w_pd, W_pdc from the pixel's
+surface point: `lighting_terms`); every path below takes either form.
 
 `assemble` is the fast path; it exploits each basis' structure:
 
@@ -39,6 +41,7 @@ from reconstruct.bases import (
     sh_index,
     sh_legendre,
 )
+from reconstruct.envmap import NearLights
 from reconstruct.frames import tangent_frame
 from reconstruct.kernels import halfdiff_rows_into
 from rig.errors import ConfigError, InputError
@@ -67,7 +70,25 @@ def select_pixels(n_total: int, pixels=None, rng=None) -> np.ndarray:
     return idx
 
 
-def _prepare(normals, views, lighting, pixels, rng):
+def lighting_terms(lighting, points=None) -> tuple[np.ndarray, np.ndarray]:
+    """Quadrature terms of ``lighting``: directions (D, 3) and weights (D, C) shared by every
+    pixel, or for `NearLights` at surface ``points`` (P, 3) per pixel: (P, K, 3) and (P, K, C)."""
+    if isinstance(lighting, NearLights):
+        if points is None:
+            raise InputError(
+                "near lights: the lighting has light positions, so the surface points of the "
+                "pixels (P, 3) are needed (pass points=...)"
+            )
+        return lighting.at(points)
+    d = np.asarray(lighting.directions, dtype=float)
+    w = np.asarray(lighting.weighted, dtype=float)
+    if w.ndim == 1:
+        w = w[:, None]
+    keep = np.any(w != 0, axis=1)  # directions that carry no light in any channel do nothing
+    return d[keep], w[keep]
+
+
+def _prepare(normals, views, lighting, pixels, rng, points=None):
     n = np.asarray(normals, dtype=float)
     if n.ndim != 2 or n.shape[1] != 3:
         raise InputError(f"normals: shape {n.shape}; expected (P, 3)")
@@ -90,12 +111,13 @@ def _prepare(normals, views, lighting, pixels, rng):
             raise InputError("views: contain NaN or infinite values")
         v = v / np.linalg.norm(v, axis=1, keepdims=True)
     idx = select_pixels(n.shape[0], pixels, rng)
-    d = np.asarray(lighting.directions, dtype=float)
-    w = np.asarray(lighting.weighted, dtype=float)
-    if w.ndim == 1:
-        w = w[:, None]
-    keep = np.any(w != 0, axis=1)  # directions that carry no light in any channel do nothing
-    return n[idx], np.ascontiguousarray(v[idx]), d[keep], w[keep]
+    if points is not None:
+        x = np.asarray(points, dtype=float)
+        if x.shape != n.shape:
+            raise InputError(f"points: shape {x.shape} does not match normals {n.shape}")
+        points = x[idx]
+    d, w = lighting_terms(lighting, points)
+    return n[idx], np.ascontiguousarray(v[idx]), d, w
 
 
 def _check_dtype(dtype) -> np.dtype:
@@ -116,16 +138,18 @@ def assemble(
     pixels=None,
     rng=None,
     progress: Callable[[int], object] | None = None,
+    points: np.ndarray | None = None,
 ) -> np.ndarray:
     """System matrix (C, P, J) for world normals (P, 3) and view directions (P, 3) toward the
-    camera (None: orthographic (0, 0, 1)) under ``lighting`` (Environment or PointLights).
+    camera (None: orthographic (0, 0, 1)) under ``lighting`` (Environment, PointLights, or
+    NearLights with the pixels' world surface ``points`` (P, 3) m).
 
     Fast path by basis structure; bases without one fall back to `assemble_direct`.
     ``chunk_pixels`` bounds working memory (default: ~200 MB per chunk). ``progress``, if given,
     is called with the number of rows finished after each chunk.
     """
     dt = _check_dtype(dtype)
-    n, v, d, w = _prepare(normals, views, lighting, pixels, rng)
+    n, v, d, w = _prepare(normals, views, lighting, pixels, rng, points)
     if isinstance(basis, PaperBasis):
         return _assemble_paper(basis, n, v, d, w, dt, chunk_pixels, progress)
     if isinstance(basis, (HalfDiffBasis, HalfDiffThetaDBasis)):
@@ -143,11 +167,12 @@ def assemble_direct(
     chunk_pixels: int | None = None,
     pixels=None,
     rng=None,
+    points: np.ndarray | None = None,
 ) -> np.ndarray:
     """Reference system matrix (C, P, J) by direct quadrature of every basis function through
     ``basis.eval`` at every (pixel, lighting direction) pair. Slow: tests and benchmarks only."""
     dt = _check_dtype(dtype)
-    n, v, d, w = _prepare(normals, views, lighting, pixels, rng)
+    n, v, d, w = _prepare(normals, views, lighting, pixels, rng, points)
     return _assemble_direct(basis, n, v, d, w, dt, chunk_pixels)
 
 
@@ -161,33 +186,47 @@ def _chunks(total: int, size: int):
         yield slice(start, min(total, start + size))
 
 
+def _per_pixel(d: np.ndarray, w: np.ndarray, sl: slice) -> tuple[np.ndarray, np.ndarray]:
+    """The lighting terms of the pixels ``sl`` as (p, D, 3) and (p, D, C)."""
+    if d.ndim == 3:
+        return d[sl], w[sl]
+    p = sl.stop - sl.start
+    return np.broadcast_to(d, (p, *d.shape)), np.broadcast_to(w, (p, *w.shape))
+
+
 def _assemble_direct(basis, n, v, d, w, dt, chunk_pixels, progress=None):
-    P, C, J, D = n.shape[0], w.shape[1], basis.n_functions, d.shape[0]
+    P, C, J, D = n.shape[0], w.shape[-1], basis.n_functions, d.shape[-2]
     out = np.zeros((C, P, J), dtype=dt)
     size = chunk_pixels or max(1, _BUDGET_BYTES // max(1, 8 * D * (J + 8)))
     for sl in _chunks(P, size):
         frames = tangent_frame(n[sl])  # (p, 3, 3)
-        wi = np.einsum("pij,dj->pdi", frames, d)  # (p, D, 3)
+        dd, ww = _per_pixel(d, w, sl)
+        wi = np.einsum("pij,pdj->pdi", frames, dd)  # (p, D, 3)
         wo = np.einsum("pij,pj->pi", frames, v[sl])  # (p, 3)
         p = wi.shape[0]
         vals = basis.eval(wi.reshape(-1, 3), np.repeat(wo, D, axis=0)).reshape(p, D, J)
         cos = np.clip(wi[..., 2], 0.0, None)  # (p, D)
-        out[:, sl, :] = np.einsum("dc,pd,pdj->cpj", w, cos, vals)
+        out[:, sl, :] = np.einsum("pdc,pd,pdj->cpj", ww, cos, vals)
         _report(progress, sl)
     return out
 
 
 def _assemble_paper(basis: PaperBasis, n, v, d, w, dt, chunk_pixels, progress=None):
-    P, C = n.shape[0], w.shape[1]
-    K, L, D = basis.n_cosines, basis.n_bands, d.shape[0]
+    P, C = n.shape[0], w.shape[-1]
+    K, L, D = basis.n_cosines, basis.n_bands, d.shape[-2]
     _, ms = sh_index(L)
     out = np.zeros((C, P, K, basis.n_lm), dtype=dt)
     size = chunk_pixels or max(1, _BUDGET_BYTES // max(1, 8 * D * (2 * (K + L) + 6)))
-    wt = w.T.astype(dt)  # (C, D)
     for sl in _chunks(P, size):
         nn, vv = n[sl], v[sl]
-        mu = nn @ d.T  # (p, D) cos theta_i
-        mv = vv @ d.T  # (p, D) w_i . v
+        if d.ndim == 3:  # per-pixel (near-field) lighting
+            mu = np.einsum("pj,pdj->pd", nn, d[sl])
+            mv = np.einsum("pj,pdj->pd", vv, d[sl])
+            wt = np.moveaxis(w[sl], 2, 0).astype(dt)  # (C, p, D)
+        else:
+            mu = nn @ d.T  # (p, D) cos theta_i
+            mv = vv @ d.T  # (p, D) w_i . v
+            wt = w.T.astype(dt)[:, None, :]  # (C, 1, D)
         muo = np.sum(nn * vv, axis=1)  # (p,) cos theta_o
         denom = np.sqrt(np.clip(1.0 - mu * mu, 0.0, None))
         denom = denom * np.sqrt(np.clip(1.0 - muo * muo, 0.0, None))[:, None]
@@ -200,7 +239,7 @@ def _assemble_paper(basis: PaperBasis, n, v, d, w, dt, chunk_pixels, progress=No
         y = np.ascontiguousarray(y, dtype=dt)
         plm = sh_legendre(np.clip(muo, -1.0, 1.0), L).T * (muo > 0)[:, None]  # (p, n_lm)
         for c in range(C):
-            mom = np.matmul(x * wt[c][None, None, :], y)  # (p, K, M)
+            mom = np.matmul(x * wt[c][:, None, :], y)  # (p, K, M)
             out[c, sl] = mom[:, :, ms] * plm[:, None, :].astype(dt)
         _report(progress, sl)
     return out.reshape(C, P, basis.n_functions)
@@ -209,13 +248,14 @@ def _assemble_paper(basis: PaperBasis, n, v, d, w, dt, chunk_pixels, progress=No
 def _assemble_halfdiff(
     basis: HalfDiffBasis | HalfDiffThetaDBasis, n, v, d, w, dt, chunk_pixels, progress=None
 ):
-    P, C = n.shape[0], w.shape[1]
+    P, C = n.shape[0], w.shape[-1]
     out = np.zeros((C, P, basis.n_functions), dtype=np.float64)
     size = chunk_pixels or 512  # the kernel needs no working memory; blocks pace the progress
 
     def rows(sl: slice) -> np.ndarray:
         block = np.zeros((C, sl.stop - sl.start, basis.n_functions))
-        halfdiff_rows_into(tangent_frame(n[sl]), v[sl], d, w, basis, block)
+        dd, ww = (d[sl], w[sl]) if d.ndim == 3 else (d, w)
+        halfdiff_rows_into(tangent_frame(n[sl]), v[sl], dd, ww, basis, block)
         return block
 
     # the compiled loop releases the GIL: one thread per core, blocks in order
@@ -239,4 +279,4 @@ def _cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-__all__ = ["assemble", "assemble_direct", "select_pixels"]
+__all__ = ["assemble", "assemble_direct", "lighting_terms", "select_pixels"]

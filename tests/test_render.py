@@ -159,7 +159,7 @@ def test_bad_inputs():
         render(Lambert(), np.ones((4, 2)), env)
     with pytest.raises(InputError, match=r"views have shape \(3, 3\)"):
         render(Lambert(), np.ones((4, 3)), env, views=np.ones((3, 3)))
-    with pytest.raises(InputError, match="expected an Environment or PointLights"):
+    with pytest.raises(InputError, match="expected an Environment, PointLights or NearLights"):
         render(Lambert(), np.ones((4, 3)), np.ones((4, 8, 3)))
     with pytest.raises(InputError, match="dtype float16"):
         render(Lambert(), np.ones((4, 3)), env, dtype=np.float16)
@@ -288,3 +288,32 @@ def test_working_memory_does_not_grow_with_the_image(general):
         peaks.append(tracemalloc.get_traced_memory()[1])
         tracemalloc.stop()
     assert peaks[1] - peaks[0] <= 12 * 8 * 16_000
+
+
+def test_near_lights_lambertian_is_the_inverse_square_closed_form():
+    """A Lambertian sphere of 9 cm under two LEDs on a 1 m dome: every pixel reads
+    a / pi sum_k E_k |p_k - ref|^2 / |p_k - x|^2 max(0, n . (p_k - x) / |p_k - x|)."""
+    from reconstruct.envmap import NearLights
+
+    n = render_sphere_normals(24)
+    pts = 0.09 * n
+    pos = np.array([[0.3, 0.5, 0.81], [-0.7, 0.2, 0.68]])
+    e_ref = np.array([[1.0, 0.8, 0.6], [0.5, 0.5, 2.0]])
+    albedo = np.array([0.5, 0.3, 0.2])
+    out = render(Lambert(albedo), n, NearLights(pos, e_ref, np.zeros(3)), points=pts)
+    inside = _inside(n)
+    x = pts[inside]
+    expected = np.zeros((x.shape[0], 3))
+    for p, e in zip(pos, e_ref, strict=True):
+        to = p - x
+        r = np.linalg.norm(to, axis=1)
+        cos = np.clip(np.sum(n[inside] * to, axis=1) / r, 0.0, None)
+        expected += (albedo / np.pi) * e * (np.sum(p**2) / r**2 * cos)[:, None]
+    np.testing.assert_allclose(out[inside], expected, rtol=1e-12)
+    assert np.all(out[~inside] == 0)
+    # the falloff matters: the distant approximation is off by up to ~20% on this sphere
+    far = render(Lambert(albedo), n, NearLights(pos, e_ref, np.zeros(3)).distant())
+    lit = expected > 0.05 * expected.max()
+    assert np.max(np.abs(far[inside][lit] / expected[lit] - 1)) > 0.1
+    with pytest.raises(InputError, match="near lights need the surface points"):
+        render(Lambert(albedo), n, NearLights(pos, e_ref, np.zeros(3)))

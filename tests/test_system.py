@@ -5,6 +5,7 @@ import pytest
 
 from reconstruct import Environment, PointLights
 from reconstruct.bases import make_basis
+from reconstruct.envmap import NearLights
 from reconstruct.system import assemble, assemble_direct, select_pixels
 from rig.errors import ConfigError, InputError
 
@@ -115,3 +116,32 @@ def test_thread_count_from_environment(monkeypatch):
     monkeypatch.setenv("RIG_NUM_THREADS", "two")
     with pytest.raises(ConfigError, match="RIG_NUM_THREADS='two'"):
         assemble(basis, n, None, env)
+
+
+@pytest.mark.parametrize(("name", "params"), BASES[:2] + BASES[5:6])
+def test_near_lights_are_each_pixels_own_point_lights(name, params):
+    """Near field: a pixel's row is the distant-light row of that pixel's own directions and
+    1/r^2 irradiances (built here independently, one pixel at a time)."""
+    rng = np.random.default_rng(3)
+    n = random_normals(rng, 12)
+    pts = 0.09 * n  # a sphere of 9 cm at the origin
+    v = random_normals(rng, 12)
+    pos = 1.0 * random_normals(rng, 4)  # LEDs on a 1 m dome
+    e_ref = rng.uniform(0.5, 2.0, (4, 3))
+    near = NearLights(pos, e_ref, np.zeros(3))
+    basis = make_basis(name, **params)
+    fast = assemble(basis, n, v, near, points=pts, chunk_pixels=5)
+    for p in range(12):
+        to = pos - pts[p]
+        r2 = np.sum(to**2, axis=1)
+        own = PointLights(to, e_ref * (1.0 / r2)[:, None])  # |pos - ref|^2 = 1
+        row = assemble_direct(basis, n[p : p + 1], v[p : p + 1], own)
+        np.testing.assert_allclose(fast[:, p : p + 1], row, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(
+        assemble_direct(basis, n, v, near, points=pts), fast, rtol=1e-10, atol=1e-12
+    )
+    # and it differs from the distant approximation by the falloff (1.2x across 9 cm at 1 m)
+    distant = assemble(basis, n, v, near.distant())
+    assert np.max(np.abs(fast - distant)) > 0.05 * np.max(np.abs(distant))
+    with pytest.raises(InputError, match=r"surface points of the pixels \(P, 3\) are needed"):
+        assemble(basis, n, v, near)
