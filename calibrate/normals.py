@@ -16,7 +16,7 @@ pixel by least squares. Estimators by name in ``METHODS``:
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -52,13 +52,15 @@ class PhotometricStereo:
     """Result: ``normals`` (H, W, 3) world (zero outside the mask), ``albedo`` (H, W, C) (so a
     pixel reads albedo / pi x E x cos), ``used`` (H, W) samples kept per pixel, ``residual``
     (H, W) relative RMS of the kept samples, ``mask`` (H, W) pixels solved (lit by >= 3 kept
-    samples; the others have zero normals)."""
+    samples; the others have zero normals); ``points`` (P, 3) the world surface points of the
+    input mask's pixels the near-field solve used (None for distant lights)."""
 
     normals: np.ndarray
     albedo: np.ndarray
     used: np.ndarray
     residual: np.ndarray
     mask: np.ndarray
+    points: np.ndarray | None = None
 
 
 def _solve(S: np.ndarray, I: np.ndarray, keep: np.ndarray) -> np.ndarray:
@@ -307,9 +309,18 @@ def photometric_stereo_near(
         cost, bounds=(-radius / 2, radius / 2), method="bounded", options={"xatol": 5e-4}
     )
     final = base + best.x * rays
-    return photometric_stereo(
+    ps = photometric_stereo(
         images, near_light_vectors(final, positions, irradiance), mask, method=method, **options
     )
+    return replace(ps, points=final)
+
+
+def points_map(mask: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(H, W, 3) map of the masked pixels' world points (P, 3) (in `np.nonzero` order), zero
+    elsewhere: the ``points.exr`` of a session's calibration."""
+    out = np.zeros((*np.shape(mask), 3))
+    out[np.asarray(mask, bool)] = points
+    return out
 
 
 def normal_error_deg(est: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -328,6 +339,7 @@ __all__ = [
     "photometric_stereo",
     "photometric_stereo_near",
     "points_from_normals",
+    "points_map",
     "proxy_points",
     "sphere_normal_map",
     "view_map",

@@ -52,6 +52,11 @@ from sim.dng import write_dng
 from sim.scene import SimScene, rowdot, rowmat
 from sim.sensor import SensorModel
 
+#: the RGB space of everything the scene renders (materials, environments, LED colours), before
+#: the sensor: linear sRGB / Rec.709 primaries, D65 white (`reconstruct.colourspace`); recorded
+#: in the ground truth next to the material
+SCENE_SPACE = "linear-sRGB"
+
 #: target ids in hit maps and masks
 BACKGROUND, OBJECT, CHROME, DIFFUSE, BOARD, LED0 = 0, 1, 2, 3, 4, 5
 TARGETS = {
@@ -760,6 +765,7 @@ class SimCamera:
                 "semi_axes": obj.semi_axes.tolist(),
                 "rotation": obj.rotation.tolist(),
                 "material": dict(sc.material),
+                "colour_space": SCENE_SPACE,
                 "turntable_axis": [0.0, 1.0, 0.0],
             },
             "chrome_ball": {
@@ -826,6 +832,7 @@ class SimCamera:
                 "semi_axes": list(sc.semi_axes),
                 "tilt_deg": list(sc.tilt_deg),
                 "material": dict(sc.material),
+                "colour_space": SCENE_SPACE,
                 "turntable_axis": [0.0, 1.0, 0.0],
                 "turntable_origin": [0.0, 0.0, 0.0],
             },

@@ -33,6 +33,11 @@ from rig.commands import sessions_dir
 from rig.errors import CalibrationError, ConfigError
 
 STEPS = ("camera", "turntable", "lights", "probe", "normals")
+#: an object outline that a sphere fits to better than this (RMS, px) gets exact sphere normals,
+#: else photometric stereo: measured on the default bench, the 9 cm sphere fits to 0.16-0.25 px
+#: (noise and demosaicing), the default 10 x 7.5 x 6.5 cm ellipsoid to 1.72 px; sphere normals
+#: are exact while photometric stereo on a glossy sphere is 1.5 deg off on average (4.5 deg p95)
+SPHERE_OUTLINE_PX = 0.5
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -442,6 +447,8 @@ def step_normals(ctx: _Ctx) -> list[str]:
         find_sphere,
         photometric_stereo,
         photometric_stereo_near,
+        points_map,
+        proxy_points,
         sphere_normal_map,
     )
     from calibrate.io import read_lights
@@ -468,7 +475,7 @@ def step_normals(ctx: _Ctx) -> list[str]:
         scale = float(np.linalg.norm(cam.t)) / float(np.linalg.norm(fit.centre))
         obj = type(fit)(fit.centre * scale, scale, cam, fit.edge_points, fit.edge_rms_px,
                         fit.image_size)  # fmt: skip
-        sphere_ok = fit.edge_rms_px < 0.25
+        sphere_ok = fit.edge_rms_px < SPHERE_OUTLINE_PX
         method = ctx.args.normals
         if method == "auto":
             method = "sphere" if sphere_ok else "photometric"
@@ -498,9 +505,20 @@ def step_normals(ctx: _Ctx) -> list[str]:
                 f"{np.median(ps.residual[ps.mask]):.3f})"
             )
         name = "normals.exr" if first else f"normals-a{angle:g}.exr"
-        write_exr(ctx.calib / name, normals.astype(np.float32),
-                  {"rig:angle_deg": repr(float(angle)), "rig:method": method})  # fmt: skip
+        meta = {"rig:angle_deg": repr(float(angle)), "rig:method": method}
+        write_exr(ctx.calib / name, normals.astype(np.float32), meta)
         ctx.commit(name, "normals")
+        # the pixels' world surface points (m): where near-field LEDs light each pixel from
+        inside = np.linalg.norm(normals, axis=2) > 0.5
+        if ps is not None and ps.points is not None:
+            pts = points_map(mask, ps.points)
+        else:
+            pts = points_map(inside, proxy_points(cam, inside, obj.centre_world, obj.radius))
+        pts[~inside] = 0.0
+        points_name = name.replace("normals", "points")
+        write_exr(ctx.calib / points_name, pts.astype(np.float32),
+                  {**meta, "rig:units": "m, world frame"})  # fmt: skip
+        ctx.commit(points_name, "normals")
         png = name.replace(".exr", ".png")
         plot_normals(normals, ctx.calib / png, ps)
         ctx.commit(png, "report")

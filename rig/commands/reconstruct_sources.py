@@ -29,6 +29,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from reconstruct.colourspace import canonical_space
 from rig.commands import sessions_dir
 from rig.errors import ConfigError, InputError
 
@@ -45,11 +46,13 @@ DEFAULT_VIDEO_ENV_HEIGHT = 16
 @dataclass(frozen=True, eq=False)
 class FrameInput:
     """A multi-frame input: the frames (a `FrameSource` or a list of `Frame`), the number of
-    object pixels per frame before subsampling, and a JSON-able description."""
+    object pixels per frame before subsampling, a JSON-able description and the frames' linear
+    RGB space (`reconstruct.colourspace`), which the fitted BRDF is in."""
 
     frames: object
     masked_pixels: int
     description: dict = field(default_factory=dict)
+    colour_space: str = "linear-sRGB"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -67,14 +70,9 @@ class SubsampledFrames:
         return len(self.source)
 
     def load(self, i: int):
-        from reconstruct.multiframe import Frame, get_frame
+        from reconstruct.multiframe import get_frame
 
-        f = get_frame(self.source, i)
-        w = f.weight[self.keep] if isinstance(f.weight, np.ndarray) else f.weight
-        views = None if f.views is None else f.views[self.keep]
-        return Frame(
-            f.pixels[self.keep], f.normals[self.keep], f.lighting, views, weight=w, name=f.name
-        )
+        return get_frame(self.source, i).subset(self.keep)
 
 
 def _subsample(frames, n_pixels: int, pixels: int | None, seed: int):
@@ -148,17 +146,25 @@ def frames_from_video(args: argparse.Namespace) -> FrameInput:
 
 
 class SessionFrames:
-    """A lazy `FrameSource` over usable groups of a processed, calibrated session."""
+    """A lazy `FrameSource` over usable groups of a processed, calibrated session.
 
-    def __init__(self, root, entries, normals, lights, env_path, views, env_height=None, keep=None):
+    LED frames are lit by `NearLights` when calibration located the LEDs (``positions_m`` in
+    lights.json) and wrote the pixels' surface points (``points.exr``), else by distant
+    `PointLights`. Rows are weighted by inverse noise variance (`frame_noise_weights`) when the
+    session records its sensor's noise model.
+    """
+
+    def __init__(self, root, entries, normals, lights, env_path, views, env_height=None, keep=None,
+                 noise=None):  # fmt: skip
         self.root = root
-        self.entries = entries  # {"file", "angle", "kind": "leds"|"environment", "leds": [...]}
+        self.entries = entries  # {"file", "angle", "kind": "leds"|"environment", "leds", ...}
         self.normal_files = normals  # angle -> normals EXR path
-        self.lights = lights  # (directions (K, 3), irradiance (K, C)) or None
+        self.lights = lights  # {"directions", "irradiance", "positions", "reference"} or None
         self.env_path = env_path
         self.views = views  # angle -> (P, 3) world views, or None
         self.env_height = env_height
         self.keep = keep  # angle -> indices of the masked pixels fitted (--pixels), or None
+        self.noise = noise  # (gain DN/e-, read noise DN, DN of X = 1) or None
         self._cache: dict = {}
 
     def __len__(self) -> int:
@@ -174,8 +180,13 @@ class SessionFrames:
 
             nm = read_exr(self.normal_files[angle]).astype(float)
             length = np.linalg.norm(np.nan_to_num(nm), axis=2)
-            mask = length >= 0.5
-            self._cache[key] = (mask, nm[mask] / length[mask][:, None])
+            mask = fit_mask(length >= 0.5)
+            points = None
+            path = Path(self.normal_files[angle])
+            points_path = path.with_name(path.name.replace("normals", "points"))
+            if points_path.is_file():
+                points = read_exr(points_path).astype(float)[mask]
+            self._cache[key] = (mask, nm[mask] / length[mask][:, None], points)
         return self._cache[key]
 
     def _environment(self):
@@ -185,31 +196,86 @@ class SessionFrames:
             self._cache["env"] = read_environment(self.env_path, self.env_height)
         return self._cache["env"]
 
+    def near_field(self, angle) -> bool:
+        """Whether LED frames at ``angle`` are lit by the LEDs' calibrated positions."""
+        return (
+            self.lights is not None
+            and self.lights["positions"] is not None
+            and self._normals(angle)[2] is not None
+        )
+
+    def _lighting(self, e):
+        from reconstruct.envmap import NearLights, PointLights
+
+        if e["kind"] == "environment":
+            return self._environment()
+        L, k = self.lights, e["leds"]
+        if self.near_field(e["angle"]):
+            return NearLights(L["positions"][k], L["irradiance"][k], L["reference"])
+        return PointLights(L["directions"][k], L["irradiance"][k])
+
     def load(self, i: int):
         from capture.exr import read_exr
-        from reconstruct.envmap import PointLights
         from reconstruct.multiframe import Frame
 
         e = self.entries[i]
-        mask, normals = self._normals(e["angle"])
+        mask, normals, points = self._normals(e["angle"])
         img = read_exr(Path(self.root) / e["file"])
         if img.shape[:2] != mask.shape:
             raise InputError(
                 f"{e['file']}: image is {img.shape[1]}x{img.shape[0]}, its normal map "
                 f"{mask.shape[1]}x{mask.shape[0]}; they must match"
             )
-        if e["kind"] == "environment":
-            lighting = self._environment()
-        else:
-            d, irr = self.lights
-            lighting = PointLights(d[e["leds"]], irr[e["leds"]])
+        lighting = self._lighting(e)
         views = None if self.views is None else self.views[e["angle"]]
-        pixels = img[mask]
+        weight = 1.0
+        if self.noise is not None:
+            weight = frame_noise_weights(img, e["exposures_s"], *self.noise)[mask]
+        frame = Frame(img[mask], normals, lighting, views=views, weight=weight,
+                      name=Path(e["file"]).stem, points=points, kind=e["kind"])  # fmt: skip
         keep = None if self.keep is None else self.keep.get(e["angle"])
-        if keep is not None:
-            pixels, normals = pixels[keep], normals[keep]
-            views = None if views is None else views[keep]
-        return Frame(pixels, normals, lighting, views=views, name=Path(e["file"]).stem)
+        return frame if keep is None else frame.subset(keep)
+
+
+#: pixels closer than this to the object's outline are not fitted: the lens PSF and the
+#: demosaic mix them with the background (on the default bench, sigma 0.6 px and 1 px; the
+#: outer 2 px of the sphere held 50-75% of the per-frame squared error, the rim measured up to
+#: 20% darker than its own surface)
+SILHOUETTE_MARGIN_PX = 2.5
+
+
+def fit_mask(object_mask: np.ndarray, margin_px: float = SILHOUETTE_MARGIN_PX) -> np.ndarray:
+    """The object's pixels (H, W) at least ``margin_px`` from the outline (Euclidean distance
+    from the pixel centre to the nearest pixel outside the object)."""
+    from scipy.ndimage import distance_transform_edt
+
+    m = np.asarray(object_mask, bool)
+    return m & (distance_transform_edt(m) > margin_px)
+
+
+def frame_noise_weights(
+    image: np.ndarray, exposures_s, gain_dn_per_e: float, read_noise_dn: float, scale_dn: float
+) -> np.ndarray:
+    """(H, W) inverse noise variance of a processed HDR frame (image units^-2).
+
+    The merged value R (white levels per second) of a bracket t_i has variance
+    ``1 / sum_i t_i^2 / var(X_i)`` over the unsaturated exposures (X_i = R t_i < 1), with
+    ``var(X_i) = (g s X_i + s_r^2) / s^2`` (g gain DN/e-, s_r read noise DN, s DN per X = 1):
+    shot plus read noise of the exposures used (`capture.hdr`, noise-optimal weights). R is taken
+    from the channel mean smoothed over 5 x 5 pixels, so a pixel's weight does not follow its
+    own noise (which would bias the fit low).
+    """
+    from scipy.ndimage import uniform_filter
+
+    rate = uniform_filter(np.clip(np.asarray(image, float).mean(axis=2), 0.0, None), size=5)
+    info = np.zeros_like(rate)
+    for t in np.asarray(exposures_s, dtype=float):
+        x = rate * t
+        var_x = (gain_dn_per_e * scale_dn * x + read_noise_dn**2) / scale_dn**2
+        info += np.where(x < 1.0, t * t / var_x, 0.0)
+    shortest = float(np.min(exposures_s))  # saturated in every exposure: the shortest's bound
+    var_short = (gain_dn_per_e * scale_dn + read_noise_dn**2) / scale_dn**2
+    return np.where(info > 0, info, shortest**2 / var_short)
 
 
 def _led_indices(pattern: str | None, n_leds: int) -> list[int] | None:
@@ -242,12 +308,28 @@ def frames_from_session(args: argparse.Namespace) -> FrameInput:
         groups = json.loads(index_path.read_text("utf-8")).get("groups", {})
     except ValueError as exc:
         raise InputError(f"{index_path}: not valid JSON ({exc})") from exc
+    spaces = sorted({str(g.get("space", "ACEScg")) for g in groups.values()})
+    if len(spaces) != 1 or spaces[0] == "camera":
+        raise InputError(
+            f"session {args.session!r}: processed frames are in colour space(s) {spaces}; a fit "
+            f"needs one named linear RGB space (rerun `rig process --session {args.session} "
+            "--force --space ACEScg`)"
+        )
     calib = root / "calibration"
     lights = None
     if (calib / "lights.json").is_file():
         cal, _ = read_lights(calib / "lights.json")
         irr = cal.irradiance if cal.irradiance is not None else np.ones((len(cal.found), 3))
-        lights = (np.asarray(cal.directions, float), np.asarray(irr, float), cal.found)
+        positions = None
+        if cal.positions is not None and cal.reference is not None:
+            positions = np.asarray(cal.positions, float)
+        lights = {
+            "directions": np.asarray(cal.directions, float),
+            "irradiance": np.asarray(irr, float),
+            "positions": positions,
+            "reference": None if cal.reference is None else np.asarray(cal.reference, float),
+            "found": np.asarray(cal.found, bool),
+        }
     env_path = calib / "environment.exr"
     camera = None
     if (calib / "camera.json").is_file():
@@ -279,7 +361,8 @@ def frames_from_session(args: argparse.Namespace) -> FrameInput:
             if not env_path.is_file():
                 skip("environment frame without calibration/environment.exr")
                 continue
-            entries.append({"file": g["file"], "angle": angle, "kind": "environment"})
+            entries.append({"file": g["file"], "angle": angle, "kind": "environment",
+                            "exposures_s": g.get("exposures_s")})  # fmt: skip
             continue
         if env_on:
             skip("LEDs and environment together")
@@ -287,11 +370,16 @@ def frames_from_session(args: argparse.Namespace) -> FrameInput:
         if lights is None:
             skip("LED frame without calibration/lights.json")
             continue
-        idx = _led_indices(pattern, len(lights[2]))
-        if not idx or any(k >= len(lights[2]) or not lights[2][k] for k in idx):
+        found = lights["found"]
+        idx = _led_indices(pattern, len(found))
+        if not idx or any(k >= len(found) or not found[k] for k in idx):
             skip(f"light pattern {pattern!r} not calibrated")
             continue
-        entries.append({"file": g["file"], "angle": angle, "kind": "leds", "leds": idx})
+        if lights["positions"] is not None and not np.all(np.isfinite(lights["positions"][idx])):
+            skip(f"light pattern {pattern!r} without calibrated positions")
+            continue
+        entries.append({"file": g["file"], "angle": angle, "kind": "leds", "leds": idx,
+                        "exposures_s": g.get("exposures_s")})  # fmt: skip
     if not entries:
         why = "; ".join(f"{n} x {w}" for w, n in skipped.items()) or "no groups"
         raise InputError(f"session {args.session!r}: no usable frame ({why})")
@@ -301,10 +389,9 @@ def frames_from_session(args: argparse.Namespace) -> FrameInput:
     masks = {}
     for a, p in normals.items():
         nm = read_exr(p)
-        masks[a] = np.linalg.norm(np.nan_to_num(nm), axis=2) >= 0.5
+        masks[a] = fit_mask(np.linalg.norm(np.nan_to_num(nm), axis=2) >= 0.5)
     if camera is not None:
         views = {a: _pixel_views(camera, m) for a, m in masks.items()}
-    light_arrays = None if lights is None else (lights[0], lights[1])
     # the same number of random pixels (--pixels) of every frame, drawn once per turntable angle
     keep, n_rows = {}, 0
     for a, m in masks.items():
@@ -314,8 +401,9 @@ def frames_from_session(args: argparse.Namespace) -> FrameInput:
             keep[a] = np.sort(rng.choice(n_a, size=args.pixels, replace=False))
     for e in entries:
         n_rows += len(keep[e["angle"]]) if e["angle"] in keep else int(masks[e["angle"]].sum())
+    noise = _session_noise(root, entries)
     frames = SessionFrames(
-        str(root), entries, normals, light_arrays, str(env_path), views, args.env_height, keep
+        str(root), entries, normals, lights, str(env_path), views, args.env_height, keep, noise
     )
     frames.n_rows = n_rows
     n_masked = int(np.mean([int(masks[e["angle"]].sum()) for e in entries]))
@@ -326,8 +414,29 @@ def frames_from_session(args: argparse.Namespace) -> FrameInput:
         "skipped": skipped,
         "angles_deg": sorted(normals),
         "perspective": camera is not None,
+        "near_field_leds": bool(lights is not None and any(frames.near_field(a) for a in normals)),
+        "row_weights": "inverse noise variance" if noise is not None else "uniform",
     }
-    return FrameInput(frames, n_masked, desc)
+    return FrameInput(frames, n_masked, desc, colour_space=canonical_space(spaces[0]))
+
+
+def _session_noise(root: Path, entries: list[dict]) -> tuple[float, float, float] | None:
+    """(gain DN/e-, read noise DN, DN of X = 1) for noise weights, when session.json records
+    the sensor and the first raw frame its levels; None otherwise (rows weigh alike)."""
+    from capture.process import noise_from_info
+
+    try:
+        info = json.loads((root / "session.json").read_text("utf-8"))
+    except (OSError, ValueError):
+        return None
+    noise = noise_from_info(info)
+    sensor = info.get("sensor") or {}
+    if noise is None or any(e.get("exposures_s") is None for e in entries):
+        return None
+    scale = sensor.get("white_level"), sensor.get("black_level")
+    if None in scale:
+        return None
+    return noise[0], noise[1], float(scale[0]) - float(np.max(scale[1]))
 
 
 #: multi-frame input sources: name -> (is it requested?, reader)
@@ -400,7 +509,8 @@ def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
     settings = dict(fitted.settings, pixels_masked=inp.masked_pixels * n,
                     input=inp.description, seed=args.seed)  # fmt: skip
     diagnostics = dict(fitted.diagnostics, plausibility=report.summary())
-    fitted = FittedBRDF(fitted.basis, fitted.coefficients, settings, diagnostics)
+    fitted = FittedBRDF(fitted.basis, fitted.coefficients, settings, diagnostics,
+                        colour_space=inp.colour_space)  # fmt: skip
     out = save_brdf(args.out, fitted)
     meas = SimpleNamespace(description=inp.description)
     engine = "on Dask" if use_dask else "in this process"

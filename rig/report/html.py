@@ -32,7 +32,7 @@ class Section:
     text: str = ""
     figures: Sequence[Figure] = ()
     table: Sequence[tuple[str, str]] = ()
-    status: str = "ok"  # "ok", "warn" or "missing"
+    status: str = "ok"  # "ok", "warn", "bad" or "missing"
 
 
 @dataclass(frozen=True)
@@ -50,6 +50,7 @@ main{max-width:1180px;margin:0 auto;padding:12px 24px 48px}
 section{background:#fff;border-radius:8px;margin:18px 0;padding:14px 20px;box-shadow:0 1px 2px rgba(0,0,0,.08)}
 section h2{font-size:17px;margin:4px 0 10px}section.warn h2:after{content:"  check";color:#b26b00;font-size:12px}
 section.missing h2:after{content:"  not available";color:#a33;font-size:12px}
+section.bad h2:after{content:"  poor";color:#c21;font-size:12px;font-weight:bold}
 .figs{display:flex;flex-wrap:wrap;gap:14px}figure{margin:0;flex:1 1 340px;max-width:100%}
 figure img{max-width:100%;border:1px solid #e3e6ea;border-radius:4px;background:#fafafa}
 figcaption{font-size:12.5px;color:#46505a;margin-top:4px}

@@ -275,17 +275,14 @@ def _session_frames(root: Path, pixels: int | None, env_height: int | None = REP
     return getattr(inp.frames, "source", inp.frames)
 
 
-def _predict(brdf, normals, views, lighting) -> np.ndarray:
-    """Predicted radiance (P, C) with the fast system matrix (A @ x per channel)."""
-    from reconstruct.system import assemble
-
-    A = assemble(brdf.basis, normals, views, lighting)
-    coef = np.broadcast_to(brdf.coefficients, (A.shape[0], brdf.coefficients.shape[1]))
-    return np.stack([A[c] @ coef[c] for c in range(A.shape[0])], axis=1)
+#: verdicts: a figure at most OK is reported "ok", at most WARN "warn", beyond it "bad"
+FRAME_ERROR_OK, FRAME_ERROR_WARN = 0.03, 0.10
+NOVEL_ERROR_OK, NOVEL_ERROR_WARN = 0.03, 0.10
+CHANNEL_FACTOR_OK = 0.02  # |factor - 1| of a fit with the reference's colour and power
 
 
-def _rel_rmse(pred: np.ndarray, ref: np.ndarray) -> float:
-    return float(np.sqrt(np.mean((pred - ref) ** 2)) / max(np.sqrt(np.mean(ref**2)), 1e-300))
+def _verdict(value: float, ok: float, warn: float) -> str:
+    return "ok" if value <= ok else ("warn" if value <= warn else "bad")
 
 
 def fit_sections(
@@ -317,30 +314,7 @@ def fit_sections(
         source = None
         sections.append(Section("Measured vs fitted", str(exc), status="missing"))
     if source is not None:
-        errors, figs = [], []
-        n = len(source)
-        show = np.linspace(0, n - 1, min(SHOWN_FRAMES, n)).round().astype(int).tolist()
-        sq_err = sq_ref = 0.0
-        for i in range(n):
-            fr = source.load(i)
-            pred = _predict(brdf, fr.normals, fr.views, fr.lighting)
-            errors.append(_rel_rmse(pred, fr.pixels))
-            sq_err += float(np.sum((pred - fr.pixels) ** 2))
-            sq_ref += float(np.sum(fr.pixels**2))
-        for i in show:
-            fr = full.load(i)
-            pred = _predict(brdf, fr.normals, fr.views, fr.lighting)
-            figs.append(_measured_vs_fitted(full, i, fr, pred, _rel_rmse(pred, fr.pixels)))
-        errors = np.asarray(errors)
-        numbers["fit.frames"] = int(n)
-        numbers["fit.frame_rel_rmse_median"] = float(np.median(errors))
-        numbers["fit.frame_rel_rmse_max"] = float(errors.max())
-        numbers["fit.pooled_rel_rmse"] = float(np.sqrt(sq_err / max(sq_ref, 1e-300)))
-        figs.insert(0, Figure("relative RMSE per frame", _error_bars(errors, source), "",
-                              [("median", f"{np.median(errors):.2%}"), ("max", f"{errors.max():.2%}"),
-                               ("all frames pooled", f"{numbers['fit.pooled_rel_rmse']:.2%}")]))  # fmt: skip
-        sections.append(Section("Measured vs fitted", f"Every usable frame of the session ({n}) rendered "
-                                "with the fitted BRDF under its own calibrated lighting.", figs))  # fmt: skip
+        sections.append(_measured_vs_fitted_section(brdf, source, full, numbers))
 
     progress("novel lighting")
     sections.append(novel_lighting_section(root, brdf, numbers))
@@ -368,6 +342,45 @@ def fit_sections(
     return sections
 
 
+def _measured_vs_fitted_section(brdf, source, full, numbers: dict) -> Section:
+    """Every usable frame predicted under its own calibrated lighting: per frame, per frame
+    class and pooled (`reconstruct.metrics.frame_errors`), and a few frames as images."""
+    from reconstruct.metrics import frame_errors, predict_frame, rel_rmse
+
+    fe = frame_errors(brdf, source)
+    n = len(fe.errors)
+    numbers["fit.frames"] = int(n)
+    numbers["fit.frame_rel_rmse_median"] = fe.median
+    numbers["fit.frame_rel_rmse_max"] = fe.max
+    numbers["fit.pooled_rel_rmse"] = fe.pooled
+    rows = [("per-frame median", f"{fe.median:.2%}"), ("per-frame max", f"{fe.max:.2%}"),
+            ("all frames pooled", f"{fe.pooled:.2%}")]  # fmt: skip
+    for kind, st in fe.by_kind().items():
+        numbers[f"fit.{kind}.frames"] = st["frames"]
+        numbers[f"fit.{kind}.frame_rel_rmse_median"] = st["median"]
+        numbers[f"fit.{kind}.frame_rel_rmse_max"] = st["max"]
+        rows.append((f"{kind} frames ({st['frames']}): median / max",
+                     f"{st['median']:.2%} / {st['max']:.2%}"))  # fmt: skip
+    figs = [Figure("relative RMSE per frame", _error_bars(fe), "bars coloured by frame class",
+                   rows[:3])]  # fmt: skip
+    show = np.linspace(0, n - 1, min(SHOWN_FRAMES, n)).round().astype(int).tolist()
+    for i in show:
+        fr = full.load(i)
+        pred = predict_frame(brdf, fr)
+        figs.append(_measured_vs_fitted(full, i, fr, pred, rel_rmse(pred, fr.pixels)))
+    status = _verdict(fe.median, FRAME_ERROR_OK, FRAME_ERROR_WARN)
+    text = (
+        f"Every usable frame of the session ({n}) rendered with the fitted BRDF under its own "
+        f"calibrated lighting; {STAT_PIXELS} random object pixels per frame. The per-frame median "
+        "says how well a typical frame is reproduced; the pooled figure is one relative RMSE over "
+        "all pixels of all frames, so the brightest frames dominate it; the fit's own residual "
+        "(fit summary) is weighted by each pixel's inverse noise variance, so it counts dim "
+        f"frames as much as their information. Verdict: {status} (per-frame median <= "
+        f"{FRAME_ERROR_OK:.0%} is ok, <= {FRAME_ERROR_WARN:.0%} warn)."
+    )
+    return Section("Measured vs fitted", text, figs, rows, status=status)
+
+
 def _measured_vs_fitted(source, i, fr, pred, err) -> Figure:
     import matplotlib
 
@@ -376,7 +389,7 @@ def _measured_vs_fitted(source, i, fr, pred, err) -> Figure:
 
     mask = None
     if hasattr(source, "_normals") and hasattr(source, "entries"):
-        mask, _ = source._normals(source.entries[i]["angle"])
+        mask = source._normals(source.entries[i]["angle"])[0]
     if mask is None or mask.sum() != len(fr.pixels):
         side = int(np.ceil(np.sqrt(len(fr.pixels))))
         mask = np.zeros(side * side, bool)
@@ -414,57 +427,105 @@ def _measured_vs_fitted(source, i, fr, pred, err) -> Figure:
     return Figure(fr.name or f"frame {i}", figure_png(fig), "", [("relative RMSE", f"{err:.2%}")])
 
 
-def _error_bars(errors: np.ndarray, source) -> bytes:
+def _error_bars(fe) -> bytes:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 2.6))
-    ax.bar(np.arange(len(errors)), errors * 100, color="#3b7dd8")
+    kinds = sorted(set(fe.kinds))
+    colours = ("#3b7dd8", "#d8823b", "#3bd87d", "#8a3bd8")
+    for j, kind in enumerate(kinds):
+        idx = np.flatnonzero(np.array(fe.kinds) == kind)
+        ax.bar(idx, fe.errors[idx] * 100, color=colours[j % len(colours)], label=kind or "frames")
+    ax.axhline(FRAME_ERROR_OK * 100, color="k", lw=0.8, ls="--")
     ax.set_xlabel("frame")
     ax.set_ylabel("relative RMSE (%)")
+    ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     return figure_png(fig)
 
 
 def novel_lighting_section(root: Path, brdf, numbers: dict) -> Section:
     """The fitted material on a sphere under environments it was never seen in; beside the
-    simulator's true material when the session has ground truth."""
+    simulator's true material when the session has ground truth, compared in the truth's colour
+    space with no scale (the per-channel factor is a diagnostic that should read 1.00)."""
     from reconstruct.brdf import make_brdf
-    from reconstruct.render import render, render_sphere_normals
+    from reconstruct.metrics import novel_lighting_error, predict
+    from reconstruct.render import render_sphere_normals
     from sim.environments import make_environment
 
     size = 96
-    normals = render_sphere_normals(size)
-    mask = np.linalg.norm(normals, axis=2) > 0.5
-    truth = None
-    mat = dict((_truth(root) or {}).get("object", {}).get("material", {}))
-    if mat:
-        truth = make_brdf(mat.pop("model"), **mat)
-    figs = []
+    truth_doc = (_truth(root) or {}).get("object", {})
+    mat = dict(truth_doc.get("material", {}))
+    truth = make_brdf(mat.pop("model"), **mat) if mat else None
+    space = truth_doc.get("colour_space", "linear-sRGB")
+    figs, rows, statuses = [], [], []
     for name in NOVEL_ENVIRONMENTS:
-        env = make_environment(name, height=32, seed=0)
-        pred = np.zeros((size, size, 3))
-        pred[mask] = _predict(brdf, normals[mask], None, env)
-        nums = []
-        images = [pred]
-        if truth is not None:
-            ref = render(truth, normals, env)
-            # the fit is in the session's units and colour space: compare after the best scale
-            # per channel (exposure and white balance), which a novel-lighting test cannot know
-            s = np.sum(pred[mask] * ref[mask], axis=0) / np.maximum(
-                np.sum(pred[mask] ** 2, axis=0), 1e-300
-            )
-            err = _rel_rmse(pred[mask] * s, ref[mask])
-            numbers[f"novel.{name}.rel_rmse_vs_truth"] = err
-            nums.append(("relative RMSE vs true material (per-channel scale)", f"{err:.2%}"))
-            images.append(pred * s)
-            images.append(ref)
-        figs.append(Figure(f"under '{name}'", image_png(np.concatenate(images[::-1] if truth is not None else images, axis=1)),
-                           "true | fitted" if truth is not None else "fitted", nums))  # fmt: skip
+        env = make_environment(name, height=REPORT_ENV_HEIGHT, seed=0)
+        if truth is None:
+            normals = render_sphere_normals(size)
+            mask = np.linalg.norm(normals, axis=2) > 0.5
+            fit = brdf.in_space("linear-sRGB")  # the synthetic environments are linear sRGB
+            pred = np.zeros((size, size, 3))
+            pred[mask] = predict(fit, normals[mask], None, env)
+            figs.append(Figure(f"fitted material under '{name}'", image_png(pred),
+                               "sphere, orthographic view, linear sRGB"))  # fmt: skip
+            continue
+        ne = novel_lighting_error(brdf, truth, env, size=size, space=space)
+        numbers[f"novel.{name}.rel_rmse_vs_truth"] = ne.rel_rmse
+        numbers[f"novel.{name}.channel_factor"] = [float(f) for f in ne.channel_factor]
+        status = _verdict(ne.rel_rmse, NOVEL_ERROR_OK, NOVEL_ERROR_WARN)
+        if np.max(np.abs(ne.channel_factor - 1.0)) > CHANNEL_FACTOR_OK and status == "ok":
+            status = "warn"
+        statuses.append(status)
+        nums = [
+            ("relative RMSE vs true material (unscaled, " + space + ")", f"{ne.rel_rmse:.2%}"),
+            ("per-channel factor fit / truth (diagnostic, should read 1.00)",
+             ", ".join(f"{f:.3f}" for f in ne.channel_factor)),
+        ]  # fmt: skip
+        rows += [(f"{name}: {k}", v) for k, v in nums]
+        err = np.linalg.norm(ne.fit - ne.reference, axis=2) / max(
+            float(np.percentile(np.linalg.norm(ne.reference, axis=2), 99)), 1e-12
+        )
+        figs.append(Figure(f"under '{name}'", _truth_fit_error(ne.reference, ne.fit, err),
+                           f"true | fitted | |error| / p99, {space}, no scale", nums))  # fmt: skip
+    status = "ok"
+    for s_ in ("warn", "bad"):
+        if s_ in statuses:
+            status = s_
     text = "Sphere renders of the fitted BRDF under environments not used in the fit."
-    return Section("Material under other lighting", text, figs)
+    if truth is not None:
+        text += (
+            f" Compared with the simulator's true material in {space} (the fit converted from "
+            f"{brdf.colour_space} through colour-science), unscaled. Verdict: {status} "
+            f"(<= {NOVEL_ERROR_OK:.0%} ok with every channel factor within "
+            f"{CHANNEL_FACTOR_OK:.0%} of 1, <= {NOVEL_ERROR_WARN:.0%} warn)."
+        )
+    return Section("Material under other lighting", text, figs, rows, status=status)
+
+
+def _truth_fit_error(ref: np.ndarray, fit: np.ndarray, err: np.ndarray) -> bytes:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rig.report.html import tonemap
+
+    scale = 0.9 / max(float(np.percentile(ref[ref > 0], 99)), 1e-12) if np.any(ref > 0) else 1.0
+    fig, ax = plt.subplots(1, 3, figsize=(9, 3.2))
+    ax[0].imshow(tonemap(ref, exposure=scale))
+    ax[0].set_title("true material")
+    ax[1].imshow(tonemap(fit, exposure=scale))
+    ax[1].set_title("fitted (same exposure)")
+    im = ax[2].imshow(err, cmap="magma", vmin=0, vmax=0.2)
+    ax[2].set_title("|error| / p99")
+    fig.colorbar(im, ax=ax[2], fraction=0.046)
+    for a in ax:
+        a.axis("off")
+    return figure_png(fig)
 
 
 def convergence_section(diag: dict, numbers: dict) -> Section:
