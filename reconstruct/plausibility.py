@@ -7,6 +7,11 @@ returns a frozen `PlausibilityReport`:
 * ``reciprocity_error``: max |rho(wi, wo) - rho(wo, wi)| / max |rho| over the samples;
 * ``albedo`` (n_incidence, C): directional albedo a(theta_i) = integral rho cos(theta_o) dwo at
   the incidence angles ``incidence_deg`` (energy conservation asks a <= 1 everywhere).
+
+The verdict `PlausibilityReport.plausible` asks for all three: at most `NEGATIVE_LIMIT` of the
+values below zero (a sparse fit in a basis of signed functions is not constrained to rho >= 0;
+a fraction above this means the data did not determine the lobe, or the input was not radiance),
+reciprocity to `RECIPROCITY_LIMIT` and energy conservation; `problems` says which failed.
 """
 
 from __future__ import annotations
@@ -16,6 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from reconstruct.frames import from_spherical
+
+NEGATIVE_LIMIT = 0.005
+RECIPROCITY_LIMIT = 1e-3
+ENERGY_LIMIT = 1.0 + 1e-3
 
 
 @dataclass(frozen=True, eq=False)
@@ -33,7 +42,26 @@ class PlausibilityReport:
 
     @property
     def energy_conserving(self) -> bool:
-        return self.max_albedo <= 1.0 + 1e-3
+        return self.max_albedo <= ENERGY_LIMIT
+
+    @property
+    def plausible(self) -> bool:
+        """No more than `NEGATIVE_LIMIT` negative, reciprocal and energy conserving."""
+        return not self.problems()
+
+    def problems(self) -> str:
+        """What makes the BRDF implausible ('' when nothing does), one clause per failed check."""
+        out = []
+        if not self.negative_fraction <= NEGATIVE_LIMIT:
+            out.append(
+                f"{self.negative_fraction:.1%} of its values are negative (allowed "
+                f"{NEGATIVE_LIMIT:.1%})"
+            )
+        if not self.reciprocity_error <= RECIPROCITY_LIMIT:
+            out.append(f"reciprocity error {self.reciprocity_error:.2g} > {RECIPROCITY_LIMIT:g}")
+        if not self.energy_conserving:
+            out.append(f"directional albedo up to {self.max_albedo:.3f} > 1 (gains energy)")
+        return "; ".join(out)
 
     def summary(self) -> dict:
         return {
@@ -42,6 +70,8 @@ class PlausibilityReport:
             "incidence_deg": self.incidence_deg.tolist(),
             "albedo": self.albedo.tolist(),
             "max_albedo": self.max_albedo,
+            "plausible": self.plausible,
+            "problems": self.problems(),
         }
 
 
@@ -84,4 +114,11 @@ def plausibility(
     )
 
 
-__all__ = ["PlausibilityReport", "hemisphere_quadrature", "plausibility"]
+__all__ = [
+    "ENERGY_LIMIT",
+    "NEGATIVE_LIMIT",
+    "RECIPROCITY_LIMIT",
+    "PlausibilityReport",
+    "hemisphere_quadrature",
+    "plausibility",
+]

@@ -110,3 +110,22 @@ def test_plausibility_of_known_models():
     hd = plausibility(fitted(n_theta_h=5))
     assert hd.reciprocity_error < 1e-9
     assert set(rep.summary()) >= {"negative_fraction", "reciprocity_error", "albedo"}
+
+
+def test_plausibility_verdict_fails_on_each_violation_alone():
+    """Each check can fail on its own, and the verdict names which (must-be-False cases)."""
+    basis = make_basis("halfdiff", n_theta_h=5, n_theta_d=1, n_phi_d=1)
+    ok = plausibility(FittedBRDF(basis, np.tile([0.5] + [0.0] * (basis.n_functions - 1), (3, 1))))
+    assert ok.plausible and ok.problems() == ""
+    # a Lambertian term of albedo 1.5: gains energy, nothing else wrong
+    hot = plausibility(make_brdf("lambert", albedo=(1.5, 0.5, 0.5)))
+    assert not hot.plausible and hot.problems().startswith("directional albedo up to 1.500")
+    # a negative Lambertian term in one channel: a third of the values below zero
+    coef = np.zeros((3, basis.n_functions))
+    coef[:, 0] = [0.5, 0.5, -0.1]
+    neg = plausibility(FittedBRDF(basis, coef))
+    assert not neg.plausible and neg.problems() == "33.3% of its values are negative (allowed 0.5%)"
+    # the paper basis with these coefficients is not reciprocal (and negative)
+    paper = FittedBRDF(make_basis("paper", n_bands=3, n_cosines=3),
+                       np.tile(np.linspace(-1, 1, 18), (3, 1)))  # fmt: skip
+    assert "reciprocity error" in plausibility(paper).problems()

@@ -436,7 +436,8 @@ def step_probe(ctx: _Ctx) -> list[str]:
     plot_probe(pe, ctx.calib / "probe.png", feats)
     ctx.commit("probe.png", "report")
     meta = {"rig:source": json.dumps(e["group"]), "rig:coverage": repr(pe.coverage_fraction),
-            "rig:orientation": "mitsuba-envmap (DESIGN.md section 2)"}  # fmt: skip
+            "rig:orientation": "mitsuba-envmap (DESIGN.md section 2)",
+            "rig:space": json.dumps(e.get("space", "ACEScg"))}  # fmt: skip
     write_exr(ctx.calib / "environment.exr", pe.environment.radiance.astype(np.float32), meta)
     ctx.commit("environment.exr", "environment")
     return lines

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from reconstruct.colourspace import ALIASES, SPACES, canonical_space
 from rig.errors import ConfigError, InputError
 
 DEFAULT_ENV_HEIGHT = 64
@@ -33,19 +34,68 @@ class Measurements:
     views: np.ndarray | None
     lighting: object
     description: dict = field(default_factory=dict)
+    colour_space: str = "linear-sRGB"
 
 
 # ---------------------------------------------------------------------------------------------
 # reading inputs
 
 
-def _read_rgb(path: str, what: str) -> np.ndarray:
+def _read_rgb(path: str, what: str, *, with_space: bool = False):
+    """An (H, W, 3) EXR; with ``with_space`` also its declared linear RGB space (the ``rig:space``
+    attribute `rig process` and `rig calibrate` write) or None."""
     from capture.exr import read_exr
 
-    arr = read_exr(path)
+    arr, meta = read_exr(path, with_metadata=True)
     if arr.ndim != 3 or arr.shape[2] != 3:
         raise InputError(f"{path}: {what} has shape {arr.shape}; expected (H, W, 3) RGB")
-    return arr
+    if not with_space:
+        return arr
+    space = meta.get("rig:space")
+    if space is not None:
+        try:
+            space = canonical_space(json.loads(space), who=f"{path}: rig:space")
+        except ValueError:
+            space = canonical_space(space, who=f"{path}: rig:space")
+    return arr, space
+
+
+def input_space(args: argparse.Namespace, declared: dict[str, str | None]) -> str:
+    """The linear RGB space of the inputs: ``--space`` if given, else what the files declare
+    (they must agree), else linear sRGB."""
+    given = {k: v for k, v in declared.items() if v is not None}
+    if getattr(args, "space", None):
+        space = canonical_space(args.space, who="--space")
+        for path, v in given.items():
+            if v != space:
+                raise ConfigError(
+                    f"--space {space}: {path} declares {v}; convert it or pass --space {v}"
+                )
+        return space
+    if len(set(given.values())) > 1:
+        raise ConfigError(
+            "reconstruct: the inputs declare different colour spaces ("
+            + ", ".join(f"{p}: {v}" for p, v in given.items())
+            + "); they must be in one space"
+        )
+    return next(iter(given.values()), "linear-sRGB")
+
+
+def camera_views(path: str | None, mask: np.ndarray) -> np.ndarray | None:
+    """World view directions (P, 3) of the masked pixels toward a calibrated camera
+    (``--camera calibration/camera.json``), or None (orthographic) without one."""
+    if path is None:
+        return None
+    from calibrate.io import read_camera
+    from capture.video import _pixel_views
+
+    camera, _ = read_camera(path)
+    if tuple(camera.image_size) != (mask.shape[1], mask.shape[0]):
+        raise InputError(
+            f"{path}: the camera's image is {camera.image_size[0]}x{camera.image_size[1]} but the "
+            f"normal map is {mask.shape[1]}x{mask.shape[0]}; they must match"
+        )
+    return _pixel_views(camera, mask)
 
 
 def read_environment(path: str, height: int | None):
@@ -66,7 +116,7 @@ def measurements_from_images(args: argparse.Namespace) -> Measurements:
     """--image, --normals, --env -> Measurements (every check names the file at fault)."""
     from reconstruct.fit import flatten_measurements
 
-    image = _read_rgb(args.image, "image")
+    image, image_space = _read_rgb(args.image, "image", with_space=True)
     normals = _read_rgb(args.normals, "normal map")
     if image.shape != normals.shape:
         raise InputError(
@@ -76,11 +126,14 @@ def measurements_from_images(args: argparse.Namespace) -> Measurements:
     if not np.all(np.isfinite(normals)):
         raise InputError(f"{args.normals}: normal map contains NaN or infinite values")
     env = read_environment(args.env, args.env_height)
+    _, env_space = _read_rgb(args.env, "environment map", with_space=True)
+    space = input_space(args, {args.image: image_space, args.env: env_space})
     try:
         b, n, _, _ = flatten_measurements(image, normals)
     except InputError as exc:
         culprit = args.image if str(exc).startswith("image") else args.normals
         raise InputError(f"{culprit}: {exc}") from exc
+    views = camera_views(args.camera, np.linalg.norm(normals, axis=2) >= 0.5)
     desc = {
         "source": "images",
         "image": str(args.image),
@@ -88,8 +141,10 @@ def measurements_from_images(args: argparse.Namespace) -> Measurements:
         "env": str(args.env),
         "env_size": [env.height, env.width],
         "image_size": [image.shape[0], image.shape[1]],
+        "camera": None if args.camera is None else str(args.camera),
+        "colour_space": space,
     }
-    return Measurements(b, n, None, env, desc)
+    return Measurements(b, n, views, env, desc, space)
 
 
 #: input sources of `rig reconstruct`: name -> (is it requested?, reader)
@@ -173,10 +228,11 @@ def fit_and_save(meas: Measurements, args: argparse.Namespace) -> int:
     report = plausibility(fitted)
     settings = dict(fitted.settings, **{"input": meas.description, "seed": args.seed})
     diagnostics = dict(fitted.diagnostics, plausibility=report.summary())
-    fitted = FittedBRDF(fitted.basis, fitted.coefficients, settings, diagnostics)
+    fitted = FittedBRDF(fitted.basis, fitted.coefficients, settings, diagnostics,
+                        colour_space=meas.colour_space)  # fmt: skip
     out = save_brdf(args.out, fitted)
     print(_summary(fitted, report, meas, out))
-    return 0
+    return implausible_exit(report, out)
 
 
 def _summary(fitted, report, meas: Measurements, out: Path) -> str:
@@ -197,9 +253,23 @@ def _summary(fitted, report, meas: Measurements, out: Path) -> str:
         f"RMS, R/G/B) {res}; non-zero coefficients {nnz} of {fitted.basis.n_functions}; "
         f"lambda {lam}. Plausibility: {100 * report.negative_fraction:.2f}% negative values, "
         f"reciprocity error {report.reciprocity_error:.2g}, directional albedo at most "
-        f"{report.max_albedo:.3f} ({'energy conserving' if report.energy_conserving else 'gains energy'}). "
-        f"Wrote {out}."
+        f"{report.max_albedo:.3f} ({'energy conserving' if report.energy_conserving else 'gains energy'}); "
+        f"{'plausible' if report.plausible else 'NOT PLAUSIBLE'}. Wrote {out}."
     )
+
+
+def implausible_exit(report, out: Path) -> int:
+    """0 when the fit is plausible; else one clear message on stderr and 1 (the file is kept
+    for inspection: nothing is lost)."""
+    if report.plausible:
+        return 0
+    print(
+        f"rig reconstruct: the fitted BRDF is not physically plausible: {report.problems()}. "
+        f"It was written to {out} for inspection; check that the input is linear radiance in "
+        "the lighting's units, the normals and the lighting, or capture more views or lights",
+        file=sys.stderr,
+    )
+    return 1
 
 
 def cmd_reconstruct(args: argparse.Namespace) -> int:
@@ -245,11 +315,38 @@ def cmd_render(args: argparse.Namespace) -> int:
     if not mask.any():
         raise InputError(f"{args.normals}: the mask is empty (no normal has length >= 0.5)")
     env = read_environment(args.env, args.env_height)
+    _, env_space = _read_rgb(args.env, "environment map", with_space=True)
+    space = input_space(args, {args.env: env_space})
+    if hasattr(brdf, "in_space"):  # a rig BRDF in its own space; MERL tables are linear sRGB
+        brdf = brdf.in_space(space)
+    elif space != "linear-sRGB":
+        from reconstruct.colourspace import rgb_matrix
+
+        brdf = _Converted(brdf, rgb_matrix("linear-sRGB", space))
+    views = None
+    if args.camera is not None:
+        views = np.zeros(normals.shape)
+        views[mask] = camera_views(args.camera, mask)
     with tqdm(total=int(mask.sum()), desc="render", unit="px", file=sys.stderr) as bar:
-        image = render(brdf, normals, env, progress=bar.update)
-    write_exr(args.out, image.astype(np.float32), {"rig_brdf": str(args.brdf), "rig_env": args.env})
-    print(f"Rendered {args.brdf} on {args.normals} under {args.env}; wrote {args.out}.")
+        image = render(brdf, normals, env, views, progress=bar.update)
+    meta = {"rig:brdf": json.dumps(str(args.brdf)), "rig:env": json.dumps(str(args.env)),
+            "rig:space": json.dumps(space),
+            "rig:camera": json.dumps(None if args.camera is None else str(args.camera))}  # fmt: skip
+    write_exr(args.out, image.astype(np.float32), meta)
+    view = "perspective views of " + args.camera if args.camera else "orthographic views"
+    print(f"Rendered {args.brdf} on {args.normals} under {args.env} ({space}, {view}); wrote "
+          f"{args.out}.")  # fmt: skip
     return 0
+
+
+class _Converted:
+    """A BRDF whose RGB values are mapped by a 3 x 3 matrix (a MERL table into another space)."""
+
+    def __init__(self, brdf, matrix: np.ndarray):
+        self.brdf, self.matrix = brdf, np.asarray(matrix, float)
+
+    def eval(self, wi, wo):
+        return np.asarray(self.brdf.eval(wi, wo)) @ self.matrix.T
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -376,6 +473,8 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="pixel sampling seed (default 0)")
     p.add_argument("--float32", action="store_true", help="assemble A in float32")
     p.add_argument("--out", required=True, help="BRDF file to write (.npz)")
+    p.add_argument("--space", choices=[*SPACES, *ALIASES], help="linear RGB space of the image "
+                   "and the map (default: their rig:space attribute, else linear-sRGB)")  # fmt: skip
     p.set_defaults(func=cmd_reconstruct)
     from rig.commands.reconstruct_sources import install  # --session / --video (issue 6)
 
@@ -388,6 +487,10 @@ def register(subparsers) -> None:
     r.add_argument("--env-height", type=_env_height, default=DEFAULT_ENV_HEIGHT,
                    help=f"environment resolution (default {DEFAULT_ENV_HEIGHT})")  # fmt: skip
     r.add_argument("--out", required=True, help="image to write (EXR)")
+    r.add_argument("--camera", help="calibration/camera.json: perspective views from the "
+                   "calibrated camera (default: the orthographic camera at +Z)")  # fmt: skip
+    r.add_argument("--space", choices=[*SPACES, *ALIASES], help="linear RGB space of the "
+                   "environment and the output (default: the map's rig:space, else linear-sRGB)")  # fmt: skip
     r.set_defaults(func=cmd_render)
 
     b = subparsers.add_parser("brdf", help="BRDF files: export, plot")

@@ -464,7 +464,12 @@ def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
     from reconstruct.fit import FittedBRDF
     from reconstruct.multiframe import count_rows, fit_frames, frames_basis, get_frame
     from reconstruct.plausibility import plausibility
-    from rig.commands.reconstruct import _lambda_arg, _parse_basis_params, _summary
+    from rig.commands.reconstruct import (
+        _lambda_arg,
+        _parse_basis_params,
+        _summary,
+        implausible_exit,
+    )
 
     frames = inp.frames
     if args.basis == "auto":
@@ -523,7 +528,7 @@ def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
         head + f" Multi-frame: {n} frames ({result.n_rows:,} rows), {result.choice.mode} mode "
         f"{engine} because {result.choice.reason}{cv}."
     )
-    return 0
+    return implausible_exit(report, out)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -289,7 +289,6 @@ def fit_sections(
     root: Path, brdf_path: Path, numbers: dict, progress: Callable[[str], None]
 ) -> list[Section]:
     from reconstruct.brdffile import load_brdf
-    from reconstruct.plausibility import plausibility
     from rig.commands.reconstruct import plot_brdf
 
     brdf = load_brdf(brdf_path)
@@ -330,16 +329,41 @@ def fit_sections(
     sections.append(convergence_section(diag, numbers))
 
     progress("plausibility")
-    rep = plausibility(brdf)
+    sections.append(plausibility_section(root, brdf, numbers))
+    return sections
+
+
+def plausibility_section(root: Path, brdf, numbers: dict) -> Section:
+    """Negative values (sampled and on the MERL grid), reciprocity, the white furnace; against
+    the true material's albedo when the session has ground truth (in the truth's space)."""
+    from reconstruct.brdf import make_brdf
+    from reconstruct.metrics import negative_fraction_merl
+    from reconstruct.plausibility import plausibility
+
+    truth_doc = (_truth(root) or {}).get("object", {})
+    space = truth_doc.get("colour_space", "linear-sRGB")
+    rep = plausibility(brdf.in_space(space))
     summ = rep.summary()
     for k, v in summ.items():
         if isinstance(v, int | float) and not isinstance(v, bool):
             numbers[f"plausibility.{k}"] = v
-    status = "ok" if rep.energy_conserving else "warn"
-    sections.append(Section("Plausibility", "Negative values, reciprocity and directional albedo "
-                            "(white furnace) of the fitted BRDF.", [_albedo_plot(rep)],
-                            [(k, _fmt(v)) for k, v in summ.items()], status))  # fmt: skip
-    return sections
+    neg_merl = negative_fraction_merl(brdf)
+    numbers["plausibility.negative_fraction_merl"] = neg_merl
+    rows = [(k, _fmt(v)) for k, v in summ.items()]
+    rows.append(("negative values on the MERL grid", f"{neg_merl:.3%}"))
+    mat = dict(truth_doc.get("material", {}))
+    if mat:
+        truth = make_brdf(mat.pop("model"), **mat)
+        ratio = rep.albedo[0] / np.maximum(plausibility(truth).albedo[0], 1e-300)
+        numbers["plausibility.albedo_ratio_vs_truth"] = [float(r) for r in ratio]
+        rows.append((f"white-furnace albedo at normal incidence / truth ({space})",
+                     ", ".join(f"{r:.3f}" for r in ratio)))  # fmt: skip
+    status = "ok" if rep.plausible else "bad"
+    text = (
+        f"Negative values, reciprocity and directional albedo (white furnace) of the fitted BRDF "
+        f"in {space}. Verdict: {'plausible' if rep.plausible else 'NOT plausible: ' + rep.problems()}."
+    )
+    return Section("Plausibility", text, [_albedo_plot(rep)], rows, status)
 
 
 def _measured_vs_fitted_section(brdf, source, full, numbers: dict) -> Section:
