@@ -11,7 +11,9 @@ one cause of error at a time switched back to how rig handled it before issue 11
 * weighting: every row alike, so frames count by brightness (before) vs inverse noise variance
   (after);
 * perspective views: orthographic (0, 0, 1) views (before) vs the calibrated camera's rays;
-* probe: the recovered environment vs the true one (an oracle row: what a perfect probe gives).
+* silhouette margin: pixels within 2.5 px of the outline left out (after) or fitted (before);
+* sphere normals: exact sphere normals up to 0.5 px outline RMS (after) or photometric stereo
+  above 0.25 px (before: the default sphere's outline fits to 0.25 px at 0 deg).
 
 Figures, each unscaled in one colour space: novel-lighting relative RMSE vs the true material
 under the report's environments (sunny, sunset), white-furnace albedo at normal incidence as a
@@ -35,34 +37,34 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _machine import machine
 
+import rig.commands.reconstruct_sources as sources
+from reconstruct.bases import DEFAULT_BASIS, make_basis
 from reconstruct.brdf import make_brdf
-from reconstruct.colourspace import convert_rgb
-from reconstruct.envmap import Environment
-from reconstruct.metrics import (
-    frame_errors,
-    negative_fraction_merl,
-    novel_lighting_error,
-)
-from reconstruct.multiframe import fit_frames, frames_basis
+from reconstruct.metrics import frame_errors, negative_fraction_merl, novel_lighting_error
+from reconstruct.multiframe import fit_frames
 from reconstruct.plausibility import plausibility
 from rig.commands.reconstruct_sources import DEFAULT_FRAME_PIXELS, frames_from_session
 from sim.environments import make_environment
 
 NOVEL = ("sunny", "sunset")
+MARGIN_PX = sources.SILHOUETTE_MARGIN_PX
 ROWS = {
-    # name: (compare in one space, near field, noise weights, perspective views, true environment)
+    # name: (compare in one space, near field, noise weights, perspective views, margin)
     "before (all causes)": (False, False, False, True, False),
     "colour space only fixed": (True, False, False, True, False),
     "near field only fixed": (False, True, False, True, False),
     "weighting only fixed": (False, False, True, True, False),
-    "colour + near field": (True, True, False, True, False),
-    "all fixed (rig today)": (True, True, True, True, False),
-    "all fixed, orthographic views": (True, True, True, False, False),
-    "all fixed, true environment (oracle)": (True, True, True, True, True),
+    "silhouette margin only": (False, False, False, True, True),
+    "all fixed (rig today)": (True, True, True, True, True),
+    "all but perspective views (orthographic)": (True, True, True, False, True),
+    "all but near field (distant LEDs)": (True, False, True, True, True),
+    "all but noise weights (uniform)": (True, True, False, True, True),
+    "all but the silhouette margin": (True, True, True, True, False),
 }
 
 
-def session_frames(root: Path, near: bool, weights: bool, views: bool, true_env: bool):
+def session_frames(root: Path, near: bool, weights: bool, views: bool, margin: bool):
+    sources.SILHOUETTE_MARGIN_PX = MARGIN_PX if margin else 0.0
     args = SimpleNamespace(sessions_dir=str(root.parent), session=root.name,
                            pixels=DEFAULT_FRAME_PIXELS, seed=0, env_height=None)  # fmt: skip
     inp = frames_from_session(args)
@@ -73,13 +75,6 @@ def session_frames(root: Path, near: bool, weights: bool, views: bool, true_env:
         frames.noise = None
     if not views:
         frames.views = None
-    if true_env:
-        from capture.exr import read_exr
-
-        env = Environment(read_exr(root / "truth" / "environment.exr"))
-        fitted = frames._environment()
-        env = env.downsample(fitted.height)
-        frames._cache["env"] = Environment(convert_rgb(env.radiance, "linear-sRGB", "ACEScg"))
     return inp, frames
 
 
@@ -101,9 +96,9 @@ def main(argv=None) -> int:
     print("| case | novel sunny | novel sunset | albedo / truth (R, G, B) | per-frame median / max "
           "| pooled | negative (MERL grid) | channel factor sunny |")  # fmt: skip
     print("|---|---|---|---|---|---|---|---|")
-    for name, (one_space, near, weights, views, true_env) in rows.items():
-        inp, frames = session_frames(root, near, weights, views, true_env)
-        fit = fit_frames(frames, frames_basis(frames)).brdf
+    for name, (one_space, near, weights, views, margin) in rows.items():
+        inp, frames = session_frames(root, near, weights, views, margin)
+        fit = fit_frames(frames, make_basis(DEFAULT_BASIS)).brdf  # what rig reconstruct fits
         fit = replace(fit, colour_space=inp.colour_space)
         if not one_space:  # the old report: ACEScg numbers read as if they were linear sRGB
             fit = replace(fit, colour_space=space)

@@ -26,12 +26,15 @@ from tests.support.browser import check_page
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "artifacts"
 
-#: what the figures in docs/benchmarks.md support for the default simulated session
-CAMERA_RMS_PX = 0.2  # issue 5 target, met on the simulated bench
-FIT_REL_RMSE = 0.10  # measured vs fitted, all frames pooled (6.4% measured on the default session)
-#: the fitted material vs the true one under environments not in the fit: the multi-frame
-#: benchmark's 3% target, doubled as issue 5 allows a chain calibrated from the frames themselves
-NOVEL_REL_RMSE = 0.06
+#: what the figures in docs/benchmarks.md support for the default simulated session (issue 11
+#: targets; the measured figure of 2026-12-17 in brackets, bench/bench_radiometry.py)
+CAMERA_RMS_PX = 0.06  # reprojection RMS (0.043 px measured) + 40%
+FRAME_MEDIAN = 0.03  # per-frame fit error, median over the training frames (1.9%)
+FIT_POOLED = 0.055  # all frames pooled, dominated by the two environment frames (4.4%)
+NOVEL_REL_RMSE = 0.03  # vs the true material, unscaled, in its colour space (1.7% / 1.8%)
+CHANNEL_FACTOR = 0.05  # |per-channel least-squares factor - 1| (up to 0.031, sunset blue)
+ALBEDO_RATIO = 0.02  # white-furnace albedo at normal incidence vs truth, per channel (<= 0.9%)
+NEGATIVE_MERL = 0.005  # negative rho values on the MERL grid (0%)
 
 
 def readme_commands() -> list[str]:
@@ -82,18 +85,26 @@ def test_readme_main_command_end_to_end(tmp_path):
     rms = camera.get("rms_px", camera.get("report", {}).get("rms_px"))
     assert rms is not None and rms <= CAMERA_RMS_PX
 
-    # the BRDF
+    # the BRDF: in the processed frames' space, plausible
     brdf = load_brdf(session / "reconstruct" / "brdf.npz")
     assert np.all(np.isfinite(brdf.coefficients)) and np.count_nonzero(brdf.coefficients) > 0
+    assert brdf.colour_space == "ACEScg"
+    assert brdf.diagnostics["plausibility"]["plausible"] is True
 
     # the report and its numbers
     html_path = session / "reconstruct" / "report.html"
     numbers = json.loads((session / "reconstruct" / "report.json").read_text())
     assert numbers["capture.frames"] == len(frames)
-    assert numbers["fit.pooled_rel_rmse"] <= FIT_REL_RMSE
-    for env_name in ("sunny", "sunset"):
+    assert numbers["fit.frame_rel_rmse_median"] <= FRAME_MEDIAN
+    assert numbers["fit.leds.frame_rel_rmse_median"] <= FRAME_MEDIAN
+    assert numbers["fit.pooled_rel_rmse"] <= FIT_POOLED
+    for env_name in ("sunny", "sunset"):  # unscaled, one colour space (issue 11)
         assert numbers[f"novel.{env_name}.rel_rmse_vs_truth"] <= NOVEL_REL_RMSE
-    assert numbers["plausibility.negative_fraction"] <= 0.01
+        factor = np.asarray(numbers[f"novel.{env_name}.channel_factor"])
+        assert np.all(np.abs(factor - 1.0) <= CHANNEL_FACTOR), factor
+    ratio = np.asarray(numbers["plausibility.albedo_ratio_vs_truth"])
+    assert np.all(np.abs(ratio - 1.0) <= ALBEDO_RATIO), ratio
+    assert numbers["plausibility.negative_fraction_merl"] <= NEGATIVE_MERL
 
     ARTIFACTS.mkdir(exist_ok=True)
     attrs = check_page(html_path, ARTIFACTS / "report-s1.png")

@@ -244,11 +244,12 @@ class SessionFrames:
 SILHOUETTE_MARGIN_PX = 2.5
 
 
-def fit_mask(object_mask: np.ndarray, margin_px: float = SILHOUETTE_MARGIN_PX) -> np.ndarray:
-    """The object's pixels (H, W) at least ``margin_px`` from the outline (Euclidean distance
-    from the pixel centre to the nearest pixel outside the object)."""
+def fit_mask(object_mask: np.ndarray, margin_px: float | None = None) -> np.ndarray:
+    """The object's pixels (H, W) more than ``margin_px`` (default `SILHOUETTE_MARGIN_PX`) from
+    the outline (Euclidean distance from the pixel centre to the nearest pixel outside)."""
     from scipy.ndimage import distance_transform_edt
 
+    margin_px = SILHOUETTE_MARGIN_PX if margin_px is None else margin_px
     m = np.asarray(object_mask, bool)
     return m & (distance_transform_edt(m) > margin_px)
 
