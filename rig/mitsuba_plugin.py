@@ -9,7 +9,9 @@ Usage::
     rig.mitsuba_plugin.register()
     bsdf = mi.load_dict({"type": "rig_merl", "filename": "m.binary"})
 
-Mitsuba has no built-in MERL plugin (NOTES.md). The lookup is the reference's nearest bin
+Colour: Mitsuba's RGB variants work in linear sRGB / Rec.709, MERL's convention, and `rig brdf
+export` converts a BRDF fitted in another space (ACEScg from a session) on the way out, so the
+table needs no conversion here. Mitsuba has no built-in MERL plugin (NOTES.md). The lookup is the reference's nearest bin
 (`reconstruct.merl.bin_indices`), so Mitsuba and ``rig render`` evaluate the same numbers;
 directions are importance-sampled from the cosine-weighted hemisphere (the emitter sampling of
 Mitsuba's integrators carries glossy lobes under environment lighting). Works in the scalar

@@ -379,6 +379,8 @@ def plot_brdf(brdf, out: str | Path, *, title: str = "", size: int = 64) -> Path
     from reconstruct.render import render, render_sphere_normals
     from sim.environments import make_environment
 
+    if hasattr(brdf, "in_space"):  # slices and spheres in linear sRGB, the maps' space
+        brdf = brdf.in_space("linear-sRGB")
     fig, ax = plt.subplots(2, 3, figsize=(13, 8))
     th = np.radians(np.linspace(0, 89.5, 180))
     for td_deg in (5, 30, 60):
@@ -411,9 +413,9 @@ def plot_brdf(brdf, out: str | Path, *, title: str = "", size: int = 64) -> Path
     for k, name in enumerate(("studio", "sunset")):
         img = render(brdf, normals, make_environment(name, height=32, seed=0))
         ax[1, k].imshow(_tonemap(img))
-        ax[1, k].set(title=f"sphere under {name!r}", xticks=[], yticks=[])
+        ax[1, k].set(title=f"sphere under {name!r} (linear sRGB)", xticks=[], yticks=[])
     ax[1, 2].axis("off")
-    fig.suptitle(title)
+    fig.suptitle(f"{title} (rho in 1/sr, linear sRGB)" if title else "rho in 1/sr, linear sRGB")
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
