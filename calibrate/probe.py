@@ -15,6 +15,7 @@ are filled from their neighbours and reported in ``coverage``.
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -23,7 +24,12 @@ import numpy as np
 from scipy.ndimage import map_coordinates
 
 from calibrate.sphere import SphereFit
-from reconstruct.envmap import Environment, latlong_directions
+from reconstruct.envmap import (
+    Environment,
+    direction_to_latlong,
+    latlong_directions,
+    latlong_solid_angles,
+)
 from rig.errors import CalibrationError
 
 #: Below this fraction of the lighting a camera-facing surface receives (`lit_fraction`), the
@@ -255,6 +261,261 @@ def probe_to_environment(
     )
 
 
+# ------------------------------------------------------------------------------ compact sources
+#: A texel brighter than this many times the median radiance (luminance) of the seen map starts
+#: a compact-source search (the sun in the default session is ~2000x; sky features are < 5x).
+SOURCE_CONTRAST = 100.0
+#: A source's footprint ends at the first one-texel ring whose brightest texel exceeds the local
+#: background by less than this fraction of the peak's excess (a 2-D Gaussian smear leaves this
+#: fraction of its power outside that contour).
+SOURCE_TAIL = 1e-3
+#: A bright region spread wider than this (RMS angle from its centroid, deg) is resolved by the
+#: probe (a softbox, a window) and left in the map as it is.
+MAX_SOURCE_SPREAD_DEG = 8.0
+#: A source lights the diffuse ball usefully when at least this fraction of its visible pixels
+#: face it; otherwise its power is the map's.
+MIN_LIT_FRACTION = 0.1
+_LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+
+
+@dataclass(frozen=True, eq=False)
+class CompactSource:
+    """A light smaller than the probe resolves (the sun, a lamp), taken out of the map.
+
+    ``direction`` (3,) world unit vector (the centroid of its excess); ``power`` (C,) its
+    sum of L dw (the map's units x sr: the irradiance it gives a surface facing it), the one the
+    map is rebuilt with: ``from_diffuse`` when the diffuse ball measured it, else ``from_map``
+    (the excess over ``background`` (C,) integrated over the cap of ``footprint_deg``, where the
+    lens and demosaic smeared it); ``spread_deg`` the RMS angle of that excess from the centroid.
+    """
+
+    direction: np.ndarray
+    power: np.ndarray
+    from_map: np.ndarray
+    from_diffuse: np.ndarray | None
+    footprint_deg: float
+    spread_deg: float
+    background: np.ndarray
+
+    def to_dict(self) -> dict:
+        d = self.direction
+        return {
+            "direction": d.tolist(),
+            "elevation_deg": float(np.degrees(np.arcsin(np.clip(d[1], -1, 1)))),
+            "azimuth_deg": float(np.degrees(np.arctan2(d[0], d[2]))),
+            "power": self.power.tolist(),
+            "power_from_map": self.from_map.tolist(),
+            "power_from_diffuse": None if self.from_diffuse is None else self.from_diffuse.tolist(),
+            "footprint_deg": self.footprint_deg,
+            "spread_deg": self.spread_deg,
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class CompactSources:
+    """A probe map split into ``rest`` (the map with every compact source's footprint set to its
+    local background) and its ``sources``; ``footprint`` (H, W) bool marks the texels replaced."""
+
+    rest: Environment
+    sources: tuple[CompactSource, ...]
+    footprint: np.ndarray
+
+    def environment(self) -> Environment:
+        """The map rebuilt: ``rest`` plus each source's power deposited at its direction on the
+        four nearest texel centres (bilinear weights), so sum(L dw) gains exactly the power."""
+        L = self.rest.radiance.copy()
+        for s in self.sources:
+            L = _deposit(L, s.direction, s.power)
+        return Environment(L)
+
+
+def _lum(x: np.ndarray) -> np.ndarray:
+    """Luminance-like weight of (..., C) values (Rec. 709 weights for RGB, the mean otherwise):
+    used only to find and centre sources, never to scale a channel."""
+    return x @ _LUMINANCE if x.shape[-1] == 3 else x.mean(axis=-1)
+
+
+def _deposit(L: np.ndarray, direction: np.ndarray, power: np.ndarray) -> np.ndarray:
+    h, w = L.shape[:2]
+    r, c = direction_to_latlong(direction, h, w)
+    r = float(np.clip(r, 0.0, h - 1.0))
+    r0, c0 = int(np.floor(r)), int(np.floor(c))
+    fr, fc = r - r0, float(c) - c0
+    dw = latlong_solid_angles(h, w)
+    out = L.copy()
+    for dr, wr in ((0, 1 - fr), (1, fr)):
+        for dc, wc in ((0, 1 - fc), (1, fc)):
+            i, j = min(r0 + dr, h - 1), (c0 + dc) % w
+            out[i, j] += wr * wc * np.asarray(power, float) / dw[i, j]
+    return out
+
+
+def find_compact_sources(
+    env: Environment,
+    coverage: np.ndarray | None = None,
+    *,
+    contrast: float = SOURCE_CONTRAST,
+    tail: float = SOURCE_TAIL,
+    max_spread_deg: float = MAX_SOURCE_SPREAD_DEG,
+    max_sources: int = 4,
+    max_footprint_deg: float = 30.0,
+) -> CompactSources:
+    """Compact bright sources of a probe map, brightest first, and the map without them.
+
+    From the brightest seen texel (``coverage`` (H, W) bool, default all) above ``contrast``
+    times the median luminance, a cap grows one texel at a time until its outer ring is within
+    ``tail`` of the peak's excess over the local background (the median of the next 5 deg);
+    one texel more is the footprint. The power is the excess integrated over it (whole Bayer
+    periods and the whole lens smear, so demosaicing does not bias it the way a peak texel
+    is biased), the direction its centroid. A region wider than ``max_spread_deg`` is resolved:
+    it stays in the map and the search goes on past it.
+    """
+    L = np.asarray(env.radiance, float).reshape(-1, env.radiance.shape[2])
+    d = env.directions
+    dw = env.solid_angles
+    seen = np.ones(len(L), bool) if coverage is None else np.asarray(coverage, bool).reshape(-1)
+    texel = 180.0 / env.height
+    ring_w = max(5.0, 2 * texel)
+    lum = _lum(L)
+    ref = float(np.median(lum[seen])) if seen.any() else 0.0
+    work = L.copy()
+    replaced = np.zeros(len(L), bool)
+    blocked = ~seen
+    sources: list[CompactSource] = []
+    for _ in range(4 * max_sources):
+        if len(sources) >= max_sources:
+            break
+        lw = _lum(work)
+        cand = np.where(blocked, -np.inf, lw)
+        i = int(np.argmax(cand))
+        if not np.isfinite(cand[i]) or cand[i] <= max(contrast * ref, 0.0):
+            break
+        ang = np.degrees(np.arccos(np.clip(d @ d[i], -1.0, 1.0)))
+
+        def background(r0, ang=ang):
+            zone = (ang >= r0) & (ang < r0 + ring_w) & seen
+            return np.median(work[zone], axis=0) if zone.any() else np.zeros(work.shape[1])
+
+        r = texel
+        while r < max_footprint_deg:
+            ring = (ang >= r) & (ang < r + texel)
+            b = background(r)
+            b_lum = float(_lum(b))
+            if ring.any() and lw[ring].max() - b_lum < tail * (lw[i] - b_lum):
+                break
+            r += 0.5 * texel
+        cap = ang < r + texel
+        b = background(r + texel)
+        exc = (work[cap] - b) * dw[cap, None]
+        wl = np.clip(_lum(exc), 0, None)
+        cen = (d[cap] * wl[:, None]).sum(axis=0)
+        cen /= np.linalg.norm(cen)
+        spread = float(
+            np.sqrt(
+                np.sum(wl * np.degrees(np.arccos(np.clip(d[cap] @ cen, -1, 1))) ** 2) / wl.sum()
+            )
+        )
+        blocked |= cap
+        if r >= max_footprint_deg or spread > max_spread_deg:
+            continue  # resolved: leave it in the map
+        power = exc.sum(axis=0)
+        work[cap] = b
+        replaced |= cap
+        sources.append(CompactSource(cen, power, power, None, float(r + texel), spread, b))
+    rest = Environment(work.reshape(env.radiance.shape))
+    return CompactSources(rest, tuple(sources), replaced.reshape(env.height, env.width))
+
+
+@dataclass(frozen=True, eq=False)
+class DiffuseCheck:
+    """The diffuse ball of the same frame against the probe map (per channel).
+
+    ``residual_before`` / ``residual_after`` (C,): relative RMS of the ball's predicted radiance
+    (the map convolved with the clamped cosine, times albedo / pi) against its pixels, with the
+    sources' powers as the map measured them and as solved from the ball; ``constrained`` (K,)
+    bool: sources the ball's visible side faces enough to measure; ``rest_scale`` (C,): the
+    factor the ball would put on the rest of the map (a diagnostic of the chrome reflectance and
+    the diffuse albedo; it should read 1.00); ``n_pixels`` used.
+    """
+
+    residual_before: np.ndarray
+    residual_after: np.ndarray
+    constrained: np.ndarray
+    rest_scale: np.ndarray
+    n_pixels: int
+
+
+def diffuse_ball_samples(
+    image: np.ndarray, sphere: SphereFit, margin_px: float = 3.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """World normals (P, 3) and pixel values (P, C) of a ball, ``margin_px`` inside its outline
+    (the lens and demosaic mix the background into the outer pixels)."""
+    img = np.asarray(image, float)
+    if img.ndim == 2:
+        img = img[..., None]
+    rows, cols = sphere.pixels(margin_px=margin_px)
+    hit, n, _ = sphere.intersect(np.column_stack([cols, rows]).astype(float))
+    return n[hit], img[rows[hit], cols[hit]]
+
+
+def check_with_diffuse(
+    found: CompactSources,
+    normals: np.ndarray,
+    values: np.ndarray,
+    albedo: float | Sequence[float],
+) -> tuple[CompactSources, DiffuseCheck]:
+    """Solve the compact sources' powers from a Lambertian ball lit by the same map.
+
+    The ball's radiance is ``albedo / pi (sum_d L_rest(d) max(0, n . d) dw + sum_k E_k max(0,
+    n . s_k))``: linear in the powers E_k (C,), solved per channel by non-negative least squares
+    over the ball's pixels (normals (P, 3) world, values (P, C), in the map's units). Sources the
+    ball hardly faces (< ``MIN_LIT_FRACTION`` of its pixels) keep the map's power. Returns the
+    sources with ``from_diffuse`` and ``power`` set, and the check.
+    """
+    from scipy.optimize import nnls
+
+    from reconstruct.brdf import Lambert
+    from reconstruct.render import render
+
+    n = np.asarray(normals, float).reshape(-1, 3)
+    y = np.asarray(values, float).reshape(len(n), -1)
+    if len(n) < 10:
+        raise CalibrationError(
+            f"probe: the diffuse ball shows {len(n)} pixels inside its outline; at least 10 are "
+            "needed to check the probe map"
+        )
+    nc = y.shape[1]
+    a = np.broadcast_to(np.asarray(albedo, float), (nc,))
+    if np.any(a <= 0):
+        raise CalibrationError(f"probe: diffuse albedo {a.tolist()} must be > 0 per channel")
+    base = render(Lambert(albedo=tuple(np.broadcast_to(a, (3,)))), n, found.rest)[:, :nc]
+    K = len(found.sources)
+    dirs = np.array([s.direction for s in found.sources]).reshape(K, 3)
+    G = np.clip(n @ dirs.T, 0.0, None) / np.pi  # (P, K), times the albedo per channel
+    E_map = np.array([s.from_map for s in found.sources]).reshape(K, nc)
+    con = (G > 0).mean(axis=0) >= MIN_LIT_FRACTION
+    E = E_map.copy()
+    rest_scale = np.ones(nc)
+    for c in range(nc):
+        fixed = base[:, c] + a[c] * G[:, ~con] @ E_map[~con, c]
+        if con.any():
+            E[con, c], _ = nnls(a[c] * G[:, con], y[:, c] - fixed)
+        A = np.column_stack([base[:, c], a[c] * G[:, con]])
+        rest_scale[c] = np.linalg.lstsq(A, y[:, c] - a[c] * G[:, ~con] @ E_map[~con, c],
+                                        rcond=None)[0][0]  # fmt: skip
+
+    def residual(power):
+        pred = base + a * (G @ power)
+        return np.sqrt(np.sum((pred - y) ** 2, axis=0) / np.maximum(np.sum(y**2, axis=0), 1e-300))
+
+    sources = tuple(
+        dataclasses.replace(s, power=E[k], from_diffuse=E[k] if con[k] else None)
+        for k, s in enumerate(found.sources)
+    )
+    check = DiffuseCheck(residual(E_map), residual(E), con, rest_scale, len(n))
+    return dataclasses.replace(found, sources=sources), check
+
+
 def environment_features(
     env: Environment, *, top_fraction: float = 0.002, n_blobs: int = 0, sun_cap_deg: float = 10.0
 ) -> np.ndarray:
@@ -297,9 +558,15 @@ def environment_features(
 
 
 __all__ = [
+    "CompactSource",
+    "CompactSources",
+    "DiffuseCheck",
     "ProbeEnvironment",
     "ProbeView",
     "ball_to_world",
+    "check_with_diffuse",
+    "diffuse_ball_samples",
     "environment_features",
+    "find_compact_sources",
     "probe_to_environment",
 ]

@@ -4,7 +4,8 @@
 bench `rig/defaults/bench.toml`, which the simulator drives) and validates every value; a bad value
 raises one `ConfigError` naming the file, the key, what was found and what is allowed.
 
-Units: degrees, seconds, metres. LED positions are in the world frame of DESIGN.md (+Y up, camera
+``[probes] chrome_reflectance`` is the chrome ball's reflectance (one number or [R, G, B] in
+(0, 1], default 1; see `ProbeConfig`). Units: degrees, seconds, metres. LED positions are in the world frame of DESIGN.md (+Y up, camera
 on +Z looking toward -Z, object at the origin). Ports are a device path, any pyserial URL
 (``socket://``, ``loop://``, ``spy://``), ``usb:VID:PID`` or ``usb:VID:PID:SERIAL`` (resolved with
 `serial.tools.list_ports` by `resolve_port`), or ``sim`` (the simulated device).
@@ -83,11 +84,24 @@ class LightStageConfig:
 
 
 @dataclass(frozen=True)
+class ProbeConfig:
+    """The light probes. ``chrome_reflectance`` (R, G, B): the chrome ball's mirror reflectance
+    per channel, each in (0, 1], in the processed frames' colour space; the probe map is the
+    ball's image divided by it. Default 1 (a perfect mirror): the simulated bench's ball
+    (sim/defaults/scene.toml ``reflectance = 1.0``), so the default bench needs no setting and
+    older sessions calibrate as before. A real chrome ball reflects 60-90%, unequally per
+    channel: measure it (the ball's image of a lamp against the lamp seen directly) and set it."""
+
+    chrome_reflectance: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+
+@dataclass(frozen=True)
 class BenchConfig:
     """The whole bench. ``camera`` is the raw ``[camera]`` table (read by the camera drivers)."""
 
     turntable: TurntableConfig
     lightstage: LightStageConfig
+    probes: ProbeConfig = field(default_factory=ProbeConfig)
     camera: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
     source: str = "<default bench>"
 
@@ -316,9 +330,27 @@ def _lightstage(data: Any, source: str) -> LightStageConfig:
     )
 
 
+def _probes(data: Any, source: str) -> ProbeConfig:
+    t = _Table(data, "probes", source)
+    value = t.get("chrome_reflectance", (float, list), 1.0)
+    t.finish()
+    values = value if isinstance(value, list) else [value]
+    ok = len(values) in (1, 3) and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and 0.0 < v <= 1.0 for v in values
+    )
+    if not ok:
+        raise t.fail(
+            "chrome_reflectance",
+            f"= {value!r} is not allowed; expected one number or [R, G, B], each in (0, 1] "
+            "(a fraction of the light the ball reflects; a real chrome ball 0.6-0.9)",
+        )
+    rgb = tuple(float(v) for v in (values * 3 if len(values) == 1 else values))
+    return ProbeConfig(chrome_reflectance=rgb)  # type: ignore[arg-type]
+
+
 def parse_config(data: Mapping[str, Any], source: str = "<config>") -> BenchConfig:
     """Validate a parsed TOML document into a `BenchConfig` (raises `ConfigError`)."""
-    allowed = {"turntable", "lightstage", "camera"}
+    allowed = {"turntable", "lightstage", "camera", "probes"}
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise ConfigError(
@@ -330,6 +362,7 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> BenchConf
     return BenchConfig(
         turntable=_turntable(data.get("turntable", {}), source),
         lightstage=_lightstage(data.get("lightstage", _default_table("lightstage")), source),
+        probes=_probes(data.get("probes", {}), source),
         camera=MappingProxyType(dict(camera)),
         source=source,
     )
@@ -402,6 +435,7 @@ __all__ = [
     "DIALECTS",
     "BenchConfig",
     "LightStageConfig",
+    "ProbeConfig",
     "TurntableConfig",
     "load_config",
     "parse_config",

@@ -94,6 +94,41 @@ def test_bad_values_name_the_key(data, message):
         parse_config(data, "rig.toml")
 
 
+def test_chrome_reflectance():
+    assert load_config(None).probes.chrome_reflectance == (1.0, 1.0, 1.0)  # a perfect mirror
+    assert parse_config({}).probes.chrome_reflectance == (1.0, 1.0, 1.0)
+    grey = parse_config({"probes": {"chrome_reflectance": 0.75}})
+    assert grey.probes.chrome_reflectance == (0.75, 0.75, 0.75)
+    rgb = parse_config({"probes": {"chrome_reflectance": [0.7, 0.8, 1]}})
+    assert rgb.probes.chrome_reflectance == (0.7, 0.8, 1.0)
+
+
+@pytest.mark.parametrize(
+    "value", [0, 1.2, -0.5, float("nan"), [0.7, 0.8], [0.7, 0.8, 0.9, 1.0], [0.7, "x", 0.9],
+              [0.7, True, 0.9], [0.7, 0.8, 0.0]],
+)  # fmt: skip
+def test_bad_chrome_reflectance_is_refused(value):
+    expected = (
+        r"rig.toml: probes.chrome_reflectance = .* is not allowed; expected one number or "
+        r"\[R, G, B\], each in \(0, 1\]"
+    )
+    with pytest.raises(ConfigError, match=expected):
+        parse_config({"probes": {"chrome_reflectance": value}}, "rig.toml")
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"probes": {"chrome_reflectance": "0.8"}}, "probes.chrome_reflectance must be a number "
+         "or an array, found '0.8'"),
+        ({"probes": {"reflectance": 0.8}}, r"\[probes\] has unknown key\(s\) reflectance"),
+    ],
+)  # fmt: skip
+def test_bad_probe_table(data, message):
+    with pytest.raises(ConfigError, match=message):
+        parse_config(data, "rig.toml")
+
+
 def test_missing_and_malformed_files(tmp_path):
     with pytest.raises(ConfigError, match="no such configuration file"):
         load_config(tmp_path / "nope.toml")

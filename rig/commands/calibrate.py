@@ -10,7 +10,9 @@ PNG and its files into ``calibration/``, atomically and only on success, and jou
              (world -> camera) written into camera.json
 - lights:    single-LED frames ("led:K") -> lights.json, probes.json (chrome and diffuse balls:
              the diffuse ball's outline, the chrome ball from its LED highlights)
-- probe:     environment frames + the chrome ball -> environment.exr (lat-long, DESIGN.md)
+- probe:     environment frames + the chrome ball -> environment.exr (lat-long, DESIGN.md;
+             compact sources such as the sun measured and checked on the diffuse ball) and
+             probe.json (chrome reflectance from rig.toml [probes], the sources, the check)
 - normals:   the object at each turntable angle: sphere outline or photometric stereo ->
              normals.exr (first angle) and normals-a<angle>.exr (world normals, 0 outside)
 
@@ -381,20 +383,53 @@ def _hand_chrome(ctx, cam):
     return sphere_from_circle(cam, u, v, r, ctx.args.chrome_radius_m)
 
 
+def _probes_doc(ctx) -> dict:
+    from calibrate.io import read_json
+
+    return read_json(ctx.calib / "probes.json", "probes (run `rig calibrate lights` first)")
+
+
 def _chrome_from_probes(ctx, cam):
     from calibrate import sphere_from_truth
-    from calibrate.io import read_json
 
     hand = _hand_chrome(ctx, cam)
     if hand is not None:
         return hand
-    doc = read_json(ctx.calib / "probes.json", "probes (run `rig calibrate lights` first)")
-    c = doc["chrome_ball"]
+    c = _probes_doc(ctx)["chrome_ball"]
     return sphere_from_truth(np.asarray(c["center_m"], float), float(c["radius_m"]), cam)
 
 
+def _diffuse_from_probes(ctx, cam):
+    """The diffuse ball (SphereFit) and its albedo from probes.json, or (None, None)."""
+    from calibrate import sphere_from_truth
+
+    if not (ctx.calib / "probes.json").is_file():
+        return None, None
+    d = _probes_doc(ctx).get("diffuse_ball")
+    if not d:
+        return None, None
+    fit = sphere_from_truth(np.asarray(d["center_m"], float), float(d["radius_m"]), cam)
+    return fit, d.get("albedo", ctx.args.diffuse_albedo)
+
+
+def _pct(x, sign: str = "+") -> str:
+    return " / ".join(f"{100 * v:{sign}.1f}" for v in np.atleast_1d(x))
+
+
+def _rgb(x, fmt=".4g") -> str:
+    return "[" + ", ".join(f"{v:{fmt}}" for v in np.atleast_1d(x)) + "]"
+
+
 def step_probe(ctx: _Ctx) -> list[str]:
-    from calibrate import ProbeView, environment_features, probe_to_environment
+    from calibrate import (
+        ProbeView,
+        check_with_diffuse,
+        diffuse_ball_samples,
+        environment_features,
+        find_compact_sources,
+        probe_to_environment,
+    )
+    from calibrate.io import write_json
     from calibrate.plots import plot_probe
     from capture.exr import write_exr
 
@@ -402,6 +437,8 @@ def step_probe(ctx: _Ctx) -> list[str]:
     envs = _env_entries(ctx)
     if not envs:
         raise CalibrationError("probe: the session has no environment frames (pattern environment)")
+    cfg = _config(ctx.args)
+    refl = np.asarray(cfg.probes.chrome_reflectance, float)
     chrome = _chrome_from_probes(ctx, cam)
     # the balls do not move with the turntable: frames at other angles are the same view
     e = min(envs, key=lambda x: abs(float(x.get("angle_deg") or 0.0)))
@@ -411,29 +448,97 @@ def step_probe(ctx: _Ctx) -> list[str]:
     if vals.size == 0:
         raise CalibrationError("probe: the chrome ball is outside the frame")
     pe = probe_to_environment(
-        [ProbeView(img, chrome)], height=ctx.args.env_height,
+        [ProbeView(img, chrome)], height=ctx.args.env_height, reflectance=refl,
         camera_cone_deg=ctx.args.camera_cone_deg,
     )  # fmt: skip
     advice = pe.advice()
-    feats = environment_features(pe.environment)
-    sun = feats[0]
+    found = find_compact_sources(pe.environment, pe.coverage)
+    diffuse, albedo = _diffuse_from_probes(ctx, cam)
+    check = None
+    if diffuse is not None and found.sources:
+        n, v = diffuse_ball_samples(img, diffuse)
+        found, check = check_with_diffuse(found, n, v, albedo)
+    env = found.environment()
     lines = [
-        f"probe: environment {pe.environment.height}x{pe.environment.width} from {e['group']}",
+        f"probe: environment {env.height}x{env.width} from {e['group']}",
         f"  the ball saw {100 * pe.coverage_fraction:.1f}% of the sphere ("
         f"{100 * pe.lit_fraction:.2f}% of the light on the surfaces in view; the rest is filled "
         "from neighbouring directions)",
-        "  brightest feature at "
-        f"elevation {np.degrees(np.arcsin(sun[1])):.2f} deg, azimuth "
-        f"{np.degrees(np.arctan2(sun[0], sun[2])):.2f} deg (from +Z toward +X)",
-        f"  power (sum L dw) {np.round(pe.environment.power(), 4).tolist()}",
-        _verdict(advice),
+        f"  chrome reflectance {_rgb(refl, '.3f')} ([probes] chrome_reflectance of {cfg.source})",
     ]
-    plot_probe(pe, ctx.calib / "probe.png", feats)
+    for k, src in enumerate(found.sources):
+        sd = src.to_dict()
+        lines.append(
+            f"  compact source {k + 1} at elevation {sd['elevation_deg']:.2f} deg, azimuth "
+            f"{sd['azimuth_deg']:.2f} deg (from +Z toward +X): power (sum L dw) "
+            f"{_rgb(src.power)}, smeared over {src.footprint_deg:.1f} deg of the map"
+        )
+        if src.from_diffuse is not None:
+            ratio = src.from_map / np.maximum(src.from_diffuse, 1e-300) - 1
+            lines.append(
+                f"    from the chrome ball {_rgb(src.from_map)}, from the diffuse ball "
+                f"{_rgb(src.from_diffuse)} (chrome / diffuse {_pct(ratio)} %)"
+            )
+            if np.max(np.abs(ratio)) > 0.25:
+                advice.append(
+                    f"the chrome and diffuse balls disagree on compact source {k + 1}'s power by "
+                    f"{_pct(ratio)} %: its image on the chrome ball may be saturated, or "
+                    "[probes] chrome_reflectance or the diffuse albedo is wrong"
+                )
+        else:
+            lines.append("    (power from the chrome ball only: the diffuse ball does not see it)")
+    if not found.sources:
+        top = environment_features(env)[0]
+        lines.append(
+            "  no compact bright source (sun, lamp); brightest feature at elevation "
+            f"{np.degrees(np.arcsin(top[1])):.2f} deg, azimuth "
+            f"{np.degrees(np.arctan2(top[0], top[2])):.2f} deg (from +Z toward +X)"
+        )
+    if check is not None:
+        lines.append(
+            f"  diffuse ball check ({check.n_pixels} px): relative RMS "
+            f"{_pct(check.residual_before, '')} % with the chrome ball's source powers, "
+            f"{_pct(check.residual_after, '')} % with the "
+            f"diffuse ball's; rest of the map x {_rgb(check.rest_scale, '.3f')} (should read 1)"
+        )
+        if check.residual_after.max() > 0.05:
+            advice.append(
+                f"the diffuse ball is not explained by the probe map ("
+                f"{_pct(check.residual_after, '')} % RMS): check [probes] chrome_reflectance, the diffuse albedo and saturation"
+            )
+    elif found.sources:
+        lines.append("  no diffuse ball in probes.json: source powers not checked")
+    lines += [f"  power (sum L dw) {np.round(env.power(), 4).tolist()}", _verdict(advice)]
+    feats = np.array([s.direction for s in found.sources]).reshape(-1, 3)
+    plot_probe(pe, ctx.calib / "probe.png", feats if len(feats) else None)
     ctx.commit("probe.png", "report")
     meta = {"rig:source": json.dumps(e["group"]), "rig:coverage": repr(pe.coverage_fraction),
-            "rig:orientation": "mitsuba-envmap (DESIGN.md section 2)"}  # fmt: skip
-    write_exr(ctx.calib / "environment.exr", pe.environment.radiance.astype(np.float32), meta)
+            "rig:orientation": "mitsuba-envmap (DESIGN.md section 2)",
+            "rig:chrome_reflectance": json.dumps(refl.tolist())}  # fmt: skip
+    write_exr(ctx.calib / "environment.exr", env.radiance.astype(np.float32), meta)
     ctx.commit("environment.exr", "environment")
+    doc = {
+        "format": "rig-probe/1",
+        "environment": "environment.exr",
+        "source_frame": e["group"],
+        "space": e.get("space"),
+        "units": e.get("units"),
+        "chrome_reflectance": refl.tolist(),
+        "height": env.height,
+        "coverage_fraction": pe.coverage_fraction,
+        "lit_fraction": pe.lit_fraction,
+        "compact_sources": [s.to_dict() for s in found.sources],
+        "diffuse_check": None if check is None else {
+            "pixels": check.n_pixels, "albedo": np.atleast_1d(albedo).tolist(),
+            "residual_before": check.residual_before.tolist(),
+            "residual_after": check.residual_after.tolist(),
+            "rest_scale": check.rest_scale.tolist(),
+        },
+        "quality": "GOOD" if not advice else "POOR",
+        "advice": advice,
+    }  # fmt: skip
+    write_json(ctx.calib / "probe.json", doc)
+    ctx.commit("probe.json", "probe")
     return lines
 
 

@@ -1,0 +1,183 @@
+"""Compact sources in the probe map (issue 11): the sun on the chrome ball is ~1.5 px, under the
+2-px Bayer period, so the demosaiced map gets its colour wrong by several percent and a one-pixel
+shift of the scene flips the sign; the diffuse ball in the same frame measures it.
+
+The frames are the simulated camera's DNG files of a strip of the default scene (the default
+camera's rows and columns around the two balls, so the sun's image on the chrome ball has the
+default session's size), captured, processed and calibrated by the CLI (`rig capture --sim`,
+`rig process`, `rig calibrate probe`) with the true camera and ball positions."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+from importlib import resources
+
+import numpy as np
+import pytest
+
+from calibrate import sphere_from_truth
+from calibrate.camera import CameraModel
+from calibrate.io import camera_doc, write_json
+from capture.colour import camera_to_rgb_matrix
+from capture.exr import read_exr
+from reconstruct.envmap import Environment
+from rig.cli import main
+from sim.environments import PRESETS, make_environment
+from sim.scene import load_scene
+from sim.sensor import SensorModel, srgb_to_xyz_matrix
+
+#: Bound on the compact source's colour and power error per channel. Measured on these frames
+#: (against the disc and the aureole inside the footprint): +0.12 / +0.18 / +0.02% and +0.03 /
+#: -0.03 / -0.10% at the two pixel phases, where the chrome ball alone is off by +8.3 / +2.4 /
+#: -7.8% and -4.4 / -1.0 / +2.9% (the issue's +7.0 / +2.2 / -7.8% on the default session).
+SOURCE_BOUND = 0.005
+#: Bound on the diffuse ball's relative RMS residual with the corrected powers (measured 0.7-1.1%;
+#: 2.5-7.4% with the chrome ball's powers).
+RESIDUAL_BOUND = 0.015
+X0, Y0, WIDTH, HEIGHT = 90, 330, 620, 120  # the strip of the default 800 x 600 image
+ENV_EXPOSURES = "[0.004, 0.0005, 0.0000625, 0.0000078125, 0.0000009765625]"  # the default plan's
+
+
+def strip_scene(tmp_path, shift_px: int):
+    """The default scene cropped to the strip (principal point moved with the crop), shifted by
+    ``shift_px`` columns; the object shrunk out of the way (it plays no part here)."""
+    text = resources.files("sim").joinpath("defaults/scene.toml").read_text("utf-8")
+    sc = load_scene(None)
+    subs = {
+        r"^width = \d+": f"width = {WIDTH}",
+        r"^height = \d+": f"height = {HEIGHT}",
+        r"^cx = [\d.]+": f"cx = {sc.K[0][2] - X0 + shift_px}",
+        r"^cy = [\d.]+": f"cy = {sc.K[1][2] - Y0}",
+        r"^radius = 0.09": "radius = 0.02",
+    }
+    for pattern, repl in subs.items():
+        text, n = re.subn(pattern, repl, text, count=1, flags=re.M)
+        assert n == 1, pattern
+    path = tmp_path / f"scene{shift_px}.toml"
+    path.write_text(text)
+    return path, load_scene(path)
+
+
+def to_processed(scene) -> np.ndarray:
+    """(3, 3) simulator radiance (linear sRGB) -> the processed frames' ACEScg units, by the
+    processing chain's own matrices: the sensor (sRGB -> XYZ -> camera RGB, electrons, DN) and
+    `rig process` (DNG ColorMatrix1 / AsShotNeutral -> ACEScg through colour-science)."""
+    s = SensorModel()
+    units = s.gain * s.electrons_per_unit / (s.white_level - s.black_level)
+    cm = np.asarray(s.color_matrix, float)
+    return camera_to_rgb_matrix(cm, s.as_shot_neutral, "ACEScg") @ cm @ srgb_to_xyz_matrix() * units
+
+
+def true_compact_power(scene, direction, footprint_deg) -> np.ndarray:
+    """The sun's sum of L dw (disc and the aureole inside the footprint, i.e. the map minus the
+    same map without a sun) in the processed frames' units."""
+    spec = scene.environment
+    name, h = str(spec["name"]), int(spec["height"])
+    with_sun = make_environment(name, height=h, seed=int(spec["seed"]))
+    no_sun = make_environment(dataclasses.replace(PRESETS[name], sun=None), height=h,
+                              seed=int(spec["seed"]))  # fmt: skip
+    cap = with_sun.directions @ direction > np.cos(np.radians(footprint_deg))
+    excess = (with_sun.weighted - no_sun.weighted)[cap].sum(axis=0) * float(spec["scale"])
+    return to_processed(scene) @ excess
+
+
+def calibrate_probe(root, name, config=None):
+    args = ["calibrate", "probe", "--session", name, "--sessions-dir", str(root), "--no-progress"]
+    assert main(args + (["--config", str(config)] if config else [])) == 0
+    cal = root / name / "calibration"
+    doc = json.loads((cal / "probe.json").read_text())
+    env, meta = read_exr(cal / "environment.exr", with_metadata=True)
+    return doc, env, meta
+
+
+@pytest.fixture(scope="module")
+def sessions(tmp_path_factory):
+    """{shift px: (scene, probe.json, environment)} for the strip at two pixel phases."""
+    tmp = tmp_path_factory.mktemp("probe")
+    root = tmp / "sessions"
+    plan = tmp / "plan.toml"
+    plan.write_text(f'[[block]]\nname = "environment"\nlights = ["environment"]\n'
+                    f"exposures_s = {ENV_EXPOSURES}\n")  # fmt: skip
+    out = {}
+    for shift in (0, 1):
+        path, scene = strip_scene(tmp, shift)
+        name = f"s{shift}"
+        d = ["--session", name, "--sessions-dir", str(root), "--no-progress"]
+        assert main(["capture", "--sim", "--scene", str(path), "--plan", str(plan), *d]) == 0
+        assert main(["process", *d]) == 0
+        c = scene.camera
+        cam = CameraModel(c.K, c.dist, (c.width, c.height), c.R, c.t)
+        cal = root / name / "calibration"
+        write_json(cal / "camera.json", camera_doc(cam, pose_source="truth"))
+        for ball in ("chrome", "diffuse"):  # probes.json as `rig calibrate lights` writes it
+            centre = getattr(scene, f"{ball}_center")
+            assert sphere_from_truth(centre, getattr(scene, f"{ball}_radius"), cam).pixels()[0].size
+        write_json(cal / "probes.json", {"format": "rig-probes/1",
+                   "chrome_ball": {"center_m": list(scene.chrome_center),
+                                   "radius_m": scene.chrome_radius},
+                   "diffuse_ball": {"center_m": list(scene.diffuse_center),
+                                    "radius_m": scene.diffuse_radius,
+                                    "albedo": scene.diffuse_albedo[0]}})  # fmt: skip
+        out[shift] = (scene, root, name, *calibrate_probe(root, name)[:2])
+    return out
+
+
+def _errors(scene, doc):
+    (src,) = doc["compact_sources"]
+    truth = true_compact_power(scene, np.asarray(src["direction"]), src["footprint_deg"])
+    return (np.asarray(src["power"]) / truth - 1, np.asarray(src["power_from_map"]) / truth - 1)
+
+
+def test_sun_colour_and_power_from_the_diffuse_ball(sessions):
+    scene, _, _, doc, env = sessions[0]
+    err, _ = _errors(scene, doc)
+    assert np.abs(err).max() <= SOURCE_BOUND, err
+    # the power as the map's luminance sees it (the sum over channels) too
+    assert abs(err.mean()) <= SOURCE_BOUND
+    chk = doc["diffuse_check"]
+    assert max(chk["residual_after"]) <= RESIDUAL_BOUND
+    assert max(chk["residual_after"]) < max(chk["residual_before"])
+    # the map holds the corrected power: the sun's texels sum to the source's power (+ the rest)
+    (src,) = doc["compact_sources"]
+    e = Environment(env.astype(float))
+    near = e.directions @ np.asarray(src["direction"]) > np.cos(np.radians(src["footprint_deg"]))
+    assert np.all(e.weighted[near].sum(axis=0) >= 0.99 * np.asarray(src["power"]))
+    assert doc["space"] == "ACEScg" and doc["chrome_reflectance"] == [1.0, 1.0, 1.0]
+
+
+def test_one_pixel_shift_does_not_flip_the_colour(sessions):
+    errs = {k: _errors(v[0], v[3]) for k, v in sessions.items()}
+    for err, _ in errs.values():
+        assert np.abs(err).max() <= SOURCE_BOUND, err
+    # the frames do alias: the chrome ball alone is off beyond the bound at some phase
+    assert max(np.abs(m).max() for _, m in errs.values()) > SOURCE_BOUND
+
+
+def test_chrome_reflectance_round_trip(sessions, tmp_path):
+    _, root, name, _, env1 = sessions[0]
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text("[probes]\nchrome_reflectance = [0.7, 0.8, 0.9]\n")
+    doc, env, header = calibrate_probe(root, name, cfg)
+    assert doc["chrome_reflectance"] == [0.7, 0.8, 0.9]
+    assert json.loads(header["rig:chrome_reflectance"]) == [0.7, 0.8, 0.9]
+    # away from the compact source the map is the ball's image divided by the reflectance
+    (src,) = doc["compact_sources"]
+    e = Environment(env.astype(float))
+    away = e.directions @ np.asarray(src["direction"]) < np.cos(
+        np.radians(src["footprint_deg"] + 3)
+    )
+    np.testing.assert_allclose(env.reshape(-1, 3)[away] * [0.7, 0.8, 0.9],
+                               env1.reshape(-1, 3)[away], rtol=1e-5, atol=1e-6)  # fmt: skip
+    calibrate_probe(root, name)  # back to the default for the other tests
+
+
+def test_bad_chrome_reflectance_is_one_clear_error(sessions, tmp_path, capsys):
+    _, root, name, *_ = sessions[0]
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text("[probes]\nchrome_reflectance = [0.7, 1.5, 0.9]\n")
+    args = ["calibrate", "probe", "--session", name, "--sessions-dir", str(root), "--no-progress"]
+    assert main([*args, "--config", str(cfg)]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "probes.chrome_reflectance = [0.7, 1.5, 0.9] is not allowed" in err[0]
