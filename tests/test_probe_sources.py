@@ -17,12 +17,21 @@ from importlib import resources
 import numpy as np
 import pytest
 
-from calibrate import sphere_from_truth
+from calibrate import (
+    angular_error_deg,
+    check_with_diffuse,
+    environment_features,
+    find_compact_sources,
+    sphere_from_truth,
+)
 from calibrate.camera import CameraModel
 from calibrate.io import camera_doc, write_json
+from calibrate.probe import SOURCE_TAIL
 from capture.colour import camera_to_rgb_matrix
 from capture.exr import read_exr
-from reconstruct.envmap import Environment
+from reconstruct.brdf import Lambert
+from reconstruct.envmap import Environment, latlong_directions, latlong_solid_angles
+from reconstruct.render import render
 from rig.cli import main
 from sim.environments import PRESETS, make_environment
 from sim.scene import load_scene
@@ -181,3 +190,81 @@ def test_bad_chrome_reflectance_is_one_clear_error(sessions, tmp_path, capsys):
     assert main([*args, "--config", str(cfg)]) != 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "probes.chrome_reflectance = [0.7, 1.5, 0.9] is not allowed" in err[0]
+
+
+# ------------------------------------------------------------------- the numerical core, closed forms
+def smeared_source_map(height, direction, power, sigma_deg, sky):
+    """A uniform sky (C,) plus a source of `power` (C,) spread as a von Mises-Fisher lobe of
+    angular sigma ``sigma_deg`` (normalised on the map's own quadrature, so sum L dw is exact)."""
+    d = latlong_directions(height, 2 * height).reshape(-1, 3)
+    dw = latlong_solid_angles(height, 2 * height).reshape(-1)
+    lobe = np.exp((d @ direction - 1.0) / np.radians(sigma_deg) ** 2)
+    lobe /= np.sum(lobe * dw)
+    L = np.asarray(sky, float) + lobe[:, None] * np.asarray(power, float)
+    return Environment(L.reshape(height, 2 * height, 3))
+
+
+SUN_DIR = np.array([0.4, 0.7, 0.6]) / np.linalg.norm([0.4, 0.7, 0.6])
+SUN_E = np.array([900.0, 820.0, 700.0])
+SKY = np.array([0.3, 0.4, 0.6])
+
+
+def test_compact_source_power_and_direction_from_a_smeared_map():
+    env = smeared_source_map(64, SUN_DIR, SUN_E, 3.0, SKY)
+    found = find_compact_sources(env)
+    (src,) = found.sources
+    # the footprint's tail holds SOURCE_TAIL of a Gaussian's power at most
+    np.testing.assert_allclose(src.from_map, SUN_E, rtol=2 * SOURCE_TAIL)
+    assert angular_error_deg(src.direction, SUN_DIR) < 0.05
+    # the footprint is set to the background (the sky, up to the lobe's tail beyond it, which
+    # is below SOURCE_TAIL of the peak); the rest of the map is untouched
+    np.testing.assert_allclose(src.background, SKY, rtol=2e-3)
+    fp = found.footprint
+    np.testing.assert_array_equal(
+        found.rest.radiance[fp], np.broadcast_to(src.background, (fp.sum(), 3))
+    )
+    np.testing.assert_array_equal(found.rest.radiance[~fp], env.radiance[~fp])
+    peak = env.radiance.max(axis=(0, 1)) - SKY
+    assert np.all(env.radiance[~fp] - SKY <= SOURCE_TAIL * peak)
+    # the rebuilt map holds the power at the source's direction, exactly
+    rebuilt = found.environment()
+    np.testing.assert_allclose(rebuilt.power(), found.rest.power() + src.power, rtol=1e-12)
+    assert angular_error_deg(environment_features(rebuilt)[0], SUN_DIR) < 180 / 64
+
+
+def test_a_wide_bright_region_is_not_a_compact_source():
+    env = smeared_source_map(64, SUN_DIR, SUN_E, 15.0, SKY)  # a softbox, resolved by the probe
+    found = find_compact_sources(env)
+    assert found.sources == () and not found.footprint.any()
+    np.testing.assert_array_equal(found.environment().radiance, env.radiance)
+    dim = smeared_source_map(64, SUN_DIR, 1e-4 * SUN_E, 3.0, SKY)  # peak 14x the sky
+    assert find_compact_sources(dim).sources == ()
+
+
+def test_diffuse_ball_solves_the_source_power_in_closed_form():
+    """A Lambertian ball under a uniform sky L0 and a point source E at s has radiance
+    a / pi (pi L0 + E max(0, n . s)); the map's own (wrong) power is replaced by E."""
+    env = smeared_source_map(64, SUN_DIR, SUN_E * [1.07, 1.02, 0.92], 3.0, SKY)
+    found = find_compact_sources(env)
+    rng = np.random.default_rng(1)
+    n = rng.normal(size=(3000, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    n = n[n[:, 2] > 0.1]  # the side a camera on +Z sees
+    albedo = np.array([0.8, 0.7, 0.6])
+    src = found.sources[0]
+    rest = render(Lambert(albedo=tuple(albedo)), n, found.rest)  # a / pi x the quadrature of pi L0
+    y = rest + albedo / np.pi * np.clip(n @ src.direction, 0, None)[:, None] * SUN_E
+    fixed, check = check_with_diffuse(found, n, y, albedo)
+    np.testing.assert_allclose(fixed.sources[0].power, SUN_E, rtol=1e-9)
+    np.testing.assert_array_equal(fixed.sources[0].from_diffuse, fixed.sources[0].power)
+    np.testing.assert_array_equal(fixed.sources[0].from_map, src.from_map)
+    assert check.constrained.all() and check.residual_after.max() < 1e-9
+    assert check.residual_before.min() > 0.01
+    np.testing.assert_allclose(check.rest_scale, 1.0, atol=1e-9)
+    # the diffuse ball on the far side does not see the source: the map's power stays
+    back = n * [1, 1, -1]
+    back = back[back @ src.direction < 0]
+    y_back = render(Lambert(albedo=tuple(albedo)), back, found.rest)
+    fixed, check = check_with_diffuse(found, back, y_back, albedo)
+    assert not check.constrained.any() and fixed.sources[0].from_diffuse is None
+    np.testing.assert_array_equal(fixed.sources[0].power, src.from_map)
