@@ -10,7 +10,9 @@ chrome ball, normals by photometric stereo. Baselines side by side in the same r
 - probe: orthographic unwrapping of the same ball;
 - photometric stereo: plain Woodham least squares (no shadow / highlight rejection).
 
-Frames are the simulated camera's linear radiance (`SimCamera.radiance`, before the sensor).
+Frames are the simulated camera's linear radiance (`SimCamera.radiance`, before the sensor),
+except the probe's: its environment frame goes through the sensor, DNG, demosaic, HDR merge and
+colour conversion as `rig process` does (`sensor_frame`), compared in ACEScg.
 Run: ``python bench/bench_calibrate.py [--cache DIR] [--views N]``; prints a table.
 """
 
@@ -296,6 +298,161 @@ def chain(session: Path, work: Path, rows: list) -> None:
                  "rig capture --sim, process, calibrate, reconstruct --session; reconstruct.render"))  # fmt: skip
 
 
+def sensor_frame(sim: SimCamera, state, work: Path, name: str) -> tuple[np.ndarray, str]:
+    """The frame of ``state`` through the sensor and demosaic: the default plan's environment
+    bracket exposed by the simulated camera into DNG files and merged by `rig process`'s own
+    code (capture.process: raw decoding, bilinear demosaic, noise-optimal HDR merge, DNG colour
+    tags -> ACEScg through colour-science). Returns the image and its colour space."""
+    from capture.exr import read_exr
+    from capture.plan import load_plan
+    from capture.process import _process_group
+    from capture.session import FrameRecord
+
+    block = next(b for b in load_plan(None).blocks if b.name == "environment")
+    sim.state = state
+    folder = work / name
+    folder.mkdir(parents=True, exist_ok=True)
+    frames = []
+    for k, t in enumerate(block.exposures_s):
+        ex = sim.expose(t, folder / f"e{k}.dng")
+        rec = {"exposure_s": t, "angle_deg": state.angle_deg, "environment": True}
+        frames.append(FrameRecord(f"e{k}", str(ex.path.relative_to(work)), "", 0, rec))
+    s = sim.sensor
+    entry = _process_group(name, frames, root=work, space="ACEScg", method="noise-optimal",
+                           demosaic="bilinear", noise=(s.gain, s.gain * s.read_noise_e))  # fmt: skip
+    return read_exr(work / entry["file"]).astype(float), entry["space"]
+
+
+def true_sun_power(scene, direction, footprint_deg: float) -> np.ndarray:
+    """The sun's sum of L dw in the simulator's linear sRGB: the map minus the same map without
+    a sun (the disc and the aureole) over the footprint cap."""
+    spec = scene.environment
+    name, h, seed = str(spec["name"]), int(spec.get("height", 128)), int(spec.get("seed", 0))
+    with_sun = make_environment(name, height=h, seed=seed)
+    no_sun = make_environment(dataclasses.replace(PRESETS[name], sun=None), height=h, seed=seed)
+    cap = with_sun.directions @ direction > np.cos(np.radians(footprint_deg))
+    return (with_sun.weighted - no_sun.weighted)[cap].sum(axis=0) * float(spec.get("scale", 1.0))
+
+
+def render_errors(env: Environment, truth: Environment) -> dict[str, float]:
+    """Relative RMSE (unscaled) of spheres rendered under ``env`` against the same spheres under
+    ``truth`` (both in one colour space): a Lambertian, a glossy and a sharp glossy sphere, all
+    neutral (so their BRDF is the same in any RGB space)."""
+    from reconstruct.brdf import make_brdf
+    from reconstruct.render import render, render_sphere_normals
+
+    n = render_sphere_normals(48)
+    out = {}
+    for label, brdf in (
+        ("diffuse", make_brdf("lambert", albedo=[0.8, 0.8, 0.8])),
+        ("glossy r=0.25", make_brdf("cook_torrance", diffuse=[0.4] * 3, specular=[0.04] * 3,
+                                    roughness=0.25, fresnel="schlick")),
+        ("glossy r=0.1", make_brdf("cook_torrance", diffuse=[0.2] * 3, specular=[0.04] * 3,
+                                   roughness=0.1, fresnel="schlick")),
+    ):  # fmt: skip
+        p, t = render(brdf, n, env), render(brdf, n, truth)
+        out[label] = float(np.sqrt(np.sum((p - t) ** 2) / np.sum(t**2)))
+    return out
+
+
+def probe_rows(args, scene, sim, pr, ortho, rows) -> None:
+    """The probe rows: the map from the chrome ball, through the sensor (the default plan's
+    environment bracket, DNG, demosaic, HDR, ACEScg), before and after the compact-source
+    recovery, against the simulator's map converted to ACEScg through colour-science."""
+    import tempfile
+
+    from calibrate import check_with_diffuse, diffuse_ball_samples, find_compact_sources
+    from sim.sensor import SensorModel
+
+    K = len(scene.leds)
+    state = SceneState(levels=(0.0,) * K, environment_on=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        img, space = sensor_frame(sim, state, Path(tmp), "environment")
+    s = SensorModel()
+    units = s.gain * s.electrons_per_unit / (s.white_level - s.black_level)
+    M = _srgb_to_space(space) * units  # simulator radiance -> the processed frames' units
+    H = args.env_height
+    truth_full = Environment(sim.environment.radiance @ M.T)
+    truth = truth_full.downsample(H)
+    pe = probe_to_environment([ProbeView(img, pr.chrome)], height=H)
+    found = find_compact_sources(pe.environment, pe.coverage)
+    n, v = diffuse_ball_samples(img, pr.diffuse)
+    fixed, check = check_with_diffuse(found, n, v, scene.diffuse_albedo)
+    after = fixed.environment()
+    # the same map from the pre-sensor radiance (what this bench measured before)
+    rad = frames(sim, [state], args.cache, "environment")[0].astype(float) @ M.T
+    pe_rad = probe_to_environment([ProbeView(rad, pr.chrome)], height=H)
+    found_rad = find_compact_sources(pe_rad.environment, pe_rad.coverage)
+
+    name = scene.environment["name"]
+    feats = features(name, seed=int(scene.environment.get("seed", 0)))
+    spec = scene.environment
+    blobfree = make_environment(
+        dataclasses.replace(PRESETS[name], n_blobs=0), height=int(spec.get("height", 128)),
+        seed=int(spec.get("seed", 0)),
+    )  # fmt: skip
+    bg = Environment(blobfree.radiance * float(spec.get("scale", 1.0)) @ M.T).downsample(H)
+    seen = pe.coverage
+    horizon = np.abs(np.pi * (np.arange(seen.shape[0]) + 0.5) / seen.shape[0] - np.pi / 2)
+    edge = np.broadcast_to((horizon < 2 * np.pi / seen.shape[0])[:, None], seen.shape)
+    fp_deg = max((src.footprint_deg for src in fixed.sources), default=0.0)
+    away = seen & ~fixed.footprint & ~edge
+
+    def texel_error(env):
+        rel = np.abs(env.radiance - truth.radiance) / np.maximum(truth.radiance, 1e-9)
+        return np.median(rel[away]), np.mean(rel[away])
+
+    def sun(src_power, direction, footprint):
+        t = M @ true_sun_power(scene, direction, footprint)
+        return src_power / t - 1, src_power.sum() / t.sum() - 1
+
+    maps = {"radiance (pre-sensor)": (pe_rad.environment, found_rad),
+            "sensor, before": (pe.environment, found),
+            "sensor, after (diffuse ball)": (after, fixed)}  # fmt: skip
+    for label, (env, fs) in maps.items():
+        if not fs.sources:
+            rows.append((f"probe [{label}]: no compact source found", "", "", ""))
+            continue
+        src = fs.sources[0]
+        power = src.power if label.endswith("(diffuse ball)") else src.from_map
+        col, pw = sun(power, src.direction, src.footprint_deg)
+        f_sun = angular_error_deg(src.direction, feats.sun)
+        rows.append((f"probe [{label}]: sun colour error R / G / B (%)",
+                     " / ".join(f"{100 * c:+.1f}" for c in col), "",
+                     f"power {100 * pw:+.2f}%, direction {f_sun:.2f} deg, footprint "
+                     f"{src.footprint_deg:.1f} deg"))  # fmt: skip
+        if label.startswith("radiance"):
+            continue
+        med, mean = texel_error(env)
+        rows.append((f"probe [{label}]: texels seen, > {fp_deg:.0f} deg from the sun (%)",
+                     f"median {100 * med:.2f}, mean {100 * mean:.2f}", "<= 5",
+                     "off the horizon row; the footprint of the lens/demosaic smear left out"))  # fmt: skip
+        rend = render_errors(env, truth_full)
+        rows.append((f"probe [{label}]: render rel. RMSE vs true map (%)",
+                     ", ".join(f"{k} {100 * e:.2f}" for k, e in rend.items()), "",
+                     "spheres under the map vs under the true map, ACEScg, unscaled"))  # fmt: skip
+        pwm = env.power() / truth_full.power() - 1
+        rows.append((f"probe [{label}]: map power error (sum L dw, %)",
+                     " / ".join(f"{100 * c:+.2f}" for c in pwm), "", "unseen texels filled"))  # fmt: skip
+    rows.append(("probe diffuse-ball residual before / after (%)",
+                 " / ".join(f"{100 * r:.1f}" for r in check.residual_before) + " -> "
+                 + " / ".join(f"{100 * r:.1f}" for r in check.residual_after), "",
+                 f"{check.n_pixels} px; rest of the map x "
+                 + " / ".join(f"{r:.3f}" for r in check.rest_scale) + " (diagnostic)"))  # fmt: skip
+    errs = [angular_error_deg(fixed.sources[0].direction, feats.sun)] if fixed.sources else []
+    errs += list(blob_errors(after, bg.radiance, feats.blobs, pe.coverage))
+    bias = blob_errors(truth, bg.radiance, feats.blobs)
+    rows.append((f"probe feature error, mean ({len(errs)} features, deg)", f"{np.mean(errs):.3f}",
+                 "<= 1", "sun " + (f"{errs[0]:.3f}" if fixed.sources else "-")
+                 + ", blobs " + ", ".join(f"{e:.2f}" for e in errs[1:])
+                 + f" (method on the true map: {max(bias):.2f}); through the sensor"))  # fmt: skip
+    pe_o = probe_to_environment([ProbeView(img, ortho)], height=H)
+    sun_o = environment_features(pe_o.environment)[0]
+    errs_o = [angular_error_deg(sun_o, feats.sun), *blob_errors(pe_o.environment, bg.radiance,
+                                                                 feats.blobs, pe_o.coverage)]  # fmt: skip
+    rows.append(("  baseline: orthographic unwrap", f"{np.mean(errs_o):.3f} deg", "", ""))
+
+
 def steps(args, scene, nominal, K, sim, rows) -> str:
     """The per-step figures (rows appended); returns a header line."""
     # ---------------------------------------------------------------- camera
@@ -395,62 +552,9 @@ def steps(args, scene, nominal, K, sim, rows) -> str:
     rows.append(("chrome / diffuse ball centre error (mm)", f"{cc:.2f} / {dc:.2f}", "", ""))
 
     # ---------------------------------------------------------------- probe
-    env_img = frames(sim, [SceneState(levels=(0.0,) * K, environment_on=True)], args.cache,
-                     "environment")[0].astype(float)  # fmt: skip
-    pe = probe_to_environment([ProbeView(env_img, pr.chrome)], height=args.env_height)
-    name = scene.environment["name"]
-    feats = features(name, seed=int(scene.environment.get("seed", 0)))
-    sun = environment_features(pe.environment)[0]
-    spec = scene.environment
-    blobfree = make_environment(
-        dataclasses.replace(PRESETS[name], n_blobs=0), height=int(spec.get("height", 128)),
-        seed=int(spec.get("seed", 0)),
-    )  # fmt: skip
-    bg = Environment(blobfree.radiance * float(spec.get("scale", 1.0))).downsample(args.env_height)
-    errs = [angular_error_deg(sun, feats.sun)] if feats.sun is not None else []
-    errs += list(blob_errors(pe.environment, bg.radiance, feats.blobs, pe.coverage))
-    truth64 = sim.environment.downsample(args.env_height)
-    bias = blob_errors(truth64, bg.radiance, feats.blobs)
-    rows.append((f"probe feature error, mean ({len(errs)} features, deg)", f"{np.mean(errs):.3f}",
-                 "<= 1", "sun " + (f"{errs[0]:.3f}" if feats.sun is not None else "-")
-                 + ", blobs " + ", ".join(f"{e:.2f}" for e in errs[1:])
-                 + f" (method on the true map: {max(bias):.2f})"))  # fmt: skip
-    true_env = sim.environment.downsample(args.env_height).radiance
-    rel = np.abs(pe.environment.radiance - true_env) / np.maximum(true_env, 1e-9)
-    seen = pe.coverage
-    sun_zone = (pe.environment.directions @ feats.sun > np.cos(np.radians(5))).reshape(seen.shape)
-    rows.append(
-        (
-            "probe radiance error, seen texels (%)",
-            f"median {100 * np.median(rel[seen]):.2f}, mean {100 * np.mean(rel[seen]):.2f}",
-            "<= 5",
-            f"{100 * pe.coverage_fraction:.1f}% seen; the sun is under a pixel",
-        )
-    )
-    horizon = np.abs(np.pi * (np.arange(seen.shape[0]) + 0.5) / seen.shape[0] - np.pi / 2)
-    edge = np.broadcast_to((horizon < 2 * np.pi / seen.shape[0])[:, None], seen.shape)
-    away = seen & ~sun_zone & ~edge
-    rows.append(("  ... > 5 deg from the sun, off the horizon row",
-                 f"median {100 * np.median(rel[away]):.2f}, mean {100 * np.mean(rel[away]):.2f}",
-                 "<= 5", ""))  # fmt: skip
-    h16 = 16
-    # (a constant map downsamples to itself only to quadrature accuracy, ~0.5% at 16 rows)
-    cov16 = Environment(seen.astype(float)[..., None]).downsample(h16).radiance[..., 0] > 0.98
-    r16 = np.abs(pe.environment.downsample(h16).radiance / sim.environment.downsample(h16).radiance
-                 - 1)  # fmt: skip
-    rows.append((f"  ... at {h16}x{2 * h16} (texels the ball saw whole)",
-                 f"mean {100 * np.mean(r16[cov16]):.2f}, max {100 * np.max(r16[cov16]):.2f}",
-                 "", "sim shading resolution"))  # fmt: skip
-    pw = pe.environment.power() / sim.environment.power() - 1
-    rows.append(("probe power error (sum L dw, %)", f"{100 * np.abs(pw).max():.2f}", "",
-                 "unseen texels filled"))  # fmt: skip
-    pe_o = probe_to_environment([ProbeView(env_img, ortho)], height=args.env_height)
-    sun_o = environment_features(pe_o.environment)[0]
-    errs_o = [angular_error_deg(sun_o, feats.sun), *blob_errors(pe_o.environment, bg.radiance,
-                                                                 feats.blobs, pe_o.coverage)]  # fmt: skip
-    rel_o = np.abs(pe_o.environment.radiance - true_env) / np.maximum(true_env, 1e-9)
-    rows.append(("  baseline: orthographic unwrap", f"{np.mean(errs_o):.3f} deg",
-                 "", f"radiance mean {100 * np.mean(rel_o[pe_o.coverage]):.1f}%"))  # fmt: skip
+    probe_rows(args, scene, sim, pr, ortho, rows)
+    if args.only_probe:
+        return f"simulated camera {scene.width}x{scene.height}; camera, lights and probe only"
 
     # ---------------------------------------------------------------- normals
     for label, material, shape in (
@@ -514,6 +618,8 @@ def main(argv=None) -> int:
         help="scratch folder of the chain",
     )
     ap.add_argument("--only-chain", action="store_true", help="skip the per-step figures")
+    ap.add_argument("--only-probe", action="store_true",
+                    help="stop after the probe rows (no photometric stereo)")  # fmt: skip
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", UserWarning)  # the orthographic baselines warn, by design
 
