@@ -22,7 +22,6 @@ from calibrate import (
     check_with_diffuse,
     environment_features,
     find_compact_sources,
-    sphere_from_truth,
 )
 from calibrate.camera import CameraModel
 from calibrate.io import camera_doc, write_json
@@ -33,6 +32,7 @@ from reconstruct.brdf import Lambert
 from reconstruct.envmap import Environment, latlong_directions, latlong_solid_angles
 from reconstruct.render import render
 from rig.cli import main
+from rig.commands.calibrate import MAX_REST_SCALE_DEVIATION
 from sim.environments import PRESETS, make_environment
 from sim.scene import load_scene
 from sim.sensor import SensorModel, srgb_to_xyz_matrix
@@ -49,7 +49,7 @@ X0, Y0, WIDTH, HEIGHT = 90, 330, 620, 120  # the strip of the default 800 x 600 
 ENV_EXPOSURES = "[0.004, 0.0005, 0.0000625, 0.0000078125, 0.0000009765625]"  # the default plan's
 
 
-def strip_scene(tmp_path, shift_px: int):
+def strip_scene(tmp_path, shift_px: int, chrome_reflectance: float = 1.0):
     """The default scene cropped to the strip (principal point moved with the crop), shifted by
     ``shift_px`` columns; the object shrunk out of the way (it plays no part here)."""
     text = resources.files("sim").joinpath("defaults/scene.toml").read_text("utf-8")
@@ -60,11 +60,12 @@ def strip_scene(tmp_path, shift_px: int):
         r"^cx = [\d.]+": f"cx = {sc.K[0][2] - X0 + shift_px}",
         r"^cy = [\d.]+": f"cy = {sc.K[1][2] - Y0}",
         r"^radius = 0.09": "radius = 0.02",
+        r"^reflectance = 1.0": f"reflectance = {chrome_reflectance}",
     }
     for pattern, repl in subs.items():
         text, n = re.subn(pattern, repl, text, count=1, flags=re.M)
         assert n == 1, pattern
-    path = tmp_path / f"scene{shift_px}.toml"
+    path = tmp_path / f"scene{shift_px}-{chrome_reflectance}.toml"
     path.write_text(text)
     return path, load_scene(path)
 
@@ -101,34 +102,38 @@ def calibrate_probe(root, name, config=None):
     return doc, env, meta
 
 
-@pytest.fixture(scope="module")
-def sessions(tmp_path_factory):
-    """{shift px: (scene, probe.json, environment)} for the strip at two pixel phases."""
-    tmp = tmp_path_factory.mktemp("probe")
+def strip_session(tmp, shift_px: int, chrome_reflectance: float = 1.0):
+    """Capture and process the strip's environment frame (the default plan's bracket) and give
+    it the true camera.json and probes.json (as `rig calibrate camera` / `lights` write them)."""
     root = tmp / "sessions"
     plan = tmp / "plan.toml"
     plan.write_text(f'[[block]]\nname = "environment"\nlights = ["environment"]\n'
                     f"exposures_s = {ENV_EXPOSURES}\n")  # fmt: skip
+    path, scene = strip_scene(tmp, shift_px, chrome_reflectance)
+    name = f"s{shift_px}-{chrome_reflectance}"
+    d = ["--session", name, "--sessions-dir", str(root), "--no-progress"]
+    assert main(["capture", "--sim", "--scene", str(path), "--plan", str(plan), *d]) == 0
+    assert main(["process", *d]) == 0
+    c = scene.camera
+    cam = CameraModel(c.K, c.dist, (c.width, c.height), c.R, c.t)
+    cal = root / name / "calibration"
+    write_json(cal / "camera.json", camera_doc(cam, pose_source="truth"))
+    write_json(cal / "probes.json", {"format": "rig-probes/1",
+               "chrome_ball": {"center_m": list(scene.chrome_center),
+                               "radius_m": scene.chrome_radius},
+               "diffuse_ball": {"center_m": list(scene.diffuse_center),
+                                "radius_m": scene.diffuse_radius,
+                                "albedo": scene.diffuse_albedo[0]}})  # fmt: skip
+    return scene, root, name
+
+
+@pytest.fixture(scope="module")
+def sessions(tmp_path_factory):
+    """{shift px: (scene, sessions root, name, probe.json, environment)} at two pixel phases."""
+    tmp = tmp_path_factory.mktemp("probe")
     out = {}
     for shift in (0, 1):
-        path, scene = strip_scene(tmp, shift)
-        name = f"s{shift}"
-        d = ["--session", name, "--sessions-dir", str(root), "--no-progress"]
-        assert main(["capture", "--sim", "--scene", str(path), "--plan", str(plan), *d]) == 0
-        assert main(["process", *d]) == 0
-        c = scene.camera
-        cam = CameraModel(c.K, c.dist, (c.width, c.height), c.R, c.t)
-        cal = root / name / "calibration"
-        write_json(cal / "camera.json", camera_doc(cam, pose_source="truth"))
-        for ball in ("chrome", "diffuse"):  # probes.json as `rig calibrate lights` writes it
-            centre = getattr(scene, f"{ball}_center")
-            assert sphere_from_truth(centre, getattr(scene, f"{ball}_radius"), cam).pixels()[0].size
-        write_json(cal / "probes.json", {"format": "rig-probes/1",
-                   "chrome_ball": {"center_m": list(scene.chrome_center),
-                                   "radius_m": scene.chrome_radius},
-                   "diffuse_ball": {"center_m": list(scene.diffuse_center),
-                                    "radius_m": scene.diffuse_radius,
-                                    "albedo": scene.diffuse_albedo[0]}})  # fmt: skip
+        scene, root, name = strip_session(tmp, shift)
         out[shift] = (scene, root, name, *calibrate_probe(root, name)[:2])
     return out
 
@@ -268,3 +273,23 @@ def test_diffuse_ball_solves_the_source_power_in_closed_form():
     fixed, check = check_with_diffuse(found, back, y_back, albedo)
     assert not check.constrained.any() and fixed.sources[0].from_diffuse is None
     np.testing.assert_array_equal(fixed.sources[0].power, src.from_map)
+
+
+def test_a_dim_chrome_ball_is_caught_and_corrected_by_its_reflectance(tmp_path, capsys):
+    """A ball of reflectance 0.8 calibrated as a perfect mirror: the diffuse ball sees more light
+    than the map holds and the report says to check chrome_reflectance; set to 0.8 in rig.toml,
+    the map and the sun's power are right again."""
+    scene, root, name = strip_session(tmp_path, 0, chrome_reflectance=0.8)
+    capsys.readouterr()
+    doc, _, _ = calibrate_probe(root, name)
+    assert doc["quality"] == "POOR"
+    assert any("check [probes] chrome_reflectance" in a for a in doc["advice"])
+    # the map is 0.8 x too dark: the ball sees ~1 / 0.8 of its light (measured 1.28-1.32)
+    assert min(doc["diffuse_check"]["rest_scale"]) > 1 + MAX_REST_SCALE_DEVIATION
+    assert "quality: POOR" in capsys.readouterr().out
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text("[probes]\nchrome_reflectance = 0.8\n")
+    doc, _, _ = calibrate_probe(root, name, cfg)
+    assert doc["quality"] == "GOOD", doc["advice"]
+    err, _ = _errors(scene, doc)
+    assert np.abs(err).max() <= SOURCE_BOUND, err

@@ -35,6 +35,11 @@ from rig.commands import sessions_dir
 from rig.errors import CalibrationError, ConfigError
 
 STEPS = ("camera", "turntable", "lights", "probe", "normals")
+#: The diffuse ball's factor on the probe map's light (compact sources aside) may differ from 1
+#: by this much before the report blames the chrome reflectance: on the default session it reads
+#: 1.03-1.06 through the sensor (0.3 deg of demosaic error in the sun's direction moves it), 1.00
+#: on the true map; a ball of reflectance 0.8 calibrated as 1.0 reads ~0.8.
+MAX_REST_SCALE_DEVIATION = 0.12
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -498,9 +503,16 @@ def step_probe(ctx: _Ctx) -> list[str]:
         lines.append(
             f"  diffuse ball check ({check.n_pixels} px): relative RMS "
             f"{_pct(check.residual_before, '')} % with the chrome ball's source powers, "
-            f"{_pct(check.residual_after, '')} % with the "
-            f"diffuse ball's; rest of the map x {_rgb(check.rest_scale, '.3f')} (should read 1)"
+            f"{_pct(check.residual_after, '')} % with the diffuse ball's; rest of the map x "
+            f"{_rgb(check.rest_scale, '.3f')} by the diffuse ball (diagnostic: 1 within ~5%)"
         )
+        if np.any(np.abs(check.rest_scale - 1) > MAX_REST_SCALE_DEVIATION):
+            advice.append(
+                f"the diffuse ball sees {_rgb(check.rest_scale, '.2f')} x the light the probe map "
+                f"holds (apart from its compact sources): check [probes] chrome_reflectance (now "
+                f"{_rgb(refl, '.3f')}; the map is the ball's image divided by it) and the "
+                "diffuse ball's albedo"
+            )
         if check.residual_after.max() > 0.05:
             advice.append(
                 f"the diffuse ball is not explained by the probe map ("
