@@ -380,7 +380,8 @@ def probe_rows(args, scene, sim, pr, ortho, rows) -> None:
     fixed, check = check_with_diffuse(found, n, v, scene.diffuse_albedo)
     after = fixed.environment()
     # the same map from the pre-sensor radiance (what this bench measured before)
-    rad = frames(sim, [state], args.cache, "environment")[0].astype(float) @ M.T
+    rad = frames(sim, [state], args.cache, f"environment-{scene.environment['name']}")[0]
+    rad = rad.astype(float) @ M.T
     pe_rad = probe_to_environment([ProbeView(rad, pr.chrome)], height=H)
     found_rad = find_compact_sources(pe_rad.environment, pe_rad.coverage)
 
@@ -618,12 +619,17 @@ def main(argv=None) -> int:
         help="scratch folder of the chain",
     )
     ap.add_argument("--only-chain", action="store_true", help="skip the per-step figures")
+    ap.add_argument("--environment", choices=sorted(PRESETS),
+                    help="the scene's environment preset (default: the scene's, sunny)")  # fmt: skip
     ap.add_argument("--only-probe", action="store_true",
                     help="stop after the probe rows (no photometric stereo)")  # fmt: skip
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", UserWarning)  # the orthographic baselines warn, by design
 
     scene = load_scene(None)
+    if args.environment:
+        scene = dataclasses.replace(scene, environment={**scene.environment,
+                                                        "name": args.environment})  # fmt: skip
     cfg = load_config(None)
     nominal = np.asarray(cfg.lightstage.positions_m, float)
     K = len(nominal)

@@ -246,6 +246,36 @@ def test_a_wide_bright_region_is_not_a_compact_source():
     assert find_compact_sources(dim).sources == ()
 
 
+LAMP_DIR = np.array([-0.6, 0.2, 0.75]) / np.linalg.norm([-0.6, 0.2, 0.75])
+LAMP_E = np.array([150.0, 130.0, 90.0])
+
+
+def test_a_sun_and_a_lamp_are_both_recovered():
+    sun = smeared_source_map(64, SUN_DIR, SUN_E, 3.0, SKY)
+    lamp = smeared_source_map(64, LAMP_DIR, LAMP_E, 2.0, 0 * SKY)
+    found = find_compact_sources(Environment(sun.radiance + lamp.radiance))
+    assert len(found.sources) == 2  # brightest first
+    # measured: 5e-5 and 1e-3 deg, powers within 5e-6 (the tail outside each footprint)
+    assert angular_error_deg(found.sources[0].direction, SUN_DIR) < 0.005
+    assert angular_error_deg(found.sources[1].direction, LAMP_DIR) < 0.005
+    np.testing.assert_allclose(found.sources[0].from_map, SUN_E, rtol=1e-5)
+    np.testing.assert_allclose(found.sources[1].from_map, LAMP_E, rtol=1e-5)
+    # the diffuse ball measures both at once
+    rng = np.random.default_rng(2)
+    n = rng.normal(size=(3000, 3))
+    n = n[n[:, 2] > 0.1] / np.linalg.norm(n[n[:, 2] > 0.1], axis=1, keepdims=True)
+    a = np.array([0.8, 0.8, 0.8])
+    y = render(Lambert(albedo=tuple(a)), n, found.rest) + a / np.pi * (
+        np.clip(n @ SUN_DIR, 0, None)[:, None] * SUN_E + np.clip(n @ LAMP_DIR, 0, None)[:, None]
+        * LAMP_E
+    )  # fmt: skip
+    fixed, check = check_with_diffuse(found, n, y, a)
+    # the solve uses the found directions (measured within 3e-6 of the true powers)
+    np.testing.assert_allclose(fixed.sources[0].power, SUN_E, rtol=1e-5)
+    np.testing.assert_allclose(fixed.sources[1].power, LAMP_E, rtol=1e-5)
+    assert check.constrained.all()
+
+
 def test_diffuse_ball_solves_the_source_power_in_closed_form():
     """A Lambertian ball under a uniform sky L0 and a point source E at s has radiance
     a / pi (pi L0 + E max(0, n . s)); the map's own (wrong) power is replaced by E."""
