@@ -428,6 +428,14 @@ def probe_rows(args, scene, sim, pr, ortho, rows) -> None:
         rows.append((f"probe [{label}]: texels seen, > {fp_deg:.0f} deg from the sun (%)",
                      f"median {100 * med:.2f}, mean {100 * mean:.2f}", "<= 5",
                      "off the horizon row; the footprint of the lens/demosaic smear left out"))  # fmt: skip
+        # at 16 x 32 (the simulator's shading resolution) the footprint is a few texels: compared
+        # there, the sun's region counts too (a constant map downsamples to itself only to
+        # quadrature accuracy, ~0.5% at 16 rows: texels the ball saw whole)
+        cov16 = Environment(seen.astype(float)[..., None]).downsample(16).radiance[..., 0] > 0.98
+        r16 = np.abs(env.downsample(16).radiance / truth_full.downsample(16).radiance - 1)
+        rows.append((f"probe [{label}]: 16x32 texels seen whole, sun included (%)",
+                     f"mean {100 * np.mean(r16[cov16]):.2f}, max {100 * np.max(r16[cov16]):.2f}",
+                     "", ""))  # fmt: skip
         rend = render_errors(env, truth_full)
         rows.append((f"probe [{label}]: render rel. RMSE vs true map (%)",
                      ", ".join(f"{k} {100 * e:.2f}" for k, e in rend.items()), "",

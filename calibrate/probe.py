@@ -282,7 +282,8 @@ _LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 class CompactSource:
     """A light smaller than the probe resolves (the sun, a lamp), taken out of the map.
 
-    ``direction`` (3,) world unit vector (the centroid of its excess); ``power`` (C,) its
+    ``direction`` (3,) world unit vector (``direction_from_map``, the centroid of its excess,
+    or where the diffuse ball puts it); ``power`` (C,) its
     sum of L dw (the map's units x sr: the irradiance it gives a surface facing it), the one the
     map is rebuilt with: ``from_diffuse`` when the diffuse ball measured it, else ``from_map``
     (the excess over ``background`` (C,) integrated over the cap of ``footprint_deg``, where the
@@ -296,11 +297,13 @@ class CompactSource:
     footprint_deg: float
     spread_deg: float
     background: np.ndarray
+    direction_from_map: np.ndarray
 
     def to_dict(self) -> dict:
         d = self.direction
         return {
             "direction": d.tolist(),
+            "direction_from_map": self.direction_from_map.tolist(),
             "elevation_deg": float(np.degrees(np.arcsin(np.clip(d[1], -1, 1)))),
             "azimuth_deg": float(np.degrees(np.arctan2(d[0], d[2]))),
             "power": self.power.tolist(),
@@ -421,7 +424,7 @@ def find_compact_sources(
         power = exc.sum(axis=0)
         work[cap] = b
         replaced |= cap
-        sources.append(CompactSource(cen, power, power, None, float(r + texel), spread, b))
+        sources.append(CompactSource(cen, power, power, None, float(r + texel), spread, b, cen))
     rest = Environment(work.reshape(env.radiance.shape))
     return CompactSources(rest, tuple(sources), replaced.reshape(env.height, env.width))
 
@@ -435,7 +438,8 @@ class DiffuseCheck:
     sources' powers as the map measured them and as solved from the ball; ``constrained`` (K,)
     bool: sources the ball's visible side faces enough to measure; ``rest_scale`` (C,): the
     factor the ball would put on the rest of the map (a diagnostic of the chrome reflectance and
-    the diffuse albedo; it should read 1.00); ``n_pixels`` used.
+    the diffuse albedo; it should read 1.00, and reads 1.00-1.01 through the sensor on the
+    default session); ``n_pixels`` used.
     """
 
     residual_before: np.ndarray
@@ -463,16 +467,23 @@ def check_with_diffuse(
     normals: np.ndarray,
     values: np.ndarray,
     albedo: float | Sequence[float],
+    *,
+    refine_directions: bool = True,
 ) -> tuple[CompactSources, DiffuseCheck]:
-    """Solve the compact sources' powers from a Lambertian ball lit by the same map.
+    """Solve the compact sources' powers (and directions) from a Lambertian ball lit by the
+    same map.
 
     The ball's radiance is ``albedo / pi (sum_d L_rest(d) max(0, n . d) dw + sum_k E_k max(0,
     n . s_k))``: linear in the powers E_k (C,), solved per channel by non-negative least squares
-    over the ball's pixels (normals (P, 3) world, values (P, C), in the map's units). Sources the
-    ball hardly faces (< ``MIN_LIT_FRACTION`` of its pixels) keep the map's power. Returns the
-    sources with ``from_diffuse`` and ``power`` set, and the check.
+    over the ball's pixels (normals (P, 3) world, values (P, C), in the map's units). With
+    ``refine_directions`` the directions s_k move too (variable projection: two tangent angles
+    per source by least squares, the powers solved inside, within the source's footprint): the
+    ball's shading places a sun that demosaicing moved on the chrome ball (0.28 -> 0.05 deg on
+    the default session). Sources the ball hardly faces (< ``MIN_LIT_FRACTION`` of its pixels)
+    keep the map's power and direction. Returns the sources with ``from_diffuse``, ``power``
+    and ``direction`` set, and the check.
     """
-    from scipy.optimize import nnls
+    from scipy.optimize import least_squares, nnls
 
     from reconstruct.brdf import Lambert
     from reconstruct.render import render
@@ -490,10 +501,42 @@ def check_with_diffuse(
         raise CalibrationError(f"probe: diffuse albedo {a.tolist()} must be > 0 per channel")
     base = render(Lambert(albedo=tuple(np.broadcast_to(a, (3,)))), n, found.rest)[:, :nc]
     K = len(found.sources)
-    dirs = np.array([s.direction for s in found.sources]).reshape(K, 3)
-    G = np.clip(n @ dirs.T, 0.0, None) / np.pi  # (P, K), times the albedo per channel
+    dirs_map = np.array([s.direction for s in found.sources]).reshape(K, 3)
     E_map = np.array([s.from_map for s in found.sources]).reshape(K, nc)
-    con = (G > 0).mean(axis=0) >= MIN_LIT_FRACTION
+
+    def shading(dirs):
+        return np.clip(n @ dirs.T, 0.0, None) / np.pi  # (P, K), times the albedo per channel
+
+    G_map = shading(dirs_map)
+    con = (G_map > 0).mean(axis=0) >= MIN_LIT_FRACTION
+    dirs = dirs_map.copy()
+    if refine_directions and con.any():
+        idx = np.flatnonzero(con)
+        frames = []
+        for k in idx:
+            t1 = np.cross(dirs_map[k], [0.0, 1.0, 0.0] if abs(dirs_map[k, 1]) < 0.9 else [1, 0, 0])
+            t1 /= np.linalg.norm(t1)
+            frames.append((t1, np.cross(dirs_map[k], t1)))
+        fixed = base + a * (G_map[:, ~con] @ E_map[~con])
+
+        def moved(p):
+            out = dirs_map.copy()
+            for j, k in enumerate(idx):
+                d = dirs_map[k] + p[2 * j] * frames[j][0] + p[2 * j + 1] * frames[j][1]
+                out[k] = d / np.linalg.norm(d)
+            return out
+
+        def misfit(p):
+            A = shading(moved(p))[:, con]
+            r = [A @ np.linalg.lstsq(a[c] * A, y[:, c] - fixed[:, c], rcond=None)[0] * a[c]
+                 + fixed[:, c] - y[:, c] for c in range(nc)]  # fmt: skip
+            return np.concatenate(r)
+
+        reach = np.tan(np.radians([found.sources[k].footprint_deg for k in idx for _ in (0, 1)]))
+        sol = least_squares(misfit, np.zeros(2 * len(idx)), bounds=(-reach, reach),
+                            x_scale=np.full(2 * len(idx), 0.005))  # fmt: skip
+        dirs = moved(sol.x)
+    G = shading(dirs)
     E = E_map.copy()
     rest_scale = np.ones(nc)
     for c in range(nc):
@@ -504,15 +547,15 @@ def check_with_diffuse(
         rest_scale[c] = np.linalg.lstsq(A, y[:, c] - a[c] * G[:, ~con] @ E_map[~con, c],
                                         rcond=None)[0][0]  # fmt: skip
 
-    def residual(power):
+    def residual(G, power):
         pred = base + a * (G @ power)
         return np.sqrt(np.sum((pred - y) ** 2, axis=0) / np.maximum(np.sum(y**2, axis=0), 1e-300))
 
     sources = tuple(
-        dataclasses.replace(s, power=E[k], from_diffuse=E[k] if con[k] else None)
+        dataclasses.replace(s, power=E[k], direction=dirs[k], from_diffuse=E[k] if con[k] else None)
         for k, s in enumerate(found.sources)
     )
-    check = DiffuseCheck(residual(E_map), residual(E), con, rest_scale, len(n))
+    check = DiffuseCheck(residual(G_map, E_map), residual(G, E), con, rest_scale, len(n))
     return dataclasses.replace(found, sources=sources), check
 
 

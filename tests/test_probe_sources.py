@@ -33,18 +33,21 @@ from reconstruct.envmap import Environment, latlong_directions, latlong_solid_an
 from reconstruct.render import render
 from rig.cli import main
 from rig.commands.calibrate import MAX_REST_SCALE_DEVIATION
-from sim.environments import PRESETS, make_environment
+from sim.environments import PRESETS, features, make_environment
 from sim.scene import load_scene
 from sim.sensor import SensorModel, srgb_to_xyz_matrix
 
 #: Bound on the compact source's colour and power error per channel. Measured on these frames
-#: (against the disc and the aureole inside the footprint): +0.12 / +0.18 / +0.02% and +0.03 /
-#: -0.03 / -0.10% at the two pixel phases, where the chrome ball alone is off by +8.3 / +2.4 /
+#: (against the disc and the aureole inside the footprint): -0.28 / -0.23 / -0.38% and -0.12 /
+#: -0.18 / -0.26% at the two pixel phases, where the chrome ball alone is off by +8.3 / +2.4 /
 #: -7.8% and -4.4 / -1.0 / +2.9% (the issue's +7.0 / +2.2 / -7.8% on the default session).
 SOURCE_BOUND = 0.005
-#: Bound on the diffuse ball's relative RMS residual with the corrected powers (measured 0.7-1.1%;
-#: 2.5-7.4% with the chrome ball's powers).
+#: Bound on the diffuse ball's relative RMS residual with the corrected powers (measured 0.7-1.0%;
+#: 1.1-7.4% with the chrome ball's powers).
 RESIDUAL_BOUND = 0.015
+#: Bound on the sun's direction (deg): measured 0.06 from the diffuse ball, 0.28-0.30 from the
+#: chrome ball alone (demosaicing moves its centroid).
+DIRECTION_BOUND_DEG = 0.12
 X0, Y0, WIDTH, HEIGHT = 90, 330, 620, 120  # the strip of the default 800 x 600 image
 ENV_EXPOSURES = "[0.004, 0.0005, 0.0000625, 0.0000078125, 0.0000009765625]"  # the default plan's
 
@@ -159,6 +162,9 @@ def test_sun_colour_and_power_from_the_diffuse_ball(sessions):
     near = e.directions @ np.asarray(src["direction"]) > np.cos(np.radians(src["footprint_deg"]))
     assert np.all(e.weighted[near].sum(axis=0) >= 0.99 * np.asarray(src["power"]))
     assert doc["space"] == "ACEScg" and doc["chrome_reflectance"] == [1.0, 1.0, 1.0]
+    sun = features(scene.environment["name"], seed=int(scene.environment["seed"])).sun
+    assert angular_error_deg(np.asarray(src["direction"]), sun) <= DIRECTION_BOUND_DEG
+    assert angular_error_deg(np.asarray(src["direction_from_map"]), sun) > DIRECTION_BOUND_DEG
 
 
 def test_one_pixel_shift_does_not_flip_the_colour(sessions):

@@ -36,9 +36,9 @@ from rig.errors import CalibrationError, ConfigError
 
 STEPS = ("camera", "turntable", "lights", "probe", "normals")
 #: The diffuse ball's factor on the probe map's light (compact sources aside) may differ from 1
-#: by this much before the report blames the chrome reflectance: on the default session it reads
-#: 1.03-1.06 through the sensor (0.3 deg of demosaic error in the sun's direction moves it), 1.00
-#: on the true map; a ball of reflectance 0.8 calibrated as 1.0 reads ~0.8.
+#: by this much before the report blames the chrome reflectance: through the sensor it reads
+#: 1.00-1.01 on the default session's geometry (1.00 on the true map); a ball of reflectance 0.8
+#: calibrated as a perfect mirror reads ~1.25-1.3.
 MAX_REST_SCALE_DEVIATION = 0.12
 
 
@@ -480,9 +480,11 @@ def step_probe(ctx: _Ctx) -> list[str]:
         )
         if src.from_diffuse is not None:
             ratio = src.from_map / np.maximum(src.from_diffuse, 1e-300) - 1
+            moved = np.degrees(np.arccos(np.clip(src.direction @ src.direction_from_map, -1, 1)))
             lines.append(
                 f"    from the chrome ball {_rgb(src.from_map)}, from the diffuse ball "
-                f"{_rgb(src.from_diffuse)} (chrome / diffuse {_pct(ratio)} %)"
+                f"{_rgb(src.from_diffuse)} (chrome / diffuse {_pct(ratio)} %; direction "
+                f"{moved:.2f} deg from the chrome ball's)"
             )
             if np.max(np.abs(ratio)) > 0.25:
                 advice.append(
@@ -504,7 +506,7 @@ def step_probe(ctx: _Ctx) -> list[str]:
             f"  diffuse ball check ({check.n_pixels} px): relative RMS "
             f"{_pct(check.residual_before, '')} % with the chrome ball's source powers, "
             f"{_pct(check.residual_after, '')} % with the diffuse ball's; rest of the map x "
-            f"{_rgb(check.rest_scale, '.3f')} by the diffuse ball (diagnostic: 1 within ~5%)"
+            f"{_rgb(check.rest_scale, '.3f')} by the diffuse ball (diagnostic, ~1)"
         )
         if np.any(np.abs(check.rest_scale - 1) > MAX_REST_SCALE_DEVIATION):
             advice.append(
