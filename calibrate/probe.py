@@ -438,8 +438,9 @@ class DiffuseCheck:
     sources' powers as the map measured them and as solved from the ball; ``constrained`` (K,)
     bool: sources the ball's visible side faces enough to measure; ``rest_scale`` (C,): the
     factor the ball would put on the rest of the map (a diagnostic of the chrome reflectance and
-    the diffuse albedo; it should read 1.00, and reads 1.00-1.01 through the sensor on the
-    default session); ``n_pixels`` used.
+    the diffuse albedo, fitted with the directions: it should read 1.00, reads 1.00-1.02 through
+    the sensor on the default session and 1.26 for a ball of reflectance 0.8 calibrated as 1);
+    ``n_pixels`` used.
     """
 
     residual_before: np.ndarray
@@ -478,8 +479,9 @@ def check_with_diffuse(
     over the ball's pixels (normals (P, 3) world, values (P, C), in the map's units). With
     ``refine_directions`` the directions s_k move too (variable projection: two tangent angles
     per source by least squares, the powers solved inside, within the source's footprint): the
-    ball's shading places a sun that demosaicing moved on the chrome ball (0.28 -> 0.05 deg on
-    the default session). Sources the ball hardly faces (< ``MIN_LIT_FRACTION`` of its pixels)
+    ball's shading places a sun that demosaicing moved on the chrome ball (0.28 -> 0.02 deg on
+    a strip of the default scene), with the rest of the map's scale free so that a wrong chrome
+    reflectance does not pull them. Sources the ball hardly faces (< ``MIN_LIT_FRACTION`` of its pixels)
     keep the map's power and direction. Returns the sources with ``from_diffuse``, ``power``
     and ``direction`` set, and the check.
     """
@@ -527,9 +529,14 @@ def check_with_diffuse(
             return out
 
         def misfit(p):
-            A = shading(moved(p))[:, con]
-            r = [A @ np.linalg.lstsq(a[c] * A, y[:, c] - fixed[:, c], rcond=None)[0] * a[c]
-                 + fixed[:, c] - y[:, c] for c in range(nc)]  # fmt: skip
+            # the rest of the map's scale is free here, so a wrong chrome reflectance does not
+            # pull the directions (it shows in rest_scale instead)
+            G_con = shading(moved(p))[:, con]
+            r = []
+            for c in range(nc):
+                A = np.column_stack([base[:, c], a[c] * G_con])
+                t = y[:, c] - fixed[:, c] + base[:, c]
+                r.append(A @ np.linalg.lstsq(A, t, rcond=None)[0] - t)
             return np.concatenate(r)
 
         reach = np.tan(np.radians([found.sources[k].footprint_deg for k in idx for _ in (0, 1)]))

@@ -38,16 +38,16 @@ from sim.scene import load_scene
 from sim.sensor import SensorModel, srgb_to_xyz_matrix
 
 #: Bound on the compact source's colour and power error per channel. Measured on these frames
-#: (against the disc and the aureole inside the footprint): -0.28 / -0.23 / -0.38% and -0.12 /
-#: -0.18 / -0.26% at the two pixel phases, where the chrome ball alone is off by +8.3 / +2.4 /
+#: (against the disc and the aureole inside the footprint): -0.23 / -0.17 / -0.32% and -0.06 /
+#: -0.12 / -0.19% at the two pixel phases, where the chrome ball alone is off by +8.3 / +2.4 /
 #: -7.8% and -4.4 / -1.0 / +2.9% (the issue's +7.0 / +2.2 / -7.8% on the default session).
 SOURCE_BOUND = 0.005
 #: Bound on the diffuse ball's relative RMS residual with the corrected powers (measured 0.7-1.0%;
 #: 1.1-7.4% with the chrome ball's powers).
 RESIDUAL_BOUND = 0.015
-#: Bound on the sun's direction (deg): measured 0.06 from the diffuse ball, 0.28-0.30 from the
-#: chrome ball alone (demosaicing moves its centroid).
-DIRECTION_BOUND_DEG = 0.12
+#: Bound on the sun's direction (deg): measured 0.017-0.021 from the diffuse ball, 0.28-0.30
+#: from the chrome ball alone (demosaicing moves its centroid).
+DIRECTION_BOUND_DEG = 0.05
 X0, Y0, WIDTH, HEIGHT = 90, 330, 620, 120  # the strip of the default 800 x 600 image
 ENV_EXPOSURES = "[0.004, 0.0005, 0.0000625, 0.0000078125, 0.0000009765625]"  # the default plan's
 
@@ -320,7 +320,8 @@ def test_a_dim_chrome_ball_is_caught_and_corrected_by_its_reflectance(tmp_path, 
     doc, _, _ = calibrate_probe(root, name)
     assert doc["quality"] == "POOR"
     assert any("check [probes] chrome_reflectance" in a for a in doc["advice"])
-    # the map is 0.8 x too dark: the ball sees ~1 / 0.8 of its light (measured 1.28-1.32)
+    # the map is 0.8 x too dark: the ball sees ~1 / 0.8 of its light (measured 1.26-1.27)
+    np.testing.assert_allclose(doc["diffuse_check"]["rest_scale"], 1 / 0.8, rtol=0.03)
     assert min(doc["diffuse_check"]["rest_scale"]) > 1 + MAX_REST_SCALE_DEVIATION
     assert "quality: POOR" in capsys.readouterr().out
     cfg = tmp_path / "rig.toml"

@@ -37,9 +37,9 @@ from rig.errors import CalibrationError, ConfigError
 STEPS = ("camera", "turntable", "lights", "probe", "normals")
 #: The diffuse ball's factor on the probe map's light (compact sources aside) may differ from 1
 #: by this much before the report blames the chrome reflectance: through the sensor it reads
-#: 1.00-1.01 on the default session's geometry (1.00 on the true map); a ball of reflectance 0.8
-#: calibrated as a perfect mirror reads ~1.25-1.3.
-MAX_REST_SCALE_DEVIATION = 0.12
+#: 1.00-1.02 on the default session's geometry (1.00 on the true map); a ball of reflectance 0.8
+#: calibrated as a perfect mirror reads 1.26-1.27 (1 / 0.8 = 1.25).
+MAX_REST_SCALE_DEVIATION = 0.1
 
 
 def register(sub: argparse._SubParsersAction) -> None:
