@@ -11,6 +11,13 @@ Views are merged with weights n . v (a grazing view of the ball stretches the ma
 rim), after removing each view's blind cone (texels within ``rim_cos`` of grazing) and the cone
 around the direction back toward the camera (the camera's own reflection). Texels no view sees
 are filled from their neighbours and reported in ``coverage``.
+
+Compact sources (the sun, a lamp) are smaller than a pixel of the ball: the lens and the
+demosaic smear them over ~15 deg of map and, below the 2-px Bayer period, alias their colour by
+several percent (the sign flips with a one-pixel shift). `find_compact_sources` takes each out of
+the map with its power integrated over that footprint; `check_with_diffuse` solves their powers
+and directions from a Lambertian ball in the same frame (its image is the map convolved with the
+clamped cosine, linear in the powers), and `CompactSources.environment` puts them back compact.
 """
 
 from __future__ import annotations

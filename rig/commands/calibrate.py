@@ -518,7 +518,8 @@ def step_probe(ctx: _Ctx) -> list[str]:
         if check.residual_after.max() > 0.05:
             advice.append(
                 f"the diffuse ball is not explained by the probe map ("
-                f"{_pct(check.residual_after, '')} % RMS): check [probes] chrome_reflectance, the diffuse albedo and saturation"
+                f"{_pct(check.residual_after, '')} % RMS): check [probes] chrome_reflectance, "
+                "the diffuse albedo and saturation"
             )
     elif found.sources:
         lines.append("  no diffuse ball in probes.json: source powers not checked")
