@@ -462,7 +462,10 @@ def step_probe(ctx: _Ctx) -> list[str]:
     check = None
     if diffuse is not None and found.sources:
         n, v = diffuse_ball_samples(img, diffuse)
-        found, check = check_with_diffuse(found, n, v, albedo)
+        try:
+            found, check = check_with_diffuse(found, n, v, albedo)
+        except CalibrationError as exc:  # the map stands; the report says why it is unchecked
+            advice.append(f"compact sources not checked on the diffuse ball: {exc}")
     env = found.environment()
     lines = [
         f"probe: environment {env.height}x{env.width} from {e['group']}",
