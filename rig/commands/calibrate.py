@@ -24,6 +24,7 @@ the bench configuration (--config, default bench otherwise).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from dataclasses import dataclass
@@ -528,7 +529,8 @@ def step_probe(ctx: _Ctx) -> list[str]:
         lines.append("  no diffuse ball in probes.json: source powers not checked")
     lines += [f"  power (sum L dw) {np.round(env.power(), 4).tolist()}", _verdict(advice)]
     feats = np.array([s.direction for s in found.sources]).reshape(-1, 3)
-    plot_probe(pe, ctx.calib / "probe.png", feats if len(feats) else None)
+    shown = dataclasses.replace(pe, environment=env)  # the map as written
+    plot_probe(shown, ctx.calib / "probe.png", feats if len(feats) else None)
     ctx.commit("probe.png", "report")
     meta = {"rig:source": json.dumps(e["group"]), "rig:coverage": repr(pe.coverage_fraction),
             "rig:orientation": "mitsuba-envmap (DESIGN.md section 2)",
