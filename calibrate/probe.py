@@ -373,9 +373,9 @@ def find_compact_sources(
     """Compact bright sources of a probe map, brightest first, and the map without them.
 
     From the brightest seen texel (``coverage`` (H, W) bool, default all) above ``contrast``
-    times the median luminance, a cap grows one texel at a time until its outer ring is within
-    ``tail`` of the peak's excess over the local background (the median of the next 5 deg);
-    one texel more is the footprint. The power is the excess integrated over it (whole Bayer
+    times the median luminance, a cap grows half a texel at a time until its outer one-texel ring
+    is within ``tail`` of the peak's excess over the local background (the median of the next
+    5 deg); one texel more is the footprint. The power is the excess integrated over it (whole Bayer
     periods and the whole lens smear, so demosaicing does not bias it the way a peak texel
     is biased), the direction its centroid. A region wider than ``max_spread_deg`` is resolved:
     it stays in the map and the search goes on past it.
@@ -418,6 +418,9 @@ def find_compact_sources(
         b = background(r + texel)
         exc = (work[cap] - b) * dw[cap, None]
         wl = np.clip(_lum(exc), 0, None)
+        blocked |= cap
+        if wl.sum() <= 0:  # no excess over its surroundings (next to a brighter resolved region)
+            continue
         cen = (d[cap] * wl[:, None]).sum(axis=0)
         cen /= np.linalg.norm(cen)
         spread = float(
@@ -425,7 +428,6 @@ def find_compact_sources(
                 np.sum(wl * np.degrees(np.arccos(np.clip(d[cap] @ cen, -1, 1))) ** 2) / wl.sum()
             )
         )
-        blocked |= cap
         if r >= max_footprint_deg or spread > max_spread_deg:
             continue  # resolved: leave it in the map
         power = exc.sum(axis=0)
