@@ -28,6 +28,7 @@ from calibrate.io import camera_doc, write_json
 from calibrate.probe import SOURCE_TAIL
 from capture.colour import camera_to_rgb_matrix
 from capture.exr import read_exr
+from capture.plan import load_plan
 from reconstruct.brdf import Lambert
 from reconstruct.envmap import Environment, latlong_directions, latlong_solid_angles
 from reconstruct.render import render
@@ -49,7 +50,8 @@ RESIDUAL_BOUND = 0.015
 #: from the chrome ball alone (demosaicing moves its centroid).
 DIRECTION_BOUND_DEG = 0.05
 X0, Y0, WIDTH, HEIGHT = 90, 330, 620, 120  # the strip of the default 800 x 600 image
-ENV_EXPOSURES = "[0.004, 0.0005, 0.0000625, 0.0000078125, 0.0000009765625]"  # the default plan's
+#: the default plan's environment bracket (s)
+ENV_EXPOSURES = next(b for b in load_plan(None).blocks if b.name == "environment").exposures_s
 
 
 def strip_scene(tmp_path, shift_px: int, chrome_reflectance: float = 1.0):
@@ -111,7 +113,7 @@ def strip_session(tmp, shift_px: int, chrome_reflectance: float = 1.0):
     root = tmp / "sessions"
     plan = tmp / "plan.toml"
     plan.write_text(f'[[block]]\nname = "environment"\nlights = ["environment"]\n'
-                    f"exposures_s = {ENV_EXPOSURES}\n")  # fmt: skip
+                    f"exposures_s = {list(ENV_EXPOSURES)}\n")  # fmt: skip
     path, scene = strip_scene(tmp, shift_px, chrome_reflectance)
     name = f"s{shift_px}-{chrome_reflectance}"
     d = ["--session", name, "--sessions-dir", str(root), "--no-progress"]
