@@ -10,7 +10,9 @@ PNG and its files into ``calibration/``, atomically and only on success, and jou
              (world -> camera) written into camera.json
 - lights:    single-LED frames ("led:K") -> lights.json, probes.json (chrome and diffuse balls:
              the diffuse ball's outline, the chrome ball from its LED highlights)
-- probe:     environment frames + the chrome ball -> environment.exr (lat-long, DESIGN.md)
+- probe:     environment frames + the chrome ball -> environment.exr (lat-long, DESIGN.md;
+             compact sources such as the sun measured and checked on the diffuse ball) and
+             probe.json (chrome reflectance from rig.toml [probes], the sources, the check)
 - normals:   the object at each turntable angle: sphere outline or photometric stereo ->
              normals.exr (first angle) and normals-a<angle>.exr (world normals, 0 outside)
 
@@ -22,6 +24,7 @@ the bench configuration (--config, default bench otherwise).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from dataclasses import dataclass
@@ -38,6 +41,11 @@ STEPS = ("camera", "turntable", "lights", "probe", "normals")
 #: (noise and demosaicing), the default 10 x 7.5 x 6.5 cm ellipsoid to 1.72 px; sphere normals
 #: are exact while photometric stereo on a glossy sphere is 1.5 deg off on average (4.5 deg p95)
 SPHERE_OUTLINE_PX = 0.5
+#: The diffuse ball's factor on the probe map's light (compact sources aside) may differ from 1
+#: by this much before the report blames the chrome reflectance: through the sensor it reads
+#: 1.00-1.02 on the default session's geometry (1.00 on the true map); a ball of reflectance 0.8
+#: calibrated as a perfect mirror reads 1.26-1.27 (1 / 0.8 = 1.25).
+MAX_REST_SCALE_DEVIATION = 0.1
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -386,20 +394,53 @@ def _hand_chrome(ctx, cam):
     return sphere_from_circle(cam, u, v, r, ctx.args.chrome_radius_m)
 
 
+def _probes_doc(ctx) -> dict:
+    from calibrate.io import read_json
+
+    return read_json(ctx.calib / "probes.json", "probes (run `rig calibrate lights` first)")
+
+
 def _chrome_from_probes(ctx, cam):
     from calibrate import sphere_from_truth
-    from calibrate.io import read_json
 
     hand = _hand_chrome(ctx, cam)
     if hand is not None:
         return hand
-    doc = read_json(ctx.calib / "probes.json", "probes (run `rig calibrate lights` first)")
-    c = doc["chrome_ball"]
+    c = _probes_doc(ctx)["chrome_ball"]
     return sphere_from_truth(np.asarray(c["center_m"], float), float(c["radius_m"]), cam)
 
 
+def _diffuse_from_probes(ctx, cam):
+    """The diffuse ball (SphereFit) and its albedo from probes.json, or (None, None)."""
+    from calibrate import sphere_from_truth
+
+    if not (ctx.calib / "probes.json").is_file():
+        return None, None
+    d = _probes_doc(ctx).get("diffuse_ball")
+    if not d:
+        return None, None
+    fit = sphere_from_truth(np.asarray(d["center_m"], float), float(d["radius_m"]), cam)
+    return fit, d.get("albedo", ctx.args.diffuse_albedo)
+
+
+def _pct(x, sign: str = "+") -> str:
+    return " / ".join(f"{100 * v:{sign}.1f}" for v in np.atleast_1d(x))
+
+
+def _rgb(x, fmt=".4g") -> str:
+    return "[" + ", ".join(f"{v:{fmt}}" for v in np.atleast_1d(x)) + "]"
+
+
 def step_probe(ctx: _Ctx) -> list[str]:
-    from calibrate import ProbeView, environment_features, probe_to_environment
+    from calibrate import (
+        ProbeView,
+        check_with_diffuse,
+        diffuse_ball_samples,
+        environment_features,
+        find_compact_sources,
+        probe_to_environment,
+    )
+    from calibrate.io import write_json
     from calibrate.plots import plot_probe
     from capture.exr import write_exr
 
@@ -407,6 +448,8 @@ def step_probe(ctx: _Ctx) -> list[str]:
     envs = _env_entries(ctx)
     if not envs:
         raise CalibrationError("probe: the session has no environment frames (pattern environment)")
+    cfg = _config(ctx.args)
+    refl = np.asarray(cfg.probes.chrome_reflectance, float)
     chrome = _chrome_from_probes(ctx, cam)
     # the balls do not move with the turntable: frames at other angles are the same view
     e = min(envs, key=lambda x: abs(float(x.get("angle_deg") or 0.0)))
@@ -416,30 +459,112 @@ def step_probe(ctx: _Ctx) -> list[str]:
     if vals.size == 0:
         raise CalibrationError("probe: the chrome ball is outside the frame")
     pe = probe_to_environment(
-        [ProbeView(img, chrome)], height=ctx.args.env_height,
+        [ProbeView(img, chrome)], height=ctx.args.env_height, reflectance=refl,
         camera_cone_deg=ctx.args.camera_cone_deg,
     )  # fmt: skip
     advice = pe.advice()
-    feats = environment_features(pe.environment)
-    sun = feats[0]
+    found = find_compact_sources(pe.environment, pe.coverage)
+    diffuse, albedo = _diffuse_from_probes(ctx, cam)
+    check = None
+    if diffuse is not None and found.sources:
+        n, v = diffuse_ball_samples(img, diffuse)
+        try:
+            found, check = check_with_diffuse(found, n, v, albedo)
+        except CalibrationError as exc:  # the map stands; the report says why it is unchecked
+            advice.append(f"compact sources not checked on the diffuse ball: {exc}")
+    env = found.environment()
     lines = [
-        f"probe: environment {pe.environment.height}x{pe.environment.width} from {e['group']}",
+        f"probe: environment {env.height}x{env.width} from {e['group']}",
         f"  the ball saw {100 * pe.coverage_fraction:.1f}% of the sphere ("
         f"{100 * pe.lit_fraction:.2f}% of the light on the surfaces in view; the rest is filled "
         "from neighbouring directions)",
-        "  brightest feature at "
-        f"elevation {np.degrees(np.arcsin(sun[1])):.2f} deg, azimuth "
-        f"{np.degrees(np.arctan2(sun[0], sun[2])):.2f} deg (from +Z toward +X)",
-        f"  power (sum L dw) {np.round(pe.environment.power(), 4).tolist()}",
-        _verdict(advice),
+        f"  chrome reflectance {_rgb(refl, '.3f')} ([probes] chrome_reflectance of {cfg.source})",
     ]
-    plot_probe(pe, ctx.calib / "probe.png", feats)
+    for k, src in enumerate(found.sources):
+        sd = src.to_dict()
+        lines.append(
+            f"  compact source {k + 1} at elevation {sd['elevation_deg']:.2f} deg, azimuth "
+            f"{sd['azimuth_deg']:.2f} deg (from +Z toward +X): power (sum L dw) "
+            f"{_rgb(src.power)}, smeared over {src.footprint_deg:.1f} deg of the map"
+        )
+        if src.from_diffuse is not None:
+            ratio = src.from_map / np.maximum(src.from_diffuse, 1e-300) - 1
+            moved = np.degrees(np.arccos(np.clip(src.direction @ src.direction_from_map, -1, 1)))
+            lines.append(
+                f"    from the chrome ball {_rgb(src.from_map)}, from the diffuse ball "
+                f"{_rgb(src.from_diffuse)} (chrome / diffuse {_pct(ratio)} %; direction "
+                f"{moved:.2f} deg from the chrome ball's)"
+            )
+            if np.max(np.abs(ratio)) > 0.25:
+                advice.append(
+                    f"the chrome and diffuse balls disagree on compact source {k + 1}'s power by "
+                    f"{_pct(ratio)} %: its image on the chrome ball may be saturated, or "
+                    "[probes] chrome_reflectance or the diffuse albedo is wrong"
+                )
+        else:
+            lines.append("    (power from the chrome ball only: the diffuse ball does not see it)")
+    if not found.sources:
+        top = environment_features(env)[0]
+        lines.append(
+            "  no compact bright source (sun, lamp); brightest feature at elevation "
+            f"{np.degrees(np.arcsin(top[1])):.2f} deg, azimuth "
+            f"{np.degrees(np.arctan2(top[0], top[2])):.2f} deg (from +Z toward +X)"
+        )
+    if check is not None:
+        lines.append(
+            f"  diffuse ball check ({check.n_pixels} px): relative RMS "
+            f"{_pct(check.residual_before, '')} % with the chrome ball's source powers, "
+            f"{_pct(check.residual_after, '')} % with the diffuse ball's; rest of the map x "
+            f"{_rgb(check.rest_scale, '.3f')} by the diffuse ball (diagnostic, ~1)"
+        )
+        if np.any(np.abs(check.rest_scale - 1) > MAX_REST_SCALE_DEVIATION):
+            advice.append(
+                f"the diffuse ball sees {_rgb(check.rest_scale, '.2f')} x the light the probe map "
+                f"holds (apart from its compact sources): check [probes] chrome_reflectance (now "
+                f"{_rgb(refl, '.3f')}; the map is the ball's image divided by it) and the "
+                "diffuse ball's albedo"
+            )
+        if check.residual_after.max() > 0.05:
+            advice.append(
+                f"the diffuse ball is not explained by the probe map ("
+                f"{_pct(check.residual_after, '')} % RMS): check [probes] chrome_reflectance, "
+                "the diffuse albedo and saturation"
+            )
+    elif found.sources:
+        lines.append("  no diffuse ball in probes.json: source powers not checked")
+    lines += [f"  power (sum L dw) {np.round(env.power(), 4).tolist()}", _verdict(advice)]
+    feats = np.array([s.direction for s in found.sources]).reshape(-1, 3)
+    shown = dataclasses.replace(pe, environment=env)  # the map as written
+    plot_probe(shown, ctx.calib / "probe.png", feats if len(feats) else None)
     ctx.commit("probe.png", "report")
     meta = {"rig:source": json.dumps(e["group"]), "rig:coverage": repr(pe.coverage_fraction),
             "rig:orientation": "mitsuba-envmap (DESIGN.md section 2)",
-            "rig:space": json.dumps(e.get("space", "ACEScg"))}  # fmt: skip
-    write_exr(ctx.calib / "environment.exr", pe.environment.radiance.astype(np.float32), meta)
+            "rig:space": json.dumps(e.get("space", "ACEScg")),
+            "rig:chrome_reflectance": json.dumps(refl.tolist())}  # fmt: skip
+    write_exr(ctx.calib / "environment.exr", env.radiance.astype(np.float32), meta)
     ctx.commit("environment.exr", "environment")
+    doc = {
+        "format": "rig-probe/1",
+        "environment": "environment.exr",
+        "source_frame": e["group"],
+        "space": e.get("space"),
+        "units": e.get("units"),
+        "chrome_reflectance": refl.tolist(),
+        "height": env.height,
+        "coverage_fraction": pe.coverage_fraction,
+        "lit_fraction": pe.lit_fraction,
+        "compact_sources": [s.to_dict() for s in found.sources],
+        "diffuse_check": None if check is None else {
+            "pixels": check.n_pixels, "albedo": np.atleast_1d(albedo).tolist(),
+            "residual_before": check.residual_before.tolist(),
+            "residual_after": check.residual_after.tolist(),
+            "rest_scale": check.rest_scale.tolist(),
+        },
+        "quality": "GOOD" if not advice else "POOR",
+        "advice": advice,
+    }  # fmt: skip
+    write_json(ctx.calib / "probe.json", doc)
+    ctx.commit("probe.json", "probe")
     return lines
 
 
