@@ -30,10 +30,10 @@ ARTIFACTS = ROOT / "artifacts"
 #: targets; the measured figure of 2026-12-17 in brackets, bench/bench_radiometry.py)
 CAMERA_RMS_PX = 0.06  # reprojection RMS (0.043 px measured) + 40%
 FRAME_MEDIAN = 0.03  # per-frame fit error, median over the training frames (1.9%)
-FIT_POOLED = 0.055  # all frames pooled, dominated by the two environment frames (4.4%)
-NOVEL_REL_RMSE = 0.03  # vs the true material, unscaled, in its colour space (1.7% / 1.8%)
-CHANNEL_FACTOR = 0.05  # |per-channel least-squares factor - 1| (up to 0.031, sunset blue)
-ALBEDO_RATIO = 0.02  # white-furnace albedo at normal incidence vs truth, per channel (<= 0.9%)
+FIT_POOLED = 0.03  # all frames pooled (1.9%; 4.4% before the probe's compact-source fix)
+NOVEL_REL_RMSE = 0.03  # vs the true material, unscaled, in its colour space (1.8% / 1.8%)
+CHANNEL_FACTOR = 0.05  # |per-channel least-squares factor - 1| (up to 0.039, sunset blue)
+ALBEDO_RATIO = 0.02  # white-furnace albedo at normal incidence vs truth, per channel (<= 0.5%)
 NEGATIVE_MERL = 0.005  # negative rho values on the MERL grid (0%)
 
 
