@@ -406,11 +406,6 @@ def _measured_vs_fitted_section(brdf, source, full, numbers: dict) -> Section:
 
 
 def _measured_vs_fitted(source, i, fr, pred, err) -> Figure:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     mask = None
     if hasattr(source, "_normals") and hasattr(source, "entries"):
         mask = source._normals(source.entries[i]["angle"])[0]
@@ -427,28 +422,8 @@ def _measured_vs_fitted(source, i, fr, pred, err) -> Figure:
         out[mask] = values
         return out[r0:r1, c0:c1]
 
-    from rig.report.html import tonemap
-
-    meas, fit = img(fr.pixels), img(pred)
-    scale = (
-        0.9 / max(np.percentile(fr.pixels[fr.pixels > 0], 99), 1e-12)
-        if np.any(fr.pixels > 0)
-        else 1.0
-    )
-    err_map = np.linalg.norm(fit - meas, axis=2) / max(
-        np.percentile(np.linalg.norm(fr.pixels, axis=1), 99), 1e-12
-    )
-    fig, ax = plt.subplots(1, 3, figsize=(9, 3.2))
-    ax[0].imshow(tonemap(meas, exposure=scale))
-    ax[0].set_title("measured")
-    ax[1].imshow(tonemap(fit, exposure=scale))
-    ax[1].set_title("fitted")
-    im = ax[2].imshow(err_map, cmap="magma", vmin=0, vmax=0.2)
-    ax[2].set_title("|error| / p99")
-    fig.colorbar(im, ax=ax[2], fraction=0.046)
-    for a in ax:
-        a.axis("off")
-    return Figure(fr.name or f"frame {i}", figure_png(fig), "", [("relative RMSE", f"{err:.2%}")])
+    png = _reference_fit_error(img(fr.pixels), img(pred), ("measured", "fitted"))
+    return Figure(fr.name or f"frame {i}", png, "", [("relative RMSE", f"{err:.2%}")])
 
 
 def _error_bars(fe) -> bytes:
@@ -510,10 +485,8 @@ def novel_lighting_section(root: Path, brdf, numbers: dict) -> Section:
              ", ".join(f"{f:.3f}" for f in ne.channel_factor)),
         ]  # fmt: skip
         rows += [(f"{name}: {k}", v) for k, v in nums]
-        err = np.linalg.norm(ne.fit - ne.reference, axis=2) / max(
-            float(np.percentile(np.linalg.norm(ne.reference, axis=2), 99)), 1e-12
-        )
-        figs.append(Figure(f"under '{name}'", _truth_fit_error(ne.reference, ne.fit, err),
+        png = _reference_fit_error(ne.reference, ne.fit, ("true material", "fitted"))
+        figs.append(Figure(f"under '{name}'", png,
                            f"true | fitted | |error| / p99, {space}, no scale", nums))  # fmt: skip
     status = "ok"
     for s_ in ("warn", "bad"):
@@ -530,7 +503,9 @@ def novel_lighting_section(root: Path, brdf, numbers: dict) -> Section:
     return Section("Material under other lighting", text, figs, rows, status=status)
 
 
-def _truth_fit_error(ref: np.ndarray, fit: np.ndarray, err: np.ndarray) -> bytes:
+def _reference_fit_error(ref: np.ndarray, fit: np.ndarray, titles: tuple[str, str]) -> bytes:
+    """Three panels: the reference and the fit tone-mapped at one exposure (from the
+    reference's 99th percentile) and |fit - ref| / the reference's 99th-percentile norm."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -538,12 +513,16 @@ def _truth_fit_error(ref: np.ndarray, fit: np.ndarray, err: np.ndarray) -> bytes
 
     from rig.report.html import tonemap
 
-    scale = 0.9 / max(float(np.percentile(ref[ref > 0], 99)), 1e-12) if np.any(ref > 0) else 1.0
+    lit = ref[ref > 0]
+    scale = 0.9 / max(float(np.percentile(lit, 99)), 1e-12) if lit.size else 1.0
+    norm = np.linalg.norm(ref, axis=2)
+    err = np.linalg.norm(fit - ref, axis=2) / max(float(np.percentile(norm[norm > 0], 99))
+                                                  if np.any(norm > 0) else 1.0, 1e-12)  # fmt: skip
     fig, ax = plt.subplots(1, 3, figsize=(9, 3.2))
     ax[0].imshow(tonemap(ref, exposure=scale))
-    ax[0].set_title("true material")
+    ax[0].set_title(titles[0])
     ax[1].imshow(tonemap(fit, exposure=scale))
-    ax[1].set_title("fitted (same exposure)")
+    ax[1].set_title(f"{titles[1]} (same exposure)")
     im = ax[2].imshow(err, cmap="magma", vmin=0, vmax=0.2)
     ax[2].set_title("|error| / p99")
     fig.colorbar(im, ax=ax[2], fraction=0.046)
