@@ -99,7 +99,9 @@ def open_capture_session(
     """Create or resume session ``name`` for ``plan``; a resumed session must have the same plan.
 
     Records in session.json: the plan (name, TOML, sha256), the planned frame count, the bench
-    kind and the rig config text.
+    kind and the rig config text. Every committed frame is checked (size, sha256) against the
+    journal; a missing or damaged one is voided so the capture takes it again (the session's
+    ``recovery_notes`` say which).
     """
     planned = len(plan.exposures(channels))
     info = {
@@ -112,7 +114,7 @@ def open_capture_session(
         "config_toml": config_text,
         "state": "capturing",
     }
-    session = open_session(sessions_dir, name, create=True, info=info)
+    session = open_session(sessions_dir, name, create=True, info=info, purpose="rig capture")
     recorded = session.info()
     if recorded.get("plan_sha256") != info["plan_sha256"]:
         session.close()
@@ -122,6 +124,11 @@ def open_capture_session(
             f"{plan.name!r} (sha256 {info['plan_sha256'][:12]}). Resume it with the same plan, "
             "or capture into a new --session"
         )
+    try:  # every committed frame, not only the last few: a missing or damaged one is taken again
+        session.recovery_notes.extend(session.reverify_frames())
+    except BaseException:
+        session.close()
+        raise
     return session
 
 
@@ -219,7 +226,7 @@ def run_plan(
     its LEDs settle without real waiting). Raises DeviceError / DeviceTimeout / SessionError on a
     fault; the session keeps every frame committed before it.
     """
-    from tqdm import tqdm
+    from rig.progress import progress_bar
 
     steps = list(plan.steps(bench.channels))
     _needs(steps, bench)
@@ -232,14 +239,12 @@ def run_plan(
     suffix = str(getattr(bench.camera, "suffix", ".dng"))  # the camera's raw file type
     t_start = clock()
     video_t0: dict[str, float] = {}
-    bar = tqdm(
+    bar = progress_bar(
+        mode=progress,
         total=report.planned,
         initial=report.already,
         unit="frame",
         desc=f"capture {session.name}",
-        file=sys.stderr,
-        disable=not progress,
-        dynamic_ncols=True,
     )
 
     def announce():

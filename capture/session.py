@@ -47,7 +47,14 @@ FORMAT = "rig-session/1"
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
 RAW_SUFFIXES = {".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf", ".orf", ".rw2", ".pef", ".srw"}
 IMAGE_SUFFIXES = {".png", ".tif", ".tiff", ".jpg", ".jpeg"}
-TAIL_VERIFY = 3  # committed frames re-verified when a session is reopened
+TAIL_VERIFY = 3  # committed frames re-verified (decoded) when a session is reopened
+# the command that rebuilds a damaged committed file, by the folder it lives in
+REBUILD = {
+    "frames/": "rig capture --session {name}",
+    "processed/": "rig process --session {name}",
+    "calibration/": "rig calibrate --session {name}",
+    "reconstruct/": "rig reconstruct --session {name}",
+}
 
 
 def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
@@ -255,15 +262,69 @@ class Session:
             if p.name not in committed:
                 notes.append(f"removed uncommitted {p.name}")
                 p.unlink()
-        for frame in list(self.frames.values())[-TAIL_VERIFY:]:
-            problem = self._check_frame(frame)
+        notes += self._void_damaged(list(self.frames.values())[-TAIL_VERIFY:], decode=True)
+        self._write_manifest()
+        return notes
+
+    def _void_damaged(self, frames: list[FrameRecord], *, decode: bool) -> list[str]:
+        notes = []
+        for frame in frames:
+            problem = self._check_frame(frame, decode=decode)
             if problem:
                 notes.append(f"re-capturing {frame.step}: {problem}")
                 with contextlib.suppress(FileNotFoundError):
                     (self.path / frame.file).unlink()
                 self._append({"kind": "void", "step": frame.step, "reason": problem})
-        self._write_manifest()
         return notes
+
+    def reverify_frames(self) -> list[str]:
+        """Check every committed frame's size and sha256 against the journal; a missing or damaged
+        frame is voided (journaled), so a resumed capture takes it again. Returns one note per
+        voided frame, naming it and what was wrong."""
+        notes = self._void_damaged(list(self.frames.values()), decode=False)
+        if notes:
+            self._write_manifest()
+        return notes
+
+    def frame_problem(self, frame: FrameRecord) -> str | None:
+        """What is wrong with a committed frame's file (missing, wrong size, wrong sha256)."""
+        problem = self._check_frame(frame, decode=False)
+        return f"frame {problem}" if problem else None
+
+    def file_problem(self, rel: str) -> str | None:
+        """What is wrong with committed file ``rel`` (missing, wrong size, wrong sha256), or None
+        when it matches the journal. A file the journal does not know is not checked."""
+        frame = next((f for f in self.frames.values() if f.file == rel), None)
+        if frame is not None:
+            return self.frame_problem(frame)
+        rec = self.files.get(rel)
+        if rec is None:
+            return None
+        p = self.path / rel
+        if not p.is_file():
+            return f"{rel} is missing"
+        if "bytes" in rec and p.stat().st_size != rec["bytes"]:
+            return f"{rel} has {p.stat().st_size} bytes, the journal says {rec['bytes']}"
+        if sha256_file(p) != rec["sha256"]:
+            return f"{rel} does not match its sha256 in the journal"
+        return None
+
+    def rebuild_command(self, rel: str) -> str:
+        """The command that rebuilds committed file ``rel``."""
+        for prefix, command in REBUILD.items():
+            if rel.startswith(prefix):
+                return command.format(name=self.name)
+        return f"rig session verify --session {self.name}"
+
+    def check_inputs(self, rels: Iterable[str]) -> None:
+        """Raise SessionError naming the first damaged committed file among ``rels`` and the
+        command that rebuilds it (see :meth:`file_problem`)."""
+        for rel in rels:
+            problem = self.file_problem(rel)
+            if problem:
+                raise SessionError(
+                    f"session {self.name}: {problem}; rebuild it with `{self.rebuild_command(rel)}`"
+                )
 
     def _check_frame(self, frame: FrameRecord, *, decode: bool = True) -> str | None:
         p = self.path / frame.file
@@ -435,6 +496,9 @@ class Session:
                 problems.append(f"{rel} is missing")
             elif sha256_file(p) != rec["sha256"]:
                 problems.append(f"{rel} does not match its sha256")
+            else:
+                continue
+            problems[-1] += f" (rebuild it with `{self.rebuild_command(rel)}`)"
         manifest = {}
         if self.manifest_path.exists():
             for line in self.manifest_path.read_text("utf-8").splitlines():
@@ -469,7 +533,7 @@ class Session:
         self.close()
 
 
-def _lock(path: Path, name: str) -> int:
+def _lock(path: Path, name: str, purpose: str) -> int:
     fd = os.open(path / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -479,11 +543,11 @@ def _lock(path: Path, name: str) -> int:
         finally:
             os.close(fd)
         raise SessionError(
-            f"session {name} is in use by {holder}; two captures never share a session "
-            "(wait for it to finish, or pick another --session)"
+            f"session {name} is in use by {holder}; `{purpose}` cannot run on it at the same "
+            "time (wait for that to finish, or pick another --session)"
         ) from None
     os.ftruncate(fd, 0)
-    os.pwrite(fd, f"pid {os.getpid()}\n".encode(), 0)
+    os.pwrite(fd, f"pid {os.getpid()} ({purpose})\n".encode(), 0)
     return fd
 
 
@@ -494,6 +558,7 @@ def open_session(
     create: bool = False,
     info: Mapping[str, object] | None = None,
     readonly: bool = False,
+    purpose: str = "rig",
 ) -> Session:
     """Open (and lock) the session ``name`` under ``sessions_dir``.
 
@@ -502,6 +567,7 @@ def open_session(
     committed frames re-verified and the manifest rebuilt. Raises SessionError if the name escapes
     the folder, the session is locked by another process or does not exist (``create=False``).
     ``readonly``: no lock, no recovery, nothing written (for show / verify while a capture runs).
+    ``purpose``: the command opening it (``rig process``), named in the lock and its message.
     """
     path = session_path(sessions_dir, name)
     exists = (path / "session.json").is_file()
@@ -515,7 +581,7 @@ def open_session(
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise disk_error("the session folder", exc, name) from exc
-    fd = _lock(path, name)
+    fd = _lock(path, name, purpose)
     session = Session(path, fd)
     try:
         for sub in ("frames", "calibration", "reconstruct"):

@@ -31,6 +31,7 @@ import numpy as np
 
 from rig.commands import sessions_dir
 from rig.errors import CalibrationError, ConfigError
+from rig.progress import add_progress_option, progress_bar
 
 STEPS = ("camera", "turntable", "lights", "probe", "normals")
 
@@ -66,7 +67,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--normals", default="auto", choices=("auto", "sphere", "photometric"),
         help="normal estimator for the object (auto: sphere if its outline fits one)",
     )  # fmt: skip
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_progress_option(p)
     p.set_defaults(func=cmd_calibrate)
 
 
@@ -84,9 +85,7 @@ class _Ctx:
         return np.asarray(read_exr(self.session.path / entry["file"]), float)
 
     def progress(self, items, desc: str):
-        from tqdm import tqdm
-
-        return tqdm(items, desc=desc, file=sys.stderr, disable=self.args.no_progress, leave=False)
+        return progress_bar(items, mode=self.args.progress, desc=desc, leave=False)
 
     def commit(self, name: str, what: str) -> None:
         self.session.record_file(f"calibration/{name}", what=what)
@@ -547,13 +546,16 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
     if args.env_height < 2:
         raise ConfigError(f"--env-height {args.env_height}: must be at least 2")
-    session = open_session(sessions_dir(args), args.session)
+    session = open_session(sessions_dir(args), args.session, purpose="rig calibrate")
     try:
         index_path = session.path / "processed" / "index.json"
         if not index_path.is_file():
             print(f"calibrate: processing session {session.name} first", file=sys.stderr)
-            process_session(session, progress=not args.no_progress)
+            process_session(session, progress=args.progress)
+        # what calibration reads matches the journal, else the error names the file and the fix
+        session.check_inputs(["processed/index.json"])
         index = json.loads(index_path.read_text("utf-8")).get("groups", {})
+        session.check_inputs(str(e.get("file", "")) for e in index.values())
         calib = session.path / "calibration"
         calib.mkdir(exist_ok=True)
         ctx = _Ctx(session, args, index, calib)

@@ -41,6 +41,7 @@ from capture.process import process_session
 from capture.raw import DEMOSAIC
 from rig.commands import sessions_dir
 from rig.errors import ConfigError, RigError
+from rig.progress import add_progress_option
 
 DNG_OVERHEAD = 8192  # bytes of tags and header beside the 16-bit mosaic (pidng writes ~1 KiB)
 
@@ -74,7 +75,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="S",
         help="seconds to wait for a frame before giving up (default 60)",
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress_option(p)
     _add_sessions_dir(p)
     p.set_defaults(func=cmd_capture)
 
@@ -84,7 +85,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--method", choices=list(WEIGHTINGS), help="HDR weighting (default: best known)")
     p.add_argument("--demosaic", default="bilinear", choices=list(DEMOSAIC))
     p.add_argument("--force", action="store_true", help="redo groups already processed")
-    p.add_argument("--no-progress", action="store_true")
+    add_progress_option(p)
     _add_sessions_dir(p)
     p.set_defaults(func=cmd_process)
 
@@ -252,7 +253,7 @@ def cmd_capture(args: argparse.Namespace) -> int:
                     session,
                     opened.bench,
                     camera_timeout_s=args.camera_timeout,
-                    progress=not args.no_progress,
+                    progress=args.progress,
                     settle_sleep=opened.settle_sleep,
                 )
             except RigError as exc:
@@ -308,14 +309,14 @@ def _write_truth(camera, session, plan, channels: int) -> None:
 
 
 def cmd_process(args: argparse.Namespace) -> int:
-    with open_session(sessions_dir(args), args.session) as session:
+    with open_session(sessions_dir(args), args.session, purpose="rig process") as session:
         report = process_session(
             session,
             space=args.space,
             method=args.method,
             demosaic=args.demosaic,
             force=args.force,
-            progress=not args.no_progress,
+            progress=args.progress,
         )
     for note in report.notes:
         print(f"rig process: {note}", file=sys.stderr)

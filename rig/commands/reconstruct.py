@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -108,18 +107,18 @@ _STAGES = {"assemble": "system matrix", "lambda": "lambda (held out)", "solve": 
 class _Bars:
     """tqdm bars (stderr) per stage, fed by the fit's progress(stage, advance, total) hook."""
 
-    def __init__(self, quiet: bool = False):
+    def __init__(self, mode: str = "auto"):
         self.bars: dict = {}
-        self.quiet = quiet
+        self.mode = mode
 
     def __call__(self, stage: str, advance: int, total: int) -> None:
-        from tqdm import tqdm
+        from rig.progress import progress_bar
 
         bar = self.bars.get(stage)
         if bar is None:
             unit = "px" if stage == "assemble" else "fit"
-            bar = tqdm(total=total, desc=_STAGES.get(stage, stage), unit=unit, file=sys.stderr,
-                       disable=self.quiet, leave=False)  # fmt: skip
+            bar = progress_bar(mode=self.mode, total=total, desc=_STAGES.get(stage, stage),
+                               unit=unit, leave=False)  # fmt: skip
             self.bars[stage] = bar
         bar.update(advance)
 
@@ -161,7 +160,7 @@ def fit_and_save(meas: Measurements, args: argparse.Namespace) -> int:
 
     name = DEFAULT_BASIS if args.basis == "auto" else args.basis
     basis = make_basis(name, **_parse_basis_params(args.basis_param))
-    bars = _Bars(getattr(args, "quiet", False))
+    bars = _Bars(getattr(args, "progress", "auto"))
     try:
         fitted = fit_brdf(
             meas.b, meas.normals, meas.lighting, views=meas.views, basis=basis,
@@ -232,10 +231,9 @@ def load_any_brdf(path: str):
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from capture.exr import write_exr
     from reconstruct.render import render
+    from rig.progress import progress_bar
 
     brdf = load_any_brdf(args.brdf)
     normals = _read_rgb(args.normals, "normal map")
@@ -245,7 +243,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     if not mask.any():
         raise InputError(f"{args.normals}: the mask is empty (no normal has length >= 0.5)")
     env = read_environment(args.env, args.env_height)
-    with tqdm(total=int(mask.sum()), desc="render", unit="px", file=sys.stderr) as bar:
+    with progress_bar(mode=args.progress, total=int(mask.sum()), desc="render", unit="px") as bar:
         image = render(brdf, normals, env, progress=bar.update)
     write_exr(args.out, image.astype(np.float32), {"rig_brdf": str(args.brdf), "rig_env": args.env})
     print(f"Rendered {args.brdf} on {args.normals} under {args.env}; wrote {args.out}.")
@@ -354,6 +352,7 @@ def _env_height(text: str) -> int:
 
 def register(subparsers) -> None:
     from reconstruct.bases import BASES, DEFAULT_BASIS
+    from rig.progress import add_progress_option
 
     p = subparsers.add_parser(
         "reconstruct", help="fit a sparse BRDF to an image with known normals and lighting"
@@ -376,8 +375,9 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="pixel sampling seed (default 0)")
     p.add_argument("--float32", action="store_true", help="assemble A in float32")
     p.add_argument("--out", required=True, help="BRDF file to write (.npz)")
+    add_progress_option(p)
     p.set_defaults(func=cmd_reconstruct)
-    from rig.commands.reconstruct_sources import install  # --session / --video (issue 6)
+    from rig.commands.reconstruct_sources import install  # --session / --video
 
     install(p, cmd_reconstruct)
 
@@ -388,6 +388,7 @@ def register(subparsers) -> None:
     r.add_argument("--env-height", type=_env_height, default=DEFAULT_ENV_HEIGHT,
                    help=f"environment resolution (default {DEFAULT_ENV_HEIGHT})")  # fmt: skip
     r.add_argument("--out", required=True, help="image to write (EXR)")
+    add_progress_option(r)
     r.set_defaults(func=cmd_render)
 
     b = subparsers.add_parser("brdf", help="BRDF files: export, plot")

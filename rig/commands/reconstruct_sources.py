@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -227,6 +226,7 @@ def _led_indices(pattern: str | None, n_leds: int) -> list[int] | None:
 def frames_from_session(args: argparse.Namespace) -> FrameInput:
     """Every usable frame of a processed, calibrated session (see the module docstring)."""
     from calibrate.io import read_camera, read_lights
+    from capture.session import open_session
     from capture.video import _pixel_views
 
     root = sessions_dir(args) / args.session
@@ -238,10 +238,16 @@ def frames_from_session(args: argparse.Namespace) -> FrameInput:
             f"session {args.session!r}: not processed ({index_path} missing); run "
             f"`rig process --session {args.session}` first"
         )
-    try:
-        groups = json.loads(index_path.read_text("utf-8")).get("groups", {})
-    except ValueError as exc:
-        raise InputError(f"{index_path}: not valid JSON ({exc})") from exc
+    with open_session(root.parent, root.name, readonly=True) as session:
+        # each committed file read below matches its journal record, else the error names the
+        # file and the command that rebuilds it
+        calib = sorted(p.relative_to(root).as_posix() for p in (root / "calibration").glob("*"))
+        session.check_inputs(["processed/index.json", *calib])
+        try:
+            groups = json.loads(index_path.read_text("utf-8")).get("groups", {})
+        except ValueError as exc:
+            raise InputError(f"{index_path}: not valid JSON ({exc})") from exc
+        session.check_inputs(str(g.get("file", "")) for g in groups.values())
     calib = root / "calibration"
     lights = None
     if (calib / "lights.json").is_file():
@@ -342,10 +348,10 @@ FRAME_SOURCES: dict[str, tuple[Callable[[argparse.Namespace], bool], Callable]] 
 
 
 def _bar(desc: str, unit: str, total, args):
-    from tqdm import tqdm
+    from rig.progress import progress_bar
 
-    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False,
-                disable=getattr(args, "quiet", False))  # fmt: skip
+    return progress_bar(mode=getattr(args, "progress", "auto"), total=total, desc=desc, unit=unit,
+                        leave=False)  # fmt: skip
 
 
 def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
 from rig.commands import sessions_dir
+from rig.progress import add_progress_option, progress_bar
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -22,6 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--brdf", help="BRDF file to report on (default: the newest reconstruct/*.npz)")
     p.add_argument("--format", choices=("html", "png"), default="html")
     p.add_argument("--out", help="output file (default: <session>/reconstruct/report.html|png)")
+    add_progress_option(p)
     p.set_defaults(func=cmd_report)
 
 
@@ -59,13 +60,11 @@ def contact_sheet(page, width: int = 1600) -> np.ndarray:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from rig.report.html import image_png, render_page
     from rig.report.session_report import build_report
 
     root = sessions_dir(args) / args.session
-    bar = tqdm(desc="report", unit="step", file=sys.stderr, leave=False)
+    bar = progress_bar(mode=args.progress, desc="report", unit="step", leave=False)
 
     def progress(stage: str) -> None:
         bar.set_postfix_str(stage)

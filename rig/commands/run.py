@@ -1,19 +1,42 @@
 """`rig run`: the main job, from nothing to a measured material in one command.
 
-capture -> process -> calibrate -> reconstruct -> report, on one session. Every step is
-resumable (a capture resumes after its last committed frame; later steps redo only what is
-missing), so after a failure or Ctrl-C the same command carries on where it stopped.
+capture -> process -> calibrate -> reconstruct -> report, on one session. A step whose inputs
+(the files it reads, by content hash, and its options) are those of its last successful run, and
+whose outputs are still the files it wrote then, is skipped as up to date; `--redo STEP` runs it
+anyway. A capture resumes after its last committed frame, so after a failure or Ctrl-C the same
+command carries on where it stopped.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import sys
 import time
 from pathlib import Path
 
 from rig.commands import sessions_dir
 from rig.errors import RigError
+from rig.progress import add_progress_option
+
+STEP_NAMES = ("capture", "process", "calibrate", "reconstruct", "report")
+STATE_FILE = ".rig-run.json"  # in the session folder; a cache, not part of the record
+# what each step reads and writes, as globs in the session folder
+STEP_INPUTS = {
+    "capture": (),
+    "process": ("frames/*",),
+    "calibrate": ("processed/*",),
+    "reconstruct": ("processed/*", "calibration/*"),
+    "report": ("processed/*", "calibration/*", "reconstruct/brdf.npz", "truth/*"),
+}
+STEP_OUTPUTS = {
+    "capture": ("frames/*",),
+    "process": ("processed/*",),
+    "calibrate": ("calibration/*",),
+    "reconstruct": ("reconstruct/brdf.npz",),
+    "report": ("reconstruct/report.html", "reconstruct/report.json"),
+}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -33,9 +56,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--sessions-dir",
         help="folder holding the sessions (default: $RIG_SESSIONS_DIR or ./sessions)",
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_progress_option(p)
     p.add_argument(
-        "--redo", action="store_true", help="rerun calibrate and reconstruct even if up to date"
+        "--redo",
+        action="append",
+        choices=[*STEP_NAMES, "all"],
+        default=[],
+        metavar="STEP",
+        help="run STEP even if it is up to date (repeatable; all: every step; "
+        f"one of {', '.join(STEP_NAMES)})",
     )
     p.set_defaults(func=run)
 
@@ -53,48 +82,92 @@ def steps(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     common = ["--session", args.session]
     if args.sessions_dir:
         common += ["--sessions-dir", args.sessions_dir]
-    quiet = ["--no-progress"] if args.no_progress else []
-    capture = ["capture", *common, *quiet]
+    progress = ["--progress", args.progress]
+    capture = ["capture", *common]
     if args.sim or not args.config:
         capture.append("--sim")
     if args.config:
         capture += ["--config", args.config]
     if args.plan:
         capture += ["--plan", args.plan]
-    calibrate = ["calibrate", *common, *quiet]
+    calibrate = ["calibrate", *common]
     if args.config:
         calibrate += ["--config", args.config]
+    process = ["process", *common]
+    if _redo(args, "process"):
+        process.append("--force")
     return [
-        ("capture", capture),
-        ("process", ["process", *common, *quiet]),
-        ("calibrate", calibrate),
-        ("reconstruct", ["reconstruct", *common, "--out", str(brdf_path(args))]),
-        ("report", ["report", *common]),
+        ("capture", [*capture, *progress]),
+        ("process", [*process, *progress]),
+        ("calibrate", [*calibrate, *progress]),
+        ("reconstruct", ["reconstruct", *common, "--out", str(brdf_path(args)), *progress]),
+        ("report", ["report", *common, *progress]),
     ]
 
 
-def _newest(paths) -> float:
-    return max((p.stat().st_mtime for p in paths if p.is_file()), default=0.0)
+def _redo(args: argparse.Namespace, name: str) -> bool:
+    return name in args.redo or "all" in args.redo
 
 
-def up_to_date(name: str, root: Path) -> bool:
-    """Whether step ``name`` already holds results newer than its inputs (then `rig run` does not
-    redo it). Capture and process are always run: they resume and skip what is done themselves."""
-    calib = root / "calibration"
-    if name == "calibrate":
-        outputs = [calib / n for n in ("camera.json", "lights.json", "probes.json",
-                                       "environment.exr", "normals.exr")]  # fmt: skip
-        index = root / "processed" / "index.json"
-        return (
-            all(p.is_file() for p in outputs)
-            and index.is_file()
-            and (min(p.stat().st_mtime for p in outputs) >= index.stat().st_mtime)
-        )
-    if name == "reconstruct":
-        brdf = root / "reconstruct" / "brdf.npz"
-        inputs = [*calib.glob("*.json"), *calib.glob("*.exr"), root / "processed" / "index.json"]
-        return brdf.is_file() and brdf.stat().st_mtime >= _newest(inputs)
-    return False
+class ContentHashes:
+    """sha256 of files, each read once per run (a file rewritten in between is read again)."""
+
+    def __init__(self) -> None:
+        self._memo: dict[tuple, str] = {}
+
+    def of(self, path: Path) -> str:
+        st = path.stat()
+        key = (str(path), st.st_size, st.st_mtime_ns, st.st_ino)
+        if key not in self._memo:
+            from capture.session import sha256_file
+
+            self._memo[key] = sha256_file(path)
+        return self._memo[key]
+
+    def files(self, root: Path, globs) -> dict[str, str]:
+        """{relative path: sha256} of the files matching ``globs`` under ``root``."""
+        out = {}
+        for pattern in globs:
+            for p in sorted(root.glob(pattern)):
+                if p.is_file() and not p.name.endswith(".part"):
+                    out[p.relative_to(root).as_posix()] = self.of(p)
+        return out
+
+
+def step_key(name: str, argv: list[str], root: Path, hashes: ContentHashes) -> str:
+    """A content hash of what step ``name`` depends on: its options (without the progress
+    options), the files its options name (config, plan) and the session files it reads."""
+    options = [a for i, a in enumerate(argv) if a not in ("--force", "--progress")
+               and (i == 0 or argv[i - 1] != "--progress")]  # fmt: skip
+    named = {}
+    for flag in ("--config", "--plan"):
+        if flag in argv:
+            path = Path(argv[argv.index(flag) + 1])
+            named[flag] = hashes.of(path) if path.is_file() else "missing"
+    doc = {"argv": options, "named": named, "inputs": hashes.files(root, STEP_INPUTS[name])}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+
+
+def _load_state(root: Path) -> dict:
+    try:
+        return json.loads((root / STATE_FILE).read_text("utf-8"))
+    except (OSError, ValueError):
+        return {}
+
+
+def _save_state(root: Path, state: dict) -> None:
+    from capture.session import write_atomic
+
+    write_atomic(root / STATE_FILE, json.dumps(state, indent=1, sort_keys=True).encode())
+
+
+def up_to_date(name: str, key: str, root: Path, state: dict, hashes: ContentHashes) -> bool:
+    """Whether step ``name`` last succeeded on inputs of hash ``key`` and its outputs are still
+    the files it wrote then (by content)."""
+    done = state.get(name)
+    if not isinstance(done, dict) or done.get("key") != key or not done.get("outputs"):
+        return False
+    return hashes.files(root, STEP_OUTPUTS[name]) == done["outputs"]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -102,11 +175,14 @@ def run(args: argparse.Namespace) -> int:
 
     plan = steps(args)
     root = session_root(args)
+    hashes = ContentHashes()
+    state = _load_state(root)
     t_start = time.monotonic()
     for k, (name, argv) in enumerate(plan, 1):
-        if not args.redo and up_to_date(name, root):
-            print(f"\n== rig run [{k}/{len(plan)}] {name}: up to date (--redo to run it again)",
-                  file=sys.stderr, flush=True)  # fmt: skip
+        key = step_key(name, argv, root, hashes)
+        if not _redo(args, name) and up_to_date(name, key, root, state, hashes):
+            print(f"== rig run [{k}/{len(plan)}] {name}: up to date (--redo {name} to run it "
+                  "again)", file=sys.stderr, flush=True)  # fmt: skip
             continue
         print(f"\n== rig run [{k}/{len(plan)}] {name}: rig {' '.join(argv)}",
               file=sys.stderr, flush=True)  # fmt: skip
@@ -117,9 +193,15 @@ def run(args: argparse.Namespace) -> int:
                 f"step {name!r} failed (exit {code}); fix what it said and rerun "
                 f"`rig run --session {args.session}`: finished steps are not redone"
             )
+        # the key of the inputs as they are now (a capture may have recaptured frames)
+        state[name] = {
+            "key": step_key(name, argv, root, hashes),
+            "outputs": hashes.files(root, STEP_OUTPUTS[name]),
+        }
+        _save_state(root, state)
         print(f"== {name} done in {time.monotonic() - t0:.1f} s", file=sys.stderr, flush=True)
     report = root / "reconstruct" / "report.html"
-    print(f"\nrig run: session {args.session!r} done in {time.monotonic() - t_start:.0f} s")
+    print(f"\nrig run: session {args.session!r} done in {time.monotonic() - t_start:.1f} s")
     print(f"  material: {brdf_path(args)}")
     print(f"  report:   {report.resolve().as_uri()}  (open it in a browser)")
     return 0
