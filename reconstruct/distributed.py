@@ -13,8 +13,13 @@ Frames travel to the workers in one of two ways:
   frames with ``source.load(i)`` on the worker, so the client never holds the pixels.
 
 `dask_client` opens a `distributed.LocalCluster` (processes, one thread each) by default, or
-connects to a running scheduler (``tcp://host:port``). Dask is imported only here and only when
-called, so the numerical core does not depend on it.
+connects to a running scheduler. Network exposure: the local cluster's scheduler, workers and
+nannies listen on 127.0.0.1 only and its dashboard is off unless asked for (``dashboard=
+"HOST:PORT"``). Anyone who can reach a Dask scheduler can run code on it, so a remote scheduler
+should be ``tls://host:port`` with the Dask security configuration (``distributed.comm.tls``:
+``ca-file``, ``client.cert``, ``client.key``; docs/real-bench.md); plain ``tcp://`` to a host
+that is not this machine is logged as a warning. Dask is imported only here and only when called,
+so the numerical core does not depend on it.
 """
 
 from __future__ import annotations
@@ -144,6 +149,52 @@ def _tree(client: Any, parts: list[Any]) -> Any:
     )
 
 
+def _is_loopback(host: str | None) -> bool:
+    import ipaddress
+
+    if host in (None, "", "localhost"):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def scheduler_security(scheduler: str):
+    """The `distributed.security.Security` to reach ``scheduler`` with: for ``tls://`` the Dask
+    configuration's (``distributed.comm.tls.ca-file``, ``client.cert``, ``client.key``; a
+    ConfigError if it names no CA), else None (``tcp://`` to another host is logged as a warning:
+    the connection is neither encrypted nor authenticated)."""
+    from urllib.parse import urlsplit
+
+    from distributed.security import Security
+
+    scheme, _, rest = scheduler.partition("://")
+    if not rest or scheme not in ("tcp", "tls"):
+        raise ConfigError(
+            f"dask scheduler {scheduler!r} is not an address; expected tls://host:port "
+            "(or tcp://host:port on this machine)"
+        )
+    if scheme == "tls":
+        security = Security()  # from the Dask configuration
+        if not security.tls_ca_file:
+            raise ConfigError(
+                f"dask scheduler {scheduler}: tls:// needs the Dask security configuration "
+                "(distributed.comm.tls.ca-file, client.cert and client.key, e.g. in "
+                "~/.config/dask/distributed.yaml; see docs/real-bench.md)"
+            )
+        return security
+    host = urlsplit(scheduler).hostname
+    if not _is_loopback(host):
+        log.warning(
+            "dask scheduler %s: plain tcp:// to another host is neither encrypted nor "
+            "authenticated, and whoever reaches the scheduler can run code on it; use tls:// "
+            "with the Dask security configuration (docs/real-bench.md)",
+            scheduler,
+        )
+    return None
+
+
 @contextmanager
 def dask_client(
     scheduler: str | None = None,
@@ -151,20 +202,19 @@ def dask_client(
     n_workers: int | None = None,
     threads_per_worker: int = 1,
     processes: bool = True,
+    dashboard: str | None = None,
 ) -> Iterator[Any]:
-    """A `distributed.Client`: connected to ``scheduler`` (``tcp://host:port``) if given, else
-    to a new `LocalCluster` of ``n_workers`` (default: one per core) with
-    ``threads_per_worker`` threads each, in separate processes unless ``processes=False``.
-    Everything opened here is closed on exit."""
+    """A `distributed.Client`: connected to ``scheduler`` (``tls://host:port`` or
+    ``tcp://host:port``) if given, else to a new `LocalCluster` of ``n_workers`` (default: one per
+    core) with ``threads_per_worker`` threads each, in separate processes unless
+    ``processes=False``, listening on 127.0.0.1 only, with its dashboard at ``dashboard``
+    ("HOST:PORT"; default: no dashboard). Everything opened here is closed on exit."""
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
-        if "://" not in scheduler:
-            raise ConfigError(
-                f"dask scheduler {scheduler!r} is not an address; expected tcp://host:port"
-            )
+        security = scheduler_security(scheduler)
         try:
-            client = Client(scheduler, timeout=10, set_as_default=False)
+            client = Client(scheduler, timeout=10, set_as_default=False, security=security)
         except (OSError, TimeoutError) as exc:
             raise ConfigError(f"dask scheduler {scheduler}: cannot connect ({exc})") from exc
         try:
@@ -179,7 +229,12 @@ def dask_client(
             n_workers=n_workers,
             threads_per_worker=threads_per_worker,
             processes=processes,
-            dashboard_address=":0",
+            # every server (scheduler, workers, their HTTP routes) on 127.0.0.1: with inproc://
+            # or no dashboard address, Dask's HTTP servers would listen on every interface
+            host="127.0.0.1",
+            protocol="tcp://",
+            dashboard_address=dashboard or "127.0.0.1:0",
+            scheduler_kwargs={"dashboard": dashboard is not None},
             silence_logs=logging.WARNING,
         ) as cluster,
         Client(cluster, set_as_default=False) as client,
@@ -187,4 +242,9 @@ def dask_client(
         yield client
 
 
-__all__ = ["accumulate_dask", "accumulate_dask_folds", "dask_client"]
+__all__ = [
+    "accumulate_dask",
+    "accumulate_dask_folds",
+    "dask_client",
+    "scheduler_security",
+]

@@ -1,10 +1,16 @@
 """The normal-equation accumulation as Dask tasks on a local cluster equals the single-process run."""
 
 import numpy as np
+import psutil
 import pytest
 
 from reconstruct.bases import make_basis
-from reconstruct.distributed import accumulate_dask, accumulate_dask_folds, dask_client
+from reconstruct.distributed import (
+    accumulate_dask,
+    accumulate_dask_folds,
+    dask_client,
+    scheduler_security,
+)
 from reconstruct.envmap import PointLights
 from reconstruct.multiframe import Frame, accumulate, accumulate_folds, fit_frames
 from reconstruct.render import render_sphere_normals
@@ -86,8 +92,66 @@ def test_fit_on_dask_equals_single_process_fit(client):
         fit_frames(source, BASIS, client=client, mode="stacked")
 
 
+def _listening(procs):
+    """(ip, port) of every listening TCP socket of ``procs``."""
+    out = set()
+    for proc in procs:
+        for conn in proc.net_connections(kind="inet"):
+            if conn.status == psutil.CONN_LISTEN:
+                out.add((conn.laddr.ip, conn.laddr.port))
+    return out
+
+
+def test_local_cluster_listens_on_loopback_only_and_has_no_dashboard():
+    me = psutil.Process()
+    before = _listening([me])
+    with dask_client(n_workers=1, processes=False) as c:
+        opened = _listening([me]) - before
+        assert opened and {ip for ip, _ in opened} == {"127.0.0.1"}, opened
+        assert _status_page(c) == 404  # no dashboard route
+    assert _listening([me]) == before
+    with dask_client(n_workers=1, processes=False, dashboard="127.0.0.1:0") as c:
+        assert _status_page(c) == 200  # the dashboard (or Dask's "install bokeh" page) when asked
+
+
+def _status_page(client) -> int:
+    import urllib.error
+    import urllib.request
+
+    port = client.scheduler_info()["services"]["dashboard"]  # Dask's HTTP server, always there
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/status", timeout=10) as r:
+            return r.status
+    except urllib.error.HTTPError as exc:
+        return exc.code
+
+
+def test_remote_scheduler_security(tmp_path, caplog):
+    import dask
+
+    # plain tcp:// to another machine is warned about; on this machine it is not
+    caplog.set_level("WARNING", logger="reconstruct.distributed")
+    assert scheduler_security("tcp://127.0.0.1:8786") is None
+    assert not caplog.records
+    assert scheduler_security("tcp://10.20.30.40:8786") is None
+    assert "neither encrypted nor authenticated" in caplog.text and "tls://" in caplog.text
+    # tls:// takes the Dask security configuration, and refuses to go on without a CA
+    with dask.config.set({"distributed.comm.tls.ca-file": None}):
+        with pytest.raises(ConfigError, match=r"tls:// needs the Dask security configuration"):
+            scheduler_security("tls://10.20.30.40:8786")
+    ca, cert, key = (tmp_path / n for n in ("ca.pem", "client.pem", "client.key"))
+    tls = {"ca-file": ca, "client.cert": cert, "client.key": key}
+    with dask.config.set({f"distributed.comm.tls.{k}": str(v) for k, v in tls.items()}):
+        security = scheduler_security("tls://10.20.30.40:8786")
+    assert (security.tls_ca_file, security.tls_client_cert, security.tls_client_key) == (
+        str(ca), str(cert), str(key),
+    )  # fmt: skip
+
+
 def test_bad_scheduler_address():
-    with pytest.raises(ConfigError, match="expected tcp://host:port"), dask_client("nowhere"):
+    with pytest.raises(ConfigError, match="expected tls://host:port"), dask_client("nowhere"):
+        pass
+    with pytest.raises(ConfigError, match="expected tls://host:port"), dask_client("http://x:1"):
         pass
     with pytest.raises(ConfigError, match="workers"), dask_client(n_workers=0):
         pass
@@ -100,6 +164,10 @@ def test_process_cluster_equals_single_process():
     frames = [source.load(i) for i in range(len(source))]
     local = accumulate(frames, BASIS, batch_size=2)
     with dask_client(n_workers=2) as c:
+        workers = psutil.Process().children(recursive=True)
+        assert workers and {ip for ip, _ in _listening([psutil.Process(), *workers])} == {
+            "127.0.0.1"
+        }  # nothing of the cluster listens beyond this machine
         on_dask = accumulate_dask(frames, BASIS, client=c, batch_size=2)
     assert relative(on_dask.ata, local.ata) <= 1e-10
     assert relative(on_dask.atb, local.atb) <= 1e-10

@@ -3,14 +3,12 @@
 Afterwards every planned frame is present exactly once, the journal parses to its last byte, the
 manifest verifies, nothing is left in flight and every frame decodes (no half-written frame).
 
-The first kill and the final resume run `python -m rig capture` as a fresh interpreter; the other
-kills fork this (already imported) test process into a child that runs the same
-``rig.cli.main([...])``, so each cycle costs the capture and not ~3 s of interpreter start and
-imports. Either way the victim is a separate process killed with SIGKILL.
+Every victim is a fresh interpreter (`python -m rig capture`, ``sys.executable``): this test
+process is never forked, since a fork copies threads' locks but not the threads (Dask's cluster,
+tqdm's monitor, compiled loops' pools), and the child can hang on one forever. Every wait on a
+child has a deadline (``DEADLINE_S``).
 """
 
-import contextlib
-import os
 import re
 import signal
 import subprocess
@@ -68,67 +66,35 @@ def small_scene(tmp_path):
     return path
 
 
-_procs = {}  # pid -> Popen of the fresh interpreters
-_status = {}  # pid -> wait status of forked children already reaped
+DEADLINE_S = 300.0  # the longest any child may take to reach a state we wait for
 
 
-def _spawn_python(cmd):
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _procs[proc.pid] = proc
-    return proc.pid
+def _spawn(cmd):
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
-def _fork_main(argv):
-    from rig.cli import main
-    from sim.bench import make_sim_bench  # noqa: F401  (imported once, before forking)
-    from sim.sensor import default_color_matrix
-
-    default_color_matrix()  # warm the cached colour matrices (colour-science is slow to import)
-    pid = os.fork()
-    if pid == 0:  # the child: the capture, with its output discarded
-        code = 1
-        try:
-            null = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(null, 1)
-            os.dup2(null, 2)
-            code = main(argv)
-        finally:
-            os._exit(code)
-    return pid
+def _wait_until(proc, condition, what: str) -> None:
+    """Poll ``condition()`` until it holds or ``proc`` ends; fail after DEADLINE_S."""
+    deadline = time.monotonic() + DEADLINE_S
+    while proc.poll() is None and not condition():
+        if time.monotonic() > deadline:
+            proc.kill()
+            proc.wait(timeout=30)
+            pytest.fail(f"child pid {proc.pid}: {what} did not happen within {DEADLINE_S:g} s")
+        time.sleep(0.002)
 
 
-def _running(pid):
-    if pid in _procs:
-        return _procs[pid].poll() is None
-    if pid in _status:
-        return False
-    done, status = os.waitpid(pid, os.WNOHANG)
-    if done:
-        _status[pid] = status
-    return not done
-
-
-def _kill(pid):
-    """SIGKILL pid if it still runs; returns the signal that ended it, 0 for a clean exit."""
-    if pid in _procs:
-        proc = _procs.pop(pid)
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGKILL)
-        code = proc.wait()
-        return -code if code < 0 else (1000 + code if code else 0)
-    if pid not in _status:
-        with contextlib.suppress(ProcessLookupError):
-            os.kill(pid, signal.SIGKILL)
-        _status[pid] = os.waitpid(pid, 0)[1]
-    status = _status.pop(pid)
-    if os.WIFSIGNALED(status):
-        return os.WTERMSIG(status)
-    return 1000 + os.WEXITSTATUS(status) if os.WEXITSTATUS(status) else 0
+def _kill(proc):
+    """SIGKILL ``proc`` if it still runs; returns the signal that ended it, 0 for a clean exit."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGKILL)
+    code = proc.wait(timeout=30)
+    return -code if code < 0 else (1000 + code if code else 0)
 
 
 def _holds_lock(lock, pid):
     try:
-        return lock.read_text().strip() == f"pid {pid}"
+        return lock.read_text().startswith(f"pid {pid} ")
     except OSError:
         return False
 
@@ -148,18 +114,16 @@ def test_sigkill_at_random_moments_then_resume(tmp_path):
     lock = sessions / "k" / ".lock"
     journal = sessions / "k" / "journal.jsonl"
     committed_before = []
-    for i in range(KILLS):
-        pid = _spawn_python(cmd) if i == 0 else _fork_main(cmd[3:])
+    for _ in range(KILLS):
+        proc = _spawn(cmd)
         # a random moment after the capture has locked its session (the frames are flowing):
         # once 0-2 more frames are committed, then a random fraction of a frame's time, so the
         # kills spread over the whole plan however fast this machine captures
-        while _running(pid) and not _holds_lock(lock, pid):
-            time.sleep(0.002)
+        _wait_until(proc, lambda p=proc: _holds_lock(lock, p.pid), "locking the session")
         target = _committed(journal) + int(rng.integers(0, 3))
-        while _running(pid) and _committed(journal) < target:
-            time.sleep(0.002)
+        _wait_until(proc, lambda t=target: _committed(journal) >= t, f"{target} frames")
         time.sleep(rng.uniform(0.0, 0.1))
-        status = _kill(pid)
+        status = _kill(proc)
         assert status in (signal.SIGKILL, 0), status  # killed, or ended on its own successfully
         records, _ = read_journal(journal)
         committed_before.append(len({r["step"] for r in records if r["kind"] == "frame"}))
@@ -204,8 +168,7 @@ def test_ctrl_c_stops_after_the_frame_in_flight_and_says_how_to_resume(tmp_path)
     ]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     journal = sessions / "c" / "journal.jsonl"
-    while proc.poll() is None and not (journal.exists() and journal.stat().st_size > 0):
-        time.sleep(0.005)
+    _wait_until(proc, lambda: journal.exists() and journal.stat().st_size > 0, "a first frame")
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err

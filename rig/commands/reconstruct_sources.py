@@ -395,7 +395,9 @@ def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
         if use_dask:
             from reconstruct.distributed import dask_client
 
-            with dask_client(args.scheduler, n_workers=args.workers) as client:
+            with dask_client(
+                args.scheduler, n_workers=args.workers, dashboard=args.dashboard
+            ) as client:
                 result = fit_frames(frames, basis, client=client, progress=progress, **kw)
         else:
             result = fit_frames(frames, basis, progress=progress, **kw)
@@ -486,7 +488,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="MiB the stacked system may take in auto mode (default: 1/4 of RAM, <= 2 GiB)")  # fmt: skip
     g.add_argument("--batch-frames", type=_positive_int, default=DEFAULT_BATCH_FRAMES,
                    help=f"frames per accumulation task (default {DEFAULT_BATCH_FRAMES})")  # fmt: skip
-    g.add_argument("--scheduler", help="Dask scheduler tcp://host:port (default: a local cluster)")
+    g.add_argument(
+        "--scheduler",
+        help="a running Dask scheduler, tls://host:port with the Dask security configuration "
+        "(tcp:// only on this machine; see docs/real-bench.md); default: a local cluster",
+    )
+    g.add_argument(
+        "--dashboard",
+        metavar="HOST:PORT",
+        help="serve the local Dask cluster's dashboard there (default: no dashboard)",
+    )
     g.add_argument(
         "--workers", type=_positive_int, help="local Dask workers (default: one per core)"
     )
