@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import OpenEXR
 
+from capture.liboutput import library_output
 from rig.errors import InputError
 
 _RESERVED = {
@@ -73,7 +74,7 @@ def read_exr(path: str | Path, *, with_metadata: bool = False):
     if not path.is_file():
         raise InputError(f"{path}: no such EXR file")
     try:
-        with OpenEXR.File(str(path), separate_channels=False) as f:
+        with library_output(str(path)), OpenEXR.File(str(path), separate_channels=False) as f:
             header = dict(f.header())
             channels = f.channels()
             if "RGB" in channels:

@@ -76,7 +76,9 @@ def verify_frame_file(path: Path) -> None:
         if suffix in RAW_SUFFIXES:
             import rawpy
 
-            with rawpy.imread(str(path)) as raw:
+            from capture.liboutput import library_output
+
+            with library_output(str(path)), rawpy.imread(str(path)) as raw:
                 if raw.raw_image_visible.size == 0:
                     raise ValueError("no pixels")
         elif suffix in IMAGE_SUFFIXES:

@@ -17,13 +17,12 @@ tabulates the BRDF at the MERL bin centres (`reconstruct.merl.tabulate_merl`) an
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from reconstruct.atomic import write_atomically
 from reconstruct.bases import make_basis
 from reconstruct.fit import FittedBRDF
 from reconstruct.merl import tabulate_merl, write_merl
@@ -58,18 +57,7 @@ def save_brdf(path: str | Path, brdf: FittedBRDF) -> Path:
         "settings": np.array(_json(brdf.settings)),
         "diagnostics": np.array(_json(brdf.diagnostics)),
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".part", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_atomically(path, lambda f: np.savez(f, **arrays))
 
 
 def load_brdf(path: str | Path) -> FittedBRDF:
@@ -77,6 +65,13 @@ def load_brdf(path: str | Path) -> FittedBRDF:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such BRDF file")
+    with open(path, "rb") as f:
+        magic = f.read(4)
+    if magic != b"PK\x03\x04":  # an .npz is a zip archive; numpy would talk of pickles
+        raise FormatError(
+            f"{path}: not a rig BRDF file (an .npz archive starts with 'PK\\x03\\x04', this "
+            f"file with {magic!r}); write one with `rig reconstruct --out FILE.npz`"
+        )
     try:
         with np.load(path, allow_pickle=False) as z:
             missing = [k for k in KEYS if k not in z.files]

@@ -18,14 +18,13 @@ index space of the lookup, so a centre always looks itself up:
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
+from reconstruct.atomic import write_atomically
 from reconstruct.brdf import BRDF
 from reconstruct.frames import half_diff, half_diff_to_io
 from rig.errors import FormatError, InputError
@@ -153,17 +152,7 @@ def write_merl(path: str | Path, table: np.ndarray | MerlBRDF) -> None:
     """
     path = Path(path)
     data = merl_bytes(table.table if isinstance(table, MerlBRDF) else table)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".part", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomically(path, lambda f: f.write(data))
 
 
 def tabulate_merl(brdf: BRDF, *, chunk: int = 1 << 17) -> MerlBRDF:
