@@ -417,12 +417,31 @@ def iter_steps(plan: Plan, channels: int) -> Iterator[Step]:
 
 
 # ----------------------------------------------------------------------------------- dry run
+# A processed group is a float32 RGB EXR (12 bytes a pixel; ZIP saves ~5% on noisy data) of a
+# frame whose raw is a 16-bit mosaic (2 bytes a pixel): 6 bytes processed per raw byte.
+PROCESSED_PER_RAW_BYTE = 6.0
+# calibration, reconstruct and the report of a session (the default session: 3.6 MB)
+RESULTS_BYTES = 5_000_000
+
+
+def session_bytes(frames: int, groups: int, frame_bytes: int) -> int:
+    """The disk a whole session takes: raw frames, one processed EXR per exposure group, and the
+    calibration and reconstruction results (the one estimate of `rig doctor` and `--dry-run`;
+    docs/benchmarks.md compares it with a real session)."""
+    if frame_bytes <= 0:
+        return 0
+    return int(
+        frames * frame_bytes + groups * frame_bytes * PROCESSED_PER_RAW_BYTE + RESULTS_BYTES
+    )
+
+
 @dataclass(frozen=True)
 class DryRun:
     """What a plan will do on a bench, checked before anything moves.
 
-    ``bytes_needed`` = frames x ``frame_bytes``; ``problems`` lists every limit the plan breaks
-    (empty = the plan can run).
+    ``bytes_needed``: the whole session (:func:`session_bytes`: raw frames x ``frame_bytes``, the
+    processed images, the results); ``problems`` lists every limit the plan breaks (empty = the
+    plan can run).
     """
 
     plan: str
@@ -449,7 +468,12 @@ class DryRun:
             f"  {self.moves} turntable moves, {self.light_changes} light changes, "
             f"{self.operator_requests} operator requests"
         )
-        need = f"  disk: {self.bytes_needed / 1e6:.1f} MB ({self.frame_bytes / 1e6:.2f} MB a frame)"
+        raw = self.frames * self.frame_bytes
+        need = (
+            f"  disk: {self.bytes_needed / 1e6:.1f} MB for the session ({raw / 1e6:.1f} MB of raw "
+            f"frames at {self.frame_bytes / 1e6:.2f} MB a frame, "
+            f"{(self.bytes_needed - raw) / 1e6:.1f} MB processed images and results)"
+        )
         if self.bytes_free is not None:
             need += f", {self.bytes_free / 1e6:.0f} MB free"
         lines.append(need)
@@ -517,10 +541,10 @@ def dry_run(
                     )
                     if msg not in problems:
                         problems.append(msg)
-    needed = frames * frame_bytes
+    needed = session_bytes(frames, len(groups), frame_bytes)
     if bytes_free is not None and needed > bytes_free:
         problems.append(
-            f"disk: the capture needs {needed / 1e6:.1f} MB but only {bytes_free / 1e6:.1f} MB "
+            f"disk: the session needs {needed / 1e6:.1f} MB but only {bytes_free / 1e6:.1f} MB "
             "are free"
         )
     return DryRun(

@@ -14,6 +14,7 @@ import sys
 from rig import __version__
 from rig.commands import MODULES
 from rig.errors import RigError
+from rig.progress import end_bars
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,7 +29,21 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in MODULES:
         importlib.import_module(f"rig.commands.{name}").register(sub)
+    _describe(parser)
     return parser
+
+
+def _describe(parser: argparse.ArgumentParser) -> None:
+    """A subcommand without a description of its own gets its one-line help as a sentence."""
+    for action in parser._actions:
+        if not isinstance(action, argparse._SubParsersAction):
+            continue
+        helps = {a.dest: a.help for a in action._choices_actions}
+        for name, sub in action.choices.items():
+            text = helps.get(name)
+            if sub.description is None and text:
+                sub.description = text[0].upper() + text[1:] + "."
+            _describe(sub)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,9 +57,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except RigError as exc:
+        end_bars()  # the error starts a line of its own, never after a progress bar
         print(f"rig {args.command}: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
+        end_bars()
         print(f"rig {args.command}: interrupted", file=sys.stderr)
         return 130
 

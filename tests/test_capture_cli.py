@@ -41,9 +41,14 @@ def test_dry_run_of_the_default_plan(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "plan 'default': 146 frames" in out and "all limits checked: ok" in out
     assert "MB a frame" in out and "bench: simulated" in out
-    # the disk it needs: 146 frames of the default 800 x 600 16-bit mosaic + the DNG overhead
+    # the disk it needs: 146 frames of the default 800 x 600 16-bit mosaic + the DNG overhead,
+    # 66 processed float32 RGB EXRs (12 bytes a pixel) and 5 MB of results
     frame = 800 * 600 * 2 + 8192
-    assert f"disk: {146 * frame / 1e6:.1f} MB ({frame / 1e6:.2f} MB a frame)" in out
+    total = 146 * frame + 66 * 6 * frame + 5e6
+    assert f"disk: {total / 1e6:.1f} MB for the session ({146 * frame / 1e6:.1f} MB" in out
+    assert f"at {frame / 1e6:.2f} MB a frame" in out
+    # within 10% of a real default session: 513,874,591 bytes measured (docs/benchmarks.md)
+    assert abs(total / 513_874_591 - 1) < 0.10
     assert "9 turntable moves, 66 light changes, 28 operator requests" in out
     assert list(tmp_path.iterdir()) == []  # a dry run writes nothing
 

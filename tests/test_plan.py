@@ -151,10 +151,11 @@ def test_missing_plan_file(tmp_path):
 
 
 def test_dry_run_counts_and_disk():
-    report = dry_run(plan_from_toml(SMALL), channels=3, frame_bytes=1000, bytes_free=10**6)
+    report = dry_run(plan_from_toml(SMALL), channels=3, frame_bytes=1000, bytes_free=10**7)
     assert report.ok
     assert (report.frames, report.groups, report.moves) == (5, 3, 3)
-    assert report.operator_requests == 4 and report.bytes_needed == 5000
+    # the whole session: 5 raw frames, 3 processed EXRs at 6 bytes per raw byte, the results
+    assert report.operator_requests == 4 and report.bytes_needed == 5000 + 18000 + 5_000_000
     assert dict(report.blocks) == {"cal": 4, "env": 1}
     assert "5 frames" in report.summary() and "ok" in report.summary()
 
@@ -177,7 +178,9 @@ def test_dry_run_finds_every_limit_before_anything_moves():
     assert "turntable: 200 deg is outside the limits [-180, 180] deg" in text
     assert "-190 deg" in text
     assert "camera: exposure 60 s is outside the limits [0.0001, 30] s" in text
-    assert "disk: the capture needs 6.0 MB but only 1.0 MB are free" in text
+    # 6 raw frames of 1 MB, 6 MB for each of the 3 processed brackets, 5 MB of results
+    assert report.groups == 3
+    assert "disk: the session needs 29.0 MB but only 1.0 MB are free" in text
     with pytest.raises(LimitError, match="cannot run"):
         check_plan(plan, channels=4, angle_limits_deg=(-180, 180))
 

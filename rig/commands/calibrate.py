@@ -40,17 +40,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "calibrate",
         help="calibrate camera, turntable, lights, light probe and normals from a session",
-        description=__doc__.split("\n\n")[1] if __doc__ else None,
+        description=__doc__.split("\n\n", 1)[1] if __doc__ else None,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("step", nargs="?", choices=STEPS, help="one step (default: all that apply)")
     p.add_argument("--session", required=True, help="session name (a folder in --sessions-dir)")
     p.add_argument("--sessions-dir", metavar="DIR", help="default: $RIG_SESSIONS_DIR or ./sessions")
     p.add_argument("--config", help="bench rig.toml (LED positions, dome); default bench if absent")
-    p.add_argument("--board", default="charuco", choices=("charuco", "chessboard"))
+    p.add_argument("--board", default="charuco", choices=("charuco", "chessboard"),
+                   help="calibration board type (default charuco)")  # fmt: skip
     p.add_argument("--board-squares", default="11x8", help="squares COLSxROWS (default 11x8)")
-    p.add_argument("--board-square-m", type=float, default=0.030)
-    p.add_argument("--board-marker-m", type=float, default=0.022)
-    p.add_argument("--board-dictionary", default="DICT_5X5_100")
+    p.add_argument("--board-square-m", type=float, default=0.030,
+                   help="board square side in metres (default 0.030)")  # fmt: skip
+    p.add_argument("--board-marker-m", type=float, default=0.022,
+                   help="ChArUco marker side in metres (default 0.022)")  # fmt: skip
+    p.add_argument("--board-dictionary", default="DICT_5X5_100",
+                   help="ArUco dictionary of the board's markers (default DICT_5X5_100)")  # fmt: skip
     p.add_argument("--chrome-radius-m", type=float, default=0.035, help="chrome ball radius")
     p.add_argument("--diffuse-radius-m", type=float, default=0.035, help="diffuse ball radius")
     p.add_argument("--diffuse-albedo", type=float, default=0.8, help="diffuse ball albedo")

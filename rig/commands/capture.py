@@ -43,6 +43,16 @@ from rig.commands import sessions_dir
 from rig.errors import ConfigError, RigError
 from rig.progress import add_progress_option
 
+CAPTURE_DESCRIPTION = """\
+Run a capture plan (turntable angles x light patterns x exposure brackets) into a session.
+Rerunning the same command resumes after the last committed frame; every committed frame is
+checked against its journal record first, and a missing or damaged one is captured again.
+
+The bench: --sim, or no --config, is the simulated bench (simulated turntable and light stage
+behind the real drivers, a simulated camera writing DNG files); --config rig.toml --sim simulates
+the bench that file describes; --config rig.toml alone drives the real devices it names, with the
+camera of --camera (gphoto2, video:INDEX|PATH or hotfolder:DIR) or the file's [camera] driver.
+"""
 DNG_OVERHEAD = 8192  # bytes of tags and header beside the 16-bit mosaic (pidng writes ~1 KiB)
 
 
@@ -58,7 +68,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "capture",
         help="run a capture plan into a session (resumes an interrupted one)",
-        description=__doc__.split("\n\n")[1] if __doc__ else None,
+        description=CAPTURE_DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--session", required=True, help="session name (a folder in --sessions-dir)")
     p.add_argument("--plan", help="plan TOML (default: the embedded capture/defaults/plan.toml)")
@@ -79,11 +90,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     _add_sessions_dir(p)
     p.set_defaults(func=cmd_capture)
 
-    p = sub.add_parser("process", help="HDR images of every exposure group of a session")
-    p.add_argument("--session", required=True)
+    p = sub.add_parser(
+        "process",
+        help="HDR images of every exposure group of a session",
+        description="Merge the raw frames of every exposure group of a session into one linear "
+        "HDR EXR per group (processed/), after checking every frame against its journal record. "
+        "Groups whose frames and outputs are unchanged are skipped.",
+    )
+    p.add_argument("--session", required=True, help="session name (a folder in --sessions-dir)")
     p.add_argument("--space", default="ACEScg", choices=SPACES, help="output colour space")
     p.add_argument("--method", choices=list(WEIGHTINGS), help="HDR weighting (default: best known)")
-    p.add_argument("--demosaic", default="bilinear", choices=list(DEMOSAIC))
+    p.add_argument(
+        "--demosaic", default="bilinear", choices=list(DEMOSAIC), help="demosaic method (default bilinear)"
+    )
     p.add_argument("--force", action="store_true", help="redo groups already processed")
     add_progress_option(p)
     _add_sessions_dir(p)
@@ -99,7 +118,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         ("verify", cmd_session_verify, "check every committed file against its checksum"),
     ):
         q = ss.add_parser(name, help=text)
-        q.add_argument("session")
+        q.add_argument("--session", help="session name (a folder in --sessions-dir)")
+        q.add_argument(
+            "old_session", nargs="?", metavar="SESSION", help="deprecated: use --session SESSION"
+        )
         _add_sessions_dir(q)
         q.set_defaults(func=func)
 
@@ -197,6 +219,14 @@ def _open_real(config, camera_spec: str | None) -> _OpenBench:
     return _OpenBench(bench, spec, [devices.close, camera.close], {}, frame_bytes, None)
 
 
+def sim_frame_bytes(config, scene_path: str | None) -> int:
+    """Bytes of one DNG of the simulated camera (a 16-bit mosaic and its tags)."""
+    from sim.scene import load_scene
+
+    scene = load_scene(scene_path, led_positions=config.lightstage.led_positions)
+    return scene.width * scene.height * 2 + DNG_OVERHEAD
+
+
 def _free_bytes(path: Path) -> int:
     p = path.resolve()
     while not p.exists():
@@ -219,12 +249,8 @@ def cmd_capture(args: argparse.Namespace) -> int:
         bytes_free=_free_bytes(sessions),
     )
     if args.dry_run:
-        frame_bytes = 0
         if sim:
-            from sim.scene import load_scene
-
-            scene = load_scene(args.scene, led_positions=config.lightstage.led_positions)
-            frame_bytes = scene.width * scene.height * 2 + DNG_OVERHEAD
+            frame_bytes = sim_frame_bytes(config, args.scene)
         else:
             frame_bytes = int(config.camera.get("frame_bytes", 0))
         report = dry_run(plan, frame_bytes=frame_bytes, **limits)
@@ -344,7 +370,27 @@ def cmd_session_ls(args: argparse.Namespace) -> int:
     return 0
 
 
+def _session_arg(args: argparse.Namespace) -> str:
+    """--session, or the old positional form (with a note that it is deprecated)."""
+    if args.session and args.old_session and args.session != args.old_session:
+        raise ConfigError(
+            f"session {args.session!r} (--session) and {args.old_session!r} (positional) "
+            "disagree; give --session only"
+        )
+    if args.old_session and not args.session:
+        print(
+            f"rig session {args.session_command}: note: the positional session is deprecated; "
+            f"use `rig session {args.session_command} --session {args.old_session}`",
+            file=sys.stderr,
+        )
+        args.session = args.old_session
+    if not args.session:
+        raise ConfigError(f"rig session {args.session_command}: which session? give --session NAME")
+    return args.session
+
+
 def cmd_session_show(args: argparse.Namespace) -> int:
+    _session_arg(args)
     with open_session(sessions_dir(args), args.session, readonly=True) as session:
         info = session.info()
         frames = list(session.frame_records())
@@ -365,6 +411,7 @@ def cmd_session_show(args: argparse.Namespace) -> int:
 
 
 def cmd_session_verify(args: argparse.Namespace) -> int:
+    _session_arg(args)
     with open_session(sessions_dir(args), args.session, readonly=True) as session:
         report = session.verify()
     for problem in report.problems:

@@ -42,7 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         func=cmd_turntable
     )
     m = tsub.add_parser("move", parents=[common], help="absolute move to DEG degrees")
-    m.add_argument("deg", type=float, metavar="DEG")
+    m.add_argument("deg", type=float, metavar="DEG", help="target angle in degrees")
     m.set_defaults(func=cmd_turntable)
     tsub.add_parser("stop", parents=[common], help="emergency stop").set_defaults(
         func=cmd_turntable
@@ -61,8 +61,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s = lsub.add_parser(
         "set", parents=[common, hold], help="channel CH (0-based) to VALUE in [0, 1]"
     )
-    s.add_argument("channel", type=int, metavar="CH")
-    s.add_argument("value", type=float, metavar="VALUE")
+    s.add_argument("channel", type=int, metavar="CH", help="LED channel, 0-based")
+    s.add_argument("value", type=float, metavar="VALUE", help="level in [0, 1]")
     s.set_defaults(func=cmd_lights)
     s = lsub.add_parser("pattern", parents=[common, hold], help="light a named pattern")
     s.add_argument(

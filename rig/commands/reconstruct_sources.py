@@ -462,7 +462,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """The multi-frame options of `rig reconstruct`."""
     from reconstruct.multiframe import DEFAULT_BATCH_FRAMES, MODES
 
-    g = p.add_argument_group("multi-frame inputs (issue 6)")
+    g = p.add_argument_group("multi-frame inputs")
     g.add_argument(
         "--session", help="fit every usable frame of this session (processed, calibrated)"
     )

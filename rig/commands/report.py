@@ -20,7 +20,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="folder holding the sessions (default: $RIG_SESSIONS_DIR or ./sessions)",
     )
     p.add_argument("--brdf", help="BRDF file to report on (default: the newest reconstruct/*.npz)")
-    p.add_argument("--format", choices=("html", "png"), default="html")
+    p.add_argument("--format", choices=("html", "png"), default="html",
+                   help="an HTML page (default) or a PNG contact sheet")  # fmt: skip
     p.add_argument("--out", help="output file (default: <session>/reconstruct/report.html|png)")
     add_progress_option(p)
     p.set_defaults(func=cmd_report)

@@ -13,8 +13,6 @@ from pathlib import Path
 from rig.commands import sessions_dir
 from rig.errors import ConfigError, RigError
 
-#: free space doctor asks for beyond what the plan needs (processing writes EXRs beside the raws)
-DISK_MARGIN = 2.0
 #: raw frame size assumed when rig.toml does not give [camera] frame_bytes (a 24 MP raw)
 ASSUMED_RAW_BYTES = 30_000_000
 
@@ -193,18 +191,16 @@ def _check_disk(plan, config, sessions: Path, sim: bool) -> Check:
     if assumed:
         frame_bytes = ASSUMED_RAW_BYTES
     if sim and not frame_bytes:
-        from rig.commands.capture import DNG_OVERHEAD
-        from sim.scene import load_scene
+        from rig.commands.capture import sim_frame_bytes
 
-        scene = load_scene(None, led_positions=config.lightstage.led_positions)
-        frame_bytes = scene.width * scene.height * 2 + DNG_OVERHEAD
+        frame_bytes = sim_frame_bytes(config, None)
     probe = sessions if sessions.exists() else next(p for p in sessions.parents if p.exists())
     free = shutil.disk_usage(probe).free
     report = dry_run(plan, channels=config.lightstage.channels, frame_bytes=frame_bytes)
-    need = report.bytes_needed * DISK_MARGIN
+    need = report.bytes_needed  # the estimate `rig capture --dry-run` prints
     detail = (
         f"{free / 1e9:.1f} GB free in {probe}; plan {plan.name!r} needs about "
-        f"{need / 1e9:.2f} GB ({report.frames} frames, raw + processed)"
+        f"{need / 1e9:.2f} GB ({report.frames} frames: raw, processed and results)"
     )
     if assumed:
         detail += (
