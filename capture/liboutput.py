@@ -10,6 +10,9 @@ the call succeeds.
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import functools
+import io
 import logging
 import os
 import sys
@@ -22,14 +25,25 @@ _LOCK = threading.RLock()  # the file descriptors are the process's
 
 
 def _flush() -> None:
+    """Python's buffers and C stdio's (where C++ std::cout lands), so each goes where it was
+    meant to, before the descriptors move."""
     for stream in (sys.stdout, sys.stderr):
         with contextlib.suppress(ValueError, OSError, AttributeError):
             stream.flush()
+    _libc().fflush(None)
+
+
+@functools.cache
+def _libc():
+    return ctypes.CDLL(None)
 
 
 @contextlib.contextmanager
 def library_output(what: str) -> Iterator[None]:
     """Capture fds 1 and 2 while the body runs (``what``: the file being read, for the log)."""
+    # the bindings write some of it through sys.stdout (which need not be fd 1), C and C++
+    # code the rest straight to the descriptors: both are caught
+    py_out, py_err = io.StringIO(), io.StringIO()
     with _LOCK, tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
         _flush()
         saved = {fd: os.dup(fd) for fd in (1, 2)}
@@ -37,21 +51,27 @@ def library_output(what: str) -> Iterator[None]:
         os.dup2(err.fileno(), 2)
         failed = False
         try:
-            yield
+            with contextlib.redirect_stdout(py_out), contextlib.redirect_stderr(py_err):
+                yield
         except BaseException:
             failed = True
             raise
         finally:
             _flush()
-            for fd, sink in ((1, out), (2, err)):
+            for fd, sink, py, stream in (
+                (1, out, py_out, sys.stdout),
+                (2, err, py_err, sys.stderr),
+            ):
                 os.dup2(saved[fd], fd)
                 os.close(saved[fd])
                 sink.seek(0)
                 text = sink.read()
-                if text and failed:
-                    log.debug("%s: the library said:\n%s", what, text.decode("utf-8", "replace"))
-                elif text:
+                if failed and (text or py.getvalue()):
+                    log.debug("%s: the library said:\n%s%s", what, py.getvalue(),
+                              text.decode("utf-8", "replace"))  # fmt: skip
+                elif text or py.getvalue():
                     os.write(fd, text)
+                    stream.write(py.getvalue())
 
 
 __all__ = ["library_output"]

@@ -430,9 +430,7 @@ def session_bytes(frames: int, groups: int, frame_bytes: int) -> int:
     docs/benchmarks.md compares it with a real session)."""
     if frame_bytes <= 0:
         return 0
-    return int(
-        frames * frame_bytes + groups * frame_bytes * PROCESSED_PER_RAW_BYTE + RESULTS_BYTES
-    )
+    return int(frames * frame_bytes + groups * frame_bytes * PROCESSED_PER_RAW_BYTE + RESULTS_BYTES)
 
 
 @dataclass(frozen=True)

@@ -101,7 +101,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--space", default="ACEScg", choices=SPACES, help="output colour space")
     p.add_argument("--method", choices=list(WEIGHTINGS), help="HDR weighting (default: best known)")
     p.add_argument(
-        "--demosaic", default="bilinear", choices=list(DEMOSAIC), help="demosaic method (default bilinear)"
+        "--demosaic",
+        default="bilinear",
+        choices=list(DEMOSAIC),
+        help="demosaic method (default bilinear)",
     )
     p.add_argument("--force", action="store_true", help="redo groups already processed")
     add_progress_option(p)

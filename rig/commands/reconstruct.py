@@ -61,6 +61,34 @@ def read_environment(path: str, height: int | None):
     return env
 
 
+#: a radiance below -NEGATIVE_FRACTION x the image's 99th percentile is not noise: an HDR merge's
+#: noise in the darkest pixels is ~1e-5 of its bright ones (read noise over a bracket of 16x)
+NEGATIVE_FRACTION = 0.01
+#: the share of object pixel values that may be that negative (dead pixels: up to ~1e-4)
+MAX_NEGATIVE_SHARE = 1e-4
+
+
+def check_radiance(values: np.ndarray, what: str) -> None:
+    """Refuse object pixel radiances no camera measures (InputError with the pixel counts): all of
+    them at or below 0 (an all-black image), or more than MAX_NEGATIVE_SHARE of them below
+    -NEGATIVE_FRACTION x the 99th percentile of their magnitude (negative beyond noise)."""
+    v = np.asarray(values, float).reshape(-1)
+    if not np.any(v > 0):
+        raise InputError(
+            f"{what}: all-black: none of its {v.size} object pixel values is above 0; "
+            "nothing was measured"
+        )
+    floor = NEGATIVE_FRACTION * np.percentile(np.abs(v), 99)
+    below = int(np.count_nonzero(v < -floor))
+    if below > MAX_NEGATIVE_SHARE * v.size:
+        raise InputError(
+            f"{what}: negative radiance beyond noise: {below} of {v.size} object pixel values "
+            f"are below -{floor:.3g} ({NEGATIVE_FRACTION:g} of the 99th percentile of their "
+            f"magnitude; at most {MAX_NEGATIVE_SHARE * v.size:.0f} allowed); radiance is never "
+            "negative: check how the image was made"
+        )
+
+
 def measurements_from_images(args: argparse.Namespace) -> Measurements:
     """--image, --normals, --env -> Measurements (every check names the file at fault)."""
     from reconstruct.fit import flatten_measurements
@@ -80,6 +108,7 @@ def measurements_from_images(args: argparse.Namespace) -> Measurements:
     except InputError as exc:
         culprit = args.image if str(exc).startswith("image") else args.normals
         raise InputError(f"{culprit}: {exc}") from exc
+    check_radiance(b, f"{args.image}: image")
     desc = {
         "source": "images",
         "image": str(args.image),
