@@ -91,18 +91,25 @@ def test_session_ls_show_verify(sessions, capsys):
     assert main(["session", "ls", *d]) == 0
     out = capsys.readouterr().out
     assert "s1" in out and "2/2" in out and "complete" in out
-    assert main(["session", "show", "s1", *d]) == 0
+    assert main(["session", "show", "--session", "s1", *d]) == 0
     out = capsys.readouterr().out
     assert "2 of 2 frames committed" in out and "block b: 2 frames" in out
-    assert main(["session", "verify", "s1", *d]) == 0
+    assert main(["session", "verify", "--session", "s1", *d]) == 0
     assert "session s1: ok (2 frames" in capsys.readouterr().out
+    # the old positional form still works, and says what to type instead
+    assert main(["session", "verify", "s1", *d]) == 0
+    captured = capsys.readouterr()
+    assert "session s1: ok (2 frames" in captured.out
+    assert "positional session is deprecated; use `rig session verify --session s1`" in captured.err
+    assert main(["session", "show", *d]) == 1
+    assert "which session? give --session NAME" in capsys.readouterr().err
     frame = sessions / "s1" / "frames" / "b-a0-off-e1.dng"
     frame.write_bytes(frame.read_bytes()[:-1] + b"\x01")
-    assert main(["session", "verify", "s1", *d]) == 1
+    assert main(["session", "verify", "--session", "s1", *d]) == 1
     captured = capsys.readouterr()
     assert "frames/b-a0-off-e1.dng does not match its sha256" in captured.out
     assert "1 problems" in captured.err
-    assert main(["session", "show", "nope", *d]) == 1
+    assert main(["session", "show", "--session", "nope", *d]) == 1
     assert "no such session" in capsys.readouterr().err
 
 

@@ -69,15 +69,10 @@ MAX_NEGATIVE_SHARE = 1e-4
 
 
 def check_radiance(values: np.ndarray, what: str) -> None:
-    """Refuse object pixel radiances no camera measures (InputError with the pixel counts): all of
-    them at or below 0 (an all-black image), or more than MAX_NEGATIVE_SHARE of them below
-    -NEGATIVE_FRACTION x the 99th percentile of their magnitude (negative beyond noise)."""
+    """Refuse object pixel radiances no camera measures (InputError with the pixel counts): more
+    than MAX_NEGATIVE_SHARE of them below -NEGATIVE_FRACTION x the 99th percentile of their
+    magnitude (negative beyond noise), or none above 0 (an all-black image)."""
     v = np.asarray(values, float).reshape(-1)
-    if not np.any(v > 0):
-        raise InputError(
-            f"{what}: all-black: none of its {v.size} object pixel values is above 0; "
-            "nothing was measured"
-        )
     floor = NEGATIVE_FRACTION * np.percentile(np.abs(v), 99)
     below = int(np.count_nonzero(v < -floor))
     if below > MAX_NEGATIVE_SHARE * v.size:
@@ -86,6 +81,11 @@ def check_radiance(values: np.ndarray, what: str) -> None:
             f"are below -{floor:.3g} ({NEGATIVE_FRACTION:g} of the 99th percentile of their "
             f"magnitude; at most {MAX_NEGATIVE_SHARE * v.size:.0f} allowed); radiance is never "
             "negative: check how the image was made"
+        )
+    if not np.any(v > 0):
+        raise InputError(
+            f"{what}: all-black: none of its {v.size} object pixel values is above 0; "
+            "nothing was measured"
         )
 
 
