@@ -46,7 +46,7 @@ def test_wrong_version_and_missing_key(tmp_path):
     with pytest.raises(FormatError, match=r"missing key.*coefficients"):
         load_brdf(tmp_path / "missing.npz")
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
-    with pytest.raises(FormatError, match="not a readable"):
+    with pytest.raises(FormatError, match=r"junk.npz: not a rig BRDF file \(an .npz archive"):
         load_brdf(tmp_path / "junk.npz")
     with pytest.raises(InputError, match="no such BRDF file"):
         load_brdf(tmp_path / "absent.npz")

@@ -86,6 +86,17 @@ def test_environment(calibrated):
     env = Environment(read_exr(path / "calibration" / "environment.exr"))
     assert env.height == 64
     assert angular_error_deg(environment_features(env)[0], SUN) < 1.0
+    # against the map the frames were rendered from (independent truth), channel by channel:
+    # power (sum L dw) per channel measured within 0.14-0.25% (the sun's edge, the blind cone
+    # filled from its neighbours); 0.5% allowed (2x). The truth's channels differ by 17%
+    # (R 4.79, B 5.59), so a swapped channel order, like a wrong scale, is far outside it.
+    truth = ENV.downsample(64)
+    ratio = env.power() / truth.power()
+    np.testing.assert_allclose(ratio, 1.0, atol=0.005)
+    # pixel by pixel: median relative error 0.019%, 90th percentile 0.34% measured; 0.1% and
+    # 1% allowed (5x, 3x)
+    rel = np.abs(env.radiance - truth.radiance) / truth.radiance
+    assert np.median(rel) < 1e-3 and np.percentile(rel, 90) < 1e-2
 
 
 def test_normals_of_the_sphere(calibrated):

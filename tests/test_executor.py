@@ -235,13 +235,51 @@ def test_sigint_stops_after_the_frame_in_flight(tmp_path):
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
+class VirtualClock:
+    """Time that passes only when a fake says so: the executor's split is then exact."""
+
+    def __init__(self):
+        self.now, self.sleeps = 0.0, []
+
+    def __call__(self):
+        return self.now
+
+    def sleep(self, s):
+        self.sleeps.append(s)
+        self.now += s
+
+
+def _takes(obj, method, clock, seconds):
+    """Make ``obj.method`` advance ``clock`` by ``seconds`` each call."""
+    real = getattr(obj, method)
+
+    def timed(*a, **kw):
+        clock.now += seconds
+        return real(*a, **kw)
+
+    setattr(obj, method, timed)
+
+
 def test_timing_split_adds_up(tmp_path):
     plan = plan_from_toml(PLAN)
-    bench, _ = make_bench()
+    bench, log = make_bench()
+    clock = VirtualClock()
+    # each kind of work takes its own, distinct time: 1 s a move, 1/4 s a light change, 4 s an
+    # operator request (device time), 2 s an exposure (camera), 1/2 s a commit
+    _takes(bench.turntable, "move_to", clock, 1.0)
+    _takes(bench.lights, "set_levels", clock, 0.25)
+    _takes(bench.operator, "request", clock, 4.0)
+    _takes(bench.camera, "expose", clock, 2.0)
     with open_capture_session(tmp_path, "s", plan, channels=3) as s:
-        r = run_plan(plan, s, bench, progress=False, sleep=lambda t: None)
-    assert r.camera_s > 0 and r.commit_s > 0 and r.device_s >= 0
-    assert r.device_s + r.camera_s + r.commit_s <= r.wall_s
+        _takes(s, "commit_frame", clock, 0.5)
+        r = run_plan(plan, s, bench, progress=False, sleep=clock.sleep, clock=clock)
+    kinds = [e[0] for e in log.events]
+    device = 1.0 * kinds.count("move") + 0.25 * kinds.count("lights") + 4.0 * kinds.count("op")
+    assert (kinds.count("move"), kinds.count("lights"), kinds.count("op")) == (4, 4, 3)
+    assert r.device_s == pytest.approx(device + sum(clock.sleeps), abs=1e-12)
+    assert r.camera_s == 2.0 * FRAMES and r.commit_s == 0.5 * FRAMES
+    assert r.wall_s == pytest.approx(r.device_s + r.camera_s + r.commit_s, abs=1e-12)
+    assert r.wall_s == pytest.approx(clock.now, abs=1e-12)
 
 
 def test_disk_full_mid_capture_is_clear_and_resumable(tmp_path, monkeypatch):
