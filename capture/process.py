@@ -230,9 +230,15 @@ def _process_group(group, frames, *, root, space, method, demosaic, noise) -> di
     images = [read_raw(root / f.file, method=demosaic) for f in frames]
     for im, f in zip(images, frames, strict=True):
         scale = im.white_level - max(im.black_level)
-        check_frame_signal(
-            im.rgb, noise[1] / scale if noise else None, f"frame {f.file} ({f.step})"
-        )
+        try:
+            check_frame_signal(
+                im.rgb, noise[1] / scale if noise else None, f"frame {f.file} ({f.step})"
+            )
+        except InputError as exc:
+            raise InputError(
+                f"{exc}; delete {f.file} and rerun `rig capture --session {root.name}` (with the "
+                "flags the capture used): it captures the frame again"
+            ) from exc
     times = [
         img.exposure_s if img.exposure_s else float(f.record["exposure_s"])
         for img, f in zip(images, frames, strict=True)

@@ -69,7 +69,7 @@ def lights(scene, true_camera, led_frames):
     return pr, cal
 
 
-def test_light_directions_within_half_a_degree(scene, led_frames, lights):
+def test_light_directions_within_half_a_degree(scene, true_camera, led_frames, lights):
     sim, _ = led_frames
     pr, cal = lights
     truth = sim.ground_truth(SceneState(levels=(1.0,) * len(scene.leds)))["lights"]
@@ -77,10 +77,20 @@ def test_light_directions_within_half_a_degree(scene, led_frames, lights):
     err = angular_error_deg(cal.directions, np.asarray(truth["directions_from_object"]))
     assert err.mean() <= 0.5  # the bar
     irr = np.asarray(truth["irradiance_at_object"])
-    np.testing.assert_allclose(cal.irradiance.mean(axis=1), irr, rtol=0.02)
-    # the probes were found where the scene put them (mm)
-    assert np.linalg.norm(pr.diffuse.centre_world - scene.diffuse_center) < 1e-3
-    assert np.linalg.norm(pr.chrome.centre_world - scene.chrome_center) < 3e-3
+    # irradiance: worst LED 0.50% off measured; 1% allowed (2x)
+    np.testing.assert_allclose(cal.irradiance.mean(axis=1), irr, rtol=0.01)
+    # the probes were found where the scene put them. Chrome ball (from its LED highlights):
+    # 0.033 mm measured, 0.1 mm allowed (3x).
+    assert np.linalg.norm(pr.chrome.centre_world - scene.chrome_center) < 1e-4
+    # Diffuse ball (from its outline): across the line of sight 0.26 mm measured, 0.5 mm allowed
+    # (2x); along it the distance comes from the apparent radius (~39 px at 1 m: 0.1 px of
+    # outline is 2.5 mm of depth), 0.89 mm measured, 1.8 mm allowed (2x)
+    err = pr.diffuse.centre_world - scene.diffuse_center
+    ray = scene.diffuse_center - true_camera.centre
+    ray /= np.linalg.norm(ray)
+    along = abs(err @ ray)
+    across = np.linalg.norm(err - (err @ ray) * ray)
+    assert across < 5e-4 and along < 1.8e-3, (across, along)
 
 
 def test_environment_from_the_chrome_ball(scene, led_frames, lights):

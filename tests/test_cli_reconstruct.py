@@ -5,7 +5,7 @@ import pytest
 
 from capture.exr import read_exr, write_exr
 from reconstruct import Environment, make_brdf, render, render_sphere_normals
-from reconstruct.brdffile import load_brdf
+from reconstruct.brdffile import export_merl, load_brdf
 from reconstruct.merl import read_merl
 from rig.cli import main
 
@@ -59,6 +59,44 @@ def test_export_merl_and_render_it_and_plot(files):
     assert main(["brdf", "plot", str(d / "m.npz"), "--size", "16", "--out",
                  str(d / "m.png")]) == 0  # fmt: skip
     assert (d / "m.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _colourful(png_path):
+    """Pixels of the figure's lower-left two thirds (the rendered spheres) with colour (not the
+    grey of text, axes and background), and their mean RGB."""
+    import cv2
+
+    img = cv2.imread(str(png_path))[..., ::-1].astype(int)
+    h, w = img.shape[:2]
+    region = img[h // 2 :, : 2 * w // 3]
+    mask = np.abs(region[..., 0] - region[..., 1]) + np.abs(region[..., 1] - region[..., 2]) > 30
+    return int(mask.sum()), region[mask].mean(axis=0) if mask.any() else np.zeros(3)
+
+
+def test_a_merl_file_renders_its_own_material_and_plots_it(files, tmp_path):
+    """A glossy analytic BRDF, tabulated to .binary: `rig render` of the file matches the
+    renderer's image of the analytic model (independent of the file reader), and the plot shows
+    its spheres."""
+    d = files
+    glossy = make_brdf("blinn_phong", diffuse=(0.5, 0.3, 0.1), specular=(0.2, 0.2, 0.2),
+                       exponent=30.0)  # fmt: skip
+    export_merl(glossy, tmp_path / "g.binary")
+    assert main(["render", "--brdf", str(tmp_path / "g.binary"), "--normals",
+                 str(d / "normals.exr"), "--env", str(d / "env.exr"), "--out",
+                 str(tmp_path / "g.exr"), "--progress", "none"]) == 0  # fmt: skip
+    normals = read_exr(d / "normals.exr")
+    truth = render(glossy, normals, Environment(read_exr(d / "env.exr")))
+    mask = np.linalg.norm(normals, axis=2) >= 0.5
+    rel = np.abs(read_exr(tmp_path / "g.exr") - truth)[mask] / truth[mask]
+    # MERL's binning: median 0.19%, max 1.8% measured; 0.5% and 4% allowed (2.5x, 2x). A
+    # Lambertian of any one colour is 40% off this material
+    assert np.median(rel) < 0.005 and rel.max() < 0.04
+    assert main(["brdf", "plot", str(tmp_path / "g.binary"), "--size", "16", "--out",
+                 str(tmp_path / "g.png")]) == 0  # fmt: skip
+    count, mean = _colourful(tmp_path / "g.png")
+    # the two spheres fill ~98,000 coloured pixels (measured) of this warm material (R > G > B);
+    # a blank or missing sphere leaves none
+    assert count > 20_000 and mean[0] > mean[1] > mean[2]
 
 
 def run_error(args, capsys):

@@ -229,6 +229,7 @@ def test_process_refuses_a_frame_no_sensor_makes(bench, make, says):
     processed = bench.snapshot("processed")
     code, _, err = bench.rig("process")
     assert code == 1 and f"frame {rel}" in err and re.search(says, err), err
+    assert f"delete {rel} and rerun `rig capture --session {NAME}`" in err
     assert bench.snapshot("processed") == processed
     # the way out the docs give: delete the frame and resume the capture, which takes it again
     (bench.path / rel).unlink()
