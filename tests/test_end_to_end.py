@@ -66,8 +66,8 @@ def test_readme_main_command_end_to_end(tmp_path):
 
     # the session: complete and verified
     verify = subprocess.run(
-        [sys.executable, "-m", "rig", "session", "verify", "s1"],
-        cwd=tmp_path, env=env, capture_output=True, text=True,
+        [sys.executable, "-m", "rig", "session", "verify", "--session", "s1"],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     assert verify.returncode == 0, verify.stdout + verify.stderr
     journal = [json.loads(ln) for ln in (session / "journal.jsonl").read_text().splitlines() if ln]

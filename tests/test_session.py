@@ -87,7 +87,9 @@ def test_verify_detects_a_changed_frame(tmp_path):
         data[-10] ^= 0xFF
         path.write_bytes(bytes(data))
         problems = s.verify().problems
-    assert problems == ("frames/a.dng does not match its sha256",)
+    assert problems == (
+        "frames/a.dng does not match its sha256 (`rig capture --session s1` captures it again)",
+    )
 
 
 def test_a_file_that_does_not_decode_is_never_committed(tmp_path):
@@ -111,7 +113,7 @@ def test_second_writer_is_locked_out_and_lock_dies_with_its_process(tmp_path):
         "import os, sys; from capture import open_session; "
         f"s = open_session({str(tmp_path)!r}, 's1'); os._exit(0)"
     )
-    subprocess.run([sys.executable, "-c", code], check=True)
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
     with open_session(tmp_path, "s1") as again:
         assert again.verify().ok
 
