@@ -491,7 +491,9 @@ class Session:
         for frame in self.frames.values():
             problem = self._check_frame(frame, decode=decode)
             if problem:
-                problems.append(f"{problem} (`{self.rebuild_command(frame.file)}` captures it again)")
+                problems.append(
+                    f"{problem} (`{self.rebuild_command(frame.file)}` captures it again)"
+                )
         for rel, rec in self.files.items():
             p = self.path / rel
             if not p.is_file():

@@ -77,15 +77,18 @@ def rerun(tmp_path, monkeypatch, capsys):
     fake = FakeSteps(tmp_path / "s1")
     monkeypatch.setattr(cli, "main", fake)
 
-    def call(*redo):
+    def call(*redo, sessions_dir=str(tmp_path), progress="none"):
         fake.calls = []
-        assert run(_args(sessions_dir=str(tmp_path), redo=list(redo))) == 0
+        assert run(_args(sessions_dir=sessions_dir, progress=progress, redo=list(redo))) == 0
         return fake.calls, capsys.readouterr().err
 
     return call
 
 
 def test_rerun_skips_every_step_whose_inputs_have_the_same_content(tmp_path, rerun):
+    def rerun_elsewhere(path):
+        return rerun(sessions_dir=f"{path}/../{path.name}", progress="plain")
+
     calls, _ = rerun()
     assert calls == list(STEP_NAMES)
     calls, err = rerun()
@@ -100,6 +103,8 @@ def test_rerun_skips_every_step_whose_inputs_have_the_same_content(tmp_path, rer
             p.write_bytes(data)
             os.utime(p, (1e9, 1e9))
     assert rerun()[0] == []
+    # the same session named through another path, shown with other progress: still up to date
+    assert rerun_elsewhere(tmp_path)[0] == []
 
 
 def test_redo_forces_one_step_and_changed_content_reruns_what_depends_on_it(tmp_path, rerun):

@@ -134,11 +134,27 @@ class ContentHashes:
         return out
 
 
+# options that do not change a step's result: where the session and the fit's file are (their
+# content is hashed), how progress is shown, and --force (which redoes the same work)
+_NOT_IN_KEY = {"--session": 1, "--sessions-dir": 1, "--out": 1, "--progress": 1, "--force": 0}
+
+
+def _result_options(argv: list[str]) -> list[str]:
+    out, skip = [], 0
+    for a in argv:
+        if skip:
+            skip -= 1
+        elif a in _NOT_IN_KEY:
+            skip = _NOT_IN_KEY[a]
+        else:
+            out.append(a)
+    return out
+
+
 def step_key(name: str, argv: list[str], root: Path, hashes: ContentHashes) -> str:
-    """A content hash of what step ``name`` depends on: its options (without the progress
-    options), the files its options name (config, plan) and the session files it reads."""
-    options = [a for i, a in enumerate(argv) if a not in ("--force", "--progress")
-               and (i == 0 or argv[i - 1] != "--progress")]  # fmt: skip
+    """A content hash of what step ``name`` depends on: its options (but not those in
+    ``_NOT_IN_KEY``), the files its options name (config, plan) and the session files it reads."""
+    options = _result_options(argv)
     named = {}
     for flag in ("--config", "--plan"):
         if flag in argv:
