@@ -194,3 +194,30 @@ def test_saturated_diffuse_ball(tmp_path, bench_frames, calibrated, capsys):
     assert code == 1 and len(err) == 1
     assert "diffuse ball:" in err[0] and "saturated; use a shorter exposure" in err[0]
     assert _unchanged(root, before)
+
+
+@pytest.mark.slow
+def test_a_damaged_calibration_file_is_named_with_the_command_that_rebuilds_it(
+    tmp_path, calibrated, capsys
+):
+    import shutil
+
+    from capture.session import open_session
+
+    root = tmp_path / "sessions"
+    shutil.copytree(calibrated[2], root / "s1")
+    lights = root / "s1" / "calibration" / "lights.json"
+    size = lights.stat().st_size
+    lights.write_bytes(lights.read_bytes()[: size // 2])
+    said = f"calibration/lights.json has {size // 2} bytes, the journal says {size}"
+    capsys.readouterr()
+    for argv in (["reconstruct"], ["calibrate", "probe"]):
+        code = main([*argv, "--session", "s1", "--sessions-dir", str(root), "--progress", "none"])
+        err = capsys.readouterr().err
+        assert code == 1 and len(err.strip().splitlines()) == 1, err
+        assert said in err and "rebuild it with `rig calibrate --session s1`" in err
+    # the named command rebuilds it, and the session verifies again
+    assert main(["calibrate", "--session", "s1", "--sessions-dir", str(root), "--no-progress",
+                 "--chrome-radius-m", str(BALL_R), "--diffuse-radius-m", str(BALL_R)]) == 0  # fmt: skip
+    with open_session(root, "s1", readonly=True) as s:
+        assert s.verify().ok, s.verify().problems

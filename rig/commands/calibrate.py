@@ -561,6 +561,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         session.check_inputs(["processed/index.json"])
         index = json.loads(index_path.read_text("utf-8")).get("groups", {})
         session.check_inputs(str(e.get("file", "")) for e in index.values())
+        if args.step:  # one step reads the earlier steps' results (all steps rewrite them)
+            session.check_inputs(r for r in sorted(session.files) if r.startswith("calibration/"))
         calib = session.path / "calibration"
         calib.mkdir(exist_ok=True)
         ctx = _Ctx(session, args, index, calib)
