@@ -40,7 +40,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "calibrate",
         help="calibrate camera, turntable, lights, light probe and normals from a session",
-        description=__doc__.split("\n\n", 1)[1] if __doc__ else None,
+        description="Calibrate the camera, turntable, lights, light probe and normals of a session\n"
+        "from its HDR images: one step, or every step the frames allow, in dependency order.\n\n"
+        + (__doc__.split("\n\n", 1)[1] if __doc__ else ""),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("step", nargs="?", choices=STEPS, help="one step (default: all that apply)")
