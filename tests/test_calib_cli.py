@@ -86,6 +86,17 @@ def test_environment(calibrated):
     env = Environment(read_exr(path / "calibration" / "environment.exr"))
     assert env.height == 64
     assert angular_error_deg(environment_features(env)[0], SUN) < 1.0
+    # against the map the frames were rendered from (independent truth), channel by channel:
+    # power (sum L dw) per channel measured within 0.14-0.25% (the sun's edge, the blind cone
+    # filled from its neighbours); 0.5% allowed (2x). The truth's channels differ by 17%
+    # (R 4.79, B 5.59), so a swapped channel order, like a wrong scale, is far outside it.
+    truth = ENV.downsample(64)
+    ratio = env.power() / truth.power()
+    np.testing.assert_allclose(ratio, 1.0, atol=0.005)
+    # pixel by pixel: median relative error 0.019%, 90th percentile 0.34% measured; 0.1% and
+    # 1% allowed (5x, 3x)
+    rel = np.abs(env.radiance - truth.radiance) / truth.radiance
+    assert np.median(rel) < 1e-3 and np.percentile(rel, 90) < 1e-2
 
 
 def test_normals_of_the_sphere(calibrated):
@@ -183,3 +194,30 @@ def test_saturated_diffuse_ball(tmp_path, bench_frames, calibrated, capsys):
     assert code == 1 and len(err) == 1
     assert "diffuse ball:" in err[0] and "saturated; use a shorter exposure" in err[0]
     assert _unchanged(root, before)
+
+
+@pytest.mark.slow
+def test_a_damaged_calibration_file_is_named_with_the_command_that_rebuilds_it(
+    tmp_path, calibrated, capsys
+):
+    import shutil
+
+    from capture.session import open_session
+
+    root = tmp_path / "sessions"
+    shutil.copytree(calibrated[2], root / "s1")
+    lights = root / "s1" / "calibration" / "lights.json"
+    size = lights.stat().st_size
+    lights.write_bytes(lights.read_bytes()[: size // 2])
+    said = f"calibration/lights.json has {size // 2} bytes, the journal says {size}"
+    capsys.readouterr()
+    for argv in (["reconstruct"], ["calibrate", "probe"]):
+        code = main([*argv, "--session", "s1", "--sessions-dir", str(root), "--progress", "none"])
+        err = capsys.readouterr().err
+        assert code == 1 and len(err.strip().splitlines()) == 1, err
+        assert said in err and "rebuild it with `rig calibrate --session s1`" in err
+    # the named command rebuilds it, and the session verifies again
+    assert main(["calibrate", "--session", "s1", "--sessions-dir", str(root), "--no-progress",
+                 "--chrome-radius-m", str(BALL_R), "--diffuse-radius-m", str(BALL_R)]) == 0  # fmt: skip
+    with open_session(root, "s1", readonly=True) as s:
+        assert s.verify().ok, s.verify().problems

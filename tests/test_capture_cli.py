@@ -41,9 +41,14 @@ def test_dry_run_of_the_default_plan(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "plan 'default': 146 frames" in out and "all limits checked: ok" in out
     assert "MB a frame" in out and "bench: simulated" in out
-    # the disk it needs: 146 frames of the default 800 x 600 16-bit mosaic + the DNG overhead
+    # the disk it needs: 146 frames of the default 800 x 600 16-bit mosaic + the DNG overhead,
+    # 66 processed float32 RGB EXRs (12 bytes a pixel) and 5 MB of results
     frame = 800 * 600 * 2 + 8192
-    assert f"disk: {146 * frame / 1e6:.1f} MB ({frame / 1e6:.2f} MB a frame)" in out
+    total = 146 * frame + 66 * 6 * frame + 5e6
+    assert f"disk: {total / 1e6:.1f} MB for the session ({146 * frame / 1e6:.1f} MB" in out
+    assert f"at {frame / 1e6:.2f} MB a frame" in out
+    # within 10% of a real default session: 513,874,591 bytes measured (docs/benchmarks.md)
+    assert abs(total / 513_874_591 - 1) < 0.10
     assert "9 turntable moves, 66 light changes, 28 operator requests" in out
     assert list(tmp_path.iterdir()) == []  # a dry run writes nothing
 
@@ -86,18 +91,25 @@ def test_session_ls_show_verify(sessions, capsys):
     assert main(["session", "ls", *d]) == 0
     out = capsys.readouterr().out
     assert "s1" in out and "2/2" in out and "complete" in out
-    assert main(["session", "show", "s1", *d]) == 0
+    assert main(["session", "show", "--session", "s1", *d]) == 0
     out = capsys.readouterr().out
     assert "2 of 2 frames committed" in out and "block b: 2 frames" in out
-    assert main(["session", "verify", "s1", *d]) == 0
+    assert main(["session", "verify", "--session", "s1", *d]) == 0
     assert "session s1: ok (2 frames" in capsys.readouterr().out
+    # the old positional form still works, and says what to type instead
+    assert main(["session", "verify", "s1", *d]) == 0
+    captured = capsys.readouterr()
+    assert "session s1: ok (2 frames" in captured.out
+    assert "positional session is deprecated; use `rig session verify --session s1`" in captured.err
+    assert main(["session", "show", *d]) == 1
+    assert "which session? give --session NAME" in capsys.readouterr().err
     frame = sessions / "s1" / "frames" / "b-a0-off-e1.dng"
     frame.write_bytes(frame.read_bytes()[:-1] + b"\x01")
-    assert main(["session", "verify", "s1", *d]) == 1
+    assert main(["session", "verify", "--session", "s1", *d]) == 1
     captured = capsys.readouterr()
     assert "frames/b-a0-off-e1.dng does not match its sha256" in captured.out
     assert "1 problems" in captured.err
-    assert main(["session", "show", "nope", *d]) == 1
+    assert main(["session", "show", "--session", "nope", *d]) == 1
     assert "no such session" in capsys.readouterr().err
 
 

@@ -34,6 +34,7 @@ import numpy as np
 
 from rig.commands import sessions_dir
 from rig.errors import CalibrationError, ConfigError
+from rig.progress import add_progress_option, progress_bar
 
 STEPS = ("camera", "turntable", "lights", "probe", "normals")
 #: an object outline that a sphere fits to better than this (RMS, px) gets exact sphere normals,
@@ -52,17 +53,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "calibrate",
         help="calibrate camera, turntable, lights, light probe and normals from a session",
-        description=__doc__.split("\n\n")[1] if __doc__ else None,
+        description="Calibrate the camera, turntable, lights, light probe and normals of a session\n"
+        "from its HDR images: one step, or every step the frames allow, in dependency order.\n\n"
+        + (__doc__.split("\n\n", 1)[1] if __doc__ else ""),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("step", nargs="?", choices=STEPS, help="one step (default: all that apply)")
     p.add_argument("--session", required=True, help="session name (a folder in --sessions-dir)")
     p.add_argument("--sessions-dir", metavar="DIR", help="default: $RIG_SESSIONS_DIR or ./sessions")
     p.add_argument("--config", help="bench rig.toml (LED positions, dome); default bench if absent")
-    p.add_argument("--board", default="charuco", choices=("charuco", "chessboard"))
+    p.add_argument("--board", default="charuco", choices=("charuco", "chessboard"),
+                   help="calibration board type (default charuco)")  # fmt: skip
     p.add_argument("--board-squares", default="11x8", help="squares COLSxROWS (default 11x8)")
-    p.add_argument("--board-square-m", type=float, default=0.030)
-    p.add_argument("--board-marker-m", type=float, default=0.022)
-    p.add_argument("--board-dictionary", default="DICT_5X5_100")
+    p.add_argument("--board-square-m", type=float, default=0.030,
+                   help="board square side in metres (default 0.030)")  # fmt: skip
+    p.add_argument("--board-marker-m", type=float, default=0.022,
+                   help="ChArUco marker side in metres (default 0.022)")  # fmt: skip
+    p.add_argument("--board-dictionary", default="DICT_5X5_100",
+                   help="ArUco dictionary of the board's markers (default DICT_5X5_100)")  # fmt: skip
     p.add_argument("--chrome-radius-m", type=float, default=0.035, help="chrome ball radius")
     p.add_argument("--diffuse-radius-m", type=float, default=0.035, help="diffuse ball radius")
     p.add_argument("--diffuse-albedo", type=float, default=0.8, help="diffuse ball albedo")
@@ -79,7 +87,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--normals", default="auto", choices=("auto", "sphere", "photometric"),
         help="normal estimator for the object (auto: sphere if its outline fits one)",
     )  # fmt: skip
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_progress_option(p)
     p.set_defaults(func=cmd_calibrate)
 
 
@@ -97,9 +105,7 @@ class _Ctx:
         return np.asarray(read_exr(self.session.path / entry["file"]), float)
 
     def progress(self, items, desc: str):
-        from tqdm import tqdm
-
-        return tqdm(items, desc=desc, file=sys.stderr, disable=self.args.no_progress, leave=False)
+        return progress_bar(items, mode=self.args.progress, desc=desc, leave=False)
 
     def commit(self, name: str, what: str) -> None:
         self.session.record_file(f"calibration/{name}", what=what)
@@ -691,13 +697,18 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
     if args.env_height < 2:
         raise ConfigError(f"--env-height {args.env_height}: must be at least 2")
-    session = open_session(sessions_dir(args), args.session)
+    session = open_session(sessions_dir(args), args.session, purpose="rig calibrate")
     try:
         index_path = session.path / "processed" / "index.json"
         if not index_path.is_file():
             print(f"calibrate: processing session {session.name} first", file=sys.stderr)
-            process_session(session, progress=not args.no_progress)
+            process_session(session, progress=args.progress)
+        # what calibration reads matches the journal, else the error names the file and the fix
+        session.check_inputs(["processed/index.json"])
         index = json.loads(index_path.read_text("utf-8")).get("groups", {})
+        session.check_inputs(str(e.get("file", "")) for e in index.values())
+        if args.step:  # one step reads the earlier steps' results (all steps rewrite them)
+            session.check_inputs(r for r in sorted(session.files) if r.startswith("calibration/"))
         calib = session.path / "calibration"
         calib.mkdir(exist_ok=True)
         ctx = _Ctx(session, args, index, calib)

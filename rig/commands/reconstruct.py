@@ -112,6 +112,34 @@ def read_environment(path: str, height: int | None):
     return env
 
 
+#: a radiance below -NEGATIVE_FRACTION x the image's 99th percentile is not noise: an HDR merge's
+#: noise in the darkest pixels is ~1e-5 of its bright ones (read noise over a bracket of 16x)
+NEGATIVE_FRACTION = 0.01
+#: the share of object pixel values that may be that negative (dead pixels: up to ~1e-4)
+MAX_NEGATIVE_SHARE = 1e-4
+
+
+def check_radiance(values: np.ndarray, what: str) -> None:
+    """Refuse object pixel radiances no camera measures (InputError with the pixel counts): more
+    than MAX_NEGATIVE_SHARE of them below -NEGATIVE_FRACTION x the 99th percentile of their
+    magnitude (negative beyond noise), or none above 0 (an all-black image)."""
+    v = np.asarray(values, float).reshape(-1)
+    floor = NEGATIVE_FRACTION * np.percentile(np.abs(v), 99)
+    below = int(np.count_nonzero(v < -floor))
+    if below > MAX_NEGATIVE_SHARE * v.size:
+        raise InputError(
+            f"{what}: negative radiance beyond noise: {below} of {v.size} object pixel values "
+            f"are below -{floor:.3g} ({NEGATIVE_FRACTION:g} of the 99th percentile of their "
+            f"magnitude; at most {MAX_NEGATIVE_SHARE * v.size:.0f} allowed); radiance is never "
+            "negative: check how the image was made"
+        )
+    if not np.any(v > 0):
+        raise InputError(
+            f"{what}: all-black: none of its {v.size} object pixel values is above 0; "
+            "nothing was measured"
+        )
+
+
 def measurements_from_images(args: argparse.Namespace) -> Measurements:
     """--image, --normals, --env -> Measurements (every check names the file at fault)."""
     from reconstruct.fit import flatten_measurements
@@ -133,6 +161,7 @@ def measurements_from_images(args: argparse.Namespace) -> Measurements:
     except InputError as exc:
         culprit = args.image if str(exc).startswith("image") else args.normals
         raise InputError(f"{culprit}: {exc}") from exc
+    check_radiance(b, f"{args.image}: image")
     views = camera_views(args.camera, np.linalg.norm(normals, axis=2) >= 0.5)
     desc = {
         "source": "images",
@@ -163,18 +192,18 @@ _STAGES = {"assemble": "system matrix", "lambda": "lambda (held out)", "solve": 
 class _Bars:
     """tqdm bars (stderr) per stage, fed by the fit's progress(stage, advance, total) hook."""
 
-    def __init__(self, quiet: bool = False):
+    def __init__(self, mode: str = "auto"):
         self.bars: dict = {}
-        self.quiet = quiet
+        self.mode = mode
 
     def __call__(self, stage: str, advance: int, total: int) -> None:
-        from tqdm import tqdm
+        from rig.progress import progress_bar
 
         bar = self.bars.get(stage)
         if bar is None:
             unit = "px" if stage == "assemble" else "fit"
-            bar = tqdm(total=total, desc=_STAGES.get(stage, stage), unit=unit, file=sys.stderr,
-                       disable=self.quiet, leave=False)  # fmt: skip
+            bar = progress_bar(mode=self.mode, total=total, desc=_STAGES.get(stage, stage),
+                               unit=unit, leave=False)  # fmt: skip
             self.bars[stage] = bar
         bar.update(advance)
 
@@ -216,7 +245,7 @@ def fit_and_save(meas: Measurements, args: argparse.Namespace) -> int:
 
     name = DEFAULT_BASIS if args.basis == "auto" else args.basis
     basis = make_basis(name, **_parse_basis_params(args.basis_param))
-    bars = _Bars(getattr(args, "quiet", False))
+    bars = _Bars(getattr(args, "progress", "auto"))
     try:
         fitted = fit_brdf(
             meas.b, meas.normals, meas.lighting, views=meas.views, basis=basis,
@@ -302,10 +331,9 @@ def load_any_brdf(path: str):
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from capture.exr import write_exr
     from reconstruct.render import render
+    from rig.progress import progress_bar
 
     brdf = load_any_brdf(args.brdf)
     normals = _read_rgb(args.normals, "normal map")
@@ -327,7 +355,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     if args.camera is not None:
         views = np.zeros(normals.shape)
         views[mask] = camera_views(args.camera, mask)
-    with tqdm(total=int(mask.sum()), desc="render", unit="px", file=sys.stderr) as bar:
+    with progress_bar(mode=args.progress, total=int(mask.sum()), desc="render", unit="px") as bar:
         image = render(brdf, normals, env, views, progress=bar.update)
     meta = {"rig:brdf": json.dumps(str(args.brdf)), "rig:env": json.dumps(str(args.env)),
             "rig:space": json.dumps(space),
@@ -453,6 +481,7 @@ def _env_height(text: str) -> int:
 
 def register(subparsers) -> None:
     from reconstruct.bases import BASES, DEFAULT_BASIS
+    from rig.progress import add_progress_option
 
     p = subparsers.add_parser(
         "reconstruct", help="fit a sparse BRDF to an image with known normals and lighting"
@@ -477,8 +506,9 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, help="BRDF file to write (.npz)")
     p.add_argument("--space", choices=[*SPACES, *ALIASES], help="linear RGB space of the image "
                    "and the map (default: their rig:space attribute, else linear-sRGB)")  # fmt: skip
+    add_progress_option(p)
     p.set_defaults(func=cmd_reconstruct)
-    from rig.commands.reconstruct_sources import install  # --session / --video (issue 6)
+    from rig.commands.reconstruct_sources import install  # --session / --video
 
     install(p, cmd_reconstruct)
 
@@ -493,6 +523,7 @@ def register(subparsers) -> None:
                    "calibrated camera (default: the orthographic camera at +Z)")  # fmt: skip
     r.add_argument("--space", choices=[*SPACES, *ALIASES], help="linear RGB space of the "
                    "environment and the output (default: the map's rig:space, else linear-sRGB)")  # fmt: skip
+    add_progress_option(r)
     r.set_defaults(func=cmd_render)
 
     b = subparsers.add_parser("brdf", help="BRDF files: export, plot")

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -294,6 +293,7 @@ def _led_indices(pattern: str | None, n_leds: int) -> list[int] | None:
 def frames_from_session(args: argparse.Namespace) -> FrameInput:
     """Every usable frame of a processed, calibrated session (see the module docstring)."""
     from calibrate.io import read_camera, read_lights
+    from capture.session import open_session
     from capture.video import _pixel_views
 
     root = sessions_dir(args) / args.session
@@ -305,10 +305,16 @@ def frames_from_session(args: argparse.Namespace) -> FrameInput:
             f"session {args.session!r}: not processed ({index_path} missing); run "
             f"`rig process --session {args.session}` first"
         )
-    try:
-        groups = json.loads(index_path.read_text("utf-8")).get("groups", {})
-    except ValueError as exc:
-        raise InputError(f"{index_path}: not valid JSON ({exc})") from exc
+    with open_session(root.parent, root.name, readonly=True) as session:
+        # each committed file read below matches its journal record, else the error names the
+        # file and the command that rebuilds it
+        calib = sorted(p.relative_to(root).as_posix() for p in (root / "calibration").glob("*"))
+        session.check_inputs(["processed/index.json", *calib])
+        try:
+            groups = json.loads(index_path.read_text("utf-8")).get("groups", {})
+        except ValueError as exc:
+            raise InputError(f"{index_path}: not valid JSON ({exc})") from exc
+        session.check_inputs(str(g.get("file", "")) for g in groups.values())
     spaces = sorted({str(g.get("space", "ACEScg")) for g in groups.values()})
     if len(spaces) != 1 or spaces[0] == "camera":
         raise InputError(
@@ -452,10 +458,10 @@ FRAME_SOURCES: dict[str, tuple[Callable[[argparse.Namespace], bool], Callable]] 
 
 
 def _bar(desc: str, unit: str, total, args):
-    from tqdm import tqdm
+    from rig.progress import progress_bar
 
-    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False,
-                disable=getattr(args, "quiet", False))  # fmt: skip
+    return progress_bar(mode=getattr(args, "progress", "auto"), total=total, desc=desc, unit=unit,
+                        leave=False)  # fmt: skip
 
 
 def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
@@ -504,7 +510,9 @@ def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
         if use_dask:
             from reconstruct.distributed import dask_client
 
-            with dask_client(args.scheduler, n_workers=args.workers) as client:
+            with dask_client(
+                args.scheduler, n_workers=args.workers, dashboard=args.dashboard
+            ) as client:
                 result = fit_frames(frames, basis, client=client, progress=progress, **kw)
         else:
             result = fit_frames(frames, basis, progress=progress, **kw)
@@ -570,7 +578,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """The multi-frame options of `rig reconstruct`."""
     from reconstruct.multiframe import DEFAULT_BATCH_FRAMES, MODES
 
-    g = p.add_argument_group("multi-frame inputs (issue 6)")
+    g = p.add_argument_group("multi-frame inputs")
     g.add_argument(
         "--session", help="fit every usable frame of this session (processed, calibrated)"
     )
@@ -596,7 +604,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="MiB the stacked system may take in auto mode (default: 1/4 of RAM, <= 2 GiB)")  # fmt: skip
     g.add_argument("--batch-frames", type=_positive_int, default=DEFAULT_BATCH_FRAMES,
                    help=f"frames per accumulation task (default {DEFAULT_BATCH_FRAMES})")  # fmt: skip
-    g.add_argument("--scheduler", help="Dask scheduler tcp://host:port (default: a local cluster)")
+    g.add_argument(
+        "--scheduler",
+        help="a running Dask scheduler, tls://host:port with the Dask security configuration "
+        "(tcp:// only on this machine; see docs/real-bench.md); default: a local cluster",
+    )
+    g.add_argument(
+        "--dashboard",
+        metavar="HOST:PORT",
+        help="serve the local Dask cluster's dashboard there (default: no dashboard)",
+    )
     g.add_argument(
         "--workers", type=_positive_int, help="local Dask workers (default: one per core)"
     )
