@@ -1,33 +1,36 @@
 """A simulated turntable: finite speed and acceleration, homing, limits, stall, in two dialects.
 
 `SimTurntable` is the physics (a trapezoidal velocity profile on the table's angle) plus the
-firmware that speaks either the rig protocol (docs/protocol.md) or GRBL 1.1 (G-code, ``ok`` /
-``error:N``, ``ALARM:N``, ``$H``, realtime ``?``, ``!``, ``~``, 0x18). Host it on a port with
-`sim.serial_sim` to drive it over serial, or call its `Rotator` methods (`home`, `move_to`,
-`position`, `stop`) directly for an instant in-process stand-in.
+firmware that speaks either the rig protocol (docs/protocol.md) or GRBL 1.1h (`sim.grbl.SimGrbl`:
+G-code, ``ok`` / ``error:N``, ``ALARM:N``, ``$`` settings, homing, realtime ``?`` ``!`` ``~`` 0x18,
+as GRBL's source and wiki specify). Host it on a port with `sim.serial_sim` to drive it over
+serial, or (rig dialect) call its `Rotator` methods (`home`, `move_to`, `position`, `stop`)
+directly for an instant in-process stand-in.
 
 What the simulated camera reads: ``angle_deg`` (float, the PHYSICAL angle of the table in degrees
 right now; after a reboot the firmware's count may differ until it re-homes, the table does not).
-Faults: `inject_stall`, `inject_alarm`, `reboot` (mid-move: the table stops where it is).
+Faults: `inject_stall`, `inject_alarm`, `reboot` (mid-move: the table stops where it is). In the
+GRBL dialect a stall goes unnoticed by the firmware (GRBL has no encoder) and an injected alarm
+is a hard limit (ALARM:1).
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import re
 from dataclasses import dataclass
 
 from rig.devices import protocol
 from rig.devices.protocol import Frame
 from rig.errors import DeviceAlarm, DeviceError, LimitError
+from sim import grbl
 from sim.clock import Clock
 from sim.device import Reply, SimDevice
 
 log = logging.getLogger(__name__)
 
-GRBL_BANNER = b"\r\nGrbl 1.1h ['$' for help]\r\n"
-GRBL_VERSION = "1.1h.20190825"
+GRBL_BANNER = grbl.BANNER
+GRBL_VERSION = grbl.VERSION
 
 
 @dataclass(frozen=True)
@@ -90,9 +93,15 @@ class SimTurntable(SimDevice):
         home_deg: float = 0.0,
         max_speed_deg_s: float = 720.0,
         serial_number: str = "TT0001",
-        boot_s: float = 0.2,
+        boot_s: float | None = None,
         start_deg: float = 37.0,
+        grbl_settings: dict[int, float] | None = None,
+        grbl_options: dict[str, object] | None = None,
     ) -> None:
+        """``boot_s``: silence after power-up (default 0.2 s; GRBL 1.0 s, the boot loader).
+        ``grbl_settings`` override `sim.grbl.DEFAULTS` (``{20: 1, 130: 358.0}``);
+        ``grbl_options`` go to `sim.grbl.SimGrbl` (``switch_deg``, ``homing_cycles``,
+        ``single_axis_commands``)."""
         if dialect not in ("rig", "grbl"):
             raise ValueError(f"sim turntable: dialect {dialect!r} is not rig or grbl")
         self.dialect = dialect
@@ -102,7 +111,7 @@ class SimTurntable(SimDevice):
         self.home_deg = home_deg
         self._physical = start_deg
         self._offset = start_deg  # firmware count = physical - offset
-        self.homed = False
+        self._homed = False
         self.state = "IDLE"
         self._motion: Motion | None = None
         self._motion_seq: int | None = None
@@ -110,21 +119,27 @@ class SimTurntable(SimDevice):
         self._last_done: tuple[int, bytes] | None = None
         self._stall_fraction: float | None = None
         self._alarm_code: str | None = None
-        # GRBL
-        self._grbl_line = bytearray()
-        self._grbl_queue: list[float] = []
-        self._grbl_waiting: list[str] = []  # deferred "ok"s: "home" or "dwell"
-        self._grbl_relative = False
-        self._grbl_hold_target: float | None = None
         self.last_estop_at: float | None = None
         """Clock time the last ESTOP byte arrived (s); the soak measures stop latency with it."""
         self.moves_started = 0
         """Moves the firmware began (homing included); the soak checks relative moves with it."""
+        self.grbl: grbl.SimGrbl | None = None
+        if boot_s is None:
+            boot_s = 1.0 if dialect == "grbl" else 0.2
         super().__init__(clock, serial_number=serial_number, boot_s=boot_s)
-        if dialect == "grbl":  # GRBL with homing enabled ($22=1) boots locked
-            self.state, self._alarm_code = "ALARM", "HOMING"
+        if dialect == "grbl":
+            self.grbl = grbl.SimGrbl(self, settings=grbl_settings, **(grbl_options or {}))
 
     # -- physics -------------------------------------------------------------------------
+    @property
+    def homed(self) -> bool:
+        """The firmware holds a homed position (no reset, power loss or alarm since)."""
+        return self.grbl.homed if self.grbl is not None else self._homed
+
+    @homed.setter
+    def homed(self, value: bool) -> None:
+        self._homed = value
+
     @property
     def angle_deg(self) -> float:
         """The table's physical angle now (deg)."""
@@ -132,18 +147,26 @@ class SimTurntable(SimDevice):
         return self._physical_now()
 
     def _physical_now(self) -> float:
+        if self.grbl is not None:
+            return self.grbl.physical_now()
         if self._motion is not None:
             return self._motion.at(self.clock.now())
         return self._physical
 
     @property
     def firmware_deg(self) -> float:
-        """The angle the firmware believes (deg): physical minus the unhomed offset."""
+        """The angle the firmware believes (deg): physical minus the unhomed offset (GRBL: its
+        machine position mapped to the table angle the way a homed host maps it)."""
+        if self.grbl is not None:
+            self.update()
+            return self.home_deg + self.grbl.mpos_now() - self.grbl._homed_mpos()
         return self.angle_deg - self._offset
 
     @property
     def moving(self) -> bool:
         self.update()
+        if self.grbl is not None:
+            return self.grbl.moving
         return self._motion is not None
 
     def _start(self, target_fw: float, seq: int | None, *, homing: bool = False) -> None:
@@ -163,6 +186,10 @@ class SimTurntable(SimDevice):
 
     def update(self) -> None:
         super().update()
+        if self.grbl is not None:
+            if not self.booting:
+                self.grbl.update()
+            return
         m = self._motion
         if m is None:
             return
@@ -188,7 +215,9 @@ class SimTurntable(SimDevice):
 
     def next_event_time(self) -> float | None:
         times = [t for t in (super().next_event_time(),) if t is not None]
-        if self._motion is not None:
+        if self.grbl is not None:
+            times += [t for t in (self.grbl.next_event_time(),) if t is not None]
+        elif self._motion is not None:
             times.append(self._motion.end)
             if self._stall_fraction is not None:
                 times.append(self._motion.t0 + self._stall_fraction * self._motion.duration)
@@ -201,6 +230,9 @@ class SimTurntable(SimDevice):
 
     def inject_alarm(self, code: str = "LIMIT") -> None:
         """An unprompted alarm now (a limit switch hit): motion stops, locked until homed."""
+        if self.grbl is not None:
+            self.grbl.hard_limit()
+            return
         self.update()
         self._halt()
         self._raise_alarm(code)
@@ -209,30 +241,24 @@ class SimTurntable(SimDevice):
         self.state = "ALARM"
         self.homed = False
         self._alarm_code = code
-        self._grbl_queue.clear()
-        if self.dialect == "rig":
-            self.send(None, protocol.ALARM, code, self._fmt(self.firmware_deg_now()))
-        else:
-            number = {"LIMIT": 1, "STALL": 1, "SOFTLIMIT": 2, "RESET": 3}.get(code, 1)
-            self._out += f"ALARM:{number}\r\n".encode()
-            self._grbl_waiting.clear()
+        self.send(None, protocol.ALARM, code, self._fmt(self.firmware_deg_now()))
 
     def firmware_deg_now(self) -> float:
         return self._physical_now() - self._offset
 
     def on_reboot(self) -> None:
+        self._stall_fraction = None
+        if self.grbl is not None:  # power lost: the table stops where it is
+            self.grbl.update()
+            self._physical = self.grbl.physical_now()
+            self.grbl._power_up()
+            return
         self._halt()
         self._offset = self._physical
         self.homed = False
-        self.state = "IDLE" if self.dialect == "rig" else "ALARM"
-        self._alarm_code = None if self.dialect == "rig" else "HOMING"
+        self.state = "IDLE"
+        self._alarm_code = None
         self._last_done = None
-        self._stall_fraction = None
-        self._grbl_line.clear()
-        self._grbl_queue.clear()
-        self._grbl_waiting.clear()
-        self._grbl_relative = False
-        self._grbl_hold_target = None
 
     @staticmethod
     def _fmt(x: float) -> str:
@@ -278,9 +304,6 @@ class SimTurntable(SimDevice):
 
     # -- rig dialect ---------------------------------------------------------------------
     def _finished(self) -> None:
-        if self.dialect == "grbl":
-            self._grbl_next()
-            return
         seq = self._motion_seq
         if seq is not None:
             line = self.line(seq, protocol.DONE, self._fmt(self.firmware_deg_now()))
@@ -359,181 +382,19 @@ class SimTurntable(SimDevice):
 
     # -- GRBL dialect --------------------------------------------------------------------
     def on_booted(self) -> None:
-        if self.dialect == "rig":
+        if self.grbl is None:
             super().on_booted()
             return
-        self._out += GRBL_BANNER
-        if not self.homed:
-            self._out += b"[MSG:'$H'|'$X' to unlock]\r\n"
+        self._out += self.grbl.boot_output()
 
     def receive(self, data: bytes) -> None:
-        if self.dialect == "rig":
+        if self.grbl is None:
             super().receive(data)
             return
         self.update()
         if self.booting:
-            return
-        for b in data:
-            ch = bytes([b])
-            if ch == b"?":
-                self._out += self._grbl_status().encode()
-            elif ch == b"!":
-                self._grbl_hold()
-            elif ch == b"~":
-                self._grbl_resume()
-            elif ch == b"\x18":
-                self._grbl_reset()
-            elif ch == b"\n":
-                line = self._grbl_line.decode("ascii", errors="replace")
-                self._grbl_line.clear()
-                self._grbl_execute(line)
-            elif ch != b"\r":
-                self._grbl_line += ch
-
-    def _grbl_status(self) -> str:
-        self.update()
-        if self.state == "ALARM":
-            st = "Alarm"
-        elif self._grbl_hold_target is not None:
-            st = "Hold:0"
-        elif self._homing:
-            st = "Home"
-        elif self._motion is not None:
-            st = "Run"
-        else:
-            st = "Idle"
-        return f"<{st}|MPos:{self.firmware_deg_now():.3f},0.000,0.000|FS:0,0>\r\n"
-
-    def _grbl_hold(self) -> None:
-        self.update()
-        if self._motion is not None and not self._homing:
-            self._grbl_hold_target = self._motion.p1 - self._offset
-            self._halt()
-            self.state = "HOLD"
-
-    def _grbl_resume(self) -> None:
-        if self._grbl_hold_target is not None:
-            target, self._grbl_hold_target = self._grbl_hold_target, None
-            self._start(target, None)
-
-    def _grbl_reset(self) -> None:
-        self.update()
-        in_motion = self._motion is not None
-        self._halt()
-        self._grbl_queue.clear()
-        self._grbl_waiting.clear()
-        self._grbl_line.clear()
-        self._grbl_hold_target = None
-        if in_motion:
-            self._raise_alarm("RESET")
-        elif self.state != "ALARM":
-            self.state = "IDLE"
-        self._out += GRBL_BANNER
-        if self.state == "ALARM":
-            self._out += b"[MSG:'$H'|'$X' to unlock]\r\n"
-
-    def _grbl_execute(self, raw: str) -> None:
-        line = raw.strip().upper().replace(" ", "")
-        ok, out = b"ok\r\n", self._out
-        if not line:
-            out += ok
-        elif line == "$H":
-            if self._motion is not None:
-                out += b"error:8\r\n"
-                return
-            self._start(self.home_deg, None, homing=True)
-            self._grbl_waiting.append("home")
-        elif line == "$X":
-            if self.state == "ALARM":
-                self.state = "IDLE"
-                self._alarm_code = None
-                out += b"[MSG:Caution: Unlocked]\r\n"
-            out += ok
-        elif line == "$I":
-            out += f"[VER:{GRBL_VERSION}:{self.serial_number}]\r\n[OPT:V,15,128]\r\n".encode()
-            out += ok
-        elif line == "$$":
-            out += (
-                f"$20=1\r\n$22=1\r\n$110={self.speed_deg_s * 60:.3f}\r\n"
-                f"$120={self.accel_deg_s2:.3f}\r\n$130={self.max_deg:.3f}\r\n"
-            ).encode()
-            out += ok
-        elif m := re.fullmatch(r"\$(\d+)=([-+0-9.]+)", line):
-            key, value = int(m.group(1)), _float(m.group(2))
-            if value is None:
-                out += b"error:2\r\n"
-                return
-            if key == 110 and value > 0:
-                self.speed_deg_s = min(value / 60.0, self.max_speed_deg_s)
-            elif key == 120 and value > 0:
-                self.accel_deg_s2 = value
-            out += ok
-        elif line.startswith("$"):
-            out += b"error:3\r\n"
-        else:
-            self._grbl_gcode(line)
-
-    def _grbl_gcode(self, line: str) -> None:
-        words = re.findall(r"([A-Z])([-+]?[0-9]*\.?[0-9]+)", line)
-        if "".join(a + b for a, b in words) != line:
-            self._out += b"error:20\r\n"
-            return
-        if self.state == "ALARM":
-            self._out += b"error:9\r\n"
-            return
-        target = None
-        dwell = False
-        for letter, value in words:
-            v = float(value)
-            if letter == "G" and v == 90:
-                self._grbl_relative = False
-            elif letter == "G" and v == 91:
-                self._grbl_relative = True
-            elif letter == "G" and v == 4:
-                dwell = True
-            elif letter in "GP" or (letter == "F" and v > 0):
-                if letter == "F":
-                    self.speed_deg_s = min(v / 60.0, self.max_speed_deg_s)
-            elif letter == "X":
-                target = v
-            else:
-                self._out += b"error:20\r\n"
-                return
-        if target is not None:
-            last = self._grbl_queue[-1] if self._grbl_queue else None
-            base = (
-                last
-                if last is not None
-                else (self._motion.p1 - self._offset if self._motion else self.firmware_deg_now())
-            )
-            absolute = base + target if self._grbl_relative else target
-            if self.homed and not self.min_deg <= absolute <= self.max_deg:
-                self._raise_alarm("SOFTLIMIT")
-                return
-            self._grbl_queue.append(absolute)
-            self._out += b"ok\r\n"
-            if self._motion is None and self._grbl_hold_target is None:
-                self._grbl_next()
-        elif dwell:
-            if self._motion is None and not self._grbl_queue:
-                self._out += b"ok\r\n"
-            else:
-                self._grbl_waiting.append("dwell")
-        else:
-            self._out += b"ok\r\n"
-
-    def _grbl_next(self) -> None:
-        if self._grbl_waiting and self._grbl_waiting[0] == "home":
-            self._grbl_waiting.pop(0)
-            self.state = "IDLE"
-            self._out += b"ok\r\n"
-        if self._grbl_queue:
-            self._start(self._grbl_queue.pop(0), None)
-            return
-        self.state = "IDLE"
-        while self._grbl_waiting and self._grbl_waiting[0] == "dwell":
-            self._grbl_waiting.pop(0)
-            self._out += b"ok\r\n"
+            return  # the boot loader: bytes are lost
+        self.grbl.receive(data)
 
 
 def _float(text: str) -> float | None:
