@@ -126,9 +126,10 @@ class SimTurntable(SimDevice):
         self.grbl: grbl.SimGrbl | None = None
         if boot_s is None:
             boot_s = 1.0 if dialect == "grbl" else 0.2
-        super().__init__(clock, serial_number=serial_number, boot_s=boot_s)
         if dialect == "grbl":
+            self.clock, self.serial_number = clock, serial_number
             self.grbl = grbl.SimGrbl(self, settings=grbl_settings, **(grbl_options or {}))
+        super().__init__(clock, serial_number=serial_number, boot_s=boot_s)
 
     # -- physics -------------------------------------------------------------------------
     @property

@@ -195,3 +195,30 @@ def test_after_a_failed_command_the_next_set_sends_every_channel():
     s.set_levels({4: 1.0})  # state unknown: the whole state goes out, as ONLY
     s.set_levels({5: 1.0})  # known again: a partial SET
     port.assert_done()
+
+
+def test_a_reset_whose_restore_failed_leaves_the_levels_unknown():
+    """Soak seed 7, retries = 0: the stage rebooted (every LED off), the HELLO of the recovery
+    reached it but its reply was garbled, so the restore never ran; a later single-channel SET
+    must not be trusted to leave the others as the host believed them."""
+    clock = VirtualClock()
+    boot = ref_line("! BOOT rig-lightstage 1.0 sim-1.0 LS0001")
+    garbled = b"7 OK rig-lightstage 1.0 sim-1.0 LS0001*0000\n"  # a bad CRC
+    port = ScriptedPort(
+        [
+            *CONNECT,
+            (ref_line("5 ONLY 3=65535"), ref_line("5 OK")),
+            (ref_line("6 GET?"), boot),
+            (ref_line("7 HELLO"), garbled),
+            (ref_line("8 ONLY 3-4=65535"), ref_line("8 OK")),
+        ],
+        clock,
+    )
+    s = LightStage(Link(port, name="light stage", clock=clock, retries=0), CONFIG)
+    s.connect()
+    s.pattern("led:3")
+    with pytest.raises(DeviceError, match="no valid reply to HELLO"):
+        s.read_levels()
+    s.set_levels({4: 1.0})  # the whole state goes out again, not "SET 4=65535"
+    port.assert_done()
+    assert set(np.flatnonzero(s.levels)) == {3, 4}

@@ -3,6 +3,9 @@
 Channels are 0-based; an intensity is in [0, 1] and goes on the wire as a 16-bit duty
 (round(level * 65535)). The driver keeps the levels it asked for, so after a reboot or a
 reconnect `_restore` re-arms the watchdog and sets them again (an absolute, repeatable command).
+From the moment a reset is seen until a command that sets every channel has succeeded, the
+levels are unknown (the restore itself can fail after the stage accepted the HELLO, and a later
+single-channel SET would then leave the others dark): the next `set_levels` sends all of them.
 
 Patterns (`pattern_levels`): ``all``, ``off``, ``led:K``, ``leds:A,B,C``, ``ring:R`` (the rings of
 the configuration) and the names in ``[lightstage.patterns]`` of rig.toml, each at full level.
@@ -139,6 +142,7 @@ class LightStage:
         self._unsure = False
         link.expect_model = MODEL
         link.on_reset = self._restore
+        link.on_state_lost = self._state_lost
         link.on_event = self._event
 
     @classmethod
@@ -190,6 +194,10 @@ class LightStage:
             log.warning("%s: the watchdog turned every LED off (the host was silent)", self.name)
             self.watchdog_trips += 1
             self._levels[:] = 0.0
+
+    def _state_lost(self) -> None:
+        """A reset: the stage is dark until `_restore` (or the next full command) succeeds."""
+        self._unsure = True
 
     def _restore(self) -> None:
         self.link.request("WATCHDOG", self._watchdog_ms)

@@ -164,6 +164,10 @@ class Link:
         self.identity: Identity | None = None
         self.stats = LinkStats()
         self.on_reset: Callable[[], None] | None = None
+        self.on_state_lost: Callable[[], None] | None = None
+        """Called as soon as a reset is seen, before the re-handshake: the driver must treat
+        the device's state as unknown until `on_reset` (or its own next command) restores it,
+        since the restore can fail after the device already accepted the HELLO."""
         self.on_event: Callable[[Frame], None] | None = None
         self.idle_hooks: list[Callable[[], None]] = []
         self._decoder = protocol.Decoder()
@@ -518,6 +522,8 @@ class Link:
         self._recovering = True
         try:
             self._frames.clear()
+            if self.on_state_lost is not None:
+                self.on_state_lost()
             self.hello()
             if self.on_reset is not None:
                 self.on_reset()
