@@ -114,6 +114,7 @@ HOMED_MARK = "G92 Z-0.5"
 """The line that marks a board homed since its last reset (a G92 offset on the unused Z axis)."""
 BOOT_S = 2.5  # an Arduino boot loader is silent ~1 s after the reset that opening the port causes
 RX_BUFFER = 128
+AFTER_BANNER_S = 0.05
 _STATUS = re.compile(r"<([A-Za-z]+(?::\d)?)\|(MPos|WPos):([-0-9.]+),([-0-9.]+),([-0-9.]+)(.*)>")
 _MOVING = ("Run", "Home", "Jog", "Hold:1")
 
@@ -147,6 +148,7 @@ class _Line:
     text: str
     info: list[str] = field(default_factory=list)
     reply: str | None = None
+    timed_out: bool = False
 
 
 class GrblTurntable:
@@ -188,8 +190,9 @@ class GrblTurntable:
         self._critical = False
         self._dirty = True  # resynchronise before the next command
         self._wco = [0.0, 0.0, 0.0]
+        self._g92 = [0.0, 0.0, 0.0]
         self._wlock = threading.Lock()
-        self._nonce = itertools.count(1001)
+        self._nonce = itertools.cycle(range(1001, 10000))
         self.resets_seen = 0
         """Resets this host did not ask for (banners, reconnects)."""
         self.stray_replies = 0
@@ -331,6 +334,7 @@ class GrblTurntable:
         g92 = offsets.get("G92", [0.0, 0.0, 0.0])
         g54 = offsets.get("G54", [0.0, 0.0, 0.0])
         self._wco = [a + b for a, b in zip(g54, g92, strict=True)]
+        self._g92 = g92
         return abs(g92[2]) > 1e-6
 
     # -- Rotator -------------------------------------------------------------------------------
@@ -431,6 +435,7 @@ class GrblTurntable:
     def _move(self, target: float) -> float:
         mpos = self.deg_to_mpos(target)
         feed = min(self.config.speed_deg_s * 60.0, self.settings[110])
+        resets = self._resets
         try:
             self._command(f"G21 G53 G1 X{mpos:.3f} F{feed:.0f}")
         except _AlarmSeen as exc:
@@ -444,6 +449,8 @@ class GrblTurntable:
                 st = self._query_status()
             except _AlarmSeen as exc:
                 raise self._alarm(exc.code, f"the move to {target:g} deg") from None
+            if self._resets > resets:
+                raise _Reset()
             if st.state == "Idle":
                 if abs(st.mpos - mpos) <= self.tolerance_deg:
                     return st.position_deg
@@ -515,7 +522,7 @@ class GrblTurntable:
         if not self._in_move:
             st = self._settle()
             if st.state.startswith("Hold"):
-                self._reset_at_rest()
+                self._reset_at_rest(st)
 
     def close(self) -> None:
         if self.transport is not None:
@@ -539,16 +546,19 @@ class GrblTurntable:
             )
 
     def _finish_stop(self, st: GrblStatus) -> None:
-        st = self._settle()
-        self._reset_at_rest()
+        if st.state in _MOVING:
+            st = self._settle()
+        self._reset_at_rest(st)
         here = self.mpos_to_deg(st.mpos)
         who = "" if self._stop_requested else " (a feed hold this process did not send)"
         raise Stopped(f"{self.name}: stopped at {here:g} deg{who}", f"{here:.3f}")
 
     def _alarm(self, code: int, what: str) -> DeviceError:
         """After an ALARM:N: release GRBL's lock; ALARM:2 is unlocked ($X), others need $H."""
-        self._homed = self._homed and code == 2
-        if self._critical or code in (1, 2):
+        was_homed = self._homed and code == 2
+        self._homed = False
+        reset = self._critical or code in (1, 2)
+        if reset:
             self._await_line(lambda: self._critical, 1.5)  # a reset before the MSG is ignored
             self._soft_reset()
         text = GRBL_ALARMS.get(code, "unknown alarm")
@@ -556,14 +566,15 @@ class GrblTurntable:
             st = self._query_status()
             if st.state == "Alarm":
                 self._command("$X")  # GRBL: "machine position retained, may be safely unlocked"
-            if self._homed:
+            if was_homed:
                 self._command(HOMED_MARK)
+                self._homed = True
             lo, hi = self.travel_deg() or (float("nan"), float("nan"))
             return LimitError(
                 f"{self.name}: {what} exceeds GRBL's soft limits ({text}): its travel is "
                 f"[{lo:g}, {hi:g}] deg ($130, $27, $23)"
             )
-        self._dirty = True
+        self._dirty = not reset
         return DeviceAlarm(
             f"{self.name}: GRBL ALARM:{code} during {what} ({text}); motion is locked until it "
             "is homed (rig turntable home)"
@@ -592,8 +603,7 @@ class GrblTurntable:
             self._soft_reset()
             st = self._settle()
         if st.state != "Idle":
-            self._reset_at_rest(st)
-            st = self._query_status()
+            st = self._reset_at_rest(st)
             if st.state not in ("Idle", "Alarm"):
                 raise DeviceError(f"{self.name}: GRBL is {st.state} after a reset")
         if st.state == "Idle":
@@ -603,7 +613,7 @@ class GrblTurntable:
         self._dirty = False
 
     def _sentinel(self) -> None:
-        nonce = next(self._nonce) % 9000 + 1000
+        nonce = next(self._nonce)
         deadline = self.clock.now() + max(self.config.timeout_s, 0.5) * 4
         self._send(f"G21 G90 F{nonce}")
         probe = self._send("$G")
@@ -618,7 +628,7 @@ class GrblTurntable:
         if "G21" not in words or "G90" not in words:
             raise DeviceError(f"{self.name}: GRBL did not take G21 G90 ({modes!r})")
 
-    def _reset_at_rest(self, st: GrblStatus | None = None) -> None:
+    def _reset_at_rest(self, st: GrblStatus | None = None) -> GrblStatus:
         """0x18 with the table at rest (Idle, Hold:0, Alarm): the position is kept; re-mark a
         homed board. A board that comes back in Alarm from a non-alarm state lost power."""
         st = st or self._settle()
@@ -629,32 +639,40 @@ class GrblTurntable:
         if was_homed and kept and after.state == "Idle":
             self._sentinel()
             self._command(HOMED_MARK)
+            self._homed = True
         else:
             self._homed = False
+        return after
 
     def _soft_reset(self) -> None:
         resets = self._resets
         self._write(b"\x18")
         if not self._await_line(lambda: self._resets > resets, BOOT_S):
             raise DeviceTimeout(f"{self.name}: no banner after a soft reset (0x18) on {self.port}")
+        self._after_banner()
         self._critical = False
         self._dirty = False
 
     def _await_banner(self) -> None:
         resets = self._resets
-        self._await_line(lambda: self._resets > resets, BOOT_S)
+        if self._await_line(lambda: self._resets > resets, BOOT_S):
+            self._after_banner()
         self._dirty = True
+
+    def _after_banner(self) -> None:
+        """Read what GRBL prints right after its banner ([MSG:'$H'|'$X' to unlock])."""
+        self._await_line(lambda: False, AFTER_BANNER_S)
 
     def _first_contact(self) -> None:
         """Status, waiting out a boot (opening the port resets an Arduino), else a reset."""
         self._pending.clear()
         self._dirty = True
+        resets = self._resets
         try:
             self._query_status(retries=0)
             return
         except DeviceTimeout:
             pass
-        resets = self._resets
         if self._await_line(lambda: self._resets > resets, BOOT_S):
             self._query_status()
             return
@@ -697,6 +715,7 @@ class GrblTurntable:
         while line.reply is None:
             if not self._pump(deadline):
                 self._dirty = True
+                line.timed_out = True
                 raise DeviceTimeout(
                     f"{self.name}: no reply to {text!r} on {self.port} (it may still execute)"
                 )
@@ -704,6 +723,8 @@ class GrblTurntable:
                 raise _Reset()
             if self._critical:
                 raise _AlarmSeen(self._alarms[-1] if self._alarms else 0)
+        if line.reply == "reset":
+            raise _Reset()
         if line.reply.startswith("error:"):
             code = int(line.reply[6:]) if line.reply[6:].isdigit() else -1
             if code == 9:
@@ -723,13 +744,10 @@ class GrblTurntable:
 
     def _query_status(self, retries: int | None = None) -> GrblStatus:
         """``?`` and its report (resent after a timeout, ``retries`` times)."""
-        resets = self._resets
         for _ in range((self.config.retries if retries is None else retries) + 1):
             count = self._status_count
             self._write(b"?")
             if self._await_line(lambda c=count: self._status_count > c, self.config.timeout_s):
-                if self._resets > resets and self._status.state == "Alarm" and self._homed:
-                    raise _Reset()
                 return self._status
             if self._critical:
                 raise _AlarmSeen(self._alarms[-1] if self._alarms else 0)
@@ -778,6 +796,9 @@ class GrblTurntable:
                 return
             line = self._pending.popleft()
             line.reply = text
+            if line.timed_out:
+                self.late_replies += 1
+                log.info("%s: late reply %r to %r", self.name, text, line.text)
             return
         if text.startswith("<") and text.endswith(">"):
             st = self._parse_status(text)
@@ -799,8 +820,12 @@ class GrblTurntable:
             log.info("%s: GRBL banner %r: the board reset", self.name, text)
             self._resets += 1
             self._critical = False
+            self._homed = False  # until proven kept (`_reset_at_rest`) or homed again
+            for line in self._pending:
+                line.reply = "reset"
             self._pending.clear()
-            self._wco = [self._wco[0] - 0.0, self._wco[1], 0.0]
+            self._wco = [self._wco[0] - self._g92[0], self._wco[1] - self._g92[1], 0.0]
+            self._g92 = [0.0, 0.0, 0.0]  # a reset clears G92 (the homed mark with it)
             return
         if self._pending:
             self._pending[0].info.append(text)
