@@ -269,7 +269,7 @@ class SimGrbl:
             if t_limit is not None and t_limit <= now:
                 self.mpos = self.motion.at(t_limit)
                 self.motion = None
-                self._critical_alarm(1, lose=0.0)
+                self._critical_alarm(1, t_limit)
                 continue
             if self.motion is not None and now >= self.motion.end:
                 self._motion_done()
@@ -384,6 +384,8 @@ class SimGrbl:
                 self._cycle_start()
             else:
                 self._store(ch)
+                if ch in (b"\n", b"\r"):
+                    self.update()  # the main loop takes the line before the next bytes come
         self.update()
 
     def _store(self, ch: bytes) -> None:
@@ -456,15 +458,14 @@ class SimGrbl:
             self.mpos = self.motion.at(now)
             self.motion = None
             self.offset += math.copysign(v * v / (4 * self.settings[120]), v)
-        self._critical_alarm(1, lose=0.0)
+        self._critical_alarm(1, now)
 
-    def _critical_alarm(self, code: int, lose: float) -> None:
-        self.offset += lose
+    def _critical_alarm(self, code: int, at: float) -> None:
         self.state, self.alarm, self.homed = "Alarm", code, False
         self.motion, self.planner, self.block = None, [], None
         self.waiting = None
         self._out(f"ALARM:{code}\r\n".encode())
-        self.busy_until = self.clock.now() + ALARM_DELAY_S
+        self.busy_until = at + ALARM_DELAY_S
         self.waiting = ("critical", None)
 
     def _unblock(self) -> bool:
@@ -472,11 +473,11 @@ class SimGrbl:
         kind, data = self.waiting
         now = self.clock.now()
         if kind == "homing-failed" and now >= self.busy_until:
-            self.waiting = None
+            self.waiting, self.status_due = None, False  # the reset drops a pending ?
             self._out(b"ok\r\n" + self.boot_output())
             return True
         if kind == "banner" and now >= self.busy_until:
-            self.waiting = None
+            self.waiting, self.status_due = None, False
             self._out(self.boot_output())
             return True
         if kind == "critical" and now >= self.busy_until:
@@ -679,7 +680,7 @@ class SimGrbl:
         elif phase[0] == "pause":
             self.motion = Still(now, self.mpos, phase[1])
         elif phase[0] == "fail":
-            self._homing_failed(phase[1])
+            self._homing_failed(phase[1], now)
         else:
             self._homing_done()
 
@@ -699,11 +700,11 @@ class SimGrbl:
             self.state = "Idle"
         self._out(b"ok\r\n")
 
-    def _homing_failed(self, code: int) -> None:
+    def _homing_failed(self, code: int, at: float) -> None:
         self._reset_volatile()
         self.state, self.alarm, self.homed = "Alarm", code, False
         self._out(f"ALARM:{code}\r\n".encode())
-        self.busy_until = self.clock.now() + ALARM_DELAY_S
+        self.busy_until = at + ALARM_DELAY_S
         self.waiting = ("homing-failed", None)  # then the $H line's ok and a reset banner
 
     # -- G-code (gcode.c) ---------------------------------------------------------------------
@@ -822,7 +823,7 @@ class SimGrbl:
         self._commit(units_mm, absolute, cs, feed, motion)
         if self.settings[20] and not -self.settings[130] <= target <= 0.0:
             self.late_ok = True  # answered after the reset that releases the lock
-            self._critical_alarm(2, lose=0.0)
+            self._critical_alarm(2, self.clock.now())
             return None
         rate = self.settings[110] if motion == 0 else feed
         if len(self.planner) >= PLANNER_BLOCKS:

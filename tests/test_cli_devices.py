@@ -154,4 +154,4 @@ def test_grbl_dialect_status_and_move_sim(capsys, tmp_path):
     code, out, _ = run(capsys, "status", "--sim", "--config", str(cfg))
     assert code == 0 and "turntable    idle, 0.000 deg, homed" in out
     code, out, _ = run(capsys, "devices", "--sim", "--config", str(cfg))
-    assert "grbl 1.1h.20190825 (serial TT0001, protocol grbl-1.1)" in out
+    assert "grbl 1.1h.20190830 (serial TT0001, protocol grbl-1.1)" in out

@@ -460,9 +460,13 @@ def test_stop_from_a_second_driver_while_a_move_runs():
     g, table, _ = sim_driver()
     g.home()
     other, sent = g.transport, []  # what another process's handle on the tty writes: `!` only
-    g.idle_hooks.append(
-        lambda: sent or other.write(b"!") and sent.append(1) if table.angle_deg > 20 else None
-    )
+
+    def hold_from_outside() -> None:
+        if not sent and table.angle_deg > 20:
+            other.write(b"!")
+            sent.append(1)
+
+    g.idle_hooks.append(hold_from_outside)
     with pytest.raises(Stopped):
         g.move_to(170.0)
     assert not table.moving and table.homed and 20 < table.angle_deg < 170

@@ -12,7 +12,7 @@ import pytest
 
 from rig.bench import open_devices
 from rig.config import load_config
-from rig.devices.grbl import GrblTurntable
+from rig.devices.grbl import GrblTurntable, PositionLost
 from rig.devices.lightstage import LightStage
 from rig.devices.link import Stopped
 from rig.devices.turntable import Turntable
@@ -313,15 +313,18 @@ def test_drivers_and_simulated_devices_satisfy_the_roles():
         table.move_to(200.0)
 
 
-def test_grbl_disconnect_during_a_query_recovers():
+def test_grbl_disconnect_loses_the_home_and_a_query_moves_nothing():
     b = Bench("inproc", dialect="grbl")
     try:
         b.turntable.home()
         b.turntable.move_to(30.0)
+        started = b.sim_table.moves_started
         b.devices.sim.turntable_port.unplug(down_s=0.5)  # replugging reboots the board
-        # re-homed after the reset, and back where this host had put it
-        assert b.turntable.position() == pytest.approx(30.0)
-        assert b.turntable.resets_seen == 1 and b.sim_table.homed
+        with pytest.raises(PositionLost, match="home it"):
+            b.turntable.position()  # never re-homes or moves on its own (issue 16)
+        assert b.sim_table.moves_started == started and not b.sim_table.homed
         assert b.sim_table.angle_deg == pytest.approx(30.0)
+        b.turntable.home()
+        assert b.turntable.move_to(30.0) == pytest.approx(30.0)
     finally:
         b.close()
