@@ -195,6 +195,153 @@ def soak(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str, floa
     return c
 
 
+GRBL_PLAN = FaultPlan(
+    disconnect=0.002, reboot=0.004, late=0.01, late_s=0.8, latency_s=0.002, jitter_s=0.01
+)
+"""GRBL has no checksum: a corrupted G-code byte is a different command nobody can detect, so the
+GRBL soak injects what a sound USB link does suffer: unplugging, power loss (often mid-move),
+late replies (1% of replies 0.8 s late, past the 0.5 s deadline) and jitter; and at the device,
+holds and resets from outside (the hold and reset buttons, another program), hard-limit alarms,
+and stops asked by this host, all at random moments of a move."""
+
+
+def soak_grbl(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str, object]:
+    """The GRBL dialect's soak: every reported success is checked against the simulated table.
+
+    *wrong moves*: a move reported done with the table more than half a step from the target;
+    *silent position loss*: a position or status reported as homed that is not where the table
+    physically is (after a reset, power loss or alarm the driver must say it does not know);
+    *desync replies*: a reply the driver could not match to a line (`stray_replies`);
+    *unasked motion*: the table moved during a query.
+    """
+    cfg = load_config(None)
+    cfg = dataclasses.replace(
+        cfg, turntable=dataclasses.replace(cfg.turntable, dialect="grbl", retries=retries)
+    )
+    rng = np.random.default_rng(seed)
+    keys = ["ops", "ops failed", "moves ok", "wrong moves", "silent position loss"]
+    keys += ["desync replies", "late replies matched", "unasked motion", "stops asked"]
+    keys += ["stops ok", "holds from outside", "resets from outside", "hard-limit alarms"]
+    keys += ["position lost reported", "re-homes after a reset"]
+    c: dict[str, object] = dict.fromkeys(keys, 0)
+    failures: dict[str, int] = {}
+    devices = None
+    for attempt in range(20):
+        try:
+            devices = open_devices(
+                cfg, sim=True, faults=dataclasses.replace(plan, seed=seed + attempt)
+            )
+            break
+        except RigError:
+            pass
+    assert devices is not None, "could not open the simulated GRBL bench through the faults"
+    table = devices.turntable
+    sim_t = devices.sim.turntable
+    tol = 0.5 / sim_t.grbl.settings[100] + 1e-3  # half a step + the report's rounding
+
+    def count(key: str) -> None:
+        c[key] = int(c[key]) + 1  # type: ignore[call-overload]
+
+    for _ in tqdm(range(n_ops), desc="soak grbl", file=sys.stderr, mininterval=1.0):
+        count("ops")
+        op = str(
+            rng.choice(
+                ["move", "pos", "status", "stop", "hold", "reset", "alarm"],
+                p=[0.45, 0.15, 0.1, 0.1, 0.07, 0.07, 0.06],
+            )
+        )
+        started, before = sim_t.moves_started, sim_t.angle_deg
+        hooks = []
+        if op in ("stop", "hold", "reset", "alarm"):
+            at = float(rng.uniform(0.05, 0.95))
+            fired: list[int] = []
+
+            def inject(op: str = op, at: float = at, fired: list[int] = fired) -> None:
+                m = sim_t.grbl.motion
+                if fired or m is None or sim_t.grbl.state != "Run":
+                    return
+                if (sim_t.clock.now() - m.t0) < at * (m.end - m.t0):
+                    return
+                fired.append(1)
+                if op == "stop":
+                    count("stops asked")
+                    table.stop()  # as from the Ctrl-C handler or another thread
+                elif op == "hold":
+                    count("holds from outside")
+                    sim_t.grbl.receive(b"!")
+                elif op == "reset":
+                    count("resets from outside")
+                    sim_t.grbl.soft_reset()
+                else:
+                    count("hard-limit alarms")
+                    sim_t.inject_alarm("LIMIT")
+
+            hooks = [inject]
+            table.idle_hooks.extend(hooks)
+        resets = table.resets_seen
+        try:
+            if op in ("move", "stop", "hold", "reset", "alarm"):
+                target = float(np.round(rng.uniform(-180, 180), 3))
+                try:
+                    reached = table.move_to(target)
+                except Stopped:
+                    if op == "stop":
+                        count("stops ok")
+                    if sim_t.moving:
+                        count("wrong moves")
+                        _report("stopped but moving", sim_t.angle_deg, None)
+                else:
+                    count("moves ok")
+                    if abs(sim_t.angle_deg - target) > tol or abs(reached - target) > tol:
+                        count("wrong moves")
+                        _report(f"move to {target}", sim_t.angle_deg, reached)
+            elif op == "pos":
+                got = table.position()
+                if abs(got - sim_t.angle_deg) > tol:
+                    count("silent position loss")
+                    _report("position", sim_t.angle_deg, got)
+            else:
+                st = table.status()
+                if st.homed and abs(st.position_deg - sim_t.angle_deg) > tol:
+                    count("silent position loss")
+                    _report("status", sim_t.angle_deg, st)
+            if op in ("pos", "status") and (
+                sim_t.moves_started != started or abs(sim_t.angle_deg - before) > 1e-9
+            ):
+                count("unasked motion")
+                _report(f"table moved during {op}", sim_t.angle_deg, before)
+        except RigError as exc:
+            count("ops failed")
+            if "position is lost" in str(exc) or "not homed" in str(exc) or "unknown" in str(exc):
+                count("position lost reported")
+            kind = _kind(exc)
+            failures[kind] = failures.get(kind, 0) + 1
+            try:  # re-establish a known state, as a capture would
+                table.home()
+            except RigError:
+                pass
+        finally:
+            for h in hooks:
+                table.idle_hooks.remove(h)
+        c["re-homes after a reset"] = int(c["re-homes after a reset"]) + max(
+            0, table.resets_seen - resets
+        )
+        where = table.established_deg
+        if where is not None and not sim_t.moving and abs(where - sim_t.angle_deg) > tol:
+            count("silent position loss")
+            _report(f"established after {op}", sim_t.angle_deg, where)
+    c["desync replies"] = table.stray_replies
+    c["late replies matched"] = table.late_replies
+    inj = devices.sim.turntable_port.faults
+    c["unplugs injected"] = inj.disconnects
+    c["power losses injected"] = inj.reboots
+    c["late replies injected"] = inj.late
+    c["device reboots"] = sim_t.boots
+    _try(devices.close)
+    c["failures"] = failures
+    return c
+
+
 def crash_run(seed: int, plan: FaultPlan) -> int:
     """Light everything, then the host dies without closing: LEDs on after the watchdog period."""
     cfg = dataclasses.replace(
@@ -228,6 +375,10 @@ def _kind(exc: RigError) -> str:
         (r"no valid reply to (\S+)", "", "no valid reply to {0} within the retries"),
         (r"refused: '(\w+)", "", "refused: {0}"),
         (r"(alarm \w+)", "", "{0}"),
+        (r"(ALARM:\d+) during", "", "GRBL {0} during a move"),
+        (r"(ALARM:\d+)", "", "GRBL {0}"),
+        (r"(position is lost|not homed since)", "", "{0} (refused to move)"),
+        (r"(no reply to|no status report)", "", "{0} (timeout)"),
         (r"(did not come back)", "", "port {0}"),
         (r"(keeps resetting)", "", "device {0}"),
     ]

@@ -17,7 +17,8 @@ import numpy as np
 @dataclass(frozen=True)
 class FaultPlan:
     """Fault rates: per byte (``drop``, ``corrupt``), per host line (``disconnect``, ``reboot``),
-    ``latency_s`` + uniform ``jitter_s`` on every device reply, ``down_s`` a disconnect lasts."""
+    ``latency_s`` + uniform ``jitter_s`` on every device reply, and with probability ``late`` a
+    reply ``late_s`` later still (past the host's deadline); ``down_s`` a disconnect lasts."""
 
     drop: float = 0.0
     corrupt: float = 0.0
@@ -26,10 +27,12 @@ class FaultPlan:
     latency_s: float = 0.0
     jitter_s: float = 0.0
     down_s: float = 0.5
+    late: float = 0.0
+    late_s: float = 1.0
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("drop", "corrupt", "disconnect", "reboot"):
+        for name in ("drop", "corrupt", "disconnect", "reboot", "late"):
             p = getattr(self, name)
             if not 0.0 <= p <= 1.0:
                 raise ValueError(f"fault plan: {name} = {p} is not a probability in [0, 1]")
@@ -47,6 +50,7 @@ class FaultInjector:
         self.corrupted = 0
         self.disconnects = 0
         self.reboots = 0
+        self.late = 0
         self.enabled = True
 
     @property
@@ -73,9 +77,13 @@ class FaultInjector:
     def delay(self) -> float:
         """Latency (s) of one device reply."""
         p = self.plan
+        delay = p.latency_s
         if p.jitter_s > 0:
-            return p.latency_s + p.jitter_s * float(self.rng.random())
-        return p.latency_s
+            delay += p.jitter_s * float(self.rng.random())
+        if p.late > 0 and self.enabled and float(self.rng.random()) < p.late:
+            self.late += 1
+            delay += p.late_s
+        return delay
 
     def line_event(self) -> str | None:
         """Draw the fault (if any) that strikes as a host line goes out: "disconnect"/"reboot"."""

@@ -254,10 +254,14 @@ class GrblTurntable:
     def connect(self) -> Identity:
         """Wait for the board (opening the port may reset it), resynchronise, identify it
         (``$I``), read its settings (``$$``) and offsets (``$#``), check the configuration."""
-        try:
-            return self._connect()
-        except _Reset:
-            return self._connect()
+        for _ in range(self.config.retries + 2):
+            try:
+                return self._connect()
+            except _Reset:
+                continue
+            except _AlarmSeen:
+                self._release_lock()
+        raise DeviceError(f"{self.name}: {self.port} keeps resetting or alarming on connect")
 
     def _connect(self) -> Identity:
         self._first_contact()
@@ -404,6 +408,7 @@ class GrblTurntable:
             )
         self._stop_requested = False
         homed_at_start = self._homed
+        self._where = None  # unknown until the move ends
         self._in_move = True
         try:
             for attempt in range(c.retries + 1):
@@ -550,6 +555,7 @@ class GrblTurntable:
             st = self._settle()
         self._reset_at_rest(st)
         here = self.mpos_to_deg(st.mpos)
+        self._where = here if self._homed else None
         who = "" if self._stop_requested else " (a feed hold this process did not send)"
         raise Stopped(f"{self.name}: stopped at {here:g} deg{who}", f"{here:.3f}")
 
@@ -559,8 +565,7 @@ class GrblTurntable:
         self._homed = False
         reset = self._critical or code in (1, 2)
         if reset:
-            self._await_line(lambda: self._critical, 1.5)  # a reset before the MSG is ignored
-            self._soft_reset()
+            self._release_lock()
         text = GRBL_ALARMS.get(code, "unknown alarm")
         if code == 2:
             st = self._query_status()
@@ -584,7 +589,11 @@ class GrblTurntable:
         """Poll until the table is at rest (not Run/Home/Jog/Hold:1)."""
         deadline = self.clock.now() + self._travel_s(self.settings.get(130, 360.0)) + 5.0
         while True:
-            st = self._query_status()
+            try:
+                st = self._query_status()
+            except _AlarmSeen:
+                self._release_lock()
+                continue
             if st.state not in _MOVING:
                 return st
             if self.clock.now() > deadline:
@@ -643,6 +652,12 @@ class GrblTurntable:
         else:
             self._homed = False
         return after
+
+    def _release_lock(self) -> None:
+        """After ALARM:N with [MSG:Reset to continue] (or on its way): wait for the message
+        (a reset before it is ignored), then 0x18."""
+        self._await_line(lambda: self._critical, 1.5)
+        self._soft_reset()
 
     def _soft_reset(self) -> None:
         resets = self._resets
