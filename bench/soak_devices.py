@@ -11,11 +11,16 @@ must be what the stage shows. At the end the host closes (LEDs must be off) and,
 simply goes silent (the watchdog must turn them off). The same faults are run twice side by side:
 with the link's bounded retries, and with retries = 0 (each garbled exchange fails at once).
 
+Part 1b (GRBL dialect, `soak_grbl`): the same kind of soak against the simulated GRBL 1.1h
+(unplug, power loss, late replies, holds and resets from outside, hard limits, stops), checking
+every success against the simulated table. Part 1c: both dialects over ``--seeds`` seeds with
+retries on and off; every safety count must be 0 in every run.
+
 Part 2 (pty, real clock, no faults): round-trip latency of one command through the real pyserial
 path, and emergency-stop latency (stop() called -> the firmware has halted the table; and -> the
 host's move_to has returned Stopped).
 
-    python bench/soak_devices.py [--commands 10000] [--seed 1] [--write-docs]
+    python bench/soak_devices.py [--commands 10000] [--seed 1] [--seeds 20] [--write-docs]
 """
 
 from __future__ import annotations
@@ -456,10 +461,64 @@ def latency(n: int, n_stops: int) -> dict[str, float]:
     return out
 
 
+RIG_SAFETY = ["wrong moves", "wrong positions", "unasked motion", "duplicated relative"]
+RIG_SAFETY += ["wrong lights", "LEDs on after close", "LEDs on after watchdog"]
+GRBL_SAFETY = ["wrong moves", "silent position loss", "desync replies", "unasked motion"]
+
+
+def seeds_table(n_seeds: int, n_ops: int, plan: FaultPlan) -> list[str]:
+    """Both dialects over seeds 1..n_seeds, retries on and off: safety counts per run."""
+    runs = [
+        ("rig", 20, lambda seed, r: soak(n_ops, seed, r, dataclasses.replace(plan, seed=seed))),
+        ("rig", 0, lambda seed, r: soak(n_ops, seed, r, dataclasses.replace(plan, seed=seed))),
+        (
+            "grbl",
+            3,
+            lambda seed, r: soak_grbl(n_ops, seed, r, dataclasses.replace(GRBL_PLAN, seed=seed)),
+        ),
+        (
+            "grbl",
+            0,
+            lambda seed, r: soak_grbl(n_ops, seed, r, dataclasses.replace(GRBL_PLAN, seed=seed)),
+        ),
+    ]
+    out = [
+        f"Seeds 1-{n_seeds}, {n_ops} host operations per run, each dialect with retries on and "
+        "off (rig: 20 / 0 resends, its byte-fault plan above; GRBL: `retries` 3 / 0, the GRBL "
+        "plan above). A violation is any of the safety rows of the two tables above.",
+        "",
+        "| dialect | retries | runs | runs with a violation | violations (all runs) | ops failed (min-max per run) | wall s |",
+        "|---|---:|---:|---:|---:|---|---:|",
+    ]
+    for dialect, retries, run in runs:
+        bad_runs = total = 0
+        failed = []
+        t0 = time.perf_counter()
+        for seed in range(1, n_seeds + 1):
+            c = run(seed, retries)
+            keys = RIG_SAFETY if dialect == "rig" else GRBL_SAFETY
+            v = sum(int(c[k]) for k in keys)
+            if dialect == "rig":
+                v -= int(c["LEDs on after close"]) if int(c["close raised"]) else 0
+            total += v
+            bad_runs += v > 0
+            failed.append(int(c["ops failed"]))
+            if v:
+                print(f"\nVIOLATIONS {dialect} retries {retries} seed {seed}: {v}", file=sys.stderr)
+        wall = time.perf_counter() - t0
+        out.append(
+            f"| {dialect} | {retries} | {n_seeds} | {bad_runs} | {total} | "
+            f"{min(failed)}-{max(failed)} | {wall:.0f} |"
+        )
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--commands", type=int, default=10_000, help="host operations per soak")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--seeds", type=int, default=20, help="seeds of the multi-seed table (0: none)")
+    ap.add_argument("--seed-commands", type=int, default=2000, help="operations per seed run")
     ap.add_argument("--latency-n", type=int, default=2000)
     ap.add_argument("--stops", type=int, default=40)
     ap.add_argument(
@@ -474,10 +533,18 @@ def main() -> int:
     t_robust = time.perf_counter() - t0
     naive = soak(args.commands, args.seed, retries=0, plan=plan)
     crash = crash_run(args.seed, plan)
+    gplan = dataclasses.replace(GRBL_PLAN, seed=args.seed)
+    t0 = time.perf_counter()
+    g_on = soak_grbl(args.commands, args.seed, retries=3, plan=gplan)
+    t_grbl = time.perf_counter() - t0
+    g_off = soak_grbl(args.commands, args.seed, retries=0, plan=gplan)
+    multi = seeds_table(args.seeds, args.seed_commands, plan) if args.seeds else []
     lat = latency(args.latency_n, args.stops)
 
     keys = [k for k in robust if k != "failures"]
     lines = [
+        "### Rig dialect",
+        "",
         f"Fault soak: {args.commands} host operations per run, in-process simulated devices on a "
         f"virtual clock; faults per byte: {plan.corrupt:.0%} corrupted, {plan.drop:.0%} dropped "
         f"(both directions); per host line: {plan.disconnect:.2%} disconnect ({plan.down_s} s), "
@@ -502,7 +569,9 @@ def main() -> int:
         "over both links (commands include re-handshakes and keep-alive PINGs; *sent* counts "
         "lines; *recovered*: commands that succeeded after a resend, a reboot or a reconnect). "
         "With retries = 0 the same faults make most operations fail, but the safety counts stay "
-        "at zero: a failure is reported, never a wrong state.",
+        "at zero: a failure is reported, never a wrong state. *LEDs on after close* counts only "
+        "when the close itself succeeded (with retries = 0 a garbled OFF makes `close` raise, "
+        "and the watchdog row is what then keeps the stage dark).",
         "",
         f"Host dies without closing, all 24 LEDs lit: LEDs still on after the watchdog period: {crash}.",
         "",
@@ -512,10 +581,52 @@ def main() -> int:
     lines += [
         f"- {n} x `{k}`" for k, n in sorted(robust["failures"].items(), key=lambda x: -x[1])
     ] or ["- none"]  # type: ignore[union-attr]
+    gkeys = [k for k in g_on if k != "failures"]
+    p = GRBL_PLAN
     lines += [
         "",
-        f"Latency over a pty (real pyserial path, real clock, no faults; {args.latency_n} commands, "
-        f"{args.stops} emergency stops at random times during moves of up to 300 deg at 720 deg/s):",
+        "### GRBL dialect",
+        "",
+        f"The simulated GRBL 1.1h (`sim.grbl`) behind `rig.devices.grbl`, {args.commands} host "
+        "operations per run: absolute moves (45%), positions, statuses, and moves during which, "
+        "at a random moment, this host stops (`stop()`), a hold (`!`) or a soft reset (0x18) "
+        "comes from outside, or a hard-limit alarm strikes. Link faults: per host line "
+        f"{p.disconnect:.1%} unplug ({p.down_s} s, the board powers up again), {p.reboot:.1%} "
+        f"power loss (within 0.5 s, often mid-move); per reply {p.late:.0%} late by "
+        f"{p.late_s} s (past the 0.5 s deadline), latency {p.latency_s * 1000:.0f} ms + "
+        f"{p.jitter_s * 1000:.0f} ms jitter; no byte corruption (G-code has no checksum: a "
+        f"corrupted byte is another valid command, which no host can detect). Seed {args.seed}; "
+        f"wall time of the run with retries: {t_grbl:.1f} s.",
+        "",
+        "| count | retries = 3 | retries = 0 |",
+        "|---|---:|---:|",
+    ]
+    lines += [f"| {k} | {g_on[k]} | {g_off[k]} |" for k in gkeys]
+    lines += [
+        "",
+        "*silent position loss*: a position or status reported as homed, or an angle the driver "
+        "holds as established, that is not the table's physical angle (after a reset in motion "
+        "the simulated table coasts on unseen, after a power loss GRBL's position restarts at 0); "
+        "*desync replies*: an `ok`/`error` the driver could not match to a line it sent; *late "
+        "replies matched*: replies that came after their command had timed out and were matched "
+        "to it by the FIFO and the resynchronisation; *position lost reported*: operations that "
+        "raised because the home was gone (the soak then homes, as a capture would).",
+        "",
+        "Failures of the run with retries:",
+        "",
+    ]
+    lines += [
+        f"- {n} x `{k}`"
+        for k, n in sorted(g_on["failures"].items(), key=lambda x: -x[1])  # type: ignore[union-attr]
+    ] or ["- none"]
+    if multi:
+        lines += ["", "### Both dialects over many seeds", "", *multi]
+    lines += [
+        "",
+        "### Latency over a pty (rig dialect)",
+        "",
+        f"Real pyserial path, real clock, no faults; {args.latency_n} commands, "
+        f"{args.stops} emergency stops at random times during moves of up to 300 deg at 720 deg/s:",
         "",
         "| measure | ms |",
         "|---|---:|",
@@ -528,7 +639,8 @@ def main() -> int:
         "",
         f"Machine: {platform.machine()}, 2 cores shared, Python {platform.python_version()}, "
         f"{datetime.date.today().isoformat()}. Command: `python bench/soak_devices.py "
-        f"--commands {args.commands} --seed {args.seed} --write-docs`.",
+        f"--commands {args.commands} --seed {args.seed} --seeds {args.seeds} --seed-commands "
+        f"{args.seed_commands} --write-docs`.",
     ]
     table_text = "\n".join(lines)
     print(table_text)
