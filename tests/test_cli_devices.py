@@ -155,3 +155,44 @@ def test_grbl_dialect_status_and_move_sim(capsys, tmp_path):
     assert code == 0 and "turntable    idle, 0.000 deg, homed" in out
     code, out, _ = run(capsys, "devices", "--sim", "--config", str(cfg))
     assert "grbl 1.1h.20190830 (serial TT0001, protocol grbl-1.1)" in out
+
+
+def test_turntable_stop_from_a_second_terminal_while_a_grbl_move_runs(capsys, tmp_path):
+    """Issue 16, point 3: the running process holds the port's lock; `rig turntable stop`
+    writes the feed hold through an unlocked handle and the running move ends Stopped, at rest,
+    still homed (over a real pty, real clock)."""
+    from rig.devices.grbl import GrblTurntable
+    from rig.devices.link import Stopped
+    from sim.clock import RealClock
+    from sim.serial_sim import serve_pty
+    from sim.turntable import SimTurntable
+
+    table = SimTurntable(
+        RealClock(), dialect="grbl", boot_s=0.0, start_deg=0.5, grbl_settings={25: 36000.0}
+    )
+    with serve_pty(table) as server:
+        cfg = tmp_path / "rig.toml"
+        cfg.write_text(f'[turntable]\ndialect = "grbl"\nport = "{server.path}"\n')
+        config = load_config(cfg).turntable
+        g = GrblTurntable.from_url(server.path, config)
+        g.connect()
+        g.home()
+        result = {}
+
+        def move() -> None:
+            try:
+                g.move_to(170.0)
+            except Stopped as exc:
+                result["stopped"] = str(exc)
+
+        th = threading.Thread(target=move)
+        th.start()
+        while not table.moving:
+            time.sleep(0.002)
+        code, out, err = run(capsys, "turntable", "stop", "--config", str(cfg))
+        th.join(10)
+        assert code == 0 and "stop sent to" in out, err
+        assert "stopped at" in result["stopped"] and not table.moving and table.homed
+        assert g.position() == pytest.approx(table.angle_deg, abs=g.tolerance_deg)
+        assert table.angle_deg < 170.0
+        g.close()

@@ -173,8 +173,51 @@ def cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stop_through_the_lock(config: BenchConfig, exc: RigError) -> bool:
+    """``rig turntable stop`` while another rig process holds the port (a move is running):
+    write only the stop bytes through a second, unlocked handle (GRBL's feed hold ``!``; the
+    rig protocol's ESTOP pair, twice). The process running the move sees the stop and finishes
+    it (GRBL: waits for Hold:0, then resets the planner, position kept). False if ``exc`` was
+    not the lock."""
+    import serial
+
+    from rig.devices import protocol
+
+    if "exclusively lock" not in str(exc):
+        return False
+    port = resolve_port(config.turntable.port, "turntable")
+    stop = b"!" if config.turntable.dialect == "grbl" else (protocol.ESTOP + protocol.ESTOP) * 2
+    try:
+        with serial.serial_for_url(port, baudrate=config.turntable.baudrate, timeout=0.1) as s:
+            s.write(stop)
+            s.flush()
+    except (serial.SerialException, OSError) as err:
+        raise RigError(f"turntable: cannot send the stop to {port!r} ({err})") from None
+    print(
+        f"turntable: stop sent to {port} (another rig process is using the port; it ends "
+        "the move and reports where the table stopped)"
+    )
+    return True
+
+
 def cmd_turntable(args: argparse.Namespace) -> int:
     config = _config(args)
+    if args.action == "stop" and not args.sim:  # the turntable alone: stopping needs no lights
+        from rig.bench import _turntable_driver
+
+        try:
+            table = _turntable_driver(config, None, None)
+        except RigError as exc:
+            if _stop_through_the_lock(config, exc):
+                return 0
+            raise
+        try:
+            table.connect()
+            table.stop()
+            print(f"turntable stopped at {table.status().position_deg:.3f} deg")
+        finally:
+            table.close()
+        return 0
     if args.action == "move":
         c = config.turntable
         if not c.min_deg <= args.deg <= c.max_deg:
@@ -196,7 +239,7 @@ def cmd_turntable(args: argparse.Namespace) -> int:
             print(f"turntable at {reached:.3f} deg")
         else:
             dev.turntable.stop()
-            print(f"turntable stopped at {dev.turntable.position():.3f} deg")
+            print(f"turntable stopped at {dev.turntable.status().position_deg:.3f} deg")
     return 0
 
 
