@@ -185,6 +185,7 @@ class GrblTurntable:
         self._pending: deque[_Line] = deque()
         self._status: GrblStatus | None = None
         self._status_count = 0
+        self._status_asked = 0
         self._resets = 0
         self._alarms: list[int] = []
         self._critical = False
@@ -348,18 +349,28 @@ class GrblTurntable:
         self._stop_requested = False
         self._where = None
         self._homed = False
+        reset = False
         for attempt in range(self.config.retries + 1):
             try:
+                if reset:
+                    log.warning("%s: the board reset during homing: homing again", self.name)
+                    self._first_contact()
                 self._home()
                 return
             except _Reset:
                 self.resets_seen += 1
+                reset = True
                 if attempt >= self.config.retries:
                     raise DeviceError(
                         f"{self.name}: the board kept resetting while homing"
                     ) from None
-                log.warning("%s: the board reset during homing: homing again", self.name)
-                self._first_contact()
+            except _AlarmSeen as exc:
+                self._release_lock()
+                raise self._homing_alarm(exc.code) from None
+            except DeviceTimeout:
+                self._dirty = True
+                if attempt >= self.config.retries:
+                    raise
 
     def _home(self) -> None:
         if not self.settings.get(22):
@@ -410,9 +421,15 @@ class GrblTurntable:
         homed_at_start = self._homed
         self._where = None  # unknown until the move ends
         self._in_move = True
+        rehome = False
         try:
             for attempt in range(c.retries + 1):
                 try:
+                    if rehome:
+                        log.warning("%s: the board reset mid-move: re-homing", self.name)
+                        self._first_contact()
+                        self._home()
+                        rehome = False
                     self._ready(moving=True)
                     reached = self._move(float(angle_deg))
                     self._where = reached
@@ -425,9 +442,9 @@ class GrblTurntable:
                             f"{self.name}: the board reset during the move to {angle_deg:g} deg: "
                             "its position is lost; home it (rig turntable home)"
                         ) from None
-                    log.warning("%s: the board reset mid-move: re-homing, moving again", self.name)
-                    self._first_contact()
-                    self._home()
+                    rehome = True
+                except _AlarmSeen as exc:
+                    raise self._alarm(exc.code, f"the move to {angle_deg:g} deg") from None
                 except DeviceTimeout:
                     self._dirty = True
                     if attempt >= c.retries:
@@ -490,8 +507,12 @@ class GrblTurntable:
         """State (IDLE / MOVING / HOLD / HOMING / ALARM), angle (deg), homed. Never moves."""
         from rig.devices.turntable import TurntableStatus
 
-        for attempt in range(self.config.retries + 1):
+        reset = False
+        for attempt in range(self.config.retries + 2):
             try:
+                if reset:
+                    self._first_contact()
+                    reset = False
                 if self._dirty or self._critical:
                     self._sync()
                 st = self._query_status()
@@ -499,7 +520,7 @@ class GrblTurntable:
             except _Reset:
                 self.resets_seen += 1
                 self._homed = False
-                self._first_contact()
+                reset = True
             except DeviceTimeout:
                 self._dirty = True
                 if attempt >= self.config.retries:
@@ -523,11 +544,15 @@ class GrblTurntable:
         ``Hold:0``, resets the planner (0x18, position kept) and raises `Stopped`; without one,
         this call does that itself."""
         self._stop_requested = True
-        self._write(b"!")
-        if not self._in_move:
-            st = self._settle()
-            if st.state.startswith("Hold"):
-                self._reset_at_rest(st)
+        try:
+            self._write(b"!")
+            if not self._in_move:
+                st = self._settle()
+                if st.state.startswith("Hold"):
+                    self._reset_at_rest(st)
+        except _Reset:  # unplugged or reset meanwhile: it is not moving any more
+            self.resets_seen += 1
+            self._homed = False
 
     def close(self) -> None:
         if self.transport is not None:
@@ -624,11 +649,17 @@ class GrblTurntable:
     def _sentinel(self) -> None:
         nonce = next(self._nonce)
         deadline = self.clock.now() + max(self.config.timeout_s, 0.5) * 4
-        self._send(f"G21 G90 F{nonce}")
+        resets = self._resets
+        modal = self._send(f"G21 G90 F{nonce}")
         probe = self._send("$G")
         while probe.reply is None:
             if not self._pump(deadline):
                 raise DeviceTimeout(f"{self.name}: no reply to the $G sentinel on {self.port}")
+            if self._resets > resets:
+                raise _Reset()
+        if modal.reply == "error:9":  # in alarm after all (the Idle report was old)
+            self._dirty = True
+            raise DeviceTimeout(f"{self.name}: GRBL is in alarm, not idle: resynchronising")
         modes = next((x for x in probe.info if x.startswith("[GC:")), "")
         words = modes[4:-1].split()
         if f"F{nonce}" not in words:
@@ -664,6 +695,7 @@ class GrblTurntable:
         self._write(b"\x18")
         if not self._await_line(lambda: self._resets > resets, BOOT_S):
             raise DeviceTimeout(f"{self.name}: no banner after a soft reset (0x18) on {self.port}")
+        self._pending.clear()  # sent before the 0x18: answered before the banner, or flushed
         self._after_banner()
         self._critical = False
         self._dirty = False
@@ -680,7 +712,6 @@ class GrblTurntable:
 
     def _first_contact(self) -> None:
         """Status, waiting out a boot (opening the port resets an Arduino), else a reset."""
-        self._pending.clear()
         self._dirty = True
         resets = self._resets
         try:
@@ -760,10 +791,15 @@ class GrblTurntable:
     def _query_status(self, retries: int | None = None) -> GrblStatus:
         """``?`` and its report (resent after a timeout, ``retries`` times)."""
         for _ in range((self.config.retries if retries is None else retries) + 1):
-            count = self._status_count
+            self._status_asked = max(self._status_asked, self._status_count) + 1
             self._write(b"?")
-            if self._await_line(lambda c=count: self._status_count > c, self.config.timeout_s):
+            # reports come in order: the one answering this ? is the asked-th (a late report
+            # of an earlier, unanswered ? would otherwise pass for the state now)
+            if self._await_line(
+                lambda: self._status_count >= self._status_asked, self.config.timeout_s
+            ):
                 return self._status
+            self._status_asked = self._status_count  # that ? is lost (a lock, a boot)
             if self._critical:
                 raise _AlarmSeen(self._alarms[-1] if self._alarms else 0)
         self._dirty = True
@@ -836,9 +872,9 @@ class GrblTurntable:
             self._resets += 1
             self._critical = False
             self._homed = False  # until proven kept (`_reset_at_rest`) or homed again
-            for line in self._pending:
-                line.reply = "reset"
-            self._pending.clear()
+            # lines still pending were flushed by the reset, or reached GRBL after it and are
+            # answered after this banner: they stay queued until the next boundary (a sentinel
+            # or a reset of ours) settles which
             self._wco = [self._wco[0] - self._g92[0], self._wco[1] - self._g92[1], 0.0]
             self._g92 = [0.0, 0.0, 0.0]  # a reset clears G92 (the homed mark with it)
             return
