@@ -769,8 +769,6 @@ class GrblTurntable:
                 raise _Reset()
             if self._critical:
                 raise _AlarmSeen(self._alarms[-1] if self._alarms else 0)
-        if line.reply == "reset":
-            raise _Reset()
         if line.reply.startswith("error:"):
             code = int(line.reply[6:]) if line.reply[6:].isdigit() else -1
             if code == 9:
