@@ -120,9 +120,12 @@ def soak(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str, floa
                 before = moveby_executions()
                 try:
                     table.move_by(delta)
-                    if abs(sim_t.angle_deg - (here + delta)) > TOL:
+                    # from where the firmware began it (the table may still have been moving
+                    # when this operation started, left so by an operation that failed)
+                    base = sim_t.last_moveby_from if moveby_executions() > before else here
+                    if abs(sim_t.angle_deg - (base + delta)) > TOL:
                         c["wrong moves"] += 1
-                        _report(f"move by {delta} from {here}", sim_t.angle_deg, here + delta)
+                        _report(f"move by {delta} from {base}", sim_t.angle_deg, base + delta)
                 except RigError:
                     c["relative refused"] += 1
                     raise

@@ -123,6 +123,8 @@ class SimTurntable(SimDevice):
         """Clock time the last ESTOP byte arrived (s); the soak measures stop latency with it."""
         self.moves_started = 0
         """Moves the firmware began (homing included); the soak checks relative moves with it."""
+        self.last_moveby_from: float | None = None
+        """The physical angle (deg) where the last relative move (MOVEBY) began."""
         self.grbl: grbl.SimGrbl | None = None
         if boot_s is None:
             boot_s = 1.0 if dialect == "grbl" else 0.2
@@ -367,6 +369,8 @@ class SimTurntable(SimDevice):
             target = nums[0] if word == "MOVE" else self.firmware_deg_now() + nums[0]
             if not self.min_deg <= target <= self.max_deg:
                 return err("LIMIT", self._fmt(self.min_deg), self._fmt(self.max_deg))
+            if word == "MOVEBY":
+                self.last_moveby_from = self._physical_now()
             self._start(target, seq)
             return self._busy_reply(seq)
         return super().execute(frame)

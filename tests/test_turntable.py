@@ -131,7 +131,7 @@ def test_relative_move_is_never_repeated_after_an_unknown_outcome():
     t, port = table(
         [
             *CONNECT,
-            (ref_line("5 POS?"), ref_line("5 OK 0.000")),
+            (ref_line("5 STATUS"), ref_line("5 OK IDLE 0.000 1")),
             (ref_line("6 MOVEBY 10.000"), None),
             (ref_line("7 STATUS"), ref_line("7 OK IDLE 10.000 1")),
         ]
@@ -145,7 +145,7 @@ def test_relative_move_is_resent_after_a_nak():
     t, port = table(
         [
             *CONNECT,
-            (ref_line("5 POS?"), ref_line("5 OK 0.000")),
+            (ref_line("5 STATUS"), ref_line("5 OK IDLE 0.000 1")),
             (ref_line("6 MOVEBY 10.000"), b"! NAK*4559\n"),
             (ref_line("6 MOVEBY 10.000"), ref_line("6 BUSY") + ref_line("6 DONE 10.000")),
         ]
@@ -158,7 +158,7 @@ def test_relative_move_after_a_reboot_is_refused_not_repeated():
     t, port = table(
         [
             *CONNECT,
-            (ref_line("5 POS?"), ref_line("5 OK 0.000")),
+            (ref_line("5 STATUS"), ref_line("5 OK IDLE 0.000 1")),
             (ref_line("6 MOVEBY 10.000"), ref_line("! BOOT rig-turntable 1.0 sim-1.0 TT0001")),
             (ref_line("7 HELLO"), ref_line("7 OK rig-turntable 1.0 sim-1.0 TT0001")),
             (ref_line("8 SPEED 90.000 180.000"), ref_line("8 OK 90.000 180.000")),
@@ -304,7 +304,7 @@ def test_err_booted_means_a_missed_reboot_restored_then_resent():
     t, port = table(
         [
             *CONNECT,
-            (ref_line("5 POS?"), ref_line("5 OK 0.000")),
+            (ref_line("5 STATUS"), ref_line("5 OK IDLE 0.000 1")),
             (ref_line("6 MOVEBY 10.000"), ref_line("6 ERR BOOTED")),
             (ref_line("7 HELLO"), ref_line("7 OK rig-turntable 1.0 sim-1.0 TT0001")),
             (ref_line("8 SPEED 90.000 180.000"), ref_line("8 OK 90.000 180.000")),
@@ -317,3 +317,18 @@ def test_err_booted_means_a_missed_reboot_restored_then_resent():
     assert t.move_by(10.0) == 10.0
     port.assert_done()
     assert t.link.stats.reboots == 1
+
+
+def test_relative_move_counts_from_where_the_table_comes_to_rest():
+    """Soak seed 2, retries = 0: a relative move asked while an earlier move still runs is
+    relative to where the table stops, and its limits are checked against that angle."""
+    t, port = table(
+        [
+            *CONNECT,
+            (ref_line("5 STATUS"), ref_line("5 OK MOVING 175.000 1")),
+            (ref_line("6 STATUS"), ref_line("6 OK IDLE 178.000 1")),
+        ]
+    )
+    with pytest.raises(LimitError, match=r"178 \+ 5 deg is outside the limits"):
+        t.move_by(5.0)
+    port.assert_done()

@@ -184,7 +184,7 @@ class Turntable:
         """Relative move (deg). Never repeated if its outcome is unknown (raises instead)."""
         if not math.isfinite(delta_deg):
             raise LimitError(f"{self.name}: relative move {delta_deg!r} deg is not a number")
-        here = self.position()
+        here = self._wait_idle().position_deg  # relative to where the table comes to rest
         self._check(here + delta_deg, what=f"{here:g} + {delta_deg:g} deg")
         self._stop_requested = False
         long_s = self._travel_s(abs(delta_deg)) + 2.0
