@@ -132,9 +132,11 @@ def soak(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str, floa
                 finally:
                     c["duplicated relative"] += max(0, moveby_executions() - before - 1)
             elif op == "pos":
+                at_rest = not sim_t.moving  # (an earlier failed operation may have left it moving)
                 got = table.position()
-                if not sim_t.moving and abs(got - sim_t.firmware_deg) > TOL:
+                if at_rest and not sim_t.moving and abs(got - sim_t.firmware_deg) > TOL:
                     c["wrong positions"] += 1
+                    _report("position", sim_t.firmware_deg, got)
             elif op == "pattern":
                 name = rng.choice(["led", "ring", "all", "off"], p=[0.7, 0.1, 0.1, 0.1])
                 name = {"led": f"led:{rng.integers(k)}", "ring": f"ring:{rng.integers(3)}"}.get(
