@@ -27,8 +27,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime
-import platform
+import os
 import re
 import sys
 import threading
@@ -36,6 +35,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _machine import machine
 from tqdm import tqdm
 
 from rig.bench import open_devices
@@ -642,8 +642,8 @@ def main() -> int:
     ]
     lines += [
         "",
-        f"Machine: {platform.machine()}, 2 cores shared, Python {platform.python_version()}, "
-        f"{datetime.date.today().isoformat()}. Command: `python bench/soak_devices.py "
+        f"Machine: {machine()}; load average {os.getloadavg()[0]:.1f} at the end. "
+        "Command: `python bench/soak_devices.py "
         f"--commands {args.commands} --seed {args.seed} --seeds {args.seeds} --seed-commands "
         f"{args.seed_commands} --write-docs`.",
     ]
@@ -652,7 +652,7 @@ def main() -> int:
     if args.write_docs:
         path = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
         text = path.read_text(encoding="utf-8")
-        head = "## Serial devices: fault soak and latency (issue 3)\n"
+        head = "## Serial devices: fault soak and latency (issues 3, 16)\n"
         start = text.index(head) + len(head)
         nxt = text.find("\n## ", start)
         nxt = len(text) if nxt < 0 else nxt
