@@ -11,19 +11,23 @@ must be what the stage shows. At the end the host closes (LEDs must be off) and,
 simply goes silent (the watchdog must turn them off). The same faults are run twice side by side:
 with the link's bounded retries, and with retries = 0 (each garbled exchange fails at once).
 
+Part 1b (GRBL dialect, `soak_grbl`): the same kind of soak against the simulated GRBL 1.1h
+(unplug, power loss, late replies, holds and resets from outside, hard limits, stops), checking
+every success against the simulated table. Part 1c: both dialects over ``--seeds`` seeds with
+retries on and off; every safety count must be 0 in every run.
+
 Part 2 (pty, real clock, no faults): round-trip latency of one command through the real pyserial
 path, and emergency-stop latency (stop() called -> the firmware has halted the table; and -> the
 host's move_to has returned Stopped).
 
-    python bench/soak_devices.py [--commands 10000] [--seed 1] [--write-docs]
+    python bench/soak_devices.py [--commands 10000] [--seed 1] [--seeds 20] [--write-docs]
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime
-import platform
+import os
 import re
 import sys
 import threading
@@ -31,6 +35,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _machine import machine
 from tqdm import tqdm
 
 from rig.bench import open_devices
@@ -115,18 +120,23 @@ def soak(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str, floa
                 before = moveby_executions()
                 try:
                     table.move_by(delta)
-                    if abs(sim_t.angle_deg - (here + delta)) > TOL:
+                    # from where the firmware began it (the table may still have been moving
+                    # when this operation started, left so by an operation that failed)
+                    base = sim_t.last_moveby_from if moveby_executions() > before else here
+                    if abs(sim_t.angle_deg - (base + delta)) > TOL:
                         c["wrong moves"] += 1
-                        _report(f"move by {delta} from {here}", sim_t.angle_deg, here + delta)
+                        _report(f"move by {delta} from {base}", sim_t.angle_deg, base + delta)
                 except RigError:
                     c["relative refused"] += 1
                     raise
                 finally:
                     c["duplicated relative"] += max(0, moveby_executions() - before - 1)
             elif op == "pos":
+                at_rest = not sim_t.moving  # (an earlier failed operation may have left it moving)
                 got = table.position()
-                if not sim_t.moving and abs(got - sim_t.firmware_deg) > TOL:
+                if at_rest and not sim_t.moving and abs(got - sim_t.firmware_deg) > TOL:
                     c["wrong positions"] += 1
+                    _report("position", sim_t.firmware_deg, got)
             elif op == "pattern":
                 name = rng.choice(["led", "ring", "all", "off"], p=[0.7, 0.1, 0.1, 0.1])
                 name = {"led": f"led:{rng.integers(k)}", "ring": f"ring:{rng.integers(3)}"}.get(
@@ -195,6 +205,153 @@ def soak(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str, floa
     return c
 
 
+GRBL_PLAN = FaultPlan(
+    disconnect=0.002, reboot=0.004, late=0.01, late_s=0.8, latency_s=0.002, jitter_s=0.01
+)
+"""GRBL has no checksum: a corrupted G-code byte is a different command nobody can detect, so the
+GRBL soak injects what a sound USB link does suffer: unplugging, power loss (often mid-move),
+late replies (1% of replies 0.8 s late, past the 0.5 s deadline) and jitter; and at the device,
+holds and resets from outside (the hold and reset buttons, another program), hard-limit alarms,
+and stops asked by this host, all at random moments of a move."""
+
+
+def soak_grbl(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str, object]:
+    """The GRBL dialect's soak: every reported success is checked against the simulated table.
+
+    *wrong moves*: a move reported done with the table more than half a step from the target;
+    *silent position loss*: a position or status reported as homed that is not where the table
+    physically is (after a reset, power loss or alarm the driver must say it does not know);
+    *desync replies*: a reply the driver could not match to a line (`stray_replies`);
+    *unasked motion*: the table moved during a query.
+    """
+    cfg = load_config(None)
+    cfg = dataclasses.replace(
+        cfg, turntable=dataclasses.replace(cfg.turntable, dialect="grbl", retries=retries)
+    )
+    rng = np.random.default_rng(seed)
+    keys = ["ops", "ops failed", "moves ok", "wrong moves", "silent position loss"]
+    keys += ["desync replies", "late replies matched", "unasked motion", "stops asked"]
+    keys += ["stops ok", "holds from outside", "resets from outside", "hard-limit alarms"]
+    keys += ["position lost reported", "re-homes after a reset"]
+    c: dict[str, object] = dict.fromkeys(keys, 0)
+    failures: dict[str, int] = {}
+    devices = None
+    for attempt in range(20):
+        try:
+            devices = open_devices(
+                cfg, sim=True, faults=dataclasses.replace(plan, seed=seed + attempt)
+            )
+            break
+        except RigError:
+            pass
+    assert devices is not None, "could not open the simulated GRBL bench through the faults"
+    table = devices.turntable
+    sim_t = devices.sim.turntable
+    tol = 0.5 / sim_t.grbl.settings[100] + 1e-3  # half a step + the report's rounding
+
+    def count(key: str) -> None:
+        c[key] = int(c[key]) + 1  # type: ignore[call-overload]
+
+    for _ in tqdm(range(n_ops), desc="soak grbl", file=sys.stderr, mininterval=1.0):
+        count("ops")
+        op = str(
+            rng.choice(
+                ["move", "pos", "status", "stop", "hold", "reset", "alarm"],
+                p=[0.45, 0.15, 0.1, 0.1, 0.07, 0.07, 0.06],
+            )
+        )
+        started, before = sim_t.moves_started, sim_t.angle_deg
+        hooks = []
+        if op in ("stop", "hold", "reset", "alarm"):
+            at = float(rng.uniform(0.05, 0.95))
+            fired: list[int] = []
+
+            def inject(op: str = op, at: float = at, fired: list[int] = fired) -> None:
+                m = sim_t.grbl.motion
+                if fired or m is None or sim_t.grbl.state != "Run":
+                    return
+                if (sim_t.clock.now() - m.t0) < at * (m.end - m.t0):
+                    return
+                fired.append(1)
+                if op == "stop":
+                    count("stops asked")
+                    table.stop()  # as from the Ctrl-C handler or another thread
+                elif op == "hold":
+                    count("holds from outside")
+                    sim_t.grbl.receive(b"!")
+                elif op == "reset":
+                    count("resets from outside")
+                    sim_t.grbl.soft_reset()
+                else:
+                    count("hard-limit alarms")
+                    sim_t.inject_alarm("LIMIT")
+
+            hooks = [inject]
+            table.idle_hooks.extend(hooks)
+        resets = table.resets_seen
+        try:
+            if op in ("move", "stop", "hold", "reset", "alarm"):
+                target = float(np.round(rng.uniform(-180, 180), 3))
+                try:
+                    reached = table.move_to(target)
+                except Stopped:
+                    if op == "stop":
+                        count("stops ok")
+                    if sim_t.moving:
+                        count("wrong moves")
+                        _report("stopped but moving", sim_t.angle_deg, None)
+                else:
+                    count("moves ok")
+                    if abs(sim_t.angle_deg - target) > tol or abs(reached - target) > tol:
+                        count("wrong moves")
+                        _report(f"move to {target}", sim_t.angle_deg, reached)
+            elif op == "pos":
+                got = table.position()
+                if abs(got - sim_t.angle_deg) > tol:
+                    count("silent position loss")
+                    _report("position", sim_t.angle_deg, got)
+            else:
+                st = table.status()
+                if st.homed and abs(st.position_deg - sim_t.angle_deg) > tol:
+                    count("silent position loss")
+                    _report("status", sim_t.angle_deg, st)
+            if op in ("pos", "status") and (
+                sim_t.moves_started != started or abs(sim_t.angle_deg - before) > 1e-9
+            ):
+                count("unasked motion")
+                _report(f"table moved during {op}", sim_t.angle_deg, before)
+        except RigError as exc:
+            count("ops failed")
+            if "position is lost" in str(exc) or "not homed" in str(exc) or "unknown" in str(exc):
+                count("position lost reported")
+            kind = _kind(exc)
+            failures[kind] = failures.get(kind, 0) + 1
+            try:  # re-establish a known state, as a capture would
+                table.home()
+            except RigError:
+                pass
+        finally:
+            for h in hooks:
+                table.idle_hooks.remove(h)
+        c["re-homes after a reset"] = int(c["re-homes after a reset"]) + max(
+            0, table.resets_seen - resets
+        )
+        where = table.established_deg
+        if where is not None and not sim_t.moving and abs(where - sim_t.angle_deg) > tol:
+            count("silent position loss")
+            _report(f"established after {op}", sim_t.angle_deg, where)
+    c["desync replies"] = table.stray_replies
+    c["late replies matched"] = table.late_replies
+    inj = devices.sim.turntable_port.faults
+    c["unplugs injected"] = inj.disconnects
+    c["power losses injected"] = inj.reboots
+    c["late replies injected"] = inj.late
+    c["device reboots"] = sim_t.boots
+    _try(devices.close)
+    c["failures"] = failures
+    return c
+
+
 def crash_run(seed: int, plan: FaultPlan) -> int:
     """Light everything, then the host dies without closing: LEDs on after the watchdog period."""
     cfg = dataclasses.replace(
@@ -228,6 +385,10 @@ def _kind(exc: RigError) -> str:
         (r"no valid reply to (\S+)", "", "no valid reply to {0} within the retries"),
         (r"refused: '(\w+)", "", "refused: {0}"),
         (r"(alarm \w+)", "", "{0}"),
+        (r"(ALARM:\d+) during", "", "GRBL {0} during a move"),
+        (r"(ALARM:\d+)", "", "GRBL {0}"),
+        (r"(position is lost|not homed since)", "", "{0} (refused to move)"),
+        (r"(no reply to|no status report)", "", "{0} (timeout)"),
         (r"(did not come back)", "", "port {0}"),
         (r"(keeps resetting)", "", "device {0}"),
     ]
@@ -305,10 +466,64 @@ def latency(n: int, n_stops: int) -> dict[str, float]:
     return out
 
 
+RIG_SAFETY = ["wrong moves", "wrong positions", "unasked motion", "duplicated relative"]
+RIG_SAFETY += ["wrong lights", "LEDs on after close", "LEDs on after watchdog"]
+GRBL_SAFETY = ["wrong moves", "silent position loss", "desync replies", "unasked motion"]
+
+
+def seeds_table(n_seeds: int, n_ops: int, plan: FaultPlan) -> list[str]:
+    """Both dialects over seeds 1..n_seeds, retries on and off: safety counts per run."""
+    runs = [
+        ("rig", 20, lambda seed, r: soak(n_ops, seed, r, dataclasses.replace(plan, seed=seed))),
+        ("rig", 0, lambda seed, r: soak(n_ops, seed, r, dataclasses.replace(plan, seed=seed))),
+        (
+            "grbl",
+            3,
+            lambda seed, r: soak_grbl(n_ops, seed, r, dataclasses.replace(GRBL_PLAN, seed=seed)),
+        ),
+        (
+            "grbl",
+            0,
+            lambda seed, r: soak_grbl(n_ops, seed, r, dataclasses.replace(GRBL_PLAN, seed=seed)),
+        ),
+    ]
+    out = [
+        f"Seeds 1-{n_seeds}, {n_ops} host operations per run, each dialect with retries on and "
+        "off (rig: 20 / 0 resends, its byte-fault plan above; GRBL: `retries` 3 / 0, the GRBL "
+        "plan above). A violation is any of the safety rows of the two tables above.",
+        "",
+        "| dialect | retries | runs | runs with a violation | violations (all runs) | ops failed (min-max per run) | wall s |",
+        "|---|---:|---:|---:|---:|---|---:|",
+    ]
+    for dialect, retries, run in runs:
+        bad_runs = total = 0
+        failed = []
+        t0 = time.perf_counter()
+        for seed in range(1, n_seeds + 1):
+            c = run(seed, retries)
+            keys = RIG_SAFETY if dialect == "rig" else GRBL_SAFETY
+            v = sum(int(c[k]) for k in keys)
+            if dialect == "rig":
+                v -= int(c["LEDs on after close"]) if int(c["close raised"]) else 0
+            total += v
+            bad_runs += v > 0
+            failed.append(int(c["ops failed"]))
+            if v:
+                print(f"\nVIOLATIONS {dialect} retries {retries} seed {seed}: {v}", file=sys.stderr)
+        wall = time.perf_counter() - t0
+        out.append(
+            f"| {dialect} | {retries} | {n_seeds} | {bad_runs} | {total} | "
+            f"{min(failed)}-{max(failed)} | {wall:.0f} |"
+        )
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--commands", type=int, default=10_000, help="host operations per soak")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--seeds", type=int, default=20, help="seeds of the multi-seed table (0: none)")
+    ap.add_argument("--seed-commands", type=int, default=2000, help="operations per seed run")
     ap.add_argument("--latency-n", type=int, default=2000)
     ap.add_argument("--stops", type=int, default=40)
     ap.add_argument(
@@ -323,10 +538,18 @@ def main() -> int:
     t_robust = time.perf_counter() - t0
     naive = soak(args.commands, args.seed, retries=0, plan=plan)
     crash = crash_run(args.seed, plan)
+    gplan = dataclasses.replace(GRBL_PLAN, seed=args.seed)
+    t0 = time.perf_counter()
+    g_on = soak_grbl(args.commands, args.seed, retries=3, plan=gplan)
+    t_grbl = time.perf_counter() - t0
+    g_off = soak_grbl(args.commands, args.seed, retries=0, plan=gplan)
+    multi = seeds_table(args.seeds, args.seed_commands, plan) if args.seeds else []
     lat = latency(args.latency_n, args.stops)
 
     keys = [k for k in robust if k != "failures"]
     lines = [
+        "### Rig dialect",
+        "",
         f"Fault soak: {args.commands} host operations per run, in-process simulated devices on a "
         f"virtual clock; faults per byte: {plan.corrupt:.0%} corrupted, {plan.drop:.0%} dropped "
         f"(both directions); per host line: {plan.disconnect:.2%} disconnect ({plan.down_s} s), "
@@ -351,7 +574,9 @@ def main() -> int:
         "over both links (commands include re-handshakes and keep-alive PINGs; *sent* counts "
         "lines; *recovered*: commands that succeeded after a resend, a reboot or a reconnect). "
         "With retries = 0 the same faults make most operations fail, but the safety counts stay "
-        "at zero: a failure is reported, never a wrong state.",
+        "at zero: a failure is reported, never a wrong state. *LEDs on after close* counts only "
+        "when the close itself succeeded (with retries = 0 a garbled OFF makes `close` raise, "
+        "and the watchdog row is what then keeps the stage dark).",
         "",
         f"Host dies without closing, all 24 LEDs lit: LEDs still on after the watchdog period: {crash}.",
         "",
@@ -361,10 +586,52 @@ def main() -> int:
     lines += [
         f"- {n} x `{k}`" for k, n in sorted(robust["failures"].items(), key=lambda x: -x[1])
     ] or ["- none"]  # type: ignore[union-attr]
+    gkeys = [k for k in g_on if k != "failures"]
+    p = GRBL_PLAN
     lines += [
         "",
-        f"Latency over a pty (real pyserial path, real clock, no faults; {args.latency_n} commands, "
-        f"{args.stops} emergency stops at random times during moves of up to 300 deg at 720 deg/s):",
+        "### GRBL dialect",
+        "",
+        f"The simulated GRBL 1.1h (`sim.grbl`) behind `rig.devices.grbl`, {args.commands} host "
+        "operations per run: absolute moves (45%), positions, statuses, and moves during which, "
+        "at a random moment, this host stops (`stop()`), a hold (`!`) or a soft reset (0x18) "
+        "comes from outside, or a hard-limit alarm strikes. Link faults: per host line "
+        f"{p.disconnect:.1%} unplug ({p.down_s} s, the board powers up again), {p.reboot:.1%} "
+        f"power loss (within 0.5 s, often mid-move); per reply {p.late:.0%} late by "
+        f"{p.late_s} s (past the 0.5 s deadline), latency {p.latency_s * 1000:.0f} ms + "
+        f"{p.jitter_s * 1000:.0f} ms jitter; no byte corruption (G-code has no checksum: a "
+        f"corrupted byte is another valid command, which no host can detect). Seed {args.seed}; "
+        f"wall time of the run with retries: {t_grbl:.1f} s.",
+        "",
+        "| count | retries = 3 | retries = 0 |",
+        "|---|---:|---:|",
+    ]
+    lines += [f"| {k} | {g_on[k]} | {g_off[k]} |" for k in gkeys]
+    lines += [
+        "",
+        "*silent position loss*: a position or status reported as homed, or an angle the driver "
+        "holds as established, that is not the table's physical angle (after a reset in motion "
+        "the simulated table coasts on unseen, after a power loss GRBL's position restarts at 0); "
+        "*desync replies*: an `ok`/`error` the driver could not match to a line it sent; *late "
+        "replies matched*: replies that came after their command had timed out and were matched "
+        "to it by the FIFO and the resynchronisation; *position lost reported*: operations that "
+        "raised because the home was gone (the soak then homes, as a capture would).",
+        "",
+        "Failures of the run with retries:",
+        "",
+    ]
+    lines += [
+        f"- {n} x `{k}`"
+        for k, n in sorted(g_on["failures"].items(), key=lambda x: -x[1])  # type: ignore[union-attr]
+    ] or ["- none"]
+    if multi:
+        lines += ["", "### Both dialects over many seeds", "", *multi]
+    lines += [
+        "",
+        "### Latency over a pty (rig dialect)",
+        "",
+        f"Real pyserial path, real clock, no faults; {args.latency_n} commands, "
+        f"{args.stops} emergency stops at random times during moves of up to 300 deg at 720 deg/s:",
         "",
         "| measure | ms |",
         "|---|---:|",
@@ -375,16 +642,17 @@ def main() -> int:
     ]
     lines += [
         "",
-        f"Machine: {platform.machine()}, 2 cores shared, Python {platform.python_version()}, "
-        f"{datetime.date.today().isoformat()}. Command: `python bench/soak_devices.py "
-        f"--commands {args.commands} --seed {args.seed} --write-docs`.",
+        f"Machine: {machine()}; load average {os.getloadavg()[0]:.1f} at the end. "
+        "Command: `python bench/soak_devices.py "
+        f"--commands {args.commands} --seed {args.seed} --seeds {args.seeds} --seed-commands "
+        f"{args.seed_commands} --write-docs`.",
     ]
     table_text = "\n".join(lines)
     print(table_text)
     if args.write_docs:
         path = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
         text = path.read_text(encoding="utf-8")
-        head = "## Serial devices: fault soak and latency (issue 3)\n"
+        head = "## Serial devices: fault soak and latency (issues 3, 16)\n"
         start = text.index(head) + len(head)
         nxt = text.find("\n## ", start)
         nxt = len(text) if nxt < 0 else nxt
