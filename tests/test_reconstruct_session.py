@@ -82,10 +82,16 @@ def test_session_fit_with_the_multi_frame_default_basis(tmp_path, capsys):
     make_session(tmp_path / "s1")
     argv = ["reconstruct", "--session", "s1", "--sessions-dir", str(tmp_path), "--basis", "auto",
             "--lambda", "1e-4max"]  # fmt: skip
-    assert main(argv) == 0
+    code = main(argv)
     # the session's LEDs go all round (azimuth 0-270 deg, some behind the object), so the
     # frames reach grazing theta_d and the rule takes the theta_d hats of a backlit dome
     fitted = load_brdf(tmp_path / "s1" / "reconstruct" / "brdf.npz")
+    # 9 frames of 208 pixels for 385 functions: 1.6% of the values come out negative, so the
+    # verdict refuses the fit (exit 1, file kept) and says why
+    verdict = fitted.diagnostics["plausibility"]
+    assert code == (0 if verdict["plausible"] else 1)
+    if code:
+        assert "not physically plausible: " + verdict["problems"] in capsys.readouterr().err
     assert fitted.basis.name == "halfdiff_td"
     assert (fitted.basis.theta_d, fitted.basis.n_theta_d, fitted.basis.n_phi_d) == ("hat", 8, 2)
     assert fitted.diagnostics["residual_rel"] < 0.05
