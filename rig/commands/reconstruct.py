@@ -20,6 +20,9 @@ from rig.errors import ConfigError, InputError
 
 DEFAULT_ENV_HEIGHT = 64
 DEFAULT_PIXELS = 10_000
+#: `rig brdf export`: sphere (pixels) and environment height of the novel-lighting error
+EXPORT_SPHERE_SIZE = 48
+EXPORT_ENV_HEIGHT = 32
 
 
 @dataclass(frozen=True, eq=False)
@@ -253,13 +256,35 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from reconstruct.brdffile import export_merl, load_brdf
+    from rig.exporters import FORMATS
 
-    if args.format != "merl":
-        raise ConfigError(f"brdf export: format {args.format!r} is unknown; valid formats: merl")
-    brdf = load_brdf(args.brdf)
-    export_merl(brdf, args.out)
-    print(f"Exported {args.brdf} as MERL .binary to {args.out}.")
+    if args.format not in FORMATS:
+        raise ConfigError(
+            f"brdf export: format {args.format!r} is unknown; valid formats: {', '.join(FORMATS)}"
+        )
+    if args.format == "merl":
+        from reconstruct.brdffile import export_merl, load_brdf
+
+        export_merl(load_brdf(args.brdf), args.out)
+        print(f"Exported {args.brdf} as MERL .binary to {args.out}.")
+        return 0
+    from reconstruct.principled import environment_errors, project_principled
+    from rig.exporters import write_material
+    from rig.report.session_report import NOVEL_ENVIRONMENTS
+    from sim.environments import make_environment
+
+    brdf = load_any_brdf(args.brdf)
+    print(f"Projecting {args.brdf} onto the principled model ...", file=sys.stderr)
+    fit = project_principled(brdf)
+    envs = {k: make_environment(k, height=EXPORT_ENV_HEIGHT, seed=0) for k in NOVEL_ENVIRONMENTS}
+    errors = environment_errors(brdf, fit.material, envs, size=EXPORT_SPHERE_SIZE)
+    out = write_material(fit.material, args.format, args.out, name=args.name)
+    for key, value in fit.material.params().items():
+        print(f"  {key} = {value}")
+    novel = ", ".join(f"{k} {v:.2%}" for k, v in errors.items())
+    print(f"Projection error: {fit.hemisphere_rel_rmse:.2%} (rho cos over the hemisphere); "
+          f"sphere renders under {novel}.")  # fmt: skip
+    print(f"Exported {args.brdf} as {args.format} ({fit.colour_space}) to {out}.")
     return 0
 
 
@@ -392,10 +417,14 @@ def register(subparsers) -> None:
 
     b = subparsers.add_parser("brdf", help="BRDF files: export, plot")
     bs = b.add_subparsers(dest="brdf_command", metavar="ACTION", required=True)
-    e = bs.add_parser("export", help="export a rig BRDF file to another format")
-    e.add_argument("brdf", help="rig BRDF file (.npz)")
-    e.add_argument("--format", default="merl", help="output format (merl)")
-    e.add_argument("--out", required=True, help="file to write (.binary)")
+    e = bs.add_parser("export", help="export a BRDF: principled fit (mtlx, gltf, usd, mitsuba, "
+                      "pbrt) or tabulated (merl)")  # fmt: skip
+    e.add_argument("brdf", help="rig BRDF file (.npz); or MERL .binary (principled formats)")
+    e.add_argument("--format", default="merl",
+                   help="mtlx (.mtlx), gltf (.glb/.gltf), usd (.usda), mitsuba (.xml), pbrt "
+                   "(.pbrt) or merl (.binary; default)")  # fmt: skip
+    e.add_argument("--out", required=True, help="file to write (suffix as the format says)")
+    e.add_argument("--name", default="rig_material", help="material name in the file")
     e.set_defaults(func=cmd_export)
     pl = bs.add_parser("plot", help="plot slices, lobes and rendered spheres of a BRDF")
     pl.add_argument("brdf", help="rig BRDF file (.npz) or MERL .binary")

@@ -1,0 +1,74 @@
+"""Writers of a `reconstruct.principled.Principled` material in the formats renderers read.
+
+One module per format, each a pure ``material -> bytes`` function plus the file write, so
+each heavy library (MaterialX, pygltflib, usd-core) is imported only by its own writer, and
+`reconstruct` stays numpy/scipy (DESIGN.md section 1: file I/O at the edges). `FORMATS` maps
+the names of `rig brdf export --format` to the writers; `merl` is the tabulated export of
+`reconstruct.brdffile.export_merl` and takes the BRDF itself, not its principled fit.
+
+Colour (the colour contract): materials come in linear sRGB (Rec.709 primaries, D65), the
+space of glTF, UsdPreviewSurface, Mitsuba's and pbrt's RGB values; the MaterialX document
+declares it (``colorspace="lin_rec709"``). Spatially varying albedo: each writer has one place
+that writes ``base_color`` (`base_color_of`), where a texture would replace the constant.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable
+from pathlib import Path
+
+from capture.session import write_atomic
+from reconstruct.principled import Principled
+from rig.errors import ConfigError
+
+#: MaterialX's name for the colour space of every exported colour
+MTLX_COLOUR_SPACE = "lin_rec709"
+DEFAULT_NAME = "rig_material"
+
+
+def base_color_of(material: Principled) -> tuple[float, float, float]:
+    """The base colour a writer writes (the hook where a per-texel albedo map would go)."""
+    return material.base_color
+
+
+def _writers() -> dict[str, tuple[Callable[[Principled, str, str], bytes], tuple[str, ...]]]:
+    from rig.exporters import gltf, mitsuba, mtlx, pbrt, usd
+
+    return {
+        "mtlx": (mtlx.mtlx_bytes, (".mtlx",)),
+        "gltf": (gltf.gltf_bytes, (".gltf", ".glb")),
+        "usd": (usd.usd_bytes, (".usda",)),
+        "mitsuba": (mitsuba.mitsuba_bytes, (".xml",)),
+        "pbrt": (pbrt.pbrt_bytes, (".pbrt",)),
+    }
+
+
+FORMATS = ("mtlx", "gltf", "usd", "mitsuba", "pbrt", "merl")
+
+
+def write_material(material: Principled, fmt: str, path: str | Path, *, name: str = DEFAULT_NAME) -> Path:
+    """Write ``material`` to ``path`` in format ``fmt`` (atomic: temporary name, rename)."""
+    path = Path(path)
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]{0,63}", name):
+        raise ConfigError(
+            f"export: material name {name!r} is not allowed; use 1-64 letters, digits or '_', "
+            "not starting with a digit (MaterialX and USD names)"
+        )
+    writers = _writers()
+    if fmt not in writers:
+        raise ConfigError(
+            f"export: format {fmt!r} is not a principled format; valid: {', '.join(writers)}"
+        )
+    write, suffixes = writers[fmt]
+    if path.suffix not in suffixes:
+        raise ConfigError(
+            f"export: {path} has suffix {path.suffix!r}; format {fmt} writes {', '.join(suffixes)}"
+        )
+    data = write(material, name, path.suffix)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(path, data)
+    return path
+
+
+__all__ = ["DEFAULT_NAME", "FORMATS", "MTLX_COLOUR_SPACE", "base_color_of", "write_material"]

@@ -1,0 +1,112 @@
+"""glTF 2.0 (`pygltflib`): a UV sphere mesh (positions, normals, texture coordinates) carrying
+the material, so the file opens in any glTF viewer. The material is the metallic-roughness
+model with KHR_materials_ior, KHR_materials_specular and KHR_materials_clearcoat: the exact
+model `reconstruct.principled` evaluates (its docstring), colours linear sRGB (glTF's space).
+``.glb`` is the binary container; ``.gltf`` embeds the buffer as a base64 data URI."""
+
+from __future__ import annotations
+
+import base64
+
+import numpy as np
+
+from reconstruct.principled import Principled
+
+#: sphere tessellation: rings (latitude) x segments (longitude)
+RINGS, SEGMENTS = 32, 64
+EXTENSIONS = ("KHR_materials_ior", "KHR_materials_specular", "KHR_materials_clearcoat")
+
+
+def uv_sphere(rings: int = RINGS, segments: int = SEGMENTS):
+    """(positions (V, 3) float32 on the unit sphere, texcoords (V, 2) float32, triangle
+    indices (T*3,) uint16), +Y up, counter-clockwise seen from outside (glTF's front face)."""
+    theta = np.linspace(0.0, np.pi, rings + 1)
+    phi = np.linspace(0.0, 2 * np.pi, segments + 1)
+    T, P = np.meshgrid(theta, phi, indexing="ij")
+    pos = np.stack([np.sin(T) * np.sin(P), np.cos(T), np.sin(T) * np.cos(P)], axis=-1)
+    uv = np.stack([P / (2 * np.pi), T / np.pi], axis=-1)
+    idx = []
+    for i in range(rings):
+        for j in range(segments):
+            a, b = i * (segments + 1) + j, (i + 1) * (segments + 1) + j
+            if i > 0:
+                idx += [a, b, a + 1]
+            if i < rings - 1:
+                idx += [a + 1, b, b + 1]
+    return (pos.reshape(-1, 3).astype(np.float32), uv.reshape(-1, 2).astype(np.float32),
+            np.asarray(idx, dtype=np.uint16))  # fmt: skip
+
+
+def material_dict(material: Principled) -> dict:
+    """The glTF material's values: pbrMetallicRoughness plus the three extensions."""
+    from rig.exporters import base_color_of
+
+    return {
+        "baseColorFactor": [*(float(c) for c in base_color_of(material)), 1.0],
+        "metallicFactor": float(material.base_metalness),
+        "roughnessFactor": float(material.specular_roughness),
+        "extensions": {
+            "KHR_materials_ior": {"ior": float(material.specular_ior)},
+            "KHR_materials_specular": {
+                "specularFactor": float(material.specular_weight),
+                "specularColorFactor": [float(c) for c in material.specular_color],
+            },
+            "KHR_materials_clearcoat": {
+                "clearcoatFactor": float(material.coat_weight),
+                "clearcoatRoughnessFactor": float(material.coat_roughness),
+            },
+        },
+    }
+
+
+def gltf_bytes(material: Principled, name: str, suffix: str = ".glb") -> bytes:
+    import pygltflib as g
+
+    pos, uv, idx = uv_sphere()
+    blobs = [pos.tobytes(), pos.tobytes(), uv.tobytes(), idx.tobytes()]  # normals = positions
+    offsets = np.cumsum([0, *(len(b) for b in blobs)])
+    blob = b"".join(blobs)
+    views = [
+        g.BufferView(buffer=0, byteOffset=int(offsets[k]), byteLength=len(blobs[k]),
+                     target=g.ELEMENT_ARRAY_BUFFER if k == 3 else g.ARRAY_BUFFER)
+        for k in range(4)
+    ]  # fmt: skip
+    accessors = [
+        g.Accessor(bufferView=0, componentType=g.FLOAT, count=len(pos), type=g.VEC3,
+                   min=pos.min(0).tolist(), max=pos.max(0).tolist()),
+        g.Accessor(bufferView=1, componentType=g.FLOAT, count=len(pos), type=g.VEC3),
+        g.Accessor(bufferView=2, componentType=g.FLOAT, count=len(uv), type=g.VEC2),
+        g.Accessor(bufferView=3, componentType=g.UNSIGNED_SHORT, count=len(idx), type=g.SCALAR),
+    ]  # fmt: skip
+    values = material_dict(material)
+    mat = g.Material(
+        name=name,
+        pbrMetallicRoughness=g.PbrMetallicRoughness(
+            baseColorFactor=values["baseColorFactor"],
+            metallicFactor=values["metallicFactor"],
+            roughnessFactor=values["roughnessFactor"],
+        ),
+        extensions=values["extensions"],
+    )
+    prim = g.Primitive(attributes=g.Attributes(POSITION=0, NORMAL=1, TEXCOORD_0=2), indices=3,
+                       material=0)  # fmt: skip
+    doc = g.GLTF2(
+        asset=g.Asset(generator="rig brdf export", version="2.0"),
+        scene=0,
+        scenes=[g.Scene(nodes=[0])],
+        nodes=[g.Node(mesh=0, name=f"{name}_sphere")],
+        meshes=[g.Mesh(primitives=[prim], name=f"{name}_sphere")],
+        materials=[mat],
+        accessors=accessors,
+        bufferViews=views,
+        buffers=[g.Buffer(byteLength=len(blob))],
+        extensionsUsed=list(EXTENSIONS),
+    )
+    if suffix == ".glb":
+        doc.set_binary_blob(blob)
+        return b"".join(doc.save_to_bytes())
+    doc.buffers[0].uri = "data:application/octet-stream;base64," + base64.b64encode(blob).decode()
+    return doc.gltf_to_json().encode("utf-8")
+
+
+__all__ = ["EXTENSIONS", "gltf_bytes", "material_dict", "uv_sphere"]

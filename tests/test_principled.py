@@ -1,0 +1,138 @@
+"""The principled material and the projection of BRDFs onto it (reconstruct.principled)."""
+
+import numpy as np
+import pytest
+
+from reconstruct.bases import make_basis
+from reconstruct.brdf import CookTorrance, Lambert
+from reconstruct.colourspace import convert_rgb
+from reconstruct.fit import FittedBRDF
+from reconstruct.principled import (
+    Principled,
+    environment_errors,
+    hemisphere_error,
+    hemisphere_samples,
+    project_principled,
+)
+from rig.errors import ConfigError
+from sim.environments import make_environment
+
+# the issue's acceptance figures for materials inside the principled family
+ROUGHNESS_RTOL = 0.02
+COLOUR_RTOL = 0.01
+RENDER_RTOL = 0.01
+
+
+def _dirs(n, seed):
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(n, 3))
+    v[:, 2] = np.abs(v[:, 2]) + 0.05
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def test_conductor_is_ggx_with_schlick_f0_equal_to_base_colour():
+    # alpha = roughness^2: CookTorrance takes alpha itself (Mitsuba's convention)
+    p = Principled(base_color=(0.9, 0.6, 0.3), base_metalness=1.0, specular_roughness=0.5)
+    ct = CookTorrance(0.0, (0.9, 0.6, 0.3), 0.25, "schlick")
+    wi, wo = _dirs(500, 1), _dirs(500, 2)
+    np.testing.assert_allclose(p.eval(wi, wo), ct.eval(wi, wo), rtol=1e-12)
+
+
+def test_dielectric_closed_form_at_normal_incidence_and_coat():
+    # wi = wo = n: h = n, m5 = 0, F_d = f0 = 0.04 at ior 1.5; GGX lobe D(1) / 4 = 1/(4 pi a^2)
+    n = np.array([[0.0, 0.0, 1.0]])
+    r, base = 0.5, np.array([0.5, 0.2, 0.1])
+    lobe = 1.0 / (4 * np.pi * r**4)
+    p = Principled(base_color=tuple(base), specular_roughness=r, specular_ior=1.5)
+    np.testing.assert_allclose(p.eval(n, n)[0], (1 - 0.04) * base / np.pi + 0.04 * lobe)
+    c = Principled(base_color=tuple(base), specular_roughness=r, coat_weight=0.5,
+                   coat_roughness=0.2)  # fmt: skip
+    fc = 0.5 * 0.04  # coat weight x Schlick of n.v = 1
+    coat = 1.0 / (4 * np.pi * 0.2**4)
+    np.testing.assert_allclose(c.eval(n, n)[0], (1 - fc) * p.eval(n, n)[0] + fc * coat)
+
+
+def test_hemisphere_quadrature_integrates_a_lambertian():
+    # integral over wo and wi of (1/pi) cos(theta_i) = 2 pi; midpoint nodes, horizon pairs dropped
+    s = hemisphere_samples()
+    assert abs(np.sum(s.weights * s.wi[:, 2] / np.pi) / (2 * np.pi) - 1) < 0.01
+    assert np.all(s.wi[:, 2] > 0) and np.all(s.wo[:, 2] > 0)
+
+
+def test_bad_parameters_are_clear_errors():
+    with pytest.raises(ConfigError, match=r"base_metalness=2 is not allowed; expected a number in \[0, 1\]"):
+        Principled(base_metalness=2)
+    with pytest.raises(ConfigError, match=r"specular_ior=0.5 is not allowed; expected >= 1"):
+        Principled(specular_ior=0.5)
+    with pytest.raises(ConfigError, match=r"base_color=1.5 is not allowed"):
+        Principled(base_color=1.5)
+
+
+FAMILIES = {
+    "lambertian": Lambert((0.6, 0.5, 0.4)),
+    "ggx conductor": CookTorrance(0.0, (0.95, 0.7, 0.4), 0.3**2, "schlick"),
+    "ggx plastic": Principled(base_color=(0.5, 0.2, 0.1), specular_roughness=0.4,
+                              specular_ior=1.5),  # fmt: skip
+}
+EXPECTED = {
+    "lambertian": {"base_color": (0.6, 0.5, 0.4), "base_metalness": 0.0},
+    "ggx conductor": {"base_color": (0.95, 0.7, 0.4), "base_metalness": 1.0,
+                      "specular_roughness": 0.3},  # fmt: skip
+    "ggx plastic": {"base_color": (0.5, 0.2, 0.1), "base_metalness": 0.0, "specular_weight": 1.0,
+                    "specular_roughness": 0.4, "specular_ior": 1.5, "coat_weight": 0.0},  # fmt: skip
+}
+
+
+@pytest.fixture(scope="module")
+def fits():
+    return {k: project_principled(m) for k, m in FAMILIES.items()}
+
+
+@pytest.mark.parametrize("family", list(FAMILIES))
+def test_projection_recovers_the_parameters_of_each_family(fits, family):
+    fit = fits[family]
+    mat = fit.material
+    assert fit.hemisphere_rel_rmse < 1e-4
+    for key, want in EXPECTED[family].items():
+        got = getattr(mat, key)
+        if key == "base_color":
+            np.testing.assert_allclose(got, want, rtol=COLOUR_RTOL)
+        elif key == "specular_roughness":
+            assert abs(got / want - 1) <= ROUGHNESS_RTOL, (key, got, want)
+        else:
+            assert abs(got - want) <= 0.01 * max(1.0, want), (key, got, want)
+    if family == "lambertian":  # no specular lobe left
+        assert mat.base_metalness * mat.specular_weight < 1e-3 and mat.specular_weight < 1e-3
+
+
+@pytest.mark.parametrize("family", list(FAMILIES))
+def test_projection_renders_like_the_source(fits, family):
+    envs = {k: make_environment(k, height=16, seed=0) for k in ("sunny", "sunset")}
+    errors = environment_errors(FAMILIES[family], fits[family].material, envs, size=24)
+    assert set(errors) == {"sunny", "sunset"}
+    assert max(errors.values()) < RENDER_RTOL, errors
+
+
+def test_a_lossy_projection_reports_its_error():
+    # Ward's lobe is not GGX: the error is what is lost, the same as hemisphere_error says
+    from reconstruct.brdf import Ward
+
+    src = Ward(diffuse=(0.3, 0.3, 0.3), specular=(0.2, 0.2, 0.2), alpha=0.3)
+    fit = project_principled(src, starts=((0.0, 0.3, 0.0),))
+    assert 1e-3 < fit.hemisphere_rel_rmse < 0.5
+    assert fit.hemisphere_rel_rmse == pytest.approx(hemisphere_error(fit.material, src), rel=1e-6)
+
+
+def test_fitted_brdf_in_acescg_is_projected_in_linear_srgb():
+    # a FittedBRDF holding only the Lambertian function in ACEScg: the principled base colour is
+    # the same albedo converted exactly to linear sRGB (no per-channel fitting against it)
+    basis = make_basis("halfdiff", n_theta_h=4)
+    albedo_aces = np.array([0.5, 0.35, 0.2])
+    coef = np.zeros((3, basis.n_functions))
+    coef[:, 0] = albedo_aces
+    fitted = FittedBRDF(basis, coef, colour_space="ACEScg")
+    fit = project_principled(fitted, starts=((0.0, 0.3, 0.0),))
+    want = convert_rgb(albedo_aces, "ACEScg", "linear-sRGB")
+    assert np.max(np.abs(want - albedo_aces)) > 0.02  # the conversion matters here
+    np.testing.assert_allclose(fit.material.base_color, want, rtol=COLOUR_RTOL / 10)
+    assert fit.colour_space == "linear-sRGB"
