@@ -45,11 +45,9 @@ def mtlx_document(material: Principled, name: str):
     doc.setColorSpace(MTLX_COLOUR_SPACE)
     shader = doc.addNode("open_pbr_surface", f"{name}_shader", "surfaceshader")
     for key, kind, value in openpbr_inputs(material):
-        inp = shader.addInput(key, kind)
-        if kind == "color3":
-            inp.setValue(mx.Color3(*(float(v) for v in value)))
-        else:
-            inp.setValue(float(value))
+        # 9 significant digits (MaterialX's own writer keeps 6): float32 values round-trip
+        values = value if kind == "color3" else (value,)
+        shader.addInput(key, kind).setValueString(", ".join(f"{float(v):.9g}" for v in values))
     mat = doc.addMaterialNode(name, shader)
     mat.setDocString("principled projection of a rig BRDF (reconstruct.principled)")
     ok, message = doc.validate()

@@ -1,0 +1,178 @@
+"""`rig brdf export` formats read back by their own libraries; Mitsuba renders the export."""
+
+import json
+
+import numpy as np
+import pytest
+
+from reconstruct.bases import make_basis
+from reconstruct.brdffile import save_brdf
+from reconstruct.colourspace import convert_rgb
+from reconstruct.fit import FittedBRDF
+from reconstruct.principled import Principled
+from reconstruct.render import render
+from rig.cli import main
+from rig.errors import ConfigError
+from rig.exporters import write_material
+
+MATERIAL = Principled(
+    base_color=(0.612345678, 0.25, 0.125), base_metalness=0.25, specular_weight=0.875,
+    specular_color=(1.0, 0.9, 0.8), specular_roughness=0.3456789, specular_ior=1.456789,
+    coat_weight=0.3, coat_roughness=0.15,
+)  # fmt: skip
+OPENPBR = {
+    "base_weight": 1.0, "base_color": MATERIAL.base_color, "base_metalness": 0.25,
+    "specular_weight": 0.875, "specular_color": (1.0, 0.9, 0.8), "specular_roughness": 0.3456789,
+    "specular_ior": 1.456789, "coat_weight": 0.3, "coat_roughness": 0.15, "coat_ior": 1.5,
+}  # fmt: skip
+FLOAT32 = 1e-7  # values stored as float32 (MaterialX 9 digits, USD float inputs)
+
+
+def test_materialx_validates_and_holds_the_openpbr_values(tmp_path):
+    import MaterialX as mx
+
+    from rig.exporters.mtlx import standard_library
+
+    path = write_material(MATERIAL, "mtlx", tmp_path / "m.mtlx", name="brick")
+    doc = mx.createDocument()
+    mx.readFromXmlFile(doc, str(path))
+    doc.setDataLibrary(standard_library())
+    ok, message = doc.validate()
+    assert ok, message
+    assert doc.getColorSpace() == "lin_rec709"
+    shader = doc.getNode("brick_shader")
+    assert shader.getCategory() == "open_pbr_surface"
+    assert doc.getNode("brick").getCategory() == "surfacematerial"
+    for key, want in OPENPBR.items():
+        got = shader.getInputValue(key)
+        got = tuple(got.asTuple()) if hasattr(got, "asTuple") else got
+        np.testing.assert_allclose(got, want, rtol=FLOAT32, err_msg=key)
+
+
+@pytest.mark.parametrize("suffix", [".glb", ".gltf"])
+def test_gltf_loads_with_the_material_on_a_sphere(tmp_path, suffix):
+    import pygltflib
+
+    path = write_material(MATERIAL, "gltf", tmp_path / f"m{suffix}")
+    g = pygltflib.GLTF2().load(str(path))
+    mat = g.materials[g.meshes[0].primitives[0].material]
+    pbr = mat.pbrMetallicRoughness
+    assert pbr.baseColorFactor == [*MATERIAL.base_color, 1.0]
+    assert (pbr.metallicFactor, pbr.roughnessFactor) == (0.25, 0.3456789)
+    assert mat.extensions == {
+        "KHR_materials_ior": {"ior": 1.456789},
+        "KHR_materials_specular": {"specularFactor": 0.875, "specularColorFactor": [1.0, 0.9, 0.8]},
+        "KHR_materials_clearcoat": {"clearcoatFactor": 0.3, "clearcoatRoughnessFactor": 0.15},
+    }
+    assert set(g.extensionsUsed) == set(mat.extensions)
+    # the mesh: unit-sphere positions whose normals are the positions, 32 x 64 UV sphere
+    pos = g.accessors[0]
+    data = g.binary_blob() if suffix == ".glb" else g.decode_data_uri(g.buffers[0].uri)
+    view = g.bufferViews[pos.bufferView]
+    xyz = np.frombuffer(data, np.float32, pos.count * 3, view.byteOffset).reshape(-1, 3)
+    np.testing.assert_allclose(np.linalg.norm(xyz, axis=1), 1.0, rtol=1e-6)
+    assert g.accessors[3].count == 3 * (2 * 32 * 64 - 2 * 64)
+
+
+def test_usd_stage_has_preview_surface_and_materialx_networks(tmp_path):
+    from pxr import Usd, UsdShade
+
+    path = write_material(MATERIAL, "usd", tmp_path / "m.usda")
+    stage = Usd.Stage.Open(str(path))
+    sphere = stage.GetPrimAtPath("/rig/sphere")
+    mat, _ = UsdShade.MaterialBindingAPI(sphere).ComputeBoundMaterial()
+    preview, _, _ = mat.ComputeSurfaceSource()
+    assert preview.GetIdAttr().Get() == "UsdPreviewSurface"
+    want = {"diffuseColor": MATERIAL.base_color, "metallic": 0.25, "roughness": 0.3456789,
+            "ior": 1.456789, "clearcoat": 0.3, "clearcoatRoughness": 0.15}  # fmt: skip
+    for key, value in want.items():
+        np.testing.assert_allclose(tuple(np.atleast_1d(preview.GetInput(key).Get())), value,
+                                   rtol=FLOAT32, err_msg=key)  # fmt: skip
+    assert preview.GetInput("useSpecularWorkflow").Get() == 0
+    assert preview.GetInput("diffuseColor").GetAttr().GetColorSpace() == "lin_rec709"
+    openpbr, _, _ = mat.ComputeSurfaceSource("mtlx")
+    assert openpbr.GetIdAttr().Get() == "ND_open_pbr_surface_surfaceshader"
+    for key, value in OPENPBR.items():
+        np.testing.assert_allclose(tuple(np.atleast_1d(openpbr.GetInput(key).Get())), value,
+                                   rtol=FLOAT32, err_msg=key)  # fmt: skip
+
+
+def test_pbrt_snippet_text(tmp_path):
+    path = write_material(MATERIAL, "pbrt", tmp_path / "m.pbrt", name="m")
+    lines = path.read_text().splitlines()
+    alpha = repr(0.3456789**2)
+    assert lines[1:] == [
+        'ColorSpace "srgb"',
+        'MakeNamedMaterial "m_dielectric"', '    "string type" [ "coateddiffuse" ]',
+        "    \"rgb reflectance\" [ 0.612345678 0.25 0.125 ]", f'    "float roughness" [ {alpha} ]',
+        '    "float eta" [ 1.456789 ]', '    "bool remaproughness" false',
+        'MakeNamedMaterial "m_metal"', '    "string type" [ "conductor" ]',
+        "    \"rgb reflectance\" [ 0.612345678 0.25 0.125 ]", f'    "float roughness" [ {alpha} ]',
+        '    "bool remaproughness" false',
+        'MakeNamedMaterial "m"', '    "string type" [ "mix" ]',
+        '    "string materials" [ "m_dielectric" "m_metal" ]', '    "float amount" [ 0.25 ]',
+        "AttributeBegin", '    NamedMaterial "m"', '    Shape "sphere" "float radius" [ 1 ]',
+        "AttributeEnd",
+    ]  # fmt: skip
+    lambert = write_material(Principled(base_color=0.5, specular_weight=0.0), "pbrt",
+                             tmp_path / "l.pbrt", name="l")  # fmt: skip
+    assert '    "string type" [ "diffuse" ]' in lambert.read_text().splitlines()
+
+
+def test_bad_names_and_suffixes_are_clear_errors(tmp_path):
+    with pytest.raises(ConfigError, match=r"format gltf writes \.gltf, \.glb"):
+        write_material(MATERIAL, "gltf", tmp_path / "m.mtlx")
+    with pytest.raises(ConfigError, match=r"material name '1 bad' is not allowed"):
+        write_material(MATERIAL, "mtlx", tmp_path / "m.mtlx", name="1 bad")
+    with pytest.raises(ConfigError, match=r"format 'merl' is not a principled format"):
+        write_material(MATERIAL, "merl", tmp_path / "m.binary")
+
+
+def test_mitsuba_renders_the_exported_conductor_like_rig_render(tmp_path):
+    """The exported XML, loaded by Mitsuba, renders a sphere under a map within 2% of
+    `reconstruct.render` of the same principled material (a conductor: Mitsuba's principled
+    with metallic = 1 is our closed form). 2 seeds give the Monte Carlo noise, which must be
+    well below the 2% so the check is not vacuous."""
+    from sim.environments import make_environment
+    from sim.mitsuba import _mi, render_sphere_mitsuba
+
+    mi = _mi()
+    material = Principled(base_color=(0.95, 0.7, 0.4), base_metalness=1.0, specular_roughness=0.5)
+    path = write_material(material, "mitsuba", tmp_path / "m.xml")
+    shape = mi.load_file(str(path)).shapes()[0]
+    env = make_environment("overcast", height=32, seed=0)
+    size = 16
+    m0, normals = render_sphere_mitsuba(shape.bsdf(), env, size=size, spp=2048, seed=0,
+                                        upsample=4)  # fmt: skip
+    m1, _ = render_sphere_mitsuba(shape.bsdf(), env, size=size, spp=2048, seed=1, upsample=4)
+    ours = render(material, normals, env)
+    c = -1 + (np.arange(size) + 0.5) * 2 / size
+    x, y = np.meshgrid(c, -c)
+    interior = np.hypot(x, y) < 1 - 2.0 / size
+    # upsample: Mitsuba gets each texel replicated 4 x 4, the piecewise-constant map we integrate
+    mean, ref = 0.5 * (m0 + m1)[interior], ours[interior]
+    err = np.linalg.norm(mean - ref) / np.linalg.norm(ref)
+    noise = 0.5 * np.linalg.norm(m0[interior] - m1[interior]) / np.linalg.norm(ref)
+    print(f"mitsuba vs rig render: {err:.4f}, noise {noise:.4f}")
+    assert err < 0.02, (err, noise)
+    assert noise < 0.01, noise
+
+
+def test_cli_exports_a_fitted_brdf_converting_its_colour_space(tmp_path, capsys):
+    basis = make_basis("halfdiff", n_theta_h=4)
+    albedo = np.array([0.5, 0.35, 0.2])  # ACEScg
+    coef = np.zeros((3, basis.n_functions))
+    coef[:, 0] = albedo
+    src = save_brdf(tmp_path / "m.npz", FittedBRDF(basis, coef, colour_space="ACEScg"))
+    out = tmp_path / "m.gltf"
+    assert main(["brdf", "export", str(src), "--format", "gltf", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "Projection error:" in printed and "sunny" in printed and "sunset" in printed
+    doc = json.loads(out.read_text())
+    want = convert_rgb(albedo, "ACEScg", "linear-sRGB")
+    np.testing.assert_allclose(doc["materials"][0]["pbrMetallicRoughness"]["baseColorFactor"][:3],
+                               want, rtol=1e-3)  # fmt: skip
+    assert main(["brdf", "export", str(src), "--format", "obj", "--out", str(out)]) == 1
+    assert "format 'obj' is unknown; valid formats: mtlx, gltf, usd, mitsuba, pbrt, merl" in (
+        capsys.readouterr().err
+    )
