@@ -121,12 +121,15 @@ class Principled(_Isotropic):
     def __post_init__(self):
         who = "principled"
         object.__setattr__(self, "base_color", _rgb(who, "base_color", self.base_color, hi=1.0))
-        object.__setattr__(
-            self, "specular_color", _rgb(who, "specular_color", self.specular_color)
-        )
+        object.__setattr__(self, "specular_color", _rgb(who, "specular_color", self.specular_color))
         object.__setattr__(self, "specular_ior", _ior(who, self.specular_ior))
-        for name in ("base_metalness", "specular_weight", "specular_roughness", "coat_weight",
-                     "coat_roughness"):  # fmt: skip
+        for name in (
+            "base_metalness",
+            "specular_weight",
+            "specular_roughness",
+            "coat_weight",
+            "coat_roughness",
+        ):
             object.__setattr__(self, name, _unit(who, name, getattr(self, name)))
 
     @property
@@ -140,8 +143,13 @@ class Principled(_Isotropic):
 
     def terms(self, ci, co, dot) -> Terms:
         ch, cd = _half_cosines(ci, co, dot)
-        return _terms(self, ci, co, (1.0 - np.minimum(cd, 1.0)) ** 5,
-                      lambda alpha: ggx_lobe(alpha, ch, ci, co))  # fmt: skip
+        return _terms(
+            self,
+            ci,
+            co,
+            (1.0 - np.minimum(cd, 1.0)) ** 5,
+            lambda alpha: ggx_lobe(alpha, ch, ci, co),
+        )
 
 
 def _terms(mat: Principled, ci, co, m5, lobe) -> Terms:
@@ -185,8 +193,9 @@ class HemisphereSamples:
     weights: np.ndarray
 
 
-def hemisphere_samples(n_theta_h: int = SAMPLES[0], n_theta_d: int = SAMPLES[1],
-                       n_phi_d: int = SAMPLES[2]) -> HemisphereSamples:  # fmt: skip
+def hemisphere_samples(
+    n_theta_h: int = SAMPLES[0], n_theta_d: int = SAMPLES[1], n_phi_d: int = SAMPLES[2]
+) -> HemisphereSamples:
     """Midpoint nodes in (sqrt(theta_h / (pi/2)), theta_d, phi_d in [0, 2 pi)) with the Jacobian
     dwi dwo = 4 cos(theta_d) sin(theta_h) sin(theta_d) dtheta_h dphi_h dtheta_d dphi_d; the
     square-root warp puts nodes where specular lobes are (as MERL's table does). Pairs with
@@ -197,14 +206,25 @@ def hemisphere_samples(n_theta_h: int = SAMPLES[0], n_theta_d: int = SAMPLES[1],
     td = (np.arange(n_theta_d) + 0.5) / n_theta_d * (np.pi / 2)
     pd = (np.arange(n_phi_d) + 0.5) / n_phi_d * (2 * np.pi)
     TH, TD, PD = np.meshgrid(th, td, pd, indexing="ij")
-    W = (4.0 * np.cos(TD) * np.sin(TH) * np.sin(TD) * dth[:, None, None]
-         * (np.pi / 2 / n_theta_d) * (2 * np.pi / n_phi_d) * 2 * np.pi)  # fmt: skip
+    W = (
+        4.0
+        * np.cos(TD)
+        * np.sin(TH)
+        * np.sin(TD)
+        * dth[:, None, None]
+        * (np.pi / 2 / n_theta_d)
+        * (2 * np.pi / n_phi_d)
+        * 2
+        * np.pi
+    )
     wi, wo = half_diff_to_io(TH.ravel(), TD.ravel(), PD.ravel())
     ok = (wi[:, 2] > 1e-6) & (wo[:, 2] > 1e-6)
     return HemisphereSamples(wi[ok], wo[ok], W.ravel()[ok])
 
 
-def hemisphere_error(brdf: BRDF, reference: BRDF, samples: HemisphereSamples | None = None) -> float:
+def hemisphere_error(
+    brdf: BRDF, reference: BRDF, samples: HemisphereSamples | None = None
+) -> float:
     """Relative RMSE of rho cos(theta_i) of ``brdf`` against ``reference`` over the hemisphere
     pairs of `hemisphere_samples` (both in the same colour space)."""
     s = hemisphere_samples() if samples is None else samples
@@ -309,8 +329,17 @@ def project_principled(
     best, costs = None, []
     for metal, rough, coat in starts:
         p0 = np.clip(np.r_[albedo, metal, 0.5, 0.04, rough, coat, 0.3], _LO + 1e-6, _HI - 1e-6)
-        sol = least_squares(residual, p0, bounds=(_LO, _HI), x_scale="jac", max_nfev=max_nfev, tr_solver="lsmr",
-                            xtol=1e-10, ftol=1e-10, gtol=1e-10)  # fmt: skip
+        sol = least_squares(
+            residual,
+            p0,
+            bounds=(_LO, _HI),
+            x_scale="jac",
+            max_nfev=max_nfev,
+            tr_solver="lsmr",
+            xtol=1e-10,
+            ftol=1e-10,
+            gtol=1e-10,
+        )
         costs.append(float(np.sqrt(2 * sol.cost)))
         if best is None or sol.cost < best.cost:
             best = sol
@@ -320,26 +349,39 @@ def project_principled(
         _material(best.x),
         float(np.sqrt(2 * best.cost)),
         tuple(costs),
-        settings={"samples": int(s.wi.shape[0]), "starts": [list(x) for x in starts],
-                  "max_nfev": max_nfev},  # fmt: skip
+        settings={
+            "samples": int(s.wi.shape[0]),
+            "starts": [list(x) for x in starts],
+            "max_nfev": max_nfev,
+        },
     )
 
 
-def environment_errors(brdf: BRDF, material: BRDF, environments: dict, size: int = 48) -> dict:
-    """Relative RMSE of a sphere render (``size`` px, `reconstruct.render`) of ``material``
-    against ``brdf``'s, per named environment (``{name: Environment}``), same colour space."""
+def sphere_renders(brdf: BRDF, material: BRDF, environments: dict, size: int = 48) -> dict:
+    """``{name: (source image, principled image)}``: sphere renders (``size`` px,
+    `reconstruct.render`, (size, size, 3), linear sRGB) under each named `Environment`."""
     from reconstruct.render import render, render_sphere_normals
 
     if hasattr(brdf, "in_space"):
         brdf = brdf.in_space("linear-sRGB")
     normals = render_sphere_normals(size)
-    mask = np.linalg.norm(normals, axis=2) > 0.5
-    out = {}
-    for name, env in environments.items():
-        ref = render(brdf, normals, env)[mask]
-        got = render(material, normals, env)[mask]
-        out[name] = float(np.linalg.norm(got - ref) / max(np.linalg.norm(ref), 1e-300))
-    return out
+    return {
+        name: (render(brdf, normals, env), render(material, normals, env))
+        for name, env in environments.items()
+    }
+
+
+def render_error(source_image: np.ndarray, image: np.ndarray) -> float:
+    """Relative RMSE of ``image`` against ``source_image`` (images, 0 outside the object)."""
+    ref = np.asarray(source_image, float)
+    return float(np.linalg.norm(image - ref) / max(np.linalg.norm(ref), 1e-300))
+
+
+def environment_errors(brdf: BRDF, material: BRDF, environments: dict, size: int = 48) -> dict:
+    """Relative RMSE of a sphere render of ``material`` against ``brdf``'s, per named
+    environment (`sphere_renders`); pixels off the sphere are 0 in both."""
+    renders = sphere_renders(brdf, material, environments, size)
+    return {name: render_error(ref, got) for name, (ref, got) in renders.items()}
 
 
 __all__ = [
@@ -355,5 +397,7 @@ __all__ = [
     "hemisphere_samples",
     "ior_from_f0",
     "project_principled",
+    "render_error",
     "schlick_f0",
+    "sphere_renders",
 ]

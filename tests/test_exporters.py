@@ -16,15 +16,27 @@ from rig.errors import ConfigError
 from rig.exporters import write_material
 
 MATERIAL = Principled(
-    base_color=(0.612345678, 0.25, 0.125), base_metalness=0.25, specular_weight=0.875,
-    specular_color=(1.0, 0.9, 0.8), specular_roughness=0.3456789, specular_ior=1.456789,
-    coat_weight=0.3, coat_roughness=0.15,
-)  # fmt: skip
+    base_color=(0.612345678, 0.25, 0.125),
+    base_metalness=0.25,
+    specular_weight=0.875,
+    specular_color=(1.0, 0.9, 0.8),
+    specular_roughness=0.3456789,
+    specular_ior=1.456789,
+    coat_weight=0.3,
+    coat_roughness=0.15,
+)
 OPENPBR = {
-    "base_weight": 1.0, "base_color": MATERIAL.base_color, "base_metalness": 0.25,
-    "specular_weight": 0.875, "specular_color": (1.0, 0.9, 0.8), "specular_roughness": 0.3456789,
-    "specular_ior": 1.456789, "coat_weight": 0.3, "coat_roughness": 0.15, "coat_ior": 1.5,
-}  # fmt: skip
+    "base_weight": 1.0,
+    "base_color": MATERIAL.base_color,
+    "base_metalness": 0.25,
+    "specular_weight": 0.875,
+    "specular_color": (1.0, 0.9, 0.8),
+    "specular_roughness": 0.3456789,
+    "specular_ior": 1.456789,
+    "coat_weight": 0.3,
+    "coat_roughness": 0.15,
+    "coat_ior": 1.5,
+}
 FLOAT32 = 1e-7  # values stored as float32 (MaterialX 9 digits, USD float inputs)
 
 
@@ -83,18 +95,26 @@ def test_usd_stage_has_preview_surface_and_materialx_networks(tmp_path):
     mat, _ = UsdShade.MaterialBindingAPI(sphere).ComputeBoundMaterial()
     preview, _, _ = mat.ComputeSurfaceSource()
     assert preview.GetIdAttr().Get() == "UsdPreviewSurface"
-    want = {"diffuseColor": MATERIAL.base_color, "metallic": 0.25, "roughness": 0.3456789,
-            "ior": 1.456789, "clearcoat": 0.3, "clearcoatRoughness": 0.15}  # fmt: skip
+    want = {
+        "diffuseColor": MATERIAL.base_color,
+        "metallic": 0.25,
+        "roughness": 0.3456789,
+        "ior": 1.456789,
+        "clearcoat": 0.3,
+        "clearcoatRoughness": 0.15,
+    }
     for key, value in want.items():
-        np.testing.assert_allclose(tuple(np.atleast_1d(preview.GetInput(key).Get())), value,
-                                   rtol=FLOAT32, err_msg=key)  # fmt: skip
+        np.testing.assert_allclose(
+            tuple(np.atleast_1d(preview.GetInput(key).Get())), value, rtol=FLOAT32, err_msg=key
+        )
     assert preview.GetInput("useSpecularWorkflow").Get() == 0
     assert preview.GetInput("diffuseColor").GetAttr().GetColorSpace() == "lin_rec709"
     openpbr, _, _ = mat.ComputeSurfaceSource("mtlx")
     assert openpbr.GetIdAttr().Get() == "ND_open_pbr_surface_surfaceshader"
     for key, value in OPENPBR.items():
-        np.testing.assert_allclose(tuple(np.atleast_1d(openpbr.GetInput(key).Get())), value,
-                                   rtol=FLOAT32, err_msg=key)  # fmt: skip
+        np.testing.assert_allclose(
+            tuple(np.atleast_1d(openpbr.GetInput(key).Get())), value, rtol=FLOAT32, err_msg=key
+        )
 
 
 def test_pbrt_snippet_text(tmp_path):
@@ -103,19 +123,29 @@ def test_pbrt_snippet_text(tmp_path):
     alpha = repr(0.3456789**2)
     assert lines[1:] == [
         'ColorSpace "srgb"',
-        'MakeNamedMaterial "m_dielectric"', '    "string type" [ "coateddiffuse" ]',
-        "    \"rgb reflectance\" [ 0.612345678 0.25 0.125 ]", f'    "float roughness" [ {alpha} ]',
-        '    "float eta" [ 1.456789 ]', '    "bool remaproughness" false',
-        'MakeNamedMaterial "m_metal"', '    "string type" [ "conductor" ]',
-        "    \"rgb reflectance\" [ 0.612345678 0.25 0.125 ]", f'    "float roughness" [ {alpha} ]',
+        'MakeNamedMaterial "m_dielectric"',
+        '    "string type" [ "coateddiffuse" ]',
+        '    "rgb reflectance" [ 0.612345678 0.25 0.125 ]',
+        f'    "float roughness" [ {alpha} ]',
+        '    "float eta" [ 1.456789 ]',
         '    "bool remaproughness" false',
-        'MakeNamedMaterial "m"', '    "string type" [ "mix" ]',
-        '    "string materials" [ "m_dielectric" "m_metal" ]', '    "float amount" [ 0.25 ]',
-        "AttributeBegin", '    NamedMaterial "m"', '    Shape "sphere" "float radius" [ 1 ]',
+        'MakeNamedMaterial "m_metal"',
+        '    "string type" [ "conductor" ]',
+        '    "rgb reflectance" [ 0.612345678 0.25 0.125 ]',
+        f'    "float roughness" [ {alpha} ]',
+        '    "bool remaproughness" false',
+        'MakeNamedMaterial "m"',
+        '    "string type" [ "mix" ]',
+        '    "string materials" [ "m_dielectric" "m_metal" ]',
+        '    "float amount" [ 0.25 ]',
+        "AttributeBegin",
+        '    NamedMaterial "m"',
+        '    Shape "sphere" "float radius" [ 1 ]',
         "AttributeEnd",
-    ]  # fmt: skip
-    lambert = write_material(Principled(base_color=0.5, specular_weight=0.0), "pbrt",
-                             tmp_path / "l.pbrt", name="l")  # fmt: skip
+    ]
+    lambert = write_material(
+        Principled(base_color=0.5, specular_weight=0.0), "pbrt", tmp_path / "l.pbrt", name="l"
+    )
     assert '    "string type" [ "diffuse" ]' in lambert.read_text().splitlines()
 
 
@@ -142,8 +172,7 @@ def test_mitsuba_renders_the_exported_conductor_like_rig_render(tmp_path):
     shape = mi.load_file(str(path)).shapes()[0]
     env = make_environment("overcast", height=32, seed=0)
     size = 16
-    m0, normals = render_sphere_mitsuba(shape.bsdf(), env, size=size, spp=2048, seed=0,
-                                        upsample=4)  # fmt: skip
+    m0, normals = render_sphere_mitsuba(shape.bsdf(), env, size=size, spp=2048, seed=0, upsample=4)
     m1, _ = render_sphere_mitsuba(shape.bsdf(), env, size=size, spp=2048, seed=1, upsample=4)
     ours = render(material, normals, env)
     c = -1 + (np.arange(size) + 0.5) * 2 / size
@@ -170,8 +199,9 @@ def test_cli_exports_a_fitted_brdf_converting_its_colour_space(tmp_path, capsys)
     assert "Projection error:" in printed and "sunny" in printed and "sunset" in printed
     doc = json.loads(out.read_text())
     want = convert_rgb(albedo, "ACEScg", "linear-sRGB")
-    np.testing.assert_allclose(doc["materials"][0]["pbrMetallicRoughness"]["baseColorFactor"][:3],
-                               want, rtol=1e-3)  # fmt: skip
+    np.testing.assert_allclose(
+        doc["materials"][0]["pbrMetallicRoughness"]["baseColorFactor"][:3], want, rtol=1e-3
+    )
     assert main(["brdf", "export", str(src), "--format", "obj", "--out", str(out)]) == 1
     assert "format 'obj' is unknown; valid formats: mtlx, gltf, usd, mitsuba, pbrt, merl" in (
         capsys.readouterr().err

@@ -45,8 +45,9 @@ def test_dielectric_closed_form_at_normal_incidence_and_coat():
     lobe = 1.0 / (4 * np.pi * r**4)
     p = Principled(base_color=tuple(base), specular_roughness=r, specular_ior=1.5)
     np.testing.assert_allclose(p.eval(n, n)[0], (1 - 0.04) * base / np.pi + 0.04 * lobe)
-    c = Principled(base_color=tuple(base), specular_roughness=r, coat_weight=0.5,
-                   coat_roughness=0.2)  # fmt: skip
+    c = Principled(
+        base_color=tuple(base), specular_roughness=r, coat_weight=0.5, coat_roughness=0.2
+    )
     fc = 0.5 * 0.04  # coat weight x Schlick of n.v = 1
     coat = 1.0 / (4 * np.pi * 0.2**4)
     np.testing.assert_allclose(c.eval(n, n)[0], (1 - fc) * p.eval(n, n)[0] + fc * coat)
@@ -60,7 +61,9 @@ def test_hemisphere_quadrature_integrates_a_lambertian():
 
 
 def test_bad_parameters_are_clear_errors():
-    with pytest.raises(ConfigError, match=r"base_metalness=2 is not allowed; expected a number in \[0, 1\]"):
+    with pytest.raises(
+        ConfigError, match=r"base_metalness=2 is not allowed; expected a number in \[0, 1\]"
+    ):
         Principled(base_metalness=2)
     with pytest.raises(ConfigError, match=r"specular_ior=0.5 is not allowed; expected >= 1"):
         Principled(specular_ior=0.5)
@@ -71,15 +74,23 @@ def test_bad_parameters_are_clear_errors():
 FAMILIES = {
     "lambertian": Lambert((0.6, 0.5, 0.4)),
     "ggx conductor": CookTorrance(0.0, (0.95, 0.7, 0.4), 0.3**2, "schlick"),
-    "ggx plastic": Principled(base_color=(0.5, 0.2, 0.1), specular_roughness=0.4,
-                              specular_ior=1.5),  # fmt: skip
+    "ggx plastic": Principled(base_color=(0.5, 0.2, 0.1), specular_roughness=0.4, specular_ior=1.5),
 }
 EXPECTED = {
     "lambertian": {"base_color": (0.6, 0.5, 0.4), "base_metalness": 0.0},
-    "ggx conductor": {"base_color": (0.95, 0.7, 0.4), "base_metalness": 1.0,
-                      "specular_roughness": 0.3},  # fmt: skip
-    "ggx plastic": {"base_color": (0.5, 0.2, 0.1), "base_metalness": 0.0, "specular_weight": 1.0,
-                    "specular_roughness": 0.4, "specular_ior": 1.5, "coat_weight": 0.0},  # fmt: skip
+    "ggx conductor": {
+        "base_color": (0.95, 0.7, 0.4),
+        "base_metalness": 1.0,
+        "specular_roughness": 0.3,
+    },
+    "ggx plastic": {
+        "base_color": (0.5, 0.2, 0.1),
+        "base_metalness": 0.0,
+        "specular_weight": 1.0,
+        "specular_roughness": 0.4,
+        "specular_ior": 1.5,
+        "coat_weight": 0.0,
+    },
 }
 
 

@@ -47,7 +47,9 @@ def _writers() -> dict[str, tuple[Callable[[Principled, str, str], bytes], tuple
 FORMATS = ("mtlx", "gltf", "usd", "mitsuba", "pbrt", "merl")
 
 
-def write_material(material: Principled, fmt: str, path: str | Path, *, name: str = DEFAULT_NAME) -> Path:
+def write_material(
+    material: Principled, fmt: str, path: str | Path, *, name: str = DEFAULT_NAME
+) -> Path:
     """Write ``material`` to ``path`` in format ``fmt`` (atomic: temporary name, rename)."""
     path = Path(path)
     if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]{0,63}", name):

@@ -33,8 +33,11 @@ def uv_sphere(rings: int = RINGS, segments: int = SEGMENTS):
                 idx += [a, b, a + 1]
             if i < rings - 1:
                 idx += [a + 1, b, b + 1]
-    return (pos.reshape(-1, 3).astype(np.float32), uv.reshape(-1, 2).astype(np.float32),
-            np.asarray(idx, dtype=np.uint16))  # fmt: skip
+    return (
+        pos.reshape(-1, 3).astype(np.float32),
+        uv.reshape(-1, 2).astype(np.float32),
+        np.asarray(idx, dtype=np.uint16),
+    )
 
 
 def material_dict(material: Principled) -> dict:
@@ -67,17 +70,27 @@ def gltf_bytes(material: Principled, name: str, suffix: str = ".glb") -> bytes:
     offsets = np.cumsum([0, *(len(b) for b in blobs)])
     blob = b"".join(blobs)
     views = [
-        g.BufferView(buffer=0, byteOffset=int(offsets[k]), byteLength=len(blobs[k]),
-                     target=g.ELEMENT_ARRAY_BUFFER if k == 3 else g.ARRAY_BUFFER)
+        g.BufferView(
+            buffer=0,
+            byteOffset=int(offsets[k]),
+            byteLength=len(blobs[k]),
+            target=g.ELEMENT_ARRAY_BUFFER if k == 3 else g.ARRAY_BUFFER,
+        )
         for k in range(4)
-    ]  # fmt: skip
+    ]
     accessors = [
-        g.Accessor(bufferView=0, componentType=g.FLOAT, count=len(pos), type=g.VEC3,
-                   min=pos.min(0).tolist(), max=pos.max(0).tolist()),
+        g.Accessor(
+            bufferView=0,
+            componentType=g.FLOAT,
+            count=len(pos),
+            type=g.VEC3,
+            min=pos.min(0).tolist(),
+            max=pos.max(0).tolist(),
+        ),
         g.Accessor(bufferView=1, componentType=g.FLOAT, count=len(pos), type=g.VEC3),
         g.Accessor(bufferView=2, componentType=g.FLOAT, count=len(uv), type=g.VEC2),
         g.Accessor(bufferView=3, componentType=g.UNSIGNED_SHORT, count=len(idx), type=g.SCALAR),
-    ]  # fmt: skip
+    ]
     values = material_dict(material)
     mat = g.Material(
         name=name,
@@ -88,8 +101,9 @@ def gltf_bytes(material: Principled, name: str, suffix: str = ".glb") -> bytes:
         ),
         extensions=values["extensions"],
     )
-    prim = g.Primitive(attributes=g.Attributes(POSITION=0, NORMAL=1, TEXCOORD_0=2), indices=3,
-                       material=0)  # fmt: skip
+    prim = g.Primitive(
+        attributes=g.Attributes(POSITION=0, NORMAL=1, TEXCOORD_0=2), indices=3, material=0
+    )
     doc = g.GLTF2(
         asset=g.Asset(generator="rig brdf export", version="2.0"),
         scene=0,

@@ -39,8 +39,11 @@ def principled_params(material: Principled) -> dict:
 
 def mitsuba_bytes(material: Principled, name: str, suffix: str = ".xml") -> bytes:
     scene = ET.Element("scene", version="3.0.0")
-    scene.append(ET.Comment(" rig brdf export: principled projection (reconstruct.principled), "
-                            "colours linear sRGB "))  # fmt: skip
+    scene.append(
+        ET.Comment(
+            " rig brdf export: principled projection (reconstruct.principled), colours linear sRGB "
+        )
+    )
     bsdf = ET.SubElement(scene, "bsdf", type="principled", id=name)
     for key, value in principled_params(material).items():
         if isinstance(value, tuple):

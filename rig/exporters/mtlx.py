@@ -8,6 +8,7 @@ from __future__ import annotations
 from reconstruct.principled import COAT_IOR, Principled
 from rig.errors import FormatError
 
+
 #: OpenPBR inputs written: (input name, MaterialX type, value of the material)
 def openpbr_inputs(material: Principled) -> list[tuple[str, str, object]]:
     from rig.exporters import base_color_of

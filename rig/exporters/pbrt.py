@@ -29,31 +29,63 @@ def pbrt_materials(material: Principled, name: str) -> list[tuple[str, str, dict
     out = []
     if m < 1.0:
         if material.specular_weight > 0:
-            out.append((f"{name}_dielectric", "coateddiffuse", {
-                "rgb reflectance": colour, "float roughness": f"[ {alpha} ]",
-                "float eta": f"[ {material.specular_ior!r} ]", "bool remaproughness": "false"}))  # fmt: skip
+            out.append(
+                (
+                    f"{name}_dielectric",
+                    "coateddiffuse",
+                    {
+                        "rgb reflectance": colour,
+                        "float roughness": f"[ {alpha} ]",
+                        "float eta": f"[ {material.specular_ior!r} ]",
+                        "bool remaproughness": "false",
+                    },
+                )
+            )
         else:
             out.append((f"{name}_dielectric", "diffuse", {"rgb reflectance": colour}))
     if m > 0.0:
-        out.append((f"{name}_metal", "conductor", {
-            "rgb reflectance": colour, "float roughness": f"[ {alpha} ]",
-            "bool remaproughness": "false"}))  # fmt: skip
+        out.append(
+            (
+                f"{name}_metal",
+                "conductor",
+                {
+                    "rgb reflectance": colour,
+                    "float roughness": f"[ {alpha} ]",
+                    "bool remaproughness": "false",
+                },
+            )
+        )
     if 0.0 < m < 1.0:
-        out.append((name, "mix", {"string materials": f'[ "{name}_dielectric" "{name}_metal" ]',
-                                  "float amount": f"[ {m!r} ]"}))  # fmt: skip
+        out.append(
+            (
+                name,
+                "mix",
+                {
+                    "string materials": f'[ "{name}_dielectric" "{name}_metal" ]',
+                    "float amount": f"[ {m!r} ]",
+                },
+            )
+        )
     return out
 
 
 def pbrt_bytes(material: Principled, name: str, suffix: str = ".pbrt") -> bytes:
-    lines = ["# rig brdf export: principled projection (reconstruct.principled), colours "
-             "linear sRGB", 'ColorSpace "srgb"']  # fmt: skip
+    lines = [
+        "# rig brdf export: principled projection (reconstruct.principled), colours linear sRGB",
+        'ColorSpace "srgb"',
+    ]
     mats = pbrt_materials(material, name)
     for mname, kind, params in mats:
         lines.append(f'MakeNamedMaterial "{mname}"')
         lines.append(f'    "string type" [ "{kind}" ]')
         lines += [f'    "{decl}" {value}' for decl, value in params.items()]
-    lines += ["AttributeBegin", f'    NamedMaterial "{mats[-1][0]}"',
-              '    Shape "sphere" "float radius" [ 1 ]', "AttributeEnd", ""]  # fmt: skip
+    lines += [
+        "AttributeBegin",
+        f'    NamedMaterial "{mats[-1][0]}"',
+        '    Shape "sphere" "float radius" [ 1 ]',
+        "AttributeEnd",
+        "",
+    ]
     return "\n".join(lines).encode("utf-8")
 
 

@@ -344,6 +344,10 @@ def fit_sections(
 
     progress("novel lighting")
     sections.append(novel_lighting_section(root, brdf, numbers))
+    progress("principled fit")
+    from rig.report.principled_section import principled_section
+
+    sections.append(principled_section(brdf, numbers))
 
     progress("BRDF plots")
     tmp = root / "reconstruct" / ".report-brdf.png"

@@ -1,0 +1,62 @@
+"""The report's principled-fit section: the measured BRDF projected onto the principled model
+(`reconstruct.principled`), its parameters, its error over the hemisphere and under the
+report's novel environments, and sphere renders of both side by side."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rig.report.html import Figure, Section, image_png
+
+#: sphere size (pixels) and environment height of the section's renders
+SPHERE_SIZE = 64
+ENV_HEIGHT = 32
+
+
+def principled_section(brdf, numbers: dict, environments: dict | None = None) -> Section:
+    """Section for ``brdf`` (any rig BRDF); ``environments`` {name: Environment} defaults to the
+    report's novel environments. Adds ``principled.*`` entries to ``numbers``."""
+    from reconstruct.principled import project_principled, render_error, sphere_renders
+
+    if environments is None:
+        from rig.report.session_report import NOVEL_ENVIRONMENTS
+        from sim.environments import make_environment
+
+        environments = {
+            k: make_environment(k, height=ENV_HEIGHT, seed=0) for k in NOVEL_ENVIRONMENTS
+        }
+    fit = project_principled(brdf)
+    numbers["principled.hemisphere_rel_rmse"] = fit.hemisphere_rel_rmse
+    rows = [
+        (k, ", ".join(f"{x:.4g}" for x in v) if isinstance(v, list) else f"{v:.4g}")
+        for k, v in fit.material.params().items()
+    ]
+    rows.append(("colour space", fit.colour_space))
+    rows.append(("relative RMSE of rho cos over the hemisphere", f"{fit.hemisphere_rel_rmse:.2%}"))
+    figs = []
+    for name, (ref, got) in sphere_renders(brdf, fit.material, environments, SPHERE_SIZE).items():
+        err = render_error(ref, got)
+        numbers[f"principled.{name}.rel_rmse"] = err
+        exposure = (
+            0.9 / max(float(np.percentile(ref[ref > 0], 99)), 1e-12) if np.any(ref > 0) else None
+        )
+        figs.append(
+            Figure(
+                f"under '{name}'",
+                image_png(np.concatenate([ref, got], axis=1), exposure=exposure),
+                "measured (fitted BRDF) | principled",
+                [("relative RMSE", f"{err:.2%}")],
+            )
+        )
+    worst = max(
+        [fit.hemisphere_rel_rmse, *(numbers[f"principled.{k}.rel_rmse"] for k in environments)]
+    )
+    text = (
+        "The fitted BRDF projected onto the principled model that `rig brdf export` writes "
+        "(MaterialX OpenPBR, glTF, USD, Mitsuba, pbrt): what a renderer's principled "
+        "material keeps of the measurement."
+    )
+    return Section("Principled fit (export)", text, figs, rows, "ok" if worst < 0.1 else "warn")
+
+
+__all__ = ["principled_section"]
