@@ -84,6 +84,11 @@ def test_gltf_loads_with_the_material_on_a_sphere(tmp_path, suffix):
     xyz = np.frombuffer(data, np.float32, pos.count * 3, view.byteOffset).reshape(-1, 3)
     np.testing.assert_allclose(np.linalg.norm(xyz, axis=1), 1.0, rtol=1e-6)
     assert g.accessors[3].count == 3 * (2 * 32 * 64 - 2 * 64)
+    # triangles wind counter-clockwise seen from outside (glTF's front faces)
+    iv = g.bufferViews[g.accessors[3].bufferView]
+    tri = np.frombuffer(data, np.uint16, g.accessors[3].count, iv.byteOffset).reshape(-1, 3)
+    a, b, c = xyz[tri[:, 0]], xyz[tri[:, 1]], xyz[tri[:, 2]]
+    assert np.all(np.sum(np.cross(b - a, c - a) * (a + b + c), axis=1) > 0)
 
 
 def test_usd_stage_has_preview_surface_and_materialx_networks(tmp_path):
