@@ -18,7 +18,7 @@ def test_section_shows_parameters_errors_and_side_by_side_renders():
     table = dict(sec.table)
     assert table["base_color"] == "0.6, 0.5, 0.4"
     assert table["colour space"] == "linear-sRGB"
-    assert [f.title for f in sec.figures] == ["under 'sunny'", "under 'sunset'"]
+    assert [f.title for f in sec.figures] == ["under 'sunny'", "under 'sunset'", "slices"]
     assert all(f.png.startswith(b"\x89PNG") for f in sec.figures)
     assert set(numbers) == {
         "principled.hemisphere_rel_rmse",

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rig.report.html import Figure, Section, image_png
+from rig.report.html import Figure, Section, figure_png, image_png
 
 #: sphere size (pixels) and environment height of the section's renders
 SPHERE_SIZE = 64
@@ -48,6 +48,13 @@ def principled_section(brdf, numbers: dict, environments: dict | None = None) ->
                 [("relative RMSE", f"{err:.2%}")],
             )
         )
+    figs.append(
+        Figure(
+            "slices",
+            _slices_png(brdf, fit.material),
+            "rho (green) in the incidence plane: measured solid, principled dashed",
+        )
+    )
     worst = max(
         [fit.hemisphere_rel_rmse, *(numbers[f"principled.{k}.rel_rmse"] for k in environments)]
     )
@@ -57,6 +64,37 @@ def principled_section(brdf, numbers: dict, environments: dict | None = None) ->
         "material keeps of the measurement."
     )
     return Section("Principled fit (export)", text, figs, rows, "ok" if worst < 0.1 else "warn")
+
+
+def _slices_png(brdf, material) -> bytes:
+    """theta_h slices at three theta_d (phi_d = 90 deg) of both BRDFs, green channel."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from reconstruct.frames import half_diff_to_io
+
+    if hasattr(brdf, "in_space"):
+        brdf = brdf.in_space("linear-sRGB")
+    th = np.radians(np.linspace(0, 89.5, 180))
+    fig, ax = plt.subplots(figsize=(6, 3.4))
+    for k, td_deg in enumerate((5, 30, 60)):
+        wi, wo = half_diff_to_io(th, np.radians(td_deg), np.pi / 2)
+        colour = f"C{k}"
+        for model, style in ((brdf, "-"), (material, "--")):
+            rho = np.clip(model.eval(wi, wo)[:, 1], 1e-4, None)
+            ax.semilogy(
+                np.degrees(th),
+                rho,
+                style,
+                color=colour,
+                label=f"θd={td_deg}°" if style == "-" else None,
+            )
+    ax.set(xlabel="θh (deg)", ylabel="ρ green (1/sr)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return figure_png(fig)
 
 
 __all__ = ["principled_section"]
