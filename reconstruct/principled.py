@@ -65,7 +65,7 @@ STARTS = ((0.0, 0.3, 0.0), (1.0, 0.3, 0.0), (0.0, 0.3, 0.3), (1.0, 0.3, 0.3))
 #: a start whose relative RMSE is below this is exact: the remaining starts are skipped
 EXACT = 1e-6
 #: quadrature of `hemisphere_samples`: theta_h (square-root warped), theta_d, phi_d nodes
-SAMPLES = (32, 16, 16)
+SAMPLES = (24, 12, 12)
 
 
 def _ior(model: str, value) -> float:

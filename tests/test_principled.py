@@ -147,3 +147,12 @@ def test_fitted_brdf_in_acescg_is_projected_in_linear_srgb():
     assert np.max(np.abs(want - albedo_aces)) > 0.02  # the conversion matters here
     np.testing.assert_allclose(fit.material.base_color, want, rtol=COLOUR_RTOL / 10)
     assert fit.colour_space == "linear-sRGB"
+
+
+def test_projection_refuses_unusable_sources():
+    from rig.errors import InputError
+
+    with pytest.raises(InputError, match="the BRDF is zero over the hemisphere"):
+        project_principled(Lambert(0.0))
+    with pytest.raises(InputError, match=r"a BRDF in 'ACEScg' without in_space\(\) cannot be"):
+        project_principled(Lambert(0.5), colour_space="ACEScg")
