@@ -142,38 +142,52 @@ class Principled(_Isotropic):
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
 
     def terms(self, ci, co, dot) -> Terms:
-        ch, cd = _half_cosines(ci, co, dot)
-        return _terms(
-            self,
-            ci,
-            co,
-            (1.0 - np.minimum(cd, 1.0)) ** 5,
-            lambda alpha: ggx_lobe(alpha, ch, ci, co),
-        )
+        return self.pair_terms(Pairs(ci, co, dot))
+
+    def pair_terms(self, pairs: Pairs) -> Terms:
+        """The kernels of the module docstring at ``pairs``."""
+        spec_lobe = pairs.ggx(max(self.specular_roughness, 1e-3) ** 2)
+        m, s = self.base_metalness, self.specular_weight
+        f0 = self.f0
+        f0max = float(f0.max())
+        m5 = pairs.m5
+        keep = 1.0
+        out: Terms = []
+        if self.coat_weight > 0:
+            fc0 = schlick_f0(COAT_IOR)
+            fc = self.coat_weight * (fc0 + (1.0 - fc0) * (1.0 - np.minimum(pairs.co, 1.0)) ** 5)
+            keep = 1.0 - fc
+            out.append((fc * pairs.ggx(max(self.coat_roughness, 1e-3) ** 2), (1.0, 1.0, 1.0)))
+        diffuse = keep * (1.0 - m) / np.pi * (1.0 - s * (f0max + (1.0 - f0max) * m5))
+        spec = keep * spec_lobe * (1.0 - m5)
+        out += [
+            (diffuse, self.base_color),
+            (spec * (1.0 - m) * s, tuple(float(x) for x in f0)),
+            (spec * m, self.base_color),
+            (keep * spec_lobe * m5 * ((1.0 - m) * s + m), (1.0, 1.0, 1.0)),
+        ]
+        return out
 
 
-def _terms(mat: Principled, ci, co, m5, lobe) -> Terms:
-    """The kernels of the module docstring; ``lobe(alpha)`` gives the GGX lobe at the pairs."""
-    spec_lobe = lobe(max(mat.specular_roughness, 1e-3) ** 2)
-    m, s = mat.base_metalness, mat.specular_weight
-    f0 = mat.f0
-    f0max = float(f0.max())
-    keep = 1.0
-    out: Terms = []
-    if mat.coat_weight > 0:
-        fc0 = schlick_f0(COAT_IOR)
-        fc = mat.coat_weight * (fc0 + (1.0 - fc0) * (1.0 - np.minimum(co, 1.0)) ** 5)
-        keep = 1.0 - fc
-        out.append((fc * lobe(max(mat.coat_roughness, 1e-3) ** 2), (1.0, 1.0, 1.0)))
-    diffuse = keep * (1.0 - m) / np.pi * (1.0 - s * (f0max + (1.0 - f0max) * m5))
-    spec = keep * spec_lobe * (1.0 - m5)
-    out += [
-        (diffuse, mat.base_color),
-        (spec * (1.0 - m) * s, tuple(float(x) for x in f0)),
-        (spec * m, mat.base_color),
-        (keep * spec_lobe * m5 * ((1.0 - m) * s + m), (1.0, 1.0, 1.0)),
-    ]
-    return out
+class Pairs:
+    """Geometry of (wi, wo) pairs from cos_i, cos_o, wi.wo (broadcastable): n.h, c_d = wi.h,
+    m5 = (1 - c_d)^5, and GGX lobes by alpha, kept (``cache=True``) for repeated evaluation
+    with the same alpha (a finite-difference step moves one parameter at a time)."""
+
+    def __init__(self, ci, co, dot, *, cache: bool = False):
+        self.ci, self.co = ci, co
+        self.ch, self.cd = _half_cosines(ci, co, dot)
+        self.m5 = (1.0 - np.minimum(self.cd, 1.0)) ** 5
+        self._cache: dict | None = {} if cache else None
+
+    def ggx(self, alpha: float) -> np.ndarray:
+        if self._cache is None:
+            return ggx_lobe(alpha, self.ch, self.ci, self.co)
+        if alpha not in self._cache:
+            if len(self._cache) > 8:
+                self._cache.clear()
+            self._cache[alpha] = ggx_lobe(alpha, self.ch, self.ci, self.co)
+        return self._cache[alpha]
 
 
 PARAMETER_NAMES = tuple(f.name for f in fields(Principled))
@@ -181,6 +195,128 @@ PARAMETER_NAMES = tuple(f.name for f in fields(Principled))
 
 # ---------------------------------------------------------------------------------------------
 # the projection
+
+
+def fresnel_dielectric(cos_i, eta: float) -> np.ndarray:
+    """Unpolarised Fresnel reflectance of a dielectric of relative IOR eta >= 1, from outside."""
+    c = np.clip(cos_i, 0.0, 1.0)
+    ct = np.sqrt(np.maximum(1.0 - (1.0 - c * c) / (eta * eta), 0.0))
+    rs = (c - eta * ct) / np.maximum(c + eta * ct, 1e-300)
+    rp = (eta * c - ct) / np.maximum(eta * c + ct, 1e-300)
+    return 0.5 * (rs * rs + rp * rp)
+
+
+@dataclass(frozen=True)
+class MitsubaPrincipled(_Isotropic):
+    """Mitsuba 3's ``principled`` BSDF (Burley 2012/2015 as its principled.cpp evaluates it;
+    reflection only: no spec_trans, anisotropy, sheen, flatness or spec_tint), so that the
+    Mitsuba export can be fitted to our `Principled` in Mitsuba's own model. With
+    F_w(c) = (1 - c)^5, alpha = max(0.001, roughness^2), c_d = wi.h:
+
+    - diffuse: (1 - metallic) base_color / pi [(1 - F_w(cos_o)/2)(1 - F_w(cos_i)/2)
+      + R (F_w(cos_o) + F_w(cos_i) + F_w(cos_o) F_w(cos_i)(R - 1))], R = 2 roughness c_d^2;
+    - specular: [(1 - metallic) F_dielectric(c_d, eta) + metallic Schlick(base_color, c_d)]
+      times the GGX lobe (separable Smith);
+    - clear coat: 0.25 clearcoat (0.04 + 0.96 F_w(c_d)) D_GTR1(n.h) G1(wi) G1(wo), GTR1 alpha
+      = 0.1 + (0.001 - 0.1) clearcoat_gloss, G1 GGX of alpha 0.25 (no 1/(4 cos_i cos_o)).
+
+    tests/test_exporters.py checks it against Mitsuba's own ``eval``."""
+
+    base_color: tuple[float, float, float] = (0.5, 0.5, 0.5)
+    metallic: float = 0.0
+    roughness: float = 0.5
+    eta: float = 1.5
+    clearcoat: float = 0.0
+    clearcoat_gloss: float = 0.0
+
+    def terms(self, ci, co, dot) -> Terms:
+        return self.pair_terms(Pairs(ci, co, dot))
+
+    def pair_terms(self, pairs: Pairs) -> Terms:
+        m, r = self.metallic, self.roughness
+        lobe = pairs.ggx(max(0.001, r * r))
+        fi, fo = (1.0 - pairs.ci) ** 5, (1.0 - pairs.co) ** 5
+        rr = 2.0 * r * pairs.cd**2
+        diffuse = (
+            (1 - m)
+            / np.pi
+            * ((1 - 0.5 * fi) * (1 - 0.5 * fo) + rr * (fo + fi + fo * fi * (rr - 1)))
+        )
+        white = lobe * ((1 - m) * fresnel_dielectric(pairs.cd, self.eta) + m * pairs.m5)
+        out: Terms = [(diffuse, self.base_color), (lobe * m * (1 - pairs.m5), self.base_color)]
+        if self.clearcoat > 0:
+            a2 = (0.1 + (0.001 - 0.1) * self.clearcoat_gloss) ** 2
+            d = (a2 - 1) / (np.pi * np.log(a2) * (1 + (a2 - 1) * pairs.ch**2))
+
+            def g1(c):
+                c2 = np.minimum(np.maximum(c * c, 1e-30), 1.0)
+                return 2.0 / (1.0 + np.sqrt(1.0 + 0.0625 * (1.0 - c2) / c2))
+
+            coat = (
+                0.25 * self.clearcoat * (0.04 + 0.96 * pairs.m5) * d * g1(pairs.ci) * g1(pairs.co)
+            )
+            white = white + coat
+        out.append((white, (1.0, 1.0, 1.0)))
+        return out
+
+    def params(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
+
+
+# Mitsuba parameter vector: base rgb (3), metallic, roughness, f0 (eta), clearcoat, gloss
+_MI_LO = np.r_[np.zeros(3), 0.0, np.sqrt(0.001), schlick_f0(1.001), 0.0, 0.0]
+_MI_HI = np.r_[np.ones(3), 1.0, 1.0, F0_MAX, 1.0, 1.0]
+
+
+def _mitsuba_material(p: np.ndarray) -> MitsubaPrincipled:
+    q = np.clip(p, _MI_LO, _MI_HI)
+    return MitsubaPrincipled(
+        tuple(float(x) for x in q[0:3]),
+        float(q[3]),
+        float(q[4]),
+        ior_from_f0(q[5]),
+        float(q[6]),
+        float(q[7]),
+    )
+
+
+def mitsuba_start(material: Principled) -> MitsubaPrincipled:
+    """The direct mapping of a `Principled` onto Mitsuba's principled (rig.exporters.mitsuba):
+    same base colour, metalness and roughness; eta from the effective dielectric F0
+    specular_weight f0(ior); clearcoat = coat_weight with GTR1 alpha = coat_roughness^2."""
+    f0 = material.specular_weight * schlick_f0(material.specular_ior)
+    gloss = float(np.clip((0.1 - material.coat_roughness**2) / 0.099, 0.0, 1.0))
+    return MitsubaPrincipled(
+        material.base_color,
+        material.base_metalness,
+        max(material.specular_roughness, float(_MI_LO[4])),
+        max(ior_from_f0(f0), 1.001),
+        material.coat_weight,
+        gloss,
+    )
+
+
+def project_mitsuba(
+    material: Principled, *, samples: HemisphereSamples | None = None, max_nfev: int = 100
+) -> tuple[MitsubaPrincipled, float]:
+    """Mitsuba principled parameters closest to ``material`` (the weighted NLLS of
+    `project_principled`, from `mitsuba_start` and from it without a coat) and their
+    hemisphere error (relative RMSE of rho cos) against ``material``."""
+    m0 = mitsuba_start(material)
+    p0 = np.r_[
+        m0.base_color,
+        m0.metallic,
+        m0.roughness,
+        schlick_f0(m0.eta),
+        m0.clearcoat,
+        m0.clearcoat_gloss,
+    ]
+    p1 = p0.copy()
+    p1[6] = 0.0
+    x, err, _ = _weighted_nlls(
+        material, samples, _mitsuba_material, [p0, p1], _MI_LO, _MI_HI, max_nfev
+    )
+    return _mitsuba_material(x), err
 
 
 @dataclass(frozen=True)
@@ -267,6 +403,57 @@ def _material(p: np.ndarray) -> Principled:
     )
 
 
+def _weighted_nlls(brdf, samples, model, p0s, lo, hi, max_nfev):
+    """min over p of || (rho_model(p) - rho_brdf) cos(theta_i) sqrt(w) || / || rho_brdf ... ||
+    (the hemisphere error) from each start of ``p0s`` (scipy least_squares, trf, bounds),
+    stopping at the first start under `EXACT`. ``model(p)`` builds a BRDF with
+    ``pair_terms(Pairs)``. Returns (best parameters, best error, error per start tried)."""
+    s = hemisphere_samples() if samples is None else samples
+    target = np.asarray(brdf.eval(s.wi, s.wo), dtype=float)
+    if target.shape != (s.wi.shape[0], 3) or not np.all(np.isfinite(target)):
+        raise InputError("principled projection: the BRDF gave non-finite or non-RGB values")
+    w = (s.wi[:, 2] * np.sqrt(s.weights))[:, None]
+    ref = target * w
+    norm = float(np.linalg.norm(ref))
+    if norm <= 0:
+        raise InputError("principled projection: the BRDF is zero over the hemisphere")
+    pairs = Pairs(s.wi[:, 2], s.wo[:, 2], np.sum(s.wi * s.wo, axis=1), cache=True)
+
+    def residual(p):
+        rho = np.zeros_like(target)
+        for kernel, rgb in model(p).pair_terms(pairs):
+            rho += np.asarray(kernel)[..., None] * np.asarray(rgb)
+        return ((rho * w - ref) / norm).ravel()
+
+    best, costs = None, []
+    for p0 in p0s:
+        p0 = np.clip(p0, lo + 1e-6, hi - 1e-6)
+        sol = least_squares(
+            residual,
+            p0,
+            bounds=(lo, hi),
+            x_scale="jac",
+            max_nfev=max_nfev,
+            tr_solver="lsmr",
+            xtol=1e-10,
+            ftol=1e-10,
+            gtol=1e-10,
+        )
+        costs.append(float(np.sqrt(2 * sol.cost)))
+        if best is None or sol.cost < best.cost:
+            best = sol
+        if costs[-1] < EXACT:
+            break
+    return best.x, float(np.sqrt(2 * best.cost)), tuple(costs)
+
+
+def _albedo(brdf, samples) -> np.ndarray:
+    """The hemispherical-hemispherical albedo per channel (a start for base colours)."""
+    s = hemisphere_samples() if samples is None else samples
+    rho = np.asarray(brdf.eval(s.wi, s.wo), dtype=float)
+    return np.clip((rho * (s.wi[:, 2] * s.weights)[:, None]).sum(0) / np.pi, 0.02, 0.98)
+
+
 def project_principled(
     brdf: BRDF,
     *,
@@ -282,9 +469,9 @@ def project_principled(
     three channels at once, divided by the norm of the weighted source (so the cost is the
     relative RMSE). scipy ``least_squares`` (trf, bounds, 2-point Jacobian) runs from every
     start of ``starts`` ((metalness, roughness, coat weight); colours start at the source's
-    hemispherical albedo) until one fits to `EXACT`; the lowest final cost is kept. Fitted: base_color,
-    base_metalness, specular_weight, specular_ior, specular_roughness, coat_weight,
-    coat_roughness; specular_color is white (see the parameter vector above).
+    hemispherical albedo) until one fits to `EXACT`; the lowest final cost is kept. Fitted:
+    base_color, base_metalness, specular_weight, specular_ior, specular_roughness,
+    coat_weight, coat_roughness; specular_color is white (see the parameter vector above).
 
     ``brdf``: a `FittedBRDF` (converted exactly to linear sRGB with ``in_space`` first), a
     `MerlBRDF` or an analytic model (both linear sRGB by the colour contract).
@@ -297,63 +484,15 @@ def project_principled(
             f"principled projection: a BRDF in {colour_space!r} without in_space() cannot be "
             "converted; give it in linear-sRGB"
         )
-    s = hemisphere_samples() if samples is None else samples
-    target = np.asarray(brdf.eval(s.wi, s.wo), dtype=float)
-    if target.shape != (s.wi.shape[0], 3) or not np.all(np.isfinite(target)):
-        raise InputError("principled projection: the BRDF gave non-finite or non-RGB values")
-    w = (s.wi[:, 2] * np.sqrt(s.weights))[:, None]
-    ref = target * w
-    norm = float(np.linalg.norm(ref))
-    if norm <= 0:
-        raise InputError("principled projection: the BRDF is zero over the hemisphere")
-    ci, co = s.wi[:, 2], s.wo[:, 2]
-    ch, cd = _half_cosines(ci, co, np.sum(s.wi * s.wo, axis=1))
-    m5 = (1.0 - np.minimum(cd, 1.0)) ** 5
-    cache: dict[float, np.ndarray] = {}
-
-    def lobe(alpha: float) -> np.ndarray:
-        # a finite-difference step moves one parameter: most evaluations reuse the lobes
-        if alpha not in cache:
-            if len(cache) > 8:
-                cache.clear()
-            cache[alpha] = ggx_lobe(alpha, ch, ci, co)
-        return cache[alpha]
-
-    def residual(p):
-        rho = np.zeros_like(target)
-        for kernel, rgb in _terms(_material(p), ci, co, m5, lobe):
-            rho += np.asarray(kernel)[..., None] * np.asarray(rgb)
-        return ((rho * w - ref) / norm).ravel()
-
-    albedo = np.clip((target * (ci * s.weights)[:, None]).sum(0) / np.pi, 0.02, 0.98)
-    best, costs = None, []
-    for metal, rough, coat in starts:
-        p0 = np.clip(np.r_[albedo, metal, 0.5, 0.04, rough, coat, 0.3], _LO + 1e-6, _HI - 1e-6)
-        sol = least_squares(
-            residual,
-            p0,
-            bounds=(_LO, _HI),
-            x_scale="jac",
-            max_nfev=max_nfev,
-            tr_solver="lsmr",
-            xtol=1e-10,
-            ftol=1e-10,
-            gtol=1e-10,
-        )
-        costs.append(float(np.sqrt(2 * sol.cost)))
-        if best is None or sol.cost < best.cost:
-            best = sol
-        if costs[-1] < EXACT:
-            break
+    albedo = _albedo(brdf, samples)
+    p0s = [np.r_[albedo, metal, 0.5, 0.04, rough, coat, 0.3] for metal, rough, coat in starts]
+    x, err, costs = _weighted_nlls(brdf, samples, _material, p0s, _LO, _HI, max_nfev)
+    n = int((hemisphere_samples() if samples is None else samples).wi.shape[0])
     return PrincipledFit(
-        _material(best.x),
-        float(np.sqrt(2 * best.cost)),
-        tuple(costs),
-        settings={
-            "samples": int(s.wi.shape[0]),
-            "starts": [list(x) for x in starts],
-            "max_nfev": max_nfev,
-        },
+        _material(x),
+        err,
+        costs,
+        settings={"samples": n, "starts": [list(x) for x in starts], "max_nfev": max_nfev},
     )
 
 
@@ -389,13 +528,18 @@ __all__ = [
     "PARAMETER_NAMES",
     "STARTS",
     "HemisphereSamples",
+    "MitsubaPrincipled",
+    "Pairs",
     "Principled",
     "PrincipledFit",
     "environment_errors",
+    "fresnel_dielectric",
     "ggx_lobe",
     "hemisphere_error",
     "hemisphere_samples",
     "ior_from_f0",
+    "mitsuba_start",
+    "project_mitsuba",
     "project_principled",
     "render_error",
     "schlick_f0",

@@ -211,3 +211,36 @@ def test_cli_exports_a_fitted_brdf_converting_its_colour_space(tmp_path, capsys)
     assert "format 'obj' is unknown; valid formats: mtlx, gltf, usd, mitsuba, pbrt, merl" in (
         capsys.readouterr().err
     )
+
+
+def test_mitsuba_model_is_mitsubas_principled():
+    # the model the Mitsuba export is fitted in equals Mitsuba's own eval (float32 there)
+    from reconstruct.principled import MitsubaPrincipled
+    from sim.mitsuba import mitsuba_eval
+
+    rng = np.random.default_rng(5)
+    wi, wo = (rng.normal(size=(300, 3)) for _ in range(2))
+    for v in (wi, wo):
+        v[:, 2] = np.abs(v[:, 2]) + 0.05
+        v /= np.linalg.norm(v, axis=1, keepdims=True)
+    model = MitsubaPrincipled((0.6, 0.3, 0.2), 0.3, 0.5, 1.5, 0.7, 0.4)
+    bsdf = {"type": "principled", "spec_tint": 0.0}
+    for key, value in model.params().items():
+        bsdf[key] = {"type": "rgb", "value": value} if isinstance(value, list) else value
+    np.testing.assert_allclose(model.eval(wi, wo), mitsuba_eval(bsdf, wi, wo), rtol=1e-5)
+
+
+def test_mitsuba_export_is_fitted_in_mitsubas_model(tmp_path):
+    # a Lambertian: Burley's diffuse is not Lambertian for any roughness; the fit in Mitsuba's
+    # model is far closer than the direct parameter mapping, and the snippet says how close
+    from reconstruct.principled import hemisphere_error, mitsuba_start
+    from rig.exporters.mitsuba import principled_params
+
+    lambert = Principled(base_color=(0.6, 0.5, 0.4), specular_weight=0.0, specular_roughness=0.96)
+    params, err = principled_params(lambert)
+    direct = hemisphere_error(mitsuba_start(lambert), lambert)
+    assert direct > 0.2 and err < 0.07
+    assert 0.3 < params["roughness"] < 0.5  # retro-reflection and Fresnel darkening balance
+    text = write_material(lambert, "mitsuba", tmp_path / "l.xml").read_text()
+    assert f"relative RMSE of rho cos against it {err:.2%}" in text
+    assert f'<float name="roughness" value="{params["roughness"]!r}" />' in text

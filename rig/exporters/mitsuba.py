@@ -1,51 +1,53 @@
 """Mitsuba 3 XML scene snippet: a ``principled`` BSDF (id = the material's name) and a unit
 sphere that uses it; no emitter, sensor or integrator (include or paste it into a scene).
 
-Mitsuba's principled is Burley's (Disney 2012/2015) model; the mapping (`principled_params`):
-base_color, metallic = base_metalness, roughness = specular_roughness (alpha = roughness^2 in
-both), eta from the dielectric's effective normal-incidence reflectance specular_weight * f0
-(Mitsuba has no specular weight; exact for specular_weight = 1), spec_tint 0, clearcoat =
-coat_weight, clearcoat_gloss so that its GTR1 alpha (lerp(0.1, 0.001, gloss)) equals
-coat_roughness^2. The conductor (metallic = 1: Schlick with F0 = base_color, GGX, separable
-Smith) is the same BRDF; the dielectric base differs by Mitsuba's diffuse (Burley's, with
-retro-reflection, for our Lambertian weighted by 1 - specular_weight max(F)) and its clearcoat
-lobe (GTR1, 0.25 weight): docs/formats.md gives the measured difference."""
+Mitsuba's principled is Burley's (Disney 2012/2015) model, not ours: its parameters are fitted
+to our material in Mitsuba's own model (`reconstruct.principled.project_mitsuba`: the same
+weighted least squares over the hemisphere, from the direct mapping `mitsuba_start`), and the
+remaining difference is written in the snippet's comment. A conductor (metallic 1: Schlick with
+F0 = base_color, GGX, separable Smith) is the same BRDF in both, so its fit is exact; the
+dielectric base differs by Burley's diffuse (with retro-reflection) where ours is Lambertian,
+and the coat by Mitsuba's GTR1 clearcoat (docs/benchmarks.md gives the measured differences).
+Written: base_color, metallic, roughness, eta, spec_tint 0, clearcoat, clearcoat_gloss."""
 
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 
-import numpy as np
-
-from reconstruct.principled import Principled, ior_from_f0, schlick_f0
+from reconstruct.principled import MitsubaPrincipled, Principled, project_mitsuba
 
 
-def principled_params(material: Principled) -> dict:
-    """Mitsuba principled parameters (name -> float or RGB 3-tuple) for ``material``."""
-    from rig.exporters import base_color_of
+def principled_params(material: Principled) -> tuple[dict, float]:
+    """(Mitsuba principled parameters: name -> float or RGB 3-tuple, their hemisphere error
+    against ``material``). The base colour is the fitted one (a texture would replace it)."""
+    fitted, err = project_mitsuba(material)
+    return _params(fitted), err
 
-    f0 = material.specular_weight * schlick_f0(material.specular_ior)
-    alpha_c = material.coat_roughness**2
+
+def _params(m: MitsubaPrincipled) -> dict:
     return {
-        "base_color": tuple(float(c) for c in base_color_of(material)),
-        "metallic": float(material.base_metalness),
-        "roughness": float(material.specular_roughness),
-        "eta": max(ior_from_f0(f0), 1.001),  # Mitsuba refuses eta = 1
+        "base_color": tuple(float(c) for c in m.base_color),
+        "metallic": float(m.metallic),
+        "roughness": float(m.roughness),
+        "eta": float(m.eta),
         "spec_tint": 0.0,
-        "clearcoat": float(material.coat_weight),
-        "clearcoat_gloss": float(np.clip((0.1 - alpha_c) / 0.099, 0.0, 1.0)),
+        "clearcoat": float(m.clearcoat),
+        "clearcoat_gloss": float(m.clearcoat_gloss),
     }
 
 
 def mitsuba_bytes(material: Principled, name: str, suffix: str = ".xml") -> bytes:
+    params, err = principled_params(material)
     scene = ET.Element("scene", version="3.0.0")
     scene.append(
         ET.Comment(
-            " rig brdf export: principled projection (reconstruct.principled), colours linear sRGB "
+            f" rig brdf export: principled projection (reconstruct.principled) "
+            f"in Mitsuba's principled model, relative RMSE of rho cos against "
+            f"it {err:.2%}; colours linear sRGB "
         )
     )
     bsdf = ET.SubElement(scene, "bsdf", type="principled", id=name)
-    for key, value in principled_params(material).items():
+    for key, value in params.items():
         if isinstance(value, tuple):
             ET.SubElement(bsdf, "rgb", name=key, value=", ".join(repr(v) for v in value))
         else:
