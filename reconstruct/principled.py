@@ -35,11 +35,13 @@ analytic model) by weighted non-linear least squares (scipy ``least_squares``, t
 fixed quadrature of the (wi, wo) hemisphere pairs, from several starts (`STARTS`), and reports
 the relative RMSE of rho cos(theta_i) over that quadrature (`hemisphere_samples`).
 `environment_errors` gives the error of sphere renders under given environments.
+`MitsubaPrincipled` is Mitsuba 3's own principled BSDF (Burley's model), and
+`project_mitsuba` fits it to a `Principled` the same way, for the Mitsuba export.
 
-Spatially varying albedo: the projection fits one material. When a fitted BRDF carries a
-per-texel albedo, its texture becomes ``base_color`` (the only parameter a texture replaces):
-`project_principled` is then run on the albedo-normalised BRDF and each exporter writes
-``base_color`` through its own one place (see `rig.exporters`).
+Spatially varying albedo is not fitted yet (a `FittedBRDF` has no spatial term): the
+projection fits one material. Where it will go: ``base_color`` is the only parameter a
+per-texel albedo replaces (as a texture), and every writer takes it from one place,
+`rig.exporters.base_color_of`.
 """
 
 from __future__ import annotations

@@ -156,3 +156,16 @@ def test_projection_refuses_unusable_sources():
         project_principled(Lambert(0.0))
     with pytest.raises(InputError, match=r"a BRDF in 'ACEScg' without in_space\(\) cannot be"):
         project_principled(Lambert(0.5), colour_space="ACEScg")
+
+
+def test_merl_table_projects_onto_its_source():
+    # a tabulated conductor (nearest-bin lookups, no data below the horizon's bin centres): the
+    # projection recovers the roughness and fits the table at least as well as the material
+    # the table was made from does
+    from reconstruct.merl import tabulate_merl
+
+    source = Principled(base_color=(0.95, 0.7, 0.4), base_metalness=1.0, specular_roughness=0.4)
+    table = tabulate_merl(source)
+    fit = project_principled(table)
+    assert abs(fit.material.specular_roughness / 0.4 - 1) <= ROUGHNESS_RTOL
+    assert fit.hemisphere_rel_rmse <= hemisphere_error(source, table)
