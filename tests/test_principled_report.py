@@ -26,3 +26,13 @@ def test_section_shows_parameters_errors_and_side_by_side_renders():
         "principled.sunset.rel_rmse",
     }
     assert max(numbers.values()) < 1e-4 and sec.status == "ok"
+
+
+def test_section_without_a_fit_says_why():
+    from reconstruct.brdf import Lambert
+
+    sec = principled_section(Lambert(0.0), {}, {})
+    assert sec.status == "missing"
+    assert (
+        "no principled fit: principled projection: the BRDF is zero over the hemisphere" in sec.text
+    )

@@ -280,7 +280,8 @@ def cmd_export(args: argparse.Namespace) -> int:
     errors = environment_errors(brdf, fit.material, envs, size=EXPORT_SPHERE_SIZE)
     out = write_material(fit.material, args.format, args.out, name=args.name)
     for key, value in fit.material.params().items():
-        print(f"  {key} = {value}")
+        text = ", ".join(f"{v:.4g}" for v in value) if isinstance(value, list) else f"{value:.4g}"
+        print(f"  {key} = {text}")
     novel = ", ".join(f"{k} {v:.2%}" for k, v in errors.items())
     print(f"Projection error: {fit.hemisphere_rel_rmse:.2%} (rho cos over the hemisphere); "
           f"sphere renders under {novel}.")  # fmt: skip

@@ -6,11 +6,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from rig.errors import InputError
 from rig.report.html import Figure, Section, figure_png, image_png
 
 #: sphere size (pixels) and environment height of the section's renders
 SPHERE_SIZE = 64
 ENV_HEIGHT = 32
+TITLE = "Principled fit (export)"
 
 
 def principled_section(brdf, numbers: dict, environments: dict | None = None) -> Section:
@@ -25,7 +27,10 @@ def principled_section(brdf, numbers: dict, environments: dict | None = None) ->
         environments = {
             k: make_environment(k, height=ENV_HEIGHT, seed=0) for k in NOVEL_ENVIRONMENTS
         }
-    fit = project_principled(brdf)
+    try:
+        fit = project_principled(brdf)
+    except InputError as exc:  # e.g. a BRDF that is zero everywhere: say so, keep the report
+        return Section(TITLE, f"no principled fit: {exc}", status="missing")
     numbers["principled.hemisphere_rel_rmse"] = fit.hemisphere_rel_rmse
     rows = [
         (k, ", ".join(f"{x:.4g}" for x in v) if isinstance(v, list) else f"{v:.4g}")
@@ -63,7 +68,7 @@ def principled_section(brdf, numbers: dict, environments: dict | None = None) ->
         "(MaterialX OpenPBR, glTF, USD, Mitsuba, pbrt): what a renderer's principled "
         "material keeps of the measurement."
     )
-    return Section("Principled fit (export)", text, figs, rows, "ok" if worst < 0.1 else "warn")
+    return Section(TITLE, text, figs, rows, "ok" if worst < 0.1 else "warn")
 
 
 def _slices_png(brdf, material) -> bytes:
