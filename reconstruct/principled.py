@@ -36,7 +36,7 @@ fixed quadrature of the (wi, wo) hemisphere pairs, from several starts (`STARTS`
 the relative RMSE of rho cos(theta_i) over that quadrature (`hemisphere_samples`).
 `environment_errors` gives the error of sphere renders under given environments.
 `MitsubaPrincipled` is Mitsuba 3's own principled BSDF (Burley's model), and
-`project_mitsuba` fits it to a `Principled` the same way, for the Mitsuba export.
+`project_mitsuba` fits it to a `Principled` by its sphere renders, for the Mitsuba export.
 
 Spatially varying albedo is not fitted yet (a `FittedBRDF` has no spatial term): the
 projection fits one material. Where it will go: ``base_color`` is the only parameter a
@@ -299,11 +299,31 @@ def mitsuba_start(material: Principled) -> MitsubaPrincipled:
 
 
 def project_mitsuba(
-    material: Principled, *, samples: HemisphereSamples | None = None, max_nfev: int = 100
+    material: Principled, environments: dict, *, size: int = 24, max_nfev: int = 100
 ) -> tuple[MitsubaPrincipled, float]:
-    """Mitsuba principled parameters closest to ``material`` (the weighted NLLS of
-    `project_principled`, from `mitsuba_start` and from it without a coat) and their
-    hemisphere error (relative RMSE of rho cos) against ``material``."""
+    """Mitsuba principled parameters whose sphere renders (``size`` px, `reconstruct.render`)
+    under each of ``environments`` ({name: Environment}) match ``material``'s, by least squares
+    on the pixels (from `mitsuba_start` and from it without a coat), and the relative RMSE of
+    those renders. Render space, not the hemisphere metric: the two models differ in shape
+    (Burley's diffuse, GTR1 coat), and a pointwise fit of rho trades a tall peak against broad
+    reflection that every render sees (measured: a coated metal whose hemisphere-fitted
+    Mitsuba parameters rendered 6% off renders 1.3% off with the direct mapping)."""
+    from reconstruct.render import render, render_sphere_normals
+
+    if not environments:
+        raise InputError("Mitsuba projection: no environments to fit the renders under")
+    normals = render_sphere_normals(size)
+    normals = normals[np.linalg.norm(normals, axis=2) > 0.5]
+    envs = list(environments.values())
+    ref = np.concatenate([render(material, normals, env).ravel() for env in envs])
+    norm = float(np.linalg.norm(ref))
+    if norm <= 0:
+        raise InputError("Mitsuba projection: the material renders black")
+
+    def residual(p):
+        m = _mitsuba_material(p)
+        return (np.concatenate([render(m, normals, env).ravel() for env in envs]) - ref) / norm
+
     m0 = mitsuba_start(material)
     p0 = np.r_[
         m0.base_color,
@@ -315,9 +335,7 @@ def project_mitsuba(
     ]
     p1 = p0.copy()
     p1[6] = 0.0
-    x, err, _ = _weighted_nlls(
-        material, samples, _mitsuba_material, [p0, p1], _MI_LO, _MI_HI, max_nfev
-    )
+    x, err, _ = _nlls(residual, [p0, p1], _MI_LO, _MI_HI, max_nfev)
     return _mitsuba_material(x), err
 
 
@@ -427,6 +445,12 @@ def _weighted_nlls(brdf, samples, model, p0s, lo, hi, max_nfev):
             rho += np.asarray(kernel)[..., None] * np.asarray(rgb)
         return ((rho * w - ref) / norm).ravel()
 
+    return _nlls(residual, p0s, lo, hi, max_nfev)
+
+
+def _nlls(residual, p0s, lo, hi, max_nfev):
+    """scipy least_squares (trf, bounds) of a relative residual from each start, stopping at
+    the first under `EXACT`: (best parameters, best relative error, error per start)."""
     best, costs = None, []
     for p0 in p0s:
         p0 = np.clip(p0, lo + 1e-6, hi - 1e-6)

@@ -10,7 +10,7 @@ from reconstruct.brdffile import save_brdf
 from reconstruct.colourspace import convert_rgb
 from reconstruct.fit import FittedBRDF
 from reconstruct.principled import Principled
-from reconstruct.render import render
+from reconstruct.render import render, render_sphere_normals
 from rig.cli import main
 from rig.errors import ConfigError
 from rig.exporters import write_material
@@ -163,33 +163,87 @@ def test_bad_names_and_suffixes_are_clear_errors(tmp_path):
         write_material(MATERIAL, "merl", tmp_path / "m.binary")
 
 
-def test_mitsuba_renders_the_exported_conductor_like_rig_render(tmp_path):
-    """The exported XML, loaded by Mitsuba, renders a sphere under a map within 2% of
-    `reconstruct.render` of the same principled material (a conductor: Mitsuba's principled
-    with metallic = 1 is our closed form). 2 seeds give the Monte Carlo noise, which must be
-    well below the 2% so the check is not vacuous."""
+MITSUBA_TOL = 0.02  # the issue's bound for the Mitsuba render of the exported XML
+MITSUBA_FAMILIES = {
+    "lambertian": Principled(base_color=(0.6, 0.5, 0.4), specular_weight=0.0),
+    "ggx conductor": Principled(
+        base_color=(0.95, 0.7, 0.4), base_metalness=1.0, specular_roughness=0.5
+    ),
+    "ggx plastic": Principled(base_color=(0.5, 0.2, 0.1), specular_roughness=0.4),
+}
+
+
+@pytest.mark.parametrize(
+    "family",
+    [pytest.param("lambertian", marks=pytest.mark.slow), "ggx conductor",
+     pytest.param("ggx plastic", marks=pytest.mark.slow)],
+)  # fmt: skip
+def test_mitsuba_renders_the_exported_xml_like_rig_render(tmp_path, family):
+    """The exported XML, loaded by Mitsuba, renders a sphere under a map ('sunset', not one of
+    the export's fit environments) within 2% of `reconstruct.render` of the principled
+    material. 2 seeds give the Monte Carlo noise of their mean."""
     from sim.environments import make_environment
     from sim.mitsuba import _mi, render_sphere_mitsuba
 
     mi = _mi()
-    material = Principled(base_color=(0.95, 0.7, 0.4), base_metalness=1.0, specular_roughness=0.5)
+    material = MITSUBA_FAMILIES[family]
     path = write_material(material, "mitsuba", tmp_path / "m.xml")
     shape = mi.load_file(str(path)).shapes()[0]
-    env = make_environment("overcast", height=32, seed=0)
+    env = make_environment("sunset", height=32, seed=0)
     size = 16
-    m0, normals = render_sphere_mitsuba(shape.bsdf(), env, size=size, spp=2048, seed=0, upsample=4)
+    # upsample: Mitsuba gets each texel replicated 4 x 4, the piecewise-constant map we integrate
+    m0, _ = render_sphere_mitsuba(shape.bsdf(), env, size=size, spp=2048, seed=0, upsample=4)
     m1, _ = render_sphere_mitsuba(shape.bsdf(), env, size=size, spp=2048, seed=1, upsample=4)
-    ours = render(material, normals, env)
+    # Mitsuba's box filter averages each pixel's footprint: ours 4 x 4 supersampled, averaged
+    # (at 16 px, centre samples alone were 3.4% off a conductor's highlight near the rim)
+    fine = render(material, render_sphere_normals(4 * size), env)
+    ours = fine.reshape(size, 4, size, 4, 3).mean(axis=(1, 3))
     c = -1 + (np.arange(size) + 0.5) * 2 / size
     x, y = np.meshgrid(c, -c)
     interior = np.hypot(x, y) < 1 - 2.0 / size
-    # upsample: Mitsuba gets each texel replicated 4 x 4, the piecewise-constant map we integrate
     mean, ref = 0.5 * (m0 + m1)[interior], ours[interior]
     err = np.linalg.norm(mean - ref) / np.linalg.norm(ref)
     noise = 0.5 * np.linalg.norm(m0[interior] - m1[interior]) / np.linalg.norm(ref)
-    print(f"mitsuba vs rig render: {err:.4f}, noise {noise:.4f}")
-    assert err < 0.02, (err, noise)
-    assert noise < 0.01, noise
+    print(f"mitsuba vs rig render ({family}): {err:.4f}, noise {noise:.4f}")
+    assert err < MITSUBA_TOL, (err, noise)
+    # not vacuous: the Monte Carlo noise of the mean is well below the bound (it is ~1% here,
+    # dominated by the sun, and hardly falls with more samples: 1.04% at 2048, 1.01% at 3072)
+    assert noise < 0.6 * MITSUBA_TOL, noise
+
+
+def test_mitsuba_model_is_mitsubas_principled():
+    # the model the Mitsuba export is fitted in equals Mitsuba's own eval (float32 there)
+    from reconstruct.principled import MitsubaPrincipled
+    from sim.mitsuba import mitsuba_eval
+
+    rng = np.random.default_rng(5)
+    wi, wo = (rng.normal(size=(300, 3)) for _ in range(2))
+    for v in (wi, wo):
+        v[:, 2] = np.abs(v[:, 2]) + 0.05
+        v /= np.linalg.norm(v, axis=1, keepdims=True)
+    model = MitsubaPrincipled((0.6, 0.3, 0.2), 0.3, 0.5, 1.5, 0.7, 0.4)
+    bsdf = {"type": "principled", "spec_tint": 0.0}
+    for key, value in model.params().items():
+        bsdf[key] = {"type": "rgb", "value": value} if isinstance(value, list) else value
+    np.testing.assert_allclose(model.eval(wi, wo), mitsuba_eval(bsdf, wi, wo), rtol=1e-5)
+
+
+def test_mitsuba_export_is_fitted_in_mitsubas_model(tmp_path):
+    # a Lambertian: Burley's diffuse is not Lambertian for any roughness; the fit of Mitsuba's
+    # parameters by their renders beats the direct mapping, and the snippet says how close
+    from reconstruct.principled import environment_errors, mitsuba_start
+    from rig.exporters.mitsuba import FIT_ENV_HEIGHT, FIT_ENVIRONMENTS, principled_params
+    from sim.environments import make_environment
+
+    lambert = Principled(base_color=(0.6, 0.5, 0.4), specular_weight=0.0, specular_roughness=0.96)
+    params, err = principled_params(lambert)
+    envs = {k: make_environment(k, height=FIT_ENV_HEIGHT, seed=0) for k in FIT_ENVIRONMENTS}
+    direct = environment_errors(lambert, mitsuba_start(lambert), envs, size=24)
+    assert min(direct.values()) > 0.05 and err < 0.01
+    assert 0.3 < params["roughness"] < 0.5  # retro-reflection and Fresnel darkening balance
+    text = write_material(lambert, "mitsuba", tmp_path / "l.xml").read_text()
+    assert f"relative RMSE of sphere renders against it {err:.2%} (studio, overcast)" in text
+    assert f'<float name="roughness" value="{params["roughness"]!r}" />' in text
 
 
 def test_cli_exports_a_fitted_brdf_converting_its_colour_space(tmp_path, capsys):
@@ -211,36 +265,3 @@ def test_cli_exports_a_fitted_brdf_converting_its_colour_space(tmp_path, capsys)
     assert "format 'obj' is unknown; valid formats: mtlx, gltf, usd, mitsuba, pbrt, merl" in (
         capsys.readouterr().err
     )
-
-
-def test_mitsuba_model_is_mitsubas_principled():
-    # the model the Mitsuba export is fitted in equals Mitsuba's own eval (float32 there)
-    from reconstruct.principled import MitsubaPrincipled
-    from sim.mitsuba import mitsuba_eval
-
-    rng = np.random.default_rng(5)
-    wi, wo = (rng.normal(size=(300, 3)) for _ in range(2))
-    for v in (wi, wo):
-        v[:, 2] = np.abs(v[:, 2]) + 0.05
-        v /= np.linalg.norm(v, axis=1, keepdims=True)
-    model = MitsubaPrincipled((0.6, 0.3, 0.2), 0.3, 0.5, 1.5, 0.7, 0.4)
-    bsdf = {"type": "principled", "spec_tint": 0.0}
-    for key, value in model.params().items():
-        bsdf[key] = {"type": "rgb", "value": value} if isinstance(value, list) else value
-    np.testing.assert_allclose(model.eval(wi, wo), mitsuba_eval(bsdf, wi, wo), rtol=1e-5)
-
-
-def test_mitsuba_export_is_fitted_in_mitsubas_model(tmp_path):
-    # a Lambertian: Burley's diffuse is not Lambertian for any roughness; the fit in Mitsuba's
-    # model is far closer than the direct parameter mapping, and the snippet says how close
-    from reconstruct.principled import hemisphere_error, mitsuba_start
-    from rig.exporters.mitsuba import principled_params
-
-    lambert = Principled(base_color=(0.6, 0.5, 0.4), specular_weight=0.0, specular_roughness=0.96)
-    params, err = principled_params(lambert)
-    direct = hemisphere_error(mitsuba_start(lambert), lambert)
-    assert direct > 0.2 and err < 0.07
-    assert 0.3 < params["roughness"] < 0.5  # retro-reflection and Fresnel darkening balance
-    text = write_material(lambert, "mitsuba", tmp_path / "l.xml").read_text()
-    assert f"relative RMSE of rho cos against it {err:.2%}" in text
-    assert f'<float name="roughness" value="{params["roughness"]!r}" />' in text
