@@ -6,9 +6,10 @@ lambda auto, from one noise-free `reconstruct.render` image of a sphere under th
 environment) onto `reconstruct.principled`. Errors: relative RMSE of rho cos over the
 hemisphere quadrature, and of sphere renders under the report's novel environments
 (rig.report.session_report.NOVEL_ENVIRONMENTS), principled against its source. Last column:
-the exported Mitsuba XML (principled BSDF) rendered by Mitsuba against `reconstruct.render`
-of the principled material, under 'sunset' (texels replicated 4 x 4), i.e. what the Mitsuba
-export adds on top of the projection.
+the exported Mitsuba XML (principled BSDF) rendered by Mitsuba (16 px, 2 x 2048 spp, texels
+replicated 4 x 4) against `reconstruct.render` of the principled material supersampled to
+Mitsuba's pixel footprint, under 'sunset', i.e. what the Mitsuba export adds on top of the
+projection, with the Monte Carlo noise of the mean.
 
     python bench/bench_principled.py [--size 64] [--env-height 64] [--materials ...]
 """
@@ -34,19 +35,25 @@ from rig.report.session_report import NOVEL_ENVIRONMENTS
 from sim.environments import make_environment
 
 
-def mitsuba_export_error(material, env, size=32, spp=512) -> float:
+def mitsuba_export_error(material, env, size=16, spp=2048) -> tuple[float, float]:
+    """(relative RMSE, Monte Carlo noise of the mean) of the exported XML rendered by Mitsuba
+    (two seeds) against `reconstruct.render` supersampled 4 x 4 to Mitsuba's pixel footprint."""
     from sim.mitsuba import _mi, render_sphere_mitsuba
 
     mi = _mi()
     with tempfile.TemporaryDirectory() as d:
         path = write_material(material, "mitsuba", Path(d) / "m.xml")
         bsdf = mi.load_file(str(path)).shapes()[0].bsdf()
-    img, normals = render_sphere_mitsuba(bsdf, env, size=size, spp=spp, seed=0, upsample=4)
-    ours = render(material, normals, env)
+    m0, _ = render_sphere_mitsuba(bsdf, env, size=size, spp=spp, seed=0, upsample=4)
+    m1, _ = render_sphere_mitsuba(bsdf, env, size=size, spp=spp, seed=1, upsample=4)
+    fine = render(material, render_sphere_normals(4 * size), env)
+    ours = fine.reshape(size, 4, size, 4, 3).mean(axis=(1, 3))
     c = -1 + (np.arange(size) + 0.5) * 2 / size
     x, y = np.meshgrid(c, -c)
-    interior = np.hypot(x, y) < 1 - 2.0 / size
-    return float(np.linalg.norm(img[interior] - ours[interior]) / np.linalg.norm(ours[interior]))
+    inside = np.hypot(x, y) < 1 - 2.0 / size
+    ref = np.linalg.norm(ours[inside])
+    err = np.linalg.norm(0.5 * (m0 + m1)[inside] - ours[inside]) / ref
+    return float(err), float(0.5 * np.linalg.norm(m0[inside] - m1[inside]) / ref)
 
 
 def main(argv=None) -> int:
@@ -70,7 +77,7 @@ def main(argv=None) -> int:
             "source",
             "hemisphere",
             *novel,
-            "mitsuba export (sunset)",
+            "mitsuba export (sunset; noise)",
             "principled parameters",
             "projection time (s)",
         ]
@@ -86,7 +93,7 @@ def main(argv=None) -> int:
             fit = project_principled(src)
             dt = time.perf_counter() - t
             errs = environment_errors(src, fit.material, novel)
-            mi_err = mitsuba_export_error(fit.material, novel["sunset"])
+            mi_err, mi_noise = mitsuba_export_error(fit.material, novel["sunset"])
             m = fit.material
             params = (
                 f"base ({', '.join(f'{c:.3f}' for c in m.base_color)}), metal "
@@ -99,7 +106,7 @@ def main(argv=None) -> int:
                 label,
                 f"{fit.hemisphere_rel_rmse:.3f}",
                 *(f"{errs[k]:.3f}" for k in novel),
-                f"{mi_err:.3f}",
+                f"{mi_err:.3f} ({mi_noise:.3f})",
                 params,
                 f"{dt:.1f}",
             ]
