@@ -14,6 +14,7 @@ pixels are refitted with it.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -158,6 +159,7 @@ def fit_brdf(
     tol: float = 1e-4,
     debias: bool = False,
     progress: Progress | None = None,
+    nonnegative: bool = True,
 ) -> FittedBRDF:
     """Fit a BRDF to one image (H, W, 3) (or (P, 3)) of linear radiance, world normals of the
     same shape, under ``lighting`` (Environment / PointLights), views None (orthographic) or
@@ -174,7 +176,7 @@ def fit_brdf(
     A = assemble(basis, n_all[idx], None if v_all is None else v_all[idx], lighting, dtype=dtype,
                  progress=hook)  # fmt: skip
     fitted = fit_system(A, b_all[idx].T, basis, lam=lam, rng=gen, tol=tol, debias=debias,
-                        progress=progress)  # fmt: skip
+                        progress=progress, nonnegative=nonnegative)  # fmt: skip
     settings = dict(fitted.settings)
     settings.update(
         {"pixels_masked": int(b_all.shape[0]), "dtype": np.dtype(dtype).name, "views": (
@@ -193,9 +195,11 @@ def fit_system(
     tol: float = 1e-4,
     debias: bool = False,
     progress: Progress | None = None,
+    nonnegative: bool = True,
 ) -> FittedBRDF:
     """Fit from an assembled system: A (C, P, J) (C = 1: the same A for every channel) and
-    b (3, P) (or (C, P)). One SpaRSA fit per channel with ``basis.penalty()`` as L1 weights."""
+    b (3, P) (or (C, P)). One SpaRSA fit per channel with ``basis.penalty()`` as L1 weights;
+    ``nonnegative``: then `keep_nonnegative` (the penalty of `reconstruct.nonnegative`)."""
     A = np.asarray(A)
     b = np.asarray(b, dtype=float)
     if A.ndim != 3 or b.ndim != 2 or A.shape[1] != b.shape[1] or A.shape[0] not in (1, b.shape[0]):
@@ -224,9 +228,12 @@ def fit_system(
             res = sparsa(gram=Gram.from_matrix(Ac, b[c]), **kw)
         else:
             res = sparsa(Ac, b[c], **kw)
-        coefs.append(res.x)
+        x = res.x
         summary = res.summary()
-        summary["residual_rel"] = _rel(Ac @ res.x, b[c])
+        if nonnegative:
+            x, summary["nonnegative"] = keep_nonnegative(Gram.from_matrix(Ac, b[c]), res, basis, kw)
+        coefs.append(x)
+        summary["residual_rel"] = _rel(Ac @ x, b[c])
         diag["channels"].append(summary)
         if progress is not None:
             progress("solve", 1, C)
@@ -238,6 +245,32 @@ def fit_system(
         "tol": tol, "debias": debias,
     }  # fmt: skip
     return FittedBRDF(basis, np.stack(coefs), settings, diag)
+
+
+def keep_nonnegative(gram: Gram, res: SparsaResult, basis, kw: dict) -> tuple[np.ndarray, dict]:
+    """One channel refitted by `reconstruct.nonnegative.nonnegative_refit` at the absolute
+    lambda ``res`` ended with and the other SpaRSA options ``kw``."""
+    from reconstruct.nonnegative import nonnegative_refit
+
+    opts = {k: v for k, v in kw.items() if k not in ("lam", "lambda_fraction")}
+
+    def solve(g: Gram, x0: np.ndarray) -> np.ndarray:
+        return sparsa(gram=g, lam=float(res.lam), x0=x0, **opts).x
+
+    return nonnegative_refit(gram, res.x, _samples(basis), solve)
+
+
+def _samples(basis) -> np.ndarray:
+    """`reconstruct.nonnegative.basis_samples`, kept for the last basis used."""
+    from reconstruct.nonnegative import basis_samples
+
+    key = (basis.name, json.dumps(basis.params, sort_keys=True, default=str))
+    if _SAMPLES.get("key") != key:
+        _SAMPLES.update(key=key, G=basis_samples(basis))
+    return _SAMPLES["G"]
+
+
+_SAMPLES: dict = {}
 
 
 def fit_gram(

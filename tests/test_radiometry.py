@@ -158,3 +158,25 @@ def test_lambertian_colour_space_of_an_image_fit_is_the_images(tmp_path):
     write_exr(tmp_path / "e.exr", env.radiance.astype(np.float32),
               {"rig:space": json.dumps("sRGB")})  # fmt: skip
     assert main(args) == 1  # one clear error: the inputs declare different spaces
+
+
+def test_nonnegative_penalty_removes_negative_values_at_little_cost():
+    """A single image of a rough metal under a sun: the plain sparse fit dips below zero at
+    grazing pairs (2.8% of the verdict's samples, measured); with the active-set penalty of
+    reconstruct.nonnegative at most 0.1% stay negative (0.00% measured) and every channel's
+    residual rises by less than 0.1 point (0.01-0.04 measured)."""
+    from reconstruct import CookTorrance, fit_brdf
+    from reconstruct.plausibility import plausibility
+    from sim.environments import make_environment
+
+    n = render_sphere_normals(32)
+    mask = np.linalg.norm(n, axis=2) > 0.5
+    env = make_environment("sunny", height=16, seed=0)
+    img = render(CookTorrance(0.0, (0.95, 0.7, 0.4), 0.3, "none"), n, env)
+    plain = fit_brdf(img[mask], n[mask], env, rng=0, nonnegative=False)
+    kept = fit_brdf(img[mask], n[mask], env, rng=0)
+    assert plausibility(plain).negative_fraction > 0.01
+    assert plausibility(kept).negative_fraction <= 0.001
+    for a, b in zip(plain.diagnostics["channels"], kept.diagnostics["channels"], strict=True):
+        assert b["residual_rel"] - a["residual_rel"] < 0.001
+        assert b["nonnegative"]["negative_after"] <= 0.001 < b["nonnegative"]["negative_before"]

@@ -169,12 +169,10 @@ def test_simulated_bench_video_is_fitted_end_to_end(bench_video, capsys):
     summary = capsys.readouterr().out
     assert "Multi-frame: 6 frames" in summary and "stacked mode in this process" in summary
     assert "held-out frames" in summary
-    # one frame under one lighting does not determine the lobe: 7% of its values are negative,
-    # so the verdict refuses it (exit 1), and the file is still written for the comparison
-    assert main([*common, "--max-frames", "1", "--out", str(out / "one.npz")]) == 1
-    captured = capsys.readouterr()
-    assert "Multi-frame: 1 frames" in captured.out
-    assert "the fitted BRDF is not physically plausible" in captured.err
+    # one frame under one lighting: 7% of its values came out negative before the non-negative
+    # penalty, 0.4% with it (plausible)
+    assert main([*common, "--max-frames", "1", "--out", str(out / "one.npz")]) == 0
+    assert "Multi-frame: 1 frames" in capsys.readouterr().out
     fitted, errs_all = _novel_errors(out / "all.npz", scene, truth)
     _, errs_one = _novel_errors(out / "one.npz", scene, truth)
     assert fitted.settings["input"]["frames_used"] == 6

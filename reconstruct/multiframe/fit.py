@@ -285,6 +285,7 @@ def fit_frames(
     client: Any = None,
     progress: Progress | None = None,
     assemble: Callable | None = None,
+    nonnegative: bool = True,
 ) -> MultiFrameFit:
     """Fit BRDF coefficients (C, J) to every frame: one weighted lasso per colour channel,
     ``min 1/2 sum_f w_f ||A_f x - b_f||^2 + lam sum_j penalty_j |x_j|``, solved by SpaRSA.
@@ -295,7 +296,8 @@ def fit_frames(
     ``'FRACTIONmax'`` or ``'auto'`` (K-fold cross-validation over ``lambda_grid`` fractions of
     lambda_max, folds of whole frames when there are >= K frames: held-out lighting).
     ``basis``: a basis object, a registered name (its defaults) or ``'auto'``: chosen from the
-    frames by `frames_basis` (how widely they observe theta_d).
+    frames by `frames_basis` (how widely they observe theta_d). ``nonnegative``: each channel
+    is then refitted with the penalty on rho < 0 (`reconstruct.fit.keep_nonnegative`).
     """
     from reconstruct.sparsa import Gram, parse_lambda, sparsa
 
@@ -409,6 +411,14 @@ def fit_frames(
             r = sparsa(gram=gram(total, c), debias=debias, **lam_c, **opts)
         results.append(r)
     X = np.stack([r.x for r in results])
+    nonneg = []
+    if nonnegative:
+        from reconstruct.fit import keep_nonnegative
+
+        for c, r in enumerate(results):
+            g = Gram.from_matrix(A[c], b[c]) if A is not None else gram(total, c)
+            X[c], d = keep_nonnegative(g, r, basis, {"debias": debias, **opts})
+            nonneg.append(d)
     if A is not None:
         res = np.linalg.norm(np.einsum("cpj,cj->cp", A, X) - b, axis=1)
         rel = res / np.maximum(np.linalg.norm(b, axis=1), np.finfo(float).tiny)
@@ -440,6 +450,7 @@ def fit_frames(
             "dtype": np.dtype(dtype).name,
             "batch_frames": batch_size,
             "cv_folds": K if auto else 0,
+            "nonnegative_penalty": nonneg,
         },
     )
 
