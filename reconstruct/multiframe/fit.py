@@ -397,13 +397,14 @@ def fit_frames(
                     cv[c, grid.index(g)] += held.channel_residual_sq(x, c) / den
         # one fraction for all channels, as the single-image fit does (errors relative per fold)
         fraction = grid[int(np.argmin(cv.sum(axis=0)))]
-    results = []
+    results, channel_grams = [], {}
     lam_c = {"lambda_fraction": fraction} if fraction is not None else {"lam": value}
     for c in range(C):
         if A is not None and A.shape[1] >= 2 * J:
             # tall stacked A: iterate on its normal equations (J^2 per product instead of
             # 2 N J, as `reconstruct.fit` does); the residual below still comes from A
-            r = sparsa(gram=Gram.from_matrix(A[c], b[c]), debias=debias, **lam_c, **opts)
+            channel_grams[c] = Gram.from_matrix(A[c], b[c])
+            r = sparsa(gram=channel_grams[c], debias=debias, **lam_c, **opts)
         elif A is not None:
             r = sparsa(A[c], b[c], debias=debias, **lam_c, **opts)
         else:
@@ -416,7 +417,9 @@ def fit_frames(
         from reconstruct.fit import keep_nonnegative
 
         for c, r in enumerate(results):
-            g = Gram.from_matrix(A[c], b[c]) if A is not None else gram(total, c)
+            g = channel_grams.get(c)
+            if g is None:
+                g = Gram.from_matrix(A[c], b[c]) if A is not None else gram(total, c)
             X[c], d = keep_nonnegative(g, r, basis, {"debias": debias, **opts})
             nonneg.append(d)
     if A is not None:
