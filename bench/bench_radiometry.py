@@ -11,9 +11,11 @@ one cause of error at a time switched back to how rig handled it before issue 11
 * weighting: every row alike, so frames count by brightness (before) vs inverse noise variance
   (after);
 * perspective views: orthographic (0, 0, 1) views (before) vs the calibrated camera's rays;
-* silhouette margin: pixels within 2.5 px of the outline left out (after) or fitted (before);
-* sphere normals: exact sphere normals up to 0.5 px outline RMS (after) or photometric stereo
-  above 0.25 px (before: the default sphere's outline fits to 0.25 px at 0 deg).
+* silhouette margin: pixels within 2.5 px of the outline left out (after) or fitted (before).
+
+The session's calibration is used as it is (normals, probe map): the effect of the sphere-normal
+threshold and of the probe's compact-source fix is measured by running this script on sessions
+calibrated before and after them (docs/benchmarks.md).
 
 Figures, each unscaled in one colour space: novel-lighting relative RMSE vs the true material
 under the report's environments (sunny, sunset), white-furnace albedo at normal incidence as a
