@@ -111,7 +111,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     _add_sessions_dir(p)
     p.set_defaults(func=cmd_process)
 
-    p = sub.add_parser("session", help="list, show or verify sessions")
+    p = sub.add_parser("session", help="list, show, verify, import or export sessions")
     ss = p.add_subparsers(dest="session_command", metavar="ACTION", required=True)
     q = ss.add_parser("ls", help="list the sessions")
     _add_sessions_dir(q)
@@ -127,6 +127,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         )
         _add_sessions_dir(q)
         q.set_defaults(func=func)
+    from rig.commands.session_io import add_session_actions
+
+    add_session_actions(ss)  # import, export (image sets)
 
 
 # ------------------------------------------------------------------------------ benches

@@ -233,6 +233,9 @@ class SessionFrames:
         frame = Frame(img[mask], normals, lighting, views=views, weight=weight,
                       name=Path(e["file"]).stem, points=points, kind=e["kind"])  # fmt: skip
         keep = None if self.keep is None else self.keep.get(e["angle"])
+        if e.get("valid"):  # clipped / near-black pixels of this frame are left out
+            valid = frame_validity(Path(self.root) / e["valid"], mask)
+            keep = np.flatnonzero(valid) if keep is None else keep[valid[keep]]
         return frame if keep is None else frame.subset(keep)
 
 
@@ -241,6 +244,21 @@ class SessionFrames:
 #: outer 2 px of the sphere held 50-75% of the per-frame squared error, the rim measured up to
 #: 20% darker than its own surface)
 SILHOUETTE_MARGIN_PX = 2.5
+
+
+def frame_validity(path: Path, mask: np.ndarray) -> np.ndarray:
+    """(P,) bool over the ``mask`` pixels: the frame's validity mask (``processed/<group>-valid.png``
+    of an imported set, 255 where the pixel is neither clipped nor near black)."""
+    import cv2
+
+    valid = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if valid is None or valid.shape != mask.shape:
+        got = "unreadable" if valid is None else f"{valid.shape[1]}x{valid.shape[0]}"
+        raise InputError(
+            f"{path}: frame validity mask is {got}; expected a {mask.shape[1]}x{mask.shape[0]} "
+            "8-bit image"
+        )
+    return valid[mask] > 127
 
 
 def fit_mask(object_mask: np.ndarray, margin_px: float | None = None) -> np.ndarray:
@@ -319,6 +337,7 @@ def frames_from_session(args: argparse.Namespace) -> FrameInput:
         except ValueError as exc:
             raise InputError(f"{index_path}: not valid JSON ({exc})") from exc
         session.check_inputs(str(g.get("file", "")) for g in groups.values())
+        session.check_inputs(str(g["valid"]) for g in groups.values() if g.get("valid"))
     spaces = sorted({str(g.get("space", "ACEScg")) for g in groups.values()})
     if len(spaces) != 1 or spaces[0] == "camera":
         raise InputError(
@@ -390,7 +409,7 @@ def frames_from_session(args: argparse.Namespace) -> FrameInput:
             skip(f"light pattern {pattern!r} without calibrated positions")
             continue
         entries.append({"file": g["file"], "angle": angle, "kind": "leds", "leds": idx,
-                        "exposures_s": g.get("exposures_s")})  # fmt: skip
+                        "exposures_s": g.get("exposures_s"), "valid": g.get("valid")})  # fmt: skip
     if not entries:
         why = "; ".join(f"{n} x {w}" for w, n in skipped.items()) or "no groups"
         raise InputError(f"session {args.session!r}: no usable frame ({why})")
@@ -678,6 +697,7 @@ __all__ = [
     "SubsampledFrames",
     "add_arguments",
     "fit_frames_and_save",
+    "frame_validity",
     "frames_from_session",
     "frames_from_video",
     "install",
