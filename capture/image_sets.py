@@ -215,6 +215,7 @@ def read_diligent(root: str | Path) -> ImageSet:
     to_world = _camera_to_world(side.get("camera"))
     mpath = _need(root / "mask.png", "the object mask")
     mask = read_mask(mpath)
+    _same_size(files[0], mask, mpath)
     inputs = [root / "filenames.txt", dpath, ipath, mpath, *files]
     normals = None
     npath = root / "Normal_gt.mat"
@@ -230,13 +231,24 @@ def read_diligent(root: str | Path) -> ImageSet:
     )  # fmt: skip
 
 
+def _same_size(path: Path, mask: np.ndarray, mask_path: Path) -> None:
+    shape = read_image(path).shape
+    if shape != mask.shape:
+        raise InputError(
+            f"{path}: image is {shape[1]}x{shape[0]} px, the mask {mask_path.name} "
+            f"{mask.shape[1]}x{mask.shape[0]}; every image must have the mask's size"
+        )
+
+
 def read_plain(
     root: str | Path, *, lights_file: str | Path | None = None, light_frame: str = "diligent"
 ) -> ImageSet:
     """A plain folder (see the module docstring)."""
     root = Path(root)
     if light_frame not in LIGHT_FRAMES:
-        raise ConfigError(f"light frame {light_frame!r} is unknown; valid: {', '.join(LIGHT_FRAMES)}")
+        raise ConfigError(
+            f"light frame {light_frame!r} is unknown; valid: {', '.join(LIGHT_FRAMES)}"
+        )
     lpath = _need(Path(lights_file) if lights_file else root / "lights.txt", "the lights file")
     masks = sorted(p for p in root.glob("mask.*") if p.suffix.lower() in IMAGE_SUFFIXES)
     if not masks:
@@ -264,6 +276,7 @@ def read_plain(
     d = v[:, :3] if light_frame == "diligent" else v[:, :3] @ FLIP_YZ
     intensity = v[:, 3:] if v.shape[1] > 3 else np.ones((len(v), 1))
     mask = read_mask(masks[0])
+    _same_size(files[0], mask, masks[0])
     inputs = [lpath, masks[0], *files]
     normals = None
     if (root / "normals.exr").is_file():
@@ -456,6 +469,7 @@ def import_image_set(
             raise InputError(
                 f"{path}: image is {img.shape[1]}x{img.shape[0]} px, the mask "
                 f"{s.mask.shape[1]}x{s.mask.shape[0]}; every image must have the mask's size"
+                f" (as {Path(s.files[0]).name} has)"
             )
         first = first or img
         if img.bits != first.bits:
@@ -487,7 +501,9 @@ def import_image_set(
     }
     info = {"plan_name": "import", "state": "complete", "planned_frames": n, "import": provenance}
     try:
-        session = open_session(staging_root, name, create=True, info=info, purpose="rig session import")
+        session = open_session(
+            staging_root, name, create=True, info=info, purpose="rig session import"
+        )
         with session:
             totals = _write_session(session, s, choice.response, space, progress)
             normals_how = _write_calibration(session, s, choice.response, space)
@@ -644,7 +660,9 @@ def export_diligent(session_root: str | Path, out: str | Path, *, image_format: 
         raise InputError(f"{out}: exists already; export into a new folder")
     index_path = _need(root / "processed" / "index.json", "run `rig process` first")
     groups = json.loads(index_path.read_text("utf-8")).get("groups", {})
-    lights, _ = read_lights(_need(root / "calibration" / "lights.json", "run `rig calibrate lights`"))
+    lights, _ = read_lights(
+        _need(root / "calibration" / "lights.json", "run `rig calibrate lights`")
+    )
     normals = np.asarray(read_exr(_need(root / "calibration" / "normals.exr",
                                         "run `rig calibrate normals`")), float)  # fmt: skip
     camera = None
@@ -699,7 +717,8 @@ def export_diligent(session_root: str | Path, out: str | Path, *, image_format: 
                 import cv2
 
                 names.append(f"{j:03d}.png")
-                code = np.rint(np.clip(im / peak, 0.0, 1.0) * 65535).astype(np.uint16)
+                code = np.rint(np.clip(np.asarray(im, float) / peak, 0.0, 1.0) * 65535)
+                code = code.astype(np.uint16)
                 cv2.imwrite(str(tmp / names[-1]), code[..., ::-1])
         scale = 1.0 if image_format == "exr" else peak
         dirs = np.asarray(lights.directions, float)[[k for _, k, _ in chosen]] @ to_cam.T

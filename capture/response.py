@@ -108,7 +108,9 @@ class Response:
         kind = doc.get("kind")
         if kind == "table":
             table = np.asarray(doc.get("table"), float)
-            return cls("table", table=check_table(table, "response table"), source=doc.get("source", ""))
+            return cls(
+                "table", table=check_table(table, "response table"), source=doc.get("source", "")
+            )
         return parse_response(doc.get("name", kind))
 
 

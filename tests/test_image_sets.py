@@ -58,7 +58,9 @@ def _write_png_set(folder, images, nm, response, *, lights_lines, srgb_chunk=Fal
         if srgb_chunk:
             _add_png_chunk(path, b"sRGB", b"\x00")
     cv2.imwrite(str(folder / "mask.png"), (np.linalg.norm(nm, axis=2) > 0.5).astype(np.uint8) * 255)
-    (folder / "lights.txt").write_text("# x y z intensity\n" + "".join(f"{l}\n" for l in lights_lines))
+    (folder / "lights.txt").write_text(
+        "# x y z intensity\n" + "".join(f"{l}\n" for l in lights_lines)
+    )
 
 
 def _add_png_chunk(path, kind, body):
@@ -109,7 +111,9 @@ def test_debevec_recovers_a_known_response_from_a_bracket():
     back = Response.from_dict(json.loads(json.dumps(r.to_dict())))
     np.testing.assert_array_equal(back.table, r.table)
     codes = np.arange(256)[:, None].repeat(3, axis=1) / 255.0
-    np.testing.assert_allclose(back.to_code(back.to_linear(codes))[30:231], codes[30:231], atol=1e-9)
+    np.testing.assert_allclose(
+        back.to_code(back.to_linear(codes))[30:231], codes[30:231], atol=1e-9
+    )
     with pytest.raises(InputError, match="8-bit RGB images only"):
         recover_response([b.astype(np.uint16) for b in bracket], times, "debevec")
     with pytest.raises(InputError, match="must be > 0 and differ"):
@@ -131,7 +135,10 @@ def test_png_and_exif_metadata_say_srgb(tmp_path):
     img = np.full((4, 4, 3), 100, np.uint8)
     cv2.imwrite(str(tmp_path / "plain.png"), img)
     assert metadata_encoding(tmp_path / "plain.png") is None
-    for kind, body, want in ((b"sRGB", b"\x00", "srgb"), (b"gAMA", struct.pack(">I", 45455), "gamma:2.2")):
+    for kind, body, want in (
+        (b"sRGB", b"\x00", "srgb"),
+        (b"gAMA", struct.pack(">I", 45455), "gamma:2.2"),
+    ):
         path = tmp_path / f"{kind.decode()}.png"
         cv2.imwrite(str(path), img)
         _add_png_chunk(path, kind, body)
@@ -157,3 +164,359 @@ def test_lambertian_data_test_tells_encoded_from_linear():
         assert check.best in want, check.scores
         other = "linear" if enc == "srgb" else "srgb"
         assert check.worse_than_best(other) > 1.5, check.scores
+
+
+# ------------------------------------------------------------------- a simulated session
+N_LEDS = 12
+RADIUS_M = 0.045
+
+
+@pytest.fixture(scope="module")
+def sim_session(tmp_path_factory):
+    """A processed, calibrated session of the simulated kind, written through the session store
+    (journal, manifest): a glossy Cook-Torrance sphere (48 px) rendered under 12 LEDs on a 1 m
+    dome in the near field (calibrated positions, points.exr: each pixel its own direction and
+    1/r^2), a perspective camera (camera.json, per-pixel views), plus a two-LED frame and an
+    environment frame that DiLiGenT cannot hold."""
+    from calibrate import LightCalibration
+    from calibrate.camera import CameraModel
+    from calibrate.io import camera_doc, lights_doc, write_json
+    from capture.session import open_session
+    from capture.video import _pixel_views
+    from reconstruct.brdf import make_brdf
+    from reconstruct.envmap import NearLights
+    from reconstruct.render import render
+
+    root = tmp_path_factory.mktemp("sim")
+    dirs = _dome(N_LEDS, seed=5)
+    positions = 1.0 * dirs
+    irr = np.tile([[2.0, 1.7, 1.4]], (N_LEDS, 1)) * np.linspace(0.8, 1.2, N_LEDS)[:, None]
+    nm = render_sphere_normals(SIZE)
+    mask = np.linalg.norm(nm, axis=2) > 0.5
+    points = np.where(mask[..., None], RADIUS_M * nm, 0.0)
+    f = 0.09 / SIZE
+    camera = CameraModel([[1 / f, 0, SIZE / 2 - 0.5], [0, 1 / f, SIZE / 2 - 0.5], [0, 0, 1]],
+                         np.zeros(5), (SIZE, SIZE), np.diag([1.0, -1.0, -1.0]), [0, 0, 1.0])  # fmt: skip
+    views = _pixel_views(camera, mask)
+    brdf = make_brdf("cook_torrance", diffuse=(0.35, 0.25, 0.15), specular=0.3, roughness=0.25)
+    with open_session(root, "sim", create=True) as s:
+        calib, proc = s.path / "calibration", s.path / "processed"
+        proc.mkdir()
+        write_json(calib / "camera.json", camera_doc(camera, pose_source="assumed"))
+        s.record_file("calibration/camera.json")
+        cal = LightCalibration(dirs, positions, dirs, irr, np.zeros(3), np.ones(N_LEDS, bool),
+                               np.zeros((N_LEDS, 2)), None)  # fmt: skip
+        write_json(calib / "lights.json", lights_doc(cal))
+        s.record_file("calibration/lights.json")
+        write_exr(calib / "normals.exr", nm.astype(np.float32))
+        write_exr(calib / "points.exr", points.astype(np.float32))
+        s.record_file("calibration/normals.exr")
+        s.record_file("calibration/points.exr")
+        groups = {}
+
+        def frame(name, leds, **extra):
+            img = np.zeros(nm.shape)
+            img[mask] = render(brdf, nm[mask], NearLights(positions[leds], irr[leds], np.zeros(3)),
+                               views, points=points[mask])  # fmt: skip
+            write_exr(proc / f"{name}.exr", img.astype(np.float32))
+            s.record_file(f"processed/{name}.exr")
+            groups[name] = {"file": f"processed/{name}.exr", "angle_deg": 0.0, "board_view": None,
+                            "environment": False, "space": "ACEScg", **extra}  # fmt: skip
+
+        for k in range(N_LEDS):
+            frame(f"lights-a0-led{k:02d}", [k], lights=f"led:{k}")
+        frame("lights-a0-leds0_1", [0, 1], lights="leds:0,1")
+        frame("env-a0", [2], lights="environment", environment=True)
+        s.commit_file("processed/index.json", json.dumps({"groups": groups}).encode())
+    return root
+
+
+def _fit(sessions, name, *, distant=False):
+    """The multi-frame fit `rig reconstruct --session` runs (PARAMS), optionally with the
+    session's LEDs taken as distant lights (what a DiLiGenT set holds)."""
+    from reconstruct.bases import make_basis
+    from reconstruct.multiframe import fit_frames
+    from rig.commands.reconstruct_sources import frames_from_session
+
+    args = Namespace(session=name, sessions_dir=str(sessions), pixels=600, seed=0, env_height=None)
+    inp = frames_from_session(args)
+    if distant:  # the frames and lighting a DiLiGenT set can hold: single LEDs, distant
+        inp.frames.lights["positions"] = None
+        inp.frames.entries = [e for e in inp.frames.entries if len(e["leds"]) == 1]
+    basis = make_basis("halfdiff", n_theta_h=6, n_theta_d=2, n_phi_d=1)
+    return fit_frames(inp.frames, basis, lam="1e-6max", mode="stacked").brdf, inp
+
+
+def test_diligent_round_trip_fits_the_same_brdf(sim_session, tmp_path, capsys):
+    """Session -> `rig session export --format diligent` (float EXR) -> `rig session import`
+    fits the same BRDF to 1e-6. DiLiGenT holds distant lights only, so the reference is the
+    same frames of the original session fitted with the same distant lighting (each LED's
+    direction and irradiance at the object centre): the LED positions (near field), the two-LED
+    frame and the environment frame are not round-tripped and the export says so. What is
+    round-tripped exactly: the images (bit for bit), directions and per-channel intensities
+    (17 digits), the normals and mask, the camera (rig-export.json) and the colour space."""
+    out = tmp_path / "dil"
+    assert main(["session", "export", "--session", "sim", "--sessions-dir", str(sim_session),
+                 "--format", "diligent", "--out", str(out)]) == 0  # fmt: skip
+    cap = capsys.readouterr()
+    assert "exported 12 frames" in cap.out and "1 x light pattern 'leds:0,1'" in cap.out
+    assert "1 x environment lighting" in cap.out and "near field" in cap.err
+    names = (out / "filenames.txt").read_text().split()
+    assert names == [f"{k:03d}.exr" for k in range(1, 13)]
+    np.testing.assert_array_equal(
+        read_exr(out / "001.exr"), read_exr(sim_session / "sim/processed/lights-a0-led00.exr")
+    )
+    back = tmp_path / "sessions"
+    assert main(["session", "import", str(out), "--session", "back", "--sessions-dir", str(back),
+                 "--no-progress"]) == 0  # fmt: skip
+    assert "diligent layout" in capsys.readouterr().out
+    info = json.loads((back / "back/session.json").read_text())["import"]
+    assert info["layout"] == "diligent" and info["response"]["name"] == "linear"
+    assert set(info["files"]) >= {"filenames.txt", "light_directions.txt", "mask.png", "001.exr"}
+    from capture.session import sha256_file
+
+    assert info["files"]["light_intensities.txt"] == sha256_file(out / "light_intensities.txt")
+    ref, ref_inp = _fit(sim_session, "sim", distant=True)
+    got, got_inp = _fit(back, "back")
+    assert got_inp.colour_space == ref_inp.colour_space == "ACEScg"
+    assert got_inp.description["perspective"] and not got_inp.description["near_field_leds"]
+    assert len(got_inp.frames) == len(ref_inp.frames) == N_LEDS
+    assert got_inp.frames.entries[0]["valid"] is None  # float EXR: nothing clipped
+    scale = np.abs(ref.coefficients).max()
+    np.testing.assert_allclose(got.coefficients, ref.coefficients, rtol=0, atol=1e-6 * scale)
+    # and the near-field fit of the original is another fit: that part is not round-tripped
+    near, _ = _fit(sim_session, "sim")
+    assert np.abs(near.coefficients - ref.coefficients).max() > 1e-3 * scale
+
+
+def test_png16_export_is_quantised_to_a_65535th_of_the_peak(sim_session, tmp_path):
+    out = tmp_path / "dil16"
+    assert main(["session", "export", "--session", "sim", "--sessions-dir", str(sim_session),
+                 "--out", str(out), "--images", "png16"]) == 0  # fmt: skip
+    side = json.loads((out / "rig-export.json").read_text())
+    peak = side["peak"]
+    code = cv2.imread(str(out / "001.png"), cv2.IMREAD_UNCHANGED)
+    assert code.dtype == np.uint16 and code.max() <= 65535
+    ref = read_exr(sim_session / "sim/processed/lights-a0-led00.exr").astype(float)
+    assert np.abs(code[..., ::-1] / 65535 * peak - ref).max() <= 0.5 * peak / 65535 * (1 + 1e-6)
+    intens = np.loadtxt(out / "light_intensities.txt")
+    from calibrate.io import read_lights
+
+    cal, _ = read_lights(sim_session / "sim/calibration/lights.json")
+    np.testing.assert_allclose(intens * peak, cal.irradiance, rtol=1e-15)
+    sessions = tmp_path / "s"
+    assert main(["session", "import", str(out), "--session", "b16", "--sessions-dir",
+                 str(sessions), "--no-progress"]) == 0  # fmt: skip
+    entry = json.loads((sessions / "b16/processed/index.json").read_text())["groups"]
+    assert entry["import-a0-led000"]["response"] == "linear"  # 16 bit, no tag: DiLiGenT's way
+
+
+# -------------------------------------------------------------------------- plain layout
+def _plain_set(folder, *, response="srgb", intensity_form="rgb", saturate=False, **kw):
+    d = _dome(12, seed=2)
+    intens = np.tile([[2.0, 1.8, 1.6]], (12, 1)) * np.linspace(0.7, 1.3, 12)[:, None]
+    if intensity_form == "one":
+        intens = intens[:, :1].repeat(3, axis=1)
+    images, nm = _lambert_set(d, intens * (4.0 if saturate else 1.0))
+    tail = {"rgb": lambda i: " ".join(f"{v:.17g}" for v in i), "one": lambda i: f"{i[0]:.17g}",
+            "none": lambda i: ""}[intensity_form]  # fmt: skip
+    lines = [
+        " ".join(f"{v:.17g}" for v in dk) + " " + tail(ik) for dk, ik in zip(d, intens, strict=True)
+    ]
+    _write_png_set(folder, images, nm, parse_response(response), lights_lines=lines, **kw)
+    return d, intens, images, nm
+
+
+def test_plain_layout_with_a_lights_file_and_intensities(tmp_path, capsys):
+    """Images in name order, lights.txt with 'x y z R G B' or 'x y z I' per line: the session's
+    lights are those directions and intensities, its frames the sRGB-decoded codes, and the fit
+    recovers the sphere's albedo."""
+    for form in ("rgb", "one"):
+        d, intens, _, _ = _plain_set(tmp_path / form, intensity_form=form)
+        assert main(["session", "import", str(tmp_path / form), "--session", form,
+                     "--sessions-dir", str(tmp_path / "S"), "--response", "srgb",
+                     "--no-progress"]) == 0  # fmt: skip
+        doc = json.loads((tmp_path / "S" / form / "calibration/lights.json").read_text())
+        np.testing.assert_allclose(doc["lights"]["directions"], d, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(doc["lights"]["irradiance"], intens, rtol=1e-15)
+        assert doc["lights"]["positions_m"] is None  # distant lights
+    capsys.readouterr()
+    frame = read_exr(tmp_path / "S/rgb/processed/import-a0-led003.exr")
+    code = cv2.imread(str(tmp_path / "rgb/img03.png"))[..., ::-1] / 255.0
+    np.testing.assert_array_equal(frame, parse_response("srgb").to_linear(code).astype(np.float32))
+    assert main(["reconstruct", "--session", "rgb", "--sessions-dir", str(tmp_path / "S"),
+                 *PARAMS]) == 0  # fmt: skip
+    from reconstruct.brdffile import load_brdf
+
+    fitted = load_brdf(tmp_path / "S/rgb/reconstruct/brdf.npz")
+    wi = np.array([[0.3, 0.2, np.sqrt(1 - 0.13)]])
+    rho = fitted.eval(wi, np.array([[0.0, 0.0, 1.0]]))
+    # 8-bit quantisation and photometric-stereo normals at import: within 3% of albedo / pi
+    np.testing.assert_allclose(np.ravel(rho) * np.pi, [0.6, 0.5, 0.4], rtol=0.03)
+
+
+def _import(folder, sessions, name, *extra):
+    return main(["session", "import", str(folder), "--session", name, "--sessions-dir",
+                 str(sessions), "--no-progress", *extra])  # fmt: skip
+
+
+def test_an_srgb_set_imported_as_linear_is_warned_about(tmp_path, capsys):
+    """The data test flags sRGB-encoded 8-bit images declared linear (no tag in the files); the
+    file's sRGB chunk is reported as well; a linear set declared linear gets no warning, and
+    ``auto`` picks each set's own response."""
+    _plain_set(tmp_path / "enc")
+    _plain_set(tmp_path / "lin", response="linear")
+    _plain_set(tmp_path / "tag", srgb_chunk=True)
+    sessions = tmp_path / "S"
+    assert _import(tmp_path / "enc", sessions, "enc", "--response", "linear") == 0
+    err = capsys.readouterr().err
+    assert "warning: response linear: the images fit a Lambertian model" in err
+    assert "import with --response srgb" in err or "import with --response gamma:2.2" in err
+    assert _import(tmp_path / "lin", sessions, "lin", "--response", "linear") == 0
+    assert "warning" not in capsys.readouterr().err
+    assert _import(tmp_path / "tag", sessions, "tag", "--response", "linear") == 0
+    assert "img00.png says it is encoded (srgb)" in capsys.readouterr().err
+    for name, want in (("enc", "srgb"), ("lin", "linear")):
+        assert _import(tmp_path / name, sessions, f"{name}-auto") == 0
+        info = json.loads((sessions / f"{name}-auto/session.json").read_text())["import"]
+        assert info["response"]["name"] == want and "data test" in info["response_how"]
+        assert not info["warnings"]
+    assert "response srgb (the file says srgb)" in (
+        capsys.readouterr().out if _import(tmp_path / "tag", sessions, "tag-auto") == 0 else ""
+    )
+
+
+def test_clipped_and_near_black_pixels_are_masked_and_left_out_of_the_fit(tmp_path, capsys):
+    """A set lit 4x too brightly clips in 8 bits: each frame's mask (processed/*-valid.png)
+    marks its clipped and near-black pixels, and the frames the fit reads hold none of them."""
+    from rig.commands.reconstruct_sources import frames_from_session
+
+    _plain_set(tmp_path / "hot", saturate=True)
+    assert _import(tmp_path / "hot", tmp_path / "S", "hot", "--response", "srgb") == 0
+    root = tmp_path / "S/hot"
+    groups = json.loads((root / "processed/index.json").read_text())["groups"]
+    code = cv2.imread(str(tmp_path / "hot/img05.png"))[..., ::-1] / 255.0
+    clipped, black = pixel_validity(code, 8)
+    valid = cv2.imread(str(root / groups["import-a0-led005"]["valid"]), cv2.IMREAD_GRAYSCALE)
+    np.testing.assert_array_equal(valid == 255, ~(clipped | black))
+    mask = cv2.imread(str(tmp_path / "hot/mask.png"), cv2.IMREAD_GRAYSCALE) > 127
+    assert groups["import-a0-led005"]["clipped_pixels"] == int((clipped & mask).sum()) > 50
+    assert sum(g["near_black_pixels"] for g in groups.values()) > 0
+    args = Namespace(session="hot", sessions_dir=str(tmp_path / "S"), pixels=None, seed=0,
+                     env_height=None)  # fmt: skip
+    inp = frames_from_session(args)
+    frame = inp.frames.load(5)
+    top = parse_response("srgb").to_linear(np.array([CLIP_FRACTION]))[0]
+    assert frame.pixels.max() < top  # no clipped value reaches the fit
+    assert frame.n_pixels == int((~(clipped | black))[_fit_mask(root)].sum())
+    assert "2 x" not in capsys.readouterr().err
+
+
+def _fit_mask(root):
+    from rig.commands.reconstruct_sources import fit_mask
+
+    return fit_mask(np.linalg.norm(read_exr(root / "calibration/normals.exr"), axis=2) >= 0.5)
+
+
+@pytest.fixture(scope="module")
+def diligent_set(sim_session, tmp_path_factory):
+    out = tmp_path_factory.mktemp("dil") / "set"
+    assert main(["session", "export", "--session", "sim", "--sessions-dir", str(sim_session),
+                 "--out", str(out), "--images", "png16"]) == 0  # fmt: skip
+    return out
+
+
+def _damaged(diligent_set, tmp_path, damage):
+    import shutil
+
+    folder = tmp_path / "bad"
+    shutil.copytree(diligent_set, folder)
+    damage(folder)
+    return folder
+
+
+def _drop_line(name, k=0):
+    def damage(folder):
+        lines = (folder / name).read_text().splitlines(keepends=True)
+        (folder / name).write_text("".join(lines[:k] + lines[k + 1 :]))
+
+    return damage
+
+
+def _scale_line(folder):
+    lines = (folder / "light_directions.txt").read_text().splitlines()
+    lines[3] = " ".join(str(1.1 * float(v)) for v in lines[3].split())
+    (folder / "light_directions.txt").write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize(
+    ("damage", "message"),
+    [
+        (
+            lambda f: (f / "light_intensities.txt").unlink(),
+            r"light_intensities.txt: missing \(one R G B intensity per image\)",
+        ),
+        (lambda f: (f / "005.png").unlink(), r"005.png: missing \(listed in filenames.txt\)"),
+        (
+            _drop_line("light_directions.txt"),
+            r"light_directions.txt: 11 lines for the 12 images of filenames.txt",
+        ),
+        (
+            lambda f: cv2.imwrite(str(f / "mask.png"), np.zeros((10, 12), np.uint8)),
+            r"001.png: image is 48x48 px, the mask mask.png 12x10; every image must have the mask's size",
+        ),
+        (_scale_line, r"line 4: light direction .* has length 1\.1; expected a unit vector"),
+        (
+            lambda f: (f / "light_intensities.txt").write_text("1 2\n" * 12),
+            r"line 1 has 2 values; expected 1 or 3",
+        ),
+        (
+            lambda f: cv2.imwrite(str(f / "003.png"), np.zeros((48, 48, 3), np.uint8)),
+            r"003.png: 8-bit, 001.png 16-bit; one bit depth per set",
+        ),
+        (lambda f: (f / "007.png").write_bytes(b"not a png"), r"007.png: OpenCV cannot decode it"),
+    ],
+    ids=[
+        "missing-file",
+        "missing-image",
+        "count",
+        "mask-size",
+        "non-unit",
+        "columns",
+        "bits",
+        "undecodable",
+    ],
+)
+def test_bad_input_gets_one_clear_error_and_nothing_is_written(
+    diligent_set, tmp_path, capsys, damage, message
+):
+    import re
+
+    folder = _damaged(diligent_set, tmp_path, damage)
+    sessions = tmp_path / "S"
+    assert _import(folder, sessions, "x") == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.search(message, err[0]), err
+    assert not sessions.exists() or not any(sessions.iterdir())
+
+
+def test_a_failure_while_writing_leaves_no_session(diligent_set, tmp_path, monkeypatch, capsys):
+    import capture.exr
+
+    real, calls = capture.exr.write_exr, []
+
+    def failing(*a, **k):
+        calls.append(1)
+        if len(calls) == 4:
+            raise OSError(28, "No space left on device")
+        return real(*a, **k)
+
+    monkeypatch.setattr(capture.exr, "write_exr", failing)
+    sessions = tmp_path / "S"
+    with pytest.raises(OSError, match="No space"):
+        _import(diligent_set, sessions, "x")
+    assert len(calls) == 4 and not any(sessions.iterdir())
+    monkeypatch.undo()
+    assert _import(diligent_set, sessions, "x") == 0  # the same import then goes through
+    assert _import(diligent_set, sessions, "x") == 1
+    assert "exists already" in capsys.readouterr().err

@@ -32,7 +32,9 @@ def add_session_actions(ss: argparse._SubParsersAction) -> None:
                         "linear, srgb, gamma:G, debevec:DIR or robertson:DIR (an exposure bracket: "
                         "8-bit images and exposures.txt with 'file seconds' lines)")  # fmt: skip
     q.add_argument("--space", help="linear RGB space of the images (default: linear-sRGB)")
-    q.add_argument("--lights", metavar="FILE", help="plain layout: the lights file (default DIR/lights.txt)")
+    q.add_argument(
+        "--lights", metavar="FILE", help="plain layout: the lights file (default DIR/lights.txt)"
+    )
     q.add_argument("--light-frame", default="diligent", choices=LIGHT_FRAMES,
                    help="plain layout: frame of the directions (diligent: x right, y up, z toward "
                         "the camera; opencv: x right, y down, z away)")  # fmt: skip
