@@ -360,6 +360,14 @@ def _bracket_response(spec: str) -> Response:
     return recover_response(images, times, method)
 
 
+def response_from_spec(spec: str) -> Response:
+    """``linear``, ``srgb``, ``gamma:G``, or ``debevec:DIR`` / ``robertson:DIR`` (recovered from
+    the bracket in DIR: 8-bit images and exposures.txt with 'file seconds' lines)."""
+    if str(spec).startswith(("debevec:", "robertson:")):
+        return _bracket_response(spec)
+    return parse_response(spec)
+
+
 def choose_response(spec: str, sample: CodeImage, codes, lights, valid) -> ResponseChoice:
     """The response of ``spec`` (``auto``, ``linear``, ``srgb``, ``gamma:G``, ``debevec:DIR``,
     ``robertson:DIR``), checked against the file's metadata and the Lambertian data test on
@@ -372,7 +380,7 @@ def choose_response(spec: str, sample: CodeImage, codes, lights, valid) -> Respo
         except InputError:
             check = None
     if spec.startswith(("debevec:", "robertson:")):
-        choice = ResponseChoice(_bracket_response(spec), f"recovered from {spec}", meta)
+        choice = ResponseChoice(response_from_spec(spec), f"recovered from {spec}", meta)
     elif spec == "auto":
         if sample.bits is None:
             choice = ResponseChoice(Response("linear"), "float EXR images are linear", meta)
@@ -759,4 +767,5 @@ __all__ = [
     "read_diligent",
     "read_image_set",
     "read_plain",
+    "response_from_spec",
 ]

@@ -8,11 +8,16 @@ Two encodings are understood:
     in the container metadata (``RIG_PEAK``, with ``RIG_ENCODING=linear16``). Round trips
     exactly to 16-bit quantisation, so a chrome-ball probe keeps its highlights.
 ``srgb8``
-    Any other video (H.264, MPEG-4, ...): decoded to 8-bit RGB and linearised with the sRGB
-    transfer function (colour-science's ``cctf_decoding``), scaled to [0, 1]. Clipped
-    highlights stay clipped: such a video gives only approximate lighting from a probe.
+    Any other video (H.264, MPEG-4, ...): decoded to 8-bit RGB and linearised by a camera
+    response (`capture.response`, the one image sets use: ``srgb`` unless another is given,
+    e.g. ``gamma:2.2`` or a curve recovered from brackets), scaled to [0, 1]. Clipped
+    highlights stay clipped: such a video gives only approximate lighting from a probe, and
+    the fit leaves out the object's clipped and near-black pixels of each frame
+    (`capture.response.pixel_validity`).
 
-A frame sequence is a directory (or list) of linear OpenEXR files, read in name order.
+A frame sequence is a directory (or list) of linear OpenEXR files, or of 8/16-bit images (the
+PNG frames a ``video:INDEX`` webcam capture writes; linearised by the response, ``srgb`` for
+8 bits and ``linear`` for 16 by default), read in name order.
 Decoding goes through PyAV (``av``), the only module of rig that imports it.
 
 For multi-frame fits (`probe_video`), a video of a static object with a chrome ball in view is
@@ -37,6 +42,7 @@ from rig.errors import ConfigError, InputError
 
 ENCODINGS = ("linear16", "srgb8")
 VIDEO_SUFFIXES = (".mkv", ".mp4", ".mov", ".avi", ".webm", ".m4v")
+_CODE_SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".tga")  # 8/16-bit image frames
 
 
 @dataclass(frozen=True)
@@ -55,11 +61,14 @@ class VideoInfo:
 
 @dataclass(frozen=True, eq=False)
 class VideoFrame:
-    """One decoded frame: its index in the file, its time in s and linear RGB (H, W, 3) float32."""
+    """One decoded frame: its index in the file, its time in s, linear RGB (H, W, 3) float32,
+    and the bit depth of its code values (8 or 16; None for linear sources: nothing clips)."""
 
     index: int
     time_s: float
     image: np.ndarray
+    bits: int | None = None
+    response: object = None  # the capture.response.Response that linearised it
 
 
 def _open(path: Path):
@@ -110,9 +119,11 @@ def read_video(
     step: int = 1,
     start: int = 0,
     stop: int | None = None,
+    response=None,
 ) -> Iterator[VideoFrame]:
-    """Decode frames start, start + step, ... (< stop) of a video as linear float32 RGB."""
-    import colour
+    """Decode frames start, start + step, ... (< stop) of a video as linear float32 RGB;
+    ``response`` (a `capture.response.Response`, default sRGB) linearises ``srgb8`` videos."""
+    from capture.response import Response
 
     path = Path(path)
     if step < 1 or start < 0 or (stop is not None and stop < start):
@@ -133,13 +144,12 @@ def read_video(
             if info.encoding == "linear16":
                 code = frame.to_ndarray(format="rgb48le")
                 image = code.astype(np.float32) * np.float32(info.peak / 65535.0)
+                yield VideoFrame(i, t, image)
             else:
+                resp = response or Response("srgb")
                 code = frame.to_ndarray(format="rgb24")
-                image = np.asarray(
-                    colour.cctf_decoding(code.astype(np.float64) / 255.0, function="sRGB"),
-                    dtype=np.float32,
-                )
-            yield VideoFrame(i, t, image)
+                image = resp.to_linear(code.astype(np.float64) / 255.0).astype(np.float32)
+                yield VideoFrame(i, t, image, 8, resp)
 
 
 def write_video(
@@ -291,8 +301,10 @@ class VideoFrames:
     pixels, the normals, views and the lighting read from the ball. Picklable and cheap: it
     carries paths, the masked normals and the small per-frame environments, not the pixels."""
 
-    def __init__(self, source, indices, environments, normals, mask, views, *, step=1):
+    def __init__(self, source, indices, environments, normals, mask, views, *, step=1,
+                 response=None):  # fmt: skip
         self.source = source
+        self.response = response
         self.indices = [int(i) for i in indices]
         self.environments = [np.asarray(e, dtype=np.float32) for e in environments]
         self.normals = np.asarray(normals, dtype=float)
@@ -302,27 +314,28 @@ class VideoFrames:
         self._reader = None
         self._pos = -1
         self._current = None
+        self._frame = None
 
     def __len__(self) -> int:
         return len(self.indices)
 
     def __getstate__(self):
         state = dict(self.__dict__)
-        state.update(_reader=None, _pos=-1, _current=None)
+        state.update(_reader=None, _pos=-1, _current=None, _frame=None)
         return state
 
     def image(self, i: int) -> np.ndarray:
         """The linear image (H, W, 3) of chosen frame i."""
         target = self.indices[i]
         if self._reader is None or self._pos > target:
-            self._reader = iter(read_frames(self.source))
+            self._reader = iter(read_frames(self.source, response=self.response))
             self._pos, self._current = -1, None
         while self._pos < target:
             try:
                 f = next(self._reader)
             except StopIteration:
                 raise InputError(f"{self.source}: frame {target} is past the end") from None
-            self._pos, self._current = f.index, f.image
+            self._pos, self._current, self._frame = f.index, f.image, f
         return self._current
 
     def load(self, i: int):
@@ -335,13 +348,22 @@ class VideoFrames:
                 f"{self.source}: frame {self.indices[i]} is {img.shape[1]}x{img.shape[0]}, the "
                 f"normal map {self.mask.shape[1]}x{self.mask.shape[0]}; they must match"
             )
-        return Frame(
+        frame = Frame(
             img[self.mask],
             self.normals,
             Environment(self.environments[i]),
             views=self.views,
             name=f"frame {self.indices[i]}",
         )
+        decoded = self._frame
+        if decoded.bits is None:
+            return frame
+        from capture.response import pixel_validity
+
+        # code values clipped or near black say nothing of the radiance: left out of the fit
+        code = decoded.response.to_code(img[self.mask])[:, None, :]  # (P, 1, 3)
+        clipped, black = pixel_validity(code, decoded.bits)
+        return frame.subset(~(clipped | black)[:, 0])
 
 
 def probe_video(
@@ -353,13 +375,15 @@ def probe_video(
     max_frames: int | None = None,
     min_novelty: float = 0.0,
     progress=None,
+    response=None,
 ) -> tuple[VideoFrames, dict]:
     """Frames of a video (or EXR sequence) for a multi-frame fit, with lighting from the ball.
 
     normal_map (H, W, 3) world normals of the object (length < 0.5 outside); every ``step``-th
     frame is probed; frames are then chosen greedily by the novelty of their lighting (at most
     ``max_frames``, each at least ``min_novelty`` novel). ``progress(done, None)`` per frame
-    read. Returns the lazy source and a JSON-able report (frames read, chosen, ball).
+    read. ``response``: linearises 8/16-bit sources (`read_frames`). Returns the lazy source and
+    a JSON-able report (frames read, chosen, ball, response).
     """
     from calibrate.probe import ProbeView, probe_to_environment
     from calibrate.sphere import find_sphere
@@ -373,7 +397,7 @@ def probe_video(
     normals = nm[mask] / length[mask][:, None]
     sphere = probe.sphere
     indices, envs, sigs = [], [], []
-    for n_read, frame in enumerate(read_frames(source, step=step), start=1):
+    for n_read, frame in enumerate(read_frames(source, step=step, response=response), start=1):
         if frame.image.shape[:2] != mask.shape:
             raise InputError(
                 f"{source}: frame {frame.index} is {frame.image.shape[1]}x{frame.image.shape[0]}"
@@ -407,6 +431,7 @@ def probe_video(
         normals,
         mask,
         views,
+        response=response,
     )
     report = {
         "frames_read": len(indices),
@@ -417,6 +442,7 @@ def probe_video(
         "ball_px": [float(v) for v in sphere.centre_px()] + [sphere.outline_radius_px()],
         "env_height": probe.env_height,
         "perspective": probe.camera is not None,
+        "response": None if frame.bits is None else frame.response.name,
     }
     return frames, report
 
@@ -433,7 +459,9 @@ def sequence_paths(source: str | Path | Sequence[str | Path]) -> list[Path]:
     if isinstance(source, str | Path):
         p = Path(source)
         if p.is_dir():
-            paths = sorted(p.glob("*.exr"))
+            paths = sorted(p.glob("*.exr")) or sorted(
+                q for q in p.iterdir() if q.suffix.lower() in _CODE_SUFFIXES
+            )
         elif any(ch in str(p) for ch in "*?["):
             paths = sorted(Path(p.anchor or ".").glob(str(p.relative_to(p.anchor or "."))))
         else:
@@ -441,31 +469,43 @@ def sequence_paths(source: str | Path | Sequence[str | Path]) -> list[Path]:
     else:
         paths = [Path(s) for s in source]
     if not paths:
-        raise InputError(f"{source}: no EXR frames found")
+        raise InputError(f"{source}: no EXR frames found (nor PNG, TIFF or JPEG frames)")
     return paths
 
 
 def read_sequence(
-    source: str | Path | Sequence[str | Path], *, step: int = 1, fps: float = 1.0
+    source: str | Path | Sequence[str | Path], *, step: int = 1, fps: float = 1.0, response=None
 ) -> Iterator[VideoFrame]:
-    """Frames of an EXR sequence (every ``step``-th), times index / fps."""
+    """Frames of an EXR (or 8/16-bit image) sequence (every ``step``-th), times index / fps;
+    ``response`` linearises integer images (default sRGB for 8 bits, linear for 16)."""
+    from capture.images import read_image
+    from capture.response import Response
+
     if step < 1:
         raise ConfigError(f"frame step {step} must be >= 1")
     for i, p in enumerate(sequence_paths(source)):
-        if i % step == 0:
-            img = read_exr(p)
-            if img.ndim != 3 or img.shape[2] != 3:
-                raise InputError(f"{p}: a video frame must be RGB, got shape {img.shape}")
-            yield VideoFrame(i, i / fps, img)
+        if i % step:
+            continue
+        if Path(p).suffix.lower() in _CODE_SUFFIXES:
+            code = read_image(p)
+            resp = response or Response("srgb" if code.bits == 8 else "linear")
+            image = resp.to_linear(code.code).astype(np.float32)
+            yield VideoFrame(i, i / fps, image, code.bits, resp)
+            continue
+        img = read_exr(p)
+        if img.ndim != 3 or img.shape[2] != 3:
+            raise InputError(f"{p}: a video frame must be RGB, got shape {img.shape}")
+        yield VideoFrame(i, i / fps, img)
 
 
 def read_frames(
-    source: str | Path | Sequence[str | Path], *, step: int = 1
+    source: str | Path | Sequence[str | Path], *, step: int = 1, response=None
 ) -> Iterator[VideoFrame]:
-    """A video file or an EXR frame sequence, as linear frames (every ``step``-th)."""
+    """A video file or a frame sequence, as linear frames (every ``step``-th); ``response``
+    linearises 8/16-bit code values (see `read_video`, `read_sequence`)."""
     if isinstance(source, str | Path) and Path(source).suffix.lower() in VIDEO_SUFFIXES:
-        return read_video(source, step=step)
-    return read_sequence(source, step=step)
+        return read_video(source, step=step, response=response)
+    return read_sequence(source, step=step, response=response)
 
 
 __all__ = [

@@ -92,47 +92,10 @@ def bench_video(tmp_path_factory):
     map leaves out a 3-pixel rim inside the silhouette, as a user's mask would: there the
     lens blur and partial coverage mix in the background, which is up to 15x brighter than the
     object when the key light is behind it (the edge pixels then read up to 3x too bright)."""
-    import tomllib
-    from importlib import resources
-    from types import SimpleNamespace
+    from sim.video import write_bench_clip  # what `rig sim video` writes
 
-    from scipy import ndimage
-
-    from calibrate.camera import CameraModel
-    from calibrate.io import camera_doc, write_json
-    from rig.config import load_config
-    from sim.camera import SimCamera
-    from sim.environments import make_environment
-    from sim.scene import parse_scene
-
-    out = tmp_path_factory.mktemp("bench_video")
-    data = tomllib.loads(resources.files("sim").joinpath("defaults/scene.toml").read_text())
-    cam = data["camera"]
-    for k in ("width", "height"):
-        cam[k] = int(cam[k] * 0.35)
-    for k in ("fx", "fy", "cx", "cy"):
-        cam[k] *= 0.35
-    scene = parse_scene(data, load_config(None).lightstage.led_positions)
-    state = SimpleNamespace(
-        angle_deg=0.0, levels=np.zeros(len(scene.led_positions)), environment_on=True,
-        board_view=None,
-    )  # fmt: skip
-    base = make_environment("studio", 64)
-    images, truth = [], None
-    for k in range(6):
-        camera = SimCamera(scene, state, environment=base.rotated_y(np.radians(60.0 * k)))
-        images.append(camera.radiance(state))
-        truth = truth or camera.ground_truth(state)
-    write_video(out / "v.mkv", images, fps=6, peak=1.2 * max(float(i.max()) for i in images))
-    mask = ndimage.binary_erosion(truth["masks"]["object"], iterations=3)
-    write_exr(out / "normals.exr", np.where(mask[..., None], truth["normals"], 0.0))
-    g = truth["camera"]
-    model = CameraModel(g["K"], g["dist"], (g["width"], g["height"]), g["R"], g["t"])
-    write_json(out / "camera.json", camera_doc(model, pose_source="assumed"))
-    ball = truth["chrome_ball"]
-    write_json(out / "probes.json", {"format": "rig-probes/1", "chrome_ball": {
-        "center_m": list(map(float, ball["center"])), "radius_m": float(ball["radius"])}})  # fmt: skip
-    return out, scene, truth
+    clip = write_bench_clip(tmp_path_factory.mktemp("bench_video"))
+    return clip.folder, clip.scene, clip.truth
 
 
 def _novel_errors(brdf_path, scene, truth):
@@ -162,7 +125,7 @@ def test_simulated_bench_video_is_fitted_end_to_end(bench_video, capsys):
     from rig.cli import main
 
     out, scene, truth = bench_video
-    common = ["reconstruct", "--video", str(out / "v.mkv"), "--normals", str(out / "normals.exr"),
+    common = ["reconstruct", "--video", str(out / "video.mkv"), "--normals", str(out / "normals.exr"),
               "--probe", str(out / "probes.json"), "--camera", str(out / "camera.json"),
               "--pixels", "2000", "--no-dask"]  # fmt: skip
     assert main([*common, "--out", str(out / "all.npz")]) == 0

@@ -87,6 +87,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--drop", type=float, default=0.0, help="probability a byte is dropped")
     s.add_argument("--seed", type=int, default=0, help="fault RNG seed")
     s.set_defaults(func=cmd_sim_serve)
+    from rig.commands.sim_video import add_sim_video
+
+    add_sim_video(ssub)  # rig sim video: a clip of the bench for rig reconstruct --video
 
 
 def _config(args: argparse.Namespace) -> BenchConfig:

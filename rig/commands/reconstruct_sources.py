@@ -115,6 +115,11 @@ def frames_from_video(args: argparse.Namespace) -> FrameInput:
             "calibration/probes.json"
         )
     spec = ProbeSpec(**probe, camera=camera, env_height=args.probe_env_height)
+    response = None
+    if getattr(args, "response", None):  # 8-bit videos and image frames (capture.response)
+        from capture.image_sets import response_from_spec
+
+        response = response_from_spec(args.response)
     bar = _bar("probe frames", "frame", None, args)
     try:
         frames, report = probe_video(
@@ -125,6 +130,7 @@ def frames_from_video(args: argparse.Namespace) -> FrameInput:
             max_frames=args.max_frames,
             min_novelty=args.novelty,
             progress=lambda done, total: bar.update(1),
+            response=response,
         )
     finally:
         bar.close()
@@ -617,6 +623,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--probe-env-height", type=int, default=DEFAULT_VIDEO_ENV_HEIGHT,
                    help=f"environment read per frame: height (default {DEFAULT_VIDEO_ENV_HEIGHT})")  # fmt: skip
     g.add_argument("--camera", help="camera.json (calibrated camera: perspective probe and views)")
+    g.add_argument("--response",
+                   help="camera response of an 8-bit video or image frames: srgb (default for "
+                        "8 bits), linear, gamma:G, debevec:DIR or robertson:DIR")  # fmt: skip
     g.add_argument("--step", type=_positive_int, default=1, help="use every STEP-th video frame")
     g.add_argument("--max-frames", type=_positive_int, help="keep at most this many frames")
     g.add_argument("--novelty", type=_fraction, default=DEFAULT_MIN_NOVELTY,
