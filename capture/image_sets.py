@@ -33,6 +33,7 @@ with its distant-light calibration, as float EXR images (lossless) or 16-bit PNG
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import shutil
@@ -83,6 +84,8 @@ class ImageSet:
     space: str | None = None
     camera: dict | None = None
     notes: tuple[str, ...] = ()
+    chrome: tuple[Path, ...] = ()  # chrome-ball images, one per light (plain layout)
+    chrome_mask: np.ndarray | None = None
 
 
 # ----------------------------------------------------------------------------------- reading
@@ -249,15 +252,23 @@ def read_plain(
         raise ConfigError(
             f"light frame {light_frame!r} is unknown; valid: {', '.join(LIGHT_FRAMES)}"
         )
+    masks = _masks(root, "the object")
+    images = _images(root, {masks[0].name, "normals.exr"})
+    chrome, chrome_mask = (), None
+    if (root / "chrome").is_dir():
+        cmask = _masks(root / "chrome", "the chrome ball")[0]
+        chrome = tuple(_images(root / "chrome", {cmask.name}))
+        chrome_mask = read_mask(cmask)
+        if len(chrome) != len(images):
+            raise InputError(
+                f"{root / 'chrome'}: {len(chrome)} chrome-ball images for the {len(images)} "
+                "images of the object; one per light (name order) is needed"
+            )
+        lpath = Path(lights_file) if lights_file else root / "lights.txt"
+        if not lpath.is_file():
+            return _plain_chrome_set(root, images, masks[0], chrome, cmask, chrome_mask, None)
+        return _plain_chrome_set(root, images, masks[0], chrome, cmask, chrome_mask, lpath)
     lpath = _need(Path(lights_file) if lights_file else root / "lights.txt", "the lights file")
-    masks = sorted(p for p in root.glob("mask.*") if p.suffix.lower() in IMAGE_SUFFIXES)
-    if not masks:
-        raise InputError(f"{root}: no mask image (mask.png, mask.tif, ...) for the object")
-    skip = {masks[0].name, "normals.exr"}
-    images = sorted(
-        p for p in root.iterdir()
-        if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES and p.name not in skip
-    )  # fmt: skip
     rows = _rows(lpath, "lights")
     named = all(_is_name(r[0]) for r in rows)
     if named:
@@ -297,6 +308,44 @@ def read_plain(
         root, "plain", tuple(files), _unit_directions(lpath, d), _intensities(lpath, intensity),
         mask, normals, tuple(inputs),
     )  # fmt: skip
+
+
+def _masks(folder: Path, what: str) -> list[Path]:
+    masks = sorted(p for p in folder.glob("mask.*") if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not masks:
+        raise InputError(f"{folder}: no mask image (mask.png, mask.tif, ...) for {what}")
+    return masks
+
+
+def _images(folder: Path, skip: set[str]) -> list[Path]:
+    return sorted(
+        p for p in folder.iterdir()
+        if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES and p.name not in skip
+    )  # fmt: skip
+
+
+def _plain_chrome_set(root, files, mask_path, chrome, cmask_path, chrome_mask, lpath) -> ImageSet:
+    """A plain set whose light directions come from its chrome-ball images (chrome/: one per
+    light, and the ball's mask); ``lpath``, if any, holds one intensity (I or R G B) per line."""
+    from calibrate.chrome_ortho import directions_from_chrome
+
+    if not files:
+        raise InputError(f"{root}: no images ({', '.join(IMAGE_SUFFIXES)})")
+    mask = read_mask(mask_path)
+    _same_size(files[0], mask, mask_path)
+    _same_size(chrome[0], chrome_mask, cmask_path)
+    intensity = np.ones((len(files), 1))
+    inputs = [mask_path, *files, cmask_path, *chrome]
+    if lpath is not None:
+        intensity = _numbers(lpath, _rows(lpath, "intensities"), (1, 3), "I or R G B: with "
+                             "chrome/, the lights file holds intensities only")  # fmt: skip
+        if len(intensity) != len(files):
+            raise InputError(f"{lpath}: {len(intensity)} intensities for the {len(files)} images")
+        inputs.insert(0, lpath)
+    codes = [read_image(p).code for p in chrome]  # directions again from linear images on import
+    dirs = directions_from_chrome(codes, chrome_mask)[0]
+    return ImageSet(root, "plain", tuple(files), dirs, _intensities(lpath or root, intensity),
+                    mask, None, tuple(inputs), chrome=tuple(chrome), chrome_mask=chrome_mask)  # fmt: skip
 
 
 def _is_name(token: str) -> bool:
@@ -515,6 +564,7 @@ def import_image_set(
         with session:
             totals = _write_session(session, s, choice.response, space, progress)
             normals_how = _write_calibration(session, s, choice.response, space)
+            session.update_info(**{"import": {**provenance, "normals": normals_how}})
         os.replace(staging, final)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
@@ -594,13 +644,26 @@ def _write_calibration(session, s: ImageSet, response: Response, space: str) -> 
 
     calib = session.path / "calibration"
     n = len(s.files)
+    highlight = np.full((n, 2), np.nan)
+    if s.chrome:
+        import cv2
+
+        for k, path in enumerate(s.chrome):
+            lin = response.to_linear(read_image(path).code).astype(np.float32)
+            write_exr(calib / f"chrome-{k:03d}.exr", lin, {"rig:source": json.dumps(path.name)})
+            session.record_file(f"calibration/chrome-{k:03d}.exr", what="chrome-ball image")
+        cv2.imwrite(str(calib / "chrome-mask.png"), s.chrome_mask.astype(np.uint8) * 255)
+        session.record_file("calibration/chrome-mask.png", what="chrome-ball mask")
+        dirs, highlight = _chrome_directions(calib)
+        s = dataclasses.replace(s, directions=dirs)
     cal = LightCalibration(
         ball_directions=s.directions, positions=None, directions=s.directions,
         irradiance=s.intensities, reference=None, found=np.ones(n, bool),
-        highlight_px=np.full((n, 2), np.nan), fit_residual=None,
+        highlight_px=highlight, fit_residual=None,
         refined=None,
     )  # fmt: skip
-    write_json(calib / "lights.json", lights_doc(cal, angle_deg=0.0, source="import",
+    source = "chrome-ball images (orthographic)" if s.chrome else "import"
+    write_json(calib / "lights.json", lights_doc(cal, angle_deg=0.0, source=source,
                distant=True, space=space, advice=[]))  # fmt: skip
     session.record_file("calibration/lights.json", what="lights")
     if s.camera is not None:
@@ -608,29 +671,112 @@ def _write_calibration(session, s: ImageSet, response: Response, space: str) -> 
         session.record_file("calibration/camera.json", what="camera")
     normals, how = s.normals, "given"
     if normals is None:
-        normals, how = _photometric_normals(s, response), "Lambertian photometric stereo at import"
-    meta = {"rig:angle_deg": repr(0.0), "rig:method": json.dumps(how)}
-    write_exr(calib / "normals.exr", normals.astype(np.float32), meta)
-    session.record_file("calibration/normals.exr", what="normals")
+        images = []
+        for path in s.files:
+            img = read_image(path)
+            clipped, black = pixel_validity(img.code, img.bits)
+            images.append(np.where((clipped | black)[..., None], 0.0, response.to_linear(img.code)))
+        normals = photometric_normals(images, s.directions, s.intensities, s.mask)
+        how = "Lambertian photometric stereo"
+    _write_normals(session, normals, how)
     return how
 
 
-def _photometric_normals(s: ImageSet, response: Response) -> np.ndarray:
+def _write_normals(session, normals: np.ndarray, how: str) -> None:
+    from capture.exr import write_exr
+
+    meta = {"rig:angle_deg": repr(0.0), "rig:method": json.dumps(how)}
+    write_exr(session.path / "calibration" / "normals.exr", normals.astype(np.float32), meta)
+    session.record_file("calibration/normals.exr", what="normals")
+
+
+def photometric_normals(images, directions, intensities, mask) -> np.ndarray:
+    """World normals (H, W, 3), 0 outside ``mask``, by Lambertian photometric stereo of linear
+    images (N of (H, W, 3); invalid samples 0, i.e. below the shadow threshold) under distant
+    lights (unit directions (N, 3), per-channel intensities (N, 3))."""
     from calibrate import photometric_stereo
 
-    stack = []
-    for path in s.files:
-        img = read_image(path)
-        clipped, _ = pixel_validity(img.code, img.bits)
-        lin = response.to_linear(img.code).mean(axis=2)
-        stack.append(np.where(clipped, np.nan, lin)[s.mask])
-    imgs = np.stack(stack)  # (N, P): clipped samples NaN, set below the shadow threshold
-    imgs = np.where(np.isfinite(imgs), imgs, 0.0)
-    full = np.zeros((len(stack), *s.mask.shape))
-    full[:, s.mask] = imgs
-    ps = photometric_stereo(full, s.directions * s.intensities.mean(axis=1, keepdims=True), s.mask)
-    n = np.asarray(ps.normals, float)
-    return np.where(s.mask[..., None], n, 0.0)
+    full = np.stack([np.asarray(im, float) for im in images])
+    lights = np.asarray(directions) * np.asarray(intensities).mean(axis=1, keepdims=True)
+    ps = photometric_stereo(full, lights, mask)
+    return np.where(mask[..., None], np.asarray(ps.normals, float), 0.0)
+
+
+def _chrome_directions(calib: Path):
+    import cv2
+
+    from calibrate.chrome_ortho import directions_from_chrome
+    from capture.exr import read_exr
+
+    images = [read_exr(p) for p in sorted(calib.glob("chrome-[0-9]*.exr"))]
+    mask = cv2.imread(str(calib / "chrome-mask.png"), cv2.IMREAD_GRAYSCALE) > 127
+    dirs, _, px, _ = directions_from_chrome(images, mask)
+    return dirs, px
+
+
+def calibrate_imported(session, step: str | None = None) -> list[str]:
+    """`rig calibrate [STEP]` on an imported session: ``lights`` again from its chrome-ball
+    images (calibration/chrome-*.exr), ``normals`` again by photometric stereo of its frames
+    with calibration/lights.json (all steps: only when the import did not get normals); there is
+    no board, turntable or environment for ``camera``, ``turntable``, ``probe``."""
+    import cv2
+
+    from calibrate import LightCalibration
+    from calibrate.io import lights_doc, read_lights, write_json
+    from capture.exr import read_exr
+    from rig.errors import CalibrationError
+
+    calib = session.path / "calibration"
+    info = session.info().get("import", {})
+    what = f"session {session.name} is an imported image set ({info.get('layout')} layout)"
+    lines = []
+    for st in [step] if step else ["lights", "normals"]:
+        if st in ("camera", "turntable", "probe"):
+            raise CalibrationError(
+                f"{st}: {what}: it has no calibration board, turntable or environment frames; "
+                "its camera is the default orthographic one (or the exported session's)"
+            )
+        cal, doc = read_lights(calib / "lights.json")
+        if st == "lights":
+            if not list(calib.glob("chrome-[0-9]*.exr")):
+                if step:
+                    raise CalibrationError(
+                        f"lights: {what} with its light directions; it has no chrome-ball images "
+                        "to calibrate them from (a plain set's chrome/ folder)"
+                    )
+                lines.append("lights: the imported light directions (no chrome-ball images)")
+                continue
+            dirs, px = _chrome_directions(calib)
+            moved = np.degrees(np.arccos(np.clip(np.sum(dirs * cal.directions, axis=1), -1, 1)))
+            new = LightCalibration(dirs, None, dirs, cal.irradiance, None, np.ones(len(dirs), bool),
+                                   px, None)  # fmt: skip
+            write_json(calib / "lights.json", {**doc, **lights_doc(new)})
+            session.record_file("calibration/lights.json", what="lights")
+            lines.append(
+                f"lights: {len(dirs)} of {len(dirs)} highlights found on the chrome ball "
+                f"(orthographic); directions moved by at most {moved.max():.3f} deg"
+            )
+        elif st == "normals":
+            if not step and info.get("normals") == "given":
+                lines.append("normals: the imported normal map (given with the set)")
+                continue
+            index = json.loads((session.path / "processed" / "index.json").read_text("utf-8"))
+            mask = np.linalg.norm(read_exr(calib / "normals.exr"), axis=2) >= 0.5
+            images = []
+            for g in sorted(index["groups"].values(), key=lambda g: g["lights"]):
+                img = np.asarray(read_exr(session.path / g["file"]), float)
+                if g.get("valid"):
+                    ok = cv2.imread(str(session.path / g["valid"]), cv2.IMREAD_GRAYSCALE) > 127
+                    img = np.where(ok[..., None], img, 0.0)
+                images.append(img)
+            order = [int(g["lights"][4:]) for g in sorted(index["groups"].values(),
+                                                           key=lambda g: g["lights"])]  # fmt: skip
+            normals = photometric_normals(
+                images, cal.directions[order], cal.irradiance[order], mask
+            )
+            _write_normals(session, normals, "Lambertian photometric stereo")
+            lines.append(f"normals: normals.exr by photometric stereo of {len(images)} frames")
+    return lines
 
 
 # -------------------------------------------------------------------------------- exporting
@@ -761,9 +907,11 @@ __all__ = [
     "ImageSet",
     "ImportReport",
     "ResponseChoice",
+    "calibrate_imported",
     "choose_response",
     "export_diligent",
     "import_image_set",
+    "photometric_normals",
     "read_diligent",
     "read_image_set",
     "read_plain",

@@ -520,3 +520,53 @@ def test_a_failure_while_writing_leaves_no_session(diligent_set, tmp_path, monke
     assert _import(diligent_set, sessions, "x") == 0  # the same import then goes through
     assert _import(diligent_set, sessions, "x") == 1
     assert "exists already" in capsys.readouterr().err
+
+
+def _chrome_ball(directions, size=64, centre=(30.3, 33.6), radius=22.0, sigma=0.8):
+    """Orthographic chrome-ball images: a dim ball with a Gaussian highlight where it mirrors
+    each light into the camera at +Z (normal = the half vector of the light and (0, 0, 1))."""
+    rows, cols = np.mgrid[0:size, 0:size]
+    ball = np.hypot(cols - centre[0], rows - centre[1]) < radius
+    images = []
+    for d in directions:
+        h = (d + [0, 0, 1]) / np.linalg.norm(d + [0, 0, 1])
+        u, v = centre[0] + radius * h[0], centre[1] - radius * h[1]
+        spot = np.exp(-((cols - u) ** 2 + (rows - v) ** 2) / (2 * sigma**2))
+        images.append(np.repeat((np.where(ball, 0.02, 0.0) + 0.9 * spot * ball)[..., None], 3, 2))
+    return images, ball
+
+
+def test_chrome_ball_images_give_the_lights_and_rig_calibrate_runs_on_imports(tmp_path, capsys):
+    """A plain set with chrome/ (one ball image per light and the ball's mask) and no light
+    directions: they come from the highlights (orthographic mirror), within 0.5 deg of the
+    truth (the highlight centroid of an 8-bit sRGB spot); `rig calibrate` on the imported session
+    recomputes them and the photometric-stereo normals; the steps it cannot run say why."""
+    from capture.response import Response
+
+    d, intens, _, _ = _plain_set(tmp_path / "set", intensity_form="one")
+    (tmp_path / "set/lights.txt").write_text("".join(f"{i[0]:.17g}\n" for i in intens))
+    images, ball = _chrome_ball(d)
+    srgb = Response("srgb")
+    (tmp_path / "set/chrome").mkdir()
+    for k, im in enumerate(images):
+        code = np.rint(srgb.to_code(im) * 255).astype(np.uint8)
+        cv2.imwrite(str(tmp_path / f"set/chrome/ball{k:02d}.png"), code[..., ::-1])
+    cv2.imwrite(str(tmp_path / "set/chrome/mask.png"), ball.astype(np.uint8) * 255)
+    sessions = tmp_path / "S"
+    assert _import(tmp_path / "set", sessions, "c1", "--response", "srgb") == 0
+    doc = json.loads((sessions / "c1/calibration/lights.json").read_text())
+    got = np.asarray(doc["lights"]["directions"])
+    err = np.degrees(np.arccos(np.clip(np.sum(got * d, axis=1), -1, 1)))
+    assert err.max() < 0.5, err
+    np.testing.assert_allclose(doc["lights"]["irradiance"], intens, rtol=1e-15)
+    capsys.readouterr()
+    argv = ["calibrate", "--session", "c1", "--sessions-dir", str(sessions)]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "12 of 12 highlights found on the chrome ball" in out
+    assert "normals: normals.exr by photometric stereo of 12 frames" in out
+    again = json.loads((sessions / "c1/calibration/lights.json").read_text())["lights"]
+    np.testing.assert_allclose(again["directions"], got, atol=1e-12)  # the import's own route
+    assert main([*argv[:1], "camera", *argv[1:]]) == 1
+    assert "camera: session c1 is an imported image set" in capsys.readouterr().err
+    assert main(["session", "verify", "--session", "c1", "--sessions-dir", str(sessions)]) == 0

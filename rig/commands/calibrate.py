@@ -699,6 +699,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         raise ConfigError(f"--env-height {args.env_height}: must be at least 2")
     session = open_session(sessions_dir(args), args.session, purpose="rig calibrate")
     try:
+        if session.info().get("import") is not None:  # an image set: its own calibration
+            from capture.image_sets import calibrate_imported
+
+            print("\n".join(calibrate_imported(session, args.step)))
+            return 0
         index_path = session.path / "processed" / "index.json"
         if not index_path.is_file():
             print(f"calibrate: processing session {session.name} first", file=sys.stderr)
