@@ -529,7 +529,8 @@ def _chrome_ball(directions, size=64, centre=(30.3, 33.6), radius=22.0, sigma=0.
     ball = np.hypot(cols - centre[0], rows - centre[1]) < radius
     images = []
     for d in directions:
-        h = (d + [0, 0, 1]) / np.linalg.norm(d + [0, 0, 1])
+        h = d + np.array([0.0, 0.0, 1.0])
+        h = h / np.linalg.norm(h)
         u, v = centre[0] + radius * h[0], centre[1] - radius * h[1]
         spot = np.exp(-((cols - u) ** 2 + (rows - v) ** 2) / (2 * sigma**2))
         images.append(np.repeat((np.where(ball, 0.02, 0.0) + 0.9 * spot * ball)[..., None], 3, 2))
@@ -539,7 +540,8 @@ def _chrome_ball(directions, size=64, centre=(30.3, 33.6), radius=22.0, sigma=0.
 def test_chrome_ball_images_give_the_lights_and_rig_calibrate_runs_on_imports(tmp_path, capsys):
     """A plain set with chrome/ (one ball image per light and the ball's mask) and no light
     directions: they come from the highlights (orthographic mirror), within 0.5 deg of the
-    truth (the highlight centroid of an 8-bit sRGB spot); `rig calibrate` on the imported session
+    truth (measured 0.18 deg: the ball radius from the mask's pixel count, the centroid of an
+    8-bit sRGB spot cut by the ball's edge); `rig calibrate` on the imported session
     recomputes them and the photometric-stereo normals; the steps it cannot run say why."""
     from capture.response import Response
 
