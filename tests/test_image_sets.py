@@ -572,3 +572,40 @@ def test_chrome_ball_images_give_the_lights_and_rig_calibrate_runs_on_imports(tm
     assert main([*argv[:1], "camera", *argv[1:]]) == 1
     assert "camera: session c1 is an imported image set" in capsys.readouterr().err
     assert main(["session", "verify", "--session", "c1", "--sessions-dir", str(sessions)]) == 0
+
+
+def test_every_image_type_reads_the_same_codes(tmp_path):
+    """8-bit PNG, TIFF, TGA (Pillow), 16-bit PNG and TIFF, float EXR: code values in [0, 1]
+    (integer / (2^bits - 1)), RGB order kept, grey repeated to three channels; JPEG within its
+    compression; anything else is refused by name."""
+    from PIL import Image
+
+    from capture.images import read_image
+
+    rng = np.random.default_rng(1)
+    rgb8 = rng.integers(0, 256, (6, 7, 3), dtype=np.uint8)
+    rgb16 = rng.integers(0, 65536, (6, 7, 3), dtype=np.uint16)
+    for name in ("a.png", "a.tif"):
+        cv2.imwrite(str(tmp_path / name), rgb8[..., ::-1])
+        img = read_image(tmp_path / name)
+        assert img.bits == 8
+        np.testing.assert_array_equal(img.code, rgb8 / 255.0)
+    Image.fromarray(rgb8).save(tmp_path / "a.tga")
+    np.testing.assert_array_equal(read_image(tmp_path / "a.tga").code, rgb8 / 255.0)
+    for name in ("b.png", "b.tif"):
+        cv2.imwrite(str(tmp_path / name), rgb16[..., ::-1])
+        img = read_image(tmp_path / name)
+        assert img.bits == 16
+        np.testing.assert_array_equal(img.code, rgb16 / 65535.0)
+    cv2.imwrite(str(tmp_path / "g.png"), rgb8[..., 0])
+    np.testing.assert_array_equal(read_image(tmp_path / "g.png").code[..., 2], rgb8[..., 0] / 255)
+    smooth = np.repeat(np.linspace(40, 200, 7, dtype=np.uint8)[None, :, None], 6, 0).repeat(3, 2)
+    cv2.imwrite(str(tmp_path / "a.jpg"), smooth, [cv2.IMWRITE_JPEG_QUALITY, 100])
+    assert np.abs(read_image(tmp_path / "a.jpg").code - smooth / 255).max() <= 3 / 255
+    write_exr(tmp_path / "a.exr", rgb16.astype(np.float32) / 7.0)
+    img = read_image(tmp_path / "a.exr")
+    assert img.bits is None
+    np.testing.assert_array_equal(img.code, rgb16.astype(np.float32) / np.float32(7.0))
+    (tmp_path / "a.bmp").write_bytes(b"BM")
+    with pytest.raises(InputError, match=r"\.bmp is not an image type rig reads; valid: \.png"):
+        read_image(tmp_path / "a.bmp")

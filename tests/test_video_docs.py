@@ -66,3 +66,22 @@ def test_an_srgb8_video_is_linearised_by_the_response_and_clipped_pixels_left_ou
     assert 0 < clipped.sum() < mask.sum()
     assert frame.n_pixels == int((~clipped & ~np.all(code < 2 / 255, axis=2)).sum())
     assert frame.pixels.max() < 0.99**2.2
+
+
+def test_a_folder_of_webcam_png_frames_is_read_through_the_response(tmp_path):
+    """`rig capture --camera video:0` commits 8-bit PNG frames: a folder of them is a frame
+    sequence for --video, decoded with sRGB by default (or the given response)."""
+    import cv2
+
+    from capture.image_sets import response_from_spec
+    from capture.video import read_frames
+
+    codes = [np.full((4, 5, 3), 40 * (k + 1), np.uint8) for k in range(3)]
+    for k, c in enumerate(codes):
+        cv2.imwrite(str(tmp_path / f"spin-f{k:04d}.png"), c)
+    frames = list(read_frames(tmp_path, step=2))
+    assert [f.index for f in frames] == [0, 2] and frames[0].bits == 8
+    srgb = response_from_spec("srgb")
+    np.testing.assert_allclose(frames[1].image, srgb.to_linear(codes[2] / 255.0), rtol=1e-6)
+    lin = list(read_frames(tmp_path, response=response_from_spec("linear")))
+    np.testing.assert_allclose(lin[0].image, codes[0] / 255.0, rtol=1e-6)
