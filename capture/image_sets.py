@@ -22,7 +22,7 @@ near-black pixels (``processed/<group>-valid.png``), ``calibration/lights.json``
 lights: directions and per-channel intensities), ``calibration/normals.exr`` (the given normals,
 or Lambertian photometric stereo of the images when none are given) and the provenance (source
 path, layout, response, sha256 of every source file) in session.json ``import``. The session is
-built in ``<sessions>/.importing/`` and renamed into place only when complete, so a failed import
+built in ``<sessions>/.importing/<pid>/`` and renamed into place only when complete, so a failed import
 leaves nothing behind.
 
 `export_diligent` writes the reverse: the single-LED frames of a session's first turntable angle
@@ -494,6 +494,37 @@ def _sample_columns(mask: np.ndarray, n: int = 4000, seed: int = 0) -> np.ndarra
     return idx
 
 
+def check_response(s: ImageSet, response: str = "auto") -> ResponseChoice:
+    """Read every image of the set once (each decodes, has the mask's size and the set's one bit
+    depth, else InputError) and choose ``response`` on its sampled object pixels
+    (`choose_response`)."""
+    if not s.mask.any():
+        raise InputError(f"{s.root}: the mask is empty (no object pixel)")
+    cols = _sample_columns(s.mask)
+    codes = np.empty((len(s.files), cols.size, 3))
+    valid = np.empty((len(s.files), cols.size), bool)
+    first = None
+    for k, path in enumerate(s.files):
+        img = read_image(path)
+        if img.shape != s.mask.shape:
+            raise InputError(
+                f"{path}: image is {img.shape[1]}x{img.shape[0]} px, the mask "
+                f"{s.mask.shape[1]}x{s.mask.shape[0]}; every image must have the mask's size"
+                f" (as {Path(s.files[0]).name} has)"
+            )
+        first = first or img
+        if img.bits != first.bits:
+            raise InputError(
+                f"{path}: {img.bits or 'float'}-bit, {Path(first.path).name} "
+                f"{first.bits or 'float'}-bit; one bit depth per set (one response)"
+            )
+        clipped, black = pixel_validity(img.code, img.bits)
+        codes[k] = img.code.reshape(-1, 3)[cols]
+        valid[k] = ~(clipped | black).ravel()[cols]
+    lights = s.directions * s.intensities.mean(axis=1, keepdims=True)
+    return choose_response(response, first, codes, lights, valid)
+
+
 def import_image_set(
     image_set: ImageSet,
     sessions_dir: str | Path,
@@ -515,33 +546,8 @@ def import_image_set(
         raise InputError(f"session {name}: {final} exists already; import into a new --session")
     s = image_set
     n = len(s.files)
-    # pass 1: every image decodes, has the mask's size and one bit depth; sampled codes
-    cols = _sample_columns(s.mask)
-    codes = np.empty((n, cols.size, 3))
-    valid = np.empty((n, cols.size), bool)
-    first = None
-    for k, path in enumerate(s.files):
-        img = read_image(path)
-        if img.shape != s.mask.shape:
-            raise InputError(
-                f"{path}: image is {img.shape[1]}x{img.shape[0]} px, the mask "
-                f"{s.mask.shape[1]}x{s.mask.shape[0]}; every image must have the mask's size"
-                f" (as {Path(s.files[0]).name} has)"
-            )
-        first = first or img
-        if img.bits != first.bits:
-            raise InputError(
-                f"{path}: {img.bits or 'float'}-bit, {Path(first.path).name} "
-                f"{first.bits or 'float'}-bit; one bit depth per set (one response)"
-            )
-        clipped, black = pixel_validity(img.code, img.bits)
-        codes[k] = img.code.reshape(-1, 3)[cols]
-        valid[k] = ~(clipped | black).ravel()[cols]
-    if not s.mask.any():
-        raise InputError(f"{s.root}: the mask is empty (no object pixel)")
-    lights = s.directions * s.intensities.mean(axis=1, keepdims=True)
-    choice = choose_response(response, first, codes, lights, valid)
-    staging_root = Path(sessions_dir) / ".importing"
+    choice = check_response(s, response)
+    staging_root = Path(sessions_dir) / ".importing" / str(os.getpid())  # one per process
     staging = staging_root / name
     if staging.exists():
         shutil.rmtree(staging)
@@ -572,6 +578,7 @@ def import_image_set(
     finally:
         with contextlib.suppress(OSError):
             staging_root.rmdir()
+            staging_root.parent.rmdir()
     return ImportReport(final, n, choice.response.name, choice.how, normals_how, space,
                         totals[0], totals[1], tuple(provenance["warnings"]))  # fmt: skip
 
@@ -675,7 +682,8 @@ def _write_calibration(session, s: ImageSet, response: Response, space: str) -> 
         for path in s.files:
             img = read_image(path)
             clipped, black = pixel_validity(img.code, img.bits)
-            images.append(np.where((clipped | black)[..., None], 0.0, response.to_linear(img.code)))
+            lin = response.to_linear(img.code).mean(axis=2)  # grey: what photometric stereo uses
+            images.append(np.where(clipped | black, 0.0, lin).astype(np.float32))
         normals = photometric_normals(images, s.directions, s.intensities, s.mask)
         how = "Lambertian photometric stereo"
     _write_normals(session, normals, how)
@@ -692,11 +700,11 @@ def _write_normals(session, normals: np.ndarray, how: str) -> None:
 
 def photometric_normals(images, directions, intensities, mask) -> np.ndarray:
     """World normals (H, W, 3), 0 outside ``mask``, by Lambertian photometric stereo of linear
-    images (N of (H, W, 3); invalid samples 0, i.e. below the shadow threshold) under distant
+    images (N of (H, W) or (H, W, 3); invalid samples 0, i.e. below the shadow threshold) under distant
     lights (unit directions (N, 3), per-channel intensities (N, 3))."""
     from calibrate import photometric_stereo
 
-    full = np.stack([np.asarray(im, float) for im in images])
+    full = np.stack([np.asarray(im, np.float32) for im in images])
     lights = np.asarray(directions) * np.asarray(intensities).mean(axis=1, keepdims=True)
     ps = photometric_stereo(full, lights, mask)
     return np.where(mask[..., None], np.asarray(ps.normals, float), 0.0)
@@ -768,7 +776,7 @@ def calibrate_imported(session, step: str | None = None) -> list[str]:
                 if g.get("valid"):
                     ok = cv2.imread(str(session.path / g["valid"]), cv2.IMREAD_GRAYSCALE) > 127
                     img = np.where(ok[..., None], img, 0.0)
-                images.append(img)
+                images.append(img.mean(axis=2).astype(np.float32))
             order = [int(g["lights"][4:]) for g in sorted(index["groups"].values(),
                                                            key=lambda g: g["lights"])]  # fmt: skip
             normals = photometric_normals(
@@ -908,6 +916,7 @@ __all__ = [
     "ImportReport",
     "ResponseChoice",
     "calibrate_imported",
+    "check_response",
     "choose_response",
     "export_diligent",
     "import_image_set",

@@ -361,29 +361,34 @@ def _import(folder, sessions, name, *extra):
 
 
 def test_an_srgb_set_imported_as_linear_is_warned_about(tmp_path, capsys):
-    """The data test flags sRGB-encoded 8-bit images declared linear (no tag in the files); the
-    file's sRGB chunk is reported as well; a linear set declared linear gets no warning, and
-    ``auto`` picks each set's own response."""
+    """The data test flags sRGB-encoded 8-bit images declared linear (no tag in the files): the
+    import warns and records it; the file's sRGB chunk is reported as well; a linear set
+    declared linear gets no warning, and ``auto`` picks each set's own response."""
+    from capture.image_sets import check_response, read_image_set
+
     _plain_set(tmp_path / "enc")
     _plain_set(tmp_path / "lin", response="linear")
     _plain_set(tmp_path / "tag", srgb_chunk=True)
-    sessions = tmp_path / "S"
-    assert _import(tmp_path / "enc", sessions, "enc", "--response", "linear") == 0
+    assert _import(tmp_path / "enc", tmp_path / "S", "enc", "--response", "linear") == 0
     err = capsys.readouterr().err
     assert "warning: response linear: the images fit a Lambertian model" in err
     assert "import with --response srgb" in err or "import with --response gamma:2.2" in err
-    assert _import(tmp_path / "lin", sessions, "lin", "--response", "linear") == 0
-    assert "warning" not in capsys.readouterr().err
-    assert _import(tmp_path / "tag", sessions, "tag", "--response", "linear") == 0
-    assert "img00.png says it is encoded (srgb)" in capsys.readouterr().err
-    for name, want in (("enc", "srgb"), ("lin", "linear")):
-        assert _import(tmp_path / name, sessions, f"{name}-auto") == 0
-        info = json.loads((sessions / f"{name}-auto/session.json").read_text())["import"]
-        assert info["response"]["name"] == want and "data test" in info["response_how"]
-        assert not info["warnings"]
-    assert "response srgb (the file says srgb)" in (
-        capsys.readouterr().out if _import(tmp_path / "tag", sessions, "tag-auto") == 0 else ""
+    info = json.loads((tmp_path / "S/enc/session.json").read_text())["import"]
+    assert info["response"]["name"] == "linear" and len(info["warnings"]) == 1
+    assert (
+        info["response_check"]["scores"]["linear"] > 1.5 * info["response_check"]["scores"]["srgb"]
     )
+
+    def check(name, spec):
+        return check_response(read_image_set(tmp_path / name), spec)
+
+    assert check("lin", "linear").warnings == []
+    tagged = check("tag", "linear")
+    assert any("img00.png says it is encoded (srgb)" in w for w in tagged.warnings)
+    assert check("tag", "auto").how == "the file says srgb"
+    for name, want in (("enc", "srgb"), ("lin", "linear")):
+        auto = check(name, "auto")
+        assert auto.response.name == want and "data test" in auto.how and not auto.warnings
 
 
 def test_clipped_and_near_black_pixels_are_masked_and_left_out_of_the_fit(tmp_path, capsys):
