@@ -576,6 +576,8 @@ def test_chrome_ball_images_give_the_lights_and_rig_calibrate_runs_on_imports(tm
     np.testing.assert_allclose(again["directions"], got, atol=1e-12)  # the import's own route
     assert main([*argv[:1], "camera", *argv[1:]]) == 1
     assert "camera: session c1 is an imported image set" in capsys.readouterr().err
+    assert main(["process", "--session", "c1", "--sessions-dir", str(sessions)]) == 0
+    assert "imported image set: its images were linearised" in capsys.readouterr().out
     assert main(["session", "verify", "--session", "c1", "--sessions-dir", str(sessions)]) == 0
 
 

@@ -342,6 +342,14 @@ def _write_truth(camera, session, plan, channels: int) -> None:
 
 def cmd_process(args: argparse.Namespace) -> int:
     with open_session(sessions_dir(args), args.session, purpose="rig process") as session:
+        imported = session.info().get("import")
+        if imported is not None:  # rig session import linearised its images already
+            print(
+                f"session {session.name} is an imported image set: its images were linearised "
+                f"when imported (processed/, response {imported['response']['name']}); "
+                "nothing to process"
+            )
+            return 0
         report = process_session(
             session,
             space=args.space,
