@@ -456,7 +456,7 @@ def choose_response(spec: str, sample: CodeImage, codes, lights, valid) -> Respo
                 f"response {name}: the images fit a Lambertian model {check.worse_than_best(name):.1f}x "
                 f"worse than with {check.best} (median residual {check.scores[name]:.3g} vs "
                 f"{check.scores[check.best]:.3g}); the images look {_looks(check.best)}: "
-                f"import with --response {check.best if check.best != 'linear' else 'linear'}"
+                f"import with --response {check.best}"
             )
     if name == "linear" and meta is not None and sample.bits is not None:
         choice.warnings.append(
@@ -541,6 +541,8 @@ def import_image_set(
     from reconstruct.colourspace import canonical_space
 
     space = canonical_space(space or image_set.space or "linear-sRGB")
+    if response != "auto" and not response.startswith(("debevec:", "robertson:")):
+        parse_response(response)  # a misspelt response fails before any image is read
     final = session_path(sessions_dir, name)
     if final.exists():
         raise InputError(f"session {name}: {final} exists already; import into a new --session")

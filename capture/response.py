@@ -111,6 +111,8 @@ class Response:
             return cls(
                 "table", table=check_table(table, "response table"), source=doc.get("source", "")
             )
+        if kind == "gamma" and doc.get("gamma") is not None:
+            return parse_response(f"gamma:{float(doc['gamma'])!r}")
         return parse_response(doc.get("name", kind))
 
 

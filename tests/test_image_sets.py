@@ -85,6 +85,8 @@ def test_srgb_and_gamma_are_exact_inverses_and_srgb_is_the_iec_curve():
                                [0.04045 / 12.92, (0.555 / 1.055) ** 2.4, 1.0], rtol=1e-15)  # fmt: skip
     assert srgb.to_linear(np.array([0.04045]))[0] == pytest.approx(0.0031308, abs=1e-7)
     np.testing.assert_allclose(parse_response("gamma:2.2").to_linear(c), c**2.2, rtol=1e-12)
+    odd = Response.from_dict(json.loads(json.dumps(parse_response("gamma:2.123456789").to_dict())))
+    assert odd.gamma == 2.123456789  # recorded exactly, not as its 6-digit name
     for bad in ("gamma:0", "gamma:-1", "gamma:x", "log"):
         with pytest.raises(ConfigError, match="response"):
             parse_response(bad)
