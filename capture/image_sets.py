@@ -254,20 +254,17 @@ def read_plain(
         )
     masks = _masks(root, "the object")
     images = _images(root, {masks[0].name, "normals.exr"})
-    chrome, chrome_mask = (), None
-    if (root / "chrome").is_dir():
+    if (root / "chrome").is_dir():  # light directions from the chrome ball
         cmask = _masks(root / "chrome", "the chrome ball")[0]
         chrome = tuple(_images(root / "chrome", {cmask.name}))
-        chrome_mask = read_mask(cmask)
         if len(chrome) != len(images):
             raise InputError(
                 f"{root / 'chrome'}: {len(chrome)} chrome-ball images for the {len(images)} "
                 "images of the object; one per light (name order) is needed"
             )
-        lpath = Path(lights_file) if lights_file else root / "lights.txt"
-        if not lpath.is_file():
-            return _plain_chrome_set(root, images, masks[0], chrome, cmask, chrome_mask, None)
-        return _plain_chrome_set(root, images, masks[0], chrome, cmask, chrome_mask, lpath)
+        lpath = _need(Path(lights_file), "the intensities") if lights_file else root / "lights.txt"
+        return _plain_chrome_set(root, images, masks[0], chrome, cmask, read_mask(cmask),
+                                 lpath if lpath.is_file() else None)  # fmt: skip
     lpath = _need(Path(lights_file) if lights_file else root / "lights.txt", "the lights file")
     rows = _rows(lpath, "lights")
     named = all(_is_name(r[0]) for r in rows)
