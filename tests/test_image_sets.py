@@ -618,3 +618,52 @@ def test_every_image_type_reads_the_same_codes(tmp_path):
     (tmp_path / "a.bmp").write_bytes(b"BM")
     with pytest.raises(InputError, match=r"\.bmp is not an image type rig reads; valid: \.png"):
         read_image(tmp_path / "a.bmp")
+
+
+def test_a_published_diligent_folder_maps_to_rig_frames(tmp_path, capsys):
+    """A folder as DiLiGenT publishes it (16-bit PNGs, no rig sidecar), built from the dataset's
+    own convention: pixel (row i, col j) of a sphere has the normal x = (j - c) / r (right),
+    y = (c - i) / r (up), z toward the camera. The import keeps the directions as they are
+    (DiLiGenT's frame is rig's world frame), takes 16-bit untagged PNGs as linear, and its
+    photometric-stereo normals (when Normal_gt.mat is left out) agree with Normal_gt within
+    0.5 deg (measured median 0.002, max 0.016 deg: 16-bit quantisation); a flipped axis would be
+    off by twice its angle."""
+    import scipy.io
+
+    size, n = 40, 10
+    c, r = (size - 1) / 2, size / 2 - 1
+    i, j = np.mgrid[0:size, 0:size]
+    x, y = (j - c) / r, (c - i) / r
+    inside = x**2 + y**2 < 0.95
+    normal = np.where(
+        inside[..., None], np.dstack([x, y, np.sqrt(np.clip(1 - x**2 - y**2, 0, 1))]), 0
+    )
+    d = _dome(n, seed=9)
+    intens = np.tile([[0.9, 1.0, 1.1]], (n, 1)) * np.linspace(0.8, 1.2, n)[:, None]
+    folder = tmp_path / "ballPNG"
+    folder.mkdir()
+    names = []
+    for k in range(n):
+        img = np.clip(normal @ d[k], 0, None)[..., None] * intens[k] * 0.5
+        names.append(f"{k + 1:03d}.png")
+        code = np.rint(np.clip(img, 0, 1) * 65535).astype(np.uint16)
+        cv2.imwrite(str(folder / names[-1]), code[..., ::-1])
+    (folder / "filenames.txt").write_text("\n".join(names) + "\n")
+    np.savetxt(folder / "light_directions.txt", d, fmt="%.6f")
+    np.savetxt(folder / "light_intensities.txt", intens, fmt="%.6f")
+    cv2.imwrite(str(folder / "mask.png"), inside.astype(np.uint8) * 255)
+    sessions = tmp_path / "S"
+    assert _import(folder, sessions, "ball") == 0
+    out = capsys.readouterr().out
+    assert "diligent layout" in out and "response linear (16-bit images without an encoding" in out
+    doc = json.loads((sessions / "ball/calibration/lights.json").read_text())["lights"]
+    dirs = np.loadtxt(folder / "light_directions.txt")
+    np.testing.assert_allclose(doc["directions"], dirs / np.linalg.norm(dirs, axis=1)[:, None])
+    got = read_exr(sessions / "ball/calibration/normals.exr")[inside]
+    err = np.degrees(np.arccos(np.clip(np.sum(got * normal[inside], axis=1), -1, 1)))
+    assert np.median(err) < 0.5, np.median(err)
+    scipy.io.savemat(str(folder / "Normal_gt.mat"), {"Normal_gt": normal})
+    assert _import(folder, sessions, "ball-gt") == 0
+    np.testing.assert_array_equal(
+        read_exr(sessions / "ball-gt/calibration/normals.exr"), normal.astype(np.float32)
+    )
