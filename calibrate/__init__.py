@@ -13,6 +13,7 @@ from calibrate.camera import (
     detect_board,
     detect_boards,
 )
+from calibrate.chrome_ortho import ball_from_mask, directions_from_chrome
 from calibrate.lights import (
     LightCalibration,
     angular_error_deg,
@@ -84,6 +85,7 @@ __all__ = [
     "SphereFit",
     "TurntableCalibration",
     "angular_error_deg",
+    "ball_from_mask",
     "ball_to_world",
     "board_pose",
     "calibrate_camera",
@@ -94,6 +96,7 @@ __all__ = [
     "detect_boards",
     "diffuse_ball_samples",
     "diffuse_irradiance",
+    "directions_from_chrome",
     "environment_features",
     "find_compact_sources",
     "find_highlight",
