@@ -85,3 +85,9 @@ def test_a_folder_of_webcam_png_frames_is_read_through_the_response(tmp_path):
     np.testing.assert_allclose(frames[1].image, srgb.to_linear(codes[2] / 255.0), rtol=1e-6)
     lin = list(read_frames(tmp_path, response=response_from_spec("linear")))
     np.testing.assert_allclose(lin[0].image, codes[0] / 255.0, rtol=1e-6)
+
+
+def test_response_is_refused_where_it_would_be_ignored(capsys):
+    assert main(["reconstruct", "--session", "s1", "--response", "srgb"]) == 1
+    err = capsys.readouterr().err
+    assert "--response applies to --video only; --session frames are linear already" in err

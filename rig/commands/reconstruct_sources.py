@@ -682,6 +682,12 @@ def install(p: argparse.ArgumentParser, single_image: Callable[[argparse.Namespa
             )
         if len(chosen) > 1:
             raise ConfigError(f"reconstruct: give one input source, not {', '.join(chosen)}")
+        if getattr(args, "response", None) and chosen != ["video"]:
+            raise ConfigError(
+                f"reconstruct: --response applies to --video only; --{chosen[0]} frames are "
+                "linear already (an imported session's response was applied by `rig session "
+                "import --response`)"
+            )
         if args.out is None:
             if chosen != ["session"]:
                 raise ConfigError(
