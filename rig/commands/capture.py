@@ -111,7 +111,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     _add_sessions_dir(p)
     p.set_defaults(func=cmd_process)
 
-    p = sub.add_parser("session", help="list, show or verify sessions")
+    p = sub.add_parser("session", help="list, show, verify, import or export sessions")
     ss = p.add_subparsers(dest="session_command", metavar="ACTION", required=True)
     q = ss.add_parser("ls", help="list the sessions")
     _add_sessions_dir(q)
@@ -127,6 +127,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         )
         _add_sessions_dir(q)
         q.set_defaults(func=func)
+    from rig.commands.session_io import add_session_actions
+
+    add_session_actions(ss)  # import, export (image sets)
 
 
 # ------------------------------------------------------------------------------ benches
@@ -339,6 +342,14 @@ def _write_truth(camera, session, plan, channels: int) -> None:
 
 def cmd_process(args: argparse.Namespace) -> int:
     with open_session(sessions_dir(args), args.session, purpose="rig process") as session:
+        imported = session.info().get("import")
+        if imported is not None:  # rig session import linearised its images already
+            print(
+                f"session {session.name} is an imported image set: its images were linearised "
+                f"when imported (processed/, response {imported['response']['name']}); "
+                "nothing to process"
+            )
+            return 0
         report = process_session(
             session,
             space=args.space,
