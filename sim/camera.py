@@ -149,6 +149,14 @@ class SimCamera:
         self.exposures = 0
         self._env = environment
         self._brdf = scene.brdf()
+        # a textured object: base specular + per-point albedo, and the inlay's specular part
+        self._textured = scene.texture.textured
+        if self._textured:
+            inlay = scene.inlay_brdf()
+            self._spec_brdfs = (
+                scene.base_specular_brdf(),
+                None if inlay is None else _without_diffuse(inlay),
+            )
         self._ball_brdf = Lambert(albedo=scene.diffuse_albedo)
         self._geometry: OrderedDict[tuple, _Samples] = OrderedDict()
         self._env_shading: OrderedDict[tuple, np.ndarray] = OrderedDict()
@@ -647,11 +655,19 @@ class SimCamera:
             if ident == OBJECT:
                 frames = tangent_frame(nrm)
                 wo = to_local(frames, views)
+                if self._textured:
+                    albedo, region = self._surface(pts, st.angle_deg)
             for k in lit:
                 wi, irr = _led_light(sc, sc.leds[k], pts)
                 cos = np.clip(np.sum(wi * nrm, axis=1), 0.0, None)
                 e = (irr * cos)[:, None] * (sc.led_intensity * levels[k] * colour)
-                if ident == OBJECT:
+                if ident == OBJECT and self._textured:
+                    local = to_local(frames, wi)
+                    rho = albedo / math.pi + (1.0 - region) * self._spec_brdfs[0].eval(local, wo)
+                    if self._spec_brdfs[1] is not None:
+                        rho += region * self._spec_brdfs[1].eval(local, wo)
+                    val += rho * e
+                elif ident == OBJECT:
                     val += self._brdf.eval(to_local(frames, wi), wo) * e
                 elif ident == DIFFUSE:
                     val += np.asarray(sc.diffuse_albedo) / math.pi * e
@@ -701,6 +717,10 @@ class SimCamera:
                     irradiance = (lighting.weighted * cos[:, None]).sum(axis=0)
                     out[idx] += (g.board_albedo / math.pi)[:, None] * irradiance
                     continue
+                if ident == OBJECT and self._textured:
+                    val = self._textured_render(g.reps[OBJECT][2], nrm, lighting, views, st)
+                    out[idx] += val[inverse]
+                    continue
                 brdf = self._brdf if ident == OBJECT else self._ball_brdf
                 val = render(brdf, nrm, lighting, views, dtype=np.float32)
                 out[idx] += val[inverse]
@@ -708,6 +728,22 @@ class SimCamera:
         while len(self._env_shading) > 2:
             self._env_shading.popitem(last=False)
         return out
+
+    def _surface(self, points: np.ndarray, angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
+        """Albedo (N, 3) and inlay indicator (N, 1) of the textured object at world points."""
+        sc = self.scene
+        u = sc.object_directions(points, angle_deg)
+        return sc.albedo_at(points, angle_deg), sc.texture.region(u)[:, None]
+
+    def _textured_render(self, points, nrm, lighting, views, st) -> np.ndarray:
+        """The textured object under distant lighting: albedo x the Lambertian render plus each
+        region's specular render (`reconstruct.render.render` of each component)."""
+        albedo, region = self._surface(points, st.angle_deg)
+        val = albedo * render(Lambert(albedo=(1.0, 1.0, 1.0)), nrm, lighting, views)
+        val += (1.0 - region) * render(self._spec_brdfs[0], nrm, lighting, views)
+        if self._spec_brdfs[1] is not None:
+            val += region * render(self._spec_brdfs[1], nrm, lighting, views)
+        return val
 
     # ------------------------------------------------------------------ ground truth
     def ground_truth(self, state: Any | None = None) -> dict[str, Any]:
@@ -738,6 +774,11 @@ class SimCamera:
         normals = np.zeros((h * w, 3))
         m = (idmap.ravel() == OBJECT) & np.isfinite(t)
         normals[m] = obj.normal(cam.position + t[m, None] * dirs0[m])
+        albedo_map = np.zeros((h * w, 3))
+        region_map = np.zeros(h * w)
+        pts = cam.position + t[m, None] * dirs0[m]
+        albedo_map[m] = sc.albedo_at(pts, st.angle_deg)
+        region_map[m] = sc.texture.region(sc.object_directions(pts, st.angle_deg))
         masks = {name: idmap == ident for name, ident in TARGETS.items()}
         masks["leds"] = idmap >= LED0
         coverage = {}
@@ -755,6 +796,8 @@ class SimCamera:
             },
             "camera": camera_truth(sc),
             "normals": normals.reshape(h, w, 3),
+            "albedo": albedo_map.reshape(h, w, 3),
+            "region": region_map.reshape(h, w),
             "masks": masks,
             "coverage": coverage,
             "views": (-dirs0).reshape(h, w, 3),
@@ -793,7 +836,7 @@ class SimCamera:
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
         sc = self.scene
-        normals = {}
+        normals, maps = {}, {}
         for a in angles_deg:
             gt = self.ground_truth(
                 SceneState(angle_deg=float(a), levels=(0.0,) * len(sc.led_positions))
@@ -801,6 +844,14 @@ class SimCamera:
             name = f"normals-{float(a):.2f}deg.exr"
             write_exr(d / name, gt["normals"].astype(np.float32), {"angle_deg": repr(float(a))})
             normals[repr(float(a))] = name
+            if sc.texture.textured:  # albedo (linear sRGB) and region maps at pixel centres
+                meta = {"angle_deg": repr(float(a)), "rig:space": SCENE_SPACE}
+                write_exr(d / f"albedo-{float(a):.2f}deg.exr", gt["albedo"].astype(np.float32),
+                          meta)  # fmt: skip
+                region = np.repeat(gt["region"][..., None], 3, axis=2).astype(np.float32)
+                write_exr(d / f"region-{float(a):.2f}deg.exr", region, meta)
+                maps[repr(float(a))] = {"albedo": f"albedo-{float(a):.2f}deg.exr",
+                                        "region": f"region-{float(a):.2f}deg.exr"}  # fmt: skip
         env_file = None
         try:
             env = self.environment
@@ -857,11 +908,27 @@ class SimCamera:
             "sensor": sensor_truth(self.sensor),
             "normals": normals,
         }
+        if sc.texture.textured:
+            tx = sc.texture
+            doc["object"]["texture"] = {
+                "pattern": tx.pattern, "amplitude": tx.amplitude, "frequency": tx.frequency,
+                "inlay": None if tx.inlay is None else dict(tx.inlay),
+                "inlay_axis": list(tx.inlay_axis), "inlay_half_angle_deg": tx.inlay_half_angle_deg,
+                "maps": maps, "maps_colour_space": SCENE_SPACE,
+                "maps_grid": "camera pixel centres at each turntable angle; region 1 = inlay",
+            }  # fmt: skip
         path = d / "scene.json"
         tmp = path.with_name(path.name + ".part")
         tmp.write_text(json.dumps(doc, indent=2, sort_keys=True), encoding="utf-8")
         tmp.replace(path)
         return path
+
+
+def _without_diffuse(brdf):
+    """The same analytic model with its diffuse term zeroed (textured shading adds its own)."""
+    from dataclasses import replace
+
+    return replace(brdf, diffuse=(0.0, 0.0, 0.0)) if hasattr(brdf, "diffuse") else brdf
 
 
 def _pixel_psf(sigma: float) -> np.ndarray:

@@ -31,6 +31,9 @@ from scipy.spatial.transform import Rotation
 from rig.errors import ConfigError
 
 SHAPES = ("sphere", "ellipsoid")
+#: albedo textures of the object (`SurfaceTexture`): none (homogeneous), longitude stripes,
+#: patches (a product of sines in longitude and latitude)
+PATTERNS = ("none", "stripes", "patches")
 MOUNTS = ("world", "turntable")
 
 
@@ -282,6 +285,48 @@ class BoardSpec:
 
 
 @dataclass(frozen=True)
+class SurfaceTexture:
+    """The object's spatially varying material, over its surface parametrisation: the unit
+    direction u of a surface point in the object's own frame (the ellipsoid's points divided by
+    its semi-axes; it turns with the turntable), so a map is exact at any angle.
+
+    Albedo (the base material's ``diffuse`` replaced per point): ``diffuse * (1 + amplitude *
+    s(u))``, s = sin(frequency * longitude) for ``stripes``, sin(frequency * longitude) *
+    sin(frequency * latitude) for ``patches`` (longitude atan2(u_x, u_z) about the object's y
+    axis, latitude asin(u_y)). The inlay: the cap ``u . axis >= cos(half_angle)`` is the second
+    material ``inlay`` (a reconstruct BRDF model, untextured) instead of the base."""
+
+    pattern: str = "none"
+    amplitude: float = 0.0
+    frequency: float = 1.0
+    inlay: Mapping[str, Any] | None = None
+    inlay_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    inlay_half_angle_deg: float = 0.0
+
+    @property
+    def textured(self) -> bool:
+        return self.pattern != "none" or self.inlay is not None
+
+    def albedo_factor(self, u: np.ndarray) -> np.ndarray:
+        """(N,) factor on the base diffuse at object-frame unit directions u (N, 3)."""
+        if self.pattern == "none":
+            return np.ones(u.shape[0])
+        lon = np.arctan2(u[:, 0], u[:, 2])
+        s = np.sin(self.frequency * lon)
+        if self.pattern == "patches":
+            s = s * np.sin(self.frequency * np.arcsin(np.clip(u[:, 1], -1.0, 1.0)))
+        return 1.0 + self.amplitude * s
+
+    def region(self, u: np.ndarray) -> np.ndarray:
+        """(N,) 1 on the inlay, 0 on the base material."""
+        if self.inlay is None:
+            return np.zeros(u.shape[0])
+        a = np.asarray(self.inlay_axis, float)
+        a = a / np.linalg.norm(a)
+        return (rowdot(u, a) >= math.cos(math.radians(self.inlay_half_angle_deg))).astype(float)
+
+
+@dataclass(frozen=True)
 class SimScene:
     """Everything the simulated camera renders (frozen data; see sim/defaults/scene.toml)."""
 
@@ -315,6 +360,7 @@ class SimScene:
     supersample_chrome: int
     psf_sigma_px: float
     board: BoardSpec
+    texture: SurfaceTexture = field(default_factory=SurfaceTexture)
 
     @cached_property
     def camera(self) -> PinholeCamera:
@@ -329,6 +375,43 @@ class SimScene:
             return Ellipsoid(np.zeros(3), np.full(3, self.radius))
         tilt = Rotation.from_euler("xyz", self.tilt_deg, degrees=True).as_matrix()
         return Ellipsoid(np.zeros(3), np.array(self.semi_axes, float), rotation_y(angle_deg) @ tilt)
+
+    def object_directions(self, points: np.ndarray, angle_deg: float) -> np.ndarray:
+        """(N, 3) object-frame unit directions u of world surface points (N, 3) of the object at
+        turntable angle angle_deg: the texture's parametrisation (`SurfaceTexture`)."""
+        tilt = (np.eye(3) if self.shape == "sphere"
+                else Rotation.from_euler("xyz", self.tilt_deg, degrees=True).as_matrix())  # fmt: skip
+        axes = np.full(3, self.radius) if self.shape == "sphere" else np.array(self.semi_axes)
+        q = rowmat(np.asarray(points, float), rotation_y(angle_deg) @ tilt) / axes
+        return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+    def base_specular_brdf(self):
+        """The base material without its diffuse term (the texture supplies the albedo)."""
+        from reconstruct.brdf import make_brdf
+
+        params = {k: v for k, v in self.material.items() if k != "model"}
+        params["diffuse"] = (0.0, 0.0, 0.0)
+        return make_brdf(self.material["model"], **params)
+
+    def inlay_brdf(self):
+        """The inlay's material (None without an inlay)."""
+        from reconstruct.brdf import make_brdf
+
+        if self.texture.inlay is None:
+            return None
+        params = {k: v for k, v in self.texture.inlay.items() if k != "model"}
+        return make_brdf(self.texture.inlay["model"], **params)
+
+    def albedo_at(self, points: np.ndarray, angle_deg: float) -> np.ndarray:
+        """(N, 3) diffuse albedo at world surface points of the object (the inlay's own there)."""
+        u = self.object_directions(points, angle_deg)
+        base = np.asarray(self.material.get("diffuse", (0.0, 0.0, 0.0)), float)
+        out = self.texture.albedo_factor(u)[:, None] * base
+        if self.texture.inlay is not None:
+            inlay = np.asarray(self.texture.inlay.get("diffuse", (0.0, 0.0, 0.0)), float)
+            r = self.texture.region(u)[:, None]
+            out = (1.0 - r) * out + r * inlay
+        return out
 
     @cached_property
     def chrome_ball(self) -> Ellipsoid:
@@ -445,6 +528,7 @@ def parse_scene(
         raise ConfigError(
             f"{source}: board.dictionary {spec.dictionary!r} is not an OpenCV dictionary"
         )
+    texture = _parse_texture(obj, source)
     pos = np.asarray(led_positions, dtype=float).reshape(-1, 3)
     scene = SimScene(
         width=width,
@@ -477,6 +561,7 @@ def parse_scene(
         supersample_chrome=_get(rnd, "supersample_chrome", int, "render", 8),
         psf_sigma_px=_get(rnd, "psf_sigma_px", float, "render", 0.6),
         board=spec,
+        texture=texture,
     )
     for name in ("radius", "chrome_radius", "diffuse_radius", "led_radius"):
         if getattr(scene, name) <= 0:
@@ -487,7 +572,47 @@ def parse_scene(
         if not 1 <= getattr(scene, name) <= 32:
             raise ConfigError(f"{source}: render.{name} must be an integer in [1, 32]")
     scene.brdf()  # validates the material now, with reconstruct's error listing valid models
+    if texture.textured:
+        scene.base_specular_brdf()
+        scene.inlay_brdf()
     return scene
+
+
+def _parse_texture(obj: Mapping, source: str) -> SurfaceTexture:
+    """[object.texture] and [object.inlay] of a scene TOML (both optional: homogeneous)."""
+    tex = obj.get("texture", {})
+    pattern = _get(tex, "pattern", str, "object.texture", "none")
+    if pattern not in PATTERNS:
+        raise ConfigError(
+            f"{source}: object.texture.pattern {pattern!r} is not known; valid: "
+            + ", ".join(PATTERNS)
+        )
+    amplitude = _get(tex, "amplitude", float, "object.texture", 0.3)
+    if not 0.0 <= amplitude < 1.0:
+        raise ConfigError(
+            f"{source}: object.texture.amplitude={amplitude} is not allowed; expected [0, 1) "
+            "(the albedo must stay positive)"
+        )
+    frequency = _get(tex, "frequency", float, "object.texture", 3.0)
+    if frequency <= 0:
+        raise ConfigError(f"{source}: object.texture.frequency must be > 0 (cycles per turn)")
+    inlay = obj.get("inlay")
+    axis, half = (0.0, 0.0, 1.0), 0.0
+    if inlay is not None:
+        inlay = dict(inlay)
+        axis = _get(inlay, "axis", float, "object.inlay", (0.0, 0.0, 1.0), n=3)
+        half = _get(inlay, "half_angle_deg", float, "object.inlay", 25.0)
+        if not 0.0 < half < 180.0 or np.linalg.norm(axis) == 0:
+            raise ConfigError(
+                f"{source}: object.inlay needs a non-zero axis and half_angle_deg in (0, 180)"
+            )
+        inlay.pop("axis", None)
+        inlay.pop("half_angle_deg", None)
+        if "model" not in inlay:
+            raise ConfigError(f"{source}: object.inlay.model is missing (a reconstruct BRDF model)")
+        inlay = MappingProxyType(inlay)
+    return SurfaceTexture(pattern, amplitude if pattern != "none" else 0.0, frequency, inlay,
+                          axis, half)  # fmt: skip
 
 
 def load_scene(path: str | Path | None = None, led_positions: np.ndarray | None = None) -> SimScene:
@@ -521,6 +646,7 @@ __all__ = [
     "Ellipsoid",
     "PinholeCamera",
     "SimScene",
+    "SurfaceTexture",
     "load_scene",
     "look_at_pose",
     "parse_scene",

@@ -16,6 +16,7 @@ MODULES: list[str] = [
     "report",
     "run",
     "setup",
+    "spatial",
 ]
 
 

@@ -489,6 +489,12 @@ def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
         basis = frames_basis(frames)
     else:
         basis = make_basis(args.basis, **_parse_basis_params(args.basis_param))
+    if getattr(args, "spatial", "off") != "off":
+        from rig.commands.spatial import spatial_fit_and_save
+
+        code = spatial_fit_and_save(inp, args, basis)
+        if code is not None:
+            return code
     n = len(frames)
     C = get_frame(frames, 0).n_channels
     kw = {
@@ -568,6 +574,16 @@ def _fraction(text: str) -> float:
     return v
 
 
+def _spatial(text: str) -> str:
+    from reconstruct.svbrdf import parse_spatial
+
+    try:
+        parse_spatial(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def _mebibytes(text: str) -> float:
     try:
         v = float(text)
@@ -621,6 +637,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--workers", type=_positive_int, help="local Dask workers (default: one per core)"
     )
+    g.add_argument("--spatial", default="off", type=_spatial,
+                   help="spatially varying material: off, albedo (an albedo map + one material), "
+                        "materials:K, or auto (chosen on held-out frames; --session default)")  # fmt: skip
     g.add_argument("--no-dask", action="store_true",
                    help="accumulate streamed normal equations in this process instead of on Dask")  # fmt: skip
 
@@ -663,6 +682,10 @@ def install(p: argparse.ArgumentParser, single_image: Callable[[argparse.Namespa
             args.out = str(sessions_dir(args) / args.session / SESSION_BRDF)
         if args.pixels is None:
             args.pixels = single_pixels if chosen == ["image"] else DEFAULT_FRAME_PIXELS
+        if args.spatial != "off" and chosen != ["session"]:
+            raise ConfigError(
+                "reconstruct: --spatial needs --session (per-pixel maps of its views)"
+            )
         if chosen == ["image"]:
             return single_image(args)
         inp = FRAME_SOURCES[chosen[0]][1](args)
