@@ -40,6 +40,8 @@ DEFAULT_MIN_NOVELTY = 0.0
 #: plan -> 100,000 rows for the 49 functions of the default basis)
 DEFAULT_FRAME_PIXELS = 2000
 DEFAULT_VIDEO_ENV_HEIGHT = 16
+#: --spatial unless given: off (measured: docs/benchmarks.md, issue 12; rig.commands.spatial)
+DEFAULT_SPATIAL = "off"
 
 
 @dataclass(frozen=True, eq=False)
@@ -637,9 +639,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--workers", type=_positive_int, help="local Dask workers (default: one per core)"
     )
-    g.add_argument("--spatial", default="off", type=_spatial,
+    g.add_argument("--spatial", default=DEFAULT_SPATIAL, type=_spatial,
                    help="spatially varying material: off, albedo (an albedo map + one material), "
-                        "materials:K, or auto (chosen on held-out frames; --session default)")  # fmt: skip
+                        "materials:K, or auto (chosen on held-out frames); default off")  # fmt: skip
     g.add_argument("--no-dask", action="store_true",
                    help="accumulate streamed normal equations in this process instead of on Dask")  # fmt: skip
 

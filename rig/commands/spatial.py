@@ -24,8 +24,6 @@ from rig.errors import ConfigError, FormatError
 
 SPATIAL_FORMAT = "rig-svbrdf"
 SPATIAL_VERSION = 1
-#: the spatial model of ``rig reconstruct --session`` unless --spatial is given
-DEFAULT_SPATIAL = "auto"
 #: pixels per chunk when the maps are completed at every object pixel
 MAP_CHUNK_PIXELS = 4000
 #: ``rig validate`` runs at most this many folds (each holds out --holdout lights)
@@ -424,7 +422,6 @@ def register(subparsers) -> None:
 
 
 __all__ = [
-    "DEFAULT_SPATIAL",
     "SPATIAL_FORMAT",
     "SPATIAL_VERSION",
     "SpatialMaterial",
