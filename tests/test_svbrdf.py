@@ -152,8 +152,10 @@ def test_lambertian_baseline_matches_its_closed_form(lambertian_sphere):
 
     rows, albedo, n = lambertian_sphere
     pix = sv.measured_frames(rows, range(rows.n_frames))
-    lit = [i for i in range(rows.n_frames)]
+    lit = list(range(rows.n_frames))
     normals = sv.photometric_stereo([pix[i] for i in lit], list(rows.lightings))
+    shades = [sv.lambert_shading(n, rows.lightings[i]) for i in lit]
+    assert np.allclose(sv.lambertian_albedo([pix[i] for i in lit], shades), albedo, rtol=1e-12)
     # every pixel above the 5% shadow cut in >= 3 lights recovers its normal exactly
     assert np.max(np.linalg.norm(normals - n, axis=1)) < 1e-9
     lights = list(range(rows.n_frames))
