@@ -67,6 +67,8 @@ SELECTION_MARGIN = 0.05
 SPATIAL_LAMBDA_GRID = (1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5)
 MAX_ALTERNATIONS = 30
 MAX_HARD_STEPS = 10
+#: `sharp_functions`: the theta_h (deg) at which a narrow lobe's function has fallen below its peak
+SHARP_THETA_H_DEG = 8.0
 #: the alternation stops when the objective falls by less than this fraction in one iteration
 TOL_ALTERNATION = 1e-4
 #: photometric stereo drops samples below this fraction of the pixel's brightest (NOTES.md)
@@ -414,30 +416,48 @@ def _normalise(weights: dict, X: np.ndarray) -> tuple[dict, np.ndarray]:
     return {v: w / scale for v, w in weights.items()}, X * scale[:, None, None]
 
 
+def sharp_functions(basis) -> np.ndarray:
+    """(J,) bool: basis functions larger at the mirror direction (theta_h = 0) than at theta_h =
+    `SHARP_THETA_H_DEG` (theta_d = 10 deg): the narrow part of a lobe."""
+    from reconstruct.frames import half_diff_to_io
+
+    th = np.radians([0.0, SHARP_THETA_H_DEG])
+    wi, wo = half_diff_to_io(th, np.radians(10.0), 0.0)
+    B = np.asarray(basis.eval(wi, wo), dtype=float)
+    return B[0] > B[1]
+
+
 def _initial_weights(rows: SpatialRows, one: SpatialFit, K: int) -> dict:
-    """K groups of pixels by 1-D k-means on log(gain), each pixel's least-squares gain of the
-    K = 1 specular prediction on its own residual (deterministic quantile start)."""
-    gains = {}
+    """K groups of pixels by k-means on each pixel's (log) least-squares gains of the K = 1
+    material's sharp and broad parts (`sharp_functions`) on its own residual after the K = 1
+    albedo: materials differ by the width and the height of their lobes. Deterministic start:
+    the pixels sorted by sharp-to-broad ratio, cut into K equal groups."""
+    sharp = sharp_functions(rows.basis)
+    parts = np.stack([one.materials[0] * sharp, one.materials[0] * ~sharp])  # (2, C, J)
+    feats = {}
     for v in rows.views:
-        Y = _specular_predictions(rows, v, one.materials)[0]  # (C, F, P)
+        Y = _specular_predictions(rows, v, parts)  # (2, C, F, P)
         r = rows.b[v] - rows.shading[v] * one.albedo[v].T[:, None, :]
-        den = np.einsum("cfp,cfp->p", Y, Y)
-        g = np.einsum("cfp,cfp->p", Y, r) / np.where(den > 0, den, 1.0)
-        gains[v] = np.log(np.clip(g, 1e-3, None))
-    allg = np.concatenate(list(gains.values()))
-    centres = np.percentile(allg, (np.arange(K) + 0.5) * 100.0 / K)
-    for _ in range(50):
-        lab = np.argmin(np.abs(allg[:, None] - centres[None, :]), axis=1)
-        new = np.array(
-            [allg[lab == k].mean() if np.any(lab == k) else centres[k] for k in range(K)]
-        )
-        if np.allclose(new, centres):
+        M = np.einsum("acfp,bcfp->pab", Y, Y) + 1e-12 * np.eye(2)
+        g = np.linalg.solve(M, np.einsum("acfp,cfp->pa", Y, r)[..., None])[..., 0]
+        feats[v] = np.log(np.clip(g, 1e-3, None))
+    allf = np.concatenate(list(feats.values()))
+    allf = (allf - allf.mean(axis=0)) / np.maximum(allf.std(axis=0), 1e-12)
+    order = np.argsort(allf[:, 0] - allf[:, 1])
+    lab = np.empty(len(allf), int)
+    lab[order] = np.arange(len(allf)) * K // len(allf)
+    for _ in range(100):
+        centres = np.stack([allf[lab == k].mean(axis=0) if np.any(lab == k) else allf[0]
+                            for k in range(K)])  # fmt: skip
+        new = np.argmin(((allf[:, None, :] - centres[None]) ** 2).sum(axis=2), axis=1)
+        if np.array_equal(new, lab):
             break
-        centres = new
-    out = {}
-    for v, g in gains.items():
-        lab = np.argmin(np.abs(g[:, None] - centres[None, :]), axis=1)
-        out[v] = np.eye(K)[lab]
+        lab = new
+    out, start = {}, 0
+    for v in rows.views:
+        n = feats[v].shape[0]
+        out[v] = np.eye(K)[lab[start : start + n]]
+        start += n
     return out
 
 

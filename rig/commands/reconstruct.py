@@ -358,8 +358,13 @@ def cmd_render(args: argparse.Namespace) -> int:
     if args.camera is not None:
         views = np.zeros(normals.shape)
         views[mask] = camera_views(args.camera, mask)
-    with progress_bar(mode=args.progress, total=int(mask.sum()), desc="render", unit="px") as bar:
-        image = render(brdf, normals, env, views, progress=bar.update)
+    from rig.commands.spatial import render_spatial_file
+
+    image = render_spatial_file(args, normals, env, views, space)  # None: no maps
+    if image is None:
+        with progress_bar(mode=args.progress, total=int(mask.sum()), desc="render",
+                          unit="px") as bar:  # fmt: skip
+            image = render(brdf, normals, env, views, progress=bar.update)
     meta = {"rig:brdf": json.dumps(str(args.brdf)), "rig:env": json.dumps(str(args.env)),
             "rig:space": json.dumps(space),
             "rig:camera": json.dumps(None if args.camera is None else str(args.camera))}  # fmt: skip
@@ -545,6 +550,8 @@ def register(subparsers) -> None:
     r.add_argument("--env-height", type=_env_height, default=DEFAULT_ENV_HEIGHT,
                    help=f"environment resolution (default {DEFAULT_ENV_HEIGHT})")  # fmt: skip
     r.add_argument("--out", required=True, help="image to write (EXR)")
+    r.add_argument("--view", type=float, help="a spatially varying BRDF: the turntable angle "
+                   "(deg) of the maps to use (default: the maps whose size is the normal map's)")  # fmt: skip
     r.add_argument("--camera", help="calibration/camera.json: perspective views from the "
                    "calibrated camera (default: the orthographic camera at +Z)")  # fmt: skip
     r.add_argument("--space", choices=[*SPACES, *ALIASES], help="linear RGB space of the "

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rig.errors import ConfigError, FormatError
+from rig.errors import ConfigError, FormatError, InputError
 
 SPATIAL_FORMAT = "rig-svbrdf"
 SPATIAL_VERSION = 1
@@ -144,6 +144,47 @@ def load_spatial(path) -> SpatialMaterial | None:
         weights[name] = np.stack(ws, axis=2)
         angles[name] = float(v["angle_deg"])
     return SpatialMaterial(mean, tuple(materials), albedo, weights, angles, man)
+
+
+def render_spatial_file(args, normals: np.ndarray, lighting, views, space: str):
+    """``rig render`` of a BRDF file with maps: the view's albedo and weights on the normal map
+    (`reconstruct.svbrdf.render_spatial`: a sum of per-component renders), the file's mean
+    material where the maps have no pixel; None for a BRDF file without maps."""
+    from reconstruct.colourspace import convert_rgb
+    from reconstruct.render import render
+    from reconstruct.svbrdf import render_spatial
+
+    if not str(args.brdf).endswith(".npz"):
+        return None
+    sm = load_spatial(args.brdf)
+    if sm is None:
+        return None
+    size = normals.shape[:2]
+    names = [n for n in sm.albedo if sm.albedo[n].shape[:2] == size]
+    if getattr(args, "view", None) is not None:
+        names = [n for n in names if sm.angles[n] == float(args.view)]
+    if not names:
+        have = ", ".join(
+            f"{sm.angles[n]:g} deg ({sm.albedo[n].shape[1]}x{sm.albedo[n].shape[0]})"
+            for n in sm.albedo
+        )
+        at = f" at {args.view:g} deg" if getattr(args, "view", None) is not None else ""
+        raise InputError(f"{args.brdf}: no maps of {size[1]}x{size[0]} pixels{at}; views: {have}")
+    name = names[0]
+    inside = np.linalg.norm(normals, axis=-1) >= 0.5
+    mapped = inside & ((np.abs(sm.albedo[name]).sum(axis=2) > 0)
+                       | (sm.weights[name].sum(axis=2) > 0))  # fmt: skip
+    out = np.zeros((*size, 3))
+    rest = inside & ~mapped
+    kw = {}
+    if rest.any():
+        out[rest] = render(sm.mean.in_space(space), normals[rest], lighting,
+                           None if views is None else views[rest], **kw)  # fmt: skip
+    albedo = convert_rgb(sm.albedo[name][mapped].astype(float), sm.mean.colour_space, space)
+    out[mapped] = render_spatial(albedo, sm.weights[name][mapped], [m.in_space(space) for m in
+                                 sm.materials], normals[mapped], lighting,
+                                 None if views is None else views[mapped])  # fmt: skip
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
