@@ -620,6 +620,9 @@ def build_report(
                                 f"--session {root.name}`)", status="missing"))  # fmt: skip
     else:
         sections += fit_sections(root, Path(brdf_path), numbers, progress)
+    from rig.report.spatial_section import spatial_sections
+
+    sections += spatial_sections(root, brdf_path, numbers)
     page = Page(f"rig report: session {root.name}", f"{root}", tuple(sections))
     return page, numbers
 
