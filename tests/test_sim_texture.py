@@ -75,7 +75,7 @@ def test_bad_texture_is_refused_with_the_allowed_values():
     d = _data()
     bad = copy.deepcopy(d)
     bad["object"]["texture"]["pattern"] = "tartan"
-    with pytest.raises(ConfigError, match="tartan.*none, stripes, patches"):
+    with pytest.raises(ConfigError, match=r"tartan.*none, stripes, patches"):
         parse_scene(bad, LEDS)
     bad = copy.deepcopy(d)
     bad["object"]["texture"]["amplitude"] = 1.5
