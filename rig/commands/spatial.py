@@ -338,6 +338,7 @@ def validate_rows(rows, lights: list, folds: list, models=("off", "albedo")) -> 
     from reconstruct.svbrdf import (
         _homogeneous,
         fit_spatial,
+        heldout_error,
         lambert_shading,
         lambertian_albedo,
         measured_frames,
@@ -352,18 +353,15 @@ def validate_rows(rows, lights: list, folds: list, models=("off", "albedo")) -> 
         train = [i for i in range(len(lights)) if i not in held]
         tr = rows.restrict(train)
         measured = measured_frames(rows, held)
-        for m in models:
+        chosen = {}
+        for m in sorted(models, key=lambda m: parse_spatial(m)[1]):
             _, K = parse_spatial(m)
-            best = None
-            for g in VALIDATE_LAMBDA_GRID:  # lambda by held-out frames inside the training set
-                from reconstruct.svbrdf import heldout_error
-
-                e = heldout_error(tr, K, g, 3)
-                if best is None or e < best[0]:
-                    best = (e, g)
-            fit = (
-                _homogeneous(tr, best[1]) if K == 0 else fit_spatial(tr, K, lambda_fraction=best[1])
-            )
+            if K <= 1:  # lambda by held-out frames inside the training set
+                errs = [heldout_error(tr, K, g, 3) for g in VALIDATE_LAMBDA_GRID]
+                chosen[K] = VALIDATE_LAMBDA_GRID[int(np.argmin(errs))]
+            # K >= 2 materials take the albedo model's lambda (as `select_spatial` does)
+            g = chosen.get(K, chosen.get(1, VALIDATE_LAMBDA_GRID[1]))
+            fit = _homogeneous(tr, g) if K == 0 else fit_spatial(tr, K, lambda_fraction=g)
             for i, p in predict_frames(rows, fit, held).items():
                 results[m][i] = rel_rmse(p, measured[i])
         for v in tr.views:
