@@ -19,9 +19,9 @@ fixed S and in X for fixed w, so (`fit_spatial`):
 * ``K >= 2`` ("materials:K"): alternation. Weights step: per pixel a non-negative least squares
   in (a_p, w_p) over its frames and channels (scipy nnls). Materials step: the K materials
   jointly, a_p eliminated as above, on the normal equations in K J unknowns per channel. The
-  weights are initialised from the K = 1 fit (1-D k-means on each pixel's gain of the K = 1
-  specular prediction) and each material is normalised so that the 99th percentile of its
-  weights is 1 (w S is invariant under w -> s w, S -> S / s; L1 on X alone would let w grow).
+  weights sum to 1 at every pixel (a mixture of the materials; this also fixes the scale
+  between w and S, which L1 on X alone would let drift) and are initialised from the K = 1 fit
+  (k-means on each pixel's gains of its sharp and broad parts, `_initial_weights`).
   The first steps assign each pixel its single best material (clustering, as Lensch et al.
   do) until no pixel changes, then the weights are continuous. The objective (half the
   weighted squared residual plus the L1 term) is recorded per iteration (``history``, for the
@@ -73,7 +73,8 @@ SHARP_THETA_H_DEG = 8.0
 TOL_ALTERNATION = 1e-4
 #: photometric stereo drops samples below this fraction of the pixel's brightest (NOTES.md)
 PS_SHADOW_FRACTION = 0.05
-WEIGHT_PERCENTILE = 99.0
+#: weight of the sum-to-one row of `_weights_step`, relative to the pixel's specular columns
+SUM_WEIGHT = 30.0
 #: strength of the pull of each pixel's weights toward the mean weights (`_weights_step`)
 WEIGHT_RIDGE = 1e-3
 
@@ -368,12 +369,14 @@ def predict_rows(rows: SpatialRows, v, albedo: np.ndarray, weights: np.ndarray, 
 def _weights_step(
     rows: SpatialRows, v, X, prior: np.ndarray, hard: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Per pixel of view v: non-negative least squares in (a_p (C,), w_p (K,)), with the ridge
-    ``mu ||w_p - prior||^2`` (mu = `WEIGHT_RIDGE` x the mean over pixels of the squared
-    specular predictions), so a pixel whose frames show no specular takes the prior weights
-    (its weights are otherwise undetermined) while the others follow their data. ``hard``:
-    each pixel takes the one material (with its gain) that fits it best instead (clustering,
-    as Lensch et al. do before their continuous refinement)."""
+    """Per pixel of view v: (a_p (C,) >= 0, w_p (K,) >= 0 with sum_k w_pk = 1) by non-negative
+    least squares, the sum held by a row of weight `SUM_WEIGHT` x the pixel's largest specular
+    column norm, and the ridge ``mu ||w_p - prior||^2`` (mu = `WEIGHT_RIDGE` x the mean over
+    pixels of the squared specular predictions), so a pixel whose frames show no specular takes
+    the prior weights (its weights are otherwise undetermined) while the others follow their
+    data. The weights are a partition of unity (a mixture of the materials, as in Goldman et
+    al.), which also fixes the scale between w and S. ``hard``: each pixel takes the one material
+    that fits it best (w = 1; clustering, as Lensch et al. do before their refinement)."""
     from scipy.optimize import nnls
 
     Y = _specular_predictions(rows, v, X)  # (K, C, F, P)
@@ -383,37 +386,32 @@ def _weights_step(
     root = math.sqrt(max(mu, 0.0))
     albedo = np.zeros((P, C))
     w = np.zeros((P, K))
-    M = np.zeros((C * F + K, C + K))
-    M[C * F :, C:] = root * np.eye(K)
-    rhs = np.zeros(C * F + K)
-    rhs[C * F :] = root * prior
+    n = C * F
+    M = np.zeros((n + K + 1, C + K))
+    M[n : n + K, C:] = root * np.eye(K)
+    rhs = np.zeros(n + K + 1)
+    rhs[n : n + K] = root * prior
+    ll = np.einsum("cfp,cfp->cp", shade, shade)
     for p in range(P):
-        M[: C * F, :C] = 0.0
+        if hard:  # the best single material per pixel (albedo in closed form, clipped)
+            r = b[:, :, p][None] - Y[:, :, :, p]  # (K, C, F)
+            a = np.clip(np.einsum("cf,kcf->kc", shade[:, :, p], r) /
+                        np.where(ll[:, p] > 0, ll[:, p], 1.0), 0.0, None)  # fmt: skip
+            res = np.sum((r - a[:, :, None] * shade[:, :, p][None]) ** 2, axis=(1, 2))
+            k = int(np.argmin(res))
+            albedo[p], w[p, k] = a[k], 1.0
+            continue
+        M[:n, :C] = 0.0
         for c in range(C):
             M[c * F : (c + 1) * F, c] = shade[c, :, p]
-        M[: C * F, C:] = Y[:, :, :, p].reshape(K, C * F).T
-        rhs[: C * F] = b[:, :, p].reshape(-1)
-        if hard:  # the best single material (and its gain) per pixel
-            best = None
-            for k in range(K):
-                cols = [*range(C), C + k]
-                z, r = nnls(M[: C * F, cols], rhs[: C * F], maxiter=50 * (C + 1))
-                if best is None or r < best[0]:
-                    best = (r, k, z)
-            _, k, z = best
-            albedo[p], w[p, k] = z[:C], z[C]
-            continue
+        M[:n, C:] = Y[:, :, :, p].reshape(K, n).T
+        big = SUM_WEIGHT * max(float(np.max(np.linalg.norm(M[:n, C:], axis=0))), root, 1e-300)
+        M[-1, C:] = big
+        rhs[:n] = b[:, :, p].reshape(-1)
+        rhs[-1] = big
         z, _ = nnls(M, rhs, maxiter=50 * (C + K))
         albedo[p], w[p] = z[:C], z[C:]
     return albedo, w
-
-
-def _normalise(weights: dict, X: np.ndarray) -> tuple[dict, np.ndarray]:
-    """Scale each material so the `WEIGHT_PERCENTILE` percentile of its weights is 1."""
-    allw = np.concatenate([weights[v] for v in weights])
-    scale = np.percentile(allw, WEIGHT_PERCENTILE, axis=0)
-    scale = np.where(scale > 0, scale, 1.0)
-    return {v: w / scale for v, w in weights.items()}, X * scale[:, None, None]
 
 
 def sharp_functions(basis) -> np.ndarray:
@@ -510,7 +508,7 @@ def fit_spatial(
         for v in rows.views:
             albedo[v], new[v] = _weights_step(rows, v, X, prior, hard=hard)
         labels_kept = all(np.array_equal(new[v] > 0, weights[v] > 0) for v in rows.views)
-        weights, X = _normalise(new, X)
+        weights = new
         obj = _objective(rows, albedo, weights, X, lam_k, penalty)
         history.append(obj)
         if best is None or obj < best[0]:
