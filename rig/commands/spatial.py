@@ -259,9 +259,19 @@ def spatial_fit_and_save(inp, args, basis) -> int | None:
             return None
         K, fraction = choice.n_materials, choice.lambda_fraction
     if fraction is None:
+        from reconstruct.sparsa import parse_lambda
         from reconstruct.svbrdf import choose_fraction
 
-        fraction, _ = choose_fraction(rows)
+        lam_kind, lam_value = parse_lambda(args.lam)
+        if lam_kind == "fraction":
+            fraction = lam_value
+        elif lam_kind == "auto":
+            fraction, _ = choose_fraction(rows)
+        else:
+            raise ConfigError(
+                f"--spatial: --lambda {args.lam} is absolute; a spatial fit takes 'auto' or a "
+                "fraction of lambda_max ('1e-4max')"
+            )
     fit = fit_spatial(rows, K, lambda_fraction=fraction)
     space = inp.colour_space
     maps = _full_maps(inp, fit, rows.views) if hasattr(frames, "entries") else {}
@@ -277,7 +287,8 @@ def spatial_fit_and_save(inp, args, basis) -> int | None:
              "choice": None if choice is None else {"errors": choice.errors,
                                                     "reason": choice.reason}}  # fmt: skip
     out = save_spatial(args.out, mean, _materials_as_brdfs(fit, space, settings), maps, extra)
-    _convergence_plot(fit.history, Path(out).with_name(Path(out).stem + ".convergence.png"))
+    if len(fit.history) > 1:  # K >= 2: the alternation's objective (K = 1 is one solve)
+        _convergence_plot(fit.history, Path(out).with_name(Path(out).stem + ".convergence.png"))
     print(f"Fitted a spatially varying material ({model_label(K)}: albedo map + {K} material(s) "
           f"in basis {basis.name!r}) to {rows.n_frames} frames of {inp.description['source']}; "
           f"lambda {fraction:g} lambda_max; objective {fit.history[0]:.4g} -> "
