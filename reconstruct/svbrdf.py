@@ -604,10 +604,9 @@ def _homogeneous(rows: SpatialRows, fraction: float) -> SpatialFit:
                       np.array(lams), fraction, (0.0,), rows.views)  # fmt: skip
 
 
-def heldout_error(rows: SpatialRows, n_materials: int, fraction: float, n_folds: int) -> float:
-    """Relative squared error (weighted rows) on held-out frames summed over folds, of the
-    model with ``n_materials`` (0: homogeneous, no map) at lambda ``fraction``."""
-    num = den = 0.0
+def _heldout_frames(rows: SpatialRows, n_materials: int, fraction: float, n_folds: int):
+    """(prediction, measurement) (C, P) weighted rows of every frame, each predicted by the fit
+    of its fold's training frames (folds of `fold_frames`)."""
     for held in fold_frames(rows.n_frames, n_folds):
         train = [i for i in range(rows.n_frames) if i not in held]
         tr = rows.restrict(train)
@@ -619,15 +618,30 @@ def heldout_error(rows: SpatialRows, n_materials: int, fraction: float, n_folds:
                 continue
             sub = rows.restrict([rows.frames[v][j] for j in sel])
             pred = predict_rows(sub, v, fit.albedo[v], fit.weights[v], fit.materials)
-            num += float(np.sum((pred - sub.b[v]) ** 2))
-            den += float(np.sum(sub.b[v] ** 2))
+            for j in range(len(sel)):
+                yield pred[:, j], sub.b[v][:, j]
+
+
+def heldout_error(rows: SpatialRows, n_materials: int, fraction: float, n_folds: int) -> float:
+    """Relative squared error (weighted rows) on held-out frames summed over folds, of the
+    model with ``n_materials`` (0: homogeneous, no map) at lambda ``fraction``."""
+    num = den = 0.0
+    for pred, b in _heldout_frames(rows, n_materials, fraction, n_folds):
+        num += float(np.sum((pred - b) ** 2))
+        den += float(np.sum(b**2))
     return num / max(den, 1e-300)
+
+
+def heldout_frame_errors(rows: SpatialRows, n_materials: int, fraction: float, n_folds: int):
+    """(F,) relative RMSE (weighted rows) of every frame predicted by the fit without its fold."""
+    return np.array([math.sqrt(float(np.sum((p - b) ** 2)) / max(float(np.sum(b**2)), 1e-300))
+                     for p, b in _heldout_frames(rows, n_materials, fraction, n_folds)])  # fmt: skip
 
 
 @dataclass(frozen=True)
 class SpatialChoice:
     """What `select_spatial` chose: ``n_materials`` (0 = homogeneous), the lambda fraction, the
-    held-out error per candidate {label: error} and the reason in words."""
+    median held-out relative RMSE per frame per candidate {label: error}, the reason in words."""
 
     n_materials: int
     lambda_fraction: float
@@ -657,25 +671,27 @@ def select_spatial(
     fraction: float | None = None,
     margin: float = SELECTION_MARGIN,
 ) -> SpatialChoice:
-    """Choose among the homogeneous fit (0), albedo (1) and 2..max_materials materials by error
-    on held-out frames (``n_folds`` folds of whole frames): K grows while each step lowers the
-    held-out error by more than ``margin`` of the previous one."""
+    """Choose among the homogeneous fit (0), albedo (1) and 2..max_materials materials by the
+    median relative RMSE of held-out frames (``n_folds`` folds of whole frames; the median, as
+    `rig validate` reports, so a few frames with bright highlights do not decide alone): K grows
+    while each step lowers it by more than ``margin`` of the previous one. Lambda: ``fraction``,
+    or the albedo model's by pooled held-out error (`choose_fraction`), for every candidate."""
     if rows.n_frames < 2:
         raise InputError("spatial model choice: needs >= 2 frames (held-out frames)")
     if fraction is None:
         fraction, _ = choose_fraction(rows, n_folds)
-    errors = {"off": heldout_error(rows, 0, fraction, n_folds)}
+    errors = {"off": float(np.median(heldout_frame_errors(rows, 0, fraction, n_folds)))}
     chosen = 0
     for k in range(1, max_materials + 1):
-        e = heldout_error(rows, k, fraction, n_folds)
+        e = float(np.median(heldout_frame_errors(rows, k, fraction, n_folds)))
         errors[model_label(k)] = e
         if e < (1.0 - margin) * errors[model_label(chosen)]:
             chosen = k
         else:
             break
-    parts = ", ".join(f"{k} {math.sqrt(v):.2%}" for k, v in errors.items())
-    reason = (f"held-out relative RMSE over {min(n_folds, rows.n_frames)} folds of frames: "
-              f"{parts}; a richer model must improve on the simpler by > {margin:.0%}")  # fmt: skip
+    parts = ", ".join(f"{k} {v:.2%}" for k, v in errors.items())
+    reason = (f"median held-out relative RMSE per frame over {min(n_folds, rows.n_frames)} folds "
+              f"of frames: {parts}; a richer model must improve on the simpler by > {margin:.0%}")  # fmt: skip
     return SpatialChoice(chosen, fraction, errors, reason)
 
 
@@ -745,6 +761,7 @@ __all__ = [
     "fit_spatial",
     "fold_frames",
     "heldout_error",
+    "heldout_frame_errors",
     "lambert_shading",
     "lambertian_albedo",
     "lambertian_functions",
