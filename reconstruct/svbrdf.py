@@ -658,8 +658,9 @@ def model_label(n_materials: int) -> str:
 
 
 def choose_fraction(rows: SpatialRows, n_folds: int = 4, grid=SPATIAL_LAMBDA_GRID) -> tuple:
-    """The lambda fraction of the K = 1 model with the smallest held-out error, and the errors."""
-    errs = [heldout_error(rows, 1, g, n_folds) for g in grid]
+    """The lambda fraction of the K = 1 model with the smallest median held-out relative RMSE
+    per frame (as `select_spatial` compares models), and those errors."""
+    errs = [float(np.median(heldout_frame_errors(rows, 1, g, n_folds))) for g in grid]
     return float(grid[int(np.argmin(errs))]), errs
 
 
@@ -675,7 +676,7 @@ def select_spatial(
     median relative RMSE of held-out frames (``n_folds`` folds of whole frames; the median, as
     `rig validate` reports, so a few frames with bright highlights do not decide alone): K grows
     while each step lowers it by more than ``margin`` of the previous one. Lambda: ``fraction``,
-    or the albedo model's by pooled held-out error (`choose_fraction`), for every candidate."""
+    or the albedo model's by the same criterion (`choose_fraction`), for every candidate."""
     if rows.n_frames < 2:
         raise InputError("spatial model choice: needs >= 2 frames (held-out frames)")
     if fraction is None:
