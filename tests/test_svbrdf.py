@@ -201,3 +201,33 @@ def test_bad_spatial_spec_names_the_choices():
         sv.parse_spatial("materials:9")
     assert sv.parse_spatial("materials:1") == ("albedo", 1)
     assert sv.parse_spatial("materials:3") == ("materials", 3)
+
+
+def test_report_sections_score_the_albedo_map_against_the_truth(tmp_path, two_materials):
+    import json
+
+    from capture.exr import write_exr
+    from rig.commands.spatial import save_spatial
+    from rig.report.spatial_section import spatial_sections
+
+    d = two_materials
+    truth = np.zeros((6, 8, 3), np.float32)
+    truth[1:5, 2:7] = (0.4, 0.2, 0.1)
+    (tmp_path / "truth").mkdir()
+    write_exr(tmp_path / "truth" / "albedo-0.00deg.exr", truth)
+    fitted = (truth * 1.1).astype(np.float32)  # 10% high everywhere, in the truth's space
+    weights = np.zeros((6, 8, 2), np.float32)
+    weights[1:5, 2:7, 0] = 1.0
+    mats = [FittedBRDF(d["basis"], d["X"][k]) for k in range(2)]
+    brdf = save_spatial(tmp_path / "reconstruct" / "brdf.npz", mats[0], mats,
+                        {0.0: (fitted, weights)}, {"model": "materials:2", "n_materials": 2,
+                                                   "history": [3.0, 2.0, 1.5]})  # fmt: skip
+    doc = {"what": "2 folds", "models": {"albedo": {"frames": {"f1": 0.02, "f2": 0.04},
+                                                    "median": 0.03, "max": 0.04}}}  # fmt: skip
+    (tmp_path / "reconstruct" / "validate.json").write_text(json.dumps(doc))
+    numbers: dict = {}
+    maps, val = spatial_sections(tmp_path, brdf, numbers)
+    assert numbers["spatial.a0.albedo_median_error"] == pytest.approx(0.1, rel=1e-6)
+    assert numbers["validate.albedo.median"] == 0.03 and numbers["validate.albedo.max"] == 0.04
+    assert [f.title for f in maps.figures] == ["albedo at 0 deg", "weights at 0 deg", "convergence"]
+    assert val.table[0] == ("albedo", "median 3.00%, max 4.00% over 2 held-out frames")
