@@ -49,6 +49,7 @@ LONG_COMMANDS = [
     ["render", "--brdf", "b", "--normals", "n", "--env", "e", "--out", "o"],
     ["report", "--session", "s"],
     ["run", "--session", "s"],
+    ["validate", "--session", "s"],
 ]
 
 

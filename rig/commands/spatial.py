@@ -340,7 +340,7 @@ def holdout_folds(lights: list, holdout: int, max_folds: int) -> list[list]:
     return [groups[int(i)] for i in pick]
 
 
-def validate_rows(rows, lights: list, folds: list, models=("off", "albedo")) -> dict:
+def validate_rows(rows, lights: list, folds: list, models=("off", "albedo"), progress=None) -> dict:
     """Held-out relative RMSE (unweighted, unscaled) of every held-out frame for each model
     (fit on the fold's training frames only, lambda chosen on them) and the Lambertian
     baselines (photometric-stereo normals from the training frames; the given normals)."""
@@ -359,7 +359,9 @@ def validate_rows(rows, lights: list, folds: list, models=("off", "albedo")) -> 
     )
 
     results = {m: {} for m in (*models, "lambertian_ps", "lambertian_normals")}
-    for held_lights in folds:
+    for n_done, held_lights in enumerate(folds):
+        if progress is not None and n_done:
+            progress(1)
         held = [i for i, lt in enumerate(lights) if lt in held_lights]
         train = [i for i in range(len(lights)) if i not in held]
         tr = rows.restrict(train)
@@ -408,7 +410,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
     folds = holdout_folds(lights, args.holdout, args.max_folds)
     rows = spatial_rows(frames, basis, view_keys(frames))
     models = ["off", "albedo", *([f"materials:{args.materials}"] if args.materials > 1 else [])]
-    res = validate_rows(rows, lights, folds, tuple(models))
+    from rig.progress import progress_bar
+
+    with progress_bar(mode=args.progress, total=len(folds), desc="validate folds",
+                      unit="fold") as bar:  # fmt: skip
+        res = validate_rows(rows, lights, folds, tuple(models), progress=bar.update)
+        bar.update(1)
     names = rows.names
     n_lights = len(dict.fromkeys(lights))
     doc = {
@@ -447,6 +454,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     from reconstruct.bases import BASES, DEFAULT_BASIS
     from rig.commands.reconstruct_sources import DEFAULT_FRAME_PIXELS
+    from rig.progress import add_progress_option
 
     p = subparsers.add_parser(
         "validate",
@@ -462,12 +470,13 @@ def register(subparsers) -> None:
                    help=f"folds at most (default {DEFAULT_MAX_FOLDS}), spread over the lights")  # fmt: skip
     p.add_argument("--materials", type=int, default=1,
                    help="also validate materials:K with this K (default 1: only off and albedo)")  # fmt: skip
-    p.add_argument("--basis", default=DEFAULT_BASIS, choices=sorted(BASES))
+    p.add_argument("--basis", default=DEFAULT_BASIS, choices=sorted(BASES),
+                   help=f"basis of the fitted materials (default {DEFAULT_BASIS})")  # fmt: skip
     p.add_argument("--pixels", type=int, default=DEFAULT_FRAME_PIXELS,
                    help=f"random object pixels per frame (default {DEFAULT_FRAME_PIXELS})")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="pixel sampling seed (default 0)")
     p.add_argument("--env-height", type=int, default=64, help="environment height (default 64)")
-    p.add_argument("--progress", default="auto", choices=("auto", "bar", "plain", "none"))
+    add_progress_option(p)
     p.set_defaults(func=cmd_validate)
 
 
