@@ -65,6 +65,9 @@ AUTO_MAX_MATERIALS = 3
 SELECTION_MARGIN = 0.05
 #: lambda fractions (of lambda_max) tried for the spatial fits, largest first
 SPATIAL_LAMBDA_GRID = (1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5)
+#: ... and for the homogeneous candidate (the multi-frame fit's grid reaches 1e-6: its default
+#: session fit takes 1e-6)
+HOMOGENEOUS_LAMBDA_GRID = (1e-2, 1e-3, 1e-4, 1e-5, 1e-6)
 MAX_ALTERNATIONS = 30
 MAX_HARD_STEPS = 10
 #: `sharp_functions`: the theta_h (deg) at which a narrow lobe's function has fallen below its peak
@@ -657,10 +660,13 @@ def model_label(n_materials: int) -> str:
     return {0: "off", 1: "albedo"}.get(n_materials, f"materials:{n_materials}")
 
 
-def choose_fraction(rows: SpatialRows, n_folds: int = 4, grid=SPATIAL_LAMBDA_GRID) -> tuple:
-    """The lambda fraction of the K = 1 model with the smallest median held-out relative RMSE
-    per frame (as `select_spatial` compares models), and those errors."""
-    errs = [float(np.median(heldout_frame_errors(rows, 1, g, n_folds))) for g in grid]
+def choose_fraction(
+    rows: SpatialRows, n_folds: int = 4, grid=SPATIAL_LAMBDA_GRID, n_materials: int = 1
+) -> tuple:
+    """The lambda fraction of the model with ``n_materials`` (0: homogeneous, 1: albedo) with
+    the smallest median held-out relative RMSE per frame (as `select_spatial` compares
+    models), and those errors."""
+    errs = [float(np.median(heldout_frame_errors(rows, n_materials, g, n_folds))) for g in grid]
     return float(grid[int(np.argmin(errs))]), errs
 
 
@@ -675,13 +681,19 @@ def select_spatial(
     """Choose among the homogeneous fit (0), albedo (1) and 2..max_materials materials by the
     median relative RMSE of held-out frames (``n_folds`` folds of whole frames; the median, as
     `rig validate` reports, so a few frames with bright highlights do not decide alone): K grows
-    while each step lowers it by more than ``margin`` of the previous one. Lambda: ``fraction``,
-    or the albedo model's by the same criterion (`choose_fraction`), for every candidate."""
+    while each step lowers it by more than ``margin`` of the previous one. Lambda: ``fraction``
+    for every candidate, or by the same criterion (`choose_fraction`) for the homogeneous fit
+    (over `HOMOGENEOUS_LAMBDA_GRID`) and for the albedo model, whose lambda the K >= 2
+    materials then share."""
     if rows.n_frames < 2:
         raise InputError("spatial model choice: needs >= 2 frames (held-out frames)")
     if fraction is None:
         fraction, _ = choose_fraction(rows, n_folds)
-    errors = {"off": float(np.median(heldout_frame_errors(rows, 0, fraction, n_folds)))}
+        off_fraction, off_errs = choose_fraction(rows, n_folds, HOMOGENEOUS_LAMBDA_GRID, 0)
+        errors = {"off": min(off_errs)}
+    else:
+        off_fraction = fraction
+        errors = {"off": float(np.median(heldout_frame_errors(rows, 0, fraction, n_folds)))}
     chosen = 0
     for k in range(1, max_materials + 1):
         e = float(np.median(heldout_frame_errors(rows, k, fraction, n_folds)))
@@ -693,7 +705,7 @@ def select_spatial(
     parts = ", ".join(f"{k} {v:.2%}" for k, v in errors.items())
     reason = (f"median held-out relative RMSE per frame over {min(n_folds, rows.n_frames)} folds "
               f"of frames: {parts}; a richer model must improve on the simpler by > {margin:.0%}")  # fmt: skip
-    return SpatialChoice(chosen, fraction, errors, reason)
+    return SpatialChoice(chosen, off_fraction if chosen == 0 else fraction, errors, reason)
 
 
 # -- the Lambertian photometric-stereo baseline ------------------------------------------------
@@ -751,6 +763,7 @@ def lambertian_albedo(pixels: Sequence[np.ndarray], shadings: Sequence[np.ndarra
 
 __all__ = [
     "AUTO_MAX_MATERIALS",
+    "HOMOGENEOUS_LAMBDA_GRID",
     "MAX_MATERIALS",
     "SELECTION_MARGIN",
     "SPATIAL_CHOICES",
