@@ -27,16 +27,18 @@ fixed S and in X for fixed w, so (`fit_spatial`):
   weighted squared residual plus the L1 term) is recorded per iteration (``history``, for the
   convergence plot) and the best iterate is kept.
 
-The L1 penalty falls on X only, so a diffuse component goes to the free albedo map rather than
-to the materials. Rows are the frames' weighted rows (`reconstruct.multiframe.frame_rows`: the
+The Lambertian function of the basis is left out of the materials (`lambertian_functions`: it
+would be collinear with the albedo), and the L1 penalty falls on X only; a material's broad lobe
+and the albedo still trade a few percent of diffuse level (docs/benchmarks.md). Rows are the frames' weighted rows (`reconstruct.multiframe.frame_rows`: the
 system matrix of `reconstruct.system.assemble`, NearLights per-pixel terms, inverse noise
 variance weights); the Lambertian shading is `lambert_shading` of the same lighting, weighted the
 same way. Every frame of a view must hold the same pixels in the same order.
 
-`select_spatial` compares models by error on held-out frames (folds of whole frames: held-out
-lighting) and takes the simplest one whose held-out error is within `SELECTION_MARGIN` of the
-best; `lambertian_baseline` is photometric stereo's prediction (per-pixel albedo x n.l, normals
-from the training frames or given). Pure numpy/scipy: no files, no printing.
+`select_spatial` compares models by the median relative RMSE of held-out frames (folds of whole
+frames: held-out lighting) and adds materials while each one lowers it by more than
+`SELECTION_MARGIN`; `photometric_stereo` and `lambertian_albedo` are the Lambertian baseline
+(per-pixel albedo x n.l, normals from the training frames or given); `render_spatial` renders a
+fit as a sum of per-component renders. Pure numpy/scipy: no files, no printing.
 """
 
 from __future__ import annotations
