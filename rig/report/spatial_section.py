@@ -61,6 +61,7 @@ def maps_section(root: Path, brdf_path: Path, numbers: dict) -> Section | None:
                                    for k in range(w.shape[2])], axis=1)  # fmt: skip
             figs.append(Figure(f"weights at {angle:g} deg", image_png(grey, exposure=0.9),
                                "material 1 | material 2 | ...: weight per pixel"))  # fmt: skip
+    figs += _fitted_vs_measured(root, sm, numbers)
     hist = man.get("history") or []
     if len(hist) > 1:
         import matplotlib
@@ -79,6 +80,42 @@ def maps_section(root: Path, brdf_path: Path, numbers: dict) -> Section | None:
     text = (f"albedo map + {man['n_materials']} material(s) with per-pixel weights, in the BRDF "
             f"file's basis; maps per turntable angle ({', '.join(sm.albedo)})")  # fmt: skip
     return Section(TITLE_MAPS, text, tuple(figs), tuple(table))
+
+
+#: LED frames shown measured | fitted by the spatially varying material (spread over them)
+SHOWN_FRAMES = 3
+
+
+def _fitted_vs_measured(root: Path, sm, numbers: dict) -> list:
+    """A few frames of the session predicted by the maps and materials under their own
+    calibrated lighting (`reconstruct.svbrdf.render_spatial`), beside the measured frame (the
+    maps are in the frames' colour space: the fit's)."""
+    from reconstruct.metrics import rel_rmse
+    from reconstruct.svbrdf import render_spatial
+    from rig.errors import RigError
+    from rig.report.session_report import _measured_vs_fitted, _session_frames
+
+    try:
+        full = _session_frames(Path(root), None)
+    except RigError:
+        return []
+    entries = getattr(full, "entries", [])
+    # LED frames only: a render under a full environment map costs minutes at every pixel
+    leds = [i for i, e in enumerate(entries) if e["kind"] == "leds"]
+    figs = []
+    for i in [leds[int(k)] for k in np.unique(np.linspace(0, len(leds) - 1, SHOWN_FRAMES).round())
+              if leds]:  # fmt: skip
+        view = f"a{float(entries[i]['angle']):g}"
+        mask = full._normals(entries[i]["angle"])[0]
+        if view not in sm.albedo or sm.albedo[view].shape[:2] != mask.shape:
+            continue
+        fr = full.load(int(i))
+        pred = render_spatial(sm.albedo[view][mask], sm.weights[view][mask], sm.materials,
+                              fr.normals, fr.lighting, fr.views, points=fr.points)  # fmt: skip
+        err = rel_rmse(pred, fr.pixels)
+        numbers[f"spatial.frame.{fr.name}.rel_rmse"] = err
+        figs.append(_measured_vs_fitted(full, int(i), fr, pred, err))
+    return figs
 
 
 def validate_section(root: Path, numbers: dict) -> Section | None:
