@@ -72,3 +72,12 @@ def test_spatial_needs_a_session(tmp_path, capsys):
                  "--out", str(tmp_path / "m.npz"), "--spatial", "albedo"])  # fmt: skip
     assert code != 0
     assert "--spatial needs --session" in capsys.readouterr().err
+
+
+def test_validate_refuses_bad_folds_and_holdout(tmp_path, capsys):
+    make_session(tmp_path / "s1")
+    base = ["validate", "--session", "s1", "--sessions-dir", str(tmp_path)]
+    assert main([*base, "--max-folds", "0"]) != 0
+    assert "--max-folds 0 is not allowed" in capsys.readouterr().err
+    assert main([*base, "--holdout", "9"]) != 0
+    assert "--holdout 9 is not allowed; the session has 9 lights" in capsys.readouterr().err

@@ -399,10 +399,16 @@ def validate_rows(rows, lights: list, folds: list, models=("off", "albedo"), pro
 
 def cmd_validate(args: argparse.Namespace) -> int:
     from reconstruct.bases import make_basis
-    from reconstruct.svbrdf import spatial_rows
+    from reconstruct.svbrdf import MAX_MATERIALS, spatial_rows
     from rig.commands import sessions_dir
     from rig.commands.reconstruct_sources import frames_from_session
 
+    if args.max_folds < 1:
+        raise ConfigError(f"validate: --max-folds {args.max_folds} is not allowed; use >= 1")
+    if not 1 <= args.materials <= MAX_MATERIALS:
+        raise ConfigError(
+            f"validate: --materials {args.materials} is not allowed; use 1..{MAX_MATERIALS}"
+        )
     inp = frames_from_session(args)
     frames = inp.frames
     basis = make_basis(args.basis)
