@@ -145,6 +145,66 @@ def halfdiff_rows_into(frames, views, dirs, weights, basis, out) -> None:
     )
 
 
+@njit(cache=True, nogil=True, boundscheck=False)
+def paper_rows(normals, views, dirs, weights, n_cosines, n_bands, ms, plm, out):
+    """Accumulate paper-basis system-matrix rows into ``out`` (C, P, K, n_lm), zero on entry.
+
+    normals, views (P, 3) world unit vectors; dirs (Q, D, 3), weights (Q, D, C) as in
+    `halfdiff_rows`; ms (n_lm,) the m of each SH term; plm (P, n_lm) the N_lm P_l^m(cos theta_o)
+    table of each pixel (0 where cos theta_o <= 0). Per pixel the lit directions give two small
+    tables, X[d, k] = cos+(theta_i) T_k(cos theta_i) and Y[d, (c, m)] = W_dc T_m(cos phi_d), and
+    the moments X^T Y (one BLAS product: call it with BLAS on one thread, see
+    `reconstruct.system`); the row is then moment[k, (c, m_lm)] * plm[lm]. The same arithmetic
+    as the numpy path of `reconstruct.system` (``_assemble_paper_numpy``).
+    """
+    n_pix = normals.shape[0]
+    n_dir = dirs.shape[1]
+    n_ch = weights.shape[2]
+    per_pixel = dirs.shape[0] > 1
+    K, L = n_cosines, n_bands
+    X = np.empty((n_dir, K))
+    Y = np.empty((n_dir, L * n_ch))
+    for p in range(n_pix):
+        nx, ny, nz = normals[p, 0], normals[p, 1], normals[p, 2]
+        vx, vy, vz = views[p, 0], views[p, 1], views[p, 2]
+        muo = nx * vx + ny * vy + nz * vz
+        if muo <= 0.0:
+            continue  # plm is 0 there
+        so = math.sqrt(max(0.0, 1.0 - muo * muo))
+        q = p if per_pixel else 0
+        used = 0
+        for k in range(n_dir):
+            dx, dy, dz = dirs[q, k, 0], dirs[q, k, 1], dirs[q, k, 2]
+            mu = nx * dx + ny * dy + nz * dz
+            if mu <= 0.0:
+                continue  # cos+(theta_i) = 0
+            mv = vx * dx + vy * dy + vz * dz
+            denom = math.sqrt(max(0.0, 1.0 - mu * mu)) * so
+            nu = (mv - mu * muo) / denom if denom > 1e-300 else 1.0
+            nu = min(1.0, max(-1.0, nu))
+            mc = min(1.0, mu)
+            t0, t1 = 1.0, mc
+            X[used, 0] = mu
+            for i in range(1, K):
+                X[used, i] = t1 * mu
+                t0, t1 = t1, 2.0 * mc * t1 - t0
+            for c in range(n_ch):
+                w = weights[q, k, c]
+                s0, s1 = 1.0, nu
+                Y[used, c * L] = w
+                for m in range(1, L):
+                    Y[used, c * L + m] = s1 * w
+                    s0, s1 = s1, 2.0 * nu * s1 - s0
+            used += 1
+        if used == 0:
+            continue
+        mom = np.dot(X[:used].T, Y[:used])  # (K, C L)
+        for c in range(n_ch):
+            for i in range(K):
+                for lm in range(ms.shape[0]):
+                    out[c, p, i, lm] = mom[i, c * L + ms[lm]] * plm[p, lm]
+
+
 # ----------------------------------------------------------------------------------------------
 # SpaRSA iterations (reconstruct.sparsa validates, scales and wraps; this is the loop itself)
 
@@ -299,5 +359,6 @@ __all__ = [
     "halfdiff_rows",
     "halfdiff_rows_into",
     "lasso_gap",
+    "paper_rows",
     "sparsa_loop",
 ]

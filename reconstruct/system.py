@@ -1,4 +1,4 @@
-"""The system matrix A of the sparse BRDF fit (DESIGN.md section 3), pure numpy (and numba for the halfdiff loop).
+"""The system matrix A of the sparse BRDF fit (DESIGN.md section 3), numpy and compiled loops (numba).
 
 ``A[c, p, j] = sum_d W[d, c] B_j(w_d, v_p) max(0, n_p . w_d)`` with W = lighting.weighted
 (radiance x solid angle for an `Environment`, irradiance for `PointLights`), one matrix per colour
@@ -32,6 +32,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from reconstruct.bases import (
     HalfDiffBasis,
@@ -43,7 +44,7 @@ from reconstruct.bases import (
 )
 from reconstruct.envmap import NearLights
 from reconstruct.frames import tangent_frame
-from reconstruct.kernels import halfdiff_rows_into
+from reconstruct.kernels import halfdiff_rows_into, paper_rows
 from rig.errors import ConfigError, InputError
 
 _BUDGET_BYTES = 192 * 2**20  # working memory per chunk
@@ -211,7 +212,9 @@ def _assemble_direct(basis, n, v, d, w, dt, chunk_pixels, progress=None):
     return out
 
 
-def _assemble_paper(basis: PaperBasis, n, v, d, w, dt, chunk_pixels, progress=None):
+def _assemble_paper_numpy(basis: PaperBasis, n, v, d, w, dt, chunk_pixels, progress=None):
+    """The paper rows by numpy array expressions: the baseline `_assemble_paper` replaced
+    (kept for bench/bench_reconstruct_speed.py and the equality test)."""
     P, C = n.shape[0], w.shape[-1]
     K, L, D = basis.n_cosines, basis.n_bands, d.shape[-2]
     _, ms = sh_index(L)
@@ -243,6 +246,37 @@ def _assemble_paper(basis: PaperBasis, n, v, d, w, dt, chunk_pixels, progress=No
             out[c, sl] = mom[:, :, ms] * plm[:, None, :].astype(dt)
         _report(progress, sl)
     return out.reshape(C, P, basis.n_functions)
+
+
+def _assemble_paper(basis: PaperBasis, n, v, d, w, dt, chunk_pixels, progress=None):
+    """The paper rows by the compiled loop `reconstruct.kernels.paper_rows`, pixel blocks on
+    threads (the loop releases the GIL)."""
+    P, C = n.shape[0], w.shape[-1]
+    K, L = basis.n_cosines, basis.n_bands
+    _, ms = sh_index(L)
+    muo = np.sum(n * v, axis=1)
+    plm = np.ascontiguousarray((sh_legendre(np.clip(muo, -1.0, 1.0), L) * (muo > 0)).T)
+    dd = d if d.ndim == 3 else d[None]
+    ww = w if w.ndim == 3 else w[None]
+    out = np.zeros((C, P, K, basis.n_lm), dtype=np.float64)
+    size = chunk_pixels or 256
+
+    def arr(x):
+        return np.require(x, dtype=np.float64, requirements=["C", "W"])
+
+    def rows(sl: slice) -> np.ndarray:
+        block = np.zeros((C, sl.stop - sl.start, K, basis.n_lm))
+        q = sl if dd.shape[0] > 1 else slice(0, 1)
+        paper_rows(arr(n[sl]), arr(v[sl]), arr(dd[q]), arr(ww[q]), K, L,
+                   np.ascontiguousarray(ms, dtype=np.int64), plm[sl], block)  # fmt: skip
+        return block
+
+    # one BLAS thread per pixel thread: BLAS's own threads under ours ran 2x slower on 2 cores
+    with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(_cores()) as pool:
+        for sl, block in zip(list(_chunks(P, size)), pool.map(rows, _chunks(P, size)), strict=True):
+            out[:, sl] = block
+            _report(progress, sl)
+    return out.reshape(C, P, basis.n_functions).astype(dt, copy=False)
 
 
 def _assemble_halfdiff(
