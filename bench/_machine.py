@@ -25,3 +25,34 @@ def machine() -> str:
         f"python {platform.python_version()}, numpy {np.__version__}, "
         f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC"
     )
+
+
+def peaks(matmul_n: int = 3000, copy_mib: int = 512) -> tuple[float, float]:
+    """The machine's measured limits: (float64 matmul flop/s, memory bandwidth bytes/s).
+
+    Flops: the best of three ``n x n`` float64 matrix products (2 n^3 flops each; numpy's BLAS,
+    all its threads). Bandwidth: the best of three copies of a ``copy_mib`` MiB array (each byte
+    read once and written once: 2 x size bytes moved)."""
+    import time
+
+    a = np.random.default_rng(0).random((matmul_n, matmul_n))
+    best = np.inf
+    for _ in range(3):
+        t = time.perf_counter()
+        a @ a
+        best = min(best, time.perf_counter() - t)
+    flops = 2.0 * matmul_n**3 / best
+    src = np.ones(copy_mib * 2**20 // 8)
+    dst = np.empty_like(src)
+    best = np.inf
+    for _ in range(3):
+        t = time.perf_counter()
+        np.copyto(dst, src)
+        best = min(best, time.perf_counter() - t)
+    return flops, 2.0 * src.nbytes / best
+
+
+def load() -> str:
+    """'load average 1/5/15 min' for the table headers."""
+    one, five, fifteen = os.getloadavg()
+    return f"load average {one:.2f} / {five:.2f} / {fifteen:.2f}"

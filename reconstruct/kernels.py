@@ -23,9 +23,12 @@ THETA_D_EVEN, THETA_D_COS, THETA_D_HAT = 0, 1, 2
 
 @njit(cache=True, nogil=True, boundscheck=False)
 def halfdiff_rows(
-    frames, views, dirs, weights, n_theta_h, n_theta_d, theta_d_kind, n_phi_d, cos_floor, out
-):
-    """Accumulate halfdiff system-matrix rows into ``out`` (C, P, J), zero on entry.
+    frames, views, dirs, weights, n_theta_h, n_theta_d, theta_d_kind, n_phi_d, cos_floor, out,
+    coef, radiance,
+):  # fmt: skip
+    """Accumulate halfdiff system-matrix rows into ``out`` (C, P, J), zero on entry; or, when
+    ``coef`` (C', J) has rows, the radiance ``A[c] @ coef[c]`` into ``radiance`` (P, C') (a
+    fitted BRDF's render: each point's basis values dotted with the coefficients, no rows).
 
     frames (P, 3, 3): rows (t, b, n) of each pixel's tangent frame; views (P, 3) world unit
     directions to the camera; dirs (Q, D, 3) world unit lighting directions; weights (Q, D, C)
@@ -39,6 +42,8 @@ def halfdiff_rows(
     n_dir = dirs.shape[1]
     n_ch = weights.shape[2]
     per_pixel = dirs.shape[0] > 1
+    rendering = coef.shape[0] > 0
+    n_out = coef.shape[0]
     bm = n_theta_d * n_phi_d
     half_pi = 0.5 * math.pi
     inv_pi = 1.0 / math.pi
@@ -104,6 +109,18 @@ def halfdiff_rows(
             else:
                 scale = 1.0
             j0 = 1 + a * bm
+            if rendering:  # rows x coefficients, without the rows
+                for c in range(n_out):
+                    lam = weights[q, k, c if n_ch > 1 else 0] * iz
+                    acc = coef[c, 0] * inv_pi
+                    lo = scale * (1.0 - t)
+                    hi = scale * t
+                    for b in range(n_theta_d):
+                        for m in range(n_phi_d):
+                            j = j0 + b * n_phi_d + m
+                            acc += gb[b] * gm[m] * (lo * coef[c, j] + hi * coef[c, j + bm])
+                    radiance[p, c] += lam * acc
+                continue
             for c in range(n_ch):
                 lam = weights[q, k, c] * iz
                 out[c, p, 0] += lam * inv_pi
@@ -117,9 +134,10 @@ def halfdiff_rows(
                         out[c, p, j + bm] += hi * fac
 
 
-def halfdiff_rows_into(frames, views, dirs, weights, basis, out) -> None:
+def halfdiff_rows_into(frames, views, dirs, weights, basis, out, coef=None, radiance=None) -> None:
     """`halfdiff_rows` for a ``halfdiff`` or ``halfdiff_td`` basis (``out`` (C, P, J) float64,
     zeroed); ``dirs``, ``weights`` (D, 3), (D, C) shared or (P, D, 3), (P, D, C) per pixel.
+    With ``coef`` (C', J): the radiance (P, C') into ``radiance`` (zeroed float64) instead.
 
     Inputs are passed as writeable C-contiguous float64 (numba compiles one version per array
     type, and a read-only array is another type: this keeps it to the one cached version)."""
@@ -131,6 +149,10 @@ def halfdiff_rows_into(frames, views, dirs, weights, basis, out) -> None:
 
     if np.ndim(dirs) == 2:
         dirs, weights = np.asarray(dirs)[None], np.asarray(weights)[None]
+    if coef is None:
+        coef, radiance = np.zeros((0, out.shape[2])), np.zeros((0, 3))
+    else:
+        coef, out = arr(coef), np.zeros((0, 0, 0))
     halfdiff_rows(
         arr(frames),
         arr(views),
@@ -142,6 +164,8 @@ def halfdiff_rows_into(frames, views, dirs, weights, basis, out) -> None:
         int(basis.n_phi_d),
         floor,
         out,
+        coef,
+        radiance,
     )
 
 
@@ -203,6 +227,36 @@ def paper_rows(normals, views, dirs, weights, n_cosines, n_bands, ms, plm, out):
             for i in range(K):
                 for lm in range(ms.shape[0]):
                     out[c, p, i, lm] = mom[i, c * L + ms[lm]] * plm[p, lm]
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def bicubic_lookup(table, g, out):
+    """Catmull-Rom interpolation of ``table`` (G, G, C) at node coordinates ``g`` (N, 2) in
+    [0, G - 1]^2 into ``out`` (N, C); taps beyond the grid are clamped to its edge."""
+    G = table.shape[0]
+    n_ch = table.shape[2]
+    wa = np.empty(4)
+    wb = np.empty(4)
+    for p in range(g.shape[0]):
+        ga, gb = g[p, 0], g[p, 1]
+        a0 = min(math.floor(ga), G - 2)
+        b0 = min(math.floor(gb), G - 2)
+        for w, t in ((wa, ga - a0), (wb, gb - b0)):
+            t2 = t * t
+            t3 = t2 * t
+            w[0] = 0.5 * (-t3 + 2.0 * t2 - t)
+            w[1] = 0.5 * (3.0 * t3 - 5.0 * t2 + 2.0)
+            w[2] = 0.5 * (-3.0 * t3 + 4.0 * t2 + t)
+            w[3] = 0.5 * (t3 - t2)
+        for c in range(n_ch):
+            out[p, c] = 0.0
+        for da in range(4):
+            ia = min(G - 1, max(0, a0 + da - 1))
+            for db in range(4):
+                ib = min(G - 1, max(0, b0 + db - 1))
+                wt = wa[da] * wb[db]
+                for c in range(n_ch):
+                    out[p, c] += wt * table[ia, ib, c]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -356,6 +410,7 @@ __all__ = [
     "STOP_GAP",
     "STOP_MAX_ITER",
     "STOP_OBJECTIVE",
+    "bicubic_lookup",
     "halfdiff_rows",
     "halfdiff_rows_into",
     "lasso_gap",

@@ -14,12 +14,21 @@ import numpy as np
 
 from reconstruct.brdf import BRDF
 from reconstruct.envmap import Environment, NearLights, PointLights
+from reconstruct.fastrender import (
+    MapReport,
+    has_compiled_rows,
+    render_by_map,
+    render_rows,
+    row_block,
+)
 from reconstruct.frames import tangent_frame
 from rig.errors import InputError
 
 #: direction-pixel pairs evaluated at once: bounds the working memory and keeps the temporaries
 #: in cache (2^16 was ~3x faster than 2^19 on this machine; see `render`).
 PAIR_BUDGET = 1 << 16
+#: ``reflectance_map=None`` uses the map (`reconstruct.fastrender`) from this many pixels on
+MAP_MIN_PIXELS = 1 << 16
 
 
 def render_sphere_normals(size: int) -> np.ndarray:
@@ -68,8 +77,26 @@ def render(
     chunk_pixels: int = 4096,
     dtype=np.float64,
     progress: Callable[[int], object] | None = None,
+    reflectance_map: bool | None = None,
 ) -> np.ndarray:
-    """Render a BRDF on given normals under distant or near-field lighting.
+    """Render a BRDF on given normals; `render_report` documents it and says how it was done."""
+    return render_report(brdf, normals, lighting, views, points=points, chunk_pixels=chunk_pixels,
+                         dtype=dtype, progress=progress, reflectance_map=reflectance_map)[0]  # fmt: skip
+
+
+def render_report(
+    brdf: BRDF,
+    normals: np.ndarray,
+    lighting: Environment | PointLights | NearLights,
+    views: np.ndarray | None = None,
+    *,
+    points: np.ndarray | None = None,
+    chunk_pixels: int = 4096,
+    dtype=np.float64,
+    progress: Callable[[int], object] | None = None,
+    reflectance_map: bool | None = None,
+) -> tuple[np.ndarray, MapReport | None]:
+    """Render a BRDF on given normals under distant or near-field lighting: (image, how).
 
     normals: (H, W, 3) or (P, 3) world unit normals; a vector shorter than 0.5 is outside the
     object (output 0 there). lighting: an `Environment` or `PointLights`; the quadrature runs
@@ -78,7 +105,8 @@ def render(
     or world unit view directions (toward the camera) with the leading shape of normals, or one
     (3,) direction for all pixels. points: the world surface points (m) with the leading shape
     of normals, needed by `NearLights`. Returns radiance (..., 3) with the leading shape of normals
-    in `dtype` (float32 also computes in float32; sums are accumulated in float64).
+    in `dtype` (float32 also computes in float32; sums are accumulated in float64), and the
+    `reconstruct.fastrender.MapReport` of the reflectance-map path (None when it was not used).
 
     Work is done in blocks of ``chunk_pixels`` pixels x ``PAIR_BUDGET / chunk_pixels``
     directions, so the working memory is bounded whatever the image or map size: measured peak
@@ -86,6 +114,13 @@ def render(
     one matrix product per term) and ~16 MB for any other BRDF (``eval`` on the pairs above
     each pixel's horizon) at the default 2^16 pairs, plus the O(pixels) normals and output.
     ``progress``, if given, is called with the number of pixels finished after each pixel chunk.
+
+    Fast paths (`reconstruct.fastrender`): a fitted BRDF renders through the compiled
+    system-matrix loops (rows x coefficients, exact). ``reflectance_map``: True renders distant
+    lighting seen from one view direction through a reflectance map over normals with a
+    measured relative RMSE <= `reconstruct.fastrender.MAP_TOLERANCE` against this exact path
+    (or exactly, when no map meets it); False never; None (default) from `MAP_MIN_PIXELS`
+    object pixels on. Near lights and per-pixel views are always rendered pixel by pixel.
     """
     n = np.asarray(normals, dtype=float)
     if n.ndim < 2 or n.shape[-1] != 3:
@@ -122,24 +157,80 @@ def render(
                 f"normals {n.shape}; got {None if points is None else np.shape(points)}"
             )
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
-    dirs = dirs.astype(dtype)
     out = np.zeros((npix, 3))
     length = np.linalg.norm(flat, axis=1)
     inside = np.flatnonzero(length >= 0.5)
+    unit = flat[inside] / length[inside, None]
+    vin = None if v_all is None else v_all[inside]
+    if near:
+        pts = pts[inside]
+    use_map = (
+        not near
+        and _one_view(vin)
+        and (reflectance_map or (reflectance_map is None and inside.size >= MAP_MIN_PIXELS))
+    )
+    report = None
+    if use_map:
+        view = np.array([0.0, 0.0, 1.0]) if vin is None else vin[0] / np.linalg.norm(vin[0])
+
+        def exact_for(light):
+            d, w = _lighting(light)
+
+            def exact(nn: np.ndarray) -> np.ndarray:
+                vv = None if vin is None else np.broadcast_to(view, nn.shape)
+                return _render_exact(brdf, nn, vv, d, w, None, chunk_pixels, dtype, None)
+
+            return exact
+
+        out[inside], report = render_by_map(exact_for, lighting, unit, view)
+        if progress is not None:
+            progress(inside.size)
+    else:
+        out[inside] = _render_exact(
+            brdf, unit, vin, dirs, weights, lighting if near else None, chunk_pixels, dtype,
+            progress, pts if near else None,
+        )  # fmt: skip
+    return out.reshape(*lead, 3).astype(dtype, copy=False), report
+
+
+def _one_view(views: np.ndarray | None) -> bool:
+    """Every pixel seen from one direction (orthographic, or all views equal)."""
+    return views is None or views.shape[0] == 0 or bool(np.all(views == views[0]))
+
+
+def _render_exact(
+    brdf, unit, views, dirs, weights, near, chunk_pixels, dtype, progress, points=None
+) -> np.ndarray:
+    """Radiance (P, 3) at unit normals (P, 3), pixel by pixel (no map): fitted BRDFs through
+    the compiled rows, analytic ones by their terms, anything else by ``eval``."""
+    if has_compiled_rows(brdf):
+        vv = None if views is None else views / np.linalg.norm(views, axis=1, keepdims=True)
+        d, w = (dirs, weights) if near is None else near.at(points)
+        out = np.zeros((unit.shape[0], 3))
+        step = max(row_block(brdf), int(chunk_pixels))
+        for start in range(0, unit.shape[0], step):
+            sl = slice(start, start + step)
+            dd, ww = (d, w) if near is None else (d[sl], w[sl])
+            out[sl] = render_rows(brdf, unit[sl], None if vv is None else vv[sl], dd, ww)
+            if progress is not None:
+                progress(out[sl].shape[0])
+        return out
+    out = np.zeros((unit.shape[0], 3))
+    dirs = dirs.astype(dtype)
     chunk = int(chunk_pixels)
     dblock = max(1, PAIR_BUDGET // chunk)
     chunk_fn = _chunk_terms if callable(getattr(brdf, "terms", None)) else _chunk_general
-    for start in range(0, inside.size, chunk):
-        idx = inside[start : start + chunk]
-        nn = (flat[idx] / length[idx, None]).astype(dtype)
-        vv = None if v_all is None else v_all[idx].astype(dtype)
-        if near:
-            out[idx] = _chunk_near(brdf, nn, vv, *lighting.at(pts[idx]))
+    for start in range(0, unit.shape[0], chunk):
+        sl = slice(start, start + chunk)
+        nn = unit[sl].astype(dtype)
+        vv = None if views is None else views[sl].astype(dtype)
+        if near is not None:
+            out[sl] = _chunk_near(brdf, nn, vv, *near.at(points[sl]))
         else:
-            out[idx] = chunk_fn(brdf, nn, vv, dirs, weights, dblock)
+            out[sl] = chunk_fn(brdf, nn, vv, dirs, weights, dblock)
         if progress is not None:
-            progress(idx.size)
-    return out.reshape(*lead, 3).astype(dtype, copy=False)
+            progress(nn.shape[0])
+    return out
 
 
 def _chunk_terms(brdf, nn, vv, dirs, weights, dblock) -> np.ndarray:
@@ -211,4 +302,4 @@ def _chunk_near(brdf, nn, vv, dirs, weights) -> np.ndarray:
     return np.sum(rho * cos * weights, axis=1) * np.ones(3)
 
 
-__all__ = ["PAIR_BUDGET", "render", "render_sphere_normals"]
+__all__ = ["MAP_MIN_PIXELS", "PAIR_BUDGET", "render", "render_report", "render_sphere_normals"]

@@ -300,6 +300,26 @@ def _assemble_halfdiff(
     return out.astype(dt, copy=False)
 
 
+def halfdiff_radiance(basis, n, v, d, w, coef) -> np.ndarray:
+    """Radiance (P, 3) ``A[c] @ coef[c]`` of a halfdiff-family basis with coefficients coef
+    (3, J) at unit normals n, views v (P, 3) under terms d, w (shared or per pixel), without
+    storing A: the compiled loop in its rendering mode, pixel blocks on threads."""
+    P = n.shape[0]
+    out = np.zeros((P, coef.shape[0]))
+
+    def block(sl: slice) -> np.ndarray:
+        rad = np.zeros((sl.stop - sl.start, coef.shape[0]))
+        dd, ww = (d[sl], w[sl]) if d.ndim == 3 else (d, w)
+        halfdiff_rows_into(tangent_frame(n[sl]), v[sl], dd, ww, basis, None, coef, rad)
+        return rad
+
+    size = max(512, -(-P // (4 * _cores())))
+    with ThreadPoolExecutor(max_workers=_cores()) as pool:
+        for sl, rad in zip(list(_chunks(P, size)), pool.map(block, _chunks(P, size)), strict=True):
+            out[sl] = rad
+    return out
+
+
 def _cores() -> int:
     """Threads for the compiled loops: ``RIG_NUM_THREADS`` if set, else the usable cores."""
     env = os.environ.get("RIG_NUM_THREADS", "").strip()

@@ -20,7 +20,10 @@ from reconstruct.colourspace import ALIASES, SPACES, canonical_space
 from rig.errors import ConfigError, InputError
 
 DEFAULT_ENV_HEIGHT = 64
-DEFAULT_PIXELS = 10_000
+#: --pixels default: every object pixel when that costs little (`reconstruct.pixelbudget`)
+DEFAULT_PIXELS = None
+#: relative RMSE the merged environment quadrature may add to the fit's system-matrix rows
+QUADRATURE_TOLERANCE = 1e-3
 #: `rig brdf export`: sphere (pixels) and environment height of the novel-lighting error
 EXPORT_SPHERE_SIZE = 48
 EXPORT_ENV_HEIGHT = 32
@@ -244,27 +247,59 @@ def fit_and_save(meas: Measurements, args: argparse.Namespace) -> int:
     from reconstruct.bases import DEFAULT_BASIS, make_basis
     from reconstruct.brdffile import save_brdf
     from reconstruct.fit import FittedBRDF, fit_brdf
+    from reconstruct.pixelbudget import fit_pixels
     from reconstruct.plausibility import plausibility
 
     name = DEFAULT_BASIS if args.basis == "auto" else args.basis
     basis = make_basis(name, **_parse_basis_params(args.basis_param))
+    lighting, quadrature = fit_lighting(meas, basis)
+    pixels = args.pixels
+    if pixels is None:
+        pixels, why = fit_pixels(meas.b.shape[0], basis, _lit_terms(meas.normals, lighting),
+                                 int(np.shape(lighting.weighted)[-1]))  # fmt: skip
+        if pixels is not None:
+            print(f"rig reconstruct: fitting {why}", file=sys.stderr)
     bars = _Bars(getattr(args, "progress", "auto"))
     try:
         fitted = fit_brdf(
-            meas.b, meas.normals, meas.lighting, views=meas.views, basis=basis,
-            lam=_lambda_arg(args.lam), pixels=args.pixels, rng=args.seed,
+            meas.b, meas.normals, lighting, views=meas.views, basis=basis,
+            lam=_lambda_arg(args.lam), pixels=pixels, rng=args.seed,
             dtype=np.float32 if args.float32 else np.float64, progress=bars,
         )  # fmt: skip
     finally:
         bars.close()
     report = plausibility(fitted)
     settings = dict(fitted.settings, **{"input": meas.description, "seed": args.seed})
+    if quadrature is not None:
+        settings["quadrature"] = quadrature
     diagnostics = dict(fitted.diagnostics, plausibility=report.summary())
     fitted = FittedBRDF(fitted.basis, fitted.coefficients, settings, diagnostics,
                         colour_space=meas.colour_space)  # fmt: skip
     out = save_brdf(args.out, fitted)
     print(_summary(fitted, report, meas, out))
     return implausible_exit(report, out)
+
+
+def fit_lighting(meas: Measurements, basis) -> tuple[object, dict | None]:
+    """The lighting the fit assembles with: an environment's quadrature with dim texels merged
+    while the system-matrix rows stay within `QUADRATURE_TOLERANCE` (measured on sample pixels:
+    `reconstruct.quadrature.merged_for_rows`), and the record of that choice; any other
+    lighting as it is (None)."""
+    from reconstruct.envmap import Environment
+    from reconstruct.quadrature import merged_for_rows
+
+    if not isinstance(meas.lighting, Environment):
+        return meas.lighting, None
+    return merged_for_rows(basis, meas.normals, meas.views, meas.lighting, QUADRATURE_TOLERANCE)
+
+
+def _lit_terms(normals: np.ndarray, lighting, sample: int = 2000) -> float:
+    """Average number of lit lighting terms above a pixel's horizon (on ~``sample`` pixels)."""
+    w = np.asarray(lighting.weighted).reshape(len(lighting.directions), -1)
+    d = np.asarray(lighting.directions)[np.any(w != 0, axis=1)]
+    n = np.asarray(normals, dtype=float)
+    n = n[:: max(1, n.shape[0] // sample)]
+    return float(np.mean(np.sum(n @ d.T > 0, axis=1)))
 
 
 def _summary(fitted, report, meas: Measurements, out: Path) -> str:
@@ -335,7 +370,7 @@ def load_any_brdf(path: str):
 
 def cmd_render(args: argparse.Namespace) -> int:
     from capture.exr import write_exr
-    from reconstruct.render import render
+    from reconstruct.render import render_report
     from rig.progress import progress_bar
 
     brdf = load_any_brdf(args.brdf)
@@ -359,14 +394,15 @@ def cmd_render(args: argparse.Namespace) -> int:
         views = np.zeros(normals.shape)
         views[mask] = camera_views(args.camera, mask)
     with progress_bar(mode=args.progress, total=int(mask.sum()), desc="render", unit="px") as bar:
-        image = render(brdf, normals, env, views, progress=bar.update)
+        image, how = render_report(brdf, normals, env, views, progress=bar.update)
     meta = {"rig:brdf": json.dumps(str(args.brdf)), "rig:env": json.dumps(str(args.env)),
             "rig:space": json.dumps(space),
             "rig:camera": json.dumps(None if args.camera is None else str(args.camera))}  # fmt: skip
     write_exr(args.out, image.astype(np.float32), meta)
     view = "perspective views of " + args.camera if args.camera else "orthographic views"
-    print(f"Rendered {args.brdf} on {args.normals} under {args.env} ({space}, {view}); wrote "
-          f"{args.out}.")  # fmt: skip
+    how = "exact per pixel" if how is None else how.reason
+    print(f"Rendered {args.brdf} on {args.normals} under {args.env} ({space}, {view}; {how}); "
+          f"wrote {args.out}.")  # fmt: skip
     return 0
 
 
@@ -524,7 +560,8 @@ def register(subparsers) -> None:
     p.add_argument("--lambda", dest="lam", default="auto",
                    help="auto (held-out pixels), a number, or a fraction like 0.001max")  # fmt: skip
     p.add_argument("--pixels", type=_positive_int, default=DEFAULT_PIXELS,
-                   help=f"random object pixels used in the fit (default {DEFAULT_PIXELS})")  # fmt: skip
+                   help="random object pixels used in the fit (default: all when that costs "
+                   "little, else as many as the budget allows, with the reason printed)")  # fmt: skip
     p.add_argument("--env-height", type=_env_height, default=DEFAULT_ENV_HEIGHT,
                    help=f"environment resolution of the fit (default {DEFAULT_ENV_HEIGHT})")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="pixel sampling seed (default 0)")

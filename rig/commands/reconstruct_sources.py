@@ -639,8 +639,9 @@ def install(p: argparse.ArgumentParser, single_image: Callable[[argparse.Namespa
         elif action.dest == "pixels":  # per frame for multi-frame inputs, with its own default
             action.default = None
             action.help = (
-                f"random object pixels used in the fit (default {single_pixels}; per frame with "
-                f"--session / --video, default {DEFAULT_FRAME_PIXELS})"
+                "random object pixels used in the fit (default with --image: all when that "
+                "costs little, else as many as the budget allows, with the reason printed; per "
+                f"frame with --session / --video, default {DEFAULT_FRAME_PIXELS})"
             )
 
     def command(args: argparse.Namespace) -> int:
