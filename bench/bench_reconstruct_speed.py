@@ -1,4 +1,4 @@
-"""Speed and memory of the fit, side by side in one run (issue 2).
+"""Speed and memory of the fit, side by side in one run (issues 2 and 14).
 
 1. System matrix: fast `assemble` vs the direct per-function quadrature `assemble_direct`, paper
    basis L = K = 16 (2176 functions), 64 x 128 environment, 10,000 pixels. The direct reference is
@@ -8,12 +8,16 @@
    SpaRSA (matrix and normal-equation input), scikit-learn Lasso, celer, skglm and FISTA (below).
    f* is the best objective of tight reference runs and of every run; each solver is run with
    tightening tolerances until within 1e-6 of f* (reported) or one run exceeds --solver-budget.
-3. `rig reconstruct` end to end on a 512 x 512 sphere image (default settings).
+1b. Issue 14: the compiled paper rows beside the numpy rows they replaced (``paper``; the
+   baseline timed on --baseline-pixels and scaled), equality, fraction of the measured peak.
+3. `rig reconstruct` end to end on a 512 x 512 sphere image (default settings: since issue 14
+   every object pixel with the merged quadrature), beside the 10,000-pixel full-quadrature fit
+   the default was before, with the novel-lighting error of each.
 Peak memory: tracemalloc peak of each step (numpy buffers included). Solver and CLI times come
 from untraced runs; their peak memory from a second, traced run of the same setting.
 
     python bench/bench_reconstruct_speed.py [--pixels 10000] [--direct-pixels 40]
-        [--solver-budget 120] [--skip matrix,solvers,cli]
+        [--baseline-pixels 2000] [--solver-budget 120] [--skip matrix,paper,solvers,cli]
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from _machine import machine
+from _machine import load, machine
 
 from capture.exr import write_exr
 from reconstruct import (
@@ -34,12 +38,16 @@ from reconstruct import (
     Gram,
     assemble,
     assemble_direct,
+    fit_brdf,
+    load_brdf,
     make_basis,
     render,
     render_sphere_normals,
     sparsa,
 )
+from reconstruct.metrics import novel_lighting_error
 from rig.cli import main as rig_main
+from rig.commands.reconstruct import read_environment
 from sim.environments import make_environment
 
 
@@ -164,14 +172,58 @@ def bench_solvers(A, b, lam, label, budget_s):
             )
 
 
+def novel(fitted, truth) -> str:
+    """Unscaled relative RMSE of the fit under the three novel environments."""
+    errs = [novel_lighting_error(fitted, truth, make_environment(name, 32)).rel_rmse
+            for name in ("studio", "overcast", "sunset")]  # fmt: skip
+    return " / ".join(f"{e:.2%}" for e in errs)
+
+
+def paper_side_by_side(normals, env, baseline_pixels: int) -> None:
+    """Issue 14: the compiled paper rows beside the numpy rows they replaced (the baseline on a
+    pixel subset, scaled: rows are independent), untraced, with the machine's peak."""
+    from _machine import peaks
+
+    from reconstruct.system import _assemble_paper, _assemble_paper_numpy, _prepare
+
+    flops, _ = peaks()
+    basis = make_basis("paper", n_bands=16, n_cosines=16)
+    K, L = basis.n_cosines, basis.n_bands
+    P = normals.shape[0]
+    n, v, d, w = _prepare(normals, None, env, None, None)
+    sub = slice(0, min(P, baseline_pixels))
+    lit = float(np.mean(np.sum(n @ d.T > 0, axis=1)))
+    work = 2.0 * K * L * w.shape[1] * lit  # multiply-adds of the moments per pixel, x2
+    _assemble_paper(basis, n[:8], v[:8], d, w, np.float64, None)  # compiled before timing
+    A, t_new, c_new = timed(lambda: _assemble_paper(basis, n, v, d, w, np.float64, None))
+    B, t_old, c_old = timed(lambda: _assemble_paper_numpy(basis, n[sub], v[sub], d, w,
+                                                          np.float64, None))  # fmt: skip
+    err = float(np.max(np.abs(A[:, sub] - B)) / np.max(np.abs(B)))
+    k = P / (sub.stop - sub.start)
+    print(f"\nIssue 14: paper basis L=K=16 ({basis.n_functions} functions), {P} pixels, "
+          f"{d.shape[0]} lit texels ({lit:.0f} above each pixel's horizon on average), float64; "
+          f"{load()}; measured peak {flops / 1e9:.1f} GFLOP/s\n")  # fmt: skip
+    print("| assembly | wall (s) | CPU (s) | moment flops / (wall x peak) | note |")
+    print("|---|---|---|---|---|")
+    print(f"| before: numpy rows | {t_old * k:.1f} | {c_old * k:.1f} | "
+          f"{work * P / (t_old * k * flops):.1%} | {sub.stop} pixels timed, x {k:.1f} |")  # fmt: skip
+    print(f"| compiled rows (`assemble`) | {t_new:.2f} | {c_new:.2f} | "
+          f"{work * P / (t_new * flops):.1%} | all {P} pixels |")  # fmt: skip
+    print(f"| speed-up | {t_old * k / t_new:.1f}x | | | max abs difference / max |A| on the "
+          f"subset: {err:.1e} |", flush=True)  # fmt: skip
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pixels", type=int, default=10_000)
     ap.add_argument("--direct-pixels", type=int, default=40)
+    ap.add_argument("--baseline-pixels", type=int, default=2000,
+                    help="pixels the numpy paper rows (issue 14 baseline) are timed on")  # fmt: skip
     ap.add_argument("--env-height", type=int, default=64)
     ap.add_argument("--solver-budget", type=float, default=120.0,
                     help="seconds: a solver whose single run takes longer stops tightening")  # fmt: skip
-    ap.add_argument("--skip", default="", help="comma list of parts to skip: matrix,solvers,cli")
+    ap.add_argument("--skip", default="",
+                    help="comma list of parts to skip: matrix,paper,solvers,cli")  # fmt: skip
     args = ap.parse_args(argv)
     skip = set(filter(None, args.skip.split(",")))
     rng = np.random.default_rng(0)
@@ -202,6 +254,8 @@ def main(argv=None) -> int:
         _, t_hd, _ = measured(lambda: assemble_direct(hd, sub, None, env))
         print(f"| halfdiff ({hd.n_functions} functions) fast | {t_h:.2f} | {m_h:.0f} | direct "
               f"{t_hd * scale:.1f} s extrapolated ({t_hd * scale / t_h:.0f}x) |")  # fmt: skip
+    if "paper" not in skip:
+        paper_side_by_side(normals, env, args.baseline_pixels)
     if "solvers" not in skip:
         img_normals = normals[:4000]
         truth = CookTorrance((0.3, 0.15, 0.1), (0.5, 0.5, 0.5), 0.2, "none")
@@ -220,21 +274,34 @@ def main(argv=None) -> int:
         with tempfile.TemporaryDirectory() as tmp:
             d = Path(tmp)
             n512 = render_sphere_normals(512)
-            img = render(CookTorrance((0.3, 0.15, 0.1), (0.5, 0.5, 0.5), 0.2, "none"), n512, env)
+            truth = CookTorrance((0.3, 0.15, 0.1), (0.5, 0.5, 0.5), 0.2, "none")
+            img = render(truth, n512, env, reflectance_map=False)
             big = make_environment("sunny", height=256, seed=0)
             write_exr(d / "normals.exr", n512)
             write_exr(d / "image.exr", img)
             write_exr(d / "env.exr", np.asarray(big.radiance, np.float32))
             argv = ["reconstruct", "--image", str(d / "image.exr"), "--normals",
                     str(d / "normals.exr"), "--env", str(d / "env.exr"), "--out", str(d / "m.npz")]  # fmt: skip
-            print("\n`rig reconstruct` end to end, 512x512 sphere image, 256x512 map (defaults: "
-                  "--pixels 10000 --env-height 64 --lambda auto)\n")  # fmt: skip
-            print("| run | exit | wall (s) | CPU (s) | peak MiB |")
-            print("|---|---|---|---|---|")
+            print("\n`rig reconstruct` end to end, 512x512 sphere image (205,892 object pixels), "
+                  f"256x512 map (--env-height 64, --lambda auto); {load()}\n")  # fmt: skip
+            print("| run | exit | pixels fitted | wall (s) | CPU (s) | novel-lighting error "
+                  "studio / overcast / sunset (unscaled) | peak MiB |")  # fmt: skip
+            print("|---|---|---|---|---|---|---|")
+            coarse = read_environment(str(d / "env.exr"), 64)
+            old, t, cpu = timed(lambda: fit_brdf(img, n512, coarse, pixels=10_000, rng=0))
+            print(f"| before issue 14: 10,000 random pixels, full quadrature (`fit_brdf` as the "
+                  f"CLI called it) | | 10000 | {t:.1f} | {cpu:.1f} | {novel(old, truth)} | |",
+                  flush=True)  # fmt: skip
             rc, t, cpu = timed(lambda: rig_main(argv))
-            print(f"| rig reconstruct (untraced) | {rc} | {t:.1f} | {cpu:.1f} | |", flush=True)
+            new = load_brdf(d / "m.npz")
+            print(f"| rig reconstruct default (untraced) | {rc} | {new.settings['pixels']} | "
+                  f"{t:.1f} | {cpu:.1f} | {novel(new, truth)} | |", flush=True)  # fmt: skip
+            q = new.settings.get("quadrature", {})
             rc, t, mem = measured(lambda: rig_main(argv))  # peak memory: a second, traced run
-            print(f"| rig reconstruct (tracemalloc) | {rc} | {t:.1f} | | {mem:.0f} |")
+            print(f"| rig reconstruct default (tracemalloc) | {rc} | | {t:.1f} | | | {mem:.0f} |")
+            print(f"\nMerged quadrature of the fit: {q.get('terms')} terms of {q.get('texels')} "
+                  f"texels (threshold {q.get('threshold')}), row error {q.get('row_error', 0):.1e} "
+                  f"(bound {q.get('bound')}) on {q.get('sample_pixels')} pixels")  # fmt: skip
     return 0
 
 

@@ -36,7 +36,7 @@ from reconstruct.kernels import bicubic_lookup
 from reconstruct.quadrature import choose_threshold, rel_rmse
 
 #: grid sizes tried in order (nodes G x G); each costs G^2 exact pixels
-GRIDS = (128, 256, 512)
+GRIDS = (96, 192, 384)
 #: default bound on the map's relative RMSE against the exact per-pixel render
 MAP_TOLERANCE = 4e-3
 #: texels holding more than this fraction of the map's energy (at most BRIGHT_MOST of them)
@@ -46,7 +46,7 @@ BRIGHT_MOST = 64
 #: the measured check error must be below tolerance / SAFETY, the merged quadrature's alone
 #: below QUADRATURE_SHARE of that
 SAFETY = 2.0
-QUADRATURE_SHARE = 0.75
+QUADRATURE_SHARE = 0.9
 CHECK_PIXELS = 1024
 #: pixels per block of the compiled-rows path: at least ROW_BLOCK, A (C x block x J float64)
 #: of at most ROW_VALUES values
