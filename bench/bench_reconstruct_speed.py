@@ -281,7 +281,8 @@ def main(argv=None) -> int:
             write_exr(d / "image.exr", img)
             write_exr(d / "env.exr", np.asarray(big.radiance, np.float32))
             argv = ["reconstruct", "--image", str(d / "image.exr"), "--normals",
-                    str(d / "normals.exr"), "--env", str(d / "env.exr"), "--out", str(d / "m.npz")]  # fmt: skip
+                    str(d / "normals.exr"), "--env", str(d / "env.exr"), "--out", str(d / "m.npz"),
+                    "--progress", "none"]  # fmt: skip
             print("\n`rig reconstruct` end to end, 512x512 sphere image (205,892 object pixels), "
                   f"256x512 map (--env-height 64, --lambda auto); {load()}\n")  # fmt: skip
             print("| run | exit | pixels fitted | wall (s) | CPU (s) | novel-lighting error "

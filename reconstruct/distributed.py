@@ -200,12 +200,21 @@ def dask_client(
     threads_per_worker: int = 1,
     processes: bool = True,
     dashboard: str | None = None,
+    profile: bool = False,
+    loop_threads: int | None = None,
 ) -> Iterator[Any]:
     """A `distributed.Client`: connected to ``scheduler`` (``tls://host:port`` or
     ``tcp://host:port``) if given, else to a new `LocalCluster` of ``n_workers`` (default: one per
     core) with ``threads_per_worker`` threads each, in separate processes unless
     ``processes=False``, listening on 127.0.0.1 only, with its dashboard at ``dashboard``
-    ("HOST:PORT"; default: no dashboard). Everything opened here is closed on exit."""
+    ("HOST:PORT"; default: no dashboard). Everything opened here is closed on exit.
+
+    Local workers run the compiled loops on ``loop_threads`` threads each (default
+    ``threads_per_worker``: ``RIG_NUM_THREADS`` in their environment; left to themselves each
+    worker would start one per core, n_workers x cores threads on the cores) and without
+    Dask's statistical profiler unless ``profile`` (it samples every task thread's stack every
+    10 ms under the GIL; docs/benchmarks.md, issue 14, measures both)."""
+    import dask
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
@@ -221,7 +230,9 @@ def dask_client(
         return
     if n_workers is not None and n_workers < 1:
         raise ConfigError(f"dask workers {n_workers} must be >= 1")
+    env = {"RIG_NUM_THREADS": str(loop_threads or threads_per_worker)}
     with (
+        dask.config.set({"distributed.worker.profile.enabled": bool(profile)}),
         LocalCluster(
             n_workers=n_workers,
             threads_per_worker=threads_per_worker,
@@ -233,6 +244,7 @@ def dask_client(
             dashboard_address=dashboard or "127.0.0.1:0",
             scheduler_kwargs={"dashboard": dashboard is not None},
             silence_logs=logging.WARNING,
+            env=env,
         ) as cluster,
         Client(cluster, set_as_default=False) as client,
     ):

@@ -4,15 +4,17 @@ Every object pixel is used when that costs little; otherwise a random subset as 
 budget allows, with the reason in words. Cost model: the compiled assembly's work is about
 pixels x lit lighting terms per pixel x the basis functions one (pixel, term) pair updates per
 channel (`pair_work`), and the system matrix A (C x P x J float64) must fit `MATRIX_BUDGET`.
-`WORK_BUDGET` is ~3 s of one core of the benchmark machine for the default basis
-(docs/benchmarks.md, issue 14).
+`WORK_BUDGET` is ~10 s of CPU (~5 s wall on 2 cores) of the benchmark machine for the default
+basis, whose loop took ~140 ns of CPU per (pixel, term) pair for all three channels
+(docs/benchmarks.md, issue 14): a 512 x 512 sphere (205,892 pixels) under the merged sunny map
+(~355 lit terms per pixel) fits whole.
 """
 
 from __future__ import annotations
 
 from reconstruct.bases import HalfDiffBasis, HalfDiffThetaDBasis, PaperBasis
 
-WORK_BUDGET = 1.0e9
+WORK_BUDGET = 2.5e9
 MATRIX_BUDGET = 512 * 2**20
 
 

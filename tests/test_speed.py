@@ -171,3 +171,51 @@ def test_threshold_choice_is_the_coarsest_within_the_bound():
     assert seen == sorted(seen)  # finer thresholds keep more terms
     light, t, err, _ = choose_threshold(env, lambda q: 1.0, 0.02)
     assert light is env and t == 0.0
+
+
+def test_pixel_budget_uses_every_pixel_when_cheap_and_says_why_not():
+    from reconstruct.pixelbudget import MATRIX_BUDGET, WORK_BUDGET, fit_pixels, pair_work
+
+    hd = make_basis("halfdiff")
+    assert fit_pixels(205_892, hd, 355.0, 3) == (None, "all 205892 object pixels")
+    keep, why = fit_pixels(205_892, hd, 4096.0, 3)
+    assert keep == int(WORK_BUDGET / (4096.0 * 3 * pair_work(hd)))
+    assert why.startswith(f"{keep} of 205892 object pixels at random: 4096 lit lighting terms")
+    assert "--pixels N overrides" in why
+    paper = make_basis("paper", n_bands=16, n_cosines=16)
+    keep, why = fit_pixels(205_892, paper, 10.0, 3)
+    assert keep == int(MATRIX_BUDGET / (8.0 * 3 * paper.n_functions))
+    assert "system matrix of 205892 pixels x 2176 functions would take" in why
+
+
+def test_rig_reconstruct_fits_every_pixel_by_default_and_prints_why_it_subsamples(
+    tmp_path, capsys, monkeypatch
+):
+    from capture.exr import write_exr
+    from reconstruct import Lambert, load_brdf, render_sphere_normals
+    from rig.cli import main
+
+    rng = np.random.default_rng(11)
+    env = (rng.random((8, 16, 3)) ** 3 * 4).astype(np.float32)
+    normals = render_sphere_normals(20).astype(np.float32)
+    write_exr(tmp_path / "env.exr", env)
+    write_exr(tmp_path / "normals.exr", normals)
+    write_exr(tmp_path / "image.exr", render(Lambert(0.5), normals, Environment(env)))
+    argv = ["reconstruct", "--image", str(tmp_path / "image.exr"), "--normals",
+            str(tmp_path / "normals.exr"), "--env", str(tmp_path / "env.exr"), "--basis-param",
+            "n_theta_h=4", "--lambda", "0.001max", "--out", str(tmp_path / "m.npz"),
+            "--progress", "none"]  # fmt: skip
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    fitted = load_brdf(tmp_path / "m.npz")
+    assert fitted.settings["pixels"] == fitted.settings["pixels_masked"] == 316
+    assert "at random" not in captured.err
+    q = fitted.settings["quadrature"]
+    assert q["row_error"] <= q["bound"] and q["terms"] <= q["texels"]
+    monkeypatch.setattr("reconstruct.pixelbudget.WORK_BUDGET", 2.0e5)
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    fitted = load_brdf(tmp_path / "m.npz")
+    assert 0 < fitted.settings["pixels"] < 316
+    assert f"fitting {fitted.settings['pixels']} of 316 object pixels at random" in err
+    assert "the assembly budget; --pixels N overrides" in err

@@ -23,7 +23,9 @@ DEFAULT_ENV_HEIGHT = 64
 #: --pixels default: every object pixel when that costs little (`reconstruct.pixelbudget`)
 DEFAULT_PIXELS = None
 #: relative RMSE the merged environment quadrature may add to the fit's system-matrix rows
-QUADRATURE_TOLERANCE = 1e-3
+#: (on the 512 x 512 benchmark sphere under sunny: 710 of 8192 terms, the novel-lighting error
+#: no worse than the full quadrature's; docs/benchmarks.md, issue 14)
+QUADRATURE_TOLERANCE = 5e-3
 #: `rig brdf export`: sphere (pixels) and environment height of the novel-lighting error
 EXPORT_SPHERE_SIZE = 48
 EXPORT_ENV_HEIGHT = 32
