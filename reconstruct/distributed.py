@@ -244,7 +244,8 @@ def dask_client(
             dashboard_address=dashboard or "127.0.0.1:0",
             scheduler_kwargs={"dashboard": dashboard is not None},
             silence_logs=logging.WARNING,
-            env=env,
+            # worker processes only: threads in this process share its RIG_NUM_THREADS
+            **({"env": env} if processes else {}),
         ) as cluster,
         Client(cluster, set_as_default=False) as client,
     ):
