@@ -152,7 +152,7 @@ def main(argv=None) -> int:
     m1, _ = render_sphere_mitsuba(bsdf, env, s, args.spp, 1, upsample=4)
     ref = 0.5 * (m0 + m1)[interior]
     # the mean of two seeds has noise variance E[(m0 - m1)^2] / 4
-    noise = rel_rmse(0.5 * (m0 - m1)[interior], np.zeros(1) + np.sqrt(np.mean(ref**2)))
+    noise = float(np.sqrt(np.mean((m0 - m1)[interior] ** 2)) / 2 / np.sqrt(np.mean(ref**2)))
     ours, ow, _ = timed(lambda: render(GGX, nm, env))
     exact, ew, _ = timed(lambda: render(GGX, nm, env, reflectance_map=False))
     print(f"\nMitsuba (scalar_rgb, {args.spp} spp x 2 seeds, map handed as 4x4-replicated texels), "
