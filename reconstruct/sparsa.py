@@ -31,8 +31,8 @@ import re
 from dataclasses import dataclass
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
+from reconstruct.blas import narrow_product_threads
 from reconstruct.kernels import (
     STOP_GAP,
     STOP_MAX_ITER,
@@ -51,10 +51,6 @@ CONTINUATION_FACTOR = 0.2
 OBJECTIVE_WINDOW = 10
 #: `SparsaResult.summary` keeps at most this many points of the per-iteration history
 HISTORY_POINTS = 200
-
-
-#: `Gram.from_matrix` forms A^T A on one BLAS thread up to this many columns
-NARROW_GRAM = 256
 
 
 @dataclass(frozen=True, eq=False)
@@ -82,16 +78,12 @@ class Gram:
 
     @classmethod
     def from_matrix(cls, A: np.ndarray, b: np.ndarray) -> Gram:
-        """Normal equations of A (n, J), b (n,). A tall, narrow A (J <= `NARROW_GRAM`) is
-        reduced on one BLAS thread: the product is memory-bound, and OpenBLAS's threads on a
-        busy machine made it 10-35x slower (205,892 x 49: 1.5-5.3 s on 2 threads, 0.14 s on
-        one, load ~6; issue 14)."""
+        """Normal equations of A (n, J), b (n,) (a narrow A on one BLAS thread:
+        `reconstruct.blas`)."""
         A = np.asarray(A, dtype=float)
         b = np.asarray(b, dtype=float)
-        if A.ndim == 2 and A.shape[1] <= NARROW_GRAM:
-            with threadpool_limits(limits=1, user_api="blas"):
-                return cls(A.T @ A, A.T @ b, float(b @ b), A.shape[0])
-        return cls(A.T @ A, A.T @ b, float(b @ b), A.shape[0])
+        with narrow_product_threads(A.shape[-1]):
+            return cls(A.T @ A, A.T @ b, float(b @ b), A.shape[0])
 
     def __add__(self, other: Gram) -> Gram:
         return Gram(

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from reconstruct.blas import narrow_product_threads
 from reconstruct.multiframe.frames import (
     Frame,
     Frames,
@@ -80,13 +81,10 @@ class NormalEquations:
         A64 = np.asarray(A, dtype=np.float64)
         b64 = np.asarray(b, dtype=np.float64)
         At = A64.transpose(0, 2, 1)
-        return cls(
-            np.matmul(At, A64),
-            np.matmul(At, b64[..., None])[..., 0],
-            np.einsum("cp,cp->c", b64, b64),
-            n_rows=A64.shape[1],
-            n_frames=n_frames,
-        )
+        with narrow_product_threads(A64.shape[-1]):  # one BLAS thread for a narrow A
+            ata, atb = np.matmul(At, A64), np.matmul(At, b64[..., None])[..., 0]
+        return cls(ata, atb, np.einsum("cp,cp->c", b64, b64), n_rows=A64.shape[1],
+                   n_frames=n_frames)  # fmt: skip
 
     @property
     def n_channels(self) -> int:
