@@ -171,21 +171,23 @@ def render_by_map(
     local = n @ frame.T
     P = n.shape[0]
     front = np.flatnonzero(local[:, 2] > 0)
-    out = np.zeros((P, 3))
     full = exact_for(lighting)
     terms = np.asarray(lighting.directions).shape[0]
     if front.size < 4 * grids[0] ** 2:
-        out[front] = full(n[front])
+        values = full(n[front])
+        out = np.zeros((P, values.shape[1]))
+        out[front] = values
         return out, MapReport(0, float("nan"), terms, 0.0, 0.0, 0, 0, front.size, (),
                               "exact per pixel: too few pixels for a map")  # fmt: skip
     ab = hemioct_coordinates(local[front])
     pick = np.random.default_rng(0).choice(front.size, min(check_pixels, front.size), False)
     checks = np.sort(front[pick])
     truth = full(n[checks])
+    out = np.zeros((P, truth.shape[1]))  # radiance (3) or any other per-pixel values
     bright, rest_light = None, lighting
     if isinstance(lighting, Environment):
         bright, rest_light = split_bright(lighting)
-    sharp = (lambda nn: np.zeros((nn.shape[0], 3))) if bright is None else exact_for(bright)
+    sharp = (lambda nn: np.zeros((nn.shape[0], out.shape[1]))) if bright is None else exact_for(bright)
     sharp_checks = sharp(n[checks])
     fast, threshold, q_err = exact_for(rest_light), 0.0, 0.0
     if isinstance(rest_light, Environment):
@@ -206,8 +208,8 @@ def render_by_map(
         on_map = front[inner]
         c = -1.0 + (2.0 * np.arange(G) + 1.0) / G
         nodes = hemioct_directions(np.stack(np.meshgrid(c, c, indexing="ij"), axis=-1))
-        table = fast(nodes.reshape(-1, 3) @ frame).reshape(G, G, 3)
-        values = np.empty((int(inner.sum()), 3))
+        table = fast(nodes.reshape(-1, 3) @ frame).reshape(G, G, -1)
+        values = np.empty((int(inner.sum()), out.shape[1]))
         bicubic_lookup(table, np.ascontiguousarray(g[inner]), values)
         at = np.isin(checks, on_map)
         # checks off the map are rendered exactly (with the merged quadrature)
@@ -239,10 +241,34 @@ def render_by_map(
                           f"terms + {n_bright} bright texels")  # fmt: skip
 
 
+def assemble_by_map(basis, normals: np.ndarray, view, lighting, *, tolerance: float):
+    """System matrix (C, P, J) of unit normals (P, 3) seen from one view direction (3,) (None:
+    orthographic) under distant ``lighting``, by `render_by_map` on the rows (each row is a
+    function of the normal alone): bright texels exactly at every pixel, the rest through the
+    map, the whole within relative RMSE ``tolerance`` / SAFETY of the exact rows on the check
+    pixels (else exact). Returns (A, `MapReport`)."""
+    from reconstruct.system import assemble
+
+    v = np.array([0.0, 0.0, 1.0]) if view is None else np.asarray(view, dtype=float)
+    n = np.asarray(normals, dtype=float)
+
+    def exact_for(light):
+        def rows(nn: np.ndarray) -> np.ndarray:
+            A = assemble(basis, nn, None if view is None else np.broadcast_to(v, nn.shape), light)
+            return A.transpose(1, 0, 2).reshape(nn.shape[0], -1)
+
+        return rows
+
+    flat, report = render_by_map(exact_for, lighting, n, v, tolerance=tolerance)
+    J = basis.n_functions
+    return np.ascontiguousarray(flat.reshape(n.shape[0], -1, J).transpose(1, 0, 2)), report
+
+
 __all__ = [
     "GRIDS",
     "MAP_TOLERANCE",
     "MapReport",
+    "assemble_by_map",
     "has_compiled_rows",
     "hemioct_coordinates",
     "hemioct_directions",

@@ -160,12 +160,14 @@ def fit_brdf(
     debias: bool = False,
     progress: Progress | None = None,
     nonnegative: bool = True,
+    assemble_rows: Callable | None = None,
 ) -> FittedBRDF:
     """Fit a BRDF to one image (H, W, 3) (or (P, 3)) of linear radiance, world normals of the
     same shape, under ``lighting`` (Environment / PointLights), views None (orthographic) or
     world view directions. ``pixels``: None (all masked pixels), an int (random subset), or an
     index array into the masked pixels. ``progress(stage, advance, total)`` is called during
-    assembly ("assemble", rows) and solving ("solve", fits)."""
+    assembly ("assemble", rows) and solving ("solve", fits). ``assemble_rows``: another
+    assembly with `reconstruct.system.assemble`'s arguments (e.g. through a reflectance map)."""
     b_all, n_all, v_all, _ = flatten_measurements(image, normals, views)
     basis = _basis(basis, basis_params)
     _lam_spec(lam)
@@ -173,8 +175,8 @@ def fit_brdf(
     idx = select_pixels(b_all.shape[0], pixels, gen)
     n_rows = idx.size
     hook = None if progress is None else (lambda k: progress("assemble", k, n_rows))
-    A = assemble(basis, n_all[idx], None if v_all is None else v_all[idx], lighting, dtype=dtype,
-                 progress=hook)  # fmt: skip
+    A = (assemble_rows or assemble)(basis, n_all[idx], None if v_all is None else v_all[idx],
+                                    lighting, dtype=dtype, progress=hook)  # fmt: skip
     fitted = fit_system(A, b_all[idx].T, basis, lam=lam, rng=gen, tol=tol, debias=debias,
                         progress=progress, nonnegative=nonnegative)  # fmt: skip
     settings = dict(fitted.settings)

@@ -254,9 +254,10 @@ def fit_and_save(meas: Measurements, args: argparse.Namespace) -> int:
 
     name = DEFAULT_BASIS if args.basis == "auto" else args.basis
     basis = make_basis(name, **_parse_basis_params(args.basis_param))
-    lighting, quadrature = fit_lighting(meas, basis)
+    rows, record = _map_rows(meas, basis) if args.pixels is None else (None, {})
+    lighting, quadrature = (meas.lighting, None) if rows else fit_lighting(meas, basis)
     pixels = args.pixels
-    if pixels is None:
+    if pixels is None and rows is None:
         pixels, why = fit_pixels(meas.b.shape[0], basis, _lit_terms(meas.normals, lighting),
                                  int(np.shape(lighting.weighted)[-1]))  # fmt: skip
         if pixels is not None:
@@ -267,6 +268,7 @@ def fit_and_save(meas: Measurements, args: argparse.Namespace) -> int:
             meas.b, meas.normals, lighting, views=meas.views, basis=basis,
             lam=_lambda_arg(args.lam), pixels=pixels, rng=args.seed,
             dtype=np.float32 if args.float32 else np.float64, progress=bars,
+            assemble_rows=rows,
         )  # fmt: skip
     finally:
         bars.close()
@@ -274,6 +276,8 @@ def fit_and_save(meas: Measurements, args: argparse.Namespace) -> int:
     settings = dict(fitted.settings, **{"input": meas.description, "seed": args.seed})
     if quadrature is not None:
         settings["quadrature"] = quadrature
+    if record:
+        settings["quadrature"] = record["report"]
     diagnostics = dict(fitted.diagnostics, plausibility=report.summary())
     fitted = FittedBRDF(fitted.basis, fitted.coefficients, settings, diagnostics,
                         colour_space=meas.colour_space)  # fmt: skip
@@ -293,6 +297,33 @@ def fit_lighting(meas: Measurements, basis) -> tuple[object, dict | None]:
     if not isinstance(meas.lighting, Environment):
         return meas.lighting, None
     return merged_for_rows(basis, meas.normals, meas.views, meas.lighting, QUADRATURE_TOLERANCE)
+
+
+def _map_rows(meas: Measurements, basis):
+    """(assembly through a reflectance map of rows over normals, a dict its report goes into)
+    for an orthographic view under an environment with enough pixels, else (None, {})."""
+    from dataclasses import asdict
+
+    from reconstruct.envmap import Environment
+    from reconstruct.fastrender import SAFETY, assemble_by_map
+    from reconstruct.render import MAP_MIN_PIXELS
+
+    if not isinstance(meas.lighting, Environment) or meas.views is not None:
+        return None, {}
+    if meas.b.shape[0] < MAP_MIN_PIXELS:
+        return None, {}
+    record: dict = {}
+
+    def rows(basis, normals, views, lighting, *, dtype=np.float64, progress=None):
+        unit = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+        A, how = assemble_by_map(basis, unit, None, lighting,
+                                 tolerance=SAFETY * QUADRATURE_TOLERANCE)  # fmt: skip
+        record["report"] = {k: v for k, v in asdict(how).items() if k != "tried"}
+        if progress is not None:
+            progress(normals.shape[0])
+        return A.astype(dtype, copy=False)
+
+    return rows, record
 
 
 def _lit_terms(normals: np.ndarray, lighting, sample: int = 2000) -> float:
