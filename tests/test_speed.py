@@ -219,3 +219,21 @@ def test_rig_reconstruct_fits_every_pixel_by_default_and_prints_why_it_subsample
     assert 0 < fitted.settings["pixels"] < 316
     assert f"fitting {fitted.settings['pixels']} of 316 object pixels at random" in err
     assert "the assembly budget; --pixels N overrides" in err
+
+
+def test_rows_through_the_map_meet_their_bound_against_the_exact_rows():
+    """The fit's system matrix through the reflectance map (orthographic view, a map with a
+    sun): every row block within the tolerance of `assemble`'s exact rows."""
+    from reconstruct import assemble, render_sphere_normals
+    from reconstruct.fastrender import assemble_by_map
+    from reconstruct.quadrature import rel_rmse
+    from sim.environments import make_environment
+
+    env = make_environment("sunny", 16)
+    n = render_sphere_normals(230).reshape(-1, 3)  # 41,500 pixels: >= 4 x 96^2, a map
+    n = n[np.linalg.norm(n, axis=1) > 0.5]
+    basis = make_basis("halfdiff", n_theta_h=8)
+    A, how = assemble_by_map(basis, n, None, env, tolerance=1e-2)
+    exact = assemble(basis, n, None, env)
+    assert how.grid > 0 and how.bright_texels > 0 and A.shape == exact.shape
+    assert rel_rmse(A, exact) <= 1e-2
