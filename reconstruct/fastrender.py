@@ -187,7 +187,9 @@ def render_by_map(
     bright, rest_light = None, lighting
     if isinstance(lighting, Environment):
         bright, rest_light = split_bright(lighting)
-    sharp = (lambda nn: np.zeros((nn.shape[0], out.shape[1]))) if bright is None else exact_for(bright)
+    sharp = (
+        (lambda nn: np.zeros((nn.shape[0], out.shape[1]))) if bright is None else exact_for(bright)
+    )
     sharp_checks = sharp(n[checks])
     fast, threshold, q_err = exact_for(rest_light), 0.0, 0.0
     if isinstance(rest_light, Environment):
