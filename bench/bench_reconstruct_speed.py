@@ -300,9 +300,7 @@ def main(argv=None) -> int:
             q = new.settings.get("quadrature", {})
             rc, t, mem = measured(lambda: rig_main(argv))  # peak memory: a second, traced run
             print(f"| rig reconstruct default (tracemalloc) | {rc} | | {t:.1f} | | | {mem:.0f} |")
-            print(f"\nMerged quadrature of the fit: {q.get('terms')} terms of {q.get('texels')} "
-                  f"texels (threshold {q.get('threshold')}), row error {q.get('row_error', 0):.1e} "
-                  f"(bound {q.get('bound')}) on {q.get('sample_pixels')} pixels")  # fmt: skip
+            print(f"\nHow the fit assembled its rows (the BRDF file's settings): {q}")
     return 0
 
 
