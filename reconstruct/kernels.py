@@ -23,9 +23,12 @@ THETA_D_EVEN, THETA_D_COS, THETA_D_HAT = 0, 1, 2
 
 @njit(cache=True, nogil=True, boundscheck=False)
 def halfdiff_rows(
-    frames, views, dirs, weights, n_theta_h, n_theta_d, theta_d_kind, n_phi_d, cos_floor, out
-):
-    """Accumulate halfdiff system-matrix rows into ``out`` (C, P, J), zero on entry.
+    frames, views, dirs, weights, n_theta_h, n_theta_d, theta_d_kind, n_phi_d, cos_floor, out,
+    coef, radiance,
+):  # fmt: skip
+    """Accumulate halfdiff system-matrix rows into ``out`` (C, P, J), zero on entry; or, when
+    ``coef`` (C', J) has rows, the radiance ``A[c] @ coef[c]`` into ``radiance`` (P, C') (a
+    fitted BRDF's render: each point's basis values dotted with the coefficients, no rows).
 
     frames (P, 3, 3): rows (t, b, n) of each pixel's tangent frame; views (P, 3) world unit
     directions to the camera; dirs (Q, D, 3) world unit lighting directions; weights (Q, D, C)
@@ -39,6 +42,8 @@ def halfdiff_rows(
     n_dir = dirs.shape[1]
     n_ch = weights.shape[2]
     per_pixel = dirs.shape[0] > 1
+    rendering = coef.shape[0] > 0
+    n_out = coef.shape[0]
     bm = n_theta_d * n_phi_d
     half_pi = 0.5 * math.pi
     inv_pi = 1.0 / math.pi
@@ -104,6 +109,18 @@ def halfdiff_rows(
             else:
                 scale = 1.0
             j0 = 1 + a * bm
+            if rendering:  # rows x coefficients, without the rows
+                for c in range(n_out):
+                    lam = weights[q, k, c if n_ch > 1 else 0] * iz
+                    acc = coef[c, 0] * inv_pi
+                    lo = scale * (1.0 - t)
+                    hi = scale * t
+                    for b in range(n_theta_d):
+                        for m in range(n_phi_d):
+                            j = j0 + b * n_phi_d + m
+                            acc += gb[b] * gm[m] * (lo * coef[c, j] + hi * coef[c, j + bm])
+                    radiance[p, c] += lam * acc
+                continue
             for c in range(n_ch):
                 lam = weights[q, k, c] * iz
                 out[c, p, 0] += lam * inv_pi
@@ -117,9 +134,10 @@ def halfdiff_rows(
                         out[c, p, j + bm] += hi * fac
 
 
-def halfdiff_rows_into(frames, views, dirs, weights, basis, out) -> None:
+def halfdiff_rows_into(frames, views, dirs, weights, basis, out, coef=None, radiance=None) -> None:
     """`halfdiff_rows` for a ``halfdiff`` or ``halfdiff_td`` basis (``out`` (C, P, J) float64,
     zeroed); ``dirs``, ``weights`` (D, 3), (D, C) shared or (P, D, 3), (P, D, C) per pixel.
+    With ``coef`` (C', J): the radiance (P, C') into ``radiance`` (zeroed float64) instead.
 
     Inputs are passed as writeable C-contiguous float64 (numba compiles one version per array
     type, and a read-only array is another type: this keeps it to the one cached version)."""
@@ -131,6 +149,10 @@ def halfdiff_rows_into(frames, views, dirs, weights, basis, out) -> None:
 
     if np.ndim(dirs) == 2:
         dirs, weights = np.asarray(dirs)[None], np.asarray(weights)[None]
+    if coef is None:
+        coef, radiance = np.zeros((0, out.shape[2])), np.zeros((0, 3))
+    else:
+        coef, out = arr(coef), np.zeros((0, 0, 0))
     halfdiff_rows(
         arr(frames),
         arr(views),
@@ -142,7 +164,99 @@ def halfdiff_rows_into(frames, views, dirs, weights, basis, out) -> None:
         int(basis.n_phi_d),
         floor,
         out,
+        coef,
+        radiance,
     )
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def paper_rows(normals, views, dirs, weights, n_cosines, n_bands, ms, plm, out):
+    """Accumulate paper-basis system-matrix rows into ``out`` (C, P, K, n_lm), zero on entry.
+
+    normals, views (P, 3) world unit vectors; dirs (Q, D, 3), weights (Q, D, C) as in
+    `halfdiff_rows`; ms (n_lm,) the m of each SH term; plm (P, n_lm) the N_lm P_l^m(cos theta_o)
+    table of each pixel (0 where cos theta_o <= 0). Per pixel the lit directions give two small
+    tables, X[d, k] = cos+(theta_i) T_k(cos theta_i) and Y[d, (c, m)] = W_dc T_m(cos phi_d), and
+    the moments X^T Y (one BLAS product: call it with BLAS on one thread, see
+    `reconstruct.system`); the row is then moment[k, (c, m_lm)] * plm[lm]. The same arithmetic
+    as the numpy path of `reconstruct.system` (``_assemble_paper_numpy``).
+    """
+    n_pix = normals.shape[0]
+    n_dir = dirs.shape[1]
+    n_ch = weights.shape[2]
+    per_pixel = dirs.shape[0] > 1
+    K, L = n_cosines, n_bands
+    X = np.empty((n_dir, K))
+    Y = np.empty((n_dir, L * n_ch))
+    for p in range(n_pix):
+        nx, ny, nz = normals[p, 0], normals[p, 1], normals[p, 2]
+        vx, vy, vz = views[p, 0], views[p, 1], views[p, 2]
+        muo = nx * vx + ny * vy + nz * vz
+        if muo <= 0.0:
+            continue  # plm is 0 there
+        so = math.sqrt(max(0.0, 1.0 - muo * muo))
+        q = p if per_pixel else 0
+        used = 0
+        for k in range(n_dir):
+            dx, dy, dz = dirs[q, k, 0], dirs[q, k, 1], dirs[q, k, 2]
+            mu = nx * dx + ny * dy + nz * dz
+            if mu <= 0.0:
+                continue  # cos+(theta_i) = 0
+            mv = vx * dx + vy * dy + vz * dz
+            denom = math.sqrt(max(0.0, 1.0 - mu * mu)) * so
+            nu = (mv - mu * muo) / denom if denom > 1e-300 else 1.0
+            nu = min(1.0, max(-1.0, nu))
+            mc = min(1.0, mu)
+            t0, t1 = 1.0, mc
+            X[used, 0] = mu
+            for i in range(1, K):
+                X[used, i] = t1 * mu
+                t0, t1 = t1, 2.0 * mc * t1 - t0
+            for c in range(n_ch):
+                w = weights[q, k, c]
+                s0, s1 = 1.0, nu
+                Y[used, c * L] = w
+                for m in range(1, L):
+                    Y[used, c * L + m] = s1 * w
+                    s0, s1 = s1, 2.0 * nu * s1 - s0
+            used += 1
+        if used == 0:
+            continue
+        mom = np.dot(X[:used].T, Y[:used])  # (K, C L)
+        for c in range(n_ch):
+            for i in range(K):
+                for lm in range(ms.shape[0]):
+                    out[c, p, i, lm] = mom[i, c * L + ms[lm]] * plm[p, lm]
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def bicubic_lookup(table, g, out):
+    """Catmull-Rom interpolation of ``table`` (G, G, C) at node coordinates ``g`` (N, 2) in
+    [0, G - 1]^2 into ``out`` (N, C); taps beyond the grid are clamped to its edge."""
+    G = table.shape[0]
+    n_ch = table.shape[2]
+    wa = np.empty(4)
+    wb = np.empty(4)
+    for p in range(g.shape[0]):
+        ga, gb = g[p, 0], g[p, 1]
+        a0 = min(math.floor(ga), G - 2)
+        b0 = min(math.floor(gb), G - 2)
+        for w, t in ((wa, ga - a0), (wb, gb - b0)):
+            t2 = t * t
+            t3 = t2 * t
+            w[0] = 0.5 * (-t3 + 2.0 * t2 - t)
+            w[1] = 0.5 * (3.0 * t3 - 5.0 * t2 + 2.0)
+            w[2] = 0.5 * (-3.0 * t3 + 4.0 * t2 + t)
+            w[3] = 0.5 * (t3 - t2)
+        for c in range(n_ch):
+            out[p, c] = 0.0
+        for da in range(4):
+            ia = min(G - 1, max(0, a0 + da - 1))
+            for db in range(4):
+                ib = min(G - 1, max(0, b0 + db - 1))
+                wt = wa[da] * wb[db]
+                for c in range(n_ch):
+                    out[p, c] += wt * table[ia, ib, c]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -296,8 +410,10 @@ __all__ = [
     "STOP_GAP",
     "STOP_MAX_ITER",
     "STOP_OBJECTIVE",
+    "bicubic_lookup",
     "halfdiff_rows",
     "halfdiff_rows_into",
     "lasso_gap",
+    "paper_rows",
     "sparsa_loop",
 ]

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from reconstruct.blas import narrow_product_threads
 from reconstruct.kernels import (
     STOP_GAP,
     STOP_MAX_ITER,
@@ -77,9 +78,12 @@ class Gram:
 
     @classmethod
     def from_matrix(cls, A: np.ndarray, b: np.ndarray) -> Gram:
+        """Normal equations of A (n, J), b (n,) (a narrow A on one BLAS thread:
+        `reconstruct.blas`)."""
         A = np.asarray(A, dtype=float)
         b = np.asarray(b, dtype=float)
-        return cls(A.T @ A, A.T @ b, float(b @ b), A.shape[0])
+        with narrow_product_threads(A.shape[-1]):
+            return cls(A.T @ A, A.T @ b, float(b @ b), A.shape[0])
 
     def __add__(self, other: Gram) -> Gram:
         return Gram(
