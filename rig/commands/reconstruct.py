@@ -399,7 +399,7 @@ def cmd_export(args: argparse.Namespace) -> int:
         print(f"Exported {args.brdf} as MERL .binary to {args.out}.")
         return 0
     from reconstruct.principled import environment_errors, project_principled
-    from rig.exporters import write_material
+    from rig.exporters import TEXTURE_FORMATS, write_material
     from rig.report.session_report import NOVEL_ENVIRONMENTS
     from sim.environments import make_environment
 
@@ -408,7 +408,15 @@ def cmd_export(args: argparse.Namespace) -> int:
     fit = project_principled(brdf)
     envs = {k: make_environment(k, height=EXPORT_ENV_HEIGHT, seed=0) for k in NOVEL_ENVIRONMENTS}
     errors = environment_errors(brdf, fit.material, envs, size=EXPORT_SPHERE_SIZE)
-    out = write_material(fit.material, args.format, args.out, name=args.name)
+    texture = None
+    if args.format in TEXTURE_FORMATS:
+        from rig.exporters.texture import spatial_albedo_texture
+
+        texture = spatial_albedo_texture(args.brdf, args.calibration)
+    out = write_material(fit.material, args.format, args.out, name=args.name, texture=texture)
+    if texture is not None:
+        print(f"  base_color = texture {texture.albedo.shape[1]}x{texture.albedo.shape[0]}: "
+              f"{texture.source}")  # fmt: skip
     for key, value in fit.material.params().items():
         text = ", ".join(f"{v:.4g}" for v in value) if isinstance(value, list) else f"{value:.4g}"
         print(f"  {key} = {text}")
@@ -569,6 +577,10 @@ def register(subparsers) -> None:
                    "(.pbrt) or merl (.binary; default)")  # fmt: skip
     e.add_argument("--out", required=True, help="file to write (suffix as the format says)")
     e.add_argument("--name", default="rig_material", help="material name in the file")
+    e.add_argument("--calibration", metavar="DIR",
+                   help="calibration folder of the session whose spatial maps the BRDF file "
+                   "has (mitsuba, gltf: albedo texture; default <session>/calibration beside "
+                   "<session>/reconstruct)")  # fmt: skip
     e.set_defaults(func=cmd_export)
     pl = bs.add_parser("plot", help="plot slices, lobes and rendered spheres of a BRDF")
     pl.add_argument("brdf", help="rig BRDF file (.npz) or MERL .binary")

@@ -2,7 +2,12 @@
 the material, so the file opens in any glTF viewer. The material is the metallic-roughness
 model with KHR_materials_ior, KHR_materials_specular and KHR_materials_clearcoat: the exact
 model `reconstruct.principled` evaluates (its docstring), colours linear sRGB (glTF's space).
-``.glb`` is the binary container; ``.gltf`` embeds the buffer as a base64 data URI."""
+``.glb`` is the binary container; ``.gltf`` embeds the buffer as a base64 data URI.
+
+With an albedo texture (`rig.exporters.texture`) the material's baseColorTexture is its PNG
+(8-bit sRGB-encoded, alpha 0 on texels no view saw; alphaMode stays OPAQUE, so alpha is only the
+mask) in the same buffer, baseColorFactor 1; the sphere's TEXCOORD_0 is the texture's
+parametrisation (`reconstruct.sphere_texture`)."""
 
 from __future__ import annotations
 
@@ -62,22 +67,30 @@ def material_dict(material: Principled) -> dict:
     }
 
 
-def gltf_bytes(material: Principled, name: str, suffix: str = ".glb") -> bytes:
+def gltf_bytes(material: Principled, name: str, suffix: str = ".glb", texture=None) -> bytes:
+    """The glTF document; ``texture`` (`AlbedoTexture`): the baseColorTexture."""
     import pygltflib as g
 
     pos, uv, idx = uv_sphere()
     blobs = [pos.tobytes(), pos.tobytes(), uv.tobytes(), idx.tobytes()]  # normals = positions
+    if texture is not None:
+        from rig.exporters.texture import texture_png
+
+        idx_bytes = blobs[3] + b"\0" * (-len(blobs[3]) % 4)  # keep the PNG 4-byte aligned
+        blobs = [*blobs[:3], idx_bytes, texture_png(texture)]
     offsets = np.cumsum([0, *(len(b) for b in blobs)])
     blob = b"".join(blobs)
     views = [
         g.BufferView(
             buffer=0,
             byteOffset=int(offsets[k]),
-            byteLength=len(blobs[k]),
+            byteLength=len(idx.tobytes()) if k == 3 else len(blobs[k]),
             target=g.ELEMENT_ARRAY_BUFFER if k == 3 else g.ARRAY_BUFFER,
         )
         for k in range(4)
     ]
+    if texture is not None:  # the PNG's view has no target (glTF: images are not vertex data)
+        views.append(g.BufferView(buffer=0, byteOffset=int(offsets[4]), byteLength=len(blobs[4])))
     accessors = [
         g.Accessor(
             bufferView=0,
@@ -92,15 +105,22 @@ def gltf_bytes(material: Principled, name: str, suffix: str = ".glb") -> bytes:
         g.Accessor(bufferView=3, componentType=g.UNSIGNED_SHORT, count=len(idx), type=g.SCALAR),
     ]
     values = material_dict(material)
-    mat = g.Material(
-        name=name,
-        pbrMetallicRoughness=g.PbrMetallicRoughness(
-            baseColorFactor=values["baseColorFactor"],
-            metallicFactor=values["metallicFactor"],
-            roughnessFactor=values["roughnessFactor"],
-        ),
-        extensions=values["extensions"],
+    pbr = g.PbrMetallicRoughness(
+        baseColorFactor=values["baseColorFactor"],
+        metallicFactor=values["metallicFactor"],
+        roughnessFactor=values["roughnessFactor"],
     )
+    textures = {}
+    if texture is not None:
+        pbr.baseColorFactor = [1.0, 1.0, 1.0, 1.0]
+        pbr.baseColorTexture = g.TextureInfo(index=0, texCoord=0)
+        textures = {
+            "images": [g.Image(bufferView=4, mimeType="image/png", name=f"{name}_albedo")],
+            "samplers": [g.Sampler(magFilter=g.LINEAR, minFilter=g.LINEAR, wrapS=g.REPEAT,
+                                   wrapT=g.CLAMP_TO_EDGE)],  # fmt: skip
+            "textures": [g.Texture(source=0, sampler=0)],
+        }
+    mat = g.Material(name=name, pbrMetallicRoughness=pbr, extensions=values["extensions"])
     prim = g.Primitive(
         attributes=g.Attributes(POSITION=0, NORMAL=1, TEXCOORD_0=2), indices=3, material=0
     )
@@ -115,6 +135,7 @@ def gltf_bytes(material: Principled, name: str, suffix: str = ".glb") -> bytes:
         bufferViews=views,
         buffers=[g.Buffer(byteLength=len(blob))],
         extensionsUsed=list(EXTENSIONS),
+        **textures,
     )
     if suffix == ".glb":
         doc.set_binary_blob(blob)

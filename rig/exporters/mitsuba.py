@@ -9,13 +9,22 @@ snippet's comment. A conductor (metallic 1: Schlick with
 F0 = base_color, GGX, separable Smith) is the same BRDF in both, so its fit is exact; the
 dielectric base differs by Burley's diffuse (with retro-reflection) where ours is Lambertian,
 and the coat by Mitsuba's GTR1 clearcoat (docs/benchmarks.md gives the measured differences).
-Written: base_color, metallic, roughness, eta, spec_tint 0, clearcoat, clearcoat_gloss."""
+Written: base_color, metallic, roughness, eta, spec_tint 0, clearcoat, clearcoat_gloss.
+
+With an albedo texture (`rig.exporters.texture`) base_color is a ``bitmap`` of the EXR beside the
+scene (`rig.exporters.texture_file_for`), and the sphere's ``to_world`` turns Mitsuba's sphere
+parametrisation (z up) into the texture's (`reconstruct.sphere_texture`: +Y up). Mitsuba's
+``blendbsdf`` takes a texture ``weight`` (checked on mitsuba 3.9), but a blend of the K >= 2
+materials is not written: the scene has the pixel-average material with the albedo texture."""
 
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 
+import numpy as np
+
 from reconstruct.principled import MitsubaPrincipled, Principled, project_mitsuba
+from reconstruct.sphere_texture import MITSUBA_SPHERE_TO_OBJECT
 
 #: environments (sim.environments presets) and their height for the fit in Mitsuba's model
 FIT_ENVIRONMENTS = ("studio", "overcast")
@@ -45,7 +54,16 @@ def _params(m: MitsubaPrincipled) -> dict:
     }
 
 
-def mitsuba_bytes(material: Principled, name: str, suffix: str = ".xml") -> bytes:
+def _texture_element(parent, key: str, filename: str) -> None:
+    tex = ET.SubElement(parent, "texture", type="bitmap", name=key)
+    ET.SubElement(tex, "string", name="filename", value=filename)
+
+
+def mitsuba_bytes(
+    material: Principled, name: str, suffix: str = ".xml", texture=None, texture_file: str = ""
+) -> bytes:
+    """The scene snippet; ``texture`` (`AlbedoTexture`): base_color is the bitmap
+    ``texture_file`` names (the EXR `rig.exporters.write_material` writes beside the scene)."""
     params, err = principled_params(material)
     scene = ET.Element("scene", version="3.0.0")
     scene.append(
@@ -55,13 +73,22 @@ def mitsuba_bytes(material: Principled, name: str, suffix: str = ".xml") -> byte
             f"{err:.2%} ({', '.join(FIT_ENVIRONMENTS)}); colours linear sRGB "
         )
     )
+    if texture is not None:
+        scene.append(ET.Comment(f" base_color: {texture.source} "))
     bsdf = ET.SubElement(scene, "bsdf", type="principled", id=name)
     for key, value in params.items():
-        if isinstance(value, tuple):
+        if key == "base_color" and texture is not None:
+            _texture_element(bsdf, key, texture_file)
+        elif isinstance(value, tuple):
             ET.SubElement(bsdf, "rgb", name=key, value=", ".join(repr(v) for v in value))
         else:
             ET.SubElement(bsdf, "float", name=key, value=repr(value))
     shape = ET.SubElement(scene, "shape", type="sphere", id=f"{name}_sphere")
+    if texture is not None:
+        to_world = ET.SubElement(shape, "transform", name="to_world")
+        m = np.eye(4)
+        m[:3, :3] = MITSUBA_SPHERE_TO_OBJECT
+        ET.SubElement(to_world, "matrix", value=" ".join(f"{v:g}" for v in m.ravel()))
     ET.SubElement(shape, "ref", id=name)
     ET.indent(scene)
     return ET.tostring(scene, encoding="utf-8", xml_declaration=True) + b"\n"

@@ -1,0 +1,122 @@
+"""The albedo texture the Mitsuba and glTF exports carry for a BRDF file with spatial maps
+(issue 12): the per-view camera-grid albedo maps beside the BRDF file (`rig.commands.spatial`)
+resampled onto the sphere's texture (`reconstruct.sphere_texture`: parametrisation, merge of the
+turntable angles by n . v, fill rule of unseen texels), converted to linear sRGB (the exports'
+space).
+
+Session geometry read here: the world normals of each view (``calibration/normals.exr`` for the
+first angle, ``normals-a<angle>.exr`` for the others, as `rig calibrate normals` writes them) and
+the turntable (``turntable.json``: axis in the camera frame and the angle scale; with
+``camera.json``'s pose the axis in the world frame). Without ``turntable.json`` the nominal bench
+is assumed: axis +Y, scale 1 (DESIGN.md: +Y up along the axis).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rig.errors import InputError
+
+#: texture height in texels (width twice it): about the pixel density of a 256-pixel sphere
+TEXTURE_HEIGHT = 256
+EXPORT_SPACE = "linear-sRGB"
+
+
+@dataclass(frozen=True, eq=False)
+class AlbedoTexture:
+    """``albedo`` (H, 2H, 3) linear sRGB reflectance, ``seen`` (H, 2H) bool (False: filled),
+    ``source`` (what it was made from, for the file's comment)."""
+
+    albedo: np.ndarray
+    seen: np.ndarray
+    source: str
+
+
+def turntable_geometry(calibration: Path) -> tuple[np.ndarray, float, str]:
+    """(axis in the world frame, angle scale, where they came from) of a calibration folder."""
+    path = calibration / "turntable.json"
+    if not path.is_file():
+        return np.array([0.0, 1.0, 0.0]), 1.0, "nominal turntable (axis +Y, no turntable.json)"
+    doc = json.loads(path.read_text(encoding="utf-8"))
+    axis = np.asarray(doc["axis_camera"], float)
+    if (calibration / "camera.json").is_file():
+        from calibrate.io import read_camera
+
+        camera, _ = read_camera(calibration / "camera.json")
+        axis = camera.R.T @ axis
+    return axis / np.linalg.norm(axis), float(doc.get("scale", 1.0)), str(path)
+
+
+def normals_of_view(calibration: Path, angle: float) -> Path:
+    """The world normal map of the view at turntable ``angle`` (deg)."""
+    path = calibration / f"normals-a{angle:g}.exr"
+    return path if path.is_file() else calibration / "normals.exr"
+
+
+def spatial_albedo_texture(brdf_path, calibration=None, height: int = TEXTURE_HEIGHT):
+    """The `AlbedoTexture` of a BRDF file with spatial maps, or None for one without maps.
+    ``calibration`` defaults to the session's (``<session>/calibration`` beside
+    ``<session>/reconstruct/``)."""
+    from capture.exr import read_exr
+    from reconstruct.colourspace import convert_rgb
+    from reconstruct.sphere_texture import resample_views
+    from rig.commands.spatial import load_spatial
+
+    brdf_path = Path(brdf_path)
+    if brdf_path.suffix != ".npz":
+        return None
+    sm = load_spatial(brdf_path)
+    if sm is None:
+        return None
+    calib = Path(calibration) if calibration else brdf_path.resolve().parent.parent / "calibration"
+    axis, scale, where = turntable_geometry(calib)
+    views = []
+    for name, albedo in sm.albedo.items():
+        path = normals_of_view(calib, sm.angles[name])
+        if not path.is_file():
+            raise InputError(f"export: {brdf_path} has maps at {sm.angles[name]:g} deg but "
+                             f"{path} does not exist; pass the session's calibration folder "
+                             "with --calibration")  # fmt: skip
+        normals = read_exr(path).astype(float)
+        if normals.shape[:2] != albedo.shape[:2]:
+            raise InputError(f"export: {path} is {normals.shape[1]}x{normals.shape[0]} pixels, "
+                             f"the maps of {sm.angles[name]:g} deg {albedo.shape[1]}x"
+                             f"{albedo.shape[0]}; they must share the pixel grid")  # fmt: skip
+        mapped = (np.abs(albedo).sum(axis=2) > 0) | (sm.weights[name].sum(axis=2) > 0)
+        normals[~mapped] = 0.0  # pixels the fit did not map are outside
+        views.append((normals, albedo, sm.angles[name]))
+    tex = resample_views(views, axis, height, scale=scale)
+    rgb = convert_rgb(tex.values, sm.mean.colour_space, EXPORT_SPACE)
+    angles = ", ".join(f"{sm.angles[n]:g}" for n in sm.albedo)
+    source = (f"albedo maps of {brdf_path.name} at {angles} deg ({sm.mean.colour_space} -> "
+              f"{EXPORT_SPACE}), {where}; {tex.seen.mean():.1%} of texels seen")  # fmt: skip
+    return AlbedoTexture(rgb.astype(np.float32), tex.seen, source)
+
+
+def texture_png(texture: AlbedoTexture) -> bytes:
+    """8-bit sRGB-encoded RGBA PNG (glTF's baseColorTexture): alpha 255 seen, 0 filled."""
+    import cv2
+
+    from rig.report.html import tonemap
+
+    rgb = tonemap(texture.albedo, exposure=1.0)
+    alpha = np.where(texture.seen, 255, 0).astype(np.uint8)
+    bgra = np.dstack([rgb[..., ::-1], alpha])
+    ok, buf = cv2.imencode(".png", bgra)
+    if not ok:
+        raise InputError("export: the albedo texture could not be encoded as PNG")
+    return buf.tobytes()
+
+
+__all__ = [
+    "AlbedoTexture",
+    "TEXTURE_HEIGHT",
+    "normals_of_view",
+    "spatial_albedo_texture",
+    "texture_png",
+    "turntable_geometry",
+]
