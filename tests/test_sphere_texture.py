@@ -1,6 +1,7 @@
 """Camera-grid maps resampled onto the sphere's texture, and the Mitsuba / glTF exports that carry
 it (issue 12: the spatially varying material's maps in the exports)."""
 
+import json
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -77,22 +78,13 @@ def test_texel_directions_invert_direction_uv():
     np.testing.assert_allclose(d[0, 3], want, atol=1e-15)
 
 
-def test_resampled_texture_equals_the_pattern_within_the_interpolation_bound(texture):
-    """Per view the map is interpolated linearly over triangles of pixel normals (x, y). With
-    world normal n = R d the map is c0 + G n, G = C R^T: its x, y part is linear (exact), the
-    error is |G[:, 2]| |z - I z| with z = sqrt(1 - x^2 - y^2). On a grid triangle (legs H,
-    circumradius H / sqrt 2) linear interpolation errs by at most M R^2 / 2 (Waldron 1998),
-    M = 1 / z_min^3 the largest |second derivative| of z: |G[:, 2]| H^2 / (4 z_min^3), z_min over
-    the triangle (within sqrt 2 H of the texel), where rho = |(x, y)| <= 1 - 3 H (whole grid
-    squares: the triangulation there is the grid's); nearer the outline, where the hull's
-    triangles may be long, |G[:, 2]| (z and its interpolant both lie in [0, 1]). The n . v
-    weighted mean of the views errs by at most the weighted mean of their bounds; where a view
-    sees the texel near its outline (it may fall outside that view's pixels, weight 0) by at most
-    the largest bound of the views facing it."""
+def interpolation_bound(seen):
+    """(per-texel bound (H, 2H, 3) of |texture - pattern| where ``seen``, the texels where it is
+    tight, the texels some view sees well inside its outline) of `resample_views` on ANGLES."""
     d = texel_directions(TEX_HEIGHT, 2 * TEX_HEIGHT)
-    num = np.zeros(d.shape[:2] + (3,))
+    num = np.zeros((*d.shape[:2], 3))
     wsum = np.zeros(d.shape[:2])
-    largest = np.zeros(d.shape[:2] + (3,))
+    largest = np.zeros((*d.shape[:2], 3))
     inner = np.zeros(d.shape[:2], bool)
     near_outline = np.zeros(d.shape[:2], bool)
     for a in ANGLES:
@@ -112,11 +104,26 @@ def test_resampled_texture_equals_the_pattern_within_the_interpolation_bound(tex
         largest = np.maximum(largest, np.where(faces[..., None], bound, 0.0))
     mean = num / np.maximum(wsum, 1e-300)[..., None]
     bound = np.where(near_outline[..., None], largest, mean)
+    return bound, seen & ~near_outline, inner
+
+
+def test_resampled_texture_equals_the_pattern_within_the_interpolation_bound(texture):
+    """Per view the map is interpolated linearly over triangles of pixel normals (x, y). With
+    world normal n = R d the map is c0 + G n, G = C R^T: its x, y part is linear (exact), the
+    error is |G[:, 2]| |z - I z| with z = sqrt(1 - x^2 - y^2). On a grid triangle (legs H,
+    circumradius H / sqrt 2) linear interpolation errs by at most M R^2 / 2 (Waldron 1998),
+    M = 1 / z_min^3 the largest |second derivative| of z: |G[:, 2]| H^2 / (4 z_min^3), z_min over
+    the triangle (within sqrt 2 H of the texel), where rho = |(x, y)| <= 1 - 3 H (whole grid
+    squares: the triangulation there is the grid's); nearer the outline, where the hull's
+    triangles may be long, |G[:, 2]| (z and its interpolant both lie in [0, 1]). The n . v
+    weighted mean of the views errs by at most the weighted mean of their bounds; where a view
+    sees the texel near its outline (it may fall outside that view's pixels, weight 0) by at most
+    the largest bound of the views facing it."""
+    d = texel_directions(TEX_HEIGHT, 2 * TEX_HEIGHT)
+    bound, tight, inner = interpolation_bound(texture.seen)
     err = np.abs(texture.values - pattern(d))
     assert np.all(err[texture.seen] <= bound[texture.seen] + 1e-12)
     assert np.all(texture.seen[inner])
-    tight = texture.seen & ~near_outline  # the bound is tight (and small) here
-    print(f"tight texels {tight.mean():.1%}, bound max {bound[tight].max():.2e}")
     assert tight.mean() > 0.2 and bound[tight].max() < 5e-3
     # no view faces the texel: unseen (alpha 0), weight 0
     unseen_by_all = np.all([(d @ object_to_world(a).T)[..., 2] <= 0 for a in ANGLES], axis=0)
@@ -136,7 +143,7 @@ def test_bad_inputs_are_clear_errors(views):
     with pytest.raises(InputError, match="texture: height 1 is not allowed; use >= 2 texels"):
         resample_views(views, AXIS, 1)
     n, albedo, a = views[0]
-    with pytest.raises(InputError, match="view at 0 deg has maps .* must share the pixel grid"):
+    with pytest.raises(InputError, match=r"view at 0 deg has maps .* must share the pixel grid"):
         resample_views([(n, albedo[:-1], a)], AXIS, 8)
     with pytest.raises(InputError, match="no view sees any texel"):
         resample_views([(np.zeros_like(n), albedo, a)], AXIS, 8)
@@ -227,3 +234,83 @@ def test_without_maps_the_exports_are_unchanged(tmp_path, fixed_projection):
     plain = write_material(LAMBERTIAN, "mitsuba", tmp_path / "a.xml").read_bytes()
     assert b"texture" not in plain and b"to_world" not in plain
     assert not texture_file_for(tmp_path / "a.xml").exists()
+
+
+@pytest.fixture(scope="module")
+def spatial_session(tmp_path_factory):
+    """A session folder with a spatially varying BRDF file (ACEScg maps at ANGLES, one material)
+    and the calibration the export reads: normals per angle, camera.json and turntable.json
+    whose axis (camera frame) is AXIS in the world frame."""
+    from calibrate.camera import CameraModel
+    from calibrate.io import camera_doc
+    from capture.exr import write_exr
+    from reconstruct.bases import make_basis
+    from reconstruct.colourspace import convert_rgb
+    from reconstruct.fit import FittedBRDF
+    from rig.commands.spatial import save_spatial
+
+    root = tmp_path_factory.mktemp("spatial") / "s1"
+    calib = root / "calibration"
+    calib.mkdir(parents=True)
+    basis = make_basis("halfdiff", n_theta_h=4)
+    coef = np.zeros((3, basis.n_functions))
+    mean = FittedBRDF(basis, coef, {}, {}, colour_space="ACEScg")
+    maps = {}
+    for k, angle in enumerate(ANGLES):
+        n, albedo = camera_view(angle)
+        inside = np.linalg.norm(n, axis=-1) > 0.5
+        albedo[inside] = convert_rgb(albedo[inside], "linear-sRGB", "ACEScg")
+        maps[angle] = (albedo, inside[..., None].astype(np.float32) * 0.5)
+        write_exr(calib / ("normals.exr" if k == 0 else f"normals-a{angle:g}.exr"),
+                  n.astype(np.float32))  # fmt: skip
+    R = Rotation.from_euler("xyz", [170.0, 10.0, -5.0], degrees=True).as_matrix()
+    camera = CameraModel(np.eye(3), np.zeros(5), (SIZE, SIZE), R=R, t=np.zeros(3))
+    (calib / "camera.json").write_text(json.dumps(camera_doc(camera, pose_source="turntable")))
+    (calib / "turntable.json").write_text(json.dumps({"axis_camera": (R @ AXIS).tolist(),
+                                                       "scale": 1.0}))  # fmt: skip
+    out = save_spatial(root / "reconstruct" / "brdf.npz", mean, [mean], maps, {})
+    return out
+
+
+def test_texture_of_a_spatial_brdf_file_is_its_maps_resampled_in_linear_srgb(
+    spatial_session,
+):
+    """The file's ACEScg maps, read with the session's float32 normals and calibrated axis, give
+    the texture of the linear-sRGB pattern within the interpolation bound (float32 normals flip
+    the arbitrary diagonals of the pixel grid's Delaunay squares: not the same texture bit for
+    bit)."""
+    from rig.exporters.texture import spatial_albedo_texture
+
+    got = spatial_albedo_texture(spatial_session, height=TEX_HEIGHT)
+    bound, _, inner = interpolation_bound(got.seen)
+    err = np.abs(got.albedo - pattern(texel_directions(TEX_HEIGHT, 2 * TEX_HEIGHT)))
+    # + the ACEScg round trip of colour-science's rounded matrices (2e-5) and float32
+    assert np.all(err[got.seen] <= bound[got.seen] + 1e-4) and np.all(got.seen[inner])
+    assert "at 0, 120 deg (ACEScg -> linear-sRGB), axis from turntable.json" in got.source
+
+
+def test_cli_export_writes_the_texture_when_the_brdf_file_has_maps(
+    tmp_path, spatial_session, monkeypatch, capsys
+):
+    """``rig brdf export`` hands the texture to the writer (the principled projection, seconds
+    of renders tested in test_exporters.py, is stubbed: it is not what this test is about)."""
+    from types import SimpleNamespace
+
+    import pygltflib
+
+    import reconstruct.principled as principled
+    from rig.cli import main
+    from rig.exporters.texture import spatial_albedo_texture
+
+    fit = SimpleNamespace(material=LAMBERTIAN, hemisphere_rel_rmse=0.0, colour_space="linear-sRGB")
+    monkeypatch.setattr(principled, "project_principled", lambda brdf: fit)
+    monkeypatch.setattr(principled, "environment_errors", lambda *a, **k: {})
+    out = tmp_path / "m.glb"
+    assert (
+        main(["brdf", "export", str(spatial_session), "--format", "gltf", "--out", str(out)]) == 0
+    )
+    assert "base_color = texture 512x256: albedo maps of brdf.npz" in capsys.readouterr().out
+    g = pygltflib.GLTF2().load(str(out))
+    view = g.bufferViews[g.images[0].bufferView]
+    png = g.binary_blob()[view.byteOffset : view.byteOffset + view.byteLength]
+    assert png == texture_png(spatial_albedo_texture(spatial_session))

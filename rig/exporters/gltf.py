@@ -112,12 +112,14 @@ def gltf_bytes(material: Principled, name: str, suffix: str = ".glb", texture=No
     )
     textures = {}
     if texture is not None:
+        # u wraps round the sphere; v ends at the poles
+        sampler = g.Sampler(magFilter=g.LINEAR, minFilter=g.LINEAR, wrapS=g.REPEAT)
+        sampler.wrapT = g.CLAMP_TO_EDGE
         pbr.baseColorFactor = [1.0, 1.0, 1.0, 1.0]
         pbr.baseColorTexture = g.TextureInfo(index=0, texCoord=0)
         textures = {
             "images": [g.Image(bufferView=4, mimeType="image/png", name=f"{name}_albedo")],
-            "samplers": [g.Sampler(magFilter=g.LINEAR, minFilter=g.LINEAR, wrapS=g.REPEAT,
-                                   wrapT=g.CLAMP_TO_EDGE)],  # fmt: skip
+            "samplers": [sampler],
             "textures": [g.Texture(source=0, sampler=0)],
         }
     mat = g.Material(name=name, pbrMetallicRoughness=pbr, extensions=values["extensions"])

@@ -7,8 +7,8 @@ space).
 Session geometry read here: the world normals of each view (``calibration/normals.exr`` for the
 first angle, ``normals-a<angle>.exr`` for the others, as `rig calibrate normals` writes them) and
 the turntable (``turntable.json``: axis in the camera frame and the angle scale; with
-``camera.json``'s pose the axis in the world frame). Without ``turntable.json`` the nominal bench
-is assumed: axis +Y, scale 1 (DESIGN.md: +Y up along the axis).
+``camera.json``'s pose the axis in the world frame). Without the two the nominal bench is
+assumed: axis +Y, scale 1 (DESIGN.md: +Y up along the axis).
 """
 
 from __future__ import annotations
@@ -38,17 +38,15 @@ class AlbedoTexture:
 
 def turntable_geometry(calibration: Path) -> tuple[np.ndarray, float, str]:
     """(axis in the world frame, angle scale, where they came from) of a calibration folder."""
-    path = calibration / "turntable.json"
-    if not path.is_file():
-        return np.array([0.0, 1.0, 0.0]), 1.0, "nominal turntable (axis +Y, no turntable.json)"
-    doc = json.loads(path.read_text(encoding="utf-8"))
-    axis = np.asarray(doc["axis_camera"], float)
-    if (calibration / "camera.json").is_file():
-        from calibrate.io import read_camera
+    from calibrate.io import read_camera
 
-        camera, _ = read_camera(calibration / "camera.json")
-        axis = camera.R.T @ axis
-    return axis / np.linalg.norm(axis), float(doc.get("scale", 1.0)), str(path)
+    tt, cam = calibration / "turntable.json", calibration / "camera.json"
+    if not (tt.is_file() and cam.is_file()):
+        return np.array([0.0, 1.0, 0.0]), 1.0, "nominal turntable (axis +Y, scale 1)"
+    doc = json.loads(tt.read_text(encoding="utf-8"))
+    camera, _ = read_camera(cam)
+    axis = camera.R.T @ np.asarray(doc["axis_camera"], float)  # camera -> world frame
+    return axis / np.linalg.norm(axis), float(doc.get("scale", 1.0)), f"axis from {tt.name}"
 
 
 def normals_of_view(calibration: Path, angle: float) -> Path:
@@ -113,8 +111,8 @@ def texture_png(texture: AlbedoTexture) -> bytes:
 
 
 __all__ = [
-    "AlbedoTexture",
     "TEXTURE_HEIGHT",
+    "AlbedoTexture",
     "normals_of_view",
     "spatial_albedo_texture",
     "texture_png",
