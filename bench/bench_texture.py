@@ -91,6 +91,13 @@ def main(argv=None) -> int:
         med, p90, w = _errors(ref.values, ref.seen, truth, args.height)
         print(f"true maps -> texture vs truth (resampling + geometry): median {med:.2%}, "
               f"p90 {p90:.2%}, solid-angle median {w:.2%}")  # fmt: skip
+        exact = [
+            (read_exr(Path(args.truth) / f"normals-{a:.2f}deg.exr"), v, a) for _, v, a in views
+        ]
+        ref = resample_views(exact, [0.0, 1.0, 0.0], args.height)
+        med, p90, w = _errors(ref.values, ref.seen, truth, args.height)
+        print(f"true maps, true normals, true axis (resampling alone): median {med:.2%}, "
+              f"p90 {p90:.2%}, solid-angle median {w:.2%}")  # fmt: skip
     return 0
 
 
