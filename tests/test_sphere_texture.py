@@ -287,6 +287,7 @@ def test_texture_of_a_spatial_brdf_file_is_its_maps_resampled_in_linear_srgb(
     # + the ACEScg round trip of colour-science's rounded matrices (2e-5) and float32
     assert np.all(err[got.seen] <= bound[got.seen] + 1e-4) and np.all(got.seen[inner])
     assert "at 0, 120 deg (ACEScg -> linear-sRGB), axis from turntable.json" in got.source
+    assert got.source.endswith("0.00% clipped to [0, 1]")
 
 
 def test_cli_export_writes_the_texture_when_the_brdf_file_has_maps(
@@ -309,7 +310,10 @@ def test_cli_export_writes_the_texture_when_the_brdf_file_has_maps(
     assert (
         main(["brdf", "export", str(spatial_session), "--format", "gltf", "--out", str(out)]) == 0
     )
-    assert "base_color = texture 512x256: albedo maps of brdf.npz" in capsys.readouterr().out
+    assert (
+        "base_color written as a texture 512x256 (the value above is the pixel average): albedo maps of brdf.npz"
+        in capsys.readouterr().out
+    )
     g = pygltflib.GLTF2().load(str(out))
     view = g.bufferViews[g.images[0].bufferView]
     png = g.binary_blob()[view.byteOffset : view.byteOffset + view.byteLength]

@@ -414,12 +414,13 @@ def cmd_export(args: argparse.Namespace) -> int:
 
         texture = spatial_albedo_texture(args.brdf, args.calibration)
     out = write_material(fit.material, args.format, args.out, name=args.name, texture=texture)
-    if texture is not None:
-        print(f"  base_color = texture {texture.albedo.shape[1]}x{texture.albedo.shape[0]}: "
-              f"{texture.source}")  # fmt: skip
     for key, value in fit.material.params().items():
         text = ", ".join(f"{v:.4g}" for v in value) if isinstance(value, list) else f"{value:.4g}"
         print(f"  {key} = {text}")
+    if texture is not None:
+        print(f"  base_color written as a texture {texture.albedo.shape[1]}x"
+              f"{texture.albedo.shape[0]} (the value above is the pixel average): "
+              f"{texture.source}")  # fmt: skip
     novel = ", ".join(f"{k} {v:.2%}" for k, v in errors.items())
     print(f"Projection error: {fit.hemisphere_rel_rmse:.2%} (rho cos over the hemisphere); "
           f"sphere renders under {novel}.")  # fmt: skip

@@ -2,7 +2,7 @@
 (issue 12): the per-view camera-grid albedo maps beside the BRDF file (`rig.commands.spatial`)
 resampled onto the sphere's texture (`reconstruct.sphere_texture`: parametrisation, merge of the
 turntable angles by n . v, fill rule of unseen texels), converted to linear sRGB (the exports'
-space).
+space) and clipped to [0, 1] (a reflectance; the fraction clipped is in ``source``).
 
 Session geometry read here: the world normals of each view (``calibration/normals.exr`` for the
 first angle, ``normals-a<angle>.exr`` for the others, as `rig calibrate normals` writes them) and
@@ -89,9 +89,12 @@ def spatial_albedo_texture(brdf_path, calibration=None, height: int = TEXTURE_HE
         views.append((normals, albedo, sm.angles[name]))
     tex = resample_views(views, axis, height, scale=scale)
     rgb = convert_rgb(tex.values, sm.mean.colour_space, EXPORT_SPACE)
+    outside = np.any((rgb < 0) | (rgb > 1), axis=-1)
+    rgb = np.clip(rgb, 0.0, 1.0)  # a reflectance (base_color's range in both formats)
     angles = ", ".join(f"{sm.angles[n]:g}" for n in sm.albedo)
     source = (f"albedo maps of {brdf_path.name} at {angles} deg ({sm.mean.colour_space} -> "
-              f"{EXPORT_SPACE}), {where}; {tex.seen.mean():.1%} of texels seen")  # fmt: skip
+              f"{EXPORT_SPACE}), {where}; {tex.seen.mean():.1%} of texels seen, "
+              f"{outside.mean():.2%} clipped to [0, 1]")  # fmt: skip
     return AlbedoTexture(rgb.astype(np.float32), tex.seen, source)
 
 
