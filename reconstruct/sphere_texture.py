@@ -19,9 +19,9 @@ turntable angle a has object normal Rot(axis, -scale * a) n (the turntable turns
 right-handed about its calibrated axis). Each view is interpolated at the texels it sees (linear
 interpolation over the Delaunay triangles of its pixels' normals, projected on the image plane:
 one-to-one on the visible half of a convex object), the views merged weighted by n . v
-(how squarely the texel is seen, v = (0, 0, 1), the camera of DESIGN.md), and a texel no view
-sees is marked (``seen`` False) and filled with the value of the nearest seen texel on the
-sphere (great-circle distance).
+(how squarely the texel is seen, v = (0, 0, 1), the camera of DESIGN.md; n . v below
+`MIN_NDOTV` counts as not seen), and a texel no view sees is marked (``seen`` False) and filled
+with the value of the nearest seen texel on the sphere (great-circle distance).
 """
 
 from __future__ import annotations
@@ -36,6 +36,10 @@ from rig.errors import InputError
 #: Mitsuba sphere frame -> our object frame (columns: where Mitsuba's x, y, z go)
 MITSUBA_SPHERE_TO_OBJECT = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 VIEW = np.array([0.0, 0.0, 1.0])
+#: texels a view sees more obliquely than this n . v take nothing from it (grazing pixels at the
+#: outline are the least reliable: on the simulated `tex` session a few fitted albedos there
+#: reach 11, which the fill would spread over a pole)
+MIN_NDOTV = 0.2
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,13 +79,13 @@ def turntable_rotation(axis, angle_deg: float) -> np.ndarray:
 
 def _view_at_texels(normals: np.ndarray, values: np.ndarray, rot: np.ndarray, dirs: np.ndarray):
     """(values (T, C), n . v (T,)) of one view at the texels ``dirs`` (T, 3), n . v 0 where the
-    view does not see the texel (outside its pixels' normals or facing away)."""
+    view does not see the texel (outside its pixels' normals, or n . v < `MIN_NDOTV`)."""
     from scipy.interpolate import LinearNDInterpolator
 
     world = dirs @ rot.T
     ndotv = world @ VIEW
     out = np.zeros((len(dirs), values.shape[1]))
-    front = ndotv > 0
+    front = ndotv >= MIN_NDOTV
     if len(normals) < 3 or not front.any():
         return out, np.zeros(len(dirs))
     interp = LinearNDInterpolator(normals[:, :2], values)
@@ -138,6 +142,7 @@ def resample_views(
 
 
 __all__ = [
+    "MIN_NDOTV",
     "MITSUBA_SPHERE_TO_OBJECT",
     "SphereTexture",
     "direction_uv",

@@ -9,7 +9,12 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from reconstruct.principled import Principled
-from reconstruct.sphere_texture import direction_uv, resample_views, texel_directions
+from reconstruct.sphere_texture import (
+    MIN_NDOTV,
+    direction_uv,
+    resample_views,
+    texel_directions,
+)
 from rig.errors import InputError
 from rig.exporters import texture_file_for, write_material
 from rig.exporters.texture import AlbedoTexture, texture_png
@@ -91,7 +96,7 @@ def interpolation_bound(seen):
         R = object_to_world(a)
         n = d @ R.T
         rho = np.hypot(n[..., 0], n[..., 1])
-        faces = n[..., 2] > 0
+        faces = n[..., 2] >= MIN_NDOTV
         grid = rho <= 1 - 3 * H
         inner |= faces & grid
         near_outline |= faces & ~grid
@@ -116,8 +121,8 @@ def test_resampled_texture_equals_the_pattern_within_the_interpolation_bound(tex
     the triangle (within sqrt 2 H of the texel), where rho = |(x, y)| <= 1 - 3 H (whole grid
     squares: the triangulation there is the grid's); nearer the outline, where the hull's
     triangles may be long, |G[:, 2]| (z and its interpolant both lie in [0, 1]). The n . v
-    weighted mean of the views errs by at most the weighted mean of their bounds; where a view
-    sees the texel near its outline (it may fall outside that view's pixels, weight 0) by at most
+    weighted mean of the views (those with n . v >= MIN_NDOTV) errs by at most the weighted mean
+    of their bounds; where a view sees the texel near its outline (it may fall outside that view's pixels, weight 0) by at most
     the largest bound of the views facing it."""
     d = texel_directions(TEX_HEIGHT, 2 * TEX_HEIGHT)
     bound, tight, inner = interpolation_bound(texture.seen)
@@ -125,8 +130,8 @@ def test_resampled_texture_equals_the_pattern_within_the_interpolation_bound(tex
     assert np.all(err[texture.seen] <= bound[texture.seen] + 1e-12)
     assert np.all(texture.seen[inner])
     assert tight.mean() > 0.2 and bound[tight].max() < 5e-3
-    # no view faces the texel: unseen (alpha 0), weight 0
-    unseen_by_all = np.all([(d @ object_to_world(a).T)[..., 2] <= 0 for a in ANGLES], axis=0)
+    # no view sees the texel at n . v >= MIN_NDOTV: unseen (alpha 0), weight 0
+    unseen_by_all = np.all([(d @ object_to_world(a).T)[..., 2] < MIN_NDOTV for a in ANGLES], 0)
     assert unseen_by_all.any() and not texture.seen[unseen_by_all].any()
     assert np.all(texture.weight[unseen_by_all] == 0)
 
@@ -260,6 +265,8 @@ def spatial_session(tmp_path_factory):
         n, albedo = camera_view(angle)
         inside = np.linalg.norm(n, axis=-1) > 0.5
         albedo[inside] = convert_rgb(albedo[inside], "linear-sRGB", "ACEScg")
+        if k == 0:  # a fitted albedo that is no reflectance, near the outline: left out
+            albedo[SIZE - 1, SIZE // 2] = 5.0
         maps[angle] = (albedo, inside[..., None].astype(np.float32) * 0.5)
         write_exr(calib / ("normals.exr" if k == 0 else f"normals-a{angle:g}.exr"),
                   n.astype(np.float32))  # fmt: skip
@@ -278,7 +285,7 @@ def test_texture_of_a_spatial_brdf_file_is_its_maps_resampled_in_linear_srgb(
     """The file's ACEScg maps, read with the session's float32 normals and calibrated axis, give
     the texture of the linear-sRGB pattern within the interpolation bound (float32 normals flip
     the arbitrary diagonals of the pixel grid's Delaunay squares: not the same texture bit for
-    bit)."""
+    bit); the one pixel of albedo 5 is left out (kept, it would break the bound)."""
     from rig.exporters.texture import spatial_albedo_texture
 
     got = spatial_albedo_texture(spatial_session, height=TEX_HEIGHT)
@@ -287,7 +294,7 @@ def test_texture_of_a_spatial_brdf_file_is_its_maps_resampled_in_linear_srgb(
     # + the ACEScg round trip of colour-science's rounded matrices (2e-5) and float32
     assert np.all(err[got.seen] <= bound[got.seen] + 1e-4) and np.all(got.seen[inner])
     assert "at 0, 120 deg (ACEScg -> linear-sRGB), axis from turntable.json" in got.source
-    assert got.source.endswith("0.00% clipped to [0, 1]")
+    assert got.source.endswith("1 pixel(s) outside [0, 1] left out")
 
 
 def test_cli_export_writes_the_texture_when_the_brdf_file_has_maps(

@@ -2,7 +2,9 @@
 (issue 12): the per-view camera-grid albedo maps beside the BRDF file (`rig.commands.spatial`)
 resampled onto the sphere's texture (`reconstruct.sphere_texture`: parametrisation, merge of the
 turntable angles by n . v, fill rule of unseen texels), converted to linear sRGB (the exports'
-space) and clipped to [0, 1] (a reflectance; the fraction clipped is in ``source``).
+space). Pixels whose albedo is not a reflectance (outside [0, 1] in linear sRGB: on the simulated
+`tex` session 36 pixels at the bottom, where the LEDs barely light the object, reach 11) are left
+out, as if outside the object, so the fill does not spread them; ``source`` counts them.
 
 Session geometry read here: the world normals of each view (``calibration/normals.exr`` for the
 first angle, ``normals-a<angle>.exr`` for the others, as `rig calibrate normals` writes them) and
@@ -72,7 +74,7 @@ def spatial_albedo_texture(brdf_path, calibration=None, height: int = TEXTURE_HE
         return None
     calib = Path(calibration) if calibration else brdf_path.resolve().parent.parent / "calibration"
     axis, scale, where = turntable_geometry(calib)
-    views = []
+    views, dropped = [], 0
     for name, albedo in sm.albedo.items():
         path = normals_of_view(calib, sm.angles[name])
         if not path.is_file():
@@ -85,17 +87,17 @@ def spatial_albedo_texture(brdf_path, calibration=None, height: int = TEXTURE_HE
                              f"the maps of {sm.angles[name]:g} deg {albedo.shape[1]}x"
                              f"{albedo.shape[0]}; they must share the pixel grid")  # fmt: skip
         mapped = (np.abs(albedo).sum(axis=2) > 0) | (sm.weights[name].sum(axis=2) > 0)
-        normals[~mapped] = 0.0  # pixels the fit did not map are outside
-        views.append((normals, albedo, sm.angles[name]))
+        rgb = convert_rgb(albedo.astype(float), sm.mean.colour_space, EXPORT_SPACE)
+        physical = np.all((rgb >= 0) & (rgb <= 1), axis=2)
+        dropped += int((mapped & ~physical).sum())
+        normals[~(mapped & physical)] = 0.0  # not fitted, or not a reflectance: outside
+        views.append((normals, rgb, sm.angles[name]))
     tex = resample_views(views, axis, height, scale=scale)
-    rgb = convert_rgb(tex.values, sm.mean.colour_space, EXPORT_SPACE)
-    outside = np.any((rgb < 0) | (rgb > 1), axis=-1)
-    rgb = np.clip(rgb, 0.0, 1.0)  # a reflectance (base_color's range in both formats)
     angles = ", ".join(f"{sm.angles[n]:g}" for n in sm.albedo)
     source = (f"albedo maps of {brdf_path.name} at {angles} deg ({sm.mean.colour_space} -> "
-              f"{EXPORT_SPACE}), {where}; {tex.seen.mean():.1%} of texels seen, "
-              f"{outside.mean():.2%} clipped to [0, 1]")  # fmt: skip
-    return AlbedoTexture(rgb.astype(np.float32), tex.seen, source)
+              f"{EXPORT_SPACE}), {where}; {tex.seen.mean():.1%} of texels seen, {dropped} "
+              "pixel(s) outside [0, 1] left out")  # fmt: skip
+    return AlbedoTexture(tex.values.astype(np.float32), tex.seen, source)
 
 
 def texture_png(texture: AlbedoTexture) -> bytes:
