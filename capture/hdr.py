@@ -165,4 +165,21 @@ def merge_exposures(
     )
 
 
-__all__ = ["WEIGHTINGS", "HdrImage", "NoiseModel", "merge_exposures"]
+def bracket_information(
+    rate: np.ndarray, exposures_s: Sequence[float], noise: NoiseModel
+) -> np.ndarray:
+    """Inverse variance (s / white level)^2 of the noise-optimal merge of a bracket at signal
+    rate ``rate`` (any shape, X per second): ``sum_i t_i^2 / var(X_i)`` over the exposures with
+    X_i = rate t_i < 1 (unsaturated); a rate saturated in every exposure gets the information of
+    the shortest one at full scale (X = 1)."""
+    rate = np.clip(np.asarray(rate, dtype=float), 0.0, None)
+    times = np.asarray(exposures_s, dtype=float)
+    info = np.zeros_like(rate)
+    for t in times:
+        info += np.where(rate * t < 1.0, _w_noise_optimal(None, t, rate, noise), 0.0)
+    shortest = float(times.min())
+    floor = float(_w_noise_optimal(None, shortest, np.full(1, 1.0 / shortest), noise)[0])
+    return np.where(info > 0, info, floor)
+
+
+__all__ = ["WEIGHTINGS", "HdrImage", "NoiseModel", "bracket_information", "merge_exposures"]

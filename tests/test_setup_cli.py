@@ -46,8 +46,11 @@ def test_init_never_overwrites_without_force(tmp_path, capsys):
 
 def test_doctor_sim_bench_is_all_ok(tmp_path, capsys):
     code, out, _ = run(capsys, "doctor", "--sim", "--sessions-dir", str(tmp_path / "s"))
-    assert code == 0, out
-    assert "6 of 6 checks ok" in out
+    assert code == 0, out  # a predicted miss is a warning, not a failure
+    # the default plan's LEDs reach theta_d <= 48 deg: `rig plan check` predicts the miss
+    assert "6 of 7 checks ok; warnings: prediction" in out
+    line = next(ln for ln in out.splitlines() if ln.startswith("[warn] prediction"))
+    assert "theta_d gap" in line and "plastic r=0.1" in line
     assert "rig-turntable sim-1.0" in out and "rig-lightstage sim-1.0" in out
 
 

@@ -11,6 +11,7 @@ from pathlib import Path
 MODULES: list[str] = [
     "devices",
     "capture",
+    "plan",
     "reconstruct",
     "calibrate",
     "report",

@@ -258,6 +258,13 @@ def cmd_capture(args: argparse.Namespace) -> int:
             frame_bytes = int(config.camera.get("frame_bytes", 0))
         report = dry_run(plan, frame_bytes=frame_bytes, **limits)
         print(report.summary())
+        if report.ok:
+            from rig.commands.plan import quick_check
+
+            try:
+                print(quick_check(plan, config).summary())
+            except RigError as exc:
+                print(f"plan check: {exc}")
         print(f"bench: {'simulated' if sim else config.source}; session: {sessions / args.session}")
         return 0 if report.ok else 1
     check_plan(plan, **limits)  # every limit, before anything moves

@@ -267,19 +267,11 @@ def frame_noise_weights(
     """
     from scipy.ndimage import uniform_filter
 
-    from capture.hdr import WEIGHTINGS, NoiseModel
+    from capture.hdr import NoiseModel, bracket_information
 
-    inverse_variance = WEIGHTINGS["noise-optimal"]  # t^2 / var(X) of each exposure, as merged
     noise = NoiseModel(gain_dn_per_e, read_noise_dn, scale_dn)
     rate = uniform_filter(np.clip(np.asarray(image, float).mean(axis=2), 0.0, None), size=5)
-    times = np.asarray(exposures_s, dtype=float)
-    info = np.zeros_like(rate)
-    for t in times:
-        info += np.where(rate * t < 1.0, inverse_variance(None, t, rate, noise), 0.0)
-    # saturated in every exposure: the information of the shortest at full scale (X = 1)
-    shortest = float(times.min())
-    floor = float(inverse_variance(None, shortest, np.full(1, 1.0 / shortest), noise)[0])
-    return np.where(info > 0, info, floor)
+    return bracket_information(rate, exposures_s, noise)
 
 
 def _led_indices(pattern: str | None, n_leds: int) -> list[int] | None:

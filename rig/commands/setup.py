@@ -114,9 +114,10 @@ class Check:
     ok: bool
     detail: str
     fix: str = ""
+    warn: bool = False  # not ok, but the bench can still run (e.g. a predicted miss)
 
     def line(self) -> str:
-        mark = "ok  " if self.ok else "FAIL"
+        mark = "ok  " if self.ok else ("warn" if self.warn else "FAIL")
         text = f"[{mark}] {self.name:12s} {self.detail}"
         return text + (f"\n              -> {self.fix}" if self.fix and not self.ok else "")
 
@@ -209,6 +210,27 @@ def _check_disk(plan, config, sessions: Path, sim: bool) -> Check:
     return Check("disk", free >= need, detail, "free space or use --sessions-dir on a bigger disk")
 
 
+def _check_prediction(plan, config) -> Check:
+    """`rig plan check`'s prediction (quick form): a warning when the plan is predicted to miss."""
+    from rig.commands.plan import quick_check
+
+    try:
+        check = quick_check(plan, config)
+    except RigError as exc:
+        return Check("prediction", False, f"plan check: {exc}", "fix the plan", warn=True)
+    m, e, worst = check.prediction.worst()
+    detail = f"worst predicted novel-lighting error: {m} under {e} {worst:.1%}"
+    if check.warnings:
+        detail += "; " + "; ".join(check.warnings)
+    return Check(
+        "prediction",
+        not check.warnings,
+        detail,
+        "`rig plan check` lists the extra LEDs or angles that help most",
+        warn=True,
+    )
+
+
 def cmd_doctor(args: argparse.Namespace) -> int:
     from capture.plan import load_plan
     from rig.config import load_config
@@ -236,11 +258,14 @@ def cmd_doctor(args: argparse.Namespace) -> int:
     sessions = sessions_dir(args)
     if plan is not None:
         checks.append(_check_disk(plan, config, sessions.resolve(), sim))
+        checks.append(_check_prediction(plan, config))
     for c in checks:
         print(c.line())
-    bad = [c.name for c in checks if not c.ok]
+    bad = [c.name for c in checks if not c.ok and not c.warn]
+    warned = [c.name for c in checks if c.warn and not c.ok]
     print(
-        f"\n{len(checks) - len(bad)} of {len(checks)} checks ok"
+        f"\n{len(checks) - len(bad) - len(warned)} of {len(checks)} checks ok"
         + (f"; failing: {', '.join(bad)}" if bad else "")
+        + (f"; warnings: {', '.join(warned)}" if warned else "")
     )
     return 1 if bad else 0

@@ -1,0 +1,173 @@
+"""Issue 13: `rig plan check`'s predicted novel-lighting error against the measured one.
+
+For each plan (the default bench and variants: fewer turntable angles, LED-only, env-only, one
+ring, the 96-LED dome of bench_multiframe_accuracy, the default plus the check's top
+suggestion), on the default bench's geometry (near-field LEDs at their positions, the sunny
+environment, an orthographic sphere):
+
+* predicted: `rig plan check`'s prediction (`capture.plancheck.Evaluator`: SpaRSA at
+  `PREDICTION_LAMBDA`,
+  800 sampled pixels a frame carrying the noise of the measured fit's pixel count, seed 0);
+* measured: the real multi-frame fit (`reconstruct.multiframe.fit_frames`, SpaRSA, lambda
+  'auto', the auto basis) on frames rendered on every pixel of a ``--size`` sphere with the
+  sensor noise model (another seed), rendered under the same novel environments and compared
+  with the truth at other pixels (relative RMSE, unscaled).
+
+Prints a table per plan x material (studio / overcast), Spearman's rank correlation of
+predicted vs measured over all cells, the largest predicted / measured ratio, and the wall time
+of `rig plan check` on the default plan (the CLI, in process).
+
+Run: python bench/bench_plan_check.py [--size 40] [--materials ...] [--plans ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _machine import machine
+
+from capture.plan import parse_plan
+from capture.plancheck import (
+    PREDICTION_ENVIRONMENTS,
+    REFERENCE_MATERIALS,
+    Evaluator,
+    plan_frames,
+    sphere_pixels,
+)
+from rig.config import load_config
+from sim.environments import make_environment
+
+ENV = {
+    "name": "environment",
+    "angles_deg": [0.0, 90.0],
+    "lights": ["environment"],
+    "exposures_s": [0.004, 0.0005, 0.0000625, 0.0000078125],
+}
+LEDS = {
+    "name": "lights",
+    "angles_deg": [0.0],
+    "lights": ["each"],
+    "exposures_s": [0.032, 0.004, 0.0005, 0.0000625],
+}
+TURNED = {"name": "turned", "angles_deg": [90.0], "lights": ["each"], "exposures_s": [0.032]}
+TURNED_AT = {"angles_deg": [90.0], "exposures_s": [0.032]}
+
+
+def _plan(*blocks) -> object:
+    return parse_plan({"name": "p", "block": list(blocks)})
+
+
+def _ring(leds, name="ring"):
+    return {**LEDS, "name": name, "lights": [f"led:{k}" for k in leds]}
+
+
+def dome_positions() -> np.ndarray:
+    """96 LEDs at 1 m: 8 rings at -30..80 deg elevation x 12 azimuths (bench_multiframe_accuracy)."""
+    el = np.repeat(np.radians(np.linspace(-30.0, 80.0, 8)), 12)
+    az = np.tile(np.radians(np.arange(12) * 30.0), 8)
+    return np.stack([np.cos(el) * np.sin(az), np.sin(el), np.cos(el) * np.cos(az)], axis=1)
+
+
+def plans(bench_leds: np.ndarray) -> dict:
+    """name -> (plan, LED positions)."""
+    arc = np.array(
+        [[np.sin(np.radians(a)), 0.0, np.cos(np.radians(a))] for a in (120, 150, 180, 210, 240)]
+    )
+    plus = np.concatenate([bench_leds, arc])
+    return {
+        "default (24 LEDs x 2 angles + env)": (_plan(LEDS, TURNED, ENV), bench_leds),
+        "one angle (24 LEDs + env)": (_plan(LEDS, {**ENV, "angles_deg": [0.0]}), bench_leds),
+        "LED-only (24 LEDs)": (_plan(LEDS), bench_leds),
+        "env-only (sunny)": (_plan(ENV), bench_leds),
+        "ring 40 deg only (8 LEDs)": (_plan(_ring(range(8, 16))), bench_leds),
+        "ring 15 deg + env": (_plan(_ring(range(0, 8)), ENV), bench_leds),
+        "12 LEDs (every other) + env": (_plan(_ring(range(0, 24, 2)), ENV), bench_leds),
+        "96-LED dome": (_plan(LEDS), dome_positions()),
+        "default + suggested arc (el 0, az 120-240)": (
+            _plan(
+                _ring(range(24), "lights"),
+                {**_ring(range(24), "turned"), **TURNED_AT},
+                ENV,
+                _ring(range(24, 29), "extra"),
+            ),
+            plus,
+        ),
+    }
+
+
+def spearman(a, b) -> float:
+    ra = np.argsort(np.argsort(a)).astype(float)
+    rb = np.argsort(np.argsort(b)).astype(float)
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--size", type=int, default=40, help="measured sphere size (pixels)")
+    ap.add_argument("--materials", default=",".join(REFERENCE_MATERIALS))
+    ap.add_argument("--plans", default="", help="comma-separated plan-name prefixes (default all)")
+    ap.add_argument("--skip-cli", action="store_true", help="do not time `rig plan check`")
+    args = ap.parse_args(argv)
+    mats = [m.strip() for m in args.materials.split(",") if m.strip()]
+    novel = {n: make_environment(n, 16) for n in PREDICTION_ENVIRONMENTS}
+    sunny = make_environment("sunny", 16)
+    bench = load_config(None).lightstage.led_positions
+    chosen = {
+        k: v
+        for k, v in plans(bench).items()
+        if not args.plans or any(k.startswith(p.strip()) for p in args.plans.split(","))
+    }
+    full = sphere_pixels(args.size, None)
+    predictor = Evaluator(novel, materials=mats, pixels_fitted=len(full))
+    measurer = Evaluator(novel, materials=mats, solver="auto", seed=1, eval_pixels=400)
+    rows = []
+    print(f"# {machine()}", flush=True)
+    for name, (plan, leds) in chosen.items():
+        t = time.perf_counter()
+        planned = plan_frames(plan, leds, environment=sunny)
+        pred = predictor.predict(planned)
+        tp = time.perf_counter() - t
+        t = time.perf_counter()
+        meas = measurer.predict(plan_frames(plan, leds, normals=full, environment=sunny))
+        tm = time.perf_counter() - t
+        for m in mats:
+            p, q = pred.errors[m], meas.errors[m]
+            rows.append((name, m, p, q))
+            print(
+                f"| {name} | {m} | "
+                + " | ".join(f"{p[e]:.1%} / {q[e]:.1%}" for e in novel)
+                + f" | {pred.basis['name']} | {tp:.1f} / {tm:.1f} |",
+                flush=True,
+            )
+    P = np.array([r[2][e] for r in rows for e in novel])
+    M = np.array([r[3][e] for r in rows for e in novel])
+    ratio = np.maximum(P / M, M / P)
+    print(
+        f"# {len(P)} cells: Spearman rank correlation {spearman(P, M):.3f}; predicted/measured "
+        f"within 2x: {int(np.sum(ratio <= 2))} of {len(P)}; largest ratio {ratio.max():.2f}"
+    )
+    glossy = np.array([r[1] != "lambert" for r in rows for _ in novel])
+    print(
+        f"# without the Lambertian (errors ~0.1%): Spearman {spearman(P[glossy], M[glossy]):.3f}, "
+        f"within 2x {int(np.sum(ratio[glossy] <= 2))} of {int(glossy.sum())}"
+    )
+    if not args.skip_cli:
+        from rig.cli import main as rig
+
+        t = time.perf_counter()
+        rig(["plan", "check"])
+        print(
+            f"# `rig plan check` (default plan, in process): {time.perf_counter() - t:.1f} s wall"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,977 @@
+"""`rig plan check`: what a capture plan will determine about a material, before capturing (issue 13).
+
+The fit is linear (DESIGN.md section 3), so the plan's geometry alone (which pixels, seen from
+where, lit from where) gives the system matrix of every frame it will capture. From it:
+
+* `plan_frames`: the plan's frames as `reconstruct.multiframe.Frame` s without pixels: every
+  group of a stills or video block that shows no calibration board and is lit by LEDs (near-field,
+  at the bench's LED positions) or by the environment, at its turntable angle, on the object's
+  expected normals (a sphere by default), with the bracket it is exposed at (the same groups
+  `rig reconstruct --session` fits);
+* `coverage`: where the observations fall in Rusinkiewicz (theta_h, theta_d, phi_d), weighted by
+  the light each pair delivers, and how far theta_d reaches;
+* `coefficient_variance`: the posterior variance of each basis coefficient of the regularised
+  (ridge-prior) system with the sensor noise model, relative to its prior: ~1 = unobserved;
+* `predict_errors`: for reference materials (`REFERENCE_MATERIALS`), the frames are rendered by
+  the true BRDF through the plan's own geometry, given the sensor's noise (one seeded draw at the
+  plan's exposures), fitted with the real fit (`fit_frames`, the same basis rule and lambda rule),
+  and the fit is rendered under novel environments and compared with the truth, unscaled
+  (`reconstruct.metrics.rel_rmse`). This captures the bias of what the plan leaves unobserved
+  (filled in by the basis and the prior) as well as noise;
+* `suggest`: a greedy experimental-design step over candidate LED positions, turntable angles and
+  environment frames: each step takes the candidate that most reduces the predicted variance of
+  the novel-lighting renders (Bayesian A-optimality on the fine theta_d basis, a cheap screen),
+  then the picks are checked by `predict_errors` (the predicted gain).
+
+Pure numpy (no files, no printing); `rig.commands.plan` is the CLI at the edge. Novel-lighting
+error is relative RMSE over sphere pixels and channels, ||pred - truth|| / ||truth||.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from capture.hdr import NoiseModel, bracket_information
+from capture.plan import Expose, Plan, pattern_channels
+from reconstruct.envmap import Environment, NearLights
+from reconstruct.frames import half_diff, tangent_frame, to_local
+from reconstruct.multiframe import (
+    GRAZING_THETA_D_DEG,
+    WIDE_THETA_D_BASIS,
+    Frame,
+    assemble_rows,
+    fit_frames,
+    frames_basis,
+)
+from reconstruct.render import render, render_sphere_normals
+from rig.errors import ConfigError, InputError
+
+REFERENCE_MATERIALS: dict[str, tuple[str, dict]] = {
+    "lambert": ("lambert", {"albedo": (0.7, 0.5, 0.3)}),
+    "metal r=0.15": (
+        "cook_torrance",
+        {"specular": (0.95, 0.64, 0.54), "roughness": 0.15, "fresnel": "none"},
+    ),
+    "metal r=0.35": (
+        "cook_torrance",
+        {"specular": (0.95, 0.64, 0.54), "roughness": 0.35, "fresnel": "none"},
+    ),
+    "plastic r=0.1": (
+        "cook_torrance",
+        {"diffuse": (0.5, 0.1, 0.1), "specular": (0.04, 0.04, 0.04), "roughness": 0.1},
+    ),
+    "plastic r=0.3": (
+        "cook_torrance",
+        {"diffuse": (0.5, 0.1, 0.1), "specular": (0.04, 0.04, 0.04), "roughness": 0.3},
+    ),
+}
+"""The reference materials (those of bench/bench_multiframe_accuracy.py): model and parameters
+of `reconstruct.brdf.make_brdf`, linear sRGB, 1/sr."""
+PREDICTION_ENVIRONMENTS = ("studio", "overcast")
+"""Novel environments of the prediction (`sim.environments` presets; the bench's)."""
+MISS_ERROR = 0.10
+"""A plan is predicted to miss when a reference material's novel error exceeds this (the
+report's warn level, `rig.report.session_report.NOVEL_ERROR_WARN`)."""
+UNOBSERVED_VARIANCE = 0.5
+"""A coefficient whose posterior variance is above this fraction of its prior is unobserved."""
+WEAK_VARIANCE = 0.05
+"""... and above this fraction, weakly determined (ill-conditioned)."""
+POWER_FRACTION = 0.01
+"""Coverage counts (pixel, light) pairs carrying >= this fraction of the frame's strongest pair."""
+COVERAGE_BINS = (18, 18, 12)
+"""(theta_h, theta_d, phi_d) bins of `coverage`: 5, 5 and 15 deg (phi_d folded to [0, 180])."""
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """The camera's noise in the units of the frames: ``noise`` (capture.hdr) in DN, and
+    ``rate_per_radiance``: X per second (white levels / s, what `rig process` writes) per unit
+    of scene radiance. Default: the simulated bench's sensor (sim/sensor.py: gain 0.5 DN/e-,
+    read noise 4 e-, 2e6 e- per unit radiance and second, white - black = 15871 DN)."""
+
+    noise: NoiseModel = field(default_factory=lambda: NoiseModel(0.5, 2.0, 15871.0))
+    rate_per_radiance: float = 0.5 * 2.0e6 / 15871.0
+
+
+@dataclass(frozen=True, eq=False)
+class PlannedFrame:
+    """One frame the plan will capture: its geometry as a `Frame` (pixels zero), the bracket
+    it is exposed at (s) and the turntable angle (deg)."""
+
+    frame: Frame
+    exposures_s: tuple[float, ...]
+    angle_deg: float
+
+
+# -- the plan's frames ----------------------------------------------------------------------------
+
+
+def rotation_y(angle_deg: float) -> np.ndarray:
+    """R_y(angle) (3, 3): the turntable's rotation about +Y (world <- object)."""
+    a = math.radians(float(angle_deg))
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def sphere_pixels(size: int = 48, pixels: int | None = 800, seed: int = 0) -> np.ndarray:
+    """World normals (P, 3) of a sphere filling an orthographic ``size`` image (the default
+    object), ``pixels`` of them drawn at random (seeded; None: all)."""
+    n = render_sphere_normals(size)
+    n = n[np.linalg.norm(n, axis=2) > 0.5]
+    return subsample(n, pixels, seed)
+
+
+def subsample(rows: np.ndarray, pixels: int | None, seed: int = 0) -> np.ndarray:
+    """``pixels`` rows of ``rows`` drawn without replacement (seeded), in their order."""
+    if pixels is None or pixels >= len(rows):
+        return rows
+    keep = np.sort(np.random.default_rng(seed).choice(len(rows), size=int(pixels), replace=False))
+    return rows[keep]
+
+
+def _groups(plan: Plan, channels: int) -> list[tuple[Expose, tuple[float, ...]]]:
+    """(first Expose, bracket) of every exposure group, in plan order."""
+    out: dict[str, tuple[Expose, list[float]]] = {}
+    for e in plan.exposures(channels):
+        out.setdefault(e.group, (e, []))[1].append(e.exposure_s)
+    return [(e, tuple(ts)) for e, ts in out.values()]
+
+
+def plan_frames(
+    plan: Plan,
+    led_positions: np.ndarray,
+    *,
+    normals: np.ndarray | None = None,
+    environment: Environment | None = None,
+    led_irradiance: float = 1.0,
+    object_radius_m: float = 0.09,
+) -> list[PlannedFrame]:
+    """The frames a plan captures that a multi-frame fit uses (see the module doc).
+
+    led_positions (K, 3) m, world frame; normals (P, 3) world unit normals of the object at
+    turntable angle 0 seen by the orthographic camera at +Z (default: `sphere_pixels`); at angle
+    a they are turned by R_y(a) and only those facing the camera are kept (exact for a sphere,
+    whose image is the same at every angle: it is not turned); environment the lighting of
+    ``environment`` groups (world frame; required when the plan has any); led_irradiance the
+    irradiance (frame units) an LED gives at 1 m; surface points are object_radius_m x normal.
+    """
+    pos = np.asarray(led_positions, dtype=float).reshape(-1, 3)
+    channels = len(pos)
+    n0 = sphere_pixels() if normals is None else np.asarray(normals, dtype=float)
+    if n0.ndim != 2 or n0.shape[1] != 3 or len(n0) == 0:
+        raise InputError(f"plan check: normals {n0.shape} must be (P, 3) unit vectors, P >= 1")
+    is_sphere = normals is None
+    out: list[PlannedFrame] = []
+    for e, bracket in _groups(plan, channels):
+        if e.board_view is not None or e.lights == "off":
+            continue
+        if e.lights == "environment":
+            if environment is None:
+                raise ConfigError(
+                    f"plan check: group {e.group!r} is lit by the environment; give the "
+                    "environment (--environment NAME or E.exr)"
+                )
+            lighting, kind = environment, "environment"
+        else:
+            idx = list(pattern_channels(e.lights, channels))
+            d2 = np.sum(pos[idx] ** 2, axis=1)
+            irr = np.repeat((led_irradiance / d2)[:, None], 3, axis=1)
+            lighting, kind = NearLights(pos[idx], irr, np.zeros(3)), "leds"
+        n = n0
+        if not is_sphere and e.angle_deg != 0.0:
+            n = n0 @ rotation_y(e.angle_deg).T
+            n = n[n[:, 2] > 0]
+            if len(n) == 0:
+                continue
+        fr = Frame(
+            np.zeros((len(n), 3)),
+            n,
+            lighting,
+            name=e.group,
+            kind=kind,
+            points=object_radius_m * n if kind == "leds" else None,
+        )
+        out.append(PlannedFrame(fr, bracket, e.angle_deg))
+    if not out:
+        raise InputError(
+            f"plan check: plan {plan.name!r} has no frame a fit can use (every group shows the "
+            "calibration board or has the lights off); add LED or environment groups"
+        )
+    return out
+
+
+def frames_of(planned: Sequence[PlannedFrame]) -> list[Frame]:
+    return [p.frame for p in planned]
+
+
+# -- coverage -------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """Observed light per (theta_h, theta_d, phi_d) bin (`COVERAGE_BINS`, degrees, phi_d folded
+    to [0, 180]): ``histogram`` (H, D, F) sums of the irradiance x cos of the pairs that carry
+    >= `POWER_FRACTION` of their frame's strongest; ``edges_deg`` the three bin edges;
+    ``theta_d_max_deg`` the largest theta_d of such a pair; ``pairs`` how many there were."""
+
+    histogram: np.ndarray
+    edges_deg: tuple[np.ndarray, np.ndarray, np.ndarray]
+    theta_d_max_deg: float
+    pairs: int
+
+    def fraction_above(self, theta_d_deg: float) -> float:
+        """Fraction of the observed light at theta_d above ``theta_d_deg``."""
+        centres = 0.5 * (self.edges_deg[1][1:] + self.edges_deg[1][:-1])
+        total = float(self.histogram.sum())
+        return float(self.histogram[:, centres > theta_d_deg].sum()) / total if total else 0.0
+
+    def theta_h_theta_d(self) -> np.ndarray:
+        """(H, D) observed light summed over phi_d (for plots)."""
+        return self.histogram.sum(axis=2)
+
+
+def pair_angles(normals, views, directions) -> tuple[np.ndarray, ...]:
+    """Rusinkiewicz (theta_h, theta_d, phi_d) in degrees (phi_d folded to [0, 180]) and cos
+    theta_i, for every pixel (P) and light direction: normals (P, 3), views (P, 3), directions
+    (P, D, 3) or (D, 3) world unit vectors. Shapes (P, D)."""
+    n = np.asarray(normals, dtype=float)
+    v = np.broadcast_to(np.asarray(views, dtype=float), n.shape)
+    d = np.asarray(directions, dtype=float)
+    if d.ndim == 2:
+        d = np.broadcast_to(d[None], (n.shape[0], *d.shape))
+    tf = tangent_frame(n)
+    wi = np.einsum("pij,pdj->pdi", tf, d)
+    wo = np.broadcast_to(to_local(tf, v)[:, None, :], wi.shape)
+    th, td, pd = half_diff(wi, wo)
+    # phi_d and phi_d + 180 deg are the same pair for an isotropic, reciprocal BRDF (MERL)
+    return np.degrees(th), np.degrees(td), np.mod(np.degrees(pd), 180.0), wi[..., 2]
+
+
+def _frame_pairs(fr: Frame) -> tuple[np.ndarray, ...]:
+    views = np.array([0.0, 0.0, 1.0]) if fr.views is None else fr.views
+    if isinstance(fr.lighting, NearLights):
+        dirs, irr = fr.lighting.at(fr.points)
+        power = irr.mean(axis=2)
+    else:
+        dirs, power = fr.lighting.directions, fr.lighting.weighted.mean(axis=1)[None, :]
+    th, td, pd, ci = pair_angles(fr.normals, views, dirs)
+    co = (
+        fr.normals @ np.array([0.0, 0.0, 1.0])
+        if fr.views is None
+        else np.sum(fr.normals * fr.views, axis=1)
+    )
+    w = np.clip(ci, 0.0, None) * power * (co > 0)[:, None]
+    return th, td, pd, w
+
+
+def coverage(frames: Sequence[Frame]) -> Coverage:
+    """`Coverage` of the frames' (pixel, light) pairs."""
+    edges = (
+        np.linspace(0, 90, COVERAGE_BINS[0] + 1),
+        np.linspace(0, 90, COVERAGE_BINS[1] + 1),
+        np.linspace(0, 180, COVERAGE_BINS[2] + 1),
+    )
+    hist = np.zeros(COVERAGE_BINS)
+    td_max, pairs = 0.0, 0
+    for fr in frames:
+        th, td, pd, w = _frame_pairs(fr)
+        keep = w >= POWER_FRACTION * w.max() if w.max() > 0 else np.zeros(w.shape, bool)
+        if not keep.any():
+            continue
+        sample = np.stack([th[keep], td[keep], pd[keep]], axis=1)
+        hist += np.histogramdd(sample, bins=edges, weights=w[keep])[0]
+        td_max = max(td_max, float(td[keep].max()))
+        pairs += int(keep.sum())
+    return Coverage(hist, edges, td_max, pairs)
+
+
+# -- the system's conditioning --------------------------------------------------------------------
+
+
+class RowCache:
+    """Assembled rows per (basis, lighting, normals) reused across fits of the same geometry (the
+    ``assemble`` hook of `fit_frames`): A depends on the plan, not on the material."""
+
+    def __init__(self) -> None:
+        self.rows: dict[tuple, np.ndarray] = {}
+
+    def __call__(self, basis, normals, views, lighting, **kw) -> np.ndarray:
+        key = (
+            basis.name,
+            tuple(sorted(basis.params.items())),
+            id(lighting),
+            normals.__array_interface__["data"][0],
+            normals.shape,
+            kw.get("dtype"),
+        )
+        if key not in self.rows:  # the value holds the keyed objects, so their ids stay theirs
+            A = assemble_rows(basis, normals, views, lighting, **kw)
+            self.rows[key] = (lighting, normals, A)
+        return self.rows[key][2]
+
+
+def frame_weights(fr: Frame, radiance: np.ndarray, bracket: Sequence[float], sensor: Sensor):
+    """(P,) inverse noise variance (frame units^-2) of pixels of radiance (P, C) merged from the
+    bracket (s) (`capture.hdr.bracket_information`, the weights `rig reconstruct` uses)."""
+    k = sensor.rate_per_radiance
+    rate = np.clip(np.asarray(radiance, float).mean(axis=1), 0.0, None) * k
+    return bracket_information(rate, bracket, sensor.noise) * k * k
+
+
+DESIGN_BASIS = ("halfdiff_td", {**WIDE_THETA_D_BASIS[1], "n_theta_h": 12, "n_phi_d": 1})
+"""The basis of the coverage verdict and the design criterion: `WIDE_THETA_D_BASIS` (8 hats in
+theta_d, 12.9 deg apart) at 12 theta_h hats and no phi_d term (J = 97, cheap to invert)."""
+
+
+def design_basis():
+    """`DESIGN_BASIS`: hats in theta_d, so that theta_d a plan does not observe shows up as
+    unobserved coefficients."""
+    from reconstruct.bases import make_basis
+
+    name, params = DESIGN_BASIS
+    return make_basis(name, **params)
+
+
+def information(
+    planned: Sequence[PlannedFrame], basis, sensor: Sensor, cache: RowCache, albedo: float = 0.3
+) -> np.ndarray:
+    """(J, J) Fisher information A^T W A of the plan (channel 0), W the sensor's inverse noise
+    variance (`frame_weights`) at the radiance of a grey Lambertian of ``albedo`` (column 0 of
+    A is the radiance of a white one)."""
+    J = int(basis.n_functions)
+    G = np.zeros((J, J))
+    for p in planned:
+        fr = p.frame
+        A = cache(
+            basis,
+            fr.normals,
+            fr.views,
+            fr.lighting,
+            dtype=np.float64,
+            **({"points": fr.points} if fr.points is not None else {}),
+        )[0]
+        w = frame_weights(fr, albedo * A[:, :1], p.exposures_s, sensor)
+        G += (A * w[:, None]).T @ A
+    return G
+
+
+def coefficient_variance(G: np.ndarray, prior_variance: float = 1.0) -> np.ndarray:
+    """(J,) posterior variance of each coefficient relative to its prior, for information G
+    (J, J) and a Gaussian prior of ``prior_variance`` per coefficient (1/sr^2):
+    diag((G + I / prior)^-1) / prior, in (0, 1]; ~1 = the plan does not observe it."""
+    J = G.shape[0]
+    post = np.linalg.inv(G + np.eye(J) / prior_variance)
+    return np.clip(np.diag(post) / prior_variance, 0.0, 1.0)
+
+
+# -- the prediction -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Predicted novel-lighting error per reference material and environment: ``errors``
+    {material: {environment: relative RMSE}}; ``basis`` the fit's basis name and params."""
+
+    errors: dict
+    basis: dict
+
+    def worst(self) -> tuple[str, str, float]:
+        m, e = max(
+            ((m, e) for m in self.errors for e in self.errors[m]),
+            key=lambda k: self.errors[k[0]][k[1]],
+        )
+        return m, e, float(self.errors[m][e])
+
+    def mean(self) -> float:
+        return float(np.mean([v for d in self.errors.values() for v in d.values()]))
+
+
+FOLDS = 4
+"""Cross-validation folds of the ridge lambda rule (those of `fit_frames`' ``lam='auto'``)."""
+SOLVERS = ("sparsa", "auto", "ridge")
+PREDICTION_LAMBDA = "3e-6max"
+"""lambda of the ``sparsa`` prediction: the fraction of lambda_max the held-out rule of
+`fit_frames` picks on the default plan (3e-6); the novel error of its fits moves by < 0.2
+points between 1e-5 and 1e-6 (docs/benchmarks.md, issue 13), so the rule's 132 held-out solves
+per material are skipped."""
+
+
+def channel_normal_equations(A: np.ndarray, b: np.ndarray, w: np.ndarray) -> tuple:
+    """Weighted normal equations of one frame: rows A (C, P, J), pixels b (P, C), weights w
+    (P,) -> (A^T W A (C, J, J), A^T W b (C, J), b^T W b (C,)); channels with the same rows share
+    one product, and sparse rows (a point light touches a few hats) are multiplied as sparse."""
+    from scipy import sparse
+
+    def gram(a):
+        if np.count_nonzero(a) < 0.2 * a.size:
+            s = sparse.csr_matrix(a)
+            return np.asarray((s.T @ sparse.diags(w) @ s).todense())
+        return (a * w[:, None]).T @ a
+
+    G0 = gram(A[0])
+    same = all(np.array_equal(A[0], A[c]) for c in range(1, A.shape[0]))
+    G = np.stack([G0 if same or c == 0 else gram(A[c]) for c in range(A.shape[0])])
+    g = np.einsum("cpj,p,pc->cj", A, w, b)
+    return G, g, np.einsum("p,pc->c", w, b * b)
+
+
+def ridge_solve(G: np.ndarray, g: np.ndarray, mu: float) -> np.ndarray:
+    """argmin x^T G x / 2 - g^T x + mu |x|^2 / 2 for one channel: (G + mu I)^-1 g."""
+    return np.linalg.solve(G + mu * np.eye(G.shape[0]), g)
+
+
+def ridge_path(G: np.ndarray, g: np.ndarray, mus: Sequence[float]) -> np.ndarray:
+    """(len(mus), J) `ridge_solve` for every mu, from one eigendecomposition of G (J, J)."""
+    lam, V = np.linalg.eigh(G)
+    proj = V.T @ g
+    return (proj[None, :] / (np.clip(lam, 0.0, None)[None, :] + np.asarray(mus)[:, None])) @ V.T
+
+
+def ridge_fit(
+    parts: Sequence[tuple], labels: Sequence[int], samples: np.ndarray, grid: Sequence[float]
+) -> np.ndarray:
+    """Coefficients (C, J) of the ridge fit with the multi-frame lambda rule: K-fold held-out
+    error (folds of whole frames when there are >= K, else of pixels: `fold_rule`) over ``grid``
+    fractions of the mean diagonal of A^T W A, one fraction for all channels (chosen on the
+    channel-mean system: one eigendecomposition per fold), then the same
+    non-negativity refit as `fit_frames` (`reconstruct.nonnegative`, ``samples`` its basis
+    samples). ``parts``: per frame and fold, (G, g, btb) from `channel_normal_equations`;
+    ``labels`` their fold indices."""
+    from reconstruct.nonnegative import nonnegative_refit
+    from reconstruct.sparsa import Gram
+
+    folds = sorted(set(labels))
+    per_fold = {
+        k: [sum(p[i] for p, lab in zip(parts, labels, strict=True) if lab == k) for i in range(3)]
+        for k in folds
+    }
+    G, g, btb = (sum(per_fold[k][i] for k in folds) for i in range(3))
+    C, J = g.shape
+    scale = np.trace(G, axis1=1, axis2=2) / J
+    cv = np.zeros(len(grid))
+    for k in folds:  # held-out error of the channel-mean system (one fraction for all channels)
+        Gk, gk, bk = (np.mean(a, axis=0) for a in per_fold[k])
+        xs = ridge_path(G.mean(0) - Gk, g.mean(0) - gk, np.asarray(grid) * scale.mean())
+        err = np.einsum("ij,jk,ik->i", xs, Gk, xs) - 2.0 * xs @ gk + bk
+        cv += np.clip(err, 0.0, None) / (bk or 1.0)
+    frac = grid[int(np.argmin(cv))]
+    X = np.zeros((C, J))
+    for c in range(C):
+        mu = frac * scale[c]
+        gram = Gram(G[c], g[c], float(btb[c]), 1)
+        X[c] = ridge_solve(G[c], g[c], mu)
+        X[c], _ = nonnegative_refit(
+            gram, X[c], samples, lambda gr, x0, mu=mu: ridge_solve(gr.ata, gr.atb, mu)
+        )
+    return X
+
+
+@dataclass
+class Evaluator:
+    """The prediction's fixed parts: the sphere pixels it is judged on and the true renders
+    there under every novel environment, the row cache and the sensor (reused for every plan
+    and candidate it evaluates). ``solver``: ``sparsa`` (default: `fit_frames` itself, the real
+    fit's basis rule, noise weights, SpaRSA and non-negativity refit, at `PREDICTION_LAMBDA`),
+    ``auto`` (the same with the held-out lambda rule, ``lam='auto'``: ~40x slower) or ``ridge``
+    (the same system, weights, held-out rule and refit with an L2 prior: milliseconds, but it
+    over-predicts sharp lobes 2-3x)."""
+
+    novel: Mapping[str, Environment]
+    materials: Sequence[str] = tuple(REFERENCE_MATERIALS)
+    sensor: Sensor = field(default_factory=Sensor)
+    eval_pixels: int = 300
+    noise: bool = True
+    seed: int = 0
+    solver: str = "sparsa"
+    max_iter: int = 5000
+    pixels_fitted: int | None = None
+    cache: RowCache = field(default_factory=RowCache)
+
+    def __post_init__(self):
+        from reconstruct.brdf import make_brdf
+
+        unknown = [m for m in self.materials if m not in REFERENCE_MATERIALS]
+        if unknown:
+            raise ConfigError(
+                f"plan check: unknown reference material(s) {unknown}; valid: "
+                + ", ".join(REFERENCE_MATERIALS)
+            )
+        if self.solver not in SOLVERS:
+            raise ConfigError(
+                f"plan check: solver {self.solver!r} is unknown; valid: " + ", ".join(SOLVERS)
+            )
+        self.brdfs = {
+            m: make_brdf(REFERENCE_MATERIALS[m][0], **REFERENCE_MATERIALS[m][1])
+            for m in self.materials
+        }
+        self.eval_normals = sphere_pixels(48, self.eval_pixels, self.seed + 1)
+        self.truth = {
+            (m, e): render(b, self.eval_normals, env)
+            for m, b in self.brdfs.items()
+            for e, env in self.novel.items()
+        }
+        self._renders: dict[tuple, np.ndarray] = {}
+        self._samples: dict[tuple, np.ndarray] = {}
+
+    def observed(self, m: str, p: PlannedFrame) -> np.ndarray:
+        key = (m, id(p.frame))
+        if key not in self._renders:  # the value holds the frame, so its id stays its own
+            fr = p.frame
+            self._renders[key] = (
+                fr,
+                render(self.brdfs[m], fr.normals, fr.lighting, fr.views, points=fr.points),
+            )
+        return self._renders[key][1]
+
+    def frames(self, m: str, planned: Sequence[PlannedFrame]) -> list[Frame]:
+        """The frames of material ``m``: rendered, with the sensor's noise (seeded per frame
+        name) and its inverse-variance weights (normalised to a mean of 1 over the frames).
+        With ``pixels_fitted`` (the pixels a frame the real fit uses, e.g. 2000 for `rig
+        reconstruct --session`), the noise of a frame's P sampled pixels is scaled by
+        sqrt(P / pixels_fitted): they carry the information of the pixels the fit will see."""
+        out = []
+        for p in planned:
+            b = self.observed(m, p)
+            w = frame_weights(p.frame, b, p.exposures_s, self.sensor)
+            if self.pixels_fitted:
+                w = w * (self.pixels_fitted / p.frame.n_pixels)
+            if self.noise:
+                rng = np.random.default_rng([self.seed, *p.frame.name.encode()])
+                b = b + rng.normal(size=b.shape) / np.sqrt(w)[:, None]
+            out.append(replace(p.frame, pixels=b, weight=w))
+        mean = float(np.mean(np.concatenate([np.atleast_1d(f.weight) for f in out])))
+        return [replace(f, weight=f.weight / mean) for f in out]
+
+    def rows(self, basis, fr: Frame) -> np.ndarray:
+        kw = {"points": fr.points} if fr.points is not None else {}
+        return self.cache(basis, fr.normals, fr.views, fr.lighting, dtype=np.float64, **kw)
+
+    def fit(self, m: str, planned: Sequence[PlannedFrame], basis) -> np.ndarray:
+        """Coefficients (C, J) of material ``m`` fitted on the plan's frames by the solver."""
+        from reconstruct.multiframe import DEFAULT_LAMBDA_GRID, fold_rule
+
+        frames = self.frames(m, planned)
+        if self.solver != "ridge":
+            lam = PREDICTION_LAMBDA if self.solver == "sparsa" else "auto"
+            return fit_frames(
+                frames, basis, lam=lam, tol=1e-4, max_iter=self.max_iter, assemble=self.cache
+            ).coefficients
+        by = fold_rule(len(frames), FOLDS)
+        parts, labels = [], []
+        for i, fr in enumerate(frames):
+            A = self.rows(basis, fr)
+            if by == "frame":
+                parts.append(channel_normal_equations(A, fr.pixels, fr.weight))
+                labels.append(i % FOLDS)
+                continue
+            lab = np.arange(fr.n_pixels) % FOLDS
+            for k in range(FOLDS):
+                s = lab == k
+                parts.append(channel_normal_equations(A[:, s], fr.pixels[s], fr.weight[s]))
+                labels.append(k)
+        return ridge_fit(parts, labels, self.samples(basis), DEFAULT_LAMBDA_GRID)
+
+    def samples(self, basis) -> np.ndarray:
+        """`reconstruct.nonnegative.basis_samples` of ``basis``, computed once per basis."""
+        from reconstruct.nonnegative import basis_samples
+
+        key = (basis.name, tuple(sorted(basis.params.items())))
+        if key not in self._samples:
+            self._samples[key] = basis_samples(basis)
+        return self._samples[key]
+
+    def predict(
+        self,
+        planned: Sequence[PlannedFrame],
+        basis: Any = "auto",
+        materials: Sequence[str] | None = None,
+    ) -> Prediction:
+        """Fit every reference material (or ``materials``) on the plan's frames and render it
+        under the novel environments (see the module doc)."""
+        chosen = frames_basis(frames_of(planned)) if basis == "auto" else basis
+        errors: dict = {}
+        for m in materials or self.materials:
+            X = self.fit(m, planned, chosen)
+            errors[m] = {}
+            for e, env in self.novel.items():
+                A = self.cache(chosen, self.eval_normals, None, env, dtype=np.float64)
+                pred = np.einsum("cpj,cj->pc", A, X)
+                truth = self.truth[(m, e)]
+                errors[m][e] = float(np.linalg.norm(pred - truth) / np.linalg.norm(truth))
+        return Prediction(errors, {"name": chosen.name, **chosen.params})
+
+
+# -- suggestions ----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A frame the plan could add: ``kind`` "led", "angle" or "environment", a description
+    (e.g. "LED at elevation -30 deg, azimuth 150 deg"), and its planned frames."""
+
+    kind: str
+    label: str
+    frames: tuple[PlannedFrame, ...]
+    position_m: tuple[float, float, float] | None = None
+    angle_deg: float | None = None
+
+
+def dome_candidates(
+    radius_m: float,
+    existing: np.ndarray,
+    elevations_deg=(-30.0, 0.0, 30.0, 60.0),
+    azimuths_deg=tuple(range(0, 360, 30)),
+) -> list[np.ndarray]:
+    """Candidate LED positions (3,) m on a dome of ``radius_m``, at the given elevations x
+    azimuths (from +Z toward +X), except those within 5 deg of an existing LED."""
+    ex = np.asarray(existing, float).reshape(-1, 3)
+    exd = ex / np.linalg.norm(ex, axis=1, keepdims=True) if len(ex) else ex
+    out = []
+    for el in elevations_deg:
+        for az in azimuths_deg:
+            e, a = math.radians(el), math.radians(az)
+            d = np.array([math.cos(e) * math.sin(a), math.sin(e), math.cos(e) * math.cos(a)])
+            if len(exd) and float(np.max(exd @ d)) > math.cos(math.radians(5.0)):
+                continue
+            out.append(radius_m * d)
+    return out
+
+
+def led_candidate(
+    position: np.ndarray,
+    bracket: Sequence[float],
+    normals: np.ndarray,
+    led_irradiance: float,
+    object_radius_m: float,
+) -> Candidate:
+    p = np.asarray(position, float)
+    r = float(np.linalg.norm(p))
+    el = math.degrees(math.asin(p[1] / r))
+    az = math.degrees(math.atan2(p[0], p[2])) % 360.0
+    irr = np.full((1, 3), led_irradiance / r**2)
+    fr = Frame(
+        np.zeros((len(normals), 3)),
+        normals,
+        NearLights(p[None], irr, np.zeros(3)),
+        name=f"extra-el{el:g}-az{az:g}",
+        kind="leds",
+        points=object_radius_m * normals,
+    )
+    return Candidate(
+        "led",
+        f"add an LED at elevation {el:.0f} deg, azimuth {az:.0f} deg ({r:.2f} m): one frame",
+        (PlannedFrame(fr, tuple(bracket), 0.0),),
+        position_m=tuple(float(c) for c in p),
+    )
+
+
+def arc_candidate(
+    elevation_deg: float,
+    azimuths_deg: Sequence[float],
+    radius_m: float,
+    bracket: Sequence[float],
+    normals: np.ndarray,
+    led_irradiance: float,
+    object_radius_m: float,
+) -> Candidate:
+    """Candidate: an arc of LEDs at one elevation (one frame each), e.g. behind the object."""
+    frames = []
+    for az in azimuths_deg:
+        e, a = math.radians(elevation_deg), math.radians(az)
+        p = radius_m * np.array([math.cos(e) * math.sin(a), math.sin(e), math.cos(e) * math.cos(a)])
+        frames += led_candidate(p, bracket, normals, led_irradiance, object_radius_m).frames
+    az = f"{min(azimuths_deg):g}-{max(azimuths_deg):g}"
+    return Candidate(
+        "leds",
+        f"add {len(frames)} LEDs at elevation {elevation_deg:g} deg, "
+        f"azimuths {az} deg ({radius_m:.2f} m): one frame each",
+        tuple(frames),
+    )
+
+
+@dataclass(frozen=True)
+class Suggestion:
+    """A greedy pick: the candidate, the design criterion after adding it (relative to the
+    plan's), and the predicted errors of the plan with every pick so far."""
+
+    candidate: Candidate
+    criterion_ratio: float
+    prediction: Prediction | None = None
+
+
+def novel_render_rows(evaluator: Evaluator, basis) -> np.ndarray:
+    """(N, J) channel-0 rows of the novel renders (every environment's evaluation pixels)."""
+    return np.concatenate(
+        [
+            evaluator.cache(basis, evaluator.eval_normals, None, env, dtype=np.float64)[0]
+            for env in evaluator.novel.values()
+        ]
+    )
+
+
+def design_criterion(G: np.ndarray, R: np.ndarray, prior_variance: float = 1.0) -> float:
+    """Predicted variance of the novel renders R (N, J) x: trace(R (G + I/prior)^-1 R^T) / N."""
+    from scipy.linalg import cho_factor, cho_solve
+
+    factor = cho_factor(G + np.eye(G.shape[0]) / prior_variance)
+    return float(np.sum(R.T * cho_solve(factor, R.T)) / R.shape[0])
+
+
+def suggest(
+    planned: Sequence[PlannedFrame],
+    candidates: Sequence[Candidate],
+    evaluator: Evaluator,
+    *,
+    top: int = 3,
+    screen: int = 2,
+    materials: Sequence[str] | None = None,
+) -> list[Suggestion]:
+    """One greedy experimental-design step. The candidates are screened by `design_criterion`
+    after adding each to the plan (the predicted variance of the novel renders on
+    `design_basis`, with the sensor noise model: cheap); the ``screen`` best are then predicted
+    (`Evaluator.predict` of the plan with the candidate, for ``materials``, default all) and
+    the ``top`` of those with the lowest mean predicted error are returned, best first."""
+    basis = design_basis()
+    R = novel_render_rows(evaluator, basis)
+    R = R / np.sqrt(np.mean(R**2))
+    G = information(planned, basis, evaluator.sensor, evaluator.cache)
+    base = design_criterion(G, R)
+    scores = [
+        design_criterion(G + information(c.frames, basis, evaluator.sensor, evaluator.cache), R)
+        for c in candidates
+    ]
+    out = []
+    for k in np.argsort(scores)[: max(screen, 1)]:
+        c = candidates[int(k)]
+        pred = evaluator.predict([*planned, *c.frames], materials=materials)
+        out.append(Suggestion(c, scores[int(k)] / base if base > 0 else 1.0, pred))
+    out.sort(key=lambda s: s.prediction.mean())
+    return out[:top]
+
+
+# -- the whole check ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PlanCheck:
+    """Everything `rig plan check` reports (see the module doc); ``warnings`` says in words
+    what the plan will miss (empty: predicted fine)."""
+
+    plan: str
+    n_frames: int
+    n_pixels: int
+    coverage: Coverage
+    basis: dict
+    variance: np.ndarray
+    design_variance: np.ndarray
+    prediction: Prediction
+    suggestions: tuple[Suggestion, ...]
+    warnings: tuple[str, ...]
+    timings_s: dict
+
+    @property
+    def predicted_miss(self) -> bool:
+        return self.prediction.worst()[2] > MISS_ERROR
+
+    def unobserved(self, variance: np.ndarray | None = None) -> np.ndarray:
+        v = self.design_variance if variance is None else variance
+        return np.flatnonzero(v > UNOBSERVED_VARIANCE)
+
+    def weak(self, variance: np.ndarray | None = None) -> np.ndarray:
+        v = self.design_variance if variance is None else variance
+        return np.flatnonzero((v > WEAK_VARIANCE) & (v <= UNOBSERVED_VARIANCE))
+
+    def to_dict(self) -> dict:
+        """JSON-able digest (what ``rig plan check --json`` prints)."""
+        cov = self.coverage
+        return {
+            "plan": self.plan,
+            "frames": self.n_frames,
+            "pixels_per_frame": self.n_pixels,
+            "coverage": {
+                "theta_d_max_deg": cov.theta_d_max_deg,
+                "fraction_theta_d_above_45": cov.fraction_above(45.0),
+                "pairs": cov.pairs,
+                "theta_h_theta_d": cov.theta_h_theta_d().tolist(),
+                "edges_deg": [e.tolist() for e in cov.edges_deg],
+            },
+            "fit_basis": self.basis,
+            "coefficients": {
+                "fit_basis": {
+                    "n": int(self.variance.size),
+                    "unobserved": self.unobserved(self.variance).tolist(),
+                    "weak": self.weak(self.variance).tolist(),
+                },
+                "design_basis": {
+                    "name": design_basis().name,
+                    **design_basis().params,
+                    "n": int(self.design_variance.size),
+                    "unobserved": self.unobserved().tolist(),
+                    "weak": self.weak().tolist(),
+                },
+            },
+            "predicted_novel_error": self.prediction.errors,
+            "predicted_miss": self.predicted_miss,
+            "suggestions": [
+                {
+                    "kind": s.candidate.kind,
+                    "label": s.candidate.label,
+                    "position_m": s.candidate.position_m,
+                    "angle_deg": s.candidate.angle_deg,
+                    "criterion_ratio": s.criterion_ratio,
+                    "predicted_novel_error": s.prediction.errors if s.prediction else None,
+                }
+                for s in self.suggestions
+            ],
+            "warnings": list(self.warnings),
+            "timings_s": self.timings_s,
+        }
+
+    def summary(self) -> str:
+        """Human-readable report (what ``rig plan check`` prints)."""
+        cov = self.coverage
+        lines = [
+            f"plan {self.plan!r}: {self.n_frames} frames a fit uses "
+            f"({self.n_pixels} sampled pixels each)",
+            f"  coverage: theta_d observed up to {cov.theta_d_max_deg:.0f} deg; "
+            f"{cov.fraction_above(45.0):.1%} of the observed light at theta_d > 45 deg",
+            f"  fit basis: {self.basis['name']} ({self.variance.size} coefficients: "
+            f"{self.unobserved(self.variance).size} unobserved, "
+            f"{self.weak(self.variance).size} weak)",
+            f"  theta_d hats ({self.design_variance.size} coefficients): "
+            f"{self.unobserved().size} unobserved, {self.weak().size} weak",
+            "  predicted novel-lighting error (relative RMSE, unscaled):",
+        ]
+        envs = list(next(iter(self.prediction.errors.values())))
+        lines.append("    " + f"{'material':16s}" + "".join(f"{e:>10s}" for e in envs))
+        for m, errs in self.prediction.errors.items():
+            lines.append("    " + f"{m:16s}" + "".join(f"{errs[e]:10.1%}" for e in envs))
+        for s in self.suggestions:
+            text = f"  suggestion: {s.candidate.label} (novel-render variance x{s.criterion_ratio:.2f})"
+            if s.prediction is not None:
+                text += "; predicted " + ", ".join(
+                    f"{m} under {e} {self.prediction.errors[m][e]:.1%} -> {v:.1%}"
+                    for m, errs in s.prediction.errors.items()
+                    for e, v in errs.items()
+                )
+            lines.append(text)
+        lines += [f"  WARNING: {w}" for w in self.warnings] or ["  predicted: ok"]
+        return "\n".join(lines)
+
+
+def unobserved_theta_d(basis, variance: np.ndarray) -> list[int]:
+    """The theta_d indices b of a halfdiff-family basis most of whose coefficients (over theta_h
+    and phi_d) have a relative posterior variance above `UNOBSERVED_VARIANCE`."""
+    v = np.asarray(variance)[1:].reshape(basis.n_theta_h, basis.n_theta_d, basis.n_phi_d)
+    share = np.mean(v > UNOBSERVED_VARIANCE, axis=(0, 2))
+    return [int(b) for b in np.flatnonzero(share > 0.5)]
+
+
+def check_plan_frames(
+    planned: Sequence[PlannedFrame],
+    evaluator: Evaluator,
+    candidates: Sequence[Candidate] = (),
+    *,
+    plan_name: str = "plan",
+    basis: Any = "auto",
+    suggestions: int = 3,
+) -> PlanCheck:
+    """The whole check of a plan's frames (`plan_frames`): coverage, coefficient variances of the
+    fit basis and of `design_basis`, the prediction and the greedy suggestions."""
+    import time
+
+    t0 = time.perf_counter()
+    frames = frames_of(planned)
+    chosen = frames_basis(frames) if basis == "auto" else basis
+    cov = coverage(frames)
+    t1 = time.perf_counter()
+    pred = evaluator.predict(planned, chosen)  # assembles (and caches) the fit basis' rows
+    t2 = time.perf_counter()
+    var = coefficient_variance(information(planned, chosen, evaluator.sensor, evaluator.cache))
+    dbasis = design_basis()
+    dvar = coefficient_variance(information(planned, dbasis, evaluator.sensor, evaluator.cache))
+    t3 = time.perf_counter()
+    worst = [m for m in pred.errors if max(pred.errors[m].values()) > MISS_ERROR] or [
+        pred.worst()[0]
+    ]  # the gain is predicted for the materials the plan misses
+    picks = (
+        tuple(suggest(planned, candidates, evaluator, top=suggestions, materials=worst))
+        if candidates
+        else ()
+    )
+    t4 = time.perf_counter()
+    warnings = []
+    if cov.theta_d_max_deg < GRAZING_THETA_D_DEG:
+        step = 90.0 / (dbasis.n_theta_d - 1)
+        v = dvar[1:].reshape(dbasis.n_theta_h, dbasis.n_theta_d, dbasis.n_phi_d)
+        beyond = [b for b in range(dbasis.n_theta_d) if b * step > cov.theta_d_max_deg]
+        hats = ", ".join(f"{b * step:.0f} (median {np.median(v[:, b]):.2f})" for b in beyond)
+        warnings.append(
+            f"theta_d gap: the plan observes theta_d only up to {cov.theta_d_max_deg:.0f} deg "
+            f"(< {GRAZING_THETA_D_DEG:.0f} deg), so a Fresnel rise toward grazing is not "
+            f"measured; the theta_d hats beyond it, at {hats or 'none'} deg (relative posterior "
+            "variance), are only extrapolated. Lights behind the object (azimuth > 90 deg from "
+            "the camera) reach grazing theta_d"
+        )
+    m, e, worst_err = pred.worst()
+    if worst_err > MISS_ERROR:
+        warnings.append(
+            f"predicted to miss: {m} under {e} predicted {worst_err:.1%} "
+            f"novel-lighting error (> {MISS_ERROR:.0%})"
+        )
+    return PlanCheck(
+        plan_name,
+        len(frames),
+        int(frames[0].n_pixels),
+        cov,
+        {"name": chosen.name, **chosen.params},
+        var,
+        dvar,
+        pred,
+        picks,
+        tuple(warnings),
+        {"coverage": t1 - t0, "prediction": t2 - t1, "variance": t3 - t2, "suggestions": t4 - t3},
+    )
+
+
+__all__ = [
+    "COVERAGE_BINS",
+    "MISS_ERROR",
+    "PREDICTION_ENVIRONMENTS",
+    "PREDICTION_LAMBDA",
+    "REFERENCE_MATERIALS",
+    "UNOBSERVED_VARIANCE",
+    "WEAK_VARIANCE",
+    "Candidate",
+    "Coverage",
+    "Evaluator",
+    "PlanCheck",
+    "PlannedFrame",
+    "Prediction",
+    "RowCache",
+    "Sensor",
+    "Suggestion",
+    "arc_candidate",
+    "check_plan_frames",
+    "coefficient_variance",
+    "coverage",
+    "design_basis",
+    "design_criterion",
+    "dome_candidates",
+    "frame_weights",
+    "frames_of",
+    "information",
+    "led_candidate",
+    "pair_angles",
+    "plan_frames",
+    "rotation_y",
+    "sphere_pixels",
+    "subsample",
+    "suggest",
+    "unobserved_theta_d",
+]

@@ -1,0 +1,195 @@
+"""`rig plan check` (issue 13): coverage against hand-computed half/difference angles, unobserved
+coefficients flagged only where a plan cannot see them, the prediction on a well-covered and a
+badly covered plan, the greedy design step, and the CLI (text, --json, dry-run, doctor)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from capture.plan import load_plan, parse_plan
+from capture.plancheck import (
+    Evaluator,
+    Sensor,
+    check_plan_frames,
+    coefficient_variance,
+    coverage,
+    design_basis,
+    design_criterion,
+    dome_candidates,
+    information,
+    led_candidate,
+    novel_render_rows,
+    pair_angles,
+    plan_frames,
+    sphere_pixels,
+)
+from reconstruct.envmap import PointLights
+from reconstruct.multiframe import GRAZING_THETA_D_DEG, Frame
+from rig.cli import main
+from rig.config import load_config
+from sim.environments import make_environment
+
+EACH = {"name": "lights", "lights": ["each"], "exposures_s": [0.032, 0.004]}
+
+
+def _unit(v):
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v)
+
+
+def test_pair_angles_of_one_light_and_view_are_the_hand_computed_ones():
+    # normal +z; view 20 deg toward +x, light 44 deg toward -x (both in the x-z plane): the
+    # half vector is 12 deg toward -x, the light 32 deg from it, phi_d 180 (folded: 0)
+    n = np.array([[0.0, 0.0, 1.0]])
+    v = np.array([[math.sin(math.radians(20)), 0.0, math.cos(math.radians(20))]])
+    light = np.array([[-math.sin(math.radians(44)), 0.0, math.cos(math.radians(44))]])
+    th, td, pd, ci = pair_angles(n, v, light)
+    assert th[0, 0] == pytest.approx(12.0, abs=1e-9)
+    assert td[0, 0] == pytest.approx(32.0, abs=1e-9)
+    assert pd[0, 0] == pytest.approx(0.0, abs=1e-9) or pd[0, 0] == pytest.approx(180.0)
+    assert ci[0, 0] == pytest.approx(math.cos(math.radians(44)))
+    # view and light 60 deg apart, on either side of the normal's x-z and y-z planes: h =
+    # (1, 1, 2) / sqrt(6), theta_d = 30 deg, and l - v is normal to the plane of h and n, so
+    # phi_d = 90 deg
+    v2 = np.array([_unit([1.0, 0.0, 1.0])])
+    l2 = np.array([_unit([0.0, 1.0, 1.0])])
+    th, td, pd, _ = pair_angles(n, v2, l2)
+    assert th[0, 0] == pytest.approx(math.degrees(math.acos(2 / math.sqrt(6))), abs=1e-9)
+    assert td[0, 0] == pytest.approx(30.0, abs=1e-9)
+    assert pd[0, 0] == pytest.approx(90.0, abs=1e-9)
+    # a frame with that one light: all of its light (E cos theta_i) lands in the bin whose
+    # theta_h, theta_d start at 10, 30 deg (5 deg bins), phi_d's first
+    fr = Frame(np.zeros((1, 3)), n, PointLights(light, np.ones((1, 3))), views=v)
+    cov = coverage([fr])
+    assert cov.pairs == 1 and cov.theta_d_max_deg == pytest.approx(32.0)
+    assert cov.histogram[2, 6, 0] == pytest.approx(math.cos(math.radians(44)))
+    assert cov.histogram.sum() == cov.histogram[2, 6, 0]
+    assert cov.fraction_above(25.0) == 1.0 and cov.fraction_above(35.0) == 0.0
+
+
+def _plan_of(positions, pixels=60):
+    plan = parse_plan({"block": [EACH]})
+    return plan_frames(plan, positions, normals=sphere_pixels(24, pixels))
+
+
+def test_unobserved_theta_d_is_flagged_only_where_the_plan_cannot_see_it():
+    basis = design_basis()  # 8 theta_d hats, 0..90 deg
+    retro = _plan_of(np.array([[0.0, 0.0, 1.0]]))  # one LED at the camera: theta_d = 0 only
+    dome = _plan_of(np.array(dome_candidates(1.0, np.zeros((0, 3)))))
+    cache = Evaluator({}, materials=["lambert"]).cache
+    v_retro = coefficient_variance(information(retro, basis, Sensor(), cache))
+    v_dome = coefficient_variance(information(dome, basis, Sensor(), cache))
+    hats = lambda v: v[1:].reshape(basis.n_theta_h, basis.n_theta_d)  # noqa: E731
+    # theta_d = 39 deg (hat 3): every theta_h of it unobserved from the camera's direction...
+    assert np.all(hats(v_retro)[:, 3] > 0.99)
+    # ... and determined by a dome of 48 LEDs around the object (theta_h hats 2-8, 3-43 deg;
+    # hat 0 covers theta_h < 0.8 deg, which 60 pixels rarely hit)
+    assert np.all(hats(v_dome)[2:9, 3] < 0.05)
+    # theta_d from the camera's LED is only its parallax at 1 m: at most half of asin(0.09 / 1)
+    # at the rim of the 0.09 m sphere
+    reach = coverage([p.frame for p in retro]).theta_d_max_deg
+    assert reach <= 0.5 * math.degrees(math.asin(0.09)) and reach > 2.0
+    assert coverage([p.frame for p in dome]).theta_d_max_deg > GRAZING_THETA_D_DEG
+
+
+@pytest.fixture(scope="module")
+def default_check():
+    cfg = load_config(None)
+    n = sphere_pixels(32, 120)
+    planned = plan_frames(
+        load_plan(None),
+        cfg.lightstage.led_positions,
+        normals=n,
+        environment=make_environment("sunny", 16),
+    )
+    ev = Evaluator(
+        {"overcast": make_environment("overcast", 16)},
+        materials=["lambert", "plastic r=0.1"],
+        eval_pixels=150,
+    )
+    return planned, ev
+
+
+def test_prediction_is_small_for_the_lambertian_and_shows_the_theta_d_gap_for_plastic(
+    default_check,
+):
+    planned, ev = default_check
+    check = check_plan_frames(planned, ev, plan_name="default")
+    errs = check.prediction.errors
+    # the Lambertian is in every basis (function 0) and the plan lights it from 24 directions
+    assert errs["lambert"]["overcast"] < 0.005
+    # the plastic's Fresnel rise lies beyond the theta_d the 24 frontal LEDs reach
+    assert errs["plastic r=0.1"]["overcast"] > 0.05
+    assert 45.0 < check.coverage.theta_d_max_deg < 50.0
+    assert any(
+        w.startswith("theta_d gap: the plan observes theta_d only up to 48 deg")
+        for w in check.warnings
+    )
+    doc = check.to_dict()
+    assert json.loads(json.dumps(doc))["predicted_novel_error"] == errs
+
+
+def test_greedy_first_pick_lowers_the_design_criterion_and_the_predicted_error(default_check):
+    planned, ev = default_check
+    normals = planned[0].frame.normals
+    cands = [
+        led_candidate(p, planned[0].exposures_s, normals, 1.0, 0.09)
+        for p in dome_candidates(1.0, load_config(None).lightstage.led_positions)
+    ]
+    basis = design_basis()
+    R = novel_render_rows(ev, basis)
+    G = information(planned, basis, ev.sensor, ev.cache)
+    base = design_criterion(G, R)
+    scores = [
+        design_criterion(G + information(c.frames, basis, ev.sensor, ev.cache), R) for c in cands
+    ]
+    from capture.plancheck import suggest
+
+    first = suggest(planned, cands, ev, top=1, verify=1, materials=["plastic r=0.1"])[0]
+    assert first.candidate is cands[int(np.argmin(scores))]
+    assert first.criterion_ratio == pytest.approx(min(scores) / base) and first.criterion_ratio < 1
+    before = ev.predict(planned, materials=["plastic r=0.1"]).errors["plastic r=0.1"]["overcast"]
+    assert first.prediction.errors["plastic r=0.1"]["overcast"] < before
+
+
+def test_plan_check_cli_text_and_json(tmp_path, capsys):
+    plan = tmp_path / "p.toml"
+    plan.write_text('[[block]]\nname = "lights"\nlights = ["each"]\nexposures_s = [0.032]\n')
+    args = [
+        "plan",
+        "check",
+        "--plan",
+        str(plan),
+        "--pixels",
+        "40",
+        "--suggestions",
+        "0",
+        "--novel",
+        "overcast",
+    ]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("plan 'plan': 24 frames a fit uses (40 sampled pixels each)")
+    assert "WARNING: theta_d gap" in out and "plastic r=0.1" in out
+    assert main([*args, "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["frames"] == 24 and doc["pixels_per_frame"] == 40
+    assert set(doc["predicted_novel_error"]["metal r=0.35"]) == {"overcast"}
+    assert doc["coverage"]["theta_d_max_deg"] < 60 and doc["suggestions"] == []
+    # bad input: one clear line naming what is wrong
+    plan.write_text('[[block]]\nname = "dark"\nlights = ["off"]\n')
+    assert main(["plan", "check", "--plan", str(plan)]) == 1
+    err = capsys.readouterr().err
+    assert "has no frame a fit can use" in err and "Traceback" not in err
+
+
+def test_dry_run_prints_the_prediction(tmp_path, capsys):
+    assert main(["capture", "--session", "d", "--dry-run", "--sessions-dir", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "all limits checked: ok" in out
+    assert "predicted novel-lighting error (relative RMSE, unscaled)" in out
+    assert "WARNING: theta_d gap" in out
