@@ -14,6 +14,7 @@ from capture.plan import load_plan, parse_plan
 from capture.plancheck import (
     Evaluator,
     Sensor,
+    arc_candidate,
     check_plan_frames,
     coefficient_variance,
     coverage,
@@ -26,6 +27,7 @@ from capture.plancheck import (
     pair_angles,
     plan_frames,
     sphere_pixels,
+    suggest,
 )
 from reconstruct.envmap import PointLights
 from reconstruct.multiframe import GRAZING_THETA_D_DEG, Frame
@@ -73,7 +75,7 @@ def test_pair_angles_of_one_light_and_view_are_the_hand_computed_ones():
 
 def _plan_of(positions, pixels=60):
     plan = parse_plan({"block": [EACH]})
-    return plan_frames(plan, positions, normals=sphere_pixels(24, pixels))
+    return plan_frames(plan, positions, normals=sphere_pixels(32, pixels))
 
 
 def test_unobserved_theta_d_is_flagged_only_where_the_plan_cannot_see_it():
@@ -99,7 +101,7 @@ def test_unobserved_theta_d_is_flagged_only_where_the_plan_cannot_see_it():
 @pytest.fixture(scope="module")
 def default_check():
     cfg = load_config(None)
-    n = sphere_pixels(32, 120)
+    n = sphere_pixels(32, 300)
     planned = plan_frames(
         load_plan(None),
         cfg.lightstage.led_positions,
@@ -134,26 +136,30 @@ def test_prediction_is_small_for_the_lambertian_and_shows_the_theta_d_gap_for_pl
 
 
 def test_greedy_first_pick_lowers_the_design_criterion_and_the_predicted_error(default_check):
-    planned, ev = default_check
-    normals = planned[0].frame.normals
+    _, ev = default_check
+    # the default bench's 24 LEDs alone (no environment frames: cheaper rows for the fine basis)
+    planned = _plan_of(load_config(None).lightstage.led_positions, pixels=200)
+    normals, bracket = planned[0].frame.normals, planned[0].exposures_s
     cands = [
-        led_candidate(p, planned[0].exposures_s, normals, 1.0, 0.09)
-        for p in dome_candidates(1.0, load_config(None).lightstage.led_positions)
+        arc_candidate(el, (120.0, 150.0, 180.0, 210.0, 240.0), 1.0, bracket, normals, 1.0, 0.09)
+        for el in (0.0, 60.0)
     ]
+    cands.append(led_candidate(np.array([0.0, 0.0, 1.0]), bracket, normals, 1.0, 0.09))
     basis = design_basis()
     R = novel_render_rows(ev, basis)
+    R = R / np.sqrt(np.mean(R**2))
     G = information(planned, basis, ev.sensor, ev.cache)
-    base = design_criterion(G, R)
     scores = [
         design_criterion(G + information(c.frames, basis, ev.sensor, ev.cache), R) for c in cands
     ]
-    from capture.plancheck import suggest
-
-    first = suggest(planned, cands, ev, top=1, verify=1, materials=["plastic r=0.1"])[0]
-    assert first.candidate is cands[int(np.argmin(scores))]
-    assert first.criterion_ratio == pytest.approx(min(scores) / base) and first.criterion_ratio < 1
+    # the LED at the camera adds no new theta_d: it is the worst by the criterion, not screened
+    assert int(np.argmax(scores)) == 2
+    picks = suggest(planned, cands, ev, top=2, screen=2, materials=["plastic r=0.1"])
+    assert {id(p.candidate) for p in picks} == {id(cands[0]), id(cands[1])}
+    assert all(p.criterion_ratio < 1 for p in picks)
+    assert picks[0].prediction.mean() <= picks[1].prediction.mean()  # best predicted first
     before = ev.predict(planned, materials=["plastic r=0.1"]).errors["plastic r=0.1"]["overcast"]
-    assert first.prediction.errors["plastic r=0.1"]["overcast"] < before
+    assert picks[0].prediction.errors["plastic r=0.1"]["overcast"] < before
 
 
 def test_plan_check_cli_text_and_json(tmp_path, capsys):
@@ -193,3 +199,23 @@ def test_dry_run_prints_the_prediction(tmp_path, capsys):
     assert "all limits checked: ok" in out
     assert "predicted novel-lighting error (relative RMSE, unscaled)" in out
     assert "WARNING: theta_d gap" in out
+
+
+def test_report_section_shows_the_plan_coverage_beside_the_measured_errors(tmp_path):
+    from rig.report.plan_section import plan_section
+
+    doc = {"plan_toml": load_plan(None).source, "config_toml": ""}
+    (tmp_path / "session.json").write_text(json.dumps(doc))
+    numbers = {"novel.sunset.rel_rmse_vs_truth": 0.0123}
+    sec = plan_section(tmp_path, numbers)  # the default plan: shares dry-run's cached check
+    table = dict(sec.table)
+    assert sec.status == "warn" and "theta_d gap" in sec.text
+    assert table["measured: this fit under sunset (vs the true material)"] == "1.2%"
+    assert (
+        f"{numbers['plan.predicted.plastic r=0.1.overcast']:.1%}"
+        == table["predicted: plastic r=0.1 under overcast"]
+    )
+    assert 45 < numbers["plan.theta_d_max_deg"] < 50
+    assert sec.figures[0].png.startswith(b"\x89PNG")
+    (tmp_path / "session.json").write_text("{}")
+    assert plan_section(tmp_path, {}).status == "missing"

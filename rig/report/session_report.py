@@ -317,6 +317,10 @@ def fit_sections(
 
     progress("novel lighting")
     sections.append(novel_lighting_section(root, brdf, numbers))
+    progress("plan coverage")
+    from rig.report.plan_section import plan_section
+
+    sections.append(plan_section(root, numbers))
     progress("principled fit")
     from rig.report.principled_section import principled_section
 
