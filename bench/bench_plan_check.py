@@ -41,7 +41,7 @@ from capture.plancheck import (
     plan_frames,
     sphere_pixels,
 )
-from rig.config import load_config
+from rig.config import load_config, ring_positions
 from sim.environments import make_environment
 
 ENV = {
@@ -77,10 +77,21 @@ def dome_positions() -> np.ndarray:
 
 def plans(bench_leds: np.ndarray) -> dict:
     """name -> (plan, LED positions)."""
-    arc = np.array(
-        [[np.sin(np.radians(a)), 0.0, np.cos(np.radians(a))] for a in (120, 150, 180, 210, 240)]
-    )
-    plus = np.concatenate([bench_leds, arc])
+
+    def arc(elevation_deg):
+        return np.concatenate(
+            [ring_positions(elevation_deg, 1, a, a, 1.0) for a in (120, 150, 180, 210, 240)]
+        )
+
+    def with_arc(elevation_deg):
+        blocks = (
+            _ring(range(24), "lights"),
+            {**_ring(range(24), "turned"), **TURNED_AT},
+            ENV,
+            _ring(range(24, 29), "extra"),
+        )
+        return _plan(*blocks), np.concatenate([bench_leds, arc(elevation_deg)])
+
     return {
         "default (24 LEDs x 2 angles + env)": (_plan(LEDS, TURNED, ENV), bench_leds),
         "one angle (24 LEDs + env)": (_plan(LEDS, {**ENV, "angles_deg": [0.0]}), bench_leds),
@@ -90,15 +101,8 @@ def plans(bench_leds: np.ndarray) -> dict:
         "ring 15 deg + env": (_plan(_ring(range(0, 8)), ENV), bench_leds),
         "12 LEDs (every other) + env": (_plan(_ring(range(0, 24, 2)), ENV), bench_leds),
         "96-LED dome": (_plan(LEDS), dome_positions()),
-        "default + suggested arc (el 0, az 120-240)": (
-            _plan(
-                _ring(range(24), "lights"),
-                {**_ring(range(24), "turned"), **TURNED_AT},
-                ENV,
-                _ring(range(24, 29), "extra"),
-            ),
-            plus,
-        ),
+        "default + top suggestion (5 LEDs, el -30, az 120-240)": with_arc(-30.0),
+        "default + 5 LEDs at el 0, az 120-240": with_arc(0.0),
     }
 
 
@@ -114,6 +118,17 @@ def main(argv=None) -> int:
     ap.add_argument("--materials", default=",".join(REFERENCE_MATERIALS))
     ap.add_argument("--plans", default="", help="comma-separated plan-name prefixes (default all)")
     ap.add_argument("--skip-cli", action="store_true", help="do not time `rig plan check`")
+    ap.add_argument(
+        "--solver",
+        default="sparsa",
+        choices=("sparsa", "auto", "ridge"),
+        help="the prediction's solver (capture.plancheck.Evaluator)",
+    )
+    ap.add_argument(
+        "--predict-only",
+        action="store_true",
+        help="print the predictions only (measured columns: -)",
+    )
     args = ap.parse_args(argv)
     mats = [m.strip() for m in args.materials.split(",") if m.strip()]
     novel = {n: make_environment(n, 16) for n in PREDICTION_ENVIRONMENTS}
@@ -125,7 +140,7 @@ def main(argv=None) -> int:
         if not args.plans or any(k.startswith(p.strip()) for p in args.plans.split(","))
     }
     full = sphere_pixels(args.size, None)
-    predictor = Evaluator(novel, materials=mats, pixels_fitted=len(full))
+    predictor = Evaluator(novel, materials=mats, pixels_fitted=len(full), solver=args.solver)
     measurer = Evaluator(novel, materials=mats, solver="auto", seed=1, eval_pixels=400)
     rows = []
     print(f"# {machine()}", flush=True)
@@ -135,17 +150,21 @@ def main(argv=None) -> int:
         pred = predictor.predict(planned)
         tp = time.perf_counter() - t
         t = time.perf_counter()
-        meas = measurer.predict(plan_frames(plan, leds, normals=full, environment=sunny))
+        meas = None
+        if not args.predict_only:
+            meas = measurer.predict(plan_frames(plan, leds, normals=full, environment=sunny))
         tm = time.perf_counter() - t
         for m in mats:
-            p, q = pred.errors[m], meas.errors[m]
+            p = pred.errors[m]
+            q = meas.errors[m] if meas else {e: float("nan") for e in novel}
             rows.append((name, m, p, q))
+            cells = " | ".join(f"{p[e]:.2%} / {q[e]:.2%}" for e in novel)
             print(
-                f"| {name} | {m} | "
-                + " | ".join(f"{p[e]:.1%} / {q[e]:.1%}" for e in novel)
-                + f" | {pred.basis['name']} | {tp:.1f} / {tm:.1f} |",
+                f"| {name} | {m} | {cells} | {pred.basis['name']} | {tp:.1f} / {tm:.1f} |",
                 flush=True,
             )
+    if args.predict_only:
+        return 0
     P = np.array([r[2][e] for r in rows for e in novel])
     M = np.array([r[3][e] for r in rows for e in novel])
     ratio = np.maximum(P / M, M / P)
