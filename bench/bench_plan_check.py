@@ -11,7 +11,7 @@ environment, an orthographic sphere):
 * measured: the real multi-frame fit (`reconstruct.multiframe.fit_frames`, SpaRSA, lambda
   'auto', the auto basis) on frames rendered on every pixel of a ``--size`` sphere with the
   sensor noise model (another seed), rendered under the same novel environments and compared
-  with the truth at other pixels (relative RMSE, unscaled).
+  with the truth on every pixel of a 48 x 48 sphere (relative RMSE, unscaled).
 
 Prints a table per plan x material (studio / overcast), Spearman's rank correlation of
 predicted vs measured over all cells, the largest predicted / measured ratio, and the wall time
@@ -141,7 +141,7 @@ def main(argv=None) -> int:
     }
     full = sphere_pixels(args.size, None)
     predictor = Evaluator(novel, materials=mats, pixels_fitted=len(full), solver=args.solver)
-    measurer = Evaluator(novel, materials=mats, solver="auto", seed=1, eval_pixels=400)
+    measurer = Evaluator(novel, materials=mats, solver="auto", seed=1)
     rows = []
     print(f"# {machine()}", flush=True)
     for name, (plan, leds) in chosen.items():

@@ -484,7 +484,7 @@ class Evaluator:
     novel: Mapping[str, Environment]
     materials: Sequence[str] = tuple(REFERENCE_MATERIALS)
     sensor: Sensor = field(default_factory=Sensor)
-    eval_pixels: int = 300
+    eval_pixels: int | None = None
     noise: bool = True
     seed: int = 0
     solver: str = "sparsa"
@@ -509,6 +509,8 @@ class Evaluator:
             m: make_brdf(REFERENCE_MATERIALS[m][0], **REFERENCE_MATERIALS[m][1])
             for m in self.materials
         }
+        # every pixel of a 48 x 48 sphere (1,810): a random few hundred made the error of the fine
+        # theta_d basis swing 2x with the sample (its rim pixels dominate)
         self.eval_normals = sphere_pixels(48, self.eval_pixels, self.seed + 1)
         self.truth = {
             (m, e): render(b, self.eval_normals, env)
