@@ -11,7 +11,7 @@ environment, an orthographic sphere):
 * measured: the real multi-frame fit (`reconstruct.multiframe.fit_frames`, SpaRSA, lambda
   'auto', the auto basis) on frames rendered on every pixel of a ``--size`` sphere with the
   sensor noise model (another seed), rendered under the same novel environments and compared
-  with the truth on every pixel of a 48 x 48 sphere (relative RMSE, unscaled).
+  with the truth on every pixel of a 32 x 32 sphere (relative RMSE, unscaled).
 
 Prints a table per plan x material (studio / overcast), Spearman's rank correlation of
 predicted vs measured over all cells, the largest predicted / measured ratio, and the wall time

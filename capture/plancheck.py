@@ -12,16 +12,18 @@ where, lit from where) gives the system matrix of every frame it will capture. F
   the light each pair delivers, and how far theta_d reaches;
 * `coefficient_variance`: the posterior variance of each basis coefficient of the regularised
   (ridge-prior) system with the sensor noise model, relative to its prior: ~1 = unobserved;
-* `predict_errors`: for reference materials (`REFERENCE_MATERIALS`), the frames are rendered by
-  the true BRDF through the plan's own geometry, given the sensor's noise (one seeded draw at the
-  plan's exposures), fitted with the real fit (`fit_frames`, the same basis rule and lambda rule),
-  and the fit is rendered under novel environments and compared with the truth, unscaled
-  (`reconstruct.metrics.rel_rmse`). This captures the bias of what the plan leaves unobserved
-  (filled in by the basis and the prior) as well as noise;
-* `suggest`: a greedy experimental-design step over candidate LED positions, turntable angles and
-  environment frames: each step takes the candidate that most reduces the predicted variance of
-  the novel-lighting renders (Bayesian A-optimality on the fine theta_d basis, a cheap screen),
-  then the picks are checked by `predict_errors` (the predicted gain).
+* `Evaluator.predict`: for reference materials (`REFERENCE_MATERIALS`), the frames are rendered
+  by the true BRDF through the plan's own geometry, given the sensor's noise (one seeded draw at
+  the plan's exposures, weighted by its inverse variance), fitted with the real fit
+  (`fit_frames`: the same basis rule and solver, at the lambda its held-out rule picks on the
+  default plan, `PREDICTION_LAMBDA`, or with the rule itself, ``solver='auto'``), rendered under
+  novel environments and compared with the truth, unscaled. This captures the bias of what the
+  plan leaves unobserved (filled in by the basis and the prior) as well as noise;
+* `suggest`: one greedy experimental-design step over candidate LED positions, arcs of LEDs,
+  turntable angles and environment frames: the candidates are screened by how much each reduces
+  the predicted variance of the novel-lighting renders (Bayesian A-optimality on the fine theta_d
+  basis, `design_basis`, with the sensor noise model: cheap), and the best few are checked by
+  `Evaluator.predict` (the predicted gain) and ranked by it.
 
 Pure numpy (no files, no printing); `rig.commands.plan` is the CLI at the edge. Novel-lighting
 error is relative RMSE over sphere pixels and channels, ||pred - truth|| / ||truth||.
@@ -484,6 +486,7 @@ class Evaluator:
     novel: Mapping[str, Environment]
     materials: Sequence[str] = tuple(REFERENCE_MATERIALS)
     sensor: Sensor = field(default_factory=Sensor)
+    eval_size: int = 32
     eval_pixels: int | None = None
     noise: bool = True
     seed: int = 0
@@ -509,9 +512,9 @@ class Evaluator:
             m: make_brdf(REFERENCE_MATERIALS[m][0], **REFERENCE_MATERIALS[m][1])
             for m in self.materials
         }
-        # every pixel of a 48 x 48 sphere (1,810): a random few hundred made the error of the fine
-        # theta_d basis swing 2x with the sample (its rim pixels dominate)
-        self.eval_normals = sphere_pixels(48, self.eval_pixels, self.seed + 1)
+        # every pixel of an eval_size sphere (32: 812): a random few hundred of a finer one made
+        # the error of the fine theta_d basis swing 2x with the sample (its rim pixels dominate)
+        self.eval_normals = sphere_pixels(self.eval_size, self.eval_pixels, self.seed + 1)
         self.truth = {
             (m, e): render(b, self.eval_normals, env)
             for m, b in self.brdfs.items()
@@ -866,14 +869,6 @@ class PlanCheck:
         return "\n".join(lines)
 
 
-def unobserved_theta_d(basis, variance: np.ndarray) -> list[int]:
-    """The theta_d indices b of a halfdiff-family basis most of whose coefficients (over theta_h
-    and phi_d) have a relative posterior variance above `UNOBSERVED_VARIANCE`."""
-    v = np.asarray(variance)[1:].reshape(basis.n_theta_h, basis.n_theta_d, basis.n_phi_d)
-    share = np.mean(v > UNOBSERVED_VARIANCE, axis=(0, 2))
-    return [int(b) for b in np.flatnonzero(share > 0.5)]
-
-
 def check_plan_frames(
     planned: Sequence[PlannedFrame],
     evaluator: Evaluator,
@@ -975,5 +970,4 @@ __all__ = [
     "sphere_pixels",
     "subsample",
     "suggest",
-    "unobserved_theta_d",
 ]

@@ -176,16 +176,29 @@ def test_plan_check_cli_text_and_json(tmp_path, capsys):
         "0",
         "--novel",
         "overcast",
+        "--materials",
+        "lambert,plastic r=0.1",
     ]
     assert main(args) == 0
     out = capsys.readouterr().out
     assert out.startswith("plan 'plan': 24 frames a fit uses (40 sampled pixels each)")
-    assert "WARNING: theta_d gap" in out and "plastic r=0.1" in out
+    assert "WARNING: theta_d gap" in out and "plastic r=0.1" in out and "metal" not in out
     assert main([*args, "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["frames"] == 24 and doc["pixels_per_frame"] == 40
-    assert set(doc["predicted_novel_error"]["metal r=0.35"]) == {"overcast"}
+    assert set(doc["predicted_novel_error"]) == {"lambert", "plastic r=0.1"}
+    assert set(doc["predicted_novel_error"]["plastic r=0.1"]) == {"overcast"}
     assert doc["coverage"]["theta_d_max_deg"] < 60 and doc["suggestions"] == []
+    # an expected normal map instead of the sphere, turned with the turntable: at 90 deg only
+    # the part of it still facing the camera is seen
+    from capture.exr import write_exr
+    from reconstruct.render import render_sphere_normals
+
+    write_exr(tmp_path / "n.exr", render_sphere_normals(16).astype(np.float32))
+    plan.write_text('[[block]]\nname = "l"\nlights = ["led:3"]\nangles_deg = [0, 90]\n')
+    assert main([*args, "--normals", str(tmp_path / "n.exr"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["frames"] == 2 and doc["pixels_per_frame"] == 40
     # bad input: one clear line naming what is wrong
     plan.write_text('[[block]]\nname = "dark"\nlights = ["off"]\n')
     assert main(["plan", "check", "--plan", str(plan)]) == 1

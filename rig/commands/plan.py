@@ -15,7 +15,7 @@ import json
 
 import numpy as np
 
-from rig.errors import ConfigError
+from rig.errors import ConfigError, InputError
 
 #: the environment of ``environment`` groups: the simulated scene's (sim/defaults/scene.toml)
 DEFAULT_ENVIRONMENT = "sunny"
@@ -80,6 +80,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="fit of the prediction: sparsa (the real fit at a fixed lambda, "
         "default), auto (with its held-out lambda rule: slow), ridge (fast, rough)",
     )
+    q.add_argument(
+        "--materials",
+        default=None,
+        help="comma-separated reference materials (default: all of "
+        "capture.plancheck.REFERENCE_MATERIALS)",
+    )
     q.add_argument("--json", action="store_true", help="print the check as JSON")
     q.set_defaults(func=cmd_plan_check)
 
@@ -128,6 +134,7 @@ def run_check(
     suggestions: int = 3,
     solver: str = "sparsa",
     normal_map: bool = False,
+    materials=None,
 ):
     """`capture.plancheck.check_plan_frames` of a plan on a bench (the CLI's defaults)."""
     from capture.plancheck import (
@@ -159,7 +166,13 @@ def run_check(
         led_irradiance=LED_IRRADIANCE,
         object_radius_m=OBJECT_RADIUS_M,
     )
-    ev = Evaluator({k: _environment(k) for k in names}, solver=solver, pixels_fitted=FITTED_PIXELS)
+    chosen_materials = {"materials": materials} if materials else {}
+    ev = Evaluator(
+        {k: _environment(k) for k in names},
+        solver=solver,
+        pixels_fitted=FITTED_PIXELS,
+        **chosen_materials,
+    )
     leds = [p for p in planned if p.frame.kind == "leds"]
     bracket = leds[0].exposures_s if leds else planned[0].exposures_s
     pos = config.lightstage.led_positions
@@ -208,14 +221,17 @@ def _angle_candidates(plan, config, normals, env):
                     ],
                 }
             )
-            frames = plan_frames(
-                extra,
-                config.lightstage.led_positions,
-                normals=normals,
-                environment=env,
-                led_irradiance=LED_IRRADIANCE,
-                object_radius_m=OBJECT_RADIUS_M,
-            )
+            try:
+                frames = plan_frames(
+                    extra,
+                    config.lightstage.led_positions,
+                    normals=normals,
+                    environment=env,
+                    led_irradiance=LED_IRRADIANCE,
+                    object_radius_m=OBJECT_RADIUS_M,
+                )
+            except InputError:  # the normal map's pixels all face away at this angle
+                continue
             what = "every LED" if kind == "angle" else "the environment"
             out.append(
                 Candidate(
@@ -264,6 +280,9 @@ def cmd_plan_check(args: argparse.Namespace) -> int:
         suggestions=args.suggestions,
         solver=args.solver,
         normal_map=args.normals is not None,
+        materials=[m.strip() for m in args.materials.split(",") if m.strip()]
+        if args.materials
+        else None,
     )
     if args.json:
         print(json.dumps(check.to_dict(), indent=1))
