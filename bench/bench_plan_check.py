@@ -78,19 +78,17 @@ def dome_positions() -> np.ndarray:
 def plans(bench_leds: np.ndarray) -> dict:
     """name -> (plan, LED positions)."""
 
-    def arc(elevation_deg):
-        return np.concatenate(
-            [ring_positions(elevation_deg, 1, a, a, 1.0) for a in (120, 150, 180, 210, 240)]
-        )
+    def arc(elevation_deg, azimuths=(120, 150, 180, 210, 240)):
+        return np.concatenate([ring_positions(elevation_deg, 1, a, a, 1.0) for a in azimuths])
 
-    def with_arc(elevation_deg):
+    def with_arc(elevation_deg, azimuths=(120, 150, 180, 210, 240)):
         blocks = (
             _ring(range(24), "lights"),
             {**_ring(range(24), "turned"), **TURNED_AT},
             ENV,
-            _ring(range(24, 29), "extra"),
+            _ring(range(24, 24 + len(azimuths)), "extra"),
         )
-        return _plan(*blocks), np.concatenate([bench_leds, arc(elevation_deg)])
+        return _plan(*blocks), np.concatenate([bench_leds, arc(elevation_deg, azimuths)])
 
     return {
         "default (24 LEDs x 2 angles + env)": (_plan(LEDS, TURNED, ENV), bench_leds),
@@ -101,7 +99,11 @@ def plans(bench_leds: np.ndarray) -> dict:
         "ring 15 deg + env": (_plan(_ring(range(0, 8)), ENV), bench_leds),
         "12 LEDs (every other) + env": (_plan(_ring(range(0, 24, 2)), ENV), bench_leds),
         "96-LED dome": (_plan(LEDS), dome_positions()),
-        "default + top suggestion (5 LEDs, el -30, az 120-240)": with_arc(-30.0),
+        "default + 5 LEDs at el 30, az 120-240 (the top suggestion)": with_arc(30.0),
+        "default + 5 LEDs at el -30, az 120-240 (mirror image of the top suggestion)": with_arc(
+            -30.0
+        ),
+        "default + ring of 12 LEDs at el 0": with_arc(0.0, range(0, 360, 30)),
         "default + 5 LEDs at el 0, az 120-240": with_arc(0.0),
     }
 

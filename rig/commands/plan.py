@@ -33,6 +33,9 @@ QUICK_PIXELS = 300
 #: candidate arcs of extra LEDs behind the object (one frame each): elevations x azimuths (deg)
 ARC_ELEVATIONS_DEG = (-30.0, 0.0, 30.0, 60.0)  # (single LEDs on the dome are candidates too)
 ARC_AZIMUTHS_DEG = (120.0, 150.0, 180.0, 210.0, 240.0)
+#: candidate full rings of 12 LEDs (every 30 deg of azimuth) at these elevations (deg)
+RING_ELEVATIONS_DEG = (0.0, -30.0)
+RING_AZIMUTHS_DEG = tuple(float(a) for a in range(0, 360, 30))
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -186,6 +189,12 @@ def run_check(
         cands += [
             arc_candidate(el, ARC_AZIMUTHS_DEG, radius, bracket, n, LED_IRRADIANCE, OBJECT_RADIUS_M)
             for el in ARC_ELEVATIONS_DEG
+        ]
+        cands += [
+            arc_candidate(
+                el, RING_AZIMUTHS_DEG, radius, bracket, n, LED_IRRADIANCE, OBJECT_RADIUS_M
+            )
+            for el in RING_ELEVATIONS_DEG
         ]
     if normal_map and suggestions > 0:
         cands += _angle_candidates(plan, config, normals, env)
