@@ -395,7 +395,9 @@ class Prediction:
 
 FOLDS = 4
 """Cross-validation folds of the ridge lambda rule (those of `fit_frames`' ``lam='auto'``)."""
-SOLVERS = ("sparsa", "auto", "ridge")
+SOLVERS = ("sparsa", "frames", "auto", "ridge")
+PREDICTION_TOL = 1e-4
+"""Relative duality gap the ``sparsa`` prediction's fits are solved to (`Evaluator.gram_fit`)."""
 PREDICTION_LAMBDA = "3e-6max"
 """lambda of the ``sparsa`` prediction: the fraction of lambda_max the held-out rule of
 `fit_frames` picks on the default plan (3e-6); the novel error of its fits moves by < 0.2
@@ -477,8 +479,10 @@ def ridge_fit(
 class Evaluator:
     """The prediction's fixed parts: the sphere pixels it is judged on and the true renders
     there under every novel environment, the row cache and the sensor (reused for every plan
-    and candidate it evaluates). ``solver``: ``sparsa`` (default: `fit_frames` itself, the real
-    fit's basis rule, noise weights, SpaRSA and non-negativity refit, at `PREDICTION_LAMBDA`),
+    and candidate it evaluates). ``solver``: ``sparsa`` (default: the real fit's lasso, basis
+    rule, noise weights and non-negativity refit at `PREDICTION_LAMBDA`, in Gram form and
+    converged: `gram_fit`), ``frames`` (`fit_frames` itself at `PREDICTION_LAMBDA`: stacked
+    rows, SpaRSA capped at ``max_iter``; the same optimum, but it stops at gaps of 0.3-0.9),
     ``auto`` (the same with the held-out lambda rule, ``lam='auto'``: ~40x slower) or ``ridge``
     (the same system, weights, held-out rule and refit with an L2 prior: milliseconds, but it
     over-predicts sharp lobes 2-3x)."""
@@ -522,6 +526,9 @@ class Evaluator:
         }
         self._renders: dict[tuple, np.ndarray] = {}
         self._samples: dict[tuple, np.ndarray] = {}
+        self._warm: dict[tuple, np.ndarray] = {}
+        self._grams: dict[tuple, tuple] = {}
+        self.gaps: dict[str, np.ndarray] = {}
 
     def observed(self, m: str, p: PlannedFrame) -> np.ndarray:
         key = (m, id(p.frame))
@@ -533,36 +540,46 @@ class Evaluator:
             )
         return self._renders[key][1]
 
-    def frames(self, m: str, planned: Sequence[PlannedFrame]) -> list[Frame]:
+    def frames(self, m: str, planned: Sequence[PlannedFrame], draw: int = 0) -> list[Frame]:
         """The frames of material ``m``: rendered, with the sensor's noise (seeded per frame
         name) and its inverse-variance weights (normalised to a mean of 1 over the frames).
         With ``pixels_fitted`` (the pixels a frame the real fit uses, e.g. 2000 for `rig
         reconstruct --session`), the noise of a frame's P sampled pixels is scaled by
-        sqrt(P / pixels_fitted): they carry the information of the pixels the fit will see."""
+        sqrt(P / pixels_fitted): they carry the information of the pixels the fit will see.
+        ``draw`` > 0: another noise draw (its own seed)."""
         out = []
         for p in planned:
-            b = self.observed(m, p)
-            w = frame_weights(p.frame, b, p.exposures_s, self.sensor)
-            if self.pixels_fitted:
-                w = w * (self.pixels_fitted / p.frame.n_pixels)
-            if self.noise:
-                rng = np.random.default_rng([self.seed, *p.frame.name.encode()])
-                b = b + rng.normal(size=b.shape) / np.sqrt(w)[:, None]
+            b, w = self.noisy(m, p, draw)
             out.append(replace(p.frame, pixels=b, weight=w))
         mean = float(np.mean(np.concatenate([np.atleast_1d(f.weight) for f in out])))
         return [replace(f, weight=f.weight / mean) for f in out]
+
+    def noisy(self, m: str, p: PlannedFrame, draw: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """(pixels (P, C), raw weights (P,)) of frame ``p`` of material ``m`` (see `frames`)."""
+        b = self.observed(m, p)
+        w = frame_weights(p.frame, b, p.exposures_s, self.sensor)
+        if self.pixels_fitted:
+            w = w * (self.pixels_fitted / p.frame.n_pixels)
+        if self.noise:
+            extra = [256 + draw] if draw else []  # name bytes are < 256: no clash
+            rng = np.random.default_rng([self.seed, *p.frame.name.encode(), *extra])
+            b = b + rng.normal(size=b.shape) / np.sqrt(w)[:, None]
+        return b, w
 
     def rows(self, basis, fr: Frame) -> np.ndarray:
         kw = {"points": fr.points} if fr.points is not None else {}
         return self.cache(basis, fr.normals, fr.views, fr.lighting, dtype=np.float64, **kw)
 
-    def fit(self, m: str, planned: Sequence[PlannedFrame], basis) -> np.ndarray:
-        """Coefficients (C, J) of material ``m`` fitted on the plan's frames by the solver."""
+    def fit(self, m: str, planned: Sequence[PlannedFrame], basis, draw: int = 0) -> np.ndarray:
+        """Coefficients (C, J) of material ``m`` fitted on the plan's frames (noise ``draw``) by
+        the solver."""
         from reconstruct.multiframe import DEFAULT_LAMBDA_GRID, fold_rule
 
-        frames = self.frames(m, planned)
+        if self.solver == "sparsa":
+            return self.gram_fit(m, planned, basis, draw)
+        frames = self.frames(m, planned, draw)
         if self.solver != "ridge":
-            lam = PREDICTION_LAMBDA if self.solver == "sparsa" else "auto"
+            lam = PREDICTION_LAMBDA if self.solver == "frames" else "auto"
             return fit_frames(
                 frames, basis, lam=lam, tol=1e-4, max_iter=self.max_iter, assemble=self.cache
             ).coefficients
@@ -581,6 +598,58 @@ class Evaluator:
                 labels.append(k)
         return ridge_fit(parts, labels, self.samples(basis), DEFAULT_LAMBDA_GRID)
 
+    def normal_equations(self, m: str, p: PlannedFrame, basis, draw: int = 0) -> tuple:
+        """(A^T W A (C, J, J), A^T W b (C, J), b^T W b (C,), sum of W) of frame ``p`` of material
+        ``m`` (noise ``draw``) with its raw weights (`frames` before the normalisation), cached:
+        A^T W A per material and frame, the rest per draw too (candidates and draws share them)."""
+        key = (m, id(p.frame), basis.name, tuple(sorted(basis.params.items())))
+        b, w = self.noisy(m, p, draw)
+        A = self.rows(basis, p.frame)
+        if key not in self._grams:  # the value holds the frame, so its id stays its own
+            G, g, btb = channel_normal_equations(A, b, w)
+            self._grams[key] = (p.frame, G)
+        else:
+            g = np.einsum("cpj,p,pc->cj", A, w, b)
+            btb = np.einsum("p,pc->c", w, b * b)
+        return self._grams[key][1], g, btb, float(w.sum())
+
+    def gram_fit(self, m: str, planned: Sequence[PlannedFrame], basis, draw: int = 0):
+        """Coefficients (C, J): `fit_frames`' lasso at `PREDICTION_LAMBDA` with its penalty
+        weights and non-negativity refit, on the normal equations of the frames (noise
+        ``draw``) summed from the cached rows (`normal_equations`, with the weights normalised
+        to a mean of 1 as `frames` does) and solved to a relative duality gap of
+        `PREDICTION_TOL` (`reconstruct.gram_lasso.lasso_gram`), warm-started at the last fit
+        of ``m`` on this basis (the plan before a candidate, the draw before). The gaps reached
+        are kept in ``gaps`` (material -> (C,), the last refit of each channel)."""
+        from reconstruct.gram_lasso import lasso_gram
+        from reconstruct.multiframe.fit import _penalty
+        from reconstruct.nonnegative import nonnegative_refit
+        from reconstruct.sparsa import Gram, parse_lambda
+
+        parts = [self.normal_equations(m, p, basis, draw) for p in planned]
+        n_rows = sum(p.frame.n_pixels for p in planned)
+        mean = sum(q[3] for q in parts) / n_rows
+        G, g, btb = (sum(q[i] for q in parts) / mean for i in range(3))
+        frac = parse_lambda(PREDICTION_LAMBDA)[1]
+        weights = _penalty(basis)
+        key = (m, basis.name, tuple(sorted(basis.params.items())))
+        warm = self._warm.get(key)
+        X, gaps = np.zeros(g.shape), np.zeros(g.shape[0])
+        for c in range(g.shape[0]):
+            gram = Gram(G[c], g[c], float(btb[c]), n_rows)
+            last = {}
+
+            def solve(gr, x0, last=last):
+                last["r"] = lasso_gram(gr, weights, frac, x0, tol=PREDICTION_TOL)
+                return last["r"].x
+
+            x = solve(gram, None if warm is None else warm[c])
+            X[c], _ = nonnegative_refit(gram, x, self.samples(basis), solve)
+            gaps[c] = last["r"].final_gap
+        self._warm[key] = X
+        self.gaps[m] = gaps
+        return X
+
     def samples(self, basis) -> np.ndarray:
         """`reconstruct.nonnegative.basis_samples` of ``basis``, computed once per basis."""
         from reconstruct.nonnegative import basis_samples
@@ -595,19 +664,27 @@ class Evaluator:
         planned: Sequence[PlannedFrame],
         basis: Any = "auto",
         materials: Sequence[str] | None = None,
+        draws: int = 1,
     ) -> Prediction:
         """Fit every reference material (or ``materials``) on the plan's frames and render it
-        under the novel environments (see the module doc)."""
+        under the novel environments (see the module doc); with ``draws`` > 1 (and noise), the
+        error is the mean over that many noise draws (one draw moved a suggestion's predicted
+        error 2x: docs/benchmarks.md, issue 13)."""
+        if draws < 1:
+            raise ConfigError(f"plan check: draws={draws} must be >= 1 (noise draws to average)")
         chosen = frames_basis(frames_of(planned)) if basis == "auto" else basis
         errors: dict = {}
         for m in materials or self.materials:
-            X = self.fit(m, planned, chosen)
-            errors[m] = {}
-            for e, env in self.novel.items():
-                A = self.cache(chosen, self.eval_normals, None, env, dtype=np.float64)
-                pred = np.einsum("cpj,cj->pc", A, X)
-                truth = self.truth[(m, e)]
-                errors[m][e] = float(np.linalg.norm(pred - truth) / np.linalg.norm(truth))
+            errors[m] = dict.fromkeys(self.novel, 0.0)
+            n = draws if self.noise else 1
+            for draw in range(n):
+                X = self.fit(m, planned, chosen, draw)
+                for e, env in self.novel.items():
+                    A = self.cache(chosen, self.eval_normals, None, env, dtype=np.float64)
+                    pred = np.einsum("cpj,cj->pc", A, X)
+                    truth = self.truth[(m, e)]
+                    err = float(np.linalg.norm(pred - truth) / np.linalg.norm(truth))
+                    errors[m][e] += err / n
         return Prediction(errors, {"name": chosen.name, **chosen.params})
 
 
@@ -727,6 +804,10 @@ def design_criterion(G: np.ndarray, R: np.ndarray, prior_variance: float = 1.0) 
     return float(np.sum(R.T * cho_solve(factor, R.T)) / R.shape[0])
 
 
+SUGGESTION_DRAWS = 4
+"""Noise draws the predicted error of a suggestion is averaged over (`suggest`)."""
+
+
 def suggest(
     planned: Sequence[PlannedFrame],
     candidates: Sequence[Candidate],
@@ -735,12 +816,14 @@ def suggest(
     top: int = 3,
     screen: int = 2,
     materials: Sequence[str] | None = None,
+    draws: int = SUGGESTION_DRAWS,
 ) -> list[Suggestion]:
     """One greedy experimental-design step. The candidates are screened by `design_criterion`
     after adding each to the plan (the predicted variance of the novel renders on
     `design_basis`, with the sensor noise model: cheap); the ``screen`` best are then predicted
     (`Evaluator.predict` of the plan with the candidate, for ``materials``, default all) and
-    the ``top`` of those with the lowest mean predicted error are returned, best first."""
+    the ``top`` of those with the lowest mean predicted error (over ``draws`` noise draws) are
+    returned, best first."""
     basis = design_basis()
     R = novel_render_rows(evaluator, basis)
     R = R / np.sqrt(np.mean(R**2))
@@ -753,7 +836,7 @@ def suggest(
     out = []
     for k in np.argsort(scores)[: max(screen, 1)]:
         c = candidates[int(k)]
-        pred = evaluator.predict([*planned, *c.frames], materials=materials)
+        pred = evaluator.predict([*planned, *c.frames], materials=materials, draws=draws)
         out.append(Suggestion(c, scores[int(k)] / base if base > 0 else 1.0, pred))
     out.sort(key=lambda s: s.prediction.mean())
     return out[:top]
@@ -941,7 +1024,9 @@ __all__ = [
     "MISS_ERROR",
     "PREDICTION_ENVIRONMENTS",
     "PREDICTION_LAMBDA",
+    "PREDICTION_TOL",
     "REFERENCE_MATERIALS",
+    "SUGGESTION_DRAWS",
     "UNOBSERVED_VARIANCE",
     "WEAK_VARIANCE",
     "Candidate",
