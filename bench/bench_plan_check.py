@@ -120,6 +120,7 @@ def main(argv=None) -> int:
     ap.add_argument("--materials", default=",".join(REFERENCE_MATERIALS))
     ap.add_argument("--plans", default="", help="comma-separated plan-name prefixes (default all)")
     ap.add_argument("--skip-cli", action="store_true", help="do not time `rig plan check`")
+    ap.add_argument("--cli-only", action="store_true", help="only time `rig plan check`")
     ap.add_argument(
         "--solver",
         default="sparsa",
@@ -132,6 +133,8 @@ def main(argv=None) -> int:
         help="print the predictions only (measured columns: -)",
     )
     args = ap.parse_args(argv)
+    if args.cli_only:
+        return time_cli()
     mats = [m.strip() for m in args.materials.split(",") if m.strip()]
     novel = {n: make_environment(n, 16) for n in PREDICTION_ENVIRONMENTS}
     sunny = make_environment("sunny", 16)
@@ -179,14 +182,22 @@ def main(argv=None) -> int:
         f"# without the Lambertian (errors ~0.1%): Spearman {spearman(P[glossy], M[glossy]):.3f}, "
         f"within 2x {int(np.sum(ratio[glossy] <= 2))} of {int(glossy.sum())}"
     )
-    if not args.skip_cli:
-        from rig.cli import main as rig
+    return 0 if args.skip_cli else time_cli()
 
-        t = time.perf_counter()
-        rig(["plan", "check"])
-        print(
-            f"# `rig plan check` (default plan, in process): {time.perf_counter() - t:.1f} s wall"
-        )
+
+def time_cli() -> int:
+    """Wall and CPU time of `rig plan check` on the default plan (in process), with the load."""
+    import os
+
+    from rig.cli import main as rig
+
+    print(f"# {machine()}; load average before {os.getloadavg()[0]:.2f}", flush=True)
+    t, c = time.perf_counter(), time.process_time()
+    rig(["plan", "check"])
+    print(
+        f"# `rig plan check` (default plan, in process): {time.perf_counter() - t:.1f} s wall, "
+        f"{time.process_time() - c:.1f} s CPU; load average after {os.getloadavg()[0]:.2f}"
+    )
     return 0
 
 

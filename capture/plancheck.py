@@ -526,7 +526,8 @@ class Evaluator:
         }
         self._renders: dict[tuple, np.ndarray] = {}
         self._samples: dict[tuple, np.ndarray] = {}
-        self._warm: dict[tuple, np.ndarray] = {}
+        self._warm: dict[tuple, tuple] = {}
+        self.iterations = 0  # ADMM iterations of every `gram_fit` (diagnostic)
         self._grams: dict[tuple, tuple] = {}
         self.gaps: dict[str, np.ndarray] = {}
 
@@ -633,20 +634,21 @@ class Evaluator:
         frac = parse_lambda(PREDICTION_LAMBDA)[1]
         weights = _penalty(basis)
         key = (m, basis.name, tuple(sorted(basis.params.items())))
-        warm = self._warm.get(key)
+        warm = self._warm.setdefault(key, ({}, {}, {}))  # per channel: x and the ADMM dual
         X, gaps = np.zeros(g.shape), np.zeros(g.shape[0])
         for c in range(g.shape[0]):
             gram = Gram(G[c], g[c], float(btb[c]), n_rows)
             last = {}
 
-            def solve(gr, x0, last=last):
-                last["r"] = lasso_gram(gr, weights, frac, x0, tol=PREDICTION_TOL)
+            def solve(gr, x0, last=last, state=warm[c]):
+                last["r"] = lasso_gram(gr, weights, frac, x0, tol=PREDICTION_TOL, state=state)
+                self.iterations += state["iterations"]
                 return last["r"].x
 
-            x = solve(gram, None if warm is None else warm[c])
+            x = solve(gram, warm[c].get("x"))
             X[c], _ = nonnegative_refit(gram, x, self.samples(basis), solve)
+            warm[c]["x"] = X[c]
             gaps[c] = last["r"].final_gap
-        self._warm[key] = X
         self.gaps[m] = gaps
         return X
 

@@ -24,8 +24,9 @@ from reconstruct.sparsa import Gram, SparsaResult, sparsa
 RHO = 1e-4
 """Initial ADMM penalty on the unit-diagonal system (the best of 1e-2, 1e-4, 1e-6 on the
 default plan's fits)."""
-CHECK_EVERY = 10
-"""Iterations between gap checks and rho rebalancing."""
+CHECK_EVERY = 50
+"""Iterations between gap checks and rho rebalancing (50: 1.4-1.7x fewer seconds than 10 on
+the 385-coefficient fits of the default plan plus a ring)."""
 
 
 def gram_gap(gram: Gram, x: np.ndarray, lam_w: np.ndarray) -> tuple[float, float]:
@@ -43,9 +44,11 @@ def lasso_admm(
     *,
     tol: float = 1e-4,
     max_iter: int = 20000,
-) -> tuple[np.ndarray, float, int]:
+    dual0: np.ndarray | None = None,
+) -> tuple[np.ndarray, float, int, np.ndarray]:
     """ADMM for the lasso of ``gram`` with penalties lam_w (J,) (module doc), warm-started at x0
-    (J,). Returns (x, relative duality gap, iterations); stops once the gap <= tol."""
+    (J,) and the dual dual0 (J,) of an earlier call. Returns (x, relative duality gap,
+    iterations, dual); stops once the gap <= tol."""
     colnorm = np.sqrt(np.clip(np.diag(gram.ata), 0.0, None))
     scale = np.where(colnorm > 0, colnorm, 1.0)
     G = gram.ata / np.outer(scale, scale)
@@ -56,8 +59,8 @@ def lasso_admm(
     ev = np.clip(ev, 0.0, None)
     Vg = V.T @ g
     z = np.zeros_like(g) if x0 is None else np.asarray(x0, dtype=float) * scale
-    u = np.zeros_like(g)
     rho, gap, it = RHO, 1.0, 0
+    u = np.zeros_like(g) if dual0 is None else np.asarray(dual0, dtype=float) * scale / rho
     while it < max_iter:
         z_old = z
         x = V @ ((Vg + rho * (V.T @ (z - u))) / (ev + rho))
@@ -75,7 +78,7 @@ def lasso_admm(
             rho, u = 2.0 * rho, u / 2.0
         elif dual > 10.0 * primal:
             rho, u = rho / 2.0, 2.0 * u
-    return z / scale, float(gap), it
+    return z / scale, float(gap), it, rho * u / scale
 
 
 def lasso_gram(
@@ -86,14 +89,19 @@ def lasso_gram(
     *,
     tol: float = 1e-4,
     max_iter: int = 20000,
+    state: dict | None = None,
 ) -> SparsaResult:
     """`reconstruct.sparsa.sparsa` (Gram form, lam = lambda_fraction x lambda_max, L1 weights
     ``weights``) warm-started at the `lasso_admm` solution from x0: SpaRSA then stops at its
     first iterations with the gap <= tol, or continues from there (up to its 5000 iterations)
-    where ADMM did not reach it."""
+    where ADMM did not reach it. ``state``: a dict carried between calls on related systems
+    (the ADMM dual is warm-started from it and stored in it)."""
     w = np.asarray(weights, dtype=float)
     lam = lambda_fraction * float(np.max(np.abs(gram.atb) / w))
-    x, _, _ = lasso_admm(gram, lam * w, x0, tol=tol, max_iter=max_iter)
+    state = {} if state is None else state
+    x, _, state["iterations"], state["dual"] = lasso_admm(
+        gram, lam * w, x0, tol=tol, max_iter=max_iter, dual0=state.get("dual")
+    )
     return sparsa(gram=gram, lam=lam, weights=w, tol=tol, x0=x)
 
 
