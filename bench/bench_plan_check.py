@@ -18,6 +18,7 @@ predicted vs measured over all cells, the largest predicted / measured ratio, an
 of `rig plan check` on the default plan (the CLI, in process).
 
 Run: python bench/bench_plan_check.py [--size 40] [--materials ...] [--plans ...]
+     python bench/bench_plan_check.py --cli-only   (the time of `rig plan check` only)
 """
 
 from __future__ import annotations
@@ -124,7 +125,7 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--solver",
         default="sparsa",
-        choices=("sparsa", "auto", "ridge"),
+        choices=("sparsa", "frames", "auto", "ridge"),
         help="the prediction's solver (capture.plancheck.Evaluator)",
     )
     ap.add_argument(

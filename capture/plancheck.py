@@ -14,16 +14,18 @@ where, lit from where) gives the system matrix of every frame it will capture. F
   (ridge-prior) system with the sensor noise model, relative to its prior: ~1 = unobserved;
 * `Evaluator.predict`: for reference materials (`REFERENCE_MATERIALS`), the frames are rendered
   by the true BRDF through the plan's own geometry, given the sensor's noise (one seeded draw at
-  the plan's exposures, weighted by its inverse variance), fitted with the real fit
-  (`fit_frames`: the same basis rule and solver, at the lambda its held-out rule picks on the
-  default plan, `PREDICTION_LAMBDA`, or with the rule itself, ``solver='auto'``), rendered under
+  the plan's exposures, weighted by its inverse variance), fitted with the real fit's lasso
+  (the same basis rule, penalty and non-negativity refit, at the lambda its held-out rule picks
+  on the default plan, `PREDICTION_LAMBDA`, in Gram form and solved to a duality gap of
+  `PREDICTION_TOL`; or `fit_frames` with the rule itself, ``solver='auto'``), rendered under
   novel environments and compared with the truth, unscaled. This captures the bias of what the
   plan leaves unobserved (filled in by the basis and the prior) as well as noise;
 * `suggest`: one greedy experimental-design step over candidate LED positions, arcs of LEDs,
   turntable angles and environment frames: the candidates are screened by how much each reduces
   the predicted variance of the novel-lighting renders (Bayesian A-optimality on the fine theta_d
   basis, `design_basis`, with the sensor noise model: cheap), and the best few are checked by
-  `Evaluator.predict` (the predicted gain) and ranked by it.
+  `Evaluator.predict` (the predicted gain, the mean over `SUGGESTION_DRAWS` noise draws) and
+  ranked by it.
 
 Pure numpy (no files, no printing); `rig.commands.plan` is the CLI at the edge. Novel-lighting
 error is relative RMSE over sphere pixels and channels, ||pred - truth|| / ||truth||.

@@ -79,9 +79,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument(
         "--solver",
         default="sparsa",
-        choices=("sparsa", "auto", "ridge"),
-        help="fit of the prediction: sparsa (the real fit at a fixed lambda, "
-        "default), auto (with its held-out lambda rule: slow), ridge (fast, rough)",
+        choices=("sparsa", "frames", "auto", "ridge"),
+        help="fit of the prediction: sparsa (the real fit's lasso at a fixed lambda, in Gram "
+        "form, solved to a duality gap of 1e-4: default), frames (the same through fit_frames, "
+        "capped at 5000 iterations), auto (with its held-out lambda rule: slow), ridge (fast, "
+        "rough)",
     )
     q.add_argument(
         "--materials",
