@@ -12,6 +12,7 @@ import pytest
 
 from capture.plan import load_plan, parse_plan
 from capture.plancheck import (
+    PREDICTION_TOL,
     Evaluator,
     Sensor,
     arc_candidate,
@@ -21,6 +22,7 @@ from capture.plancheck import (
     design_basis,
     design_criterion,
     dome_candidates,
+    frames_of,
     information,
     led_candidate,
     novel_render_rows,
@@ -133,6 +135,29 @@ def test_prediction_is_small_for_the_lambertian_and_shows_the_theta_d_gap_for_pl
     )
     doc = check.to_dict()
     assert json.loads(json.dumps(doc))["predicted_novel_error"] == errs
+
+
+def test_gram_form_prediction_is_certified_and_uses_the_fit_frames_system(default_check):
+    from reconstruct.multiframe import frames_basis, stack_rows
+    from reconstruct.multiframe.normal_equations import NormalEquations
+    from rig.errors import ConfigError
+
+    planned, ev = default_check
+    ev.predict(planned)
+    # every channel of every material solved to SpaRSA's gap certificate (not the 5000 cap)
+    assert set(ev.gaps) == {"lambert", "plastic r=0.1"}
+    assert all(np.all(g <= PREDICTION_TOL) for g in ev.gaps.values())
+    # the cached normal equations are those of fit_frames' stacked weighted rows
+    m, basis = "plastic r=0.1", frames_basis(frames_of(planned))
+    ne = NormalEquations.from_rows(*stack_rows(ev.frames(m, planned), basis, assemble=ev.cache))
+    parts = [ev.normal_equations(m, p, basis) for p in planned]
+    mean = sum(q[3] for q in parts) / sum(p.frame.n_pixels for p in planned)
+    G, g, btb = (sum(q[i] for q in parts) / mean for i in range(3))
+    np.testing.assert_allclose(G, ne.ata, rtol=1e-9, atol=1e-12 * np.abs(ne.ata).max())
+    np.testing.assert_allclose(g, ne.atb, rtol=1e-9, atol=1e-12 * np.abs(ne.atb).max())
+    np.testing.assert_allclose(btb, ne.btb, rtol=1e-9)
+    with pytest.raises(ConfigError, match="draws=0 must be >= 1"):
+        ev.predict(planned, draws=0)
 
 
 def test_greedy_first_pick_lowers_the_design_criterion_and_the_predicted_error(default_check):
