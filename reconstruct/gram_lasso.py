@@ -6,7 +6,7 @@ rank-deficient G (unobserved coefficients), SpaRSA's BB steps crawl: 5000 iterat
 relative gap of 0.3-0.9 (docs/benchmarks.md, issue 13). ADMM (Boyd, Parikh, Chu, Peleato,
 Eckstein 2011, "Distributed optimization ... ADMM", section 6.4, the lasso) does not care about
 the conditioning: its x-step is (G + rho I)^-1 (g + rho (z - u)), here from one
-eigendecomposition of G (J^3 once, then 2 J^2 per iteration), with rho rebalanced between the
+eigendecomposition of G (J^3 once, then 2 J^2 per iteration, compiled with numba), with rho rebalanced between the
 primal and dual residuals (their section 3.4.1). It stops at SpaRSA's own certificate
 (`reconstruct.kernels.lasso_gap`, the residual-scaled dual point), and `lasso_gram` hands the
 result to `reconstruct.sparsa.sparsa` as its warm start, so the answer is SpaRSA's, certified.
@@ -17,6 +17,7 @@ Pure numpy; the variables are column-scaled (unit diagonal) as SpaRSA's are.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from reconstruct.kernels import lasso_gap
 from reconstruct.sparsa import Gram, SparsaResult, sparsa
@@ -54,23 +55,35 @@ def lasso_admm(
     G = gram.ata / np.outer(scale, scale)
     g = gram.atb / scale
     lw = np.asarray(lam_w, dtype=float) / scale
-    scaled = Gram(G, g, gram.btb, gram.n_rows)
     ev, V = np.linalg.eigh(G)
     ev = np.clip(ev, 0.0, None)
     Vg = V.T @ g
     z = np.zeros_like(g) if x0 is None else np.asarray(x0, dtype=float) * scale
-    rho, gap, it = RHO, 1.0, 0
-    u = np.zeros_like(g) if dual0 is None else np.asarray(dual0, dtype=float) * scale / rho
+    u = np.zeros_like(g) if dual0 is None else np.asarray(dual0, dtype=float) * scale / RHO
+    z, u, rho, gap, it = _admm_loop(
+        G, g, float(gram.btb), np.ascontiguousarray(V), ev, Vg, lw, z, u,
+        RHO, float(tol), int(max_iter), CHECK_EVERY,
+    )  # fmt: skip
+    return z / scale, float(gap), int(it), rho * u / scale
+
+
+@njit(cache=True)
+def _admm_loop(G, g, btb, V, ev, Vg, lw, z, u, rho, tol, max_iter, check_every):
+    """The ADMM iterations of `lasso_admm` (unit-diagonal variables): (z, u, rho, gap, it)."""
+    Vt = np.ascontiguousarray(V.T)
+    gap, it = 1.0, 0
     while it < max_iter:
         z_old = z
-        x = V @ ((Vg + rho * (V.T @ (z - u))) / (ev + rho))
+        x = np.dot(V, (Vg + rho * np.dot(Vt, z - u)) / (ev + rho))
         v = x + u
         z = np.sign(v) * np.maximum(np.abs(v) - lw / rho, 0.0)
         u = u + x - z
         it += 1
-        if it % CHECK_EVERY:
+        if it % check_every:
             continue
-        gap = gram_gap(scaled, z, lw)[1]
+        q = np.dot(G, z)
+        loss = max(0.0, 0.5 * (np.dot(z, q) - 2.0 * np.dot(g, z) + btb))
+        gap = lasso_gap(g, btb, z, loss, q - g, lw)[1]
         if gap <= tol:
             break
         primal, dual = np.linalg.norm(x - z), rho * np.linalg.norm(z - z_old)
@@ -78,7 +91,7 @@ def lasso_admm(
             rho, u = 2.0 * rho, u / 2.0
         elif dual > 10.0 * primal:
             rho, u = rho / 2.0, 2.0 * u
-    return z / scale, float(gap), it, rho * u / scale
+    return z, u, rho, gap, it
 
 
 def lasso_gram(
