@@ -25,13 +25,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _machine import load, machine
+import numpy as np
+from _machine import load, machine, peaks
 from bench_multiframe_dask import rel_diff
 from bench_multiframe_memory import TurntableFrames
 
 from reconstruct.bases import make_basis
 from reconstruct.distributed import accumulate_dask, dask_client
 from reconstruct.multiframe import accumulate
+from reconstruct.render import render_sphere_normals
 
 
 @contextmanager
@@ -93,16 +95,23 @@ def main(argv=None) -> int:
     print(f"machine: {machine()}; {load()}")
     print(f"{args.frames} frames, sphere {args.size}x{args.size}, env {args.env_height}x"
           f"{2 * args.env_height}, halfdiff J={basis.n_functions}, {args.batch} frames/task\n")  # fmt: skip
+    # the physical limit: each frame's normal equations alone are 2 P J^2 flops (A^T A of its
+    # P x J rows), a lower bound on the work, so flops / (time x peak) bounds the fraction below
+    flops_peak, _ = peaks()
+    pixels = int((np.linalg.norm(render_sphere_normals(args.size), axis=2) > 0.5).sum())
+    gram_flops = args.frames * 2.0 * pixels * basis.n_functions**2
+    print(f"measured peak {flops_peak / 1e9:.1f} GFLOP/s (float64 matmul); normal equations "
+          f"{gram_flops / 1e9:.2f} GFLOP ({pixels} pixels a frame)\n")  # fmt: skip
     print("| run | workers | accumulation (s) | frames/s | vs 1 plain process (1 thread) "
-          "| max relative difference |")  # fmt: skip
-    print("|---|---|---|---|---|---|")
+          "| max relative difference | A^T A flops / (wall x peak) |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
     rows = []
 
     def row(name, workers, dt, diff):
         base = rows[0][2] if rows else dt
         rows.append((name, workers, dt))
         print(f"| {name} | {workers} | {dt:.1f} | {args.frames / dt:.1f} | {base / dt:.2f}x "
-              f"| {diff:.1e} |", flush=True)  # fmt: skip
+              f"| {diff:.1e} | {gram_flops / (dt * flops_peak):.2%} |", flush=True)  # fmt: skip
 
     accumulate(TurntableFrames(2, args.size, args.env_height), basis)  # compile before timing
     with threads_env(1):

@@ -35,6 +35,7 @@ from datetime import UTC, datetime
 
 import numpy as np
 
+from capture.plancheck import REFERENCE_MATERIALS
 from reconstruct.bases import make_basis
 from reconstruct.brdf import make_brdf
 from reconstruct.envmap import PointLights
@@ -44,25 +45,7 @@ from reconstruct.render import render, render_sphere_normals
 from rig.config import load_config
 from sim.environments import make_environment
 
-MATERIALS = {
-    "lambert": ("lambert", {"albedo": (0.7, 0.5, 0.3)}),
-    "metal r=0.15": (
-        "cook_torrance",
-        {"specular": (0.95, 0.64, 0.54), "roughness": 0.15, "fresnel": "none"},
-    ),
-    "metal r=0.35": (
-        "cook_torrance",
-        {"specular": (0.95, 0.64, 0.54), "roughness": 0.35, "fresnel": "none"},
-    ),
-    "plastic r=0.1": (
-        "cook_torrance",
-        {"diffuse": (0.5, 0.1, 0.1), "specular": (0.04, 0.04, 0.04), "roughness": 0.1},
-    ),
-    "plastic r=0.3": (
-        "cook_torrance",
-        {"diffuse": (0.5, 0.1, 0.1), "specular": (0.04, 0.04, 0.04), "roughness": 0.3},
-    ),
-}
+MATERIALS = REFERENCE_MATERIALS  # the plan check's reference materials (issue 13): one list
 BASIS_CHOICES = ("default", "auto", "both")
 FIT_ENV, NOVEL_ENVS = "sunny", ("studio", "overcast")
 

@@ -30,7 +30,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from _machine import load, machine
+from _machine import load, machine, peaks
 
 from capture.exr import write_exr
 from reconstruct import (
@@ -285,21 +285,29 @@ def main(argv=None) -> int:
                     "--progress", "none"]  # fmt: skip
             print("\n`rig reconstruct` end to end, 512x512 sphere image (205,892 object pixels), "
                   f"256x512 map (--env-height 64, --lambda auto); {load()}\n")  # fmt: skip
+            flops_peak, _ = peaks()
+
+            def fraction(fit, t):  # the normal equations alone: 2 P J^2 flops, a lower bound
+                J = fit.basis.n_functions
+                return f"{2.0 * fit.settings['pixels'] * J**2 / (t * flops_peak):.2%}"
+
+            print(f"measured peak {flops_peak / 1e9:.1f} GFLOP/s (float64 matmul)\n")
             print("| run | exit | pixels fitted | wall (s) | CPU (s) | novel-lighting error "
-                  "studio / overcast / sunset (unscaled) | peak MiB |")  # fmt: skip
-            print("|---|---|---|---|---|---|---|")
+                  "studio / overcast / sunset (unscaled) | peak MiB | A^T A flops / (wall x peak) |")  # fmt: skip
+            print("|---|---|---|---|---|---|---|---|")
             coarse = read_environment(str(d / "env.exr"), 64)
             old, t, cpu = timed(lambda: fit_brdf(img, n512, coarse, pixels=10_000, rng=0))
             print(f"| before issue 14: 10,000 random pixels, full quadrature (`fit_brdf` as the "
-                  f"CLI called it) | | 10000 | {t:.1f} | {cpu:.1f} | {novel(old, truth)} | |",
+                  f"CLI called it) | | 10000 | {t:.1f} | {cpu:.1f} | {novel(old, truth)} | | "
+                  f"{fraction(old, t)} |",
                   flush=True)  # fmt: skip
             rc, t, cpu = timed(lambda: rig_main(argv))
             new = load_brdf(d / "m.npz")
             print(f"| rig reconstruct default (untraced) | {rc} | {new.settings['pixels']} | "
-                  f"{t:.1f} | {cpu:.1f} | {novel(new, truth)} | |", flush=True)  # fmt: skip
+                  f"{t:.1f} | {cpu:.1f} | {novel(new, truth)} | | {fraction(new, t)} |", flush=True)  # fmt: skip
             q = new.settings.get("quadrature", {})
             rc, t, mem = measured(lambda: rig_main(argv))  # peak memory: a second, traced run
-            print(f"| rig reconstruct default (tracemalloc) | {rc} | | {t:.1f} | | | {mem:.0f} |")
+            print(f"| rig reconstruct default (tracemalloc) | {rc} | | {t:.1f} | | | {mem:.0f} | |")
             print(f"\nHow the fit assembled its rows (the BRDF file's settings): {q}")
     return 0
 
