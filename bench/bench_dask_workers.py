@@ -80,7 +80,11 @@ def cli_cluster(workers: int):
         for p in procs[::-1]:
             p.terminate()
         for p in procs:
-            p.wait(timeout=30)
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:  # a worker without a nanny can hang on SIGTERM
+                p.kill()
+                p.wait()
 
 
 def main(argv=None) -> int:
