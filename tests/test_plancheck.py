@@ -248,11 +248,12 @@ def test_report_section_shows_the_plan_coverage_beside_the_measured_errors(tmp_p
     sec = plan_section(tmp_path, numbers)  # the default plan: shares dry-run's cached check
     table = dict(sec.table)
     assert sec.status == "warn" and "theta_d gap" in sec.text
-    assert table["measured: this fit under sunset (vs the true material)"] == "1.2%"
+    assert table["measured: this fit under 'sunset' (vs the true material, unscaled)"] == "1.2%"
     assert (
         f"{numbers['plan.predicted.plastic r=0.1.overcast']:.1%}"
-        == table["predicted: plastic r=0.1 under overcast"]
+        == table["predicted: plastic r=0.1 under 'overcast' (relative RMSE, unscaled)"]
     )
+    assert numbers["verdict.coverage"] == "warn" and numbers["plan.theta_d_needed_deg"] == 60
     assert 45 < numbers["plan.theta_d_max_deg"] < 50
     assert sec.figures[0].png.startswith(b"\x89PNG")
     (tmp_path / "session.json").write_text("{}")

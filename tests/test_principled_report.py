@@ -16,8 +16,10 @@ def test_section_shows_parameters_errors_and_side_by_side_renders():
     numbers: dict = {}
     sec = principled_section(FittedBRDF(basis, coef), numbers, envs)
     table = dict(sec.table)
-    assert table["base_color"] == "0.6, 0.5, 0.4"
-    assert table["colour space"] == "linear-sRGB"
+    # labelled in words, the colour with its space, rounded to what a parameter means
+    assert table["base colour, R / G / B (linear-sRGB)"] == "0.600 / 0.500 / 0.400"
+    assert table["metalness (0 dielectric, 1 metal)"] == "0.000"
+    assert not [k for k in table if "_" in k]
     assert [f.title for f in sec.figures] == ["under 'sunny'", "under 'sunset'", "slices"]
     assert all(f.png.startswith(b"\x89PNG") for f in sec.figures)
     assert set(numbers) == {

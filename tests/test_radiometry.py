@@ -79,14 +79,14 @@ def test_report_scores_a_fit_equal_to_the_truth_in_another_space_as_exact(tmp_pa
     coef[:, 0] = rgb_matrix("linear-sRGB", "ACEScg") @ albedo  # the Lambertian term is a / pi
     fit = FittedBRDF(basis, coef, colour_space="ACEScg")
     numbers: dict = {}
-    section = novel_lighting_section(root, fit, numbers)
+    section = novel_lighting_section(root, fit, numbers, size=96)
     for env in ("sunny", "sunset"):
         assert numbers[f"novel.{env}.rel_rmse_vs_truth"] < 0.01
         np.testing.assert_allclose(numbers[f"novel.{env}.channel_factor"], 1.0, atol=2e-3)
     assert section.status == "ok"
     wrong: dict = {}
     mislabelled = FittedBRDF(basis, coef, colour_space="linear-sRGB")
-    assert novel_lighting_section(root, mislabelled, wrong).status == "bad"
+    assert novel_lighting_section(root, mislabelled, wrong, size=96).status == "bad"
     assert min(wrong[f"novel.{e}.rel_rmse_vs_truth"] for e in ("sunny", "sunset")) > 0.10
 
 

@@ -8,7 +8,7 @@ import re
 import cv2
 import numpy as np
 
-from rig.commands.report import contact_sheet
+from rig.report.contact import contact_sheet
 from rig.report.html import Figure, Page, Section, image_png, render_page, tonemap
 from tests.support.browser import check_page
 
@@ -53,7 +53,8 @@ def test_browser_counts_decoded_images_and_screenshots(tmp_path):
 def test_contact_sheet_holds_every_figure_in_order():
     sheet = contact_sheet(_page(), width=600)
     assert sheet.dtype == np.uint8 and sheet.shape[1] == 600
-    left, mid = sheet[:, :200], sheet[:, 200:400]
+    tile = sheet[: round(40 * 200 / 60)]  # the tiles' image part (captions below it)
+    left, mid = tile[:, :200], tile[:, 200:400]
     assert (left[..., 0] > 150).sum() > 1000 and (left[..., 2] > 150).sum() < 100  # red first
     assert (mid[..., 2] > 150).sum() > 1000  # then blue
 

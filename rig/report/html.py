@@ -35,11 +35,39 @@ class Section:
     status: str = "ok"  # "ok", "warn", "bad" or "missing"
 
 
+#: the word a reader sees for each status (section headings, the verdict, the contact sheet)
+STATUS_WORDS = {"ok": "good", "warn": "check", "bad": "poor", "missing": "not available"}
+
+
+@dataclass(frozen=True)
+class Measure:
+    """One number behind the verdict: its label (words and unit), the text shown, its status,
+    the report.json key it comes from and what ok / warn mean."""
+
+    label: str
+    text: str
+    status: str
+    key: str = ""
+    rule: str = ""
+
+
+@dataclass(frozen=True)
+class Summary:
+    """The first screen: one verdict, the numbers behind it, what to do next, one figure."""
+
+    status: str  # "ok", "warn" or "bad"
+    headline: str
+    measures: Sequence[Measure] = ()
+    actions: Sequence[str] = ()
+    figure: Figure | None = None
+
+
 @dataclass(frozen=True)
 class Page:
     title: str
     subtitle: str = ""
     sections: Sequence[Section] = field(default_factory=tuple)
+    summary: Summary | None = None
 
 
 _CSS = """
@@ -57,6 +85,14 @@ figcaption{font-size:12.5px;color:#46505a;margin-top:4px}
 table{border-collapse:collapse;font-size:13px;margin:6px 0}td{padding:2px 14px 2px 0;vertical-align:top}
 td:first-child{color:#46505a}td:last-child{font-variant-numeric:tabular-nums}
 nav a{color:#b9c2cc;margin-right:12px;font-size:12.5px;text-decoration:none}
+section.summary{border-left:8px solid #2a8a3e}section.summary.warn{border-left-color:#d08a00}
+section.summary.bad{border-left-color:#c21}section.summary h2:after{content:none}
+.verdict{font-size:24px;font-weight:700;margin:2px 0 6px}.verdict .word{text-transform:uppercase}
+.summary.ok .word{color:#2a8a3e}.summary.warn .word{color:#b26b00}.summary.bad .word{color:#c21}
+table.measures td{padding:3px 16px 3px 0}table.measures td.v{font-weight:700;font-size:15px;white-space:nowrap}
+td.s-ok{color:#2a8a3e}td.s-warn{color:#b26b00}td.s-bad{color:#c21}td.s-missing{color:#a33}
+ol.actions{margin:6px 0 10px 0;padding-left:22px;font-size:14px}
+.summary figure{flex:1 1 100%}
 """
 
 _CHECK = """
@@ -80,8 +116,41 @@ def _table(rows: Iterable[tuple[str, str]]) -> str:
     return f"<table>{body}</table>"
 
 
+def _summary_html(s: Summary) -> str:
+    """The first screen: ``data-verdict`` on the section, ``data-key`` on every number's row
+    (the report.json key it shows) so a script can check the page against the numbers."""
+    parts = [
+        f"<section id='summary' class='summary {html.escape(s.status)}' "
+        f"data-verdict='{html.escape(s.status)}'><h2>Verdict</h2>",
+        f"<p class='verdict'><span class='word'>{html.escape(STATUS_WORDS[s.status])}</span>: "
+        f"{html.escape(s.headline)}</p>",
+        "<table class='measures'>",
+    ]
+    for m in s.measures:
+        parts.append(
+            f"<tr data-key='{html.escape(m.key)}' data-status='{html.escape(m.status)}'>"
+            f"<td>{html.escape(m.label)}</td><td class='v'>{html.escape(m.text)}</td>"
+            f"<td class='s-{html.escape(m.status)}'>{html.escape(STATUS_WORDS[m.status])}</td>"
+            f"<td>{html.escape(m.rule)}</td></tr>"
+        )
+    parts.append("</table>")
+    if s.actions:
+        parts.append("<b>Next</b><ol class='actions'>")
+        parts += [f"<li>{html.escape(a)}</li>" for a in s.actions]
+        parts.append("</ol>")
+    if s.figure is not None:
+        f = s.figure
+        parts.append(
+            f"<div class='figs'><figure><img alt='{html.escape(f.title)}' "
+            f"src='{png_data_uri(f.png)}'><figcaption><b>{html.escape(f.title)}</b> "
+            f"{html.escape(f.caption)}{_table(f.numbers)}</figcaption></figure></div>"
+        )
+    parts.append("</section>")
+    return "".join(parts)
+
+
 def render_page(page: Page) -> str:
-    """The HTML text of a page (UTF-8, self-contained)."""
+    """The HTML text of a page (UTF-8, self-contained); the summary, when there is one, first."""
     nav = "".join(
         f'<a href="#s{i}">{html.escape(s.title)}</a>' for i, s in enumerate(page.sections)
     )
@@ -92,6 +161,8 @@ def render_page(page: Page) -> str:
         f"<header><h1>{html.escape(page.title)}</h1><p>{html.escape(page.subtitle)}</p>",
         f"<nav>{nav}</nav></header><main>",
     ]
+    if page.summary is not None:
+        parts.append(_summary_html(page.summary))
     for i, s in enumerate(page.sections):
         parts.append(
             f"<section id='s{i}' class='{html.escape(s.status)}'><h2>{html.escape(s.title)}</h2>"
@@ -151,9 +222,12 @@ def image_png(image: np.ndarray, *, exposure: float | None = None) -> bytes:
 
 
 __all__ = [
+    "STATUS_WORDS",
     "Figure",
+    "Measure",
     "Page",
     "Section",
+    "Summary",
     "figure_png",
     "image_png",
     "png_data_uri",

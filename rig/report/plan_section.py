@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from reconstruct.multiframe import GRAZING_THETA_D_DEG
 from rig.errors import RigError
 from rig.report.html import Figure, Section, figure_png
 
@@ -33,19 +34,23 @@ def plan_section(root: Path, numbers: dict) -> Section:
         return Section(TITLE, f"no plan check: {exc}", status="missing")
     cov = check.coverage
     numbers["plan.theta_d_max_deg"] = cov.theta_d_max_deg
+    numbers["plan.theta_d_needed_deg"] = GRAZING_THETA_D_DEG
+    numbers["plan.fraction_theta_d_above_45"] = cov.fraction_above(45.0)
+    numbers["plan.warnings"] = list(check.warnings)
+    numbers["verdict.coverage"] = "ok" if cov.theta_d_max_deg >= GRAZING_THETA_D_DEG else "warn"
     rows = [
-        ("theta_d observed up to", f"{cov.theta_d_max_deg:.0f} deg"),
-        ("observed light at theta_d > 45 deg", f"{cov.fraction_above(45.0):.1%}"),
-    ]
+        ("θd (difference angle) observed up to", f"{cov.theta_d_max_deg:.0f} deg "
+         f"({GRAZING_THETA_D_DEG:.0f} deg reach the Fresnel rise toward grazing)"),
+        ("share of the observed light at θd > 45 deg", f"{cov.fraction_above(45.0):.1%}"),
+    ]  # fmt: skip
     for m, errs in check.prediction.errors.items():
         for e, v in errs.items():
             numbers[f"plan.predicted.{m}.{e}"] = v
-            rows.append((f"predicted: {m} under {e}", f"{v:.1%}"))
+            rows.append((f"predicted: {m} under '{e}' (relative RMSE, unscaled)", f"{v:.1%}"))
     measured = {k: v for k, v in numbers.items() if k.endswith(".rel_rmse_vs_truth")}
     for k, v in measured.items():
-        rows.append(
-            (f"measured: this fit under {k.split('.')[1]} (vs the true material)", f"{v:.1%}")
-        )
+        rows.append((f"measured: this fit under '{k.split('.')[1]}' (vs the true material, "
+                     "unscaled)", f"{v:.1%}"))  # fmt: skip
     text = (
         "`rig plan check` on the session's plan and bench, before capture: the light its "
         "frames observe per (theta_h, theta_d) and the predicted novel-lighting error of the "

@@ -21,23 +21,21 @@ def principled_section(brdf, numbers: dict, environments: dict | None = None) ->
     from reconstruct.principled import project_principled, render_error, sphere_renders
 
     if environments is None:
-        from rig.report.session_report import NOVEL_ENVIRONMENTS
+        from rig.report.session_report import REPORT_ENVIRONMENTS
         from sim.environments import make_environment
 
         environments = {
-            k: make_environment(k, height=ENV_HEIGHT, seed=0) for k in NOVEL_ENVIRONMENTS
+            k: make_environment(k, height=ENV_HEIGHT, seed=0) for k in REPORT_ENVIRONMENTS
         }
     try:
         fit = project_principled(brdf)
     except InputError as exc:  # e.g. a BRDF that is zero everywhere: say so, keep the report
         return Section(TITLE, f"no principled fit: {exc}", status="missing")
     numbers["principled.hemisphere_rel_rmse"] = fit.hemisphere_rel_rmse
-    rows = [
-        (k, ", ".join(f"{x:.4g}" for x in v) if isinstance(v, list) else f"{v:.4g}")
-        for k, v in fit.material.params().items()
-    ]
-    rows.append(("colour space", fit.colour_space))
-    rows.append(("relative RMSE of rho cos over the hemisphere", f"{fit.hemisphere_rel_rmse:.2%}"))
+    rows = [(_param_label(k, fit.colour_space), _param_text(v))
+            for k, v in fit.material.params().items()]  # fmt: skip
+    rows.append(("relative RMSE of ρ cos θ over the hemisphere, principled vs measured",
+                 f"{fit.hemisphere_rel_rmse:.1%}"))  # fmt: skip
     figs = []
     for name, (ref, got) in sphere_renders(brdf, fit.material, environments, SPHERE_SIZE).items():
         err = render_error(ref, got)
@@ -50,7 +48,7 @@ def principled_section(brdf, numbers: dict, environments: dict | None = None) ->
                 f"under '{name}'",
                 image_png(np.concatenate([ref, got], axis=1), exposure=exposure),
                 "measured (fitted BRDF) | principled",
-                [("relative RMSE", f"{err:.2%}")],
+                [("relative RMSE, principled vs measured", f"{err:.1%}")],
             )
         )
     figs.append(
@@ -69,6 +67,31 @@ def principled_section(brdf, numbers: dict, environments: dict | None = None) ->
         "material keeps of the measurement."
     )
     return Section(TITLE, text, figs, rows, "ok" if worst < 0.1 else "warn")
+
+
+#: the principled parameters in words (OpenPBR names)
+PARAM_LABELS = {
+    "base_color": "base colour, R / G / B",
+    "base_metalness": "metalness (0 dielectric, 1 metal)",
+    "specular_weight": "specular weight",
+    "specular_color": "specular colour, R / G / B",
+    "specular_roughness": "specular roughness",
+    "specular_ior": "specular index of refraction",
+    "coat_weight": "clear-coat weight",
+    "coat_roughness": "clear-coat roughness",
+}
+
+
+def _param_label(key: str, space: str) -> str:
+    label = PARAM_LABELS.get(key, key.replace("_", " "))
+    return f"{label} ({space})" if "colour" in label else label
+
+
+def _param_text(value) -> str:
+    """Parameters are fractions of 0..1 (the IOR ~1-3): three decimals say all they mean."""
+    if isinstance(value, list | tuple):
+        return " / ".join(f"{float(v):.3f}" for v in value)
+    return f"{float(value):.3f}"
 
 
 def _slices_png(brdf, material) -> bytes:
