@@ -130,7 +130,8 @@ def plot_normals(
 
 def plot_turntable(tt: TurntableCalibration, path: str | Path) -> Path:
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(tt.commanded_deg, tt.residual_deg, "o-")
+    order = np.argsort(tt.commanded_deg, kind="stable")  # joined in angle, not capture, order
+    ax.plot(np.asarray(tt.commanded_deg)[order], np.asarray(tt.residual_deg)[order], "o-")
     ax.axhline(0, color="k", lw=0.5)
     ax.set_xlabel("commanded angle (deg)")
     ax.set_ylabel("measured - scale x commanded (deg)")

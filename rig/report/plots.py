@@ -82,19 +82,26 @@ def brdf_slices_png(brdf, title: str = "") -> bytes:
     return figure_png(fig)
 
 
-def turntable_png(commanded_deg: Sequence[float], residual_deg: Sequence[float], scale: float,
-                  offset_deg: float) -> bytes:  # fmt: skip
-    """The turntable's residual per view against the commanded angle, joined in angle order."""
+def turntable_axes(ax, commanded_deg: Sequence[float], residual_deg: Sequence[float],
+                   scale: float, offset_deg: float) -> None:  # fmt: skip
+    """The turntable's residual per view against the commanded angle, joined in angle order
+    (the capture order zig-zags)."""
     c = np.asarray(commanded_deg, float)
     r = np.asarray(residual_deg, float)
     order = np.argsort(c, kind="stable")
-    fig, ax = plt.subplots(figsize=(6, 3.6))
     ax.plot(c[order], r[order], "o-")
     ax.axhline(0, color="k", lw=0.5)
     ax.set_xlabel("commanded angle (deg)")
     ax.set_ylabel("measured - scale x commanded (deg)")
     ax.set_title(f"turntable: scale {scale:.4f}, offset {offset_deg:.3f} deg", fontsize=10)
     ax.grid(alpha=0.3)
+
+
+def turntable_png(commanded_deg: Sequence[float], residual_deg: Sequence[float], scale: float,
+                  offset_deg: float) -> bytes:  # fmt: skip
+    """`turntable_axes` as PNG bytes."""
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    turntable_axes(ax, commanded_deg, residual_deg, scale, offset_deg)
     fig.tight_layout()
     return figure_png(fig)
 
@@ -148,5 +155,6 @@ __all__ = [
     "first_screen_png",
     "lobe_axes",
     "lobes",
+    "turntable_axes",
     "turntable_png",
 ]
