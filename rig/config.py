@@ -394,6 +394,68 @@ def load_config(path: str | Path | None = None) -> BenchConfig:
     return parse_config(data, str(p))
 
 
+def extra_hint(extra: str, package: str) -> str:
+    """How to install an optional extra of this distribution. rig is installed from its
+    checkout (a different, unrelated ``rig`` is on PyPI), so the advice names the checkout's
+    extra and the package itself."""
+    return (
+        f"pip install -e '.[{extra}]' in the rig checkout (or pip install {package}); not "
+        f"pip install 'rig[{extra}]': the 'rig' on PyPI is another project"
+    )
+
+
+#: the files every command reads from the current folder when present (`find_bench_files`)
+BENCH_FILE = "rig.toml"
+PLAN_FILE = "plan.toml"
+
+
+@dataclass(frozen=True)
+class BenchFiles:
+    """Which bench and plan a command uses: ``config`` the rig.toml (None: the built-in
+    simulated bench), ``plan`` the plan TOML (None: the built-in plan), ``sim`` whether the bench
+    is simulated, ``notes`` what was chosen and why, in words (for stderr)."""
+
+    config: Path | None
+    plan: Path | None
+    sim: bool
+    notes: tuple[str, ...] = ()
+
+
+def find_bench_files(
+    config: str | Path | None = None,
+    plan: str | Path | None = None,
+    *,
+    sim: bool = False,
+    cwd: str | Path | None = None,
+    plan_used: bool = True,
+) -> BenchFiles:
+    """The bench and plan of a command: ``--config`` / ``--plan`` when given, else
+    ``./rig.toml`` and ``./plan.toml`` of ``cwd`` (default the current folder) when present,
+    saying so, else the built-in simulated bench and the built-in plan. ``sim`` (``--sim``)
+    simulates the chosen bench; with no rig.toml the bench is the simulated one anyway.
+    ``plan_used=False``: the command takes no plan (no plan note)."""
+    here = Path(cwd) if cwd is not None else Path.cwd()
+    notes: list[str] = []
+    config_path = Path(config) if config is not None else None
+    if config_path is None and (here / BENCH_FILE).is_file():
+        config_path = here / BENCH_FILE if cwd is not None else Path(BENCH_FILE)
+        notes.append(
+            f"using ./{BENCH_FILE} found in this folder"
+            + (" (simulated: --sim)" if sim else "")
+            + "; --config FILE chooses another"
+        )
+    elif config_path is None and not sim:
+        notes.append(
+            f"no ./{BENCH_FILE} here: the built-in simulated bench (--sim says so; `rig init` "
+            "writes a rig.toml for a real bench)"
+        )
+    plan_path = Path(plan) if plan is not None else None
+    if plan_used and plan_path is None and (here / PLAN_FILE).is_file():
+        plan_path = here / PLAN_FILE if cwd is not None else Path(PLAN_FILE)
+        notes.append(f"using ./{PLAN_FILE} found in this folder; --plan FILE chooses another")
+    return BenchFiles(config_path, plan_path, sim or config_path is None, tuple(notes))
+
+
 def resolve_port(spec: str, device: str = "device") -> str:
     """A port spec -> something `serial.serial_for_url` opens.
 
@@ -432,11 +494,16 @@ def _describe_port(p: Any) -> str:
 
 
 __all__ = [
+    "BENCH_FILE",
     "DIALECTS",
+    "PLAN_FILE",
     "BenchConfig",
+    "BenchFiles",
     "LightStageConfig",
     "ProbeConfig",
     "TurntableConfig",
+    "extra_hint",
+    "find_bench_files",
     "load_config",
     "parse_config",
     "resolve_port",

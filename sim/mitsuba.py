@@ -28,7 +28,7 @@ def _mi():
     except ImportError as e:  # pragma: no cover - depends on the installation
         raise RigError(
             "the Mitsuba reference renderer needs the 'mitsuba' package (a test dependency): "
-            "pip install 'rig[test]'"
+            "pip install -e '.[test]' in the rig checkout (or pip install mitsuba)"
         ) from e
     if mi.variant() != VARIANT:
         mi.set_variant(VARIANT)

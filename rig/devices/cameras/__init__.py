@@ -2,7 +2,7 @@
 
 ``open_camera(spec, options)`` builds one by name (registry ``CAMERAS``):
 
-- ``gphoto2``: a tethered camera through python-gphoto2 (extra ``rig[camera]``), raw capture.
+- ``gphoto2``: a tethered camera through python-gphoto2 (the ``camera`` extra: ``pip install -e '.[camera]'``), raw capture.
 - ``video:INDEX`` / ``video:PATH``: a video device or file through OpenCV (8-bit frames as PNG).
 - ``hotfolder:DIR``: frames another program drops into DIR.
 

@@ -1,4 +1,4 @@
-"""A tethered camera through python-gphoto2 (``pip install rig[camera]``), raw capture.
+"""A tethered camera through python-gphoto2 (``pip install -e '.[camera]'``), raw capture.
 
 `GPhoto2Camera(gp, camera)` wraps an initialised ``gp.Camera``; `GPhoto2Camera.open()` imports
 gphoto2 lazily, finds and initialises the camera. Each exposure:
@@ -27,6 +27,7 @@ from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
+from rig.config import extra_hint
 from rig.devices.roles import Exposure
 from rig.errors import ConfigError, DeviceError, DeviceTimeout
 
@@ -81,7 +82,7 @@ class GPhoto2Camera:
             import gphoto2 as gp
         except ImportError as exc:
             raise ConfigError(
-                "camera 'gphoto2' needs python-gphoto2: pip install 'rig[camera]'"
+                "camera 'gphoto2' needs python-gphoto2: " + extra_hint("camera", "gphoto2")
             ) from exc
         camera = gp.Camera()
         try:

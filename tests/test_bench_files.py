@@ -1,0 +1,57 @@
+"""Every command's bench and plan (issue 25): --config / --plan, else ./rig.toml and ./plan.toml
+when present (saying so), else the built-in simulated bench; install advice that names the
+checkout's extra, not the unrelated 'rig' on PyPI."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from rig.config import extra_hint, find_bench_files
+from rig.errors import ConfigError
+
+
+def test_files_of_the_current_folder_are_used_and_said(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    empty = find_bench_files()
+    assert (empty.config, empty.plan, empty.sim) == (None, None, True)
+    assert "built-in simulated bench" in empty.notes[0]
+    assert find_bench_files(sim=True).notes == ()  # asked for: nothing to say
+    (tmp_path / "rig.toml").write_text("")
+    (tmp_path / "plan.toml").write_text("")
+    found = find_bench_files()
+    assert (found.config, found.plan, found.sim) == (Path("rig.toml"), Path("plan.toml"), False)
+    assert [n.split(" found")[0] for n in found.notes] == ["using ./rig.toml", "using ./plan.toml"]
+    simulated = find_bench_files(sim=True)
+    assert simulated.config == Path("rig.toml") and simulated.sim
+    assert "(simulated: --sim)" in simulated.notes[0]
+    # given files win, silently; a command without a plan does not mention it
+    given = find_bench_files("other.toml", "p2.toml")
+    assert (given.config, given.plan, given.notes) == (Path("other.toml"), Path("p2.toml"), ())
+    assert len(find_bench_files(plan_used=False).notes) == 1
+    elsewhere = find_bench_files(cwd=tmp_path / "..")
+    assert elsewhere.config is None
+
+
+def test_install_advice_names_the_checkout_extra():
+    hint = extra_hint("camera", "gphoto2")
+    assert "pip install -e '.[camera]'" in hint and "pip install gphoto2" in hint
+    assert "another project" in hint
+
+
+def test_gphoto2_camera_without_the_package_says_how_to_install(monkeypatch):
+    import builtins
+
+    from rig.devices.cameras.gphoto import GPhoto2Camera
+
+    real = builtins.__import__
+
+    def no_gphoto(name, *args, **kw):
+        if name == "gphoto2":
+            raise ImportError("No module named 'gphoto2'")
+        return real(name, *args, **kw)
+
+    monkeypatch.setattr(builtins, "__import__", no_gphoto)
+    with pytest.raises(ConfigError, match=r"pip install -e '\.\[camera\]'"):
+        GPhoto2Camera.open()
