@@ -14,7 +14,7 @@ def test_section_shows_parameters_errors_and_side_by_side_renders():
     coef[:, 0] = (0.6, 0.5, 0.4)  # a Lambertian in linear sRGB: the projection is exact
     envs = {k: make_environment(k, height=8, seed=0) for k in ("sunny", "sunset")}
     numbers: dict = {}
-    sec = principled_section(FittedBRDF(basis, coef), numbers, envs)
+    sec = principled_section(FittedBRDF(basis, coef), numbers, envs, size=64)
     table = dict(sec.table)
     # labelled in words, the colour with its space, rounded to what a parameter means
     assert table["base colour, R / G / B (linear-sRGB)"] == "0.600 / 0.500 / 0.400"

@@ -230,4 +230,7 @@ def test_report_sections_score_the_albedo_map_against_the_truth(tmp_path, two_ma
     assert numbers["spatial.a0.albedo_median_error"] == pytest.approx(0.1, rel=1e-6)
     assert numbers["validate.albedo.median"] == 0.03 and numbers["validate.albedo.max"] == 0.04
     assert [f.title for f in maps.figures] == ["albedo at 0 deg", "weights at 0 deg", "convergence"]
-    assert val.table[0] == ("albedo", "median 3.00%, max 4.00% over 2 held-out frames")
+    assert val.table[0] == (
+        "albedo map + one material: relative RMSE of the held-out frames, unscaled",
+        "median 3.0%, max 4.0% over 2 frames",
+    )

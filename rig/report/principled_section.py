@@ -9,16 +9,25 @@ import numpy as np
 from rig.errors import InputError
 from rig.report.html import Figure, Section, figure_png, image_png
 
-#: sphere size (pixels) and environment height of the section's renders
-SPHERE_SIZE = 64
+#: sphere size (pixels) and environment height of the section's renders (the report's)
+SPHERE_SIZE = 160
 ENV_HEIGHT = 32
 TITLE = "Principled fit (export)"
 
 
-def principled_section(brdf, numbers: dict, environments: dict | None = None) -> Section:
+def principled_section(
+    brdf,
+    numbers: dict,
+    environments: dict | None = None,
+    references: dict | None = None,
+    size: int = SPHERE_SIZE,
+) -> Section:
     """Section for ``brdf`` (any rig BRDF); ``environments`` {name: Environment} defaults to the
-    report's novel environments. Adds ``principled.*`` entries to ``numbers``."""
+    report's maps. ``references`` {name: linear-sRGB sphere render of ``brdf`` at ``size`` px}
+    (the report's, of the section on other lighting) saves rendering them again. Adds
+    ``principled.*`` entries to ``numbers``."""
     from reconstruct.principled import project_principled, render_error, sphere_renders
+    from reconstruct.render import render, render_sphere_normals
 
     if environments is None:
         from rig.report.session_report import REPORT_ENVIRONMENTS
@@ -37,7 +46,13 @@ def principled_section(brdf, numbers: dict, environments: dict | None = None) ->
     rows.append(("relative RMSE of ρ cos θ over the hemisphere, principled vs measured",
                  f"{fit.hemisphere_rel_rmse:.1%}"))  # fmt: skip
     figs = []
-    for name, (ref, got) in sphere_renders(brdf, fit.material, environments, SPHERE_SIZE).items():
+    if references is not None and set(references) >= set(environments):
+        normals = render_sphere_normals(size)
+        renders = {k: (references[k], render(fit.material, normals, env))
+                   for k, env in environments.items()}  # fmt: skip
+    else:
+        renders = sphere_renders(brdf, fit.material, environments, size)
+    for name, (ref, got) in renders.items():
         err = render_error(ref, got)
         numbers[f"principled.{name}.rel_rmse"] = err
         exposure = (

@@ -549,11 +549,12 @@ def fit_sections(
     progress("principled fit")
     from rig.report.principled_section import principled_section
 
-    sections.append(principled_section(brdf, numbers))
+    spheres = shared.get("spheres") or {}
+    sections.append(principled_section(brdf, numbers, references={k: img for k, (img, _) in
+                                                                  spheres.items()}))  # fmt: skip
 
     progress("BRDF plots")
     figs = [Figure("slices and lobes", brdf_slices_png(brdf, brdf_path.name), brdf_path.name)]
-    spheres = shared.get("spheres") or {}
     if spheres:
         strip = np.concatenate([tonemap(img) for img, _ in spheres.values()], axis=1)
         figs.append(Figure("spheres", image_png(strip),

@@ -16,6 +16,17 @@ TITLE_MAPS = "Spatially varying material"
 TITLE_VALIDATE = "Held-out lights (rig validate)"
 
 
+def model_words(name: str) -> str:
+    """A spatial model's name (``off``, ``albedo``, ``materials:K``) in words."""
+    if name == "off":
+        return "one material, no maps"
+    if name == "albedo":
+        return "albedo map + one material"
+    if name.startswith("materials:"):
+        return f"albedo map + {name.split(':', 1)[1]} materials with per-pixel weights"
+    return name
+
+
 def _albedo_error(fitted: np.ndarray, truth: np.ndarray) -> np.ndarray:
     """Per pixel ||a_fit - a_true|| / ||a_true|| (RGB) where both are set; NaN elsewhere."""
     ok = (np.linalg.norm(fitted, axis=2) > 0) & (np.linalg.norm(truth, axis=2) > 0)
@@ -34,7 +45,9 @@ def maps_section(root: Path, brdf_path: Path, numbers: dict) -> Section | None:
     if sm is None:
         return None
     man = sm.manifest
-    figs, table = [], [("model", man["model"]), ("colour space", sm.mean.colour_space)]
+    figs = []
+    table = [("model", model_words(str(man["model"]))),
+             ("colour space of the maps and materials", sm.mean.colour_space)]  # fmt: skip
     truth_dir = Path(root) / "truth"
     for name, albedo in sm.albedo.items():
         angle = sm.angles[name]
@@ -130,8 +143,9 @@ def validate_section(root: Path, numbers: dict) -> Section | None:
     for m, r in doc["models"].items():
         numbers[f"validate.{m}.median"] = r["median"]
         numbers[f"validate.{m}.max"] = r["max"]
-        table.append((m, f"median {r['median']:.2%}, max {r['max']:.2%} over {len(r['frames'])} "
-                         "held-out frames"))  # fmt: skip
+        table.append((f"{model_words(m)}: relative RMSE of the held-out frames, unscaled",
+                      f"median {r['median']:.1%}, max {r['max']:.1%} over {len(r['frames'])} "
+                      "frames"))  # fmt: skip
     import matplotlib
 
     matplotlib.use("Agg")
@@ -143,7 +157,7 @@ def validate_section(root: Path, numbers: dict) -> Section | None:
     width = 0.8 / max(len(models), 1)
     for k, m in enumerate(models):
         vals = [doc["models"][m]["frames"].get(f, np.nan) for f in frames]
-        ax.bar(np.arange(len(frames)) + k * width, vals, width, label=m)
+        ax.bar(np.arange(len(frames)) + k * width, vals, width, label=model_words(m))
     ax.set_xticks(np.arange(len(frames)) + 0.4, frames, rotation=60, fontsize=6)
     ax.set_ylabel("relative RMSE (unscaled)")
     ax.legend(fontsize=6)
