@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from reconstruct.brdffile import load_brdf
-from tests.support.browser import check_page
+from tests.support.browser import check_page, dump_dom, first_screen, shown_matches
 
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "artifacts"
@@ -111,3 +111,9 @@ def test_readme_main_command_end_to_end(tmp_path):
     assert attrs.get("ready") == "1" and attrs.get("errors") == "0"
     assert int(attrs["images"]) >= 12 and attrs["images-ok"] == attrs["images"]
     assert (ARTIFACTS / "report-s1.png").stat().st_size > 10_000
+    # the first screen: one verdict and the three numbers behind it, each as in report.json
+    screen = first_screen(dump_dom(html_path))
+    assert screen["verdict"] == numbers["verdict.overall"]
+    assert len(screen["rows"]) == 3 and screen["rows"][0][0] == "fit.frame_rel_rmse_median"
+    for key, _, text, _, _ in screen["rows"]:
+        assert shown_matches(text, numbers[key]), (key, text, numbers[key])
