@@ -20,7 +20,7 @@ from reconstruct.brdf import make_brdf
 from reconstruct.colourspace import rgb_matrix
 from reconstruct.fit import FittedBRDF
 from reconstruct.plausibility import plausibility
-from rig.report.contact import STATUS_RGB, contact_sheet
+from rig.report.contact_sheet import STATUS_RGB, contact_sheet
 from rig.report.html import STATUS_WORDS, Figure, Page, Section, image_png, render_page
 from rig.report.plots import lobes, turntable_axes
 from rig.report.session_report import (
