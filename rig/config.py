@@ -404,6 +404,30 @@ def extra_hint(extra: str, package: str) -> str:
     )
 
 
+#: bytes of one raw frame when rig.toml gives no ``[camera] frame_bytes`` (a 24 MP raw file)
+ASSUMED_RAW_BYTES = 30_000_000
+
+
+def raw_frame_bytes(config: BenchConfig, sim_bytes: int | None = None) -> tuple[int, str]:
+    """The size of one raw frame for disk estimates, and where it comes from: rig.toml's
+    ``[camera] frame_bytes``, else the simulated camera's DNG (``sim_bytes``, on the simulated
+    bench), else `ASSUMED_RAW_BYTES`. The one figure `rig doctor` and `rig capture --dry-run`
+    both use."""
+    value = config.camera.get("frame_bytes")
+    if value is not None:
+        if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+            raise ConfigError(
+                f"{config.source}: camera.frame_bytes = {value!r} must be a positive integer "
+                "(bytes of one raw frame)"
+            )
+        return int(value), f"[camera] frame_bytes of {config.source}"
+    if sim_bytes:
+        return int(sim_bytes), "the simulated camera's DNG"
+    return ASSUMED_RAW_BYTES, (
+        f"{ASSUMED_RAW_BYTES / 1e6:.0f} MB assumed: set [camera] frame_bytes in rig.toml"
+    )
+
+
 #: the files every command reads from the current folder when present (`find_bench_files`)
 BENCH_FILE = "rig.toml"
 PLAN_FILE = "plan.toml"
@@ -494,6 +518,7 @@ def _describe_port(p: Any) -> str:
 
 
 __all__ = [
+    "ASSUMED_RAW_BYTES",
     "BENCH_FILE",
     "DIALECTS",
     "PLAN_FILE",
@@ -506,6 +531,7 @@ __all__ = [
     "find_bench_files",
     "load_config",
     "parse_config",
+    "raw_frame_bytes",
     "resolve_port",
     "ring_positions",
 ]

@@ -55,3 +55,16 @@ def test_gphoto2_camera_without_the_package_says_how_to_install(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_gphoto)
     with pytest.raises(ConfigError, match=r"pip install -e '\.\[camera\]'"):
         GPhoto2Camera.open()
+
+
+def test_one_raw_frame_size_for_every_disk_estimate():
+    from rig.config import ASSUMED_RAW_BYTES, load_config, parse_config, raw_frame_bytes
+
+    default = load_config(None)
+    assert raw_frame_bytes(default, 1_000_000) == (1_000_000, "the simulated camera's DNG")
+    size, why = raw_frame_bytes(default)
+    assert size == ASSUMED_RAW_BYTES and "set [camera] frame_bytes" in why
+    given = parse_config({"camera": {"frame_bytes": 25_000_000}}, "rig.toml")
+    assert raw_frame_bytes(given, 1_000_000)[0] == 25_000_000  # the file wins, sim or not
+    with pytest.raises(ConfigError, match=r"camera\.frame_bytes = 0 must be a positive integer"):
+        raw_frame_bytes(parse_config({"camera": {"frame_bytes": 0}}, "rig.toml"))
