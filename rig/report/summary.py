@@ -107,23 +107,23 @@ def summarize(root: Path, numbers: dict, sections: Sequence[Section], *, hint, f
         actions.append("The fitted BRDF is not physically plausible (Plausibility section): "
                        "check that the frames are linear radiance and the calibration, then "
                        f"`{hint('reconstruct')}` again.")  # fmt: skip
-    for m in measures:
-        if m.status == "ok":
-            continue
-        if m.key.startswith("fit."):
-            actions.append(f"The fit reproduces its own frames only to {m.text}: check the "
-                           "calibration sections (LED directions, probe, normals) and clipped "
-                           f"frames, then `{hint('reconstruct')}`.")  # fmt: skip
-        elif m.key == "plan.theta_d_max_deg":
-            actions.append(f"θd is observed only up to {m.text}: grazing reflection (the Fresnel "
-                           "rise) is extrapolated, not measured. Add lights behind the object "
-                           "(azimuth > 90 deg from the camera) or turntable angles; `rig plan "
-                           "check --plan PLAN --config rig.toml` lists the ones that help most.")  # fmt: skip
-        else:
-            actions.append(f"Under other lighting the material is {m.text} off: capture more "
-                           "light directions (`rig plan check` lists the ones that help most) "
-                           f"or choose the basis by held-out error (`{hint('reconstruct')} "
-                           "--basis auto`).")  # fmt: skip
+    short = {_category(m): m for m in measures if m.status != "ok"}
+    if "fit" in short:
+        actions.append(f"The fit reproduces its own frames only to {short['fit'].text}: check the "
+                       "calibration sections (LED directions, probe, normals) and clipped frames, "
+                       f"then `{hint('reconstruct')}`.")  # fmt: skip
+    if "coverage" in short:
+        novel = short.get("novel")
+        actions.append((f"Under other lighting the material is {novel.text} off and θd "
+                        if novel is not None else "θd ")
+                       + f"is observed only up to {short['coverage'].text}: grazing reflection "
+                       "(the Fresnel rise) is extrapolated, not measured. Add lights behind the "
+                       "object (azimuth > 90 deg from the camera) or turntable angles; `rig plan "
+                       "check --plan PLAN --config rig.toml` lists the ones that help most.")  # fmt: skip
+    elif "novel" in short:
+        actions.append(f"Under other lighting the material is {short['novel'].text} off: capture "
+                       "more light directions and turntable angles; `rig plan check --plan PLAN "
+                       "--config rig.toml` lists the ones that help most.")  # fmt: skip
     for s in calib:
         step = s.title.split(":", 1)[1].strip()
         if s.status == "missing":
