@@ -14,6 +14,7 @@ on +Z looking toward -Z, object at the origin). Ports are a device path, any pys
 from __future__ import annotations
 
 import math
+import sys
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -480,6 +481,34 @@ def find_bench_files(
     return BenchFiles(config_path, plan_path, sim or config_path is None, tuple(notes))
 
 
+def use_bench_files(args: Any, say: Any = None) -> BenchFiles:
+    """Apply `find_bench_files` to a parsed command line: ``args.config`` (and ``args.plan`` when
+    the command takes a plan) become the files found (a found file as a ``str``, as if typed;
+    given ones stay as parsed); each note is passed to ``say`` (default: printed on stderr as
+    ``rig: ...``). Done once per namespace: a second call returns the first answer."""
+    done = getattr(args, "_bench_files", None)
+    if done is not None:
+        return done
+    has_plan = hasattr(args, "plan")
+    files = find_bench_files(getattr(args, "config", None), getattr(args, "plan", None),
+                             sim=bool(getattr(args, "sim", False)), plan_used=has_plan)  # fmt: skip
+
+    def chosen(found: Path | None, given: Any) -> Any:
+        return given if found is None or given is not None else str(found)
+
+    if hasattr(args, "config"):
+        args.config = chosen(files.config, args.config)
+    if has_plan:
+        args.plan = chosen(files.plan, args.plan)
+    args._bench_files = files
+    for note in files.notes:
+        if say is None:
+            print(f"rig: {note}", file=sys.stderr)
+        else:
+            say(note)
+    return files
+
+
 def resolve_port(spec: str, device: str = "device") -> str:
     """A port spec -> something `serial.serial_for_url` opens.
 
@@ -534,4 +563,5 @@ __all__ = [
     "raw_frame_bytes",
     "resolve_port",
     "ring_positions",
+    "use_bench_files",
 ]

@@ -68,3 +68,22 @@ def test_one_raw_frame_size_for_every_disk_estimate():
     assert raw_frame_bytes(given, 1_000_000)[0] == 25_000_000  # the file wins, sim or not
     with pytest.raises(ConfigError, match=r"camera\.frame_bytes = 0 must be a positive integer"):
         raw_frame_bytes(parse_config({"camera": {"frame_bytes": 0}}, "rig.toml"))
+
+
+def test_a_parsed_command_line_gets_the_files_once(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    from rig.config import use_bench_files
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "rig.toml").write_text("")
+    (tmp_path / "plan.toml").write_text("")
+    said: list[str] = []
+    args = SimpleNamespace(config=None, plan=None, sim=False)
+    use_bench_files(args, said.append)
+    assert (args.config, args.plan) == ("rig.toml", "plan.toml") and len(said) == 2
+    use_bench_files(args, said.append)
+    assert len(said) == 2  # once per command line
+    given = SimpleNamespace(config=Path("b.toml"), sim=True)  # a command without a plan
+    use_bench_files(given, said.append)
+    assert given.config == Path("b.toml") and not hasattr(given, "plan") and len(said) == 2
