@@ -87,3 +87,53 @@ def test_a_parsed_command_line_gets_the_files_once(tmp_path, monkeypatch):
     given = SimpleNamespace(config=Path("b.toml"), sim=True)  # a command without a plan
     use_bench_files(given, said.append)
     assert given.config == Path("b.toml") and not hasattr(given, "plan") and len(said) == 2
+
+
+# ------------------------------------------------------------------ the commands in a bench folder
+def _bench_folder(tmp_path, monkeypatch):
+    from rig.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("RIG_SESSIONS_DIR", raising=False)
+    assert main(["init"]) == 0
+    return main
+
+
+def test_rig_init_writes_a_real_bench_with_a_frame_size(tmp_path, monkeypatch):
+    import tomllib
+
+    _bench_folder(tmp_path, monkeypatch)
+    bench = (tmp_path / "rig.toml").read_text()
+    plan = (tmp_path / "plan.toml").read_text()
+    assert tomllib.loads(bench)["camera"]["frame_bytes"] > 0
+    assert "pip install -e '.[camera]'" in bench and "raw; pip install 'rig[camera]')" not in bench
+    assert "simulated light stage" not in plan and tomllib.loads(plan)["settle_s"] > 0
+
+
+def test_commands_in_a_bench_folder_use_its_rig_toml_and_say_so(tmp_path, monkeypatch, capsys):
+    main = _bench_folder(tmp_path, monkeypatch)
+    capsys.readouterr()
+    # the bench of rig init points at /dev/ttyUSB0: a command that read it tries that port
+    assert main(["status"]) == 1
+    err = capsys.readouterr().err
+    assert "using ./rig.toml found in this folder" in err and "/dev/ttyUSB0" in err
+    assert main(["turntable", "move", "30"]) == 1
+    assert "/dev/ttyUSB0" in capsys.readouterr().err
+    # --sim simulates the bench the file describes
+    assert main(["status", "--sim"]) == 0
+    assert "(simulated: --sim)" in capsys.readouterr().err
+
+
+def test_dry_run_and_doctor_give_one_disk_estimate(tmp_path, monkeypatch, capsys):
+    import re
+
+    main = _bench_folder(tmp_path, monkeypatch)
+    capsys.readouterr()
+    assert main(["capture", "--session", "d", "--dry-run"]) in (0, 1)
+    out = capsys.readouterr()
+    assert "using ./plan.toml found in this folder" in out.err
+    dry = float(re.search(r"disk: ([0-9.]+) MB for the session", out.out).group(1))
+    main(["doctor"])
+    doc = capsys.readouterr().out
+    need = float(re.search(r"needs about ([0-9.]+) GB", doc).group(1))
+    assert dry > 0 and abs(dry / 1e3 - need) <= 0.01, (dry, need)
