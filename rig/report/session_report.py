@@ -109,17 +109,17 @@ def capture_section(root: Path, numbers: dict) -> Section:
     for f in frames:
         blocks[f.get("block", "?")] = blocks.get(f.get("block", "?"), 0) + 1
     angles = sorted({float(f.get("angle_deg") or 0.0) for f in frames})
-    patterns = sorted({str(f.get("lights")) for f in frames})
+    patterns = {str(f.get("lights")) for f in frames}
+    single = sorted(int(p[4:]) for p in patterns if p.startswith("led:") and p[4:].isdigit())
+    others = sorted(p for p in patterns if not (p.startswith("led:") and p[4:].isdigit()))
+    alone = [f"each LED alone (led:{single[0]} .. led:{single[-1]})"] if single else []
     numbers["capture.frames"] = len(frames)
     table = [
         ("capture plan", str(info.get("plan_name", "?"))),
         ("frames captured", str(len(frames))),
         ("frames per block", ", ".join(f"{b}: {n}" for b, n in blocks.items())),
         ("turntable angles", ", ".join(f"{a:g}" for a in angles) + " deg"),
-        (
-            "light patterns",
-            f"{len(patterns)} ({', '.join(patterns[:6])}{', ...' if len(patterns) > 6 else ''})",
-        ),
+        ("light patterns", f"{len(patterns)}: " + ", ".join(alone + others)),
     ]
     figures = []
     index_path = root / "processed" / "index.json"
