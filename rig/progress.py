@@ -2,7 +2,8 @@
 
 Every long command takes ``--progress auto|bar|plain|none`` (:func:`add_progress_option`;
 ``--no-progress`` is ``--progress none``). ``auto`` is ``bar`` when stderr is a terminal, else
-``plain``: one line per step (or per tenth of the total), no carriage returns or cursor codes.
+``plain``: one line per step (or per tenth of the total), no carriage returns or cursor codes;
+a transient bar (``leave=False``, e.g. each stage of ``rig calibrate``) one line when it ends.
 """
 
 from __future__ import annotations
@@ -46,8 +47,11 @@ def resolve(mode: str | bool | None) -> str:
 class PlainProgress:
     """The parts of tqdm's interface rig uses, printed as whole lines (for logs)."""
 
-    def __init__(self, iterable=None, *, total=None, initial=0, desc="", unit="it", **_):
+    def __init__(self, iterable=None, *, total=None, initial=0, desc="", unit="it", leave=True,
+                 **_):  # fmt: skip
         self.iterable, self.desc, self.unit = iterable, desc, unit
+        # a transient bar (leave=False: gone from a terminal when done) is one line in a log
+        self.leave, self._closed = leave, False
         if total is None and iterable is not None and hasattr(iterable, "__len__"):
             total = len(iterable)
         self.total, self.n, self._tenth = total, initial, -1
@@ -57,6 +61,7 @@ class PlainProgress:
         for item in self.iterable:
             yield item
             self.update(1)
+        self.close()
 
     def _line(self) -> None:
         done = f"{self.n}/{self.total}" if self.total else f"{self.n}"
@@ -65,6 +70,8 @@ class PlainProgress:
 
     def update(self, n: int = 1) -> None:
         self.n += n
+        if not self.leave:
+            return
         if not self.total:
             self._line()
             return
@@ -89,7 +96,10 @@ class PlainProgress:
         print(text, file=file or sys.stderr, flush=True)
 
     def close(self) -> None:
-        pass
+        """A transient bar's one line, when it ends (once)."""
+        if not self.leave and not self._closed:
+            self._line()
+        self._closed = True
 
     def __enter__(self):
         return self

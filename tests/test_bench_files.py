@@ -137,3 +137,17 @@ def test_dry_run_and_doctor_give_one_disk_estimate(tmp_path, monkeypatch, capsys
     doc = capsys.readouterr().out
     need = float(re.search(r"needs about ([0-9.]+) GB", doc).group(1))
     assert dry > 0 and abs(dry / 1e3 - need) <= 0.01, (dry, need)
+
+
+def test_a_transient_progress_bar_is_one_line_in_a_log(capsys):
+    from rig.progress import progress_bar
+
+    for _ in progress_bar(range(16), mode="plain", desc="detect board", unit="view", leave=False):
+        pass
+    bar = progress_bar(mode="plain", total=40, desc="LED frames", unit="frame", leave=False)
+    for _ in range(40):
+        bar.update(1)
+    bar.close()
+    bar.close()
+    assert capsys.readouterr().err.splitlines() == ["detect board: 16/16 view",
+                                                    "LED frames: 40/40 frame"]  # fmt: skip
