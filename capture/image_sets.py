@@ -802,7 +802,9 @@ def export_diligent(session_root: str | Path, out: str | Path, *, image_format: 
     """Write a session's single-LED frames at its first turntable angle as a DiLiGenT folder.
 
     ``image_format``: ``exr`` (float32, lossless: the processed frames bit for bit) or ``png16``
-    (16-bit PNG of value / peak, peak the brightest value of all frames; light_intensities.txt
+    (16-bit PNG of value / peak, peak the brightest object pixel (the mask) of all frames, so
+    the object spans the codes; brighter pixels elsewhere, e.g. a chrome ball's highlight, clip
+    at 65535; light_intensities.txt
     holds irradiance / peak so intensities x image stay in the session's units; quantisation
     half a code, peak / 131070). DiLiGenT holds distant lights only: LED positions (near field),
     environment frames, groups of LEDs and other turntable angles are left out (counted in
@@ -861,7 +863,7 @@ def export_diligent(session_root: str | Path, out: str | Path, *, image_format: 
     to_cam = _camera_to_world(camera).T  # world -> DiLiGenT camera frame
     images = [np.asarray(read_exr(root / g["file"]), np.float32) for _, _, g in chosen]
     irr = np.asarray(lights.irradiance, float)[[k for _, k, _ in chosen]]
-    peak = max(float(im.max()) for im in images)
+    peak = max(float(im[mask].max()) for im in images)  # the object's, not a highlight's
     tmp = out.with_name(f".{out.name}.part")
     if tmp.exists():
         shutil.rmtree(tmp)

@@ -313,6 +313,31 @@ def test_png16_export_is_quantised_to_a_65535th_of_the_peak(sim_session, tmp_pat
     assert entry["import-a0-led000"]["response"] == "linear"  # 16 bit, no tag: DiLiGenT's way
 
 
+def test_png16_export_scales_by_the_object_not_a_highlight_in_view(sim_session, tmp_path):
+    """A highlight 100x the object's brightest pixel outside the mask (a chrome ball's) used to
+    set the scale and leave the object a few hundred codes; the object spans the codes now."""
+    import shutil
+
+    root = tmp_path / "sessions"
+    shutil.copytree(sim_session / "sim", root / "sim")
+    path = root / "sim/processed/lights-a0-led00.exr"
+    img = read_exr(path).astype(np.float32)
+    mask = np.linalg.norm(read_exr(root / "sim/calibration/normals.exr"), axis=2) >= 0.5
+    object_peak = max(float(read_exr(p)[mask].max()) for p in (root / "sim/processed").glob(
+        "lights-a0-led*.exr"))  # fmt: skip
+    img[0, 0] = 100 * object_peak  # a corner pixel, off the sphere
+    write_exr(path, img)
+    out = tmp_path / "dil16"
+    assert main(["session", "export", "--session", "sim", "--sessions-dir", str(root),
+                 "--out", str(out), "--images", "png16"]) == 0  # fmt: skip
+    side = json.loads((out / "rig-export.json").read_text())
+    assert side["peak"] == pytest.approx(object_peak, rel=1e-6)
+    codes = [cv2.imread(str(out / f"{k:03d}.png"), cv2.IMREAD_UNCHANGED)[mask].max()
+             for k in range(1, N_LEDS + 1)]  # fmt: skip
+    assert max(codes) == 65535
+    assert cv2.imread(str(out / "001.png"), cv2.IMREAD_UNCHANGED)[0, 0].max() == 65535  # clipped
+
+
 # -------------------------------------------------------------------------- plain layout
 def _plain_set(folder, *, response="srgb", intensity_form="rgb", saturate=False, **kw):
     d = _dome(12, seed=2)
