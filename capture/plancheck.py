@@ -932,10 +932,10 @@ class PlanCheck:
             f"({self.n_pixels} sampled pixels each)",
             f"  coverage: theta_d observed up to {cov.theta_d_max_deg:.0f} deg; "
             f"{cov.fraction_above(45.0):.1%} of the observed light at theta_d > 45 deg",
-            f"  fit basis: {self.basis['name']} ({self.variance.size} coefficients: "
-            f"{self.unobserved(self.variance).size} unobserved, "
+            f"  fit basis: {self.basis['name']} ({self.variance.size} functions per colour "
+            f"channel{_shape(self.basis)}: {self.unobserved(self.variance).size} unobserved, "
             f"{self.weak(self.variance).size} weak)",
-            f"  theta_d hats ({self.design_variance.size} coefficients): "
+            f"  theta_d hats ({self.design_variance.size} functions per colour channel): "
             f"{self.unobserved().size} unobserved, {self.weak().size} weak",
             "  predicted novel-lighting error (relative RMSE, unscaled):",
         ]
@@ -954,6 +954,14 @@ class PlanCheck:
             lines.append(text)
         lines += [f"  WARNING: {w}" for w in self.warnings] or ["  predicted: ok"]
         return "\n".join(lines)
+
+
+def _shape(basis: dict) -> str:
+    """``, 24 theta_h x 8 theta_d x 1 phi_d``: a halfdiff-like basis' grid (as `rig report`
+    words it), or nothing."""
+    dims = [(k, w) for k, w in (("n_theta_h", "theta_h"), ("n_theta_d", "theta_d"),
+                                ("n_phi_d", "phi_d")) if k in basis]  # fmt: skip
+    return (", " + " x ".join(f"{basis[k]} {w}" for k, w in dims)) if dims else ""
 
 
 def check_plan_frames(

@@ -133,6 +133,9 @@ def test_dry_run_and_doctor_give_one_disk_estimate(tmp_path, monkeypatch, capsys
     out = capsys.readouterr()
     assert "using ./plan.toml found in this folder" in out.err
     dry = float(re.search(r"disk: ([0-9.]+) MB for the session", out.out).group(1))
+    # the plan check says "functions per colour channel", as the fit and the report do
+    assert re.search(r"fit basis: halfdiff \(\d+ functions per colour channel, \d+ theta_h x",
+                     out.out)  # fmt: skip
     main(["doctor"])
     doc = capsys.readouterr().out
     need = float(re.search(r"needs about ([0-9.]+) GB", doc).group(1))
