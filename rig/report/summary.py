@@ -20,7 +20,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-from rig.report.html import Measure, Section, Summary
+from rig.report.html import STATUS_WORDS, Measure, Section, Summary
 
 #: the order of badness of the statuses
 _RANK = {"ok": 0, "warn": 1, "bad": 2}
@@ -190,4 +190,25 @@ def _phrase(m: Measure) -> str:
     )
 
 
-__all__ = ["summarize", "worst"]
+def fit_verdict(frame_median: float, novel: dict[str, float] | None = None) -> tuple[str, str]:
+    """(status, one line) for a fit without a report (e.g. `rig reconstruct --video`): its
+    frames' per-frame median relative RMSE and, when the true material is known, its unscaled
+    error under each map ({map: relative RMSE}); the report's rules."""
+    measures = [_fit_measure({"fit.frame_rel_rmse_median": frame_median})]
+    if novel:
+        measures.append(_novel_measure({f"novel.{k}.rel_rmse_vs_truth": v
+                                        for k, v in novel.items()}))  # fmt: skip
+    status = worst([m.status for m in measures])
+    parts = [f"{_short_label(m)} {m.text}, {STATUS_WORDS[m.status]} ({m.rule})" for m in measures]
+    if not novel:
+        parts.append("no true material to judge other lighting by")
+    return status, f"Verdict: {STATUS_WORDS[status]}: " + "; ".join(parts) + "."
+
+
+def _short_label(m: Measure) -> str:
+    if _category(m) == "fit":
+        return "frames vs the fit, per-frame median relative RMSE"
+    return "other lighting vs the true material, unscaled, worst of the maps"
+
+
+__all__ = ["fit_verdict", "summarize", "worst"]
