@@ -39,13 +39,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _machine import machine
 
-import rig.commands.reconstruct_sources as sources
+import rig.pipeline.frames as sources
 from reconstruct.bases import DEFAULT_BASIS, make_basis
 from reconstruct.brdf import make_brdf
 from reconstruct.metrics import frame_errors, negative_fraction_merl, novel_lighting_error
 from reconstruct.multiframe import fit_frames
 from reconstruct.plausibility import plausibility
-from rig.commands.reconstruct_sources import DEFAULT_FRAME_PIXELS, frames_from_session
+from rig.pipeline.frames import DEFAULT_FRAME_PIXELS, frames_from_session
 from sim.environments import make_environment
 
 NOVEL = ("sunny", "sunset")

@@ -47,7 +47,7 @@ from reconstruct import (
 )
 from reconstruct.metrics import novel_lighting_error
 from rig.cli import main as rig_main
-from rig.commands.reconstruct import read_environment
+from rig.pipeline.inputs import read_environment
 from sim.environments import make_environment
 
 

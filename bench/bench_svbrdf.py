@@ -19,7 +19,7 @@ import numpy as np
 
 from capture.exr import read_exr
 from reconstruct.colourspace import convert_rgb
-from rig.commands.spatial import load_spatial
+from rig.pipeline.spatial import load_spatial
 
 
 def main(argv=None) -> int:

@@ -77,7 +77,7 @@ def main(argv=None) -> int:
     if args.truth:
         calib = Path(args.brdf).resolve().parent.parent / "calibration"
         axis, scale, _ = turntable_geometry(calib)
-        from rig.commands.spatial import load_spatial
+        from rig.pipeline.spatial import load_spatial
 
         sm = load_spatial(args.brdf)
         views = []

@@ -1,7 +1,9 @@
 """The `rig` command: a thin dispatcher over the subcommand modules in `rig.commands`.
 
 Each module in ``rig.commands.MODULES`` has ``register(subparsers)``, which adds its parser(s)
-and sets ``func(args) -> int``. ``main(argv=None) -> int`` is what tests call.
+and sets ``func(args) -> int``. ``main(argv=None) -> int`` is what tests call. `main` imports
+only the module of the command asked for (`rig.commands.COMMANDS`); the others are listed by
+their one-line help, so ``rig --help`` and ``rig CMD --help`` start quickly.
 """
 
 from __future__ import annotations
@@ -12,12 +14,14 @@ import logging
 import sys
 
 from rig import __version__
-from rig.commands import MODULES
+from rig.commands import COMMANDS, MODULES
 from rig.errors import RigError
 from rig.progress import end_bars
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = "") -> argparse.ArgumentParser:
+    """The parser of every command (``command=""``, the default), or of ``command`` alone with the
+    others listed by their help (None: no command module at all, for ``rig --help``)."""
     parser = argparse.ArgumentParser(
         prog="rig",
         description="Acquisition-rig controller and sparse BRDF capture pipeline.",
@@ -27,8 +31,12 @@ def build_parser() -> argparse.ArgumentParser:
         "-v", "--verbose", action="count", default=0, help="more logging (-vv: debug)"
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in MODULES:
+    modules = MODULES if command == "" else [COMMANDS[command][0]] if command in COMMANDS else []
+    for name in modules:
         importlib.import_module(f"rig.commands.{name}").register(sub)
+    for name, (_, text) in COMMANDS.items():
+        if name not in sub.choices:  # listed, not built
+            sub.add_parser(name, help=text)
     _describe(parser)
     return parser
 
@@ -46,8 +54,14 @@ def _describe(parser: argparse.ArgumentParser) -> None:
             _describe(sub)
 
 
+def _command_in(argv: list[str]) -> str | None:
+    """The command word of ``argv``: its first word that is not an option (-v, --version)."""
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_command_in(argv))
     args = parser.parse_args(argv)
     level = {0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")

@@ -1,24 +1,59 @@
-"""sim: the simulated bench (serial devices, camera, scenes, sensor model)."""
+"""sim: the simulated bench (serial devices, camera, scenes, sensor model).
 
-from sim.bench import BenchState, SimBench, SimOperator, make_sim_bench
-from sim.camera import SceneState, SimCamera
-from sim.clock import RealClock, VirtualClock
-from sim.dng import write_dng
-from sim.environments import (
-    PRESETS,
-    EnvironmentFeatures,
-    features,
-    make_environment,
-    sun_power,
-)
-from sim.faults import FaultInjector, FaultPlan
-from sim.lightstage import SimLightStage
-from sim.mitsuba import mitsuba_bsdf_for, mitsuba_eval, render_sphere_mitsuba
-from sim.scene import SimScene, load_scene
-from sim.scripted_port import ScriptedPort
-from sim.sensor import SensorModel
-from sim.serial_sim import PtyServer, SimConnector, SimPort, TcpServer, serve_pty
-from sim.turntable import SimTurntable
+The names below are imported on first use (PEP 562), so that importing one submodule of
+``sim`` does not import them all."""
+
+from __future__ import annotations
+
+import importlib
+
+#: public name -> the module that defines it
+_EXPORTS = {
+    "BenchState": "sim.bench",
+    "SimBench": "sim.bench",
+    "SimOperator": "sim.bench",
+    "make_sim_bench": "sim.bench",
+    "SceneState": "sim.camera",
+    "SimCamera": "sim.camera",
+    "RealClock": "sim.clock",
+    "VirtualClock": "sim.clock",
+    "write_dng": "sim.dng",
+    "PRESETS": "sim.environments",
+    "EnvironmentFeatures": "sim.environments",
+    "features": "sim.environments",
+    "make_environment": "sim.environments",
+    "sun_power": "sim.environments",
+    "FaultInjector": "sim.faults",
+    "FaultPlan": "sim.faults",
+    "SimLightStage": "sim.lightstage",
+    "mitsuba_bsdf_for": "sim.mitsuba",
+    "mitsuba_eval": "sim.mitsuba",
+    "render_sphere_mitsuba": "sim.mitsuba",
+    "SimScene": "sim.scene",
+    "load_scene": "sim.scene",
+    "ScriptedPort": "sim.scripted_port",
+    "SensorModel": "sim.sensor",
+    "PtyServer": "sim.serial_sim",
+    "SimConnector": "sim.serial_sim",
+    "SimPort": "sim.serial_sim",
+    "TcpServer": "sim.serial_sim",
+    "serve_pty": "sim.serial_sim",
+    "SimTurntable": "sim.turntable",
+}
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'sim' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_EXPORTS})
+
 
 __all__ = [
     "PRESETS",

@@ -238,7 +238,7 @@ def _fit(sessions, name, *, distant=False):
     session's LEDs taken as distant lights (what a DiLiGenT set holds)."""
     from reconstruct.bases import make_basis
     from reconstruct.multiframe import fit_frames
-    from rig.commands.reconstruct_sources import frames_from_session
+    from rig.pipeline.frames import frames_from_session
 
     args = Namespace(session=name, sessions_dir=str(sessions), pixels=600, seed=0, env_height=None)
     inp = frames_from_session(args)
@@ -396,7 +396,7 @@ def test_an_srgb_set_imported_as_linear_is_warned_about(tmp_path, capsys):
 def test_clipped_and_near_black_pixels_are_masked_and_left_out_of_the_fit(tmp_path, capsys):
     """A set lit 4x too brightly clips in 8 bits: each frame's mask (processed/*-valid.png)
     marks its clipped and near-black pixels, and the frames the fit reads hold none of them."""
-    from rig.commands.reconstruct_sources import frames_from_session
+    from rig.pipeline.frames import frames_from_session
 
     _plain_set(tmp_path / "hot", saturate=True)
     assert _import(tmp_path / "hot", tmp_path / "S", "hot", "--response", "srgb") == 0
@@ -420,7 +420,7 @@ def test_clipped_and_near_black_pixels_are_masked_and_left_out_of_the_fit(tmp_pa
 
 
 def _fit_mask(root):
-    from rig.commands.reconstruct_sources import fit_mask
+    from rig.pipeline.frames import fit_mask
 
     return fit_mask(np.linalg.norm(read_exr(root / "calibration/normals.exr"), axis=2) >= 0.5)
 

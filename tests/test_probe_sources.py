@@ -33,7 +33,7 @@ from reconstruct.brdf import Lambert
 from reconstruct.envmap import Environment, latlong_directions, latlong_solid_angles
 from reconstruct.render import render
 from rig.cli import main
-from rig.commands.calibrate import MAX_REST_SCALE_DEVIATION
+from rig.pipeline.calibration import MAX_REST_SCALE_DEVIATION
 from sim.environments import PRESETS, features, make_environment
 from sim.scene import load_scene
 from sim.sensor import SensorModel, srgb_to_xyz_matrix

@@ -14,7 +14,7 @@ from reconstruct import Lambert, render, render_sphere_normals
 from reconstruct.bases import make_basis
 from reconstruct.colourspace import rgb_matrix
 from reconstruct.fit import FittedBRDF
-from rig.commands.reconstruct_sources import fit_mask, frame_noise_weights
+from rig.pipeline.frames import fit_mask, frame_noise_weights
 from rig.report.session_report import novel_lighting_section
 
 GAIN, READ, SCALE = 0.5, 2.0, 15871.0  # the default simulated sensor (DN/e-, DN, DN of X = 1)
@@ -131,7 +131,7 @@ def test_render_with_a_camera_uses_its_perspective_views(tmp_path):
     small = CameraModel(K, np.zeros(5), (16, 16), R, np.array([0.0, 0.0, 0.4]))
     write_json(tmp_path / "small.json", camera_doc(small, pose_source="test"))
     with pytest.raises(Exception, match=r"camera's image is 16x16 but the normal map is 32x32"):
-        from rig.commands.reconstruct import camera_views
+        from rig.pipeline.inputs import camera_views
 
         camera_views(str(tmp_path / "small.json"), mask)
 

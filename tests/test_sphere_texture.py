@@ -252,7 +252,7 @@ def spatial_session(tmp_path_factory):
     from reconstruct.bases import make_basis
     from reconstruct.colourspace import convert_rgb
     from reconstruct.fit import FittedBRDF
-    from rig.commands.spatial import save_spatial
+    from rig.pipeline.spatial import save_spatial
 
     root = tmp_path_factory.mktemp("spatial") / "s1"
     calib = root / "calibration"

@@ -1,4 +1,4 @@
-"""Spatially varying fits (reconstruct.svbrdf, rig.commands.spatial): closed-form data."""
+"""Spatially varying fits (reconstruct.svbrdf, rig.pipeline.spatial): closed-form data."""
 
 from __future__ import annotations
 
@@ -116,7 +116,7 @@ def test_render_of_spatial_material_is_the_per_pixel_brdf(two_materials):
 
 
 def test_maps_round_trip_exactly_with_the_brdf_file(tmp_path, two_materials):
-    from rig.commands.spatial import load_spatial, save_spatial
+    from rig.pipeline.spatial import load_spatial, save_spatial
 
     d = two_materials
     gen = np.random.default_rng(1)
@@ -148,7 +148,7 @@ def lambertian_sphere():
 
 
 def test_lambertian_baseline_matches_its_closed_form(lambertian_sphere):
-    from rig.commands.spatial import holdout_folds, validate_rows
+    from rig.pipeline.validate import holdout_folds, validate_rows
 
     rows, albedo, n = lambertian_sphere
     pix = sv.measured_frames(rows, range(rows.n_frames))
@@ -166,7 +166,7 @@ def test_lambertian_baseline_matches_its_closed_form(lambertian_sphere):
 
 
 def test_validate_folds_never_see_held_out_frames(monkeypatch, lambertian_sphere):
-    from rig.commands import spatial
+    from rig.pipeline import validate as spatial
 
     rows, _, _ = lambertian_sphere
     seen = []
@@ -180,8 +180,8 @@ def test_validate_folds_never_see_held_out_frames(monkeypatch, lambertian_sphere
         seen.append(set().union(*map(set, r.frames.values())))
         return real_homog(r, *a, **k)
 
-    monkeypatch.setattr(sv, "fit_spatial", spy_fit)
-    monkeypatch.setattr(sv, "_homogeneous", spy_homog)
+    monkeypatch.setattr(spatial, "fit_spatial", spy_fit)
+    monkeypatch.setattr(spatial, "_homogeneous", spy_homog)
     lights = [i // 2 for i in range(rows.n_frames)]  # two frames per light
     folds = spatial.holdout_folds(lights, 2, 2)
     assert folds == [[0, 1], [6, 7]]
@@ -207,7 +207,7 @@ def test_report_sections_score_the_albedo_map_against_the_truth(tmp_path, two_ma
     import json
 
     from capture.exr import write_exr
-    from rig.commands.spatial import save_spatial
+    from rig.pipeline.spatial import save_spatial
     from rig.report.spatial_section import spatial_sections
 
     d = two_materials

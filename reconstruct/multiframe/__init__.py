@@ -8,57 +8,74 @@
   lambda by held-out frames, SpaRSA per channel).
 
 The public names of all three are re-exported here.
-"""
 
-from reconstruct.multiframe.fit import (
-    DEFAULT_LAMBDA_GRID,
-    GRAZING_THETA_D_DEG,
-    MODES,
-    NARROW_THETA_D_BASIS,
-    WIDE_THETA_D_BASIS,
-    ModeChoice,
-    MultiFrameFit,
-    choose_mode,
-    default_memory_limit,
-    fit_frames,
-    frames_basis,
-    stacked_bytes,
-    theta_d_reach,
-)
-from reconstruct.multiframe.frames import (
-    Frame,
-    Frames,
-    FrameSource,
-    Lighting,
-    Progress,
-    get_frame,
-    lighting_signature,
-    select_by_novelty,
-    shot_noise_weights,
-    turntable_frame,
-)
-from reconstruct.multiframe.normal_equations import (
-    BYTES_PER_POINT,
-    DEFAULT_BATCH_FRAMES,
-    DEFAULT_CHUNK_PIXELS,
-    MAX_CHUNK_PIXELS,
-    WORK_BUDGET_BYTES,
-    FoldedNormalEquations,
-    NormalEquations,
-    accumulate,
-    accumulate_folds,
-    assemble_rows,
-    auto_chunk_pixels,
-    batch_normal_equations,
-    batches,
-    count_rows,
-    fold_rule,
-    frame_normal_equations,
-    frame_rows,
-    stack_rows,
-    tree_split,
-    tree_sum,
-)
+The names below are imported on first use (PEP 562), so that importing one submodule of
+``reconstruct.multiframe`` does not import them all."""
+
+from __future__ import annotations
+
+import importlib
+
+#: public name -> the module that defines it
+_EXPORTS = {
+    "DEFAULT_LAMBDA_GRID": "reconstruct.multiframe.fit",
+    "GRAZING_THETA_D_DEG": "reconstruct.multiframe.fit",
+    "MODES": "reconstruct.multiframe.fit",
+    "NARROW_THETA_D_BASIS": "reconstruct.multiframe.fit",
+    "WIDE_THETA_D_BASIS": "reconstruct.multiframe.fit",
+    "ModeChoice": "reconstruct.multiframe.fit",
+    "MultiFrameFit": "reconstruct.multiframe.fit",
+    "choose_mode": "reconstruct.multiframe.fit",
+    "default_memory_limit": "reconstruct.multiframe.fit",
+    "fit_frames": "reconstruct.multiframe.fit",
+    "frames_basis": "reconstruct.multiframe.fit",
+    "stacked_bytes": "reconstruct.multiframe.fit",
+    "theta_d_reach": "reconstruct.multiframe.fit",
+    "Frame": "reconstruct.multiframe.frames",
+    "Frames": "reconstruct.multiframe.frames",
+    "FrameSource": "reconstruct.multiframe.frames",
+    "Lighting": "reconstruct.multiframe.frames",
+    "Progress": "reconstruct.multiframe.frames",
+    "get_frame": "reconstruct.multiframe.frames",
+    "lighting_signature": "reconstruct.multiframe.frames",
+    "select_by_novelty": "reconstruct.multiframe.frames",
+    "shot_noise_weights": "reconstruct.multiframe.frames",
+    "turntable_frame": "reconstruct.multiframe.frames",
+    "BYTES_PER_POINT": "reconstruct.multiframe.normal_equations",
+    "DEFAULT_BATCH_FRAMES": "reconstruct.multiframe.normal_equations",
+    "DEFAULT_CHUNK_PIXELS": "reconstruct.multiframe.normal_equations",
+    "MAX_CHUNK_PIXELS": "reconstruct.multiframe.normal_equations",
+    "WORK_BUDGET_BYTES": "reconstruct.multiframe.normal_equations",
+    "FoldedNormalEquations": "reconstruct.multiframe.normal_equations",
+    "NormalEquations": "reconstruct.multiframe.normal_equations",
+    "accumulate": "reconstruct.multiframe.normal_equations",
+    "accumulate_folds": "reconstruct.multiframe.normal_equations",
+    "assemble_rows": "reconstruct.multiframe.normal_equations",
+    "auto_chunk_pixels": "reconstruct.multiframe.normal_equations",
+    "batch_normal_equations": "reconstruct.multiframe.normal_equations",
+    "batches": "reconstruct.multiframe.normal_equations",
+    "count_rows": "reconstruct.multiframe.normal_equations",
+    "fold_rule": "reconstruct.multiframe.normal_equations",
+    "frame_normal_equations": "reconstruct.multiframe.normal_equations",
+    "frame_rows": "reconstruct.multiframe.normal_equations",
+    "stack_rows": "reconstruct.multiframe.normal_equations",
+    "tree_split": "reconstruct.multiframe.normal_equations",
+    "tree_sum": "reconstruct.multiframe.normal_equations",
+}
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'reconstruct.multiframe' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_EXPORTS})
+
 
 __all__ = [
     "BYTES_PER_POINT",

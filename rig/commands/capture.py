@@ -262,7 +262,7 @@ def cmd_capture(args: argparse.Namespace) -> int:
         report = dry_run(plan, frame_bytes=frame_bytes, **limits)
         print(report.summary())
         if report.ok:
-            from rig.commands.plan import quick_check
+            from rig.pipeline.plancheck import quick_check
 
             try:
                 print(quick_check(plan, config).summary())

@@ -212,7 +212,7 @@ def _check_disk(plan, config, sessions: Path, sim: bool) -> Check:
 
 def _check_prediction(plan, config) -> Check:
     """`rig plan check`'s prediction (quick form): a warning when the plan is predicted to miss."""
-    from rig.commands.plan import quick_check
+    from rig.pipeline.plancheck import quick_check
 
     try:
         check = quick_check(plan, config)

@@ -1,5 +1,5 @@
 """The albedo texture the Mitsuba and glTF exports carry for a BRDF file with spatial maps
-(issue 12): the per-view camera-grid albedo maps beside the BRDF file (`rig.commands.spatial`)
+(issue 12): the per-view camera-grid albedo maps beside the BRDF file (`rig.pipeline.spatial`)
 resampled onto the sphere's texture (`reconstruct.sphere_texture`: parametrisation, merge of the
 turntable angles by n . v, fill rule of unseen texels), converted to linear sRGB (the exports'
 space). Pixels whose albedo is not a reflectance (outside [0, 1] in linear sRGB: on the simulated
@@ -64,7 +64,7 @@ def spatial_albedo_texture(brdf_path, calibration=None, height: int = TEXTURE_HE
     from capture.exr import read_exr
     from reconstruct.colourspace import convert_rgb
     from reconstruct.sphere_texture import resample_views
-    from rig.commands.spatial import load_spatial
+    from rig.pipeline.spatial import load_spatial
 
     brdf_path = Path(brdf_path)
     if brdf_path.suffix != ".npz":

@@ -21,7 +21,7 @@ def principled_section(brdf, numbers: dict, environments: dict | None = None) ->
     from reconstruct.principled import project_principled, render_error, sphere_renders
 
     if environments is None:
-        from rig.report.session_report import NOVEL_ENVIRONMENTS
+        from rig.pipeline.novel import NOVEL_ENVIRONMENTS
         from sim.environments import make_environment
 
         environments = {

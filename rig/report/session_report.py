@@ -18,10 +18,10 @@ from types import SimpleNamespace
 import numpy as np
 
 from rig.errors import InputError
+from rig.pipeline.novel import NOVEL_ENVIRONMENTS
 from rig.report.html import Figure, Page, Section, figure_png, image_png
 
 CALIBRATION_STEPS = ("camera", "turntable", "lights", "probe", "normals")
-NOVEL_ENVIRONMENTS = ("sunny", "sunset")
 #: frames shown as measured / fitted / error
 SHOWN_FRAMES = 4
 #: random object pixels per frame behind the per-frame error statistics
@@ -267,7 +267,7 @@ def environment_section(root: Path, numbers: dict) -> Section:
 
 
 def _session_frames(root: Path, pixels: int | None, env_height: int | None = REPORT_ENV_HEIGHT):
-    from rig.commands.reconstruct_sources import frames_from_session
+    from rig.pipeline.frames import frames_from_session
 
     args = SimpleNamespace(sessions_dir=str(root.parent), session=root.name, pixels=pixels, seed=0,
                            env_height=env_height)  # fmt: skip
@@ -289,7 +289,7 @@ def fit_sections(
     root: Path, brdf_path: Path, numbers: dict, progress: Callable[[str], None]
 ) -> list[Section]:
     from reconstruct.brdffile import load_brdf
-    from rig.commands.reconstruct import plot_brdf
+    from rig.pipeline.plots import plot_brdf
 
     brdf = load_brdf(brdf_path)
     sections = []

@@ -28,7 +28,7 @@ def maps_section(root: Path, brdf_path: Path, numbers: dict) -> Section | None:
     """The albedo and weight maps of ``brdf_path`` (None when it has none)."""
     from capture.exr import read_exr
     from reconstruct.colourspace import convert_rgb
-    from rig.commands.spatial import load_spatial
+    from rig.pipeline.spatial import load_spatial
 
     sm = load_spatial(brdf_path)
     if sm is None:
@@ -120,7 +120,7 @@ def _fitted_vs_measured(root: Path, sm, numbers: dict) -> list:
 
 def validate_section(root: Path, numbers: dict) -> Section | None:
     """``reconstruct/validate.json`` of ``rig validate`` (None when it was not run)."""
-    from rig.commands.spatial import VALIDATE_FILE
+    from rig.pipeline.defaults import VALIDATE_FILE
 
     path = Path(root) / VALIDATE_FILE
     if not path.is_file():

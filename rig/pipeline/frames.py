@@ -1,12 +1,7 @@
-"""Multi-frame inputs of `rig reconstruct`: ``--session`` and ``--video`` (issue 6).
+"""A session or a video -> the frames of a multi-frame fit (issue 6).
 
-`install(parser, single_image_command)` is called by `rig.commands.reconstruct.register`: it adds
-the multi-frame options to the ``reconstruct`` parser and routes a ``--session`` or ``--video``
-request here, anything else to the single-image command. Each source is one function returning
-a `FrameInput` (a lazy `FrameSource` plus a description); `fit_frames_and_save` then fits
-(`reconstruct.multiframe.fit_frames`, on Dask when the normal equations are streamed), checks
-plausibility, prints the same summary paragraph as a single-image fit plus which mode ran and
-why, and saves the BRDF file (`reconstruct.brdffile.save_brdf`).
+Each source is one function returning a `FrameInput` (a lazy `FrameSource` plus a description);
+`rig.pipeline.fit.fit_frames_and_save` fits it.
 
 Sessions (DESIGN.md section 4): every group of ``processed/index.json`` (``rig process``) that
 shows no calibration board and is lit either by single LEDs / LED groups (``led:K``,
@@ -24,24 +19,26 @@ import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import SimpleNamespace
 
+import cv2
 import numpy as np
+from scipy.ndimage import distance_transform_edt, uniform_filter
 
+from calibrate.io import read_camera, read_lights
+from capture.exr import read_exr
+from capture.hdr import NoiseModel, bracket_information
+from capture.image_sets import response_from_spec
+from capture.process import noise_from_info
+from capture.session import open_session
+from capture.video import ProbeSpec, _pixel_views, parse_probe, probe_video
 from reconstruct.colourspace import canonical_space
-from rig.commands import sessions_dir
+from reconstruct.envmap import NearLights, PointLights
+from reconstruct.multiframe import Frame, get_frame
 from rig.errors import ConfigError, InputError
-
-DEFAULT_SESSIONS_DIR = "sessions"
-#: where ``rig reconstruct --session S`` writes the BRDF when no --out is given (in the session)
-SESSION_BRDF = "reconstruct/brdf.npz"
-DEFAULT_MIN_NOVELTY = 0.0
-#: --pixels of a multi-frame input: random object pixels per frame (50 frames of the default
-#: plan -> 100,000 rows for the 49 functions of the default basis)
-DEFAULT_FRAME_PIXELS = 2000
-DEFAULT_VIDEO_ENV_HEIGHT = 16
-#: --spatial unless given: off (measured: docs/benchmarks.md, issue 12; rig.commands.spatial)
-DEFAULT_SPATIAL = "off"
+from rig.pipeline.defaults import DEFAULT_FRAME_PIXELS, SESSION_BRDF
+from rig.pipeline.inputs import read_environment
+from rig.pipeline.sessions import sessions_dir
+from rig.progress import progress_bar
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,8 +68,6 @@ class SubsampledFrames:
         return len(self.source)
 
     def load(self, i: int):
-        from reconstruct.multiframe import get_frame
-
         return get_frame(self.source, i).subset(self.keep)
 
 
@@ -89,9 +84,6 @@ def _subsample(frames, n_pixels: int, pixels: int | None, seed: int):
 
 def frames_from_video(args: argparse.Namespace) -> FrameInput:
     """--video V (a video file or a folder of EXR frames) + --normals N.exr + --probe SPEC."""
-    from capture.exr import read_exr
-    from capture.video import ProbeSpec, parse_probe, probe_video
-
     if args.normals is None:
         raise ConfigError("reconstruct: --video needs --normals (the object's normal map)")
     if args.env is not None:
@@ -106,8 +98,6 @@ def frames_from_video(args: argparse.Namespace) -> FrameInput:
         raise InputError(f"{args.normals}: normal map contains NaN or infinite values")
     camera = None
     if args.camera is not None:
-        from calibrate.io import read_camera
-
         camera, _ = read_camera(args.camera)
     probe = parse_probe(args.probe, camera)
     probe.setdefault("radius_m", args.probe_radius)
@@ -119,8 +109,6 @@ def frames_from_video(args: argparse.Namespace) -> FrameInput:
     spec = ProbeSpec(**probe, camera=camera, env_height=args.probe_env_height)
     response = None
     if getattr(args, "response", None):  # 8-bit videos and image frames (capture.response)
-        from capture.image_sets import response_from_spec
-
         response = response_from_spec(args.response)
     bar = _bar("probe frames", "frame", None, args)
     try:
@@ -183,8 +171,6 @@ class SessionFrames:
     def _normals(self, angle):
         key = ("normals", angle)
         if key not in self._cache:
-            from capture.exr import read_exr
-
             nm = read_exr(self.normal_files[angle]).astype(float)
             length = np.linalg.norm(np.nan_to_num(nm), axis=2)
             mask = fit_mask(length >= 0.5)
@@ -198,8 +184,6 @@ class SessionFrames:
 
     def _environment(self):
         if "env" not in self._cache:
-            from rig.commands.reconstruct import read_environment
-
             self._cache["env"] = read_environment(self.env_path, self.env_height)
         return self._cache["env"]
 
@@ -212,8 +196,6 @@ class SessionFrames:
         )
 
     def _lighting(self, e):
-        from reconstruct.envmap import NearLights, PointLights
-
         if e["kind"] == "environment":
             return self._environment()
         L, k = self.lights, e["leds"]
@@ -222,9 +204,6 @@ class SessionFrames:
         return PointLights(L["directions"][k], L["irradiance"][k])
 
     def load(self, i: int):
-        from capture.exr import read_exr
-        from reconstruct.multiframe import Frame
-
         e = self.entries[i]
         mask, normals, points = self._normals(e["angle"])
         img = read_exr(Path(self.root) / e["file"])
@@ -257,8 +236,6 @@ SILHOUETTE_MARGIN_PX = 2.5
 def frame_validity(path: Path, mask: np.ndarray) -> np.ndarray:
     """(P,) bool over the ``mask`` pixels: the frame's validity mask (``processed/<group>-valid.png``
     of an imported set, 255 where the pixel is neither clipped nor near black)."""
-    import cv2
-
     valid = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if valid is None or valid.shape != mask.shape:
         got = "unreadable" if valid is None else f"{valid.shape[1]}x{valid.shape[0]}"
@@ -272,8 +249,6 @@ def frame_validity(path: Path, mask: np.ndarray) -> np.ndarray:
 def fit_mask(object_mask: np.ndarray, margin_px: float | None = None) -> np.ndarray:
     """The object's pixels (H, W) more than ``margin_px`` (default `SILHOUETTE_MARGIN_PX`) from
     the outline (Euclidean distance from the pixel centre to the nearest pixel outside)."""
-    from scipy.ndimage import distance_transform_edt
-
     margin_px = SILHOUETTE_MARGIN_PX if margin_px is None else margin_px
     m = np.asarray(object_mask, bool)
     return m & (distance_transform_edt(m) > margin_px)
@@ -291,10 +266,6 @@ def frame_noise_weights(
     from the channel mean smoothed over 5 x 5 pixels, so a pixel's weight does not follow its
     own noise (which would bias the fit low).
     """
-    from scipy.ndimage import uniform_filter
-
-    from capture.hdr import NoiseModel, bracket_information
-
     noise = NoiseModel(gain_dn_per_e, read_noise_dn, scale_dn)
     rate = uniform_filter(np.clip(np.asarray(image, float).mean(axis=2), 0.0, None), size=5)
     return bracket_information(rate, exposures_s, noise)
@@ -314,10 +285,6 @@ def _led_indices(pattern: str | None, n_leds: int) -> list[int] | None:
 
 def frames_from_session(args: argparse.Namespace) -> FrameInput:
     """Every usable frame of a processed, calibrated session (see the module docstring)."""
-    from calibrate.io import read_camera, read_lights
-    from capture.session import open_session
-    from capture.video import _pixel_views
-
     root = sessions_dir(args) / args.session
     if not (root / "session.json").is_file():
         raise InputError(f"session {args.session!r}: no session at {root} (see `rig session ls`)")
@@ -413,8 +380,6 @@ def frames_from_session(args: argparse.Namespace) -> FrameInput:
     if not entries:
         why = "; ".join(f"{n} x {w}" for w, n in skipped.items()) or "no groups"
         raise InputError(f"session {args.session!r}: no usable frame ({why})")
-    from capture.exr import read_exr
-
     views = None
     masks = {}
     for a, p in normals.items():
@@ -453,8 +418,6 @@ def frames_from_session(args: argparse.Namespace) -> FrameInput:
 def _session_noise(root: Path, entries: list[dict]) -> tuple[float, float, float] | None:
     """(gain DN/e-, read noise DN, DN of X = 1) for noise weights, when session.json records
     the sensor and the first raw frame its levels; None otherwise (rows weigh alike)."""
-    from capture.process import noise_from_info
-
     try:
         info = json.loads((root / "session.json").read_text("utf-8"))
     except (OSError, ValueError):
@@ -476,262 +439,21 @@ FRAME_SOURCES: dict[str, tuple[Callable[[argparse.Namespace], bool], Callable]] 
 }
 
 
-# ---------------------------------------------------------------------------------------------
-# the fit
-
-
 def _bar(desc: str, unit: str, total, args):
-    from rig.progress import progress_bar
-
     return progress_bar(mode=getattr(args, "progress", "auto"), total=total, desc=desc, unit=unit,
                         leave=False)  # fmt: skip
 
 
-def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
-    """Fit every frame, check plausibility, print the summary and save the BRDF file."""
-    from reconstruct.bases import make_basis
-    from reconstruct.brdffile import save_brdf
-    from reconstruct.fit import FittedBRDF
-    from reconstruct.multiframe import count_rows, fit_frames, frames_basis, get_frame
-    from reconstruct.plausibility import plausibility
-    from rig.commands.reconstruct import (
-        _lambda_arg,
-        _parse_basis_params,
-        _summary,
-        implausible_exit,
-    )
-
-    frames = inp.frames
-    if args.basis == "auto":
-        if args.basis_param:
-            raise ConfigError("--basis-param: not allowed with --basis auto (the rule sets them)")
-        basis = frames_basis(frames)
-    else:
-        basis = make_basis(args.basis, **_parse_basis_params(args.basis_param))
-    if getattr(args, "spatial", "off") != "off":
-        from rig.commands.spatial import spatial_fit_and_save
-
-        code = spatial_fit_and_save(inp, args, basis)
-        if code is not None:
-            return code
-    n = len(frames)
-    C = get_frame(frames, 0).n_channels
-    kw = {
-        "lam": _lambda_arg(args.lam),
-        "mode": args.mode,
-        "memory_limit": None if args.memory_limit is None else int(args.memory_limit * 2**20),
-        "dtype": np.float32 if args.float32 else np.float64,
-        "batch_size": args.batch_frames,
-    }
-    from reconstruct.multiframe import choose_mode
-
-    planned = choose_mode(count_rows(frames), basis.n_functions, C, dtype=kw["dtype"],
-                          mode=args.mode, memory_limit=kw["memory_limit"], n_frames=n)  # fmt: skip
-    use_dask = args.scheduler is not None or (planned.mode == "streamed" and not args.no_dask)
-    bar = _bar("frames", "frame", n, args)
-    last = [0]
-
-    def progress(done: int, total: int) -> None:
-        bar.update(done - last[0])
-        last[0] = done
-
-    try:
-        if use_dask:
-            from reconstruct.distributed import dask_client
-
-            with dask_client(
-                args.scheduler, n_workers=args.workers, dashboard=args.dashboard
-            ) as client:
-                result = fit_frames(frames, basis, client=client, progress=progress, **kw)
-        else:
-            result = fit_frames(frames, basis, progress=progress, **kw)
-    finally:
-        bar.close()
-    fitted = result.brdf
-    report = plausibility(fitted)
-    settings = dict(fitted.settings, pixels_masked=inp.masked_pixels * n,
-                    input=inp.description, seed=args.seed)  # fmt: skip
-    diagnostics = dict(fitted.diagnostics, plausibility=report.summary())
-    fitted = FittedBRDF(fitted.basis, fitted.coefficients, settings, diagnostics,
-                        colour_space=inp.colour_space)  # fmt: skip
-    out = save_brdf(args.out, fitted)
-    meas = SimpleNamespace(description=inp.description)
-    engine = "on Dask" if use_dask else "in this process"
-    cv = (f"; lambda chosen on held-out {result.fold_by}s ({result.n_folds} folds)"
-          if result.cv_error.size else "")  # fmt: skip
-    head = _summary(fitted, report, meas, out)
-    if result.cv_error.size:  # the single-image wording; here the folds may be whole frames
-        head = head.replace("(auto, held-out pixels)", f"(auto, held-out {result.fold_by}s)")
-    print(
-        head + f" Multi-frame: {n} frames ({result.n_rows:,} rows), {result.choice.mode} mode "
-        f"{engine} because {result.choice.reason}{cv}."
-    )
-    return implausible_exit(report, out)
-
-
-# ---------------------------------------------------------------------------------------------
-# parser
-
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        v = 0
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a positive integer")
-    return v
-
-
-def _fraction(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        v = -1.0
-    if not 0.0 <= v <= 1.0:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number in [0, 1]")
-    return v
-
-
-def _spatial(text: str) -> str:
-    from reconstruct.svbrdf import parse_spatial
-
-    try:
-        parse_spatial(text)
-    except ConfigError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    return text
-
-
-def _mebibytes(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        v = 0.0
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a positive size in MiB")
-    return v
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The multi-frame options of `rig reconstruct`."""
-    from reconstruct.multiframe import DEFAULT_BATCH_FRAMES, MODES
-
-    g = p.add_argument_group("multi-frame inputs")
-    g.add_argument(
-        "--session", help="fit every usable frame of this session (processed, calibrated)"
-    )
-    g.add_argument("--sessions-dir", metavar="DIR",
-                   help=f"folder of sessions (default: $RIG_SESSIONS_DIR or ./{DEFAULT_SESSIONS_DIR})")  # fmt: skip
-    g.add_argument("--video", help="video file or folder of EXR frames with a chrome ball in view")
-    g.add_argument("--probe", default="auto",
-                   help="the chrome ball in the video: auto, x0,y0,x1,y1 (region), u,v (pixel) "
-                        "or calibration/probes.json (with --camera)")  # fmt: skip
-    g.add_argument(
-        "--probe-radius", type=float, help="chrome ball radius in metres (with --camera)"
-    )
-    g.add_argument("--probe-env-height", type=int, default=DEFAULT_VIDEO_ENV_HEIGHT,
-                   help=f"environment read per frame: height (default {DEFAULT_VIDEO_ENV_HEIGHT})")  # fmt: skip
-    g.add_argument("--camera", help="camera.json (calibrated camera: perspective probe and views)")
-    g.add_argument("--response",
-                   help="camera response of an 8-bit video or image frames: srgb (default for "
-                        "8 bits), linear, gamma:G, debevec:DIR or robertson:DIR")  # fmt: skip
-    g.add_argument("--step", type=_positive_int, default=1, help="use every STEP-th video frame")
-    g.add_argument("--max-frames", type=_positive_int, help="keep at most this many frames")
-    g.add_argument("--novelty", type=_fraction, default=DEFAULT_MIN_NOVELTY,
-                   help="keep a frame only if its lighting is this novel (0..1, default 0)")  # fmt: skip
-    g.add_argument("--mode", default="auto", choices=MODES,
-                   help="stacked rows or streamed normal equations (default: auto, by size)")  # fmt: skip
-    g.add_argument("--memory-limit", type=_mebibytes,
-                   help="MiB the stacked system may take in auto mode (default: 1/4 of RAM, <= 2 GiB)")  # fmt: skip
-    g.add_argument("--batch-frames", type=_positive_int, default=DEFAULT_BATCH_FRAMES,
-                   help=f"frames per accumulation task (default {DEFAULT_BATCH_FRAMES})")  # fmt: skip
-    g.add_argument(
-        "--scheduler",
-        help="a running Dask scheduler, tls://host:port with the Dask security configuration "
-        "(tcp:// only on this machine; see docs/real-bench.md); default: a local cluster",
-    )
-    g.add_argument(
-        "--dashboard",
-        metavar="HOST:PORT",
-        help="serve the local Dask cluster's dashboard there (default: no dashboard)",
-    )
-    g.add_argument(
-        "--workers", type=_positive_int, help="local Dask workers (default: one per core)"
-    )
-    g.add_argument("--spatial", default=DEFAULT_SPATIAL, type=_spatial,
-                   help="spatially varying material: off, albedo (an albedo map + one material), "
-                        "materials:K, or auto (chosen on held-out frames); default off")  # fmt: skip
-    g.add_argument("--no-dask", action="store_true",
-                   help="accumulate streamed normal equations in this process instead of on Dask")  # fmt: skip
-
-
-def install(p: argparse.ArgumentParser, single_image: Callable[[argparse.Namespace], int]) -> None:
-    """Add the multi-frame options to the ``reconstruct`` parser; ``--session`` / ``--video``
-    run here, everything else goes to ``single_image`` (the single-image command)."""
-    add_arguments(p)
-    single_pixels = p.get_default("pixels")
-    for action in p._actions:
-        if action.dest == "out":  # optional with --session (a default place in the session)
-            action.required = False
-            action.help = (
-                f"BRDF file to write (.npz); with --session default <session>/{SESSION_BRDF}"
-            )
-        elif action.dest == "pixels":  # per frame for multi-frame inputs, with its own default
-            action.default = None
-            action.help = (
-                "random object pixels used in the fit (default with --image: all when that "
-                "costs little, else as many as the budget allows, with the reason printed; per "
-                f"frame with --session / --video, default {DEFAULT_FRAME_PIXELS})"
-            )
-
-    def command(args: argparse.Namespace) -> int:
-        chosen = [name for name, (wanted, _) in FRAME_SOURCES.items() if wanted(args)]
-        if args.image is not None:
-            chosen.insert(0, "image")
-        if not chosen:
-            raise ConfigError(
-                "reconstruct: no input given; use --image with --normals and --env, "
-                "--session NAME, or --video V with --normals and --probe"
-            )
-        if len(chosen) > 1:
-            raise ConfigError(f"reconstruct: give one input source, not {', '.join(chosen)}")
-        if getattr(args, "response", None) and chosen != ["video"]:
-            raise ConfigError(
-                f"reconstruct: --response applies to --video only; --{chosen[0]} frames are "
-                "linear already (an imported session's response was applied by `rig session "
-                "import --response`)"
-            )
-        if args.out is None:
-            if chosen != ["session"]:
-                raise ConfigError(
-                    f"reconstruct: --{chosen[0]} needs --out FILE.npz (the BRDF file to write); "
-                    f"only --session has a default (<session>/{SESSION_BRDF})"
-                )
-            args.out = str(sessions_dir(args) / args.session / SESSION_BRDF)
-        if args.pixels is None:
-            args.pixels = single_pixels if chosen == ["image"] else DEFAULT_FRAME_PIXELS
-        if args.spatial != "off" and chosen != ["session"]:
-            raise ConfigError(
-                "reconstruct: --spatial needs --session (per-pixel maps of its views)"
-            )
-        if chosen == ["image"]:
-            return single_image(args)
-        inp = FRAME_SOURCES[chosen[0]][1](args)
-        return fit_frames_and_save(inp, args)
-
-    p.set_defaults(func=command)
-
-
 __all__ = [
+    "DEFAULT_FRAME_PIXELS",
     "FRAME_SOURCES",
+    "SESSION_BRDF",
     "FrameInput",
     "SessionFrames",
     "SubsampledFrames",
-    "add_arguments",
-    "fit_frames_and_save",
+    "fit_mask",
+    "frame_noise_weights",
     "frame_validity",
     "frames_from_session",
     "frames_from_video",
-    "install",
 ]

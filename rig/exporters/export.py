@@ -1,0 +1,58 @@
+"""``rig brdf export``: a BRDF file as a MERL table, or projected onto the principled model and
+written in a renderer's format (`rig.exporters.write_material`), with an albedo texture when
+the file has spatial maps and the projection error under the novel-lighting set."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from reconstruct.brdffile import export_merl, load_brdf
+from reconstruct.principled import environment_errors, project_principled
+from rig.errors import ConfigError
+from rig.exporters import FORMATS, TEXTURE_FORMATS, write_material
+from rig.exporters.texture import spatial_albedo_texture
+from rig.pipeline.inputs import load_any_brdf
+from rig.pipeline.novel import novel_environments
+
+#: `rig brdf export`: sphere (pixels) and environment height of the novel-lighting error
+EXPORT_SPHERE_SIZE = 48
+
+EXPORT_ENV_HEIGHT = 32
+
+
+def export_brdf(args: argparse.Namespace) -> int:
+    """``rig brdf export``: a BRDF file as a MERL table or a principled material in another
+    renderer's format (with the projection error printed); the exit code."""
+    if args.format not in FORMATS:
+        raise ConfigError(
+            f"brdf export: format {args.format!r} is unknown; valid formats: {', '.join(FORMATS)}"
+        )
+    if args.format == "merl":
+        export_merl(load_brdf(args.brdf), args.out)
+        print(f"Exported {args.brdf} as MERL .binary to {args.out}.")
+        return 0
+    brdf = load_any_brdf(args.brdf)
+    print(f"Projecting {args.brdf} onto the principled model ...", file=sys.stderr)
+    fit = project_principled(brdf)
+    envs = novel_environments(EXPORT_ENV_HEIGHT)
+    errors = environment_errors(brdf, fit.material, envs, size=EXPORT_SPHERE_SIZE)
+    texture = None
+    if args.format in TEXTURE_FORMATS:
+        texture = spatial_albedo_texture(args.brdf, args.calibration)
+    out = write_material(fit.material, args.format, args.out, name=args.name, texture=texture)
+    for key, value in fit.material.params().items():
+        text = ", ".join(f"{v:.4g}" for v in value) if isinstance(value, list) else f"{value:.4g}"
+        print(f"  {key} = {text}")
+    if texture is not None:
+        print(f"  base_color written as a texture {texture.albedo.shape[1]}x"
+              f"{texture.albedo.shape[0]} (the value above is the pixel average): "
+              f"{texture.source}")  # fmt: skip
+    novel = ", ".join(f"{k} {v:.2%}" for k, v in errors.items())
+    print(f"Projection error: {fit.hemisphere_rel_rmse:.2%} (rho cos over the hemisphere); "
+          f"sphere renders under {novel}.")  # fmt: skip
+    print(f"Exported {args.brdf} as {args.format} ({fit.colour_space}) to {out}.")
+    return 0
+
+
+__all__ = ["export_brdf"]
