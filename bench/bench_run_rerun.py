@@ -41,8 +41,8 @@ def rerun(sessions: Path, name: str) -> tuple[float, float, int]:
 
 def main() -> None:
     from capture import dry_run, load_plan
-    from rig.commands.capture import sim_frame_bytes
     from rig.config import load_config
+    from rig.pipeline.capture import sim_frame_bytes
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sessions-dir", type=Path, default=Path("sessions"))

@@ -37,6 +37,7 @@ def build_parser(command: str | None = "") -> argparse.ArgumentParser:
     for name, (_, text) in COMMANDS.items():
         if name not in sub.choices:  # listed, not built
             sub.add_parser(name, help=text)
+    parser.set_defaults(rig_main=main)  # `rig run` runs its steps through main
     _describe(parser)
     return parser
 

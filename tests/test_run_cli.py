@@ -7,12 +7,13 @@ import os
 
 import pytest
 
+from rig.cli import main
 from rig.commands.run import STEP_NAMES, run, steps
 
 
 def _args(**kw) -> argparse.Namespace:
     base = dict(session="s1", sim=True, config=None, plan=None, sessions_dir="/data/sess",
-                progress="none", redo=[])  # fmt: skip
+                progress="none", redo=[], rig_main=main)  # fmt: skip
     return argparse.Namespace(**{**base, **kw})
 
 

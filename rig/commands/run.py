@@ -187,8 +187,7 @@ def up_to_date(name: str, key: str, root: Path, state: dict, hashes: ContentHash
 
 
 def run(args: argparse.Namespace) -> int:
-    from rig.cli import main
-
+    main = args.rig_main  # rig.cli.main, set by the CLI: each step runs as `rig STEP ...`
     plan = steps(args)
     root = session_root(args)
     hashes = ContentHashes()

@@ -192,7 +192,7 @@ def _check_disk(plan, config, sessions: Path, sim: bool) -> Check:
     if assumed:
         frame_bytes = ASSUMED_RAW_BYTES
     if sim and not frame_bytes:
-        from rig.commands.capture import sim_frame_bytes
+        from rig.pipeline.capture import sim_frame_bytes
 
         frame_bytes = sim_frame_bytes(config, None)
     probe = sessions if sessions.exists() else next(p for p in sessions.parents if p.exists())

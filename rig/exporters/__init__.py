@@ -25,20 +25,11 @@ from pathlib import Path
 from capture.session import write_atomic
 from reconstruct.principled import Principled
 from rig.errors import ConfigError
-
-#: MaterialX's name for the colour space of every exported colour
-MTLX_COLOUR_SPACE = "lin_rec709"
-DEFAULT_NAME = "rig_material"
-
-
-def base_color_of(material: Principled) -> tuple[float, float, float]:
-    """The base colour a writer writes (the hook where a per-texel albedo map would go)."""
-    return material.base_color
+from rig.exporters import gltf, mitsuba, mtlx, pbrt, usd
+from rig.exporters.material import DEFAULT_NAME, MTLX_COLOUR_SPACE, base_color_of
 
 
 def _writers() -> dict[str, tuple[Callable[[Principled, str, str], bytes], tuple[str, ...]]]:
-    from rig.exporters import gltf, mitsuba, mtlx, pbrt, usd
-
     return {
         "mtlx": (mtlx.mtlx_bytes, (".mtlx",)),
         "gltf": (gltf.gltf_bytes, (".gltf", ".glb")),

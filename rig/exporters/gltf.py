@@ -47,7 +47,7 @@ def uv_sphere(rings: int = RINGS, segments: int = SEGMENTS):
 
 def material_dict(material: Principled) -> dict:
     """The glTF material's values: pbrMetallicRoughness plus the three extensions."""
-    from rig.exporters import base_color_of
+    from rig.exporters.material import base_color_of
 
     return {
         "baseColorFactor": [*(float(c) for c in base_color_of(material)), 1.0],

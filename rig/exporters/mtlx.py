@@ -11,7 +11,7 @@ from rig.errors import FormatError
 
 #: OpenPBR inputs written: (input name, MaterialX type, value of the material)
 def openpbr_inputs(material: Principled) -> list[tuple[str, str, object]]:
-    from rig.exporters import base_color_of
+    from rig.exporters.material import base_color_of
 
     return [
         ("base_weight", "float", 1.0),
@@ -39,7 +39,7 @@ def mtlx_document(material: Principled, name: str):
     """The validated MaterialX document (with the standard library as its data library)."""
     import MaterialX as mx
 
-    from rig.exporters import MTLX_COLOUR_SPACE
+    from rig.exporters.material import MTLX_COLOUR_SPACE
 
     doc = mx.createDocument()
     doc.setDataLibrary(standard_library())

@@ -21,7 +21,7 @@ def _rgb(values) -> str:
 
 def pbrt_materials(material: Principled, name: str) -> list[tuple[str, str, dict]]:
     """[(material name, pbrt type, {parameter declaration: value text})] in write order."""
-    from rig.exporters import base_color_of
+    from rig.exporters.material import base_color_of
 
     colour = _rgb(base_color_of(material))
     alpha = repr(float(material.specular_roughness) ** 2)

@@ -13,7 +13,7 @@ from reconstruct.principled import Principled
 
 def preview_inputs(material: Principled) -> dict:
     """UsdPreviewSurface input name -> value for ``material``."""
-    from rig.exporters import base_color_of
+    from rig.exporters.material import base_color_of
 
     return {
         "diffuseColor": tuple(float(c) for c in base_color_of(material)),
@@ -29,7 +29,7 @@ def preview_inputs(material: Principled) -> dict:
 def usd_stage(material: Principled, name: str):
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 
-    from rig.exporters import MTLX_COLOUR_SPACE
+    from rig.exporters.material import MTLX_COLOUR_SPACE
     from rig.exporters.mtlx import openpbr_inputs
 
     stage = Usd.Stage.CreateInMemory()

@@ -20,8 +20,8 @@ def plan_section(root: Path, numbers: dict) -> Section:
     """Section for the session at ``root`` (its session.json: plan TOML and bench config);
     adds ``plan.*`` entries to ``numbers``."""
     from capture.plan import plan_from_toml
-    from rig.pipeline.plancheck import quick_check
     from rig.config import load_config, parse_config
+    from rig.pipeline.plancheck import quick_check
 
     try:
         info = json.loads((Path(root) / "session.json").read_text("utf-8"))

@@ -93,7 +93,7 @@ def _fitted_vs_measured(root: Path, sm, numbers: dict) -> list:
     from reconstruct.metrics import rel_rmse
     from reconstruct.svbrdf import render_spatial
     from rig.errors import RigError
-    from rig.report.session_report import _measured_vs_fitted, _session_frames
+    from rig.report.frames import _measured_vs_fitted, _session_frames
 
     try:
         full = _session_frames(Path(root), None)
