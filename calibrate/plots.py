@@ -15,6 +15,7 @@ from calibrate.lights import LightCalibration
 from calibrate.normals import PhotometricStereo
 from calibrate.probe import ProbeEnvironment
 from calibrate.turntable import TurntableCalibration
+from reconstruct.envmap import direction_to_latlong
 
 
 def _save(fig, path: str | Path) -> Path:
@@ -76,8 +77,6 @@ def plot_probe(pe: ProbeEnvironment, path: str | Path, features: np.ndarray | No
     fig, ax = plt.subplots(1, 2, figsize=(12, 3.6))
     ax[0].imshow(_tone(pe.environment.radiance), extent=(0, 1, 1, 0))
     if features is not None:
-        from reconstruct.envmap import direction_to_latlong
-
         r, c = direction_to_latlong(features, pe.environment.height, pe.environment.width)
         ax[0].plot((c + 0.5) / pe.environment.width, (r + 0.5) / pe.environment.height, "r+", ms=12)
     ax[0].set_title("environment (u, v); + = features found")

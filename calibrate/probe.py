@@ -31,12 +31,14 @@ import numpy as np
 from scipy.ndimage import map_coordinates
 
 from calibrate.sphere import SphereFit
+from reconstruct.brdf import Lambert
 from reconstruct.envmap import (
     Environment,
     direction_to_latlong,
     latlong_directions,
     latlong_solid_angles,
 )
+from reconstruct.render import render
 from rig.errors import CalibrationError
 
 #: Below this fraction of the lighting a camera-facing surface receives (`lit_fraction`), the
@@ -495,9 +497,6 @@ def check_with_diffuse(
     and ``direction`` set, and the check.
     """
     from scipy.optimize import least_squares, nnls
-
-    from reconstruct.brdf import Lambert
-    from reconstruct.render import render
 
     n = np.asarray(normals, float).reshape(-1, 3)
     y = np.asarray(values, float).reshape(len(n), -1)

@@ -31,6 +31,7 @@ from capture.plan import Expose, Move, Plan, Request, SetLights, Step
 from capture.session import Session, disk_error, open_session
 from rig.devices.roles import Camera, Exposure, Lights, Operator, Rotator
 from rig.errors import ConfigError, DeviceError, DeviceTimeout, SessionError
+from rig.progress import progress_bar
 
 
 @dataclass
@@ -226,8 +227,6 @@ def run_plan(
     its LEDs settle without real waiting). Raises DeviceError / DeviceTimeout / SessionError on a
     fault; the session keeps every frame committed before it.
     """
-    from rig.progress import progress_bar
-
     steps = list(plan.steps(bench.channels))
     _needs(steps, bench)
     exposes = [s for s in steps if isinstance(s, Expose)]

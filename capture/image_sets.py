@@ -42,6 +42,10 @@ from pathlib import Path
 
 import numpy as np
 
+from calibrate import LightCalibration, photometric_stereo
+from calibrate.chrome_ortho import directions_from_chrome
+from calibrate.io import lights_doc, read_camera, read_lights, write_json
+from capture.exr import read_exr, write_exr
 from capture.images import IMAGE_SUFFIXES, CodeImage, read_image, read_mask
 from capture.response import (
     CONSISTENCY_RATIO,
@@ -52,8 +56,9 @@ from capture.response import (
     pixel_validity,
     recover_response,
 )
-from capture.session import sha256_file
-from rig.errors import ConfigError, InputError
+from capture.session import open_session, session_path, sha256_file
+from reconstruct.colourspace import canonical_space
+from rig.errors import CalibrationError, ConfigError, InputError
 
 LAYOUTS = ("auto", "diligent", "plain")
 LIGHT_FRAMES = ("diligent", "opencv")
@@ -288,8 +293,6 @@ def read_plain(
     inputs = [lpath, masks[0], *files]
     normals = None
     if (root / "normals.exr").is_file():
-        from capture.exr import read_exr
-
         n = np.asarray(read_exr(root / "normals.exr"), float)
         if n.shape != (*mask.shape, 3):
             raise InputError(
@@ -324,8 +327,6 @@ def _images(folder: Path, skip: set[str]) -> list[Path]:
 def _plain_chrome_set(root, files, mask_path, chrome, cmask_path, chrome_mask, lpath) -> ImageSet:
     """A plain set whose light directions come from its chrome-ball images (chrome/: one per
     light, and the ball's mask); ``lpath``, if any, holds one intensity (I or R G B) per line."""
-    from calibrate.chrome_ortho import directions_from_chrome
-
     if not files:
         raise InputError(f"{root}: no images ({', '.join(IMAGE_SUFFIXES)})")
     mask = read_mask(mask_path)
@@ -534,9 +535,6 @@ def import_image_set(
     """Build session ``name`` from ``image_set`` (see the module docstring); nothing is left
     behind on error. ``space``: the linear RGB space of the images (default: the set's own, or
     ``linear-sRGB``); ``progress(done, total)`` after each frame."""
-    from capture.session import open_session, session_path
-    from reconstruct.colourspace import canonical_space
-
     space = canonical_space(space or image_set.space or "linear-sRGB")
     if response != "auto" and not response.startswith(("debevec:", "robertson:")):
         parse_response(response)  # a misspelt response fails before any image is read
@@ -596,8 +594,6 @@ def _group(k: int) -> str:
 def _write_session(session, s: ImageSet, response: Response, space: str, progress):
     import cv2
 
-    from capture.exr import write_exr
-
     index, totals = {}, [0, 0]
     for k, path in enumerate(s.files):
         step = _group(k)
@@ -644,10 +640,6 @@ def _write_session(session, s: ImageSet, response: Response, space: str, progres
 
 
 def _write_calibration(session, s: ImageSet, response: Response, space: str) -> str:
-    from calibrate import LightCalibration
-    from calibrate.io import lights_doc, write_json
-    from capture.exr import write_exr
-
     calib = session.path / "calibration"
     n = len(s.files)
     highlight = np.full((n, 2), np.nan)
@@ -690,8 +682,6 @@ def _write_calibration(session, s: ImageSet, response: Response, space: str) -> 
 
 
 def _write_normals(session, normals: np.ndarray, how: str) -> None:
-    from capture.exr import write_exr
-
     meta = {"rig:angle_deg": repr(0.0), "rig:method": json.dumps(how)}
     write_exr(session.path / "calibration" / "normals.exr", normals.astype(np.float32), meta)
     session.record_file("calibration/normals.exr", what="normals")
@@ -701,8 +691,6 @@ def photometric_normals(images, directions, intensities, mask) -> np.ndarray:
     """World normals (H, W, 3), 0 outside ``mask``, by Lambertian photometric stereo of linear
     images (N of (H, W) or (H, W, 3); invalid samples 0, i.e. below the shadow threshold) under distant
     lights (unit directions (N, 3), per-channel intensities (N, 3))."""
-    from calibrate import photometric_stereo
-
     full = np.stack([np.asarray(im, np.float32) for im in images])
     lights = np.asarray(directions) * np.asarray(intensities).mean(axis=1, keepdims=True)
     ps = photometric_stereo(full, lights, mask)
@@ -711,9 +699,6 @@ def photometric_normals(images, directions, intensities, mask) -> np.ndarray:
 
 def _chrome_directions(calib: Path):
     import cv2
-
-    from calibrate.chrome_ortho import directions_from_chrome
-    from capture.exr import read_exr
 
     images = [read_exr(p) for p in sorted(calib.glob("chrome-[0-9]*.exr"))]
     mask = cv2.imread(str(calib / "chrome-mask.png"), cv2.IMREAD_GRAYSCALE) > 127
@@ -727,11 +712,6 @@ def calibrate_imported(session, step: str | None = None) -> list[str]:
     with calibration/lights.json (all steps: only when the import did not get normals); there is
     no board, turntable or environment for ``camera``, ``turntable``, ``probe``."""
     import cv2
-
-    from calibrate import LightCalibration
-    from calibrate.io import lights_doc, read_lights, write_json
-    from capture.exr import read_exr
-    from rig.errors import CalibrationError
 
     calib = session.path / "calibration"
     info = session.info().get("import", {})
@@ -809,9 +789,6 @@ def export_diligent(session_root: str | Path, out: str | Path, *, image_format: 
     ``dropped``). The folder is written beside ``out`` and renamed into place when complete.
     """
     import scipy.io
-
-    from calibrate.io import read_camera, read_lights
-    from capture.exr import read_exr
 
     if image_format not in ("exr", "png16"):
         raise ConfigError(f"image format {image_format!r} is unknown; valid: exr, png16")

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from capture.exr import read_exr
 from rig.errors import InputError
 
 IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".tga", ".exr")
@@ -46,8 +47,6 @@ def read_image(path: str | Path) -> CodeImage:
     if not path.is_file():
         raise InputError(f"{path}: no such image file")
     if suffix == ".exr":
-        from capture.exr import read_exr
-
         img = np.asarray(read_exr(path), float)
         if img.ndim == 2:
             img = img[..., None]

@@ -42,17 +42,25 @@ import numpy as np
 
 from capture.hdr import NoiseModel, bracket_information
 from capture.plan import Expose, Plan, pattern_channels
+from reconstruct.bases import make_basis
+from reconstruct.brdf import make_brdf
 from reconstruct.envmap import Environment, NearLights
 from reconstruct.frames import half_diff, tangent_frame, to_local
+from reconstruct.gram_lasso import lasso_gram
 from reconstruct.multiframe import (
+    DEFAULT_LAMBDA_GRID,
     GRAZING_THETA_D_DEG,
     WIDE_THETA_D_BASIS,
     Frame,
     assemble_rows,
     fit_frames,
+    fold_rule,
     frames_basis,
 )
+from reconstruct.multiframe.fit import _penalty
+from reconstruct.nonnegative import basis_samples, nonnegative_refit
 from reconstruct.render import render, render_sphere_normals
+from reconstruct.sparsa import Gram, parse_lambda
 from rig.errors import ConfigError, InputError
 
 REFERENCE_MATERIALS: dict[str, tuple[str, dict]] = {
@@ -335,8 +343,6 @@ theta_d, 12.9 deg apart) at 12 theta_h hats and no phi_d term (J = 97, cheap to 
 def design_basis():
     """`DESIGN_BASIS`: hats in theta_d, so that theta_d a plan does not observe shows up as
     unobserved coefficients."""
-    from reconstruct.bases import make_basis
-
     name, params = DESIGN_BASIS
     return make_basis(name, **params)
 
@@ -448,9 +454,6 @@ def ridge_fit(
     non-negativity refit as `fit_frames` (`reconstruct.nonnegative`, ``samples`` its basis
     samples). ``parts``: per frame and fold, (G, g, btb) from `channel_normal_equations`;
     ``labels`` their fold indices."""
-    from reconstruct.nonnegative import nonnegative_refit
-    from reconstruct.sparsa import Gram
-
     folds = sorted(set(labels))
     per_fold = {
         k: [sum(p[i] for p, lab in zip(parts, labels, strict=True) if lab == k) for i in range(3)]
@@ -502,8 +505,6 @@ class Evaluator:
     cache: RowCache = field(default_factory=RowCache)
 
     def __post_init__(self):
-        from reconstruct.brdf import make_brdf
-
         unknown = [m for m in self.materials if m not in REFERENCE_MATERIALS]
         if unknown:
             raise ConfigError(
@@ -576,8 +577,6 @@ class Evaluator:
     def fit(self, m: str, planned: Sequence[PlannedFrame], basis, draw: int = 0) -> np.ndarray:
         """Coefficients (C, J) of material ``m`` fitted on the plan's frames (noise ``draw``) by
         the solver."""
-        from reconstruct.multiframe import DEFAULT_LAMBDA_GRID, fold_rule
-
         if self.solver == "sparsa":
             return self.gram_fit(m, planned, basis, draw)
         frames = self.frames(m, planned, draw)
@@ -624,11 +623,6 @@ class Evaluator:
         `PREDICTION_TOL` (`reconstruct.gram_lasso.lasso_gram`), warm-started at the last fit
         of ``m`` on this basis (the plan before a candidate, the draw before). The gaps reached
         are kept in ``gaps`` (material -> (C,), the last refit of each channel)."""
-        from reconstruct.gram_lasso import lasso_gram
-        from reconstruct.multiframe.fit import _penalty
-        from reconstruct.nonnegative import nonnegative_refit
-        from reconstruct.sparsa import Gram, parse_lambda
-
         parts = [self.normal_equations(m, p, basis, draw) for p in planned]
         n_rows = sum(p.frame.n_pixels for p in planned)
         mean = sum(q[3] for q in parts) / n_rows
@@ -656,8 +650,6 @@ class Evaluator:
 
     def samples(self, basis) -> np.ndarray:
         """`reconstruct.nonnegative.basis_samples` of ``basis``, computed once per basis."""
-        from reconstruct.nonnegative import basis_samples
-
         key = (basis.name, tuple(sorted(basis.params.items())))
         if key not in self._samples:
             self._samples[key] = basis_samples(basis)

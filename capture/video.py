@@ -37,7 +37,14 @@ from pathlib import Path
 
 import numpy as np
 
+from calibrate.io import read_json
+from calibrate.probe import ProbeView, probe_to_environment
+from calibrate.sphere import find_sphere, sphere_from_truth
 from capture.exr import read_exr
+from capture.images import read_image
+from capture.response import Response, pixel_validity
+from reconstruct.envmap import Environment
+from reconstruct.multiframe import Frame, lighting_signature, select_by_novelty
 from rig.errors import ConfigError, InputError
 
 ENCODINGS = ("linear16", "srgb8")
@@ -123,8 +130,6 @@ def read_video(
 ) -> Iterator[VideoFrame]:
     """Decode frames start, start + step, ... (< stop) of a video as linear float32 RGB;
     ``response`` (a `capture.response.Response`, default sRGB) linearises ``srgb8`` videos."""
-    from capture.response import Response
-
     path = Path(path)
     if step < 1 or start < 0 or (stop is not None and stop < start):
         raise ConfigError(
@@ -257,9 +262,6 @@ def parse_probe(text: str, camera=None) -> dict:
     if t == "auto":
         return {}
     if t.endswith(".json"):
-        from calibrate.io import read_json
-        from calibrate.sphere import sphere_from_truth
-
         if camera is None:
             raise ConfigError(f"--probe {text}: a probes.json needs the calibrated --camera")
         doc = read_json(text, "probes")
@@ -339,9 +341,6 @@ class VideoFrames:
         return self._current
 
     def load(self, i: int):
-        from reconstruct.envmap import Environment
-        from reconstruct.multiframe import Frame
-
         img = self.image(i)
         if img.shape[:2] != self.mask.shape:
             raise InputError(
@@ -358,7 +357,6 @@ class VideoFrames:
         decoded = self._frame
         if decoded.bits is None:
             return frame
-        from capture.response import pixel_validity
 
         # code values clipped or near black say nothing of the radiance: left out of the fit
         code = decoded.response.to_code(img[self.mask])[:, None, :]  # (P, 1, 3)
@@ -385,10 +383,6 @@ def probe_video(
     read. ``response``: linearises 8/16-bit sources (`read_frames`). Returns the lazy source and
     a JSON-able report (frames read, chosen, ball, response).
     """
-    from calibrate.probe import ProbeView, probe_to_environment
-    from calibrate.sphere import find_sphere
-    from reconstruct.multiframe import lighting_signature, select_by_novelty
-
     nm = np.asarray(normal_map, dtype=float)
     length = np.linalg.norm(np.nan_to_num(nm), axis=2)
     mask = length >= 0.5
@@ -478,9 +472,6 @@ def read_sequence(
 ) -> Iterator[VideoFrame]:
     """Frames of an EXR (or 8/16-bit image) sequence (every ``step``-th), times index / fps;
     ``response`` linearises integer images (default sRGB for 8 bits, linear for 16)."""
-    from capture.images import read_image
-    from capture.response import Response
-
     if step < 1:
         raise ConfigError(f"frame step {step} must be >= 1")
     for i, p in enumerate(sequence_paths(source)):

@@ -31,9 +31,11 @@ import numpy as np
 
 from reconstruct.bases import HalfDiffBasis, HalfDiffThetaDBasis, PaperBasis
 from reconstruct.envmap import Environment, PointLights
+from reconstruct.fit import FittedBRDF
 from reconstruct.frames import tangent_frame
 from reconstruct.kernels import bicubic_lookup
 from reconstruct.quadrature import choose_threshold, rel_rmse
+from reconstruct.system import _assemble_paper, assemble, halfdiff_radiance
 
 #: grid sizes tried in order (nodes G x G); each costs G^2 exact pixels
 GRIDS = (96, 192, 384)
@@ -56,8 +58,6 @@ ROW_VALUES = 1 << 22
 
 def has_compiled_rows(brdf) -> bool:
     """True for a `FittedBRDF` whose basis has a compiled assembly."""
-    from reconstruct.fit import FittedBRDF
-
     return isinstance(brdf, FittedBRDF) and isinstance(
         brdf.basis, (PaperBasis, HalfDiffBasis, HalfDiffThetaDBasis)
     )
@@ -72,8 +72,6 @@ def render_rows(brdf, normals: np.ndarray, views: np.ndarray | None, dirs, weigh
     """Radiance (P, 3) of a fitted BRDF (`has_compiled_rows`) at unit normals (P, 3), unit views
     (P, 3) or None (orthographic), under quadrature terms dirs (D, 3), weights (D, C) shared by
     every pixel or (P, K, 3), (P, K, C) per pixel (near lights): rows times coefficients."""
-    from reconstruct.system import _assemble_paper, halfdiff_radiance
-
     n = np.ascontiguousarray(normals, dtype=float)
     v = np.broadcast_to([0.0, 0.0, 1.0], n.shape) if views is None else views
     v = np.ascontiguousarray(v, dtype=float)
@@ -249,8 +247,6 @@ def assemble_by_map(basis, normals: np.ndarray, view, lighting, *, tolerance: fl
     function of the normal alone): bright texels exactly at every pixel, the rest through the
     map, the whole within relative RMSE ``tolerance`` / SAFETY of the exact rows on the check
     pixels (else exact). Returns (A, `MapReport`)."""
-    from reconstruct.system import assemble
-
     v = np.array([0.0, 0.0, 1.0]) if view is None else np.asarray(view, dtype=float)
     n = np.asarray(normals, dtype=float)
 

@@ -23,6 +23,7 @@ import numpy as np
 
 from reconstruct.bases import DEFAULT_BASIS, make_basis
 from reconstruct.colourspace import canonical_space, convert_rgb
+from reconstruct.nonnegative import basis_samples, nonnegative_refit
 from reconstruct.sparsa import Gram, SparsaResult, parse_lambda, sparsa
 from reconstruct.system import assemble, select_pixels
 from rig.errors import ConfigError, InputError
@@ -252,8 +253,6 @@ def fit_system(
 def keep_nonnegative(gram: Gram, res: SparsaResult, basis, kw: dict) -> tuple[np.ndarray, dict]:
     """One channel refitted by `reconstruct.nonnegative.nonnegative_refit` at the absolute
     lambda ``res`` ended with and the other SpaRSA options ``kw``."""
-    from reconstruct.nonnegative import nonnegative_refit
-
     opts = {k: v for k, v in kw.items() if k not in ("lam", "lambda_fraction")}
 
     def solve(g: Gram, x0: np.ndarray) -> np.ndarray:
@@ -264,8 +263,6 @@ def keep_nonnegative(gram: Gram, res: SparsaResult, basis, kw: dict) -> tuple[np
 
 def _samples(basis) -> np.ndarray:
     """`reconstruct.nonnegative.basis_samples`, kept for the last basis used."""
-    from reconstruct.nonnegative import basis_samples
-
     key = (basis.name, json.dumps(basis.params, sort_keys=True, default=str))
     if _SAMPLES.get("key") != key:
         _SAMPLES.update(key=key, G=basis_samples(basis))

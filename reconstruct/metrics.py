@@ -22,7 +22,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from reconstruct.colourspace import canonical_space
+from reconstruct.frames import half_diff_to_io
+from reconstruct.merl import bin_centres
+from reconstruct.multiframe import get_frame
 from reconstruct.render import render, render_sphere_normals
+from reconstruct.system import assemble
 
 
 def rel_rmse(pred: np.ndarray, ref: np.ndarray) -> float:
@@ -34,8 +38,6 @@ def rel_rmse(pred: np.ndarray, ref: np.ndarray) -> float:
 def predict(brdf, normals, views, lighting, points=None) -> np.ndarray:
     """Radiance (P, C) of a fitted BRDF (basis + coefficients) at pixels with world normals
     (P, 3): the system matrix times the coefficients (compiled for halfdiff), not ``eval``."""
-    from reconstruct.system import assemble
-
     A = assemble(brdf.basis, normals, views, lighting, points=points)
     coef = np.broadcast_to(brdf.coefficients, (A.shape[0], brdf.coefficients.shape[1]))
     return np.stack([A[c] @ coef[c] for c in range(A.shape[0])], axis=1)
@@ -76,8 +78,6 @@ class FrameErrors:
 
 def frame_errors(brdf, frames, progress: Callable[[int, int], object] | None = None) -> FrameErrors:
     """`FrameErrors` of ``brdf`` on every frame of a list or `FrameSource` (see module doc)."""
-    from reconstruct.multiframe import get_frame
-
     errs, names, kinds = [], [], []
     sq_err = sq_ref = 0.0
     n = len(frames)
@@ -131,9 +131,6 @@ def novel_lighting_error(brdf, reference, lighting, *, size: int = 96, space=Non
 
 def negative_fraction_merl(brdf, chunk: int = 1 << 17) -> float:
     """Fraction of rho values (all channels) below zero at the valid MERL bin centres."""
-    from reconstruct.frames import half_diff_to_io
-    from reconstruct.merl import bin_centres
-
     th, td, pd = (a.reshape(-1) for a in bin_centres())
     neg = total = 0
     for s in range(0, th.size, chunk):

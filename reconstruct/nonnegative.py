@@ -30,6 +30,9 @@ from functools import cache
 
 import numpy as np
 
+from reconstruct.frames import from_spherical, half_diff_to_io
+from reconstruct.merl import bin_centres
+from reconstruct.plausibility import hemisphere_quadrature
 from reconstruct.sparsa import Gram
 
 TARGET_FRACTION = 0.001
@@ -41,10 +44,6 @@ MAX_ENTRIES = 4_000_000
 @cache
 def sample_pairs() -> tuple[np.ndarray, np.ndarray]:
     """(wi, wo) (S, 3) local direction pairs where rho must not be negative (module doc)."""
-    from reconstruct.frames import from_spherical, half_diff_to_io
-    from reconstruct.merl import bin_centres
-    from reconstruct.plausibility import hemisphere_quadrature
-
     wo_q, _ = hemisphere_quadrature(24, 48)
     inc = np.radians(np.linspace(2.5, 87.5, 18))
     wi = [np.broadcast_to(from_spherical(t, 0.0), wo_q.shape) for t in inc]

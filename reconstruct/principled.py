@@ -54,6 +54,7 @@ from scipy.optimize import least_squares
 from reconstruct.brdf import BRDF, Terms, _half_cosines, _Isotropic, _positive, _rgb
 from reconstruct.colourspace import canonical_space
 from reconstruct.frames import half_diff_to_io
+from reconstruct.render import render, render_sphere_normals
 from rig.errors import ConfigError, InputError
 
 #: coat index of refraction (glTF KHR_materials_clearcoat and Standard Surface's default)
@@ -308,8 +309,6 @@ def project_mitsuba(
     (Burley's diffuse, GTR1 coat), and a pointwise fit of rho trades a tall peak against broad
     reflection that every render sees (measured: a coated metal whose hemisphere-fitted
     Mitsuba parameters rendered 6% off renders 1.3% off with the direct mapping)."""
-    from reconstruct.render import render, render_sphere_normals
-
     if not environments:
         raise InputError("Mitsuba projection: no environments to fit the renders under")
     normals = render_sphere_normals(size)
@@ -525,8 +524,6 @@ def project_principled(
 def sphere_renders(brdf: BRDF, material: BRDF, environments: dict, size: int = 48) -> dict:
     """``{name: (source image, principled image)}``: sphere renders (``size`` px,
     `reconstruct.render`, (size, size, 3), linear sRGB) under each named `Environment`."""
-    from reconstruct.render import render, render_sphere_normals
-
     if hasattr(brdf, "in_space"):
         brdf = brdf.in_space("linear-sRGB")
     normals = render_sphere_normals(size)

@@ -21,6 +21,7 @@ from collections.abc import Callable
 import numpy as np
 
 from reconstruct.envmap import Environment, PointLights
+from reconstruct.system import assemble
 
 #: thresholds tried by `choose_threshold`, coarsest first (0: the full quadrature)
 THRESHOLDS = (1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 0.0)
@@ -107,8 +108,6 @@ def merged_for_rows(
     assemble` with ``basis``) on ``sample`` random pixels of ``normals`` (P, 3) / ``views`` are
     within relative RMSE ``bound`` of the full quadrature's. Returns (lighting, JSON-able
     record of the choice: threshold, terms, measured error, tried)."""
-    from reconstruct.system import assemble
-
     n = np.asarray(normals, dtype=float)
     pick = np.sort(np.random.default_rng(rng).choice(n.shape[0], min(sample, n.shape[0]), False))
     vs = None if views is None else np.asarray(views)[pick]

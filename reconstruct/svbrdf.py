@@ -50,9 +50,14 @@ from typing import Any
 
 import numpy as np
 
-from reconstruct.envmap import NearLights
+from reconstruct.brdf import Lambert
+from reconstruct.envmap import NearLights, PointLights
+from reconstruct.fit import _samples
+from reconstruct.frames import from_spherical, half_diff_to_io
 from reconstruct.multiframe.frames import Frame, get_frame
 from reconstruct.multiframe.normal_equations import frame_rows
+from reconstruct.nonnegative import nonnegative_refit
+from reconstruct.render import render
 from reconstruct.sparsa import Gram, sparsa
 from reconstruct.system import lighting_terms
 from rig.errors import ConfigError, InputError
@@ -312,8 +317,6 @@ def lambertian_functions(basis) -> np.ndarray:
     """(J,) bool: the basis functions that are the constant 1/pi (the Lambertian term). They are
     left out of the materials: the albedo map is the diffuse part (a material's constant would
     be collinear with the per-pixel albedo)."""
-    from reconstruct.frames import from_spherical
-
     gen = np.random.default_rng(5)
     wi = from_spherical(np.arccos(gen.uniform(0.05, 1.0, 64)), gen.uniform(0, 2 * np.pi, 64))
     wo = from_spherical(np.arccos(gen.uniform(0.05, 1.0, 64)), gen.uniform(0, 2 * np.pi, 64))
@@ -422,8 +425,6 @@ def _weights_step(
 def sharp_functions(basis) -> np.ndarray:
     """(J,) bool: basis functions larger at the mirror direction (theta_h = 0) than at theta_h =
     `SHARP_THETA_H_DEG` (theta_d = 10 deg): the narrow part of a lobe."""
-    from reconstruct.frames import half_diff_to_io
-
     th = np.radians([0.0, SHARP_THETA_H_DEG])
     wi, wo = half_diff_to_io(th, np.radians(10.0), 0.0)
     B = np.asarray(basis.eval(wi, wo), dtype=float)
@@ -533,9 +534,6 @@ def fit_spatial(
 def _keep_nonnegative(grams, X, lam, penalty, free, basis):
     """The K = 1 material refitted with `reconstruct.nonnegative`'s penalty on its negative
     values (over the free functions; the albedo map, >= 0, is the rest of rho)."""
-    from reconstruct.fit import _samples
-    from reconstruct.nonnegative import nonnegative_refit
-
     G = _samples(basis)[:, free]
     out, diags = X.copy(), []
     for c, g in enumerate(grams):
@@ -723,8 +721,6 @@ def photometric_stereo(
     by point lights (`PointLights` of one light, or `NearLights`: per-pixel directions and 1/r^2
     from the surface points), on the channel mean, samples below ``shadow_fraction`` of the
     pixel's brightest dropped. Environment frames are ignored."""
-    from reconstruct.envmap import PointLights
-
     P = np.asarray(pixels[0]).shape[0]
     M = np.zeros((P, 3, 3))
     r = np.zeros((P, 3))
@@ -837,9 +833,6 @@ def render_spatial(
     """Radiance (..., 3) of a spatially varying material: albedo (..., 3) x the render of a
     Lambertian of albedo 1, plus weights[..., k] x the render of ``materials[k]`` (any BRDF with
     ``eval``), every component through `reconstruct.render.render` (same arguments)."""
-    from reconstruct.brdf import Lambert
-    from reconstruct.render import render
-
     w = np.asarray(weights, dtype=float)
     if w.shape[:-1] != np.shape(normals)[:-1] or w.shape[-1] != len(materials):
         raise InputError(

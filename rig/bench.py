@@ -13,13 +13,30 @@ all off, and (by default) the turntable is homed.
 from __future__ import annotations
 
 import dataclasses
+import re
+import sys
+import threading
+import time
 from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
 from typing import Any
 
+import serial
+
 from rig.config import BenchConfig, load_config, resolve_port
+from rig.devices import protocol
+from rig.devices.grbl import GrblTurntable
+from rig.devices.lightstage import LightStage
 from rig.devices.link import Link
 from rig.devices.roles import Lights, Rotator
+from rig.devices.turntable import Turntable
 from rig.errors import ConfigError, RigError
+from sim.clock import RealClock, VirtualClock
+from sim.faults import FaultInjector, FaultPlan
+from sim.lightstage import SimLightStage
+from sim.serial_sim import PtyServer, SimConnector, TcpServer
+from sim.turntable import SimTurntable
 
 
 @dataclass
@@ -73,12 +90,6 @@ def make_sim_devices(
     reboot_on_open: bool = False,
 ) -> SimDevices:
     """Simulated turntable + light stage built from ``config`` (not yet connected)."""
-    from sim.clock import VirtualClock
-    from sim.faults import FaultInjector, FaultPlan
-    from sim.lightstage import SimLightStage
-    from sim.serial_sim import SimConnector
-    from sim.turntable import SimTurntable
-
     clock = clock or VirtualClock()
     t, ls = config.turntable, config.lightstage
     faults_t = faults_l = faults
@@ -127,8 +138,6 @@ def open_devices(
     ``home`` (default: True when simulated, False for real hardware) homes the turntable once
     connected. ``faults`` (a `sim.faults.FaultPlan`) applies to the simulated links.
     """
-    from rig.devices.lightstage import LightStage
-
     config = config or load_config(None)
     home = sim if home is None else home
     devices: Devices
@@ -197,16 +206,167 @@ def _turntable_driver(config: BenchConfig, link: Link | None, sim_port: Any) -> 
     """The driver of the configured dialect on ``link`` (or on its configured port)."""
     cfg = config.turntable
     if cfg.dialect == "grbl":
-        from rig.devices.grbl import GrblTurntable
-
         if link is None and sim_port is not None:
             return GrblTurntable(sim_port.open(), cfg, clock=sim_port.clock, reopen=sim_port.open)
         return GrblTurntable.from_url(resolve_port(cfg.port, "turntable"), cfg)
-    from rig.devices.turntable import Turntable
 
     if link is not None:
         return Turntable(link, cfg)
     return Turntable.from_url(resolve_port(cfg.port, "turntable"), cfg)
 
 
-__all__ = ["Devices", "SimDevices", "make_sim_devices", "open_devices"]
+# ---------------------------------------------------------------------------------------------
+# device chores of the CLI: probe a port, stop through a lock, hold the lights, serve the simulator
+
+
+SERVE_STOP = threading.Event()
+
+
+def probe_port(device: str, timeout_s: float) -> str:
+    """Who answers a HELLO (rig protocol) or $I (GRBL) on ``device``; never raises."""
+    try:
+        with serial.serial_for_url(device, baudrate=115200, timeout=timeout_s, exclusive=True) as s:
+            s.write(protocol.encode_frame(1, "HELLO"))
+            dec = protocol.Decoder()
+            deadline = time.monotonic() + timeout_s
+            while time.monotonic() < deadline:
+                for item in dec.feed(s.read_until(b"\n", 512)):
+                    if isinstance(item, protocol.Frame) and item.seq == 1 and item.word == "OK":
+                        return " ".join(item.args)
+            s.write(b"\r\n$I\n")
+            text = s.read(512).decode("ascii", errors="replace")
+            ver = re.search(r"\[VER:([^:\]]+)", text)
+            if ver:
+                return f"grbl {ver.group(1)}"
+            return "no answer"
+    except (serial.SerialException, OSError) as exc:
+        return f"cannot open ({exc.__class__.__name__})"
+
+
+def stop_through_the_lock(config: BenchConfig, exc: RigError) -> bool:
+    """``rig turntable stop`` while another rig process holds the port (a move is running):
+    write only the stop bytes through a second, unlocked handle (GRBL's feed hold ``!``; the
+    rig protocol's ESTOP pair, twice). The process running the move sees the stop and finishes
+    it (GRBL: waits for Hold:0, then resets the planner, position kept). False if ``exc`` was
+    not the lock."""
+    if "exclusively lock" not in str(exc):
+        return False
+    port = resolve_port(config.turntable.port, "turntable")
+    stop = b"!" if config.turntable.dialect == "grbl" else (protocol.ESTOP + protocol.ESTOP) * 2
+    try:
+        with serial.serial_for_url(port, baudrate=config.turntable.baudrate, timeout=0.1) as s:
+            s.write(stop)
+            s.flush()
+    except (serial.SerialException, OSError) as err:
+        raise RigError(f"turntable: cannot send the stop to {port!r} ({err})") from None
+    print(
+        f"turntable: stop sent to {port} (another rig process is using the port; it ends "
+        "the move and reports where the table stopped)"
+    )
+    return True
+
+
+def hold_lights(dev, seconds: float, sim: bool) -> None:
+    """Keep the lights on for ``seconds``, feeding the watchdog (simulated: on its clock)."""
+    clock = dev.sim.clock if sim else None
+    now = clock.now if clock else time.monotonic
+    pause = clock.sleep if clock else time.sleep
+    end = now() + seconds
+    while now() < end:
+        dev.lights.keepalive()
+        pause(0.05)
+
+
+def serve_sim_devices(
+    config: BenchConfig,
+    *,
+    tcp: bool = False,
+    drop: float = 0.0,
+    corrupt: float = 0.0,
+    seed: int = 0,
+    write_config: Path | None = None,
+    config_path: Path | None = None,
+    duration_s: float | None = None,
+) -> None:
+    """``rig sim serve``: the simulated turntable and light stage of ``config`` on pseudo-terminals
+    (or TCP), in real time, until `SERVE_STOP` is set, ``duration_s`` passes or Ctrl-C; the ports
+    are printed and, with ``write_config``, written into a copy of the configuration."""  # fmt: skip
+    try:
+        faults = FaultPlan(drop=drop, corrupt=corrupt, seed=seed)
+    except ValueError as exc:
+        raise ConfigError(f"sim serve: {exc}") from None
+    clock = RealClock()
+    t, ls = config.turntable, config.lightstage
+    table = SimTurntable(
+        clock,
+        dialect=t.dialect,
+        min_deg=t.min_deg,
+        max_deg=t.max_deg,
+        speed_deg_s=t.speed_deg_s,
+        accel_deg_s2=t.accel_deg_s2,
+        home_deg=t.home_deg,
+    )
+    stage = SimLightStage(
+        clock, channels=ls.channels, watchdog_s=ls.watchdog_s, patterns=ls.patterns, rings=ls.rings
+    )
+    if tcp:
+        tcp = [TcpServer(table, faults).start(), TcpServer(stage, faults).start()]
+        servers, ports = tcp, [srv.url for srv in tcp]
+    else:
+        ptys = [PtyServer(table, faults).start(), PtyServer(stage, faults).start()]
+        servers, ports = ptys, [srv.path for srv in ptys]
+    try:
+        print(f"turntable    {ports[0]}   ({table.model}, dialect {t.dialect})", flush=True)
+        print(f"light stage  {ports[1]}   ({stage.model}, {stage.channels} channels)", flush=True)
+        if write_config:
+            text = config_text(config_path)
+            write_config.write_text(with_ports(text, ports[0], ports[1]), encoding="utf-8")
+            print(f"wrote {write_config}", flush=True)
+        print("serving; Ctrl-C to stop", file=sys.stderr, flush=True)
+        end = None if duration_s is None else time.monotonic() + duration_s
+        SERVE_STOP.clear()
+        while (end is None or time.monotonic() < end) and not SERVE_STOP.wait(0.05):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for s in servers:
+            s.close()
+
+
+def config_text(path: Path | None) -> str:
+    if path is None:
+        return resources.files("rig").joinpath("defaults/bench.toml").read_text(encoding="utf-8")
+    try:
+        return path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise RigError(f"{path}: cannot read ({exc.strerror})") from None
+
+
+def with_ports(text: str, turntable_port: str, lightstage_port: str) -> str:
+    """``text`` with the port of [turntable] and of [lightstage] replaced."""
+    out, section = [], None
+    ports = {"turntable": turntable_port, "lightstage": lightstage_port}
+    for line in text.splitlines():
+        head = re.match(r"\s*\[\[?([A-Za-z_.]+)\]\]?", line)
+        if head:
+            section = head.group(1)
+        if section in ports and re.match(r"\s*port\s*=", line):
+            line = f'port = "{ports[section]}"'
+        out.append(line)
+    return "\n".join(out) + "\n"
+
+
+__all__ = [
+    "SERVE_STOP",
+    "Devices",
+    "SimDevices",
+    "config_text",
+    "hold_lights",
+    "make_sim_devices",
+    "open_devices",
+    "probe_port",
+    "serve_sim_devices",
+    "stop_through_the_lock",
+    "with_ports",
+]

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from rig.bench import open_devices
 from rig.config import BenchConfig, load_config
 from rig.devices.roles import Lights, Rotator
 from rig.errors import ConfigError
@@ -143,8 +144,6 @@ def make_sim_bench(
     the default scene with the config's LED positions). ``seed`` seeds the camera's noise;
     ``sensor`` / ``environment`` override the default sensor model and the scene's environment;
     ``clock`` / ``faults`` go to `rig.bench.open_devices`."""
-    from rig.bench import open_devices
-
     config = config if config is not None else load_config(None)
     positions = config.lightstage.led_positions
     if scene is None:

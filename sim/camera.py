@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
+from capture.exr import write_exr
 from reconstruct.brdf import Lambert
 from reconstruct.envmap import Environment, PointLights
 from reconstruct.frames import tangent_frame, to_local
@@ -49,7 +50,8 @@ from reconstruct.render import render
 from rig.devices.roles import Exposure
 from rig.errors import ConfigError, InputError
 from sim.dng import write_dng
-from sim.scene import SimScene, rowdot, rowmat
+from sim.environments import make_environment
+from sim.scene import Ellipsoid, SimScene, rowdot, rowmat
 from sim.sensor import SensorModel
 
 #: the RGB space of everything the scene renders (materials, environments, LED colours), before
@@ -173,7 +175,6 @@ class SimCamera:
         """The full-resolution environment (what the chrome ball and the background show)."""
         if self._env is None:
             spec = self.scene.environment
-            from sim.environments import make_environment
 
             env = make_environment(
                 str(spec.get("name", "sunny")),
@@ -831,8 +832,6 @@ class SimCamera:
         """Write ``scene.json`` (camera, probes, LEDs, board poses, material, environment spec),
         ``environment.exr`` (the full map, linear) and ``normals-<angle>.exr`` per turntable angle
         (world normals, 0 outside the object) into directory; returns scene.json's path."""
-        from capture.exr import write_exr
-
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
         sc = self.scene
@@ -1019,8 +1018,6 @@ def _cone(origin: np.ndarray, dirs: np.ndarray, center: np.ndarray, radius: floa
 
 
 def _led_sphere(scene: SimScene, k: int):
-    from sim.scene import Ellipsoid
-
     return Ellipsoid(scene.leds[k], np.full(3, scene.led_radius))
 
 

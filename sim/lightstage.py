@@ -16,6 +16,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from rig.devices import protocol
+from rig.devices.lightstage import encode_runs, pattern_levels
 from rig.devices.protocol import Frame
 from rig.errors import LimitError
 from sim.clock import Clock
@@ -107,8 +108,6 @@ class SimLightStage(SimDevice):
         if word == "CH?":
             return ok(str(k))
         if word == "GET?":  # the channels that are on, as CH=DUTY / A-B=DUTY (others are 0)
-            from rig.devices.lightstage import encode_runs
-
             return ok(*encode_runs(self._duty))
         if word == "OFF":
             self._duty[:] = 0
@@ -170,8 +169,6 @@ class SimLightStage(SimDevice):
         self._last_line = self.clock.now()
 
     def pattern(self, name: str) -> None:
-        from rig.devices.lightstage import pattern_levels
-
         levels = pattern_levels(name, self.channels, self._patterns, self._rings)
         self._duty[:] = np.round(levels * LEVEL_MAX).astype(np.int64)
         self._last_line = self.clock.now()

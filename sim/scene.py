@@ -28,6 +28,8 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
+from reconstruct.brdf import make_brdf
+from rig.config import load_config
 from rig.errors import ConfigError
 
 SHAPES = ("sphere", "ellipsoid")
@@ -387,16 +389,12 @@ class SimScene:
 
     def base_specular_brdf(self):
         """The base material without its diffuse term (the texture supplies the albedo)."""
-        from reconstruct.brdf import make_brdf
-
         params = {k: v for k, v in self.material.items() if k != "model"}
         params["diffuse"] = (0.0, 0.0, 0.0)
         return make_brdf(self.material["model"], **params)
 
     def inlay_brdf(self):
         """The inlay's material (None without an inlay)."""
-        from reconstruct.brdf import make_brdf
-
         if self.texture.inlay is None:
             return None
         params = {k: v for k, v in self.texture.inlay.items() if k != "model"}
@@ -433,8 +431,6 @@ class SimScene:
 
     def brdf(self):
         """The object's material as a reconstruct BRDF model."""
-        from reconstruct.brdf import make_brdf
-
         params = {k: v for k, v in self.material.items() if k != "model"}
         return make_brdf(self.material["model"], **params)
 
@@ -619,8 +615,6 @@ def load_scene(path: str | Path | None = None, led_positions: np.ndarray | None 
     """Read a scene TOML (None: the embedded default). LED positions (K, 3) m default to the
     default bench's (rig.config.load_config(None).lightstage.led_positions)."""
     if led_positions is None:
-        from rig.config import load_config
-
         led_positions = load_config(None).lightstage.led_positions
     if path is None:
         text = resources.files("sim").joinpath("defaults/scene.toml").read_text(encoding="utf-8")

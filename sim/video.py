@@ -25,7 +25,15 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from calibrate.camera import CameraModel
+from calibrate.io import camera_doc, write_json
+from capture.exr import write_exr
+from capture.video import write_video
+from rig.config import load_config
 from rig.errors import ConfigError
+from sim.camera import SimCamera
+from sim.environments import make_environment
+from sim.scene import parse_scene
 
 ENCODINGS = {"linear16": "video.mkv", "srgb8": "video.mp4"}
 
@@ -56,15 +64,6 @@ def write_bench_clip(
 ) -> BenchClip:
     """Render and write the clip (see the module docstring) into folder ``out``."""
     from scipy import ndimage
-
-    from calibrate.camera import CameraModel
-    from calibrate.io import camera_doc, write_json
-    from capture.exr import write_exr
-    from capture.video import write_video
-    from rig.config import load_config
-    from sim.camera import SimCamera
-    from sim.environments import make_environment
-    from sim.scene import parse_scene
 
     if encoding not in ENCODINGS:
         raise ConfigError(f"video encoding {encoding!r} is unknown; valid: {', '.join(ENCODINGS)}")

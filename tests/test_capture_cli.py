@@ -168,7 +168,7 @@ def test_simulated_leds_settle_on_the_simulators_clock(tmp_path, capsys, monkeyp
     (the default `sleep` fails the test if the capture calls it)."""
     from test_kill_resume import small_scene
 
-    import rig.commands.capture as cc
+    import rig.pipeline.capture as cc
     from sim.clock import VirtualClock
 
     plan = tmp_path / "p.toml"

@@ -7,8 +7,8 @@ import time
 
 import pytest
 
+from rig.bench import SERVE_STOP
 from rig.cli import main
-from rig.commands.devices import SERVE_STOP
 from rig.config import load_config
 
 

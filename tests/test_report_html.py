@@ -8,7 +8,7 @@ import re
 import cv2
 import numpy as np
 
-from rig.commands.report import contact_sheet
+from rig.report.contact_sheet import contact_sheet
 from rig.report.html import Figure, Page, Section, image_png, render_page, tonemap
 from tests.support.browser import check_page
 

@@ -8,7 +8,7 @@ import os
 import pytest
 
 from rig.cli import main
-from rig.commands.run import STEP_NAMES, run, steps
+from rig.pipeline.run import STEP_NAMES, run, steps
 
 
 def _args(**kw) -> argparse.Namespace:

@@ -6,8 +6,8 @@ from __future__ import annotations
 import tomllib
 
 from capture.plan import load_plan
+from rig.bench import with_ports
 from rig.cli import main
-from rig.commands.devices import _with_ports
 from rig.config import load_config
 
 
@@ -57,7 +57,7 @@ def test_doctor_sim_bench_is_all_ok(tmp_path, capsys):
 def test_doctor_names_each_failure(tmp_path, capsys):
     code, out, _ = run(capsys, "init", "--dir", str(tmp_path))
     missing = tmp_path / "no-such-tty"
-    text = _with_ports((tmp_path / "rig.toml").read_text(), str(missing), str(missing) + "1")
+    text = with_ports((tmp_path / "rig.toml").read_text(), str(missing), str(missing) + "1")
     (tmp_path / "rig.toml").write_text(text.replace('driver = "gphoto2"', 'driver = "nope"'))
     code, out, _ = run(capsys, "doctor", "--config", str(tmp_path / "rig.toml"))
     assert code == 1
@@ -92,7 +92,7 @@ def test_doctor_real_serial_path_on_ptys(tmp_path, capsys):
     incoming.mkdir()
     with PtyServer(table) as pt, PtyServer(stage) as pl:
         run(capsys, "init", "--dir", str(tmp_path))
-        text = _with_ports((tmp_path / "rig.toml").read_text(), pt.path, pl.path)
+        text = with_ports((tmp_path / "rig.toml").read_text(), pt.path, pl.path)
         text = text.replace('driver = "gphoto2"', f'driver = "hotfolder:{incoming}"')
         (tmp_path / "rig.toml").write_text(text)
         code, out, _ = run(

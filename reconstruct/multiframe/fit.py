@@ -15,6 +15,9 @@ from typing import Any
 
 import numpy as np
 
+from reconstruct.bases import DEFAULT_BASIS, make_basis
+from reconstruct.distributed import accumulate_dask_folds
+from reconstruct.fit import FittedBRDF, keep_nonnegative
 from reconstruct.multiframe.frames import Frames, Progress, get_frame
 from reconstruct.multiframe.normal_equations import (
     DEFAULT_BATCH_FRAMES,
@@ -26,6 +29,7 @@ from reconstruct.multiframe.normal_equations import (
     fold_rule,
     stack_rows,
 )
+from reconstruct.sparsa import Gram, parse_lambda, sparsa
 from rig.errors import ConfigError, InputError
 
 MODES = ("auto", "stacked", "streamed")
@@ -150,8 +154,6 @@ def frames_basis(frames: Frames) -> Any:
     Measured on the simulated bench (bench/bench_multiframe_accuracy.py, docs/benchmarks.md).
     The choice is recorded in the fit's BRDF file like any basis (its name and params).
     """
-    from reconstruct.bases import DEFAULT_BASIS, make_basis
-
     if len(frames) < 2:
         return make_basis(DEFAULT_BASIS)
     name, params = (
@@ -200,8 +202,6 @@ class MultiFrameFit:
     def brdf(self):
         """The fit as a `reconstruct.fit.FittedBRDF` (evaluates, renders, saves like a
         single-image fit); its diagnostics carry the multi-frame ones under ``multiframe``."""
-        from reconstruct.fit import FittedBRDF
-
         diag = self.diagnostics()
         channels = []
         for summary, rel in zip(diag["channels"], self.relative_residual, strict=True):
@@ -299,15 +299,11 @@ def fit_frames(
     frames by `frames_basis` (how widely they observe theta_d). ``nonnegative``: each channel
     is then refitted with the penalty on rho < 0 (`reconstruct.fit.keep_nonnegative`).
     """
-    from reconstruct.sparsa import Gram, parse_lambda, sparsa
-
     t0 = time.perf_counter()
     n = len(frames)
     if n == 0:
         raise InputError("multi-frame fit: no frames")
     if isinstance(basis, str):
-        from reconstruct.bases import make_basis
-
         basis = frames_basis(frames) if basis == "auto" else make_basis(basis)
     first = get_frame(frames, 0)
     C, J = first.n_channels, int(basis.n_functions)
@@ -365,8 +361,6 @@ def fit_frames(
         else:
             folded = None
     elif client is not None:
-        from reconstruct.distributed import accumulate_dask_folds
-
         folded = accumulate_dask_folds(
             frames, basis, client=client, n_folds=K, batch_size=batch_size, progress=progress, **kw
         )
@@ -414,8 +408,6 @@ def fit_frames(
     X = np.stack([r.x for r in results])
     nonneg = []
     if nonnegative:
-        from reconstruct.fit import keep_nonnegative
-
         for c, r in enumerate(results):
             g = channel_grams.get(c)
             if g is None:

@@ -36,6 +36,7 @@ from reconstruct.multiframe.frames import (
     Progress,
     get_frame,
 )
+from reconstruct.system import assemble
 from rig.errors import ConfigError, InputError
 
 DEFAULT_BATCH_FRAMES = 8
@@ -142,8 +143,6 @@ def assemble_rows(
 ) -> np.ndarray:
     """System-matrix rows A (C, P, J): `reconstruct.system.assemble` (compiled for ``halfdiff``
     and ``halfdiff_td``); ``points`` (P, 3) the surface points for `NearLights`."""
-    from reconstruct.system import assemble
-
     return assemble(
         basis, normals, views, lighting, dtype=dtype, chunk_pixels=chunk_pixels, points=points
     )

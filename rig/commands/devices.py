@@ -5,16 +5,20 @@
 from __future__ import annotations
 
 import argparse
-import re
 import sys
-import threading
-import time
 from pathlib import Path
 
+from rig.bench import (
+    _turntable_driver,
+    hold_lights,
+    open_devices,
+    probe_port,
+    serve_sim_devices,
+    stop_through_the_lock,
+)
 from rig.config import BenchConfig, load_config, resolve_port
 from rig.errors import ConfigError, LimitError, RigError
 
-SERVE_STOP = threading.Event()
 """Set it to end a running `rig sim serve` from another thread (as Ctrl-C does)."""
 
 
@@ -97,7 +101,6 @@ def _config(args: argparse.Namespace) -> BenchConfig:
 
 
 def _open(args: argparse.Namespace, *, home: bool = False):
-    from rig.bench import open_devices
 
     return open_devices(_config(args), sim=args.sim, home=home or args.sim)
 
@@ -126,38 +129,13 @@ def cmd_devices(args: argparse.Namespace) -> int:
         print("no serial ports found by the system")
     for p in ports:
         usb = f"usb:{p.vid:04X}:{p.pid:04X}:{p.serial_number or '-'}" if p.vid is not None else "-"
-        answer = _probe(p.device, args.probe_timeout)
+        answer = probe_port(p.device, args.probe_timeout)
         role = f"  [{wanted[p.device]}]" if p.device in wanted else ""
         print(f"{p.device:16s} {usb:28s} {answer}{role}")
     for device, role in wanted.items():  # configured ports the system does not list (ptys, URLs)
         if device not in listed and device != "sim":
-            print(f"{device:16s} {'-':28s} {_probe(device, args.probe_timeout)}  [{role}]")
+            print(f"{device:16s} {'-':28s} {probe_port(device, args.probe_timeout)}  [{role}]")
     return 0
-
-
-def _probe(device: str, timeout_s: float) -> str:
-    """Who answers a HELLO (rig protocol) or $I (GRBL) on ``device``; never raises."""
-    import serial
-
-    from rig.devices import protocol
-
-    try:
-        with serial.serial_for_url(device, baudrate=115200, timeout=timeout_s, exclusive=True) as s:
-            s.write(protocol.encode_frame(1, "HELLO"))
-            dec = protocol.Decoder()
-            deadline = time.monotonic() + timeout_s
-            while time.monotonic() < deadline:
-                for item in dec.feed(s.read_until(b"\n", 512)):
-                    if isinstance(item, protocol.Frame) and item.seq == 1 and item.word == "OK":
-                        return " ".join(item.args)
-            s.write(b"\r\n$I\n")
-            text = s.read(512).decode("ascii", errors="replace")
-            ver = re.search(r"\[VER:([^:\]]+)", text)
-            if ver:
-                return f"grbl {ver.group(1)}"
-            return "no answer"
-    except (serial.SerialException, OSError) as exc:
-        return f"cannot open ({exc.__class__.__name__})"
 
 
 def cmd_status(args: argparse.Namespace) -> int:
@@ -176,42 +154,13 @@ def cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
-def _stop_through_the_lock(config: BenchConfig, exc: RigError) -> bool:
-    """``rig turntable stop`` while another rig process holds the port (a move is running):
-    write only the stop bytes through a second, unlocked handle (GRBL's feed hold ``!``; the
-    rig protocol's ESTOP pair, twice). The process running the move sees the stop and finishes
-    it (GRBL: waits for Hold:0, then resets the planner, position kept). False if ``exc`` was
-    not the lock."""
-    import serial
-
-    from rig.devices import protocol
-
-    if "exclusively lock" not in str(exc):
-        return False
-    port = resolve_port(config.turntable.port, "turntable")
-    stop = b"!" if config.turntable.dialect == "grbl" else (protocol.ESTOP + protocol.ESTOP) * 2
-    try:
-        with serial.serial_for_url(port, baudrate=config.turntable.baudrate, timeout=0.1) as s:
-            s.write(stop)
-            s.flush()
-    except (serial.SerialException, OSError) as err:
-        raise RigError(f"turntable: cannot send the stop to {port!r} ({err})") from None
-    print(
-        f"turntable: stop sent to {port} (another rig process is using the port; it ends "
-        "the move and reports where the table stopped)"
-    )
-    return True
-
-
 def cmd_turntable(args: argparse.Namespace) -> int:
     config = _config(args)
     if args.action == "stop" and not args.sim:  # the turntable alone: stopping needs no lights
-        from rig.bench import _turntable_driver
-
         try:
             table = _turntable_driver(config, None, None)
         except RigError as exc:
-            if _stop_through_the_lock(config, exc):
+            if stop_through_the_lock(config, exc):
                 return 0
             raise
         try:
@@ -271,7 +220,7 @@ def cmd_lights(args: argparse.Namespace) -> int:
         if lit and hold > 0:
             print(f"holding for {hold:g} s (Ctrl-C ends early)", file=sys.stderr, flush=True)
             try:
-                _hold(dev, hold, args.sim)
+                hold_lights(dev, hold, args.sim)
             except KeyboardInterrupt:
                 pass
         if lit:
@@ -282,89 +231,9 @@ def cmd_lights(args: argparse.Namespace) -> int:
     return 0
 
 
-def _hold(dev, seconds: float, sim: bool) -> None:
-    """Keep the lights on for ``seconds``, feeding the watchdog (simulated: on its clock)."""
-    clock = dev.sim.clock if sim else None
-    now = clock.now if clock else time.monotonic
-    pause = clock.sleep if clock else time.sleep
-    end = now() + seconds
-    while now() < end:
-        dev.lights.keepalive()
-        pause(0.05)
-
-
 def cmd_sim_serve(args: argparse.Namespace) -> int:
-    from sim.clock import RealClock
-    from sim.faults import FaultPlan
-    from sim.lightstage import SimLightStage
-    from sim.serial_sim import PtyServer, TcpServer
-    from sim.turntable import SimTurntable
-
-    config = _config(args)
-    try:
-        faults = FaultPlan(drop=args.drop, corrupt=args.corrupt, seed=args.seed)
-    except ValueError as exc:
-        raise ConfigError(f"sim serve: {exc}") from None
-    clock = RealClock()
-    t, ls = config.turntable, config.lightstage
-    table = SimTurntable(
-        clock,
-        dialect=t.dialect,
-        min_deg=t.min_deg,
-        max_deg=t.max_deg,
-        speed_deg_s=t.speed_deg_s,
-        accel_deg_s2=t.accel_deg_s2,
-        home_deg=t.home_deg,
-    )
-    stage = SimLightStage(
-        clock, channels=ls.channels, watchdog_s=ls.watchdog_s, patterns=ls.patterns, rings=ls.rings
-    )
-    if args.tcp:
-        tcp = [TcpServer(table, faults).start(), TcpServer(stage, faults).start()]
-        servers, ports = tcp, [srv.url for srv in tcp]
-    else:
-        ptys = [PtyServer(table, faults).start(), PtyServer(stage, faults).start()]
-        servers, ports = ptys, [srv.path for srv in ptys]
-    try:
-        print(f"turntable    {ports[0]}   ({table.model}, dialect {t.dialect})", flush=True)
-        print(f"light stage  {ports[1]}   ({stage.model}, {stage.channels} channels)", flush=True)
-        if args.write_config:
-            text = _config_text(args.config)
-            args.write_config.write_text(_with_ports(text, ports[0], ports[1]), encoding="utf-8")
-            print(f"wrote {args.write_config}", flush=True)
-        print("serving; Ctrl-C to stop", file=sys.stderr, flush=True)
-        end = None if args.duration is None else time.monotonic() + args.duration
-        SERVE_STOP.clear()
-        while (end is None or time.monotonic() < end) and not SERVE_STOP.wait(0.05):
-            pass
-    except KeyboardInterrupt:
-        pass
-    finally:
-        for s in servers:
-            s.close()
+    serve_sim_devices(
+        _config(args), tcp=args.tcp, drop=args.drop, corrupt=args.corrupt, seed=args.seed,
+        write_config=args.write_config, config_path=args.config, duration_s=args.duration,
+    )  # fmt: skip
     return 0
-
-
-def _config_text(path: Path | None) -> str:
-    if path is None:
-        from importlib import resources
-
-        return resources.files("rig").joinpath("defaults/bench.toml").read_text(encoding="utf-8")
-    try:
-        return path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise RigError(f"{path}: cannot read ({exc.strerror})") from None
-
-
-def _with_ports(text: str, turntable_port: str, lightstage_port: str) -> str:
-    """``text`` with the port of [turntable] and of [lightstage] replaced."""
-    out, section = [], None
-    ports = {"turntable": turntable_port, "lightstage": lightstage_port}
-    for line in text.splitlines():
-        head = re.match(r"\s*\[\[?([A-Za-z_.]+)\]\]?", line)
-        if head:
-            section = head.group(1)
-        if section in ports and re.match(r"\s*port\s*=", line):
-            line = f'port = "{ports[section]}"'
-        out.append(line)
-    return "\n".join(out) + "\n"

@@ -58,9 +58,9 @@ def bench_template() -> str:
         "# rig.toml: this bench. Written by `rig init`; edit the ports, limits and LED positions,\n"
         "# then run `rig doctor`. Reference: docs/real-bench.md, protocol: docs/protocol.md.\n"
     )
-    from rig.commands.devices import _with_ports
+    from rig.bench import with_ports
 
-    text = _with_ports(text.split("\n", 3)[3], "/dev/ttyUSB0", "/dev/ttyUSB1")
+    text = with_ports(text.split("\n", 3)[3], "/dev/ttyUSB0", "/dev/ttyUSB1")
     camera = (
         "\n# The camera. driver: gphoto2 (tethered, raw; pip install 'rig[camera]'), video:INDEX|PATH\n"
         "# (OpenCV), or hotfolder:DIR (frames dropped in by the camera's own software).\n"

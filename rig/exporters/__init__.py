@@ -22,6 +22,7 @@ import re
 from collections.abc import Callable
 from pathlib import Path
 
+from capture.exr import write_exr
 from capture.session import write_atomic
 from reconstruct.principled import Principled
 from rig.errors import ConfigError
@@ -75,8 +76,6 @@ def write_material(
     if texture is not None and fmt in TEXTURE_FORMATS:
         extra["texture"] = texture
         if fmt == "mitsuba":
-            from capture.exr import write_exr
-
             tex_path = texture_file_for(path)
             write_exr(tex_path, texture.albedo, {"rig:space": json.dumps("linear-sRGB")})
             extra["texture_file"] = tex_path.name

@@ -16,6 +16,8 @@ import base64
 import numpy as np
 
 from reconstruct.principled import Principled
+from rig.exporters.material import base_color_of
+from rig.exporters.texture import texture_png
 
 #: sphere tessellation: rings (latitude) x segments (longitude)
 RINGS, SEGMENTS = 32, 64
@@ -47,8 +49,6 @@ def uv_sphere(rings: int = RINGS, segments: int = SEGMENTS):
 
 def material_dict(material: Principled) -> dict:
     """The glTF material's values: pbrMetallicRoughness plus the three extensions."""
-    from rig.exporters.material import base_color_of
-
     return {
         "baseColorFactor": [*(float(c) for c in base_color_of(material)), 1.0],
         "metallicFactor": float(material.base_metalness),
@@ -74,8 +74,6 @@ def gltf_bytes(material: Principled, name: str, suffix: str = ".glb", texture=No
     pos, uv, idx = uv_sphere()
     blobs = [pos.tobytes(), pos.tobytes(), uv.tobytes(), idx.tobytes()]  # normals = positions
     if texture is not None:
-        from rig.exporters.texture import texture_png
-
         idx_bytes = blobs[3] + b"\0" * (-len(blobs[3]) % 4)  # keep the PNG 4-byte aligned
         blobs = [*blobs[:3], idx_bytes, texture_png(texture)]
     offsets = np.cumsum([0, *(len(b) for b in blobs)])

@@ -25,6 +25,7 @@ import numpy as np
 
 from reconstruct.principled import MitsubaPrincipled, Principled, project_mitsuba
 from reconstruct.sphere_texture import MITSUBA_SPHERE_TO_OBJECT
+from sim.environments import make_environment
 
 #: environments (sim.environments presets) and their height for the fit in Mitsuba's model
 FIT_ENVIRONMENTS = ("studio", "overcast")
@@ -35,8 +36,6 @@ def principled_params(material: Principled) -> tuple[dict, float]:
     """(Mitsuba principled parameters: name -> float or RGB 3-tuple, the relative RMSE of their
     sphere renders against ``material``'s under `FIT_ENVIRONMENTS`). The base colour is the
     fitted one (a texture would replace it)."""
-    from sim.environments import make_environment
-
     envs = {k: make_environment(k, height=FIT_ENV_HEIGHT, seed=0) for k in FIT_ENVIRONMENTS}
     fitted, err = project_mitsuba(material, envs)
     return _params(fitted), err

@@ -7,12 +7,11 @@ from __future__ import annotations
 
 from reconstruct.principled import COAT_IOR, Principled
 from rig.errors import FormatError
+from rig.exporters.material import MTLX_COLOUR_SPACE, base_color_of
 
 
 #: OpenPBR inputs written: (input name, MaterialX type, value of the material)
 def openpbr_inputs(material: Principled) -> list[tuple[str, str, object]]:
-    from rig.exporters.material import base_color_of
-
     return [
         ("base_weight", "float", 1.0),
         ("base_color", "color3", base_color_of(material)),
@@ -38,8 +37,6 @@ def standard_library():
 def mtlx_document(material: Principled, name: str):
     """The validated MaterialX document (with the standard library as its data library)."""
     import MaterialX as mx
-
-    from rig.exporters.material import MTLX_COLOUR_SPACE
 
     doc = mx.createDocument()
     doc.setDataLibrary(standard_library())

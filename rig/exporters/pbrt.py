@@ -13,6 +13,7 @@ does not write."""
 from __future__ import annotations
 
 from reconstruct.principled import Principled
+from rig.exporters.material import base_color_of
 
 
 def _rgb(values) -> str:
@@ -21,8 +22,6 @@ def _rgb(values) -> str:
 
 def pbrt_materials(material: Principled, name: str) -> list[tuple[str, str, dict]]:
     """[(material name, pbrt type, {parameter declaration: value text})] in write order."""
-    from rig.exporters.material import base_color_of
-
     colour = _rgb(base_color_of(material))
     alpha = repr(float(material.specular_roughness) ** 2)
     m = material.base_metalness

@@ -21,7 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
+from calibrate.io import read_camera
+from capture.exr import read_exr
+from reconstruct.colourspace import convert_rgb
+from reconstruct.sphere_texture import resample_views
 from rig.errors import InputError
+from rig.pipeline.spatial import load_spatial
+from rig.report.html import tonemap
 
 #: texture height in texels (width twice it): about the pixel density of a 256-pixel sphere
 TEXTURE_HEIGHT = 256
@@ -40,8 +46,6 @@ class AlbedoTexture:
 
 def turntable_geometry(calibration: Path) -> tuple[np.ndarray, float, str]:
     """(axis in the world frame, angle scale, where they came from) of a calibration folder."""
-    from calibrate.io import read_camera
-
     tt, cam = calibration / "turntable.json", calibration / "camera.json"
     if not (tt.is_file() and cam.is_file()):
         return np.array([0.0, 1.0, 0.0]), 1.0, "nominal turntable (axis +Y, scale 1)"
@@ -61,11 +65,6 @@ def spatial_albedo_texture(brdf_path, calibration=None, height: int = TEXTURE_HE
     """The `AlbedoTexture` of a BRDF file with spatial maps, or None for one without maps.
     ``calibration`` defaults to the session's (``<session>/calibration`` beside
     ``<session>/reconstruct/``)."""
-    from capture.exr import read_exr
-    from reconstruct.colourspace import convert_rgb
-    from reconstruct.sphere_texture import resample_views
-    from rig.pipeline.spatial import load_spatial
-
     brdf_path = Path(brdf_path)
     if brdf_path.suffix != ".npz":
         return None
@@ -103,8 +102,6 @@ def spatial_albedo_texture(brdf_path, calibration=None, height: int = TEXTURE_HE
 def texture_png(texture: AlbedoTexture) -> bytes:
     """8-bit sRGB-encoded RGBA PNG (glTF's baseColorTexture): alpha 255 seen, 0 filled."""
     import cv2
-
-    from rig.report.html import tonemap
 
     rgb = tonemap(texture.albedo, exposure=1.0)
     alpha = np.where(texture.seen, 255, 0).astype(np.uint8)

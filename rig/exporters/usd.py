@@ -9,12 +9,12 @@ diffuseColor = base_color, metallic, roughness, ior, clearcoat, clearcoatRoughne
 from __future__ import annotations
 
 from reconstruct.principled import Principled
+from rig.exporters.material import MTLX_COLOUR_SPACE, base_color_of
+from rig.exporters.mtlx import openpbr_inputs
 
 
 def preview_inputs(material: Principled) -> dict:
     """UsdPreviewSurface input name -> value for ``material``."""
-    from rig.exporters.material import base_color_of
-
     return {
         "diffuseColor": tuple(float(c) for c in base_color_of(material)),
         "metallic": float(material.base_metalness),
@@ -28,9 +28,6 @@ def preview_inputs(material: Principled) -> dict:
 
 def usd_stage(material: Principled, name: str):
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
-
-    from rig.exporters.material import MTLX_COLOUR_SPACE
-    from rig.exporters.mtlx import openpbr_inputs
 
     stage = Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)

@@ -32,6 +32,35 @@ from pathlib import Path
 
 import numpy as np
 
+from calibrate import (
+    BoardSpec,
+    LightCalibration,
+    ProbeView,
+    board_pose,
+    calibrate_camera,
+    calibrate_lights,
+    calibrate_turntable,
+    check_with_diffuse,
+    detect_board,
+    diffuse_ball_samples,
+    environment_features,
+    find_compact_sources,
+    find_sphere,
+    photometric_stereo,
+    photometric_stereo_near,
+    points_map,
+    probe_to_environment,
+    proxy_points,
+    sphere_from_truth,
+    sphere_normal_map,
+)
+from calibrate.io import camera_doc, lights_doc, read_camera, read_json, read_lights, write_json
+from calibrate.plots import plot_camera, plot_lights, plot_normals, plot_probe, plot_turntable
+from calibrate.probes import locate_probes, object_and_diffuse_blobs, sphere_from_circle
+from capture.exr import read_exr, write_exr
+from capture.process import process_session
+from capture.session import open_session
+from rig.config import load_config
 from rig.errors import CalibrationError, ConfigError
 from rig.pipeline.sessions import sessions_dir
 from rig.progress import progress_bar
@@ -58,8 +87,6 @@ class _Ctx:
     calib: Path
 
     def image(self, entry: dict) -> np.ndarray:
-        from capture.exr import read_exr
-
         return np.asarray(read_exr(self.session.path / entry["file"]), float)
 
     def progress(self, items, desc: str):
@@ -70,8 +97,6 @@ class _Ctx:
 
 
 def _board(args):
-    from calibrate import BoardSpec
-
     try:
         cols, rows = (int(x) for x in args.board_squares.lower().split("x"))
     except ValueError:
@@ -128,14 +153,10 @@ def _turntable_views(ctx) -> dict[int, list[dict]]:
 
 
 def _config(args):
-    from rig.config import load_config
-
     return load_config(args.config)
 
 
 def _camera(ctx):
-    from calibrate.io import read_camera
-
     cam, doc = read_camera(ctx.calib / "camera.json")
     return cam, doc
 
@@ -148,10 +169,6 @@ def _verdict(advice: list[str]) -> str:
 
 # ------------------------------------------------------------------------------------ steps
 def step_camera(ctx: _Ctx) -> list[str]:
-    from calibrate import calibrate_camera, detect_board
-    from calibrate.io import camera_doc, write_json
-    from calibrate.plots import plot_camera
-
     entries = _board_entries(ctx)
     if not entries:
         raise CalibrationError(
@@ -204,10 +221,6 @@ def step_camera(ctx: _Ctx) -> list[str]:
 
 
 def step_turntable(ctx: _Ctx) -> list[str]:
-    from calibrate import board_pose, calibrate_turntable, detect_board
-    from calibrate.io import camera_doc, write_json
-    from calibrate.plots import plot_turntable
-
     cam, doc = _camera(ctx)
     views = _turntable_views(ctx)
     if not views:
@@ -252,11 +265,6 @@ def _load_led_frames(ctx, angle_entries: dict[int, dict]) -> dict[int, np.ndarra
 
 
 def step_lights(ctx: _Ctx) -> list[str]:
-    from calibrate import calibrate_lights
-    from calibrate.io import lights_doc, write_json
-    from calibrate.plots import plot_lights
-    from calibrate.probes import locate_probes
-
     cam, camdoc = _camera(ctx)
     leds = _led_entries(ctx)
     if not leds:
@@ -321,7 +329,6 @@ def _unit(v):
 
 def _expand_lights(cal, ks: list[int], n: int):
     """A LightCalibration indexed by LED channel 0..n-1 (channels without a frame: not found)."""
-    from calibrate import LightCalibration
 
     def grow(a, fill, dtype=float):
         if a is None:
@@ -345,8 +352,6 @@ def _expand_lights(cal, ks: list[int], n: int):
 
 def _hand_chrome(ctx, cam):
     """The chrome ball's circle given with --chrome-ball U,V,R, or None."""
-    from calibrate.probes import sphere_from_circle
-
     if not ctx.args.chrome_ball:
         return None
     try:
@@ -359,14 +364,10 @@ def _hand_chrome(ctx, cam):
 
 
 def _probes_doc(ctx) -> dict:
-    from calibrate.io import read_json
-
     return read_json(ctx.calib / "probes.json", "probes (run `rig calibrate lights` first)")
 
 
 def _chrome_from_probes(ctx, cam):
-    from calibrate import sphere_from_truth
-
     hand = _hand_chrome(ctx, cam)
     if hand is not None:
         return hand
@@ -376,8 +377,6 @@ def _chrome_from_probes(ctx, cam):
 
 def _diffuse_from_probes(ctx, cam):
     """The diffuse ball (SphereFit) and its albedo from probes.json, or (None, None)."""
-    from calibrate import sphere_from_truth
-
     if not (ctx.calib / "probes.json").is_file():
         return None, None
     d = _probes_doc(ctx).get("diffuse_ball")
@@ -396,18 +395,6 @@ def _rgb(x, fmt=".4g") -> str:
 
 
 def step_probe(ctx: _Ctx) -> list[str]:
-    from calibrate import (
-        ProbeView,
-        check_with_diffuse,
-        diffuse_ball_samples,
-        environment_features,
-        find_compact_sources,
-        probe_to_environment,
-    )
-    from calibrate.io import write_json
-    from calibrate.plots import plot_probe
-    from capture.exr import write_exr
-
     cam, _ = _camera(ctx)
     envs = _env_entries(ctx)
     if not envs:
@@ -533,19 +520,6 @@ def step_probe(ctx: _Ctx) -> list[str]:
 
 
 def step_normals(ctx: _Ctx) -> list[str]:
-    from calibrate import (
-        find_sphere,
-        photometric_stereo,
-        photometric_stereo_near,
-        points_map,
-        proxy_points,
-        sphere_normal_map,
-    )
-    from calibrate.io import read_lights
-    from calibrate.plots import plot_normals
-    from calibrate.probes import object_and_diffuse_blobs
-    from capture.exr import write_exr
-
     cam, _ = _camera(ctx)
     leds = _led_entries(ctx)
     if not leds:
@@ -652,9 +626,6 @@ def _applicable(ctx: _Ctx) -> list[str]:
 def calibrate_session(args: argparse.Namespace) -> int:
     """``rig calibrate``: one step (``args.step``) or every step the session's frames allow, each
     report printed; the exit code (1 when a step of several failed)."""
-    from capture.process import process_session
-    from capture.session import open_session
-
     if args.env_height < 2:
         raise ConfigError(f"--env-height {args.env_height}: must be at least 2")
     session = open_session(sessions_dir(args), args.session, purpose="rig calibrate")

@@ -1,18 +1,30 @@
-"""The bench a capture runs on: the simulated bench (`sim.bench`) or the real one (drivers on
-their ports, a camera, the person at the bench asked on the terminal), and what one raw frame
-takes on disk."""
+"""A capture (``rig capture``: the dry run, or the plan run into a session) and the bench it
+runs on: the simulated bench (`sim.bench`) or the real one (drivers on their ports, a camera,
+the person at the bench asked on the terminal), and what one raw frame takes on disk."""
 
 from __future__ import annotations
 
+import argparse
 import shutil
 import sys
 from pathlib import Path
 from typing import ClassVar
 
-from capture import Bench
+from capture import (
+    Bench,
+    check_plan,
+    dry_run,
+    load_plan,
+    open_capture_session,
+    run_plan,
+    session_path,
+)
 from rig.bench import open_devices
+from rig.config import load_config
 from rig.devices.cameras import open_camera
 from rig.errors import ConfigError, RigError
+from rig.pipeline.plancheck import quick_check
+from rig.pipeline.sessions import sessions_dir
 from sim.bench import make_sim_bench
 from sim.scene import load_scene
 
@@ -118,4 +130,108 @@ def _free_bytes(path: Path) -> int:
     return shutil.disk_usage(p).free
 
 
-__all__ = ["DNG_OVERHEAD", "TerminalOperator", "sim_frame_bytes"]
+def capture_session(args: argparse.Namespace) -> int:
+    """``rig capture``: the plan's dry run (``args.dry_run``), or the capture on the simulated or
+    the real bench into the session (resumed where it stopped); the exit code."""
+    config = load_config(args.config)
+    plan = load_plan(args.plan)
+    sim = args.sim or args.config is None
+    sessions = sessions_dir(args)
+    channels = config.lightstage.channels
+    limits = dict(
+        channels=channels,
+        angle_limits_deg=(config.turntable.min_deg, config.turntable.max_deg),
+        bytes_free=_free_bytes(sessions),
+    )
+    if args.dry_run:
+        if sim:
+            frame_bytes = sim_frame_bytes(config, args.scene)
+        else:
+            frame_bytes = int(config.camera.get("frame_bytes", 0))
+        report = dry_run(plan, frame_bytes=frame_bytes, **limits)
+        print(report.summary())
+        if report.ok:
+            try:
+                print(quick_check(plan, config).summary())
+            except RigError as exc:
+                print(f"plan check: {exc}")
+        print(f"bench: {'simulated' if sim else config.source}; session: {sessions / args.session}")
+        return 0 if report.ok else 1
+    check_plan(plan, **limits)  # every limit, before anything moves
+    session_path(sessions, args.session)  # a bad name fails before any device opens
+    if args.scene and not sim:
+        raise ConfigError("capture: --scene describes the simulated bench; add --sim")
+    opened = _open_sim(config, args.seed, args.scene) if sim else _open_real(config, args.camera)
+    try:
+        check_plan(plan, frame_bytes=opened.frame_bytes, **limits)
+        config_text = Path(args.config).read_text("utf-8") if args.config else ""
+        session = open_capture_session(
+            sessions, args.session, plan, channels=channels, config_text=config_text,
+            bench=opened.kind,
+        )  # fmt: skip
+        with session:
+            if opened.extra and "sensor" not in session.info():
+                session.update_info(**opened.extra)
+            resume = f"rig capture --session {args.session}" + _resume_flags(args)
+            try:
+                report = run_plan(
+                    plan,
+                    session,
+                    opened.bench,
+                    camera_timeout_s=args.camera_timeout,
+                    progress=args.progress,
+                    settle_sleep=opened.settle_sleep,
+                )
+            except RigError as exc:
+                done = len(session.frames)
+                print(f"rig capture: error: {exc}", file=sys.stderr)
+                print(
+                    f"rig capture: {done} frames are committed in {session.path}; "
+                    f"fix the cause and run `{resume}` to resume",
+                    file=sys.stderr,
+                )
+                return 1
+            for note in report.notes:
+                print(f"rig capture: {note}", file=sys.stderr)
+            if report.complete and opened.sim_camera is not None:
+                _write_truth(opened.sim_camera, session, plan, channels)
+    finally:
+        opened.close()
+    split = (
+        f"device {report.device_s:.1f} s, camera {report.camera_s:.1f} s, "
+        f"commit {report.commit_s:.1f} s"
+    )
+    if report.interrupted:
+        print(
+            f"rig capture: stopped after {report.committed} of {report.planned} frames "
+            f"({split}); resume with `{resume}`",
+            file=sys.stderr,
+        )
+        return 130
+    rate = report.taken / report.wall_s if report.wall_s > 0 else 0.0
+    print(
+        f"captured {report.taken} frames ({report.already} already there) into {session.path} "
+        f"in {report.wall_s:.1f} s ({rate:.1f} frames/s; {split})"
+    )
+    return 0
+
+
+def _resume_flags(args: argparse.Namespace) -> str:
+    flags = ""
+    for name in ("plan", "config", "camera", "scene", "sessions_dir"):
+        value = getattr(args, name)
+        if value:
+            flags += f" --{name.replace('_', '-')} {value}"
+    return flags + (" --sim" if args.sim else "")
+
+
+def _write_truth(camera, session, plan, channels: int) -> None:
+    """The simulator's ground truth beside the frames: <session>/truth/ (not committed)."""
+    target = session.path / "truth"
+    if (target / "scene.json").exists() or not hasattr(camera, "write_truth"):
+        return
+    angles = sorted({e.angle_deg for e in plan.exposures(channels)})
+    camera.write_truth(target, angles_deg=tuple(angles))
+
+
+__all__ = ["DNG_OVERHEAD", "TerminalOperator", "capture_session", "sim_frame_bytes"]

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from rig.pipeline.frames import frames_from_session
-from rig.report.html import Figure, figure_png
+from rig.report.html import Figure, figure_png, tonemap
 
 #: environment resolution of the report's re-renders (the fit's default is 64 rows)
 REPORT_ENV_HEIGHT = 32
@@ -50,8 +50,6 @@ def _reference_fit_error(ref: np.ndarray, fit: np.ndarray, titles: tuple[str, st
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from rig.report.html import tonemap
 
     lit = ref[ref > 0]
     scale = 0.9 / max(float(np.percentile(lit, 99)), 1e-12) if lit.size else 1.0

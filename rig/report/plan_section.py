@@ -10,7 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
+from capture.plan import plan_from_toml
+from rig.config import load_config, parse_config
 from rig.errors import RigError
+from rig.pipeline.plancheck import quick_check
 from rig.report.html import Figure, Section, figure_png
 
 TITLE = "Plan coverage and predicted errors"
@@ -19,10 +22,6 @@ TITLE = "Plan coverage and predicted errors"
 def plan_section(root: Path, numbers: dict) -> Section:
     """Section for the session at ``root`` (its session.json: plan TOML and bench config);
     adds ``plan.*`` entries to ``numbers``."""
-    from capture.plan import plan_from_toml
-    from rig.config import load_config, parse_config
-    from rig.pipeline.plancheck import quick_check
-
     try:
         info = json.loads((Path(root) / "session.json").read_text("utf-8"))
         plan = plan_from_toml(info.get("plan_toml") or "", where="session plan")

@@ -6,8 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from reconstruct.frames import half_diff_to_io
+from reconstruct.principled import project_principled, render_error, sphere_renders
 from rig.errors import InputError
+from rig.pipeline.novel import NOVEL_ENVIRONMENTS
 from rig.report.html import Figure, Section, figure_png, image_png
+from sim.environments import make_environment
 
 #: sphere size (pixels) and environment height of the section's renders
 SPHERE_SIZE = 64
@@ -18,12 +22,7 @@ TITLE = "Principled fit (export)"
 def principled_section(brdf, numbers: dict, environments: dict | None = None) -> Section:
     """Section for ``brdf`` (any rig BRDF); ``environments`` {name: Environment} defaults to the
     report's novel environments. Adds ``principled.*`` entries to ``numbers``."""
-    from reconstruct.principled import project_principled, render_error, sphere_renders
-
     if environments is None:
-        from rig.pipeline.novel import NOVEL_ENVIRONMENTS
-        from sim.environments import make_environment
-
         environments = {
             k: make_environment(k, height=ENV_HEIGHT, seed=0) for k in NOVEL_ENVIRONMENTS
         }
@@ -77,8 +76,6 @@ def _slices_png(brdf, material) -> bytes:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from reconstruct.frames import half_diff_to_io
 
     if hasattr(brdf, "in_space"):
         brdf = brdf.in_space("linear-sRGB")

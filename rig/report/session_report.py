@@ -16,10 +16,30 @@ from pathlib import Path
 
 import numpy as np
 
+from capture.exr import read_exr
+from capture.session import open_session
+from reconstruct.brdf import make_brdf
+from reconstruct.brdffile import load_brdf
+from reconstruct.envmap import Environment
+from reconstruct.metrics import (
+    frame_errors,
+    negative_fraction_merl,
+    novel_lighting_error,
+    predict,
+    predict_frame,
+    rel_rmse,
+)
+from reconstruct.plausibility import plausibility
+from reconstruct.render import render_sphere_normals
 from rig.errors import InputError
 from rig.pipeline.novel import NOVEL_ENVIRONMENTS
+from rig.pipeline.plots import plot_brdf
 from rig.report.frames import _measured_vs_fitted, _reference_fit_error, _session_frames
 from rig.report.html import Figure, Page, Section, figure_png, image_png
+from rig.report.plan_section import plan_section
+from rig.report.principled_section import principled_section
+from rig.report.spatial_section import spatial_sections
+from sim.environments import make_environment
 
 CALIBRATION_STEPS = ("camera", "turntable", "lights", "probe", "normals")
 #: frames shown as measured / fitted / error
@@ -72,9 +92,6 @@ def _thumb(image: np.ndarray, width: int = 320) -> np.ndarray:
 
 
 def capture_section(root: Path, numbers: dict) -> Section:
-    from capture.exr import read_exr
-    from capture.session import open_session
-
     with open_session(root.parent, root.name, readonly=True) as session:
         info = session.info()
         frames = [f.record for f in session.frame_records()]  # committed, voided ones left out
@@ -167,8 +184,6 @@ def _probe_rows(doc: dict, truth: dict | None) -> list[tuple[str, object]]:
 
 
 def _normals_rows(root: Path, truth: dict | None) -> list[tuple[str, object]]:
-    from capture.exr import read_exr
-
     n = read_exr(root / "calibration" / "normals.exr")
     mask = np.linalg.norm(n, axis=2) >= 0.5
     rows: list[tuple[str, object]] = [("pixels", int(mask.sum()))]
@@ -224,9 +239,6 @@ def calibration_sections(root: Path, numbers: dict) -> list[Section]:
 
 
 def environment_section(root: Path, numbers: dict) -> Section:
-    from capture.exr import read_exr
-    from reconstruct.envmap import Environment
-
     path = root / "calibration" / "environment.exr"
     if not path.is_file():
         return Section("Recovered environment", "no calibration/environment.exr", status="missing")
@@ -279,9 +291,6 @@ def _verdict(value: float, ok: float, warn: float) -> str:
 def fit_sections(
     root: Path, brdf_path: Path, numbers: dict, progress: Callable[[str], None]
 ) -> list[Section]:
-    from reconstruct.brdffile import load_brdf
-    from rig.pipeline.plots import plot_brdf
-
     brdf = load_brdf(brdf_path)
     sections = []
     diag = brdf.diagnostics or {}
@@ -309,11 +318,9 @@ def fit_sections(
     progress("novel lighting")
     sections.append(novel_lighting_section(root, brdf, numbers))
     progress("plan coverage")
-    from rig.report.plan_section import plan_section
 
     sections.append(plan_section(root, numbers))
     progress("principled fit")
-    from rig.report.principled_section import principled_section
 
     sections.append(principled_section(brdf, numbers))
 
@@ -335,10 +342,6 @@ def fit_sections(
 def plausibility_section(root: Path, brdf, numbers: dict) -> Section:
     """Negative values (sampled and on the MERL grid), reciprocity, the white furnace; against
     the true material's albedo when the session has ground truth (in the truth's space)."""
-    from reconstruct.brdf import make_brdf
-    from reconstruct.metrics import negative_fraction_merl
-    from reconstruct.plausibility import plausibility
-
     truth_doc = (_truth(root) or {}).get("object", {})
     space = truth_doc.get("colour_space", "linear-sRGB")
     rep = plausibility(brdf.in_space(space))
@@ -368,8 +371,6 @@ def plausibility_section(root: Path, brdf, numbers: dict) -> Section:
 def _measured_vs_fitted_section(brdf, source, full, numbers: dict) -> Section:
     """Every usable frame predicted under its own calibrated lighting: per frame, per frame
     class and pooled (`reconstruct.metrics.frame_errors`), and a few frames as images."""
-    from reconstruct.metrics import frame_errors, predict_frame, rel_rmse
-
     fe = frame_errors(brdf, source)
     n = len(fe.errors)
     numbers["fit.frames"] = int(n)
@@ -428,11 +429,6 @@ def novel_lighting_section(root: Path, brdf, numbers: dict) -> Section:
     """The fitted material on a sphere under environments it was never seen in; beside the
     simulator's true material when the session has ground truth, compared in the truth's colour
     space with no scale (the per-channel factor is a diagnostic that should read 1.00)."""
-    from reconstruct.brdf import make_brdf
-    from reconstruct.metrics import novel_lighting_error, predict
-    from reconstruct.render import render_sphere_normals
-    from sim.environments import make_environment
-
     size = 96
     truth_doc = (_truth(root) or {}).get("object", {})
     mat = dict(truth_doc.get("material", {}))
@@ -566,7 +562,6 @@ def build_report(
                                 f"--session {root.name}`)", status="missing"))  # fmt: skip
     else:
         sections += fit_sections(root, Path(brdf_path), numbers, progress)
-    from rig.report.spatial_section import spatial_sections
 
     sections += spatial_sections(root, brdf_path, numbers)
     page = Page(f"rig report: session {root.name}", f"{root}", tuple(sections))

@@ -10,6 +10,14 @@ from pathlib import Path
 
 import numpy as np
 
+from capture.exr import read_exr
+from reconstruct.colourspace import convert_rgb
+from reconstruct.metrics import rel_rmse
+from reconstruct.svbrdf import render_spatial
+from rig.errors import RigError
+from rig.pipeline.defaults import VALIDATE_FILE
+from rig.pipeline.spatial import load_spatial
+from rig.report.frames import _measured_vs_fitted, _session_frames
 from rig.report.html import Figure, Section, figure_png, image_png
 
 TITLE_MAPS = "Spatially varying material"
@@ -26,10 +34,6 @@ def _albedo_error(fitted: np.ndarray, truth: np.ndarray) -> np.ndarray:
 
 def maps_section(root: Path, brdf_path: Path, numbers: dict) -> Section | None:
     """The albedo and weight maps of ``brdf_path`` (None when it has none)."""
-    from capture.exr import read_exr
-    from reconstruct.colourspace import convert_rgb
-    from rig.pipeline.spatial import load_spatial
-
     sm = load_spatial(brdf_path)
     if sm is None:
         return None
@@ -90,11 +94,6 @@ def _fitted_vs_measured(root: Path, sm, numbers: dict) -> list:
     """A few frames of the session predicted by the maps and materials under their own
     calibrated lighting (`reconstruct.svbrdf.render_spatial`), beside the measured frame (the
     maps are in the frames' colour space: the fit's)."""
-    from reconstruct.metrics import rel_rmse
-    from reconstruct.svbrdf import render_spatial
-    from rig.errors import RigError
-    from rig.report.frames import _measured_vs_fitted, _session_frames
-
     try:
         full = _session_frames(Path(root), None)
     except RigError:
@@ -120,8 +119,6 @@ def _fitted_vs_measured(root: Path, sm, numbers: dict) -> list:
 
 def validate_section(root: Path, numbers: dict) -> Section | None:
     """``reconstruct/validate.json`` of ``rig validate`` (None when it was not run)."""
-    from rig.pipeline.defaults import VALIDATE_FILE
-
     path = Path(root) / VALIDATE_FILE
     if not path.is_file():
         return None
