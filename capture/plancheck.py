@@ -27,8 +27,9 @@ where, lit from where) gives the system matrix of every frame it will capture. F
   `Evaluator.predict` (the predicted gain, the mean over `SUGGESTION_DRAWS` noise draws) and
   ranked by it.
 
-Pure numpy (no files, no printing); `rig.commands.plan` is the CLI at the edge. Novel-lighting
-error is relative RMSE over sphere pixels and channels, ||pred - truth|| / ||truth||.
+Pure numpy (no files, no printing); `rig.pipeline.plancheck` runs it on a bench (`rig plan check`
+at the edge). Novel-lighting error is relative RMSE over sphere pixels and channels,
+||pred - truth|| / ||truth||.
 """
 
 from __future__ import annotations

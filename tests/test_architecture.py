@@ -166,3 +166,20 @@ def test_the_checks_see_a_circle_and_an_upward_arrow():
     assert cycles(graph) == [["reconstruct.a", "rig.pipeline.b"]]
     assert layer_of("reconstruct.a") < layer_of("rig.pipeline.b") < layer_of("rig.commands.x")
     assert layer_of("rig.errors") < layer_of("reconstruct.fit")
+
+
+def test_the_command_table_names_every_command_as_its_module_does():
+    """`rig.commands.COMMANDS` (what ``rig --help`` lists without importing the modules) is what
+    the modules register: the same commands, modules and one-line help, in the same order."""
+    import argparse
+    import importlib
+
+    from rig.commands import COMMANDS, MODULES
+
+    registered = {}
+    for module in MODULES:
+        sub = argparse.ArgumentParser().add_subparsers()
+        importlib.import_module(f"rig.commands.{module}").register(sub)
+        registered.update({a.dest: (module, a.help) for a in sub._choices_actions})
+    assert registered == COMMANDS
+    assert list(registered) == list(COMMANDS)

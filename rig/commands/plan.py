@@ -14,10 +14,7 @@ import argparse
 import json
 
 from rig.errors import ConfigError
-
-#: the defaults of `rig.pipeline.plancheck` (checked equal by tests/test_architecture.py)
-DEFAULT_ENVIRONMENT = "sunny"
-DEFAULT_PIXELS = 800
+from rig.pipeline.defaults import PLAN_ENVIRONMENT, PLAN_PIXELS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -40,9 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     q.add_argument(
         "--environment",
-        default=DEFAULT_ENVIRONMENT,
+        default=PLAN_ENVIRONMENT,
         help=f"environment of 'environment' groups: a preset name or E.exr "
-        f"(default {DEFAULT_ENVIRONMENT})",
+        f"(default {PLAN_ENVIRONMENT})",
     )
     q.add_argument(
         "--novel",
@@ -52,8 +49,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument(
         "--pixels",
         type=int,
-        default=DEFAULT_PIXELS,
-        help=f"sampled object pixels per frame (default {DEFAULT_PIXELS})",
+        default=PLAN_PIXELS,
+        help=f"sampled object pixels per frame (default {PLAN_PIXELS})",
     )
     q.add_argument(
         "--suggestions", type=int, default=3, help="greedy suggestions to make (0: none; default 3)"

@@ -20,3 +20,7 @@ DEFAULT_SPATIAL = "off"
 DEFAULT_MAX_FOLDS = 8
 #: ``rig validate``'s record, in the session
 VALIDATE_FILE = "reconstruct/validate.json"
+#: the plan check: the environment of a plan's ``environment`` groups (the simulated scene's,
+#: sim/defaults/scene.toml) and the sampled object pixels per frame
+PLAN_ENVIRONMENT = "sunny"
+PLAN_PIXELS = 800

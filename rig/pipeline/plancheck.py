@@ -32,17 +32,15 @@ from capture.plancheck import (
 from reconstruct.bases import make_basis
 from reconstruct.envmap import Environment
 from rig.errors import ConfigError, InputError
+from rig.pipeline.defaults import PLAN_ENVIRONMENT, PLAN_PIXELS
 from sim.environments import make_environment
 
-#: the environment of ``environment`` groups: the simulated scene's (sim/defaults/scene.toml)
-DEFAULT_ENVIRONMENT = "sunny"
 #: environment height (texels) of the planned and the novel lighting
 ENV_HEIGHT = 16
 #: irradiance of one LED at 1 m in frame units (the simulated scene's [leds] intensity)
 LED_IRRADIANCE = 1.0
 #: radius (m) of the expected object (the simulated scene's sphere): surface points for LEDs
 OBJECT_RADIUS_M = 0.09
-DEFAULT_PIXELS = 800
 #: pixels a frame `rig reconstruct --session` fits (its --pixels default): the noise level
 FITTED_PIXELS = 2000
 #: pixels per frame of the quick check of `rig capture --dry-run` and `rig doctor`
@@ -64,7 +62,7 @@ def planned_environment(spec: str):
 
 def expected_normals(path: str | None, pixels: int):
     if path is None:
-        return None if pixels == DEFAULT_PIXELS else sphere_pixels(pixels=pixels)
+        return None if pixels == PLAN_PIXELS else sphere_pixels(pixels=pixels)
 
     nm = np.asarray(read_exr(path), dtype=float)
     if nm.ndim != 3 or nm.shape[2] != 3:
@@ -81,10 +79,10 @@ def run_check(
     config,
     *,
     normals=None,
-    environment: str = DEFAULT_ENVIRONMENT,
+    environment: str = PLAN_ENVIRONMENT,
     novel=None,
     basis: str = "auto",
-    pixels: int = DEFAULT_PIXELS,
+    pixels: int = PLAN_PIXELS,
     suggestions: int = 3,
     solver: str = "sparsa",
     normal_map: bool = False,
@@ -204,4 +202,4 @@ def quick_check(plan, config):
     return _QUICK[key]
 
 
-__all__ = ["DEFAULT_ENVIRONMENT", "DEFAULT_PIXELS", "expected_normals", "quick_check", "run_check"]
+__all__ = ["expected_normals", "quick_check", "run_check"]
