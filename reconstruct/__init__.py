@@ -1,40 +1,90 @@
-"""Reconstruction: conventions, environment sampling, BRDF models, bases, system matrix, SpaRSA."""
+"""Reconstruction: conventions, environment sampling, BRDF models, bases, system matrix, SpaRSA.
 
-from reconstruct.bases import BASES, DEFAULT_BASIS, make_basis
-from reconstruct.brdf import (
-    BRDF,
-    MODELS,
-    BlinnPhong,
-    CookTorrance,
-    Lambert,
-    Ward,
-    directional_albedo,
-    make_brdf,
-)
-from reconstruct.brdffile import export_merl, load_brdf, save_brdf
-from reconstruct.envmap import (
-    Environment,
-    PointLights,
-    direction_to_latlong,
-    latlong_directions,
-    latlong_solid_angles,
-)
-from reconstruct.fit import FittedBRDF, fit_brdf, fit_gram, fit_system
-from reconstruct.frames import (
-    from_spherical,
-    half_diff,
-    half_diff_to_io,
-    io_angles,
-    normalize,
-    spherical,
-    tangent_frame,
-    to_local,
-)
-from reconstruct.merl import MerlBRDF, read_merl, tabulate_merl, write_merl
-from reconstruct.plausibility import PlausibilityReport, plausibility
-from reconstruct.render import render, render_sphere_normals
-from reconstruct.sparsa import Gram, SparsaResult, sparsa
-from reconstruct.system import assemble, assemble_direct, select_pixels
+The names below are imported on first use (PEP 562), so that importing one submodule of
+``reconstruct`` does not import them all."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import types
+
+#: public name -> the module that defines it
+_EXPORTS = {
+    "BASES": "reconstruct.bases",
+    "DEFAULT_BASIS": "reconstruct.bases",
+    "make_basis": "reconstruct.bases",
+    "BRDF": "reconstruct.brdf",
+    "MODELS": "reconstruct.brdf",
+    "BlinnPhong": "reconstruct.brdf",
+    "CookTorrance": "reconstruct.brdf",
+    "Lambert": "reconstruct.brdf",
+    "Ward": "reconstruct.brdf",
+    "directional_albedo": "reconstruct.brdf",
+    "make_brdf": "reconstruct.brdf",
+    "export_merl": "reconstruct.brdffile",
+    "load_brdf": "reconstruct.brdffile",
+    "save_brdf": "reconstruct.brdffile",
+    "Environment": "reconstruct.envmap",
+    "PointLights": "reconstruct.envmap",
+    "direction_to_latlong": "reconstruct.envmap",
+    "latlong_directions": "reconstruct.envmap",
+    "latlong_solid_angles": "reconstruct.envmap",
+    "FittedBRDF": "reconstruct.fit",
+    "fit_brdf": "reconstruct.fit",
+    "fit_gram": "reconstruct.fit",
+    "fit_system": "reconstruct.fit",
+    "from_spherical": "reconstruct.frames",
+    "half_diff": "reconstruct.frames",
+    "half_diff_to_io": "reconstruct.frames",
+    "io_angles": "reconstruct.frames",
+    "normalize": "reconstruct.frames",
+    "spherical": "reconstruct.frames",
+    "tangent_frame": "reconstruct.frames",
+    "to_local": "reconstruct.frames",
+    "MerlBRDF": "reconstruct.merl",
+    "read_merl": "reconstruct.merl",
+    "tabulate_merl": "reconstruct.merl",
+    "write_merl": "reconstruct.merl",
+    "PlausibilityReport": "reconstruct.plausibility",
+    "plausibility": "reconstruct.plausibility",
+    "render": "reconstruct.render",
+    "render_sphere_normals": "reconstruct.render",
+    "Gram": "reconstruct.sparsa",
+    "SparsaResult": "reconstruct.sparsa",
+    "sparsa": "reconstruct.sparsa",
+    "assemble": "reconstruct.system",
+    "assemble_direct": "reconstruct.system",
+    "select_pixels": "reconstruct.system",
+}
+
+
+class _Face(types.ModuleType):
+    """The package: a public function named as its own submodule (`render`, `sparsa`,
+    `plausibility`) stays the function when the submodule is imported, as the eager
+    ``from reconstruct.render import render`` left it."""
+
+    def __setattr__(self, name: str, value) -> None:
+        if isinstance(value, types.ModuleType) and _EXPORTS.get(name) == f"{__name__}.{name}":
+            return  # the import system binding the submodule: the function keeps the name
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Face
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'reconstruct' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_EXPORTS})
+
 
 __all__ = [
     "BASES",

@@ -183,3 +183,13 @@ def test_the_command_table_names_every_command_as_its_module_does():
         registered.update({a.dest: (module, a.help) for a in sub._choices_actions})
     assert registered == COMMANDS
     assert list(registered) == list(COMMANDS)
+
+
+def test_the_defaults_that_help_shows_are_the_fits_own():
+    """`rig.pipeline.defaults` names a few of `reconstruct.multiframe`'s values so that a parser is
+    built without numba: they are the same values."""
+    from reconstruct.multiframe import DEFAULT_BATCH_FRAMES, MODES
+    from rig.pipeline import defaults
+
+    assert defaults.FIT_MODES == MODES
+    assert defaults.DEFAULT_BATCH_FRAMES == DEFAULT_BATCH_FRAMES

@@ -12,15 +12,16 @@ from pathlib import Path
 
 from reconstruct.bases import BASES, DEFAULT_BASIS
 from reconstruct.colourspace import ALIASES, SPACES
-from reconstruct.multiframe.fit import DEFAULT_BATCH_FRAMES, MODES
 from rig.errors import ConfigError
 from rig.pipeline.defaults import (
+    DEFAULT_BATCH_FRAMES,
     DEFAULT_ENV_HEIGHT,
     DEFAULT_FRAME_PIXELS,
     DEFAULT_MIN_NOVELTY,
     DEFAULT_PIXELS,
     DEFAULT_SPATIAL,
     DEFAULT_VIDEO_ENV_HEIGHT,
+    FIT_MODES,
     SESSION_BRDF,
 )
 from rig.pipeline.sessions import DEFAULT_SESSIONS_DIR
@@ -128,7 +129,7 @@ def add_frame_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--max-frames", type=_positive_int, help="keep at most this many frames")
     g.add_argument("--novelty", type=_fraction, default=DEFAULT_MIN_NOVELTY,
                    help="keep a frame only if its lighting is this novel (0..1, default 0)")  # fmt: skip
-    g.add_argument("--mode", default="auto", choices=MODES,
+    g.add_argument("--mode", default="auto", choices=FIT_MODES,
                    help="stacked rows or streamed normal equations (default: auto, by size)")  # fmt: skip
     g.add_argument("--memory-limit", type=_mebibytes,
                    help="MiB the stacked system may take in auto mode (default: 1/4 of RAM, <= 2 GiB)")  # fmt: skip

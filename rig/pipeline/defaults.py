@@ -24,3 +24,8 @@ VALIDATE_FILE = "reconstruct/validate.json"
 #: sim/defaults/scene.toml) and the sampled object pixels per frame
 PLAN_ENVIRONMENT = "sunny"
 PLAN_PIXELS = 800
+#: ``rig reconstruct --mode`` and ``--batch-frames``: `reconstruct.multiframe`'s MODES and
+#: DEFAULT_BATCH_FRAMES, named here so that ``--help`` needs no numba (tests/test_architecture.py
+#: checks they agree)
+FIT_MODES = ("auto", "stacked", "streamed")
+DEFAULT_BATCH_FRAMES = 8
