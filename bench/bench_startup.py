@@ -15,6 +15,8 @@ within 1.3x of the one in process.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import os
 import statistics
 import subprocess
@@ -57,6 +59,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--size", type=int, default=1024)
+    ap.add_argument("--no-render", action="store_true", help="the --help rows only")
     args = ap.parse_args(argv)
     print(f"machine: {machine()}; {load()}")
     print(f"median of {args.repeat} new processes each\n")
@@ -75,6 +78,8 @@ def main(argv=None) -> int:
     for name, cmd in rows:
         wall, rss = median_run(cmd, args.repeat)
         print(f"| {name} | `python {' '.join(cmd)}` | {wall:.3f} | {rss} |")
+    if args.no_render:
+        return 0
     env = make_environment("sunny", 64)
     normals = render_sphere_normals(args.size)
     small = render_sphere_normals(96)
@@ -86,12 +91,13 @@ def main(argv=None) -> int:
         save_brdf(d / "fitted.npz", fitted)
         cmd = ["render", "--brdf", str(d / "fitted.npz"), "--normals", str(d / "normals.exr"),
                "--env", str(d / "env.exr"), "--out", str(d / "out.exr"), "--progress", "none"]  # fmt: skip
-        rig_main(cmd)  # warm: this process's imports and the compiled loops' cache
-        inproc = []
-        for _ in range(args.repeat):
-            t0 = time.perf_counter()
-            rig_main(cmd)
-            inproc.append(time.perf_counter() - t0)
+        with contextlib.redirect_stdout(io.StringIO()):
+            rig_main(cmd)  # warm: this process's imports and the compiled loops' cache
+            inproc = []
+            for _ in range(args.repeat):
+                t0 = time.perf_counter()
+                rig_main(cmd)
+                inproc.append(time.perf_counter() - t0)
         wall, rss = median_run(["-m", "rig", *cmd], args.repeat)
     t_in = statistics.median(inproc)
     pixels = f"{args.size}x{args.size}"
