@@ -187,9 +187,11 @@ def test_the_command_table_names_every_command_as_its_module_does():
 
 def test_the_defaults_that_help_shows_are_the_fits_own():
     """`rig.pipeline.defaults` names a few of `reconstruct.multiframe`'s values so that a parser is
-    built without numba: they are the same values."""
+    built without numba (and `sim.video`'s encodings): they are the same values."""
     from reconstruct.multiframe import DEFAULT_BATCH_FRAMES, MODES
     from rig.pipeline import defaults
+    from sim.video import ENCODINGS
 
     assert defaults.FIT_MODES == MODES
     assert defaults.DEFAULT_BATCH_FRAMES == DEFAULT_BATCH_FRAMES
+    assert defaults.VIDEO_ENCODINGS == tuple(ENCODINGS)

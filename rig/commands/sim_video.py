@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import argparse
 
+from rig.pipeline.defaults import VIDEO_ENCODINGS
+
 
 def add_sim_video(ssub: argparse._SubParsersAction) -> None:
     """Add ``video`` to the ``rig sim`` parser's actions."""
-    from sim.video import ENCODINGS
-
     s = ssub.add_parser(
         "video",
         help="write a video of the simulated bench (object and chrome ball) to fit with --video",
@@ -21,7 +21,7 @@ def add_sim_video(ssub: argparse._SubParsersAction) -> None:
     s.add_argument("--environment", default="studio", help="synthetic environment (default studio)")
     s.add_argument("--turn-deg", type=float, default=60.0,
                    help="environment rotation per frame about +Y (default 60)")  # fmt: skip
-    s.add_argument("--encoding", default="linear16", choices=list(ENCODINGS),
+    s.add_argument("--encoding", default="linear16", choices=list(VIDEO_ENCODINGS),
                    help="linear16: lossless 16-bit linear (.mkv); srgb8: 8-bit sRGB like a phone (.mp4)")  # fmt: skip
     s.set_defaults(func=cmd_sim_video)
 

@@ -29,3 +29,6 @@ PLAN_PIXELS = 800
 #: checks they agree)
 FIT_MODES = ("auto", "stacked", "streamed")
 DEFAULT_BATCH_FRAMES = 8
+#: ``rig sim video --encoding``: `sim.video.ENCODINGS`, named here so that ``--help`` renders
+#: nothing (tests/test_architecture.py checks they agree)
+VIDEO_ENCODINGS = ("linear16", "srgb8")
