@@ -58,6 +58,7 @@ from calibrate.io import camera_doc, lights_doc, read_camera, read_json, read_li
 from calibrate.plots import plot_camera, plot_lights, plot_normals, plot_probe, plot_turntable
 from calibrate.probes import locate_probes, object_and_diffuse_blobs, sphere_from_circle
 from capture.exr import read_exr, write_exr
+from capture.image_sets import calibrate_imported
 from capture.process import process_session
 from capture.session import open_session
 from rig.config import load_config
@@ -631,8 +632,6 @@ def calibrate_session(args: argparse.Namespace) -> int:
     session = open_session(sessions_dir(args), args.session, purpose="rig calibrate")
     try:
         if session.info().get("import") is not None:  # an image set: its own calibration
-            from capture.image_sets import calibrate_imported
-
             print("\n".join(calibrate_imported(session, args.step)))
             return 0
         index_path = session.path / "processed" / "index.json"

@@ -16,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+from capture.session import sha256_file, write_atomic
 from rig.errors import RigError
 from rig.pipeline.sessions import sessions_dir
 
@@ -88,8 +89,6 @@ class ContentHashes:
         st = path.stat()
         key = (str(path), st.st_size, st.st_mtime_ns, st.st_ino)
         if key not in self._memo:
-            from capture.session import sha256_file
-
             self._memo[key] = sha256_file(path)
         return self._memo[key]
 
@@ -141,8 +140,6 @@ def _load_state(root: Path) -> dict:
 
 
 def _save_state(root: Path, state: dict) -> None:
-    from capture.session import write_atomic
-
     write_atomic(root / STATE_FILE, json.dumps(state, indent=1, sort_keys=True).encode())
 
 
