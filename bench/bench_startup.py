@@ -92,7 +92,9 @@ def main(argv=None) -> int:
         cmd = ["render", "--brdf", str(d / "fitted.npz"), "--normals", str(d / "normals.exr"),
                "--env", str(d / "env.exr"), "--out", str(d / "out.exr"), "--progress", "none"]  # fmt: skip
         with contextlib.redirect_stdout(io.StringIO()):
+            t0 = time.perf_counter()
             rig_main(cmd)  # warm: this process's imports and the compiled loops' cache
+            t_first = time.perf_counter() - t0
             inproc = []
             for _ in range(args.repeat):
                 t0 = time.perf_counter()
@@ -102,7 +104,12 @@ def main(argv=None) -> int:
     t_in = statistics.median(inproc)
     pixels = f"{args.size}x{args.size}"
     print(f"| rig render {pixels}, new process | `python -m rig render ...` | {wall:.3f} | {rss} |")
-    print(f"| rig render {pixels}, in process (rig.cli.main) | - | {t_in:.3f} | - |")
+    print(
+        f"| rig render {pixels}, in process, first call (modules imported) | - | {t_first:.3f} | - |"
+    )
+    print(f"| rig render {pixels}, in process (rig.cli.main), later calls | - | {t_in:.3f} | - |")
+    imp, _ = median_run(["-c", "import rig.pipeline.render"], args.repeat)
+    print(f"| import rig.pipeline.render, new process | - | {imp:.3f} | - |")
     print(f"\nnew process / in process: {wall / t_in:.2f}x (target <= 1.3x)")
     return 0
 
