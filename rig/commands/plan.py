@@ -5,7 +5,7 @@ normals (a sphere by default, or ``--normals N.exr``), `capture.plancheck` compu
 coverage of (theta_h, theta_d, phi_d), the unobserved / weakly determined basis coefficients,
 the predicted novel-lighting error of the reference materials, and greedy suggestions of extra
 LED positions (and, for a normal map, turntable angles and environment frames). `rig capture
---dry-run` and `rig doctor` show the short form (`rig.pipeline.plancheck.quick_check`).
+--dry-run` and `rig doctor` show the short form (`quick_check`, no suggestions).
 """
 
 from __future__ import annotations
