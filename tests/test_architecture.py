@@ -10,6 +10,7 @@ the rig pipeline -> report / exporters -> commands -> cli; bench/ (benchmarks) o
 from __future__ import annotations
 
 import ast
+from functools import cache
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -78,6 +79,7 @@ def imports_of(name: str, path: Path, modules: dict[str, Path]) -> list[tuple[st
     return found
 
 
+@cache
 def import_graph() -> tuple[dict[str, set[str]], dict[tuple[str, str], int]]:
     """Arrows between project modules and the first line of each."""
     modules = project_modules()
