@@ -11,7 +11,6 @@ from pathlib import Path
 from rig.bench import (
     _turntable_driver,
     hold_lights,
-    open_devices,
     probe_port,
     serve_sim_devices,
     stop_through_the_lock,
@@ -101,6 +100,7 @@ def _config(args: argparse.Namespace) -> BenchConfig:
 
 
 def _open(args: argparse.Namespace, *, home: bool = False):
+    from rig.bench import open_devices  # looked up per call (tests spy on it)
 
     return open_devices(_config(args), sim=args.sim, home=home or args.sim)
 
