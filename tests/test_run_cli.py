@@ -71,16 +71,15 @@ class FakeSteps:
 
 
 @pytest.fixture
-def rerun(tmp_path, monkeypatch, capsys):
-    """`rig run` on tmp_path/s1 with FakeSteps: returns (steps run, stderr)."""
-    from rig import cli
-
+def rerun(tmp_path, capsys):
+    """`rig run` on tmp_path/s1 with FakeSteps as the CLI it runs each step through: returns
+    (steps run, stderr)."""
     fake = FakeSteps(tmp_path / "s1")
-    monkeypatch.setattr(cli, "main", fake)
 
     def call(*redo, sessions_dir=str(tmp_path), progress="none"):
         fake.calls = []
-        assert run(_args(sessions_dir=sessions_dir, progress=progress, redo=list(redo))) == 0
+        args = _args(sessions_dir=sessions_dir, progress=progress, redo=list(redo), rig_main=fake)
+        assert run(args) == 0
         return fake.calls, capsys.readouterr().err
 
     return call
