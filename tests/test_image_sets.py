@@ -508,9 +508,9 @@ def test_bad_input_gets_one_clear_error_and_nothing_is_written(
 
 
 def test_a_failure_while_writing_leaves_no_session(diligent_set, tmp_path, monkeypatch, capsys):
-    import capture.exr
+    import capture.image_sets
 
-    real, calls = capture.exr.write_exr, []
+    real, calls = capture.image_sets.write_exr, []
 
     def failing(*a, **k):
         calls.append(1)
@@ -518,7 +518,7 @@ def test_a_failure_while_writing_leaves_no_session(diligent_set, tmp_path, monke
             raise OSError(28, "No space left on device")
         return real(*a, **k)
 
-    monkeypatch.setattr(capture.exr, "write_exr", failing)
+    monkeypatch.setattr(capture.image_sets, "write_exr", failing)  # the writes of the import
     sessions = tmp_path / "S"
     with pytest.raises(OSError, match="No space"):
         _import(diligent_set, sessions, "x")

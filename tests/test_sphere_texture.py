@@ -306,13 +306,13 @@ def test_cli_export_writes_the_texture_when_the_brdf_file_has_maps(
 
     import pygltflib
 
-    import reconstruct.principled as principled
+    import rig.exporters.export as export
     from rig.cli import main
     from rig.exporters.texture import spatial_albedo_texture
 
     fit = SimpleNamespace(material=LAMBERTIAN, hemisphere_rel_rmse=0.0, colour_space="linear-sRGB")
-    monkeypatch.setattr(principled, "project_principled", lambda brdf: fit)
-    monkeypatch.setattr(principled, "environment_errors", lambda *a, **k: {})
+    monkeypatch.setattr(export, "project_principled", lambda brdf: fit)
+    monkeypatch.setattr(export, "environment_errors", lambda *a, **k: {})
     out = tmp_path / "m.glb"
     assert (
         main(["brdf", "export", str(spatial_session), "--format", "gltf", "--out", str(out)]) == 0
