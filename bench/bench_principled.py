@@ -5,7 +5,7 @@ itself and (b) the sparse fit of it ("measured": `reconstruct.fit_brdf`, default
 lambda auto, from one noise-free `reconstruct.render` image of a sphere under the fit
 environment) onto `reconstruct.principled`. Errors: relative RMSE of rho cos over the
 hemisphere quadrature, and of sphere renders under the report's novel environments
-(rig.report.session_report.NOVEL_ENVIRONMENTS), principled against its source. Last column:
+(rig.pipeline.novel.NOVEL_ENVIRONMENTS), principled against its source. Last column:
 the exported Mitsuba XML (principled BSDF) rendered by Mitsuba (16 px, 2 x 2048 spp, texels
 replicated 4 x 4) against `reconstruct.render` of the principled material supersampled to
 Mitsuba's pixel footprint, under 'sunset', i.e. what the Mitsuba export adds on top of the
@@ -31,7 +31,7 @@ from bench_reconstruct_accuracy import MATERIALS
 from reconstruct import fit_brdf, render, render_sphere_normals
 from reconstruct.principled import environment_errors, project_principled
 from rig.exporters import write_material
-from rig.report.session_report import NOVEL_ENVIRONMENTS
+from rig.pipeline.novel import NOVEL_ENVIRONMENTS
 from sim.environments import make_environment
 
 

@@ -6,11 +6,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from reconstruct.frames import half_diff_to_io
+from reconstruct.principled import project_principled, render_error, sphere_renders
+from reconstruct.render import render, render_sphere_normals
 from rig.errors import InputError
 from rig.report.html import Figure, Section, figure_png, image_png
+from rig.report.maps import REPORT_ENVIRONMENTS
+from rig.report.maps import SPHERE_SIZE as REPORT_SPHERE_SIZE
+from sim.environments import make_environment
 
 #: sphere size (pixels) and environment height of the section's renders (the report's)
-SPHERE_SIZE = 160
+SPHERE_SIZE = REPORT_SPHERE_SIZE
 ENV_HEIGHT = 32
 TITLE = "Principled fit (export)"
 
@@ -26,13 +32,7 @@ def principled_section(
     report's maps. ``references`` {name: linear-sRGB sphere render of ``brdf`` at ``size`` px}
     (the report's, of the section on other lighting) saves rendering them again. Adds
     ``principled.*`` entries to ``numbers``."""
-    from reconstruct.principled import project_principled, render_error, sphere_renders
-    from reconstruct.render import render, render_sphere_normals
-
     if environments is None:
-        from rig.report.session_report import REPORT_ENVIRONMENTS
-        from sim.environments import make_environment
-
         environments = {
             k: make_environment(k, height=ENV_HEIGHT, seed=0) for k in REPORT_ENVIRONMENTS
         }
@@ -115,8 +115,6 @@ def _slices_png(brdf, material) -> bytes:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from reconstruct.frames import half_diff_to_io
 
     if hasattr(brdf, "in_space"):
         brdf = brdf.in_space("linear-sRGB")

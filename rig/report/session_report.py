@@ -15,11 +15,27 @@ import os
 import shlex
 from collections.abc import Callable
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 
+from capture.exr import read_exr
+from capture.session import open_session
+from reconstruct.brdf import make_brdf
+from reconstruct.brdffile import load_brdf
+from reconstruct.colourspace import convert_rgb
+from reconstruct.envmap import Environment
+from reconstruct.metrics import (
+    frame_errors,
+    negative_fraction_merl,
+    novel_lighting_error,
+    predict,
+    predict_frame,
+    rel_rmse,
+)
+from reconstruct.plausibility import plausibility
+from reconstruct.render import render_sphere_normals
 from rig.errors import InputError
+from rig.report.frames import _measured_vs_fitted, _reference_fit_error, _session_frames
 from rig.report.html import (
     STATUS_WORDS,
     Figure,
@@ -29,23 +45,19 @@ from rig.report.html import (
     image_png,
     tonemap,
 )
+from rig.report.maps import REPORT_ENV_HEIGHT, REPORT_ENVIRONMENTS, SPHERE_SIZE
+from rig.report.plan_section import plan_section
 from rig.report.plots import brdf_slices_png, first_screen_png, turntable_png
+from rig.report.principled_section import principled_section
+from rig.report.spatial_section import spatial_sections
 from rig.report.summary import summarize
+from sim.environments import make_environment
 
 CALIBRATION_STEPS = ("camera", "turntable", "lights", "probe", "normals")
-#: the environments of the bench-independent comparisons (`rig brdf export`, bench/)
-NOVEL_ENVIRONMENTS = ("sunny", "sunset")
-#: the maps the report renders the material under, everywhere (first screen, other lighting,
-#: BRDF section, principled fit)
-REPORT_ENVIRONMENTS = ("sunny", "sunset", "studio")
-#: sphere renders (pixels): shown at this size, one image pixel per screen pixel
-SPHERE_SIZE = 160
 #: frames shown as measured / fitted / error
 SHOWN_FRAMES = 4
 #: random object pixels per frame behind the per-frame error statistics
 STAT_PIXELS = 4000
-#: environment resolution of the report's re-renders (the fit's default is 64 rows)
-REPORT_ENV_HEIGHT = 32
 
 
 def _fmt(v) -> str:
@@ -99,9 +111,6 @@ def _frames_units(root: Path) -> tuple[str, str]:
 
 
 def capture_section(root: Path, numbers: dict) -> Section:
-    from capture.exr import read_exr
-    from capture.session import open_session
-
     with open_session(root.parent, root.name, readonly=True) as session:
         info = session.info()
         frames = [f.record for f in session.frame_records()]  # committed, voided ones left out
@@ -326,8 +335,6 @@ def _probe_rows(doc: dict, truth: dict | None) -> list[tuple[str, str, str, obje
 
 
 def _normals_rows(root: Path, truth: dict | None) -> list[tuple[str, str, str, object]]:
-    from capture.exr import read_exr
-
     n = read_exr(root / "calibration" / "normals.exr")
     mask = np.linalg.norm(n, axis=2) >= 0.5
     rows: list[tuple[str, str, str, object]] = [
@@ -388,9 +395,6 @@ def calibration_sections(root: Path, numbers: dict) -> list[Section]:
 
 
 def environment_section(root: Path, numbers: dict) -> Section:
-    from capture.exr import read_exr
-    from reconstruct.envmap import Environment
-
     path = root / "calibration" / "environment.exr"
     if not path.is_file():
         return Section("Recovered environment", "no calibration/environment.exr", status="missing")
@@ -432,15 +436,6 @@ def environment_section(root: Path, numbers: dict) -> Section:
     return Section(
         "Recovered environment", "Lat-long map, fixed orientation (docs/formats.md).", figs, rows
     )
-
-
-def _session_frames(root: Path, pixels: int | None, env_height: int | None = REPORT_ENV_HEIGHT):
-    from rig.commands.reconstruct_sources import frames_from_session
-
-    args = SimpleNamespace(sessions_dir=str(root.parent), session=root.name, pixels=pixels, seed=0,
-                           env_height=env_height)  # fmt: skip
-    inp = frames_from_session(args)
-    return getattr(inp.frames, "source", inp.frames)
 
 
 #: verdicts: a figure at most OK is reported "ok", at most WARN "warn", beyond it "bad"
@@ -520,8 +515,6 @@ def fit_sections(
 ) -> list[Section]:
     """The sections about the fitted BRDF; ``shared`` receives what the first screen shows
     (``measured``: a frame measured and fitted; ``spheres``: the material under each map)."""
-    from reconstruct.brdffile import load_brdf
-
     shared = {} if shared is None else shared
     brdf = load_brdf(brdf_path)
     sections = []
@@ -543,11 +536,9 @@ def fit_sections(
     progress("novel lighting")
     sections.append(novel_lighting_section(root, brdf, numbers, shared))
     progress("plan coverage")
-    from rig.report.plan_section import plan_section
 
     sections.append(plan_section(root, numbers))
     progress("principled fit")
-    from rig.report.principled_section import principled_section
 
     spheres = shared.get("spheres") or {}
     sections.append(principled_section(brdf, numbers, references={k: img for k, (img, _) in
@@ -575,10 +566,6 @@ def plausibility_section(root: Path, brdf, numbers: dict) -> Section:
     """Negative values (sampled and on the MERL grid), reciprocity, the white furnace, in the
     BRDF file's own colour space (the numbers `rig reconstruct` printed); the albedo against the
     true material's when the session has ground truth (in the truth's space)."""
-    from reconstruct.brdf import make_brdf
-    from reconstruct.metrics import negative_fraction_merl
-    from reconstruct.plausibility import plausibility
-
     space = str(brdf.colour_space)
     rep = plausibility(brdf)
     numbers["plausibility.colour_space"] = space
@@ -625,8 +612,6 @@ def _measured_vs_fitted_section(
     """Every usable frame predicted under its own calibrated lighting: per frame, per frame
     class and pooled (`reconstruct.metrics.frame_errors`), and a few frames as images (the
     first environment frame, or the first shown, goes to ``shared['measured']``)."""
-    from reconstruct.metrics import frame_errors, predict_frame, rel_rmse
-
     fe = frame_errors(brdf, source)
     n = len(fe.errors)
     numbers["fit.frames"] = int(n)
@@ -670,30 +655,6 @@ def _measured_vs_fitted_section(
     return Section("Measured vs fitted", text, figs, rows, status=status)
 
 
-def _measured_vs_fitted(source, i, fr, pred, err, *, images: bool = False):
-    """The figure of one frame (and, with ``images``, the measured and fitted crops too)."""
-    mask = None
-    if hasattr(source, "_normals") and hasattr(source, "entries"):
-        mask = source._normals(source.entries[i]["angle"])[0]
-    if mask is None or mask.sum() != len(fr.pixels):
-        side = int(np.ceil(np.sqrt(len(fr.pixels))))
-        mask = np.zeros(side * side, bool)
-        mask[: len(fr.pixels)] = True
-        mask = mask.reshape(side, side)
-    rows, cols = np.nonzero(mask)
-    r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
-
-    def img(values):
-        out = np.zeros((*mask.shape, values.shape[1]))
-        out[mask] = values
-        return out[r0:r1, c0:c1]
-
-    meas, fit = img(fr.pixels), img(pred)
-    png = _reference_fit_error(meas, fit, ("measured", "fitted"))
-    fig = Figure(fr.name or f"frame {i}", png, "", [("relative RMSE", f"{err:.1%}")])
-    return (fig, (meas, fit)) if images else fig
-
-
 def _error_bars(fe) -> bytes:
     import matplotlib
 
@@ -722,12 +683,6 @@ def novel_lighting_section(
     in the truth's colour space with no scale. The verdict is the unscaled error's; the
     per-channel least-squares factor is a diagnostic (docs/getting-started.md) that reads 1.00
     when the fit has the truth's colour and power. The renders go to ``shared['spheres']``."""
-    from reconstruct.brdf import make_brdf
-    from reconstruct.colourspace import convert_rgb
-    from reconstruct.metrics import novel_lighting_error, predict
-    from reconstruct.render import render_sphere_normals
-    from sim.environments import make_environment
-
     truth_doc = (_truth(root) or {}).get("object", {})
     mat = dict(truth_doc.get("material", {}))
     truth = make_brdf(mat.pop("model"), **mat) if mat else None
@@ -783,32 +738,6 @@ def novel_lighting_section(
             "power; a few percent off in one channel says where the colour error is."
         )
     return Section("Material under other lighting", text, figs, rows, status=status)
-
-
-def _reference_fit_error(ref: np.ndarray, fit: np.ndarray, titles: tuple[str, str]) -> bytes:
-    """Three panels: the reference and the fit tone-mapped at one exposure (from the
-    reference's 99th percentile) and |fit - ref| / the reference's 99th-percentile norm."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    lit = ref[ref > 0]
-    scale = 0.9 / max(float(np.percentile(lit, 99)), 1e-12) if lit.size else 1.0
-    norm = np.linalg.norm(ref, axis=2)
-    err = np.linalg.norm(fit - ref, axis=2) / max(float(np.percentile(norm[norm > 0], 99))
-                                                  if np.any(norm > 0) else 1.0, 1e-12)  # fmt: skip
-    fig, ax = plt.subplots(1, 3, figsize=(9, 3.2))
-    ax[0].imshow(tonemap(ref, exposure=scale))
-    ax[0].set_title(titles[0])
-    ax[1].imshow(tonemap(fit, exposure=scale))
-    ax[1].set_title(f"{titles[1]} (same exposure)")
-    im = ax[2].imshow(err, cmap="magma", vmin=0, vmax=0.2)
-    ax[2].set_title("|error| / p99")
-    fig.colorbar(im, ax=ax[2], fraction=0.046)
-    for a in ax:
-        a.axis("off")
-    return figure_png(fig)
 
 
 def convergence_section(diag: dict, numbers: dict) -> Section:
@@ -904,7 +833,6 @@ def build_report(
                                 + rerun_hint("reconstruct", root) + "`)", status="missing"))  # fmt: skip
     else:
         sections += fit_sections(root, Path(brdf_path), numbers, progress, shared)
-    from rig.report.spatial_section import spatial_sections
 
     sections += spatial_sections(root, brdf_path, numbers)
     figure = None
