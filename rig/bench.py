@@ -338,7 +338,7 @@ def config_text(path: Path | None) -> str:
     if path is None:
         return resources.files("rig").joinpath("defaults/bench.toml").read_text(encoding="utf-8")
     try:
-        return path.read_text(encoding="utf-8")
+        return Path(path).read_text(encoding="utf-8")
     except OSError as exc:
         raise RigError(f"{path}: cannot read ({exc.strerror})") from None
 

@@ -70,6 +70,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
+        if hasattr(args, "config"):  # ./rig.toml and ./plan.toml when present, saying so
+            from rig.config import use_bench_files
+
+            use_bench_files(args)
         return int(args.func(args) or 0)
     except RigError as exc:
         end_bars()  # the error starts a line of its own, never after a progress bar

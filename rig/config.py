@@ -410,20 +410,20 @@ ASSUMED_RAW_BYTES = 30_000_000
 
 
 def raw_frame_bytes(config: BenchConfig, sim_bytes: int | None = None) -> tuple[int, str]:
-    """The size of one raw frame for disk estimates, and where it comes from: rig.toml's
-    ``[camera] frame_bytes``, else the simulated camera's DNG (``sim_bytes``, on the simulated
-    bench), else `ASSUMED_RAW_BYTES`. The one figure `rig doctor` and `rig capture --dry-run`
-    both use."""
+    """The size of one raw frame for disk estimates, and where it comes from: on the simulated
+    bench (``sim_bytes`` given) the simulated camera's DNG, which is what it writes; else
+    rig.toml's ``[camera] frame_bytes``; else `ASSUMED_RAW_BYTES`. The one figure `rig doctor`
+    and `rig capture --dry-run` both use."""
     value = config.camera.get("frame_bytes")
-    if value is not None:
-        if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-            raise ConfigError(
-                f"{config.source}: camera.frame_bytes = {value!r} must be a positive integer "
-                "(bytes of one raw frame)"
-            )
-        return int(value), f"[camera] frame_bytes of {config.source}"
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value <= 0):
+        raise ConfigError(
+            f"{config.source}: camera.frame_bytes = {value!r} must be a positive integer "
+            "(bytes of one raw frame)"
+        )
     if sim_bytes:
         return int(sim_bytes), "the simulated camera's DNG"
+    if value is not None:
+        return int(value), f"[camera] frame_bytes of {config.source}"
     return ASSUMED_RAW_BYTES, (
         f"{ASSUMED_RAW_BYTES / 1e6:.0f} MB assumed: set [camera] frame_bytes in rig.toml"
     )
@@ -456,7 +456,8 @@ def find_bench_files(
 ) -> BenchFiles:
     """The bench and plan of a command: ``--config`` / ``--plan`` when given, else
     ``./rig.toml`` and ``./plan.toml`` of ``cwd`` (default the current folder) when present,
-    saying so, else the built-in simulated bench and the built-in plan. ``sim`` (``--sim``)
+    saying so (nothing is said otherwise: an error about the default bench's 'sim' ports says
+    what to do), else the built-in simulated bench and the built-in plan. ``sim`` (``--sim``)
     simulates the chosen bench; with no rig.toml the bench is the simulated one anyway.
     ``plan_used=False``: the command takes no plan (no plan note)."""
     here = Path(cwd) if cwd is not None else Path.cwd()
@@ -468,11 +469,6 @@ def find_bench_files(
             f"using ./{BENCH_FILE} found in this folder"
             + (" (simulated: --sim)" if sim else "")
             + "; --config FILE chooses another"
-        )
-    elif config_path is None and not sim:
-        notes.append(
-            f"no ./{BENCH_FILE} here: the built-in simulated bench (--sim says so; `rig init` "
-            "writes a rig.toml for a real bench)"
         )
     plan_path = Path(plan) if plan is not None else None
     if plan_used and plan_path is None and (here / PLAN_FILE).is_file():

@@ -15,9 +15,7 @@ from rig.errors import ConfigError
 def test_files_of_the_current_folder_are_used_and_said(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     empty = find_bench_files()
-    assert (empty.config, empty.plan, empty.sim) == (None, None, True)
-    assert "built-in simulated bench" in empty.notes[0]
-    assert find_bench_files(sim=True).notes == ()  # asked for: nothing to say
+    assert (empty.config, empty.plan, empty.sim, empty.notes) == (None, None, True, ())
     (tmp_path / "rig.toml").write_text("")
     (tmp_path / "plan.toml").write_text("")
     found = find_bench_files()
@@ -29,7 +27,7 @@ def test_files_of_the_current_folder_are_used_and_said(tmp_path, monkeypatch):
     # given files win, silently; a command without a plan does not mention it
     given = find_bench_files("other.toml", "p2.toml")
     assert (given.config, given.plan, given.notes) == (Path("other.toml"), Path("p2.toml"), ())
-    assert len(find_bench_files(plan_used=False).notes) == 1
+    assert len(find_bench_files(plan_used=False).notes) == 1  # the bench only
     elsewhere = find_bench_files(cwd=tmp_path / "..")
     assert elsewhere.config is None
 
@@ -65,7 +63,8 @@ def test_one_raw_frame_size_for_every_disk_estimate():
     size, why = raw_frame_bytes(default)
     assert size == ASSUMED_RAW_BYTES and "set [camera] frame_bytes" in why
     given = parse_config({"camera": {"frame_bytes": 25_000_000}}, "rig.toml")
-    assert raw_frame_bytes(given, 1_000_000)[0] == 25_000_000  # the file wins, sim or not
+    assert raw_frame_bytes(given) == (25_000_000, "[camera] frame_bytes of rig.toml")
+    assert raw_frame_bytes(given, 1_000_000)[0] == 1_000_000  # simulated: what the sim writes
     with pytest.raises(ConfigError, match=r"camera\.frame_bytes = 0 must be a positive integer"):
         raw_frame_bytes(parse_config({"camera": {"frame_bytes": 0}}, "rig.toml"))
 
@@ -127,15 +126,20 @@ def test_commands_in_a_bench_folder_use_its_rig_toml_and_say_so(tmp_path, monkey
 def test_dry_run_and_doctor_give_one_disk_estimate(tmp_path, monkeypatch, capsys):
     import re
 
+    import rig.pipeline.capture
+    import rig.pipeline.plancheck
+
+    def no_prediction(plan, config):  # the plan check's prediction is tested in test_plancheck
+        raise ConfigError("prediction left out by this test")
+
+    monkeypatch.setattr(rig.pipeline.capture, "quick_check", no_prediction)
+    monkeypatch.setattr(rig.pipeline.plancheck, "quick_check", no_prediction)
     main = _bench_folder(tmp_path, monkeypatch)
     capsys.readouterr()
     assert main(["capture", "--session", "d", "--dry-run"]) in (0, 1)
     out = capsys.readouterr()
     assert "using ./plan.toml found in this folder" in out.err
     dry = float(re.search(r"disk: ([0-9.]+) MB for the session", out.out).group(1))
-    # the plan check says "functions per colour channel", as the fit and the report do
-    assert re.search(r"fit basis: halfdiff \(\d+ functions per colour channel, \d+ theta_h x",
-                     out.out)  # fmt: skip
     main(["doctor"])
     doc = capsys.readouterr().out
     need = float(re.search(r"needs about ([0-9.]+) GB", doc).group(1))

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -237,6 +238,8 @@ def test_dry_run_prints_the_prediction(tmp_path, capsys):
     assert "all limits checked: ok" in out
     assert "predicted novel-lighting error (relative RMSE, unscaled)" in out
     assert "WARNING: theta_d gap" in out
+    # "functions per colour channel", the fit's and the report's word for the basis size
+    assert re.search(r"fit basis: halfdiff \(\d+ functions per colour channel, \d+ theta_h x", out)
 
 
 def test_report_section_shows_the_plan_coverage_beside_the_measured_errors(tmp_path):

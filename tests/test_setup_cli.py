@@ -101,4 +101,5 @@ def test_doctor_real_serial_path_on_ptys(tmp_path, capsys):
         )  # fmt: skip
     assert code == 0, out
     assert f"{pt.path}: rig-turntable" in out and f"{pl.path}: rig-lightstage" in out
-    assert "hotfolder" in out and "a raw frame assumed" in out
+    # rig init writes [camera] frame_bytes: the estimate uses it and says so
+    assert "hotfolder" in out and "30.00 MB a raw frame: [camera] frame_bytes of" in out

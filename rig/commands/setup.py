@@ -5,6 +5,7 @@ what is wrong and what to do about it."""
 from __future__ import annotations
 
 import argparse
+import re
 import shutil
 from dataclasses import dataclass
 from importlib import resources
@@ -12,9 +13,6 @@ from pathlib import Path
 
 from rig.commands import sessions_dir
 from rig.errors import ConfigError, RigError
-
-#: raw frame size assumed when rig.toml does not give [camera] frame_bytes (a 24 MP raw)
-ASSUMED_RAW_BYTES = 30_000_000
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -61,11 +59,18 @@ def bench_template() -> str:
     from rig.bench import with_ports
 
     text = with_ports(text.split("\n", 3)[3], "/dev/ttyUSB0", "/dev/ttyUSB1")
+    from rig.config import ASSUMED_RAW_BYTES, extra_hint
+
     camera = (
-        "\n# The camera. driver: gphoto2 (tethered, raw; pip install 'rig[camera]'), video:INDEX|PATH\n"
-        "# (OpenCV), or hotfolder:DIR (frames dropped in by the camera's own software).\n"
+        "\n# The camera. driver: gphoto2 (tethered, raw; "
+        + extra_hint("camera", "gphoto2")
+        + "),\n# video:INDEX|PATH (OpenCV), or hotfolder:DIR (frames dropped in by the camera's "
+        "own software).\n"
+        "# frame_bytes: the size of one raw file (bytes), for the disk estimate of `rig doctor`\n"
+        "# and `rig capture --dry-run`; the value below is a 24 MP raw: check one of yours.\n"
         "[camera]\n"
         'driver = "gphoto2"\n'
+        f"frame_bytes = {ASSUMED_RAW_BYTES}\n"
     )
     ports = (
         "# Ports: a device path, a pyserial URL or usb:VID:PID[:SERIAL] (stable across replugging).\n"
@@ -74,8 +79,16 @@ def bench_template() -> str:
     return head + ports + "\n" + text + camera
 
 
+#: the light stage's settling time a real bench starts from (the simulated one settles at once)
+REAL_SETTLE_S = 0.05
+
+
 def plan_template() -> str:
+    """The built-in plan for a real bench: its comments, with the settling time of a real light
+    stage instead of the simulated one's."""
     text = resources.files("capture").joinpath("defaults/plan.toml").read_text("utf-8")
+    text = re.sub(r"(?m)^settle_s = .*$", f"settle_s = {REAL_SETTLE_S}            # seconds the "
+                  "LEDs need to settle after a change: measure yours", text)  # fmt: skip
     head = (
         "# plan.toml: what `rig capture --plan plan.toml` does. Written by `rig init` from the\n"
         "# built-in plan; `rig capture --dry-run --plan plan.toml` checks it against the bench.\n"
@@ -186,27 +199,19 @@ def _check_camera(config, sim: bool) -> Check:
 
 def _check_disk(plan, config, sessions: Path, sim: bool) -> Check:
     from capture.plan import dry_run
+    from rig.config import raw_frame_bytes
+    from rig.pipeline.capture import sim_frame_bytes
 
-    frame_bytes = int(config.camera.get("frame_bytes", 0) or 0)
-    assumed = not sim and not frame_bytes
-    if assumed:
-        frame_bytes = ASSUMED_RAW_BYTES
-    if sim and not frame_bytes:
-        from rig.pipeline.capture import sim_frame_bytes
-
-        frame_bytes = sim_frame_bytes(config, None)
+    frame_bytes, source = raw_frame_bytes(config, sim_frame_bytes(config, None) if sim else None)
     probe = sessions if sessions.exists() else next(p for p in sessions.parents if p.exists())
     free = shutil.disk_usage(probe).free
     report = dry_run(plan, channels=config.lightstage.channels, frame_bytes=frame_bytes)
     need = report.bytes_needed  # the estimate `rig capture --dry-run` prints
     detail = (
         f"{free / 1e9:.1f} GB free in {probe}; plan {plan.name!r} needs about "
-        f"{need / 1e9:.2f} GB ({report.frames} frames: raw, processed and results)"
+        f"{need / 1e9:.2f} GB ({report.frames} frames: raw, processed and results; "
+        f"{frame_bytes / 1e6:.2f} MB a raw frame: {source})"
     )
-    if assumed:
-        detail += (
-            f"; {ASSUMED_RAW_BYTES / 1e6:.0f} MB a raw frame assumed (set [camera] frame_bytes)"
-        )
     return Check("disk", free >= need, detail, "free space or use --sessions-dir on a bigger disk")
 
 

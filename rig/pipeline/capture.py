@@ -20,7 +20,7 @@ from capture import (
     session_path,
 )
 from rig.bench import open_devices
-from rig.config import load_config
+from rig.config import load_config, raw_frame_bytes
 from rig.devices.cameras import open_camera
 from rig.errors import ConfigError, RigError
 from rig.pipeline.plancheck import quick_check
@@ -144,12 +144,12 @@ def capture_session(args: argparse.Namespace) -> int:
         bytes_free=_free_bytes(sessions),
     )
     if args.dry_run:
-        if sim:
-            frame_bytes = sim_frame_bytes(config, args.scene)
-        else:
-            frame_bytes = int(config.camera.get("frame_bytes", 0))
+        frame_bytes, source = raw_frame_bytes(
+            config, sim_frame_bytes(config, args.scene) if sim else None
+        )  # the estimate `rig doctor` makes
         report = dry_run(plan, frame_bytes=frame_bytes, **limits)
         print(report.summary())
+        print(f"  raw frame: {frame_bytes / 1e6:.2f} MB ({source})")
         if report.ok:
             try:
                 print(quick_check(plan, config).summary())
