@@ -158,3 +158,18 @@ def test_a_transient_progress_bar_is_one_line_in_a_log(capsys):
     bar.close()
     assert capsys.readouterr().err.splitlines() == ["detect board: 16/16 view",
                                                     "LED frames: 40/40 frame"]  # fmt: skip
+
+
+def test_rerun_hints_keep_the_sessions_folder_and_bench_and_quote_paths():
+    import shlex
+    from argparse import Namespace
+
+    from rig.pipeline.capture import _resume_flags
+    from rig.pipeline.run import rerun_command
+
+    args = Namespace(session="s1", sessions_dir="my sessions", config=None, plan="p 2.toml",
+                     sim=True, camera=None, scene=None)  # fmt: skip
+    hint = rerun_command(args)
+    assert shlex.split(hint) == ["rig", "run", "--session", "s1", "--sessions-dir", "my sessions",
+                                 "--plan", "p 2.toml", "--sim"]  # fmt: skip
+    assert _resume_flags(args) == ["--plan", "p 2.toml", "--sessions-dir", "my sessions", "--sim"]

@@ -5,6 +5,7 @@ the person at the bench asked on the terminal), and what one raw frame takes on 
 from __future__ import annotations
 
 import argparse
+import shlex
 import shutil
 import sys
 from pathlib import Path
@@ -172,7 +173,7 @@ def capture_session(args: argparse.Namespace) -> int:
         with session:
             if opened.extra and "sensor" not in session.info():
                 session.update_info(**opened.extra)
-            resume = f"rig capture --session {args.session}" + _resume_flags(args)
+            resume = shlex.join(["rig", "capture", "--session", args.session, *_resume_flags(args)])
             try:
                 report = run_plan(
                     plan,
@@ -216,13 +217,14 @@ def capture_session(args: argparse.Namespace) -> int:
     return 0
 
 
-def _resume_flags(args: argparse.Namespace) -> str:
-    flags = ""
+def _resume_flags(args: argparse.Namespace) -> list[str]:
+    """The options a resumed capture needs again (the bench, plan, camera, scene, sessions)."""
+    flags: list[str] = []
     for name in ("plan", "config", "camera", "scene", "sessions_dir"):
         value = getattr(args, name)
         if value:
-            flags += f" --{name.replace('_', '-')} {value}"
-    return flags + (" --sim" if args.sim else "")
+            flags += [f"--{name.replace('_', '-')}", str(value)]
+    return flags + (["--sim"] if args.sim else [])
 
 
 def _write_truth(camera, session, plan, channels: int) -> None:

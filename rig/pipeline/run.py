@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -45,6 +46,15 @@ def session_root(args: argparse.Namespace) -> Path:
 
 def brdf_path(args: argparse.Namespace) -> Path:
     return session_root(args) / "reconstruct" / "brdf.npz"
+
+
+def rerun_command(args: argparse.Namespace) -> str:
+    """``rig run`` again with the options that chose this session and bench, shell-quoted."""
+    words = ["rig", "run", "--session", args.session]
+    for name in ("sessions_dir", "config", "plan"):
+        if getattr(args, name, None):
+            words += [f"--{name.replace('_', '-')}", str(getattr(args, name))]
+    return shlex.join(words + (["--sim"] if getattr(args, "sim", False) else []))
 
 
 def steps(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
@@ -174,7 +184,7 @@ def run(args: argparse.Namespace) -> int:
         if code != 0:
             raise RigError(
                 f"step {name!r} failed (exit {code}); fix what it said and rerun "
-                f"`rig run --session {args.session}`: finished steps are not redone"
+                f"`{rerun_command(args)}`: finished steps are not redone"
             )
         # the key of the inputs as they are now (a capture may have recaptured frames)
         state[name] = {
