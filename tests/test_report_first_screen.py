@@ -271,11 +271,11 @@ def test_rerun_hint_keeps_the_sessions_folder_and_quotes_it(tmp_path, monkeypatc
 
 
 def test_a_fit_without_a_report_gets_the_same_verdict():
-    from rig.report.summary import fit_verdict
+    from rig.pipeline.verdict import fit_verdict
 
     status, line = fit_verdict(0.019)
     assert status == "ok" and line.startswith("Verdict: good: ")
     assert "1.9%, good" in line and "no true material" in line
     status, line = fit_verdict(0.019, {"sunny": 0.018, "sunset": 0.05, "studio": 0.02})
-    assert status == "warn" and "5.0%, check" in line
+    assert status == "warn" and "worst of the maps 5.0% ('sunny' 1.8%" in line and ", check (" in line
     assert fit_verdict(0.2)[0] == "bad"

@@ -33,6 +33,9 @@ def test_the_documented_video_commands_fit_the_bench(tmp_path, monkeypatch, caps
         assert main(shlex.split(line)[1:]) == 0, line
     out = capsys.readouterr().out
     assert "Multi-frame: 6 frames" in out and "plausible" in out
+    # a verdict against its frames and, beside the clip's truth, against the true material
+    verdict = next(ln for ln in out.splitlines() if ln.startswith("Verdict: "))
+    assert "frames vs the fit" in verdict and "vs the true material, unscaled" in verdict
     fitted = load_brdf(tmp_path / "clip" / "brdf.npz")
     assert fitted.settings["input"]["frames_used"] == 6
     assert fitted.settings["input"]["perspective"] is True

@@ -23,6 +23,7 @@ from reconstruct.distributed import dask_client
 from reconstruct.envmap import Environment
 from reconstruct.fastrender import SAFETY, assemble_by_map
 from reconstruct.fit import FittedBRDF, fit_brdf
+from reconstruct.metrics import frame_errors
 from reconstruct.multiframe import choose_mode, count_rows, fit_frames, frames_basis, get_frame
 from reconstruct.pixelbudget import fit_pixels
 from reconstruct.plausibility import plausibility
@@ -35,6 +36,7 @@ from rig.pipeline.frames import FRAME_SOURCES, FrameInput, _bar
 from rig.pipeline.inputs import SOURCES, Measurements
 from rig.pipeline.sessions import sessions_dir
 from rig.pipeline.spatial import spatial_fit_and_save
+from rig.pipeline.verdict import VERDICT_ENVIRONMENTS, fit_verdict, truth_errors
 from rig.progress import progress_bar
 
 #: relative RMSE the merged environment quadrature may add to the fit's system-matrix rows
@@ -275,7 +277,17 @@ def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
         head + f" Multi-frame: {n} frames ({result.n_rows:,} rows), {result.choice.mode} mode "
         f"{engine} because {result.choice.reason}{cv}."
     )
+    if getattr(args, "video", None):  # no report follows a video fit: its verdict here
+        print(video_verdict(fitted, frames, Path(args.video))[1])
     return implausible_exit(report, out)
+
+
+def video_verdict(fitted, frames, video: Path) -> tuple[str, str]:
+    """The verdict of a video fit (`rig.pipeline.verdict`): its frames' per-frame median error
+    and, beside a simulated clip's ``truth/scene.json``, its error under the report's maps."""
+    folder = video if video.is_dir() else video.parent
+    novel = truth_errors(fitted, folder / "truth" / "scene.json", VERDICT_ENVIRONMENTS)
+    return fit_verdict(frame_errors(fitted, frames).median, novel)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -12,6 +12,25 @@ from reconstruct.frames import from_spherical, half_diff_to_io
 from reconstruct.render import render, render_sphere_normals
 from sim.environments import make_environment
 
+#: radial ticks of a polar lobe plot: few enough that their labels never touch
+LOBE_RADIAL_TICKS = 3
+
+
+def lobe_axes(polar) -> None:
+    """Style a half-disc polar axes of lobes: theta from -90 to 90 deg with 0 up, at most
+    `LOBE_RADIAL_TICKS` radial ticks, their labels along the 45 deg spoke."""
+    from matplotlib.ticker import FormatStrFormatter, MaxNLocator
+
+    polar.set_thetamin(-90)
+    polar.set_thetamax(90)
+    polar.set_theta_zero_location("N")
+    polar.yaxis.set_major_locator(MaxNLocator(LOBE_RADIAL_TICKS, prune="lower"))
+    top = polar.get_ylim()[1]
+    decimals = max(0, int(np.ceil(-np.log10(top / LOBE_RADIAL_TICKS))) if top > 0 else 0)
+    polar.yaxis.set_major_formatter(FormatStrFormatter(f"%.{min(decimals, 4)}f"))
+    polar.set_rlabel_position(45)
+    polar.tick_params(axis="y", labelsize=7)
+
 
 def plot_brdf(brdf, out: str | Path, *, title: str = "", size: int = 64) -> Path:
     """A one-page figure: theta_h and theta_d slices, polar lobes in the plane of incidence at
@@ -46,9 +65,8 @@ def plot_brdf(brdf, out: str | Path, *, title: str = "", size: int = 64) -> Path
         wo = from_spherical(np.abs(ang), np.where(ang >= 0, 0.0, np.pi))
         rho = brdf.eval(np.broadcast_to(wi, wo.shape), wo)[:, 1] * np.cos(ang)
         polar.plot(ang, np.clip(rho, 0, None), label=f"θi={inc}°")
-    polar.set_thetamin(-90)
-    polar.set_thetamax(90)
-    polar.set_theta_zero_location("N")
+    polar.set_ylim(0, None)
+    lobe_axes(polar)  # half disc, few radial labels apart (they overlapped)
     polar.set_title("lobes ρ cos θo, plane of incidence")
     polar.legend(loc="lower right", fontsize=7)
     normals = render_sphere_normals(size)

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rig.pipeline.verdict import STATUS_WORDS
+
 
 @dataclass(frozen=True)
 class Figure:
@@ -33,10 +35,6 @@ class Section:
     figures: Sequence[Figure] = ()
     table: Sequence[tuple[str, str]] = ()
     status: str = "ok"  # "ok", "warn", "bad" or "missing"
-
-
-#: the word a reader sees for each status (section headings, the verdict, the contact sheet)
-STATUS_WORDS = {"ok": "good", "warn": "check", "bad": "poor", "missing": "not available"}
 
 
 @dataclass(frozen=True)

@@ -11,28 +11,12 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.ticker import FormatStrFormatter, MaxNLocator
 
+from rig.pipeline.plots import lobe_axes
 from rig.report.html import figure_png, tonemap
 
-#: radial ticks of a polar lobe plot: few enough that their labels never touch
-LOBE_RADIAL_TICKS = 3
 #: incidence angles (deg) of the polar lobes
 LOBE_INCIDENCES_DEG = (0, 30, 60)
-
-
-def lobe_axes(polar) -> None:
-    """Style a half-disc polar axes of lobes: theta from -90 to 90 deg with 0 up, at most
-    `LOBE_RADIAL_TICKS` radial ticks, their labels inside the disc along the 45 deg spoke."""
-    polar.set_thetamin(-90)
-    polar.set_thetamax(90)
-    polar.set_theta_zero_location("N")
-    polar.yaxis.set_major_locator(MaxNLocator(LOBE_RADIAL_TICKS, prune="lower"))
-    top = polar.get_ylim()[1]
-    decimals = max(0, int(np.ceil(-np.log10(top / LOBE_RADIAL_TICKS))) if top > 0 else 0)
-    polar.yaxis.set_major_formatter(FormatStrFormatter(f"%.{min(decimals, 4)}f"))
-    polar.set_rlabel_position(45)
-    polar.tick_params(axis="y", labelsize=7)
 
 
 def lobes(polar, brdf) -> None:

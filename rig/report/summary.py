@@ -20,22 +20,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-from rig.report.html import STATUS_WORDS, Measure, Section, Summary
-
-#: the order of badness of the statuses
-_RANK = {"ok": 0, "warn": 1, "bad": 2}
-#: where the numbers come from, what they must be (the sections' own thresholds)
-FIT_OK, FIT_WARN = 0.03, 0.10
-NOVEL_OK, NOVEL_WARN = 0.03, 0.10
-
-
-def worst(statuses: Sequence[str]) -> str:
-    """The worst of "ok", "warn", "bad" ("ok" for none)."""
-    return max(statuses, key=lambda s: _RANK.get(s, 0), default="ok")
-
-
-def grade(value: float, ok: float, warn: float) -> str:
-    return "ok" if value <= ok else ("warn" if value <= warn else "bad")
+from rig.pipeline.verdict import FIT_OK, FIT_WARN, NOVEL_OK, NOVEL_WARN, grade, worst
+from rig.report.html import Measure, Section, Summary
 
 
 def _fit_measure(numbers: dict) -> Measure | None:
@@ -190,25 +176,4 @@ def _phrase(m: Measure) -> str:
     )
 
 
-def fit_verdict(frame_median: float, novel: dict[str, float] | None = None) -> tuple[str, str]:
-    """(status, one line) for a fit without a report (e.g. `rig reconstruct --video`): its
-    frames' per-frame median relative RMSE and, when the true material is known, its unscaled
-    error under each map ({map: relative RMSE}); the report's rules."""
-    measures = [_fit_measure({"fit.frame_rel_rmse_median": frame_median})]
-    if novel:
-        measures.append(_novel_measure({f"novel.{k}.rel_rmse_vs_truth": v
-                                        for k, v in novel.items()}))  # fmt: skip
-    status = worst([m.status for m in measures])
-    parts = [f"{_short_label(m)} {m.text}, {STATUS_WORDS[m.status]} ({m.rule})" for m in measures]
-    if not novel:
-        parts.append("no true material to judge other lighting by")
-    return status, f"Verdict: {STATUS_WORDS[status]}: " + "; ".join(parts) + "."
-
-
-def _short_label(m: Measure) -> str:
-    if _category(m) == "fit":
-        return "frames vs the fit, per-frame median relative RMSE"
-    return "other lighting vs the true material, unscaled, worst of the maps"
-
-
-__all__ = ["fit_verdict", "summarize", "worst"]
+__all__ = ["summarize", "worst"]
