@@ -67,7 +67,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("channel", type=int, metavar="CH", help="LED channel, 0-based")
     s.add_argument("value", type=float, metavar="VALUE", help="level in [0, 1]")
     s.set_defaults(func=cmd_lights)
-    s = lsub.add_parser("pattern", parents=[common, hold], help="light a named pattern")
+    s = lsub.add_parser(
+        "pattern",
+        parents=[common, hold],
+        help="light a named pattern (off when rig exits; --hold S keeps it S seconds)",
+    )
     s.add_argument(
         "name", metavar="NAME", help="all, off, led:K, leds:A,B, ring:R or a rig.toml name"
     )
