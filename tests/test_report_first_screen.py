@@ -260,6 +260,26 @@ def test_plausibility_is_printed_in_the_brdf_files_space(tmp_path):
     np.testing.assert_allclose(numbers["plausibility.albedo_ratio_vs_truth"], 1.0, atol=5e-3)
 
 
+def test_reconstruct_and_the_report_print_one_albedo_in_one_space(tmp_path):
+    """`rig reconstruct`'s summary and the report's plausibility section: the same number for
+    the same BRDF, each naming the space (ACEScg for a session's fit)."""
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    from rig.pipeline.fit import summary
+
+    base = _lambert([0.45, 0.20, 0.08], to_space="ACEScg")
+    fit = FittedBRDF(base.basis, base.coefficients, colour_space="ACEScg",
+                     settings={"pixels": 10, "pixels_masked": 20, "lambda_kind": "fraction",
+                               "lambda_value": 1e-3},
+                     diagnostics={"channels": [{"residual_rel": 0.01}] * 3})  # fmt: skip
+    rep = plausibility(fit)
+    line = summary(fit, rep, SimpleNamespace(description={"source": "s1"}), Path("m.npz"))
+    numbers: dict = {}
+    plausibility_section(tmp_path, fit, numbers)
+    assert f"directional albedo at most {numbers['plausibility.max_albedo']:.3f} in ACEScg" in line
+
+
 def test_rerun_hint_keeps_the_sessions_folder_and_quotes_it(tmp_path, monkeypatch):
     monkeypatch.delenv("RIG_SESSIONS_DIR", raising=False)
     monkeypatch.chdir(tmp_path)
@@ -277,5 +297,7 @@ def test_a_fit_without_a_report_gets_the_same_verdict():
     assert status == "ok" and line.startswith("Verdict: good: ")
     assert "1.9%, good" in line and "no true material" in line
     status, line = fit_verdict(0.019, {"sunny": 0.018, "sunset": 0.05, "studio": 0.02})
-    assert status == "warn" and "worst of the maps 5.0% ('sunny' 1.8%" in line and ", check (" in line
+    assert (
+        status == "warn" and "worst of the maps 5.0% ('sunny' 1.8%" in line and ", check (" in line
+    )
     assert fit_verdict(0.2)[0] == "bad"

@@ -193,7 +193,8 @@ def summary(fitted, report, meas: Measurements, out: Path) -> str:
         f"RMS, R/G/B) {res}; non-zero coefficients {nnz} of {fitted.basis.n_functions}; "
         f"lambda {lam}. Plausibility: {100 * report.negative_fraction:.2f}% negative values, "
         f"reciprocity error {report.reciprocity_error:.2g}, directional albedo at most "
-        f"{report.max_albedo:.3f} ({'energy conserving' if report.energy_conserving else 'gains energy'}); "
+        f"{report.max_albedo:.3f} in {fitted.colour_space} "
+        f"({'energy conserving' if report.energy_conserving else 'gains energy'}); "
         f"{'plausible' if report.plausible else 'NOT PLAUSIBLE'}. Wrote {out}."
     )
 
