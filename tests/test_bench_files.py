@@ -173,3 +173,18 @@ def test_rerun_hints_keep_the_sessions_folder_and_bench_and_quote_paths():
     assert shlex.split(hint) == ["rig", "run", "--session", "s1", "--sessions-dir", "my sessions",
                                  "--plan", "p 2.toml", "--sim"]  # fmt: skip
     assert _resume_flags(args) == ["--plan", "p 2.toml", "--sessions-dir", "my sessions", "--sim"]
+
+
+def test_brdf_export_refuses_the_suffix_before_projecting(tmp_path, monkeypatch, capsys):
+    import rig.exporters.export as export
+    from rig.cli import main
+
+    def projection(*a, **k):  # the slow step: never reached for a wrong suffix
+        raise AssertionError("projected before the suffix was checked")
+
+    monkeypatch.setattr(export, "project_principled", projection)
+    monkeypatch.setattr(export, "load_any_brdf", projection)
+    code = main(["brdf", "export", str(tmp_path / "m.npz"), "--format", "mtlx",
+                 "--out", str(tmp_path / "m.txt")])  # fmt: skip
+    assert code == 1
+    assert "has suffix '.txt'; format mtlx writes .mtlx" in capsys.readouterr().err

@@ -50,6 +50,22 @@ def texture_file_for(path: Path) -> Path:
     return path.with_name(f"{path.stem}.albedo.exr")
 
 
+def check_output(fmt: str, path: str | Path) -> None:
+    """Refuse an unknown principled format or a file suffix the format does not write (before
+    any work: `rig brdf export` checks this before projecting)."""
+    writers = _writers()
+    if fmt not in writers:
+        raise ConfigError(
+            f"export: format {fmt!r} is not a principled format; valid: {', '.join(writers)}"
+        )
+    suffixes = writers[fmt][1]
+    if Path(path).suffix not in suffixes:
+        raise ConfigError(
+            f"export: {path} has suffix {Path(path).suffix!r}; format {fmt} writes "
+            f"{', '.join(suffixes)}"
+        )
+
+
 def write_material(
     material: Principled, fmt: str, path: str | Path, *, name: str = DEFAULT_NAME, texture=None
 ) -> Path:
@@ -61,16 +77,8 @@ def write_material(
             f"export: material name {name!r} is not allowed; use 1-64 letters, digits or '_', "
             "not starting with a digit (MaterialX and USD names)"
         )
-    writers = _writers()
-    if fmt not in writers:
-        raise ConfigError(
-            f"export: format {fmt!r} is not a principled format; valid: {', '.join(writers)}"
-        )
-    write, suffixes = writers[fmt]
-    if path.suffix not in suffixes:
-        raise ConfigError(
-            f"export: {path} has suffix {path.suffix!r}; format {fmt} writes {', '.join(suffixes)}"
-        )
+    check_output(fmt, path)
+    write, _ = _writers()[fmt]
     path.parent.mkdir(parents=True, exist_ok=True)
     extra = {}
     if texture is not None and fmt in TEXTURE_FORMATS:
@@ -90,6 +98,7 @@ __all__ = [
     "MTLX_COLOUR_SPACE",
     "TEXTURE_FORMATS",
     "base_color_of",
+    "check_output",
     "texture_file_for",
     "write_material",
 ]

@@ -10,7 +10,7 @@ import sys
 from reconstruct.brdffile import export_merl, load_brdf
 from reconstruct.principled import environment_errors, project_principled
 from rig.errors import ConfigError
-from rig.exporters import FORMATS, TEXTURE_FORMATS, write_material
+from rig.exporters import FORMATS, TEXTURE_FORMATS, check_output, write_material
 from rig.exporters.texture import spatial_albedo_texture
 from rig.pipeline.inputs import load_any_brdf
 from rig.pipeline.novel import novel_environments
@@ -32,6 +32,7 @@ def export_brdf(args: argparse.Namespace) -> int:
         export_merl(load_brdf(args.brdf), args.out)
         print(f"Exported {args.brdf} as MERL .binary to {args.out}.")
         return 0
+    check_output(args.format, args.out)  # a wrong suffix fails before the projection
     brdf = load_any_brdf(args.brdf)
     print(f"Projecting {args.brdf} onto the principled model ...", file=sys.stderr)
     fit = project_principled(brdf)
