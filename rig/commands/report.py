@@ -27,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_report(args: argparse.Namespace) -> int:
     from rig.report.contact_sheet import contact_sheet
-    from rig.report.html import image_png, render_page
+    from rig.report.html import STATUS_WORDS, image_png, render_page
     from rig.report.session_report import build_report
 
     root = sessions_dir(args) / args.session
@@ -55,4 +55,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     print(f"wrote {out} ({n_fig} figures, {len(page.sections)} sections) and {numbers_path.name}")
     if missing:
         print("not available: " + "; ".join(missing))
+    if page.summary is not None:  # the first screen's verdict, in the terminal too
+        print(f"verdict: {STATUS_WORDS[page.summary.status]}: {page.summary.headline}")
+        for k, action in enumerate(page.summary.actions, 1):
+            print(f"  next {k}: {action}")
     return 0
