@@ -55,7 +55,8 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
+
+from sim.motion import Motion, Ramp, Still, motion_velocity
 
 BANNER = b"\r\nGrbl 1.1h ['$' for help]\r\n"
 VERSION = "1.1h.20190830"
@@ -103,66 +104,6 @@ microstepping, a 9:1 worm), a travel of 362 deg (so the 1.5 x $130 search always
 switch within a turn). $110 and $120 follow the table's speed and acceleration."""
 
 
-@dataclass(frozen=True)
-class Ramp:
-    """Braking from ``p0`` at signed speed ``v0`` (deg/s) with deceleration ``a`` from ``t0``."""
-
-    t0: float
-    p0: float
-    v0: float
-    a: float
-
-    @property
-    def end(self) -> float:
-        return self.t0 + abs(self.v0) / self.a
-
-    @property
-    def p1(self) -> float:
-        return self.p0 + math.copysign(self.v0 * self.v0 / (2 * self.a), self.v0)
-
-    def at(self, t: float) -> float:
-        s = min(max(t - self.t0, 0.0), abs(self.v0) / self.a)
-        return self.p0 + self.v0 * s - math.copysign(0.5 * self.a * s * s, self.v0)
-
-    def velocity(self, t: float) -> float:
-        s = min(max(t - self.t0, 0.0), abs(self.v0) / self.a)
-        return self.v0 - math.copysign(self.a * s, self.v0)
-
-
-@dataclass(frozen=True)
-class Still:
-    """Standing at ``p0`` for ``duration`` s from ``t0`` (a debounce pause of the homing cycle)."""
-
-    t0: float
-    p0: float
-    duration: float
-
-    @property
-    def end(self) -> float:
-        return self.t0 + self.duration
-
-    @property
-    def p1(self) -> float:
-        return self.p0
-
-    def at(self, t: float) -> float:
-        return self.p0
-
-
-def motion_velocity(m, t: float) -> float:
-    """Signed speed (deg/s) of a `sim.turntable.Motion` or `Ramp` at time ``t``."""
-    if isinstance(m, Ramp):
-        return m.velocity(t)
-    if isinstance(m, Still):
-        return 0.0
-    ta, tc, vp = m._ramp
-    s = t - m.t0
-    if s <= 0 or s >= 2 * ta + tc:
-        return 0.0
-    v = m.a * s if s < ta else vp if s < ta + tc else m.a * (2 * ta + tc - s)
-    return math.copysign(v, m.p1 - m.p0)
-
-
 class SimGrbl:
     """GRBL 1.1h on the simulated table (see the module docstring). Angles in deg = GRBL "mm"."""
 
@@ -190,12 +131,23 @@ class SimGrbl:
             table.home_deg + d * self.settings[27] if switch_deg is None else switch_deg
         )
         self.coord_systems = [[0.0, 0.0, 0.0] for _ in range(6)]  # G54..G59 (EEPROM)
+        self.reply_loss = 0.0
+        """Probability that a reply line (``ok``, ``error:N``, a report, ``[...]``) is lost on
+        the wire (`lose_replies`); unprompted lines (banner, ALARM, MSG) always arrive."""
+        self._loss_rng = None
+        self._drop_next: list[bytes] = []
+        self.replies_dropped = 0
+        self.homings = 0
+        """Homing cycles started ($H / $HX executed): the soak checks none runs twice."""
+        self.resets = 0
+        """Soft resets and power-ups."""
         self.offset = table._physical  # physical - machine position (deg)
         self.homed = False
         self._power_up()
 
     # -- state --------------------------------------------------------------------------------
     def _power_up(self) -> None:
+        self.resets = getattr(self, "resets", 0) + 1
         self.mpos = 0.0  # machine position at rest (deg): sys_position = 0 at power-up
         self.offset = self.table._physical
         self.homed = False
@@ -218,6 +170,8 @@ class SimGrbl:
         self.ovr_counter = 0
         self.late_ok = False
         self.units_mm, self.absolute, self.coord_select, self.feed = True, True, 0, 0.0
+        self.feed_ovr = 100  # protocol.c: overrides are restored to 100 % by a reset
+        self.check_mode = False
         self.motion_mode = 0
         self.g92 = [0.0, 0.0, 0.0]
         self.lost_bytes = 0
@@ -238,12 +192,13 @@ class SimGrbl:
     def moving(self) -> bool:
         return self.motion is not None
 
-    def _speed(self, rate_deg_min: float) -> float:
-        return min(rate_deg_min, self.settings[110]) / 60.0
+    def _speed(self, rate_deg_min: float, rapid: bool = False) -> float:
+        """planner.c plan_compute_profile_nominal_speed: the feed times the feed override
+        (G1), capped by the axis max rate $110."""
+        rate = rate_deg_min if rapid else rate_deg_min * self.feed_ovr / 100.0
+        return min(rate, self.settings[110]) / 60.0
 
     def _start(self, target: float, rate: float, t0: float | None = None) -> None:
-        from sim.turntable import Motion
-
         now = self.clock.now() if t0 is None else t0
         self.motion = Motion(now, self.mpos, target, self._speed(rate), self.settings[120])
         self.block = (target, rate)
@@ -322,7 +277,37 @@ class SimGrbl:
 
     # -- output -------------------------------------------------------------------------------
     def _out(self, data: bytes) -> None:
+        if self.reply_loss > 0 or self._drop_next:
+            data = self._lossy(data)
         self.table._out += data
+
+    # -- faults on the wire -------------------------------------------------------------------
+    def lose_replies(self, probability: float, seed: int = 0) -> None:
+        """From now on each reply line is lost with ``probability`` (seeded)."""
+        import numpy as np
+
+        self.reply_loss = probability
+        self._loss_rng = np.random.default_rng(seed)
+
+    def drop_next(self, prefix: bytes, count: int = 1) -> None:
+        """Lose the next ``count`` reply lines that start with ``prefix`` (``b"ok"``)."""
+        self._drop_next += [prefix] * count
+
+    def _lossy(self, data: bytes) -> bytes:
+        out = b""
+        for line in data.splitlines(keepends=True):
+            reply = line.startswith((b"ok", b"error:", b"<")) or (
+                line.startswith(b"[") and not line.startswith(b"[MSG:")
+            )
+            if reply and self._drop_next and line.startswith(self._drop_next[0]):
+                self._drop_next.pop(0)
+                self.replies_dropped += 1
+                continue
+            if reply and self.reply_loss > 0 and self._loss_rng.random() < self.reply_loss:
+                self.replies_dropped += 1
+                continue
+            out += line
+        return out
 
     def _fmt(self, value: float) -> str:
         if self.settings[13]:
@@ -335,6 +320,8 @@ class SimGrbl:
     def status_report(self) -> bytes:
         if self.state == "Hold":
             state = "Hold:0" if self.hold_complete else "Hold:1"
+        elif self.check_mode and self.state == "Idle":
+            state = "Check"
         else:
             state = self.state
         wco = [a + b for a, b in zip(self.coord_systems[self.coord_select], self.g92, strict=True)]
@@ -361,7 +348,7 @@ class SimGrbl:
             self.ovr_counter -= 1
         else:
             self.ovr_counter = 19 if busy else 9
-            text += "|Ov:100,100,100"
+            text += f"|Ov:{self.feed_ovr},100,100"
         return (text + ">\r\n").encode()
 
     # -- realtime bytes -----------------------------------------------------------------------
@@ -382,6 +369,10 @@ class SimGrbl:
                 self._feed_hold()
             elif ch == b"~":
                 self._cycle_start()
+            elif 0x90 <= b <= 0x94:
+                self._feed_override(b)
+            elif b >= 0x80:
+                pass  # other extended realtime commands: not simulated
             else:
                 self._store(ch)
                 if ch in (b"\n", b"\r"):
@@ -393,6 +384,16 @@ class SimGrbl:
             self.lost_bytes += 1
             return
         self.rx += ch
+
+    def _feed_override(self, b: int) -> None:
+        """0x90 reset to 100 %, 0x91 / 0x92 +-10 %, 0x93 / 0x94 +-1 % (10..200 %, config.h);
+        the report's Ov: shows a change at once (report.c). Simplification: a running block
+        keeps its speed; the new override applies from the next block."""
+        step = {0x90: 0, 0x91: 10, 0x92: -10, 0x93: 1, 0x94: -1}[b]
+        value = 100 if b == 0x90 else min(200, max(10, self.feed_ovr + step))
+        if value != self.feed_ovr:
+            self.feed_ovr = value
+            self.ovr_counter = 0
 
     def _feed_hold(self) -> None:
         now = self.clock.now()
@@ -423,6 +424,7 @@ class SimGrbl:
         if self.waiting is not None and self.waiting[0] == "critical":
             return  # still printing the alarm: the critical handler clears this reset flag
         out = b""
+        homing = self.state == "Home"
         if (
             self.state == "Home"
             or self.state in ("Run",)
@@ -437,13 +439,15 @@ class SimGrbl:
             out += f"ALARM:{code}\r\n".encode()
         if self.late_ok:
             out += b"ok\r\n"  # the soft-limit line, answered once the lock is released
+        self.resets += 1  # (a reset also ends check mode: _reset_volatile)
         state = "Alarm" if self.state == "Alarm" else "Idle"
         self._reset_volatile()
         self.state = state
         self._out(out)
         if out.startswith(b"ALARM"):
             self.busy_until = now + ALARM_DELAY_S
-            self.waiting = ("banner", None)
+            # homing aborted: system.c still answers the $H line (ok) before the reset banner
+            self.waiting = ("homing-failed", None) if homing else ("banner", None)
         else:
             self._out(self.boot_output())
 
@@ -544,7 +548,7 @@ class SimGrbl:
 
     # -- $ commands (system.c) ----------------------------------------------------------------
     def _system(self, line: str) -> int | None:
-        idle = self.state in ("Idle", "Alarm")
+        idle = self.state in ("Idle", "Alarm") and not self.check_mode
         if line == "$":
             self._out(HELP)
             return 0
@@ -560,7 +564,15 @@ class SimGrbl:
                     self._out(MSG_UNLOCKED)
                     self.state, self.alarm = "Idle", None
             else:
-                return 3  # check mode: not simulated
+                # system.c '$C': toggles check mode (from Idle); leaving it is a soft reset
+                if self.check_mode:
+                    self._out(b"[MSG:Disabled]\r\n")
+                    self.soft_reset()
+                    return None
+                if self.state != "Idle":
+                    return 8
+                self.check_mode = True
+                self._out(b"[MSG:Enabled]\r\n")
             return 0
         if not idle:
             return 8
@@ -642,41 +654,58 @@ class SimGrbl:
         return round(-pull * spm) / spm
 
     def _home(self, cycles: tuple[str, ...]) -> None:
+        """limits.c limits_go_home, per cycle of config.h's HOMING_CYCLE_n: every axis of the
+        cycle seeks 1.5 x the largest $13x of the cycle at $25, capped by the smallest $11x of
+        the cycle (planner.c limits each axis to its max rate; the sqrt(n) of the vector rate
+        cancels), with the smallest $12x; a cycle ends when every axis in it found its switch.
+        This table has one switch (X): a cycle with Y or Z searches to the end: ALARM:9, and
+        mc_homing_cycle runs no later cycle (sys.abort)."""
         self.state, self.waiting = "Home", ("home", None)
         self.table.moves_started += 1
+        self.homings += 1
         s = self.settings
-        seek, feed, pull, debounce = s[25] / 60.0, s[24] / 60.0, s[27], s[26] / 1000.0
+        pull, debounce = s[27], s[26] / 1000.0
         d = -1.0 if self._homes_negative() else 1.0
         phases: list[tuple] = []
         for cycle in cycles:
-            if "X" not in cycle:  # an axis without a switch on this table: the search runs out
-                travel = s[{"Y": 131, "Z": 132}[cycle[0]]]
-                phases += [("pause", SEARCH_SCALAR * travel / seek), ("fail", 9)]
-                break
+            axes = ["XYZ".index(c) for c in cycle]
+            vmax = min(s[110 + i] for i in axes)
+            acc = min(s[120 + i] for i in axes)
+            seek, feed = min(s[25], vmax) / 60.0, min(s[24], vmax) / 60.0
+            search = SEARCH_SCALAR * max(s[130 + i] for i in axes)
+            search_s = Motion(0.0, 0.0, search, seek, acc).duration
             to_switch = ((self.switch_deg - self.physical_now()) * d) % 360.0
-            search = SEARCH_SCALAR * s[130]
-            if to_switch > search:
-                phases += [("move", d * search, seek), ("fail", 9)]
+            if cycle != "X":  # an axis without a switch: its search runs to the end
+                if "X" in cycle and to_switch <= search:
+                    moved = Motion(0.0, 0.0, to_switch, seek, acc).duration
+                    phases += [("move", d * to_switch, seek, acc)]
+                    phases += [("pause", max(search_s - moved, 0.0))]
+                else:
+                    phases += [("pause", search_s)]
+                phases += [("fail", 9)]
                 break
-            phases += [("move", d * to_switch, seek), ("pause", debounce)]
+            if to_switch > search:
+                phases += [("move", d * search, seek, acc), ("fail", 9)]
+                break
+            phases += [("move", d * to_switch, seek, acc), ("pause", debounce)]
             if pull <= 0:  # the pull-off cannot clear the switch
                 phases += [("fail", 8)]
                 break
-            phases += [("move", -d * pull, seek), ("pause", debounce)]
-            phases += [("move", d * pull, feed), ("pause", debounce)]
-            phases += [("move", -d * pull, seek), ("pause", debounce), ("done",)]
+            phases += [("move", -d * pull, seek, acc), ("pause", debounce)]
+            phases += [("move", d * pull, feed, acc), ("pause", debounce)]
+            phases += [("move", -d * pull, seek, acc), ("pause", debounce)]
+        else:
+            phases += [("done",)]
         self.homing_phases = phases
         self._homing_next(self.clock.now())
 
     def _homing_next(self, now: float) -> None:
-        from sim.turntable import Motion
-
         if not self.homing_phases:
             return
         phase = self.homing_phases.pop(0)
         if phase[0] == "move":
-            _, dist, speed = phase
-            self.motion = Motion(now, self.mpos, self.mpos + dist, speed, self.settings[120])
+            _, dist, speed, acc = phase
+            self.motion = Motion(now, self.mpos, self.mpos + dist, speed, acc)
         elif phase[0] == "pause":
             self.motion = Still(now, self.mpos, phase[1])
         elif phase[0] == "fail":
@@ -825,6 +854,8 @@ class SimGrbl:
             self.late_ok = True  # answered after the reset that releases the lock
             self._critical_alarm(2, self.clock.now())
             return None
+        if self.check_mode:
+            return 0  # check mode: parsed, never planned (gc_execute_line)
         rate = self.settings[110] if motion == 0 else feed
         if len(self.planner) >= PLANNER_BLOCKS:
             self.waiting = ("plan", (target, rate))
@@ -879,4 +910,4 @@ def _number(text: str) -> float | None:
     return float(text) if m else None
 
 
-__all__ = ["BANNER", "DEFAULTS", "VERSION", "Ramp", "SimGrbl"]
+__all__ = ["BANNER", "DEFAULTS", "VERSION", "Ramp", "SimGrbl", "Still", "motion_velocity"]

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
 
 from rig.devices import protocol
 from rig.devices.protocol import Frame
@@ -26,54 +25,12 @@ from rig.errors import DeviceAlarm, DeviceError, LimitError
 from sim import grbl
 from sim.clock import Clock
 from sim.device import Reply, SimDevice
+from sim.motion import Motion
 
 log = logging.getLogger(__name__)
 
 GRBL_BANNER = grbl.BANNER
 GRBL_VERSION = grbl.VERSION
-
-
-@dataclass(frozen=True)
-class Motion:
-    """A trapezoidal move from ``p0`` to ``p1`` (deg) starting at ``t0`` (s), peak speed ``v``
-    (deg/s) and acceleration ``a`` (deg/s^2); triangular when the move is too short to cruise."""
-
-    t0: float
-    p0: float
-    p1: float
-    v: float
-    a: float
-
-    @property
-    def _ramp(self) -> tuple[float, float, float]:
-        d = abs(self.p1 - self.p0)
-        if d <= self.v * self.v / self.a:  # never reaches v: triangle
-            ta = math.sqrt(d / self.a)
-            return ta, 0.0, self.a * ta
-        ta = self.v / self.a
-        return ta, (d - self.v * ta) / self.v, self.v
-
-    @property
-    def duration(self) -> float:
-        ta, tc, _ = self._ramp
-        return 2 * ta + tc
-
-    @property
-    def end(self) -> float:
-        return self.t0 + self.duration
-
-    def at(self, t: float) -> float:
-        """Angle (deg) at time ``t`` (s)."""
-        ta, tc, vp = self._ramp
-        s = min(max(t - self.t0, 0.0), 2 * ta + tc)
-        if s < ta:
-            x = 0.5 * self.a * s * s
-        elif s < ta + tc:
-            x = 0.5 * self.a * ta * ta + vp * (s - ta)
-        else:
-            r = 2 * ta + tc - s
-            x = abs(self.p1 - self.p0) - 0.5 * self.a * r * r
-        return self.p0 + math.copysign(x, self.p1 - self.p0)
 
 
 class SimTurntable(SimDevice):

@@ -10,11 +10,12 @@ simulated GRBL (`sim.grbl`).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import pytest
 
 from rig.config import TurntableConfig
-from rig.devices.grbl import GRBL_ALARMS, GRBL_ERRORS, GrblTurntable, PositionLost
+from rig.devices.grbl import GRBL_ALARMS, GRBL_ERRORS, GrblHostState, GrblTurntable, PositionLost
 from rig.devices.link import Stopped
 from rig.errors import DeviceAlarm, DeviceError, DeviceTimeout, LimitError
 from sim.clock import VirtualClock
@@ -32,6 +33,10 @@ SETTINGS |= {20: 0, 21: 0, 22: 1, 23: 0, 24: 360.0, 25: 3600.0, 26: 250, 27: 1.0
 SETTINGS |= {31: 0.0, 32: 0, 100: 80.0, 101: 250.0, 102: 250.0, 110: 5400.0, 111: 500.0}
 SETTINGS |= {112: 500.0, 120: 180.0, 121: 10.0, 122: 10.0, 130: 362.0, 131: 200.0, 132: 200.0}
 INTS = {0, 1, 2, 3, 4, 5, 6, 10, 13, 20, 21, 22, 23, 26, 32}
+TOKEN = (123.45, -678.9)  # what the driver writes after $H (tests inject it; rig draws it)
+MARK = b"G21 G92 Y123.45 Z-678.90\n"
+G92 = (-123.45, 678.9)  # the G92 offsets GRBL then reports (machine Y/Z 0 - the values)
+BOARD = "scripted|1.1h.20190830|TT1"
 
 
 def dollars(**over: float) -> bytes:
@@ -41,11 +46,13 @@ def dollars(**over: float) -> bytes:
     return ("\r\n".join(lines) + "\r\n").encode() + OK
 
 
-def params(g92z: float = 0.0, g54x: float = 0.0) -> bytes:
-    """``$#`` as report_ngc_parameters prints it."""
-    rows = [f"[G54:{g54x:.3f},0.000,0.000]"] + [f"[G{n}:0.000,0.000,0.000]" for n in range(55, 60)]
-    rows += ["[G28:0.000,0.000,0.000]", "[G30:0.000,0.000,0.000]"]
-    rows += [f"[G92:0.000,0.000,{g92z:.3f}]", "[TLO:0.000]", "[PRB:0.000,0.000,0.000:0]"]
+def params(g92: tuple[float, float] = (0.0, 0.0), g54x: float = 0.0, inch: bool = False) -> bytes:
+    """``$#`` as report_ngc_parameters prints it (G92 Y/Z given in mm)."""
+    f = (lambda v: f"{v / 25.4:.4f}") if inch else (lambda v: f"{v:.3f}")
+    z3 = ",".join([f(0.0)] * 3)
+    rows = [f"[G54:{f(g54x)},{f(0.0)},{f(0.0)}]"] + [f"[G{n}:{z3}]" for n in range(55, 60)]
+    rows += [f"[G28:{z3}]", f"[G30:{z3}]"]
+    rows += [f"[G92:{f(0.0)},{f(g92[0])},{f(g92[1])}]", f"[TLO:{f(0.0)}]", f"[PRB:{z3}:0]"]
     return ("\r\n".join(rows) + "\r\n").encode() + OK
 
 
@@ -53,11 +60,16 @@ def st(state: str, mpos: float, tail: str = "", word: str = "MPos") -> bytes:
     return f"<{state}|{word}:{mpos:.3f},0.000,0.000|FS:0,0{tail}>\r\n".encode()
 
 
-def sentinel(nonce: int, modes: str = "G0 G54 G17 G21 G90 G94") -> list:
+def sentinel(nonce: int, modes: str = "G0 G54 G17 G21 G90 G94", feed: str | None = None) -> list:
     return [
         (f"G21 G90 F{nonce}\n".encode(), OK),
-        (b"$G\n", f"[GC:{modes} M5 M9 T0 F{nonce} S0]\r\n".encode() + OK),
+        (b"$G\n", f"[GC:{modes} M5 M9 T0 F{feed or nonce} S0]\r\n".encode() + OK),
     ]
+
+
+def mark(inch: bool = False) -> list:
+    """The homed token: G92 Y/Z written, then read back with ``$#``."""
+    return [(MARK, OK), (b"$#\n", params(G92, inch=inch))]
 
 
 def connect_idle(mpos: float = -1.0, marked: bool = True, **over) -> list:
@@ -68,7 +80,7 @@ def connect_idle(mpos: float = -1.0, marked: bool = True, **over) -> list:
         *sentinel(1001),
         (b"$I\n", VER),
         (b"$$\n", dollars(**over)),
-        (b"$#\n", params(g92z=0.5 if marked else 0.0)),
+        (b"$#\n", params(G92 if marked else (0.0, 0.0))),
         (b"?", st("Idle", mpos)),
     ]
 
@@ -89,13 +101,35 @@ def connect_boot(**over) -> list:
     ]
 
 
-HOME = [(b"$H\n", OK), (b"?", st("Idle", -1.0)), (b"G92 Z-0.5\n", OK)]
+def home(before: bytes = st("Alarm", 0.0)) -> list:
+    """``$H`` from a board at rest (its status first), then the homed token."""
+    return [(b"?", before), (b"$H\n", OK), (b"?", st("Idle", -1.0)), *mark()]
 
 
-def grbl(pairs, config: TurntableConfig = CFG) -> tuple[GrblTurntable, ScriptedPort]:
+def host_state(marked: bool = True) -> GrblHostState:
+    """This host's record: the token it wrote after an earlier $H on this board."""
+    state = GrblHostState()
+    if marked:
+        state.update(token=list(G92), board=BOARD, homed_at="earlier", wco=list(G92))
+    return state
+
+
+def driver(port, config: TurntableConfig = CFG, state: GrblHostState | None = None, **kw):
+    return GrblTurntable(
+        port,
+        config,
+        port="scripted",
+        state=state if state is not None else host_state(),
+        nonces=itertools.count(1001),
+        tokens=itertools.repeat(TOKEN),
+        **kw,
+    )
+
+
+def grbl(pairs, config: TurntableConfig = CFG, state=None) -> tuple[GrblTurntable, ScriptedPort]:
     clock = VirtualClock()
     port = ScriptedPort(pairs, clock)
-    g = GrblTurntable(port, config, clock=clock, port="scripted")
+    g = driver(port, config, state, clock=clock)
     g.connect()
     return g, port
 
@@ -106,7 +140,7 @@ def test_connect_after_the_boot_silence_home_and_move_exact_bytes():
     g, port = grbl(
         [
             *connect_boot(),
-            *HOME,
+            *home(),
             (b"G21 G53 G1 X44.000 F5400\n", OK),
             (b"?", st("Run", 10.0)),
             (b"?", st("Idle", 44.0)),
@@ -153,23 +187,24 @@ def test_status_masks_10_and_13_are_read_and_handled(over, report):
     pairs = connect_idle(44.0, **{k: v for k, v in over.items()})
     pairs[0] = pairs[1] = pairs[-1] = (b"?", report)
     if "_13" in over:
-        pairs[6] = (b"$#\n", params(g92z=0.5 / 25.4))
+        pairs[6] = (b"$#\n", params(G92, inch=True))
     g, port = grbl([*pairs, (b"?", report)])
     assert g.position() == pytest.approx(45.0, abs=g.tolerance_deg)
     port.assert_done()
 
 
-def test_connect_while_the_table_runs_waits_instead_of_sending_dollar_i():
-    """Point 7: $I is refused (error:8) unless Idle or Alarm: rest first, then identify."""
-    g, port = grbl(
-        [
-            (b"?", st("Run", 10.0)),
-            (b"?", st("Run", 20.0)),
-            (b"?", st("Idle", 29.0)),
-            *connect_idle(29.0)[2:],
-        ]
-    )
-    assert g.identity is not None
+def test_connect_while_the_table_runs_leaves_it_alone_and_identifies_at_rest():
+    """Issue 16 point 7, issue 26 case 4: $I is refused (error:8) unless Idle or Alarm, and a
+    moving machine is never reset: connect sends nothing but `?`, status reports the move, and
+    the board is identified once it is at rest."""
+    g, port = grbl([(b"?", st("Run", 10.0))])
+    assert g.identity is None
+    port.pairs += [(b"?", st("Run", 20.0))]
+    assert g.status().state == "MOVING"
+    port.pairs += [(b"?", st("Idle", 29.0)), *connect_idle(29.0)[1:], (b"?", st("Idle", 29.0))]
+    status = g.status()
+    assert g.identity is not None and (status.state, status.homed) == ("IDLE", True)
+    assert status.position_deg == 30.0 and "token this host wrote" in status.note
     port.assert_done()
 
 
@@ -189,7 +224,7 @@ def test_stop_waits_for_hold_0_before_the_reset_and_keeps_the_position():
             (b"\x18", BANNER),
             (b"?", st("Idle", 11.5)),
             *sentinel(1002),
-            (b"G92 Z-0.5\n", OK),
+            *mark(),
         ]
     )
     running = lambda: g._status is not None and g._status.state == "Run"  # noqa: E731
@@ -211,7 +246,7 @@ def test_stop_when_idle_does_not_leave_grbl_in_hold():
             (b"\x18", BANNER),
             (b"?", st("Idle", -1.0)),
             *sentinel(1002),
-            (b"G92 Z-0.5\n", OK),
+            *mark(),
             (b"?", st("Idle", -1.0)),
         ]
     )
@@ -230,7 +265,7 @@ def test_a_hold_from_outside_ends_the_move():
             (b"\x18", BANNER),
             (b"?", st("Idle", 20.0)),
             *sentinel(1002),
-            (b"G92 Z-0.5\n", OK),
+            *mark(),
         ]
     )
     with pytest.raises(Stopped, match="a feed hold this process did not send"):
@@ -269,7 +304,7 @@ def test_soft_limit_alarm_is_unlocked_with_dollar_x_position_kept():
             (b"\x18", OK + BANNER + LOCK),
             (b"?", st("Alarm", -1.0)),
             (b"$X\n", b"[MSG:Caution: Unlocked]\r\n" + OK),
-            (b"G92 Z-0.5\n", OK),
+            *mark(),
         ]
     )
     with pytest.raises(LimitError, match="exceeds GRBL's soft limits"):
@@ -289,30 +324,38 @@ def test_homing_disabled_is_said_without_sending_dollar_h():
 def test_homing_fail_alarm_9_names_the_one_axis_homing_cycle():
     """Point 9: stock GRBL homes Z first; a table with only an X switch gets ALARM:9, then the
     cycle's ok and a reset banner."""
-    g, port = grbl([*connect_boot(), (b"$H\n", b"ALARM:9\r\n" + OK + BANNER + LOCK)])
-    with pytest.raises(DeviceAlarm, match=r"ALARM:9 .*HOMING_CYCLE_0 \(1<<X_AXIS\)"):
+    g, port = grbl(
+        [
+            *connect_boot(),
+            (b"?", st("Alarm", 0.0)),
+            (b"$H\n", b"ALARM:9\r\n" + OK + BANNER + LOCK),
+        ]
+    )
+    with pytest.raises(DeviceAlarm, match=r"ALARM:9 .* after 0\.0 s: the X search ran out"):
         g.home()
     port.assert_done()
 
 
 # -- desynchronisation and resets --------------------------------------------------------------
 def test_a_late_ok_is_matched_to_its_own_line_after_a_timeout():
-    """Point 4: the move line's ok comes late; the resynchronisation (rest, then the sentinel)
-    attributes it to that line, and the absolute move is checked, not trusted."""
+    """Point 4: the move line's ok comes late; the move is followed by GRBL's state (not resent:
+    it runs), the late ok is matched to its own line, and the next command resynchronises."""
     g, port = grbl(
         [
             *connect_idle(-1.0),
             (b"G21 G53 G1 X44.000 F5400\n", None),
             (b"?", st("Run", 30.0)),
+            (b"?", OK + st("Idle", 44.0)),  # the late ok of the move line, then the report
             (b"?", st("Idle", 44.0)),
-            (b"G21 G90 F1002\n", OK + OK),  # the late ok of the move line, then the sentinel's
-            (b"$G\n", b"[GC:G1 G54 G17 G21 G90 G94 M5 M9 T0 F1002 S0]\r\n" + OK),
-            (b"G21 G53 G1 X44.000 F5400\n", OK),
+            (b"?", st("Idle", 44.0)),
+            *sentinel(1002),
             (b"?", st("Idle", 44.0)),
         ]
     )
     assert g.move_to(45.0) == 45.0
+    assert g.position() == 45.0
     assert g.late_replies == 1 and g.stray_replies == 0
+    assert port.written.count(b"G1 X44") == 1
     port.assert_done()
 
 
@@ -337,7 +380,7 @@ def test_a_reset_mid_move_when_homed_rehomes_and_repeats_the_absolute_move():
             (b"?", st("Alarm", 12.0)),
             (b"\x18", BANNER + LOCK),
             (b"?", st("Alarm", 12.0)),
-            *HOME,
+            *home(),
             (b"G21 G53 G1 X44.000 F5400\n", OK),
             (b"?", st("Idle", 44.0)),
         ]
@@ -363,7 +406,7 @@ def test_soft_limit_travel_must_contain_the_configured_limits():
     """Point 9: with $20=1 GRBL's travel is -$130..0; home_deg 0 at MPos -1 allows [-361, 1]."""
     clock = VirtualClock()
     port = ScriptedPort(connect_idle(-1.0, _20=1)[:-2], clock)
-    g = GrblTurntable(port, CFG, clock=clock, port="scripted")
+    g = driver(port, clock=clock)
     with pytest.raises(DeviceError, match=r"do not fit GRBL's soft-limit travel \[-361, 1\] deg"):
         g.connect()
     port.assert_done()
@@ -394,7 +437,7 @@ def test_tolerance_is_half_a_step_of_100():
             (b"?", st("Idle", 1.012)),
         ]
     )
-    assert g.tolerance_deg == pytest.approx(0.5 / 8.889 + 0.0005, abs=1e-6)
+    assert g.tolerance_deg == pytest.approx(0.5 / 8.889, abs=1e-6)  # reports snap to steps
     assert g.move_to(2.0) == pytest.approx(2.0245, abs=1e-3)
     port.assert_done()
 
@@ -432,7 +475,7 @@ def test_limits_checked_before_sending():
 def test_incompatible_or_unknown_firmware(reply, message):
     clock = VirtualClock()
     port = ScriptedPort([*connect_idle()[:4], (b"$I\n", reply)], clock)
-    g = GrblTurntable(port, CFG, clock=clock, port="scripted")
+    g = driver(port, clock=clock)
     with pytest.raises(DeviceError, match=message):
         g.connect()
     port.assert_done()

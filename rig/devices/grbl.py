@@ -1,57 +1,83 @@
 """A turntable on GRBL 1.1 firmware (G-code over serial); satisfies `rig.devices.roles.Rotator`.
 
-The table is GRBL's X axis in degrees (GRBL's "mm": ``$100`` steps per degree). What this driver
-relies on is GRBL 1.1's documented behaviour (its source, github.com/gnea/grbl, and the wiki pages
-"Grbl v1.1 Interface" / "Grbl v1.1 Commands"); `sim.grbl` simulates exactly that. docs/protocol.md
-section 9 is the summary for users; the rules:
+The table is GRBL's X axis in degrees (GRBL's "mm": ``$100`` steps per degree). The driver relies
+only on GRBL 1.1's documented behaviour: gnea/grbl doc/markdown/interface.md (the ``ok`` /
+``error:N`` per line, realtime ``?`` ``!`` ``~`` 0x18, the status report and its ``WCO:`` /
+``Ov:`` fields, "a lost ``ok``" in streaming), doc/markdown/settings.md (``$10``, ``$13``,
+``$2x`` homing, ``$11x`` max rates, ``$12x`` accelerations, ``$13x`` travel) and
+doc/markdown/commands.md (``$G``, ``$#``, ``$I``, ``$H`` / ``$HX``, ``$X``, ``$C``), read with the
+firmware (grbl/protocol.c, report.c, limits.c, motion_control.c, system.c, config.h). `sim.grbl`
+simulates exactly that; docs/protocol.md section 9 and docs/real-bench.md are the users' summary.
 
-- Replies: every line gets one ``ok`` or ``error:N``, in order. Lines in flight are a FIFO (their
-  bytes never exceed GRBL's 128-byte receive buffer), so a late reply is matched to its own line.
-  After a timeout, a stray reply, an alarm or a reset the link is *resynchronised* before anything
-  else is sent: wait until the table is at rest, then, if GRBL is Idle, a sentinel round trip
-  (``G21 G90 F<nonce>`` then ``$G``: every reply before the ``[GC:... F<nonce> ...]`` answer
-  belongs to an older line); if it is in Alarm or Hold, a soft reset (0x18, harmless at rest:
-  the position is kept) and its banner.
-- Coordinates: moves are ``G21 G53 G1 X<machine deg> F<deg/min>`` (machine coordinates, mm units
-  in the block itself), so work offsets, G20 and G91 cannot move the table elsewhere; the parser
-  state is set (``G21 G90``) and checked (``$G``) at every resynchronisation. Positions are read
-  from ``MPos`` or, with ``$10`` bit 0 clear, ``WPos`` + the work offset; in inches with ``$13=1``.
+- Replies: every line gets one ``ok`` or ``error:N``, in order (interface.md). One line is in
+  flight at a time outside a resynchronisation. A serial line loses bytes, so a reply can be
+  lost: after a timeout, a stray reply, an alarm or a reset the link is *resynchronised* before
+  anything else is sent, never by counting replies: wait until the table is at rest, then, if
+  GRBL is Idle, a sentinel ``G21 G90 F<nonce>`` + ``$G`` with a nonce unique to this resync;
+  everything read until ``$G``'s ``[GC:... F<nonce> ...]`` answer and the ``ok`` right after it
+  is discarded (late or orphaned replies of older lines). In Alarm or Hold: a soft reset (0x18,
+  harmless at rest: the position is kept) and its banner. A moving machine is never reset.
+- Units: ``$13=1`` makes GRBL report positions, offsets and ``$G``'s feed in inches (report.c
+  printFloat_CoordValue / printFloat_RateValue); every line rig sends carries ``G21`` (mm in the
+  block itself, whatever G20/G21 another program left), the sentinel's feed is compared in the
+  reported unit, and positions are snapped to whole steps of ``$100`` (GRBL counts steps).
+- Coordinates: moves are ``G21 G53 G1 X<machine deg> F<deg/min>`` (machine coordinates), so
+  work offsets, G20 and G91 cannot move the table elsewhere. Positions come from ``MPos`` or, with
+  ``$10`` bit 0 clear, ``WPos`` + ``WCO``. The move's deadline follows the feed override read from
+  the report's ``Ov:`` field (a 10 % override makes a move 10 times longer, not a timeout).
 - Angles: after ``$H`` GRBL's machine position is -``$27`` (or -``$130`` + ``$27`` when bit 0 of
-  ``$23`` homes negative), and that is the configured ``home_deg``; angle = home_deg + (MPos -
-  MPos at home). With soft limits (``$20=1``) GRBL's travel is -``$130``..0: the configured limits
-  must map inside it (checked on connect). The tolerance of a move is half a step (``$100``) plus
-  the report's rounding, never less than ``tolerance_deg``.
+  ``$23`` homes negative; limits.c limits_go_home), and that is the configured ``home_deg``;
+  angle = home_deg + (MPos - MPos at home). With soft limits (``$20=1``) GRBL's travel is
+  -``$130``..0: the configured limits must map inside it (checked on connect).
+- Homing: ``$HX`` when GRBL has HOMING_SINGLE_AXIS_COMMANDS (``H`` in ``$I``'s OPT), else ``$H``,
+  which runs config.h's HOMING_CYCLE_0/1/2 (stock: Z first, then X+Y). The deadline is GRBL's own
+  longest search (limits.c): per cycle, 1.5 x the largest ``$13x`` of its axes at ``$25``
+  capped by the smallest ``$11x`` (the planner limits every axis to its max rate), two pull-offs
+  ``$27`` at that rate, a locate of 5 x ``$27`` at ``$24``, four ``$26`` debounces and the ramps
+  of ``$12x``; so GRBL's ``ALARM:9`` always comes first, and the error says which cycle ran out
+  (from when it came) and what to change. ``!`` is ignored during homing (only a reset aborts it,
+  motion_control.c mc_homing_cycle): `stop` and Ctrl-C during homing send 0x18 (``ALARM:6``, not
+  homed) and say so; a reset from another process during homing is reported, never re-homed.
+  ``$H`` is never sent twice for one request: a lost ``ok`` is recognised by the end-of-cycle
+  status report and GRBL at rest at the homed position.
 - Homed: GRBL keeps its machine position across host processes but loses it at every power-up,
-  and ALARM:1/3/6-9 mean it is no longer trusted. This driver marks a homed board by a G92 offset
-  on the unused Z axis (``G92 Z-0.5``): GRBL clears G92 at every reset and power-up, so the mark
-  lives exactly as long as the home, across processes (``rig status`` after ``rig turntable
-  home``). An unexpected reset, a power loss or any alarm but ALARM:2 clears this host's homed
-  state; a move then raises `PositionLost` unless this host had homed it, in which case it
-  re-homes and repeats the absolute move (never a silent repeat in a new origin). `status` and
-  `position` never move the table.
+  and ALARM:1/3/6-9 mean it is no longer trusted. After ``$H`` rig writes a random token as G92
+  offsets on the unused Y and Z axes and keeps the token, with the board's identity (``$I``) and
+  port, in a small file on this host (`GrblHostState`). GRBL clears G92 at every reset and
+  power-up (gcode.c gc_init), so the board is trusted as homed exactly when its G92 offsets are
+  this host's token for this board: ``G92``/``$X`` from another sender cannot fake it, and `status`
+  says why it trusts it (or not). A soft reset at rest keeps the home (a new token is written)
+  when GRBL reports no alarm and the same position.
 - Stop: the feed hold ``!``; GRBL decelerates (``Hold:1``) and then holds (``Hold:0``, position
   kept); only then the soft reset 0x18 flushes the planner (a reset during ``Hold:1`` would be a
-  reset in motion: ALARM:3). A hold sent by another process (``rig turntable stop`` in a second
-  terminal opens the port without the lock and writes ``!`` only) or GRBL's hold button ends a
-  running move the same way. ``$X`` is sent only after ALARM:2 (soft limit), which GRBL documents
+  reset in motion: ALARM:3). ``$X`` is sent only after ALARM:2 (soft limit), which GRBL documents
   as "machine position retained, may be safely unlocked"; every other alarm needs ``$H``.
+- Busy: a machine found moving (another program's move) is never touched: `status` reports Run
+  and the angle (with the settings this host last read from this board); a move or home waits
+  for rest.
 """
 
 from __future__ import annotations
 
 import itertools
+import json
 import logging
 import math
+import os
+import random
 import re
 import threading
+import time
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import serial
 
 from rig.config import TurntableConfig
-from rig.devices.link import Identity, Stopped
+from rig.devices.link import Identity, Stopped, _MonotonicClock
 from rig.errors import DeviceAlarm, DeviceDisconnected, DeviceError, DeviceTimeout, LimitError
 
 log = logging.getLogger(__name__)
@@ -110,13 +136,15 @@ GRBL_ALARMS = {
 }
 """GRBL 1.1's alarm codes (gnea/grbl doc/csv/alarm_codes_en_US.csv and the v1.1 wiki)."""
 
-HOMED_MARK = "G92 Z-0.5"
-"""The line that marks a board homed since its last reset (a G92 offset on the unused Z axis)."""
 BOOT_S = 2.5  # an Arduino boot loader is silent ~1 s after the reset that opening the port causes
 RX_BUFFER = 128
 AFTER_BANNER_S = 0.05
+ALARM_DELAY_S = 0.5  # report.c report_alarm_message: delay_ms(500) after every ALARM line
+SEARCH_SCALAR, LOCATE_SCALAR = 1.5, 5.0  # limits.c HOMING_AXIS_SEARCH/LOCATE_SCALAR
+STOCK_CYCLES = ("Z", "XY")  # config.h: HOMING_CYCLE_0 (1<<Z_AXIS), HOMING_CYCLE_1 X|Y
 _STATUS = re.compile(r"<([A-Za-z]+(?::\d)?)\|(MPos|WPos):([-0-9.]+),([-0-9.]+),([-0-9.]+)(.*)>")
 _MOVING = ("Run", "Home", "Jog", "Hold:1")
+_TOKEN_KEYS = (13, 23, 27, 100, 130)  # the settings needed to read a report without $$
 
 
 class PositionLost(DeviceError):
@@ -143,6 +171,18 @@ class GrblStatus:
     position_deg: float
 
 
+@dataclass(frozen=True)
+class GrblTableStatus:
+    """What `GrblTurntable.status` says: ``state`` IDLE / MOVING / HOLD / HOMING / ALARM / CHECK,
+    ``position_deg`` (nan when unknown), ``homed`` and ``note``, why the home is trusted or not
+    (and what GRBL is doing when it is busy)."""
+
+    state: str
+    position_deg: float
+    homed: bool
+    note: str = ""
+
+
 @dataclass
 class _Line:
     text: str
@@ -151,8 +191,115 @@ class _Line:
     timed_out: bool = False
 
 
+@dataclass
+class _Sentinel:
+    nonce: int
+    either_unit: bool
+    seen: bool = False
+    words: list[str] = field(default_factory=list)
+    done: bool = False
+    discarded: int = 0
+    refused: bool = False
+
+
+class GrblHostState:
+    """What this host keeps about the GRBL board on one port, between processes: the homed token
+    (the G92 Y/Z offsets rig wrote after ``$H``, with the board's identity and when), the settings
+    needed to read a status report while GRBL is too busy for ``$$``, and a homing in progress (so
+    `rig turntable stop` from another terminal knows a feed hold would be ignored). ``path`` None
+    keeps it in memory (the in-process simulator)."""
+
+    def __init__(self, path: Path | None = None) -> None:
+        self.path = path
+        self._mem: dict[str, Any] = {}
+
+    @classmethod
+    def in_memory(cls, port: str) -> GrblHostState:
+        """The record of ``port`` kept in this process (shared by every driver on it)."""
+        return _MEMORY.setdefault(port, cls())
+
+    @classmethod
+    def for_port(cls, port: str, state_dir: Path | None = None) -> GrblHostState:
+        """The file for ``port`` in ``state_dir`` (default ``$RIG_STATE_DIR``, else
+        ``$XDG_STATE_HOME/rig``, else ``~/.local/state/rig``)."""
+        if state_dir is None:
+            env = os.environ.get("RIG_STATE_DIR")
+            xdg = os.environ.get("XDG_STATE_HOME")
+            state_dir = Path(env) if env else (Path(xdg) if xdg else Path.home() / ".local/state")
+            state_dir = state_dir if env else state_dir / "rig"
+        slug = re.sub(r"[^A-Za-z0-9._-]+", "_", port).strip("_") or "port"
+        return cls(state_dir / f"grbl-{slug}.json")
+
+    def load(self) -> dict[str, Any]:
+        if self.path is None:
+            return json.loads(json.dumps(self._mem))
+        try:
+            data = json.loads(self.path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            return {}
+        except (OSError, ValueError) as exc:
+            log.warning("grbl: cannot read %s (%s): trusting no home mark", self.path, exc)
+            return {}
+        return data if isinstance(data, dict) else {}
+
+    def update(self, **values: Any) -> None:
+        data = self.load()
+        data.update(values)
+        if self.path is None:
+            self._mem = data
+            return
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = self.path.with_name(self.path.name + f".{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(data, indent=1, sort_keys=True), encoding="utf-8")
+            os.replace(tmp, self.path)
+        except OSError as exc:
+            log.warning("grbl: cannot write %s (%s)", self.path, exc)
+
+    def homing_by(self) -> int | None:
+        """The pid of a live process homing this board now, else None."""
+        h = self.load().get("homing")
+        if not isinstance(h, dict) or not isinstance(h.get("pid"), int):
+            return None
+        pid = h["pid"]
+        if pid == os.getpid() and self.path is None:
+            return pid
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return None
+        except PermissionError:
+            return pid
+        return pid
+
+
+_MEMORY: dict[str, GrblHostState] = {}
+
+
+def stop_bytes(port: str, state: GrblHostState | None = None) -> tuple[bytes, str]:
+    """What `rig turntable stop` writes to a GRBL board another rig process is using: the feed
+    hold ``!``, or, while that process homes, a soft reset (GRBL ignores ``!`` during homing;
+    only a reset aborts it), with the line saying which and why."""
+    state = state or GrblHostState.for_port(port)
+    pid = state.homing_by()
+    if pid is not None:
+        return b"\x18", (
+            f"turntable: homing runs in process {pid} and GRBL ignores a feed hold while homing: "
+            f"sent a soft reset (0x18) to {port}; homing aborts (ALARM:6) and the table is NOT "
+            "homed"
+        )
+    return b"!", (
+        f"turntable: stop sent to {port} (another rig process is using the port; it ends the "
+        "move and reports where the table stopped)"
+    )
+
+
 class GrblTurntable:
-    """GRBL turntable on an injected pyserial-like transport (see the module docstring)."""
+    """GRBL turntable on an injected pyserial-like transport (see the module docstring).
+
+    ``state``: the host's record of this board (default: in memory; `from_url` uses the port's
+    file). ``nonces`` / ``tokens``: the sentinel's feeds and the homed token's offsets (default:
+    random; tests inject fixed ones)."""
 
     def __init__(
         self,
@@ -163,46 +310,73 @@ class GrblTurntable:
         reopen: Any = None,
         port: str = "?",
         poll_s: float = 0.05,
+        state: GrblHostState | None = None,
+        nonces: Iterator[int] | None = None,
+        tokens: Iterator[tuple[float, float]] | None = None,
     ) -> None:
-        from rig.devices.link import _MonotonicClock
-
         self.transport = transport
         self.config = config or TurntableConfig(dialect="grbl")
         self.clock = clock or _MonotonicClock()
         self.reopen = reopen
         self.port = port
         self.poll_s = poll_s
+        self.state = state or GrblHostState.in_memory(port)
+        rng = random.SystemRandom()
+        self._nonces = nonces or (rng.randrange(1000, 10000) for _ in itertools.count())
+        self._tokens = tokens or (
+            (rng.randrange(10000, 99999) / 100.0, -rng.randrange(10000, 99999) / 100.0)
+            for _ in itertools.count()
+        )
         self.name = "turntable"
         self.idle_hooks: list[Any] = []
         self.identity: Identity | None = None
         self.settings: dict[int, float] = {}
         self.options = ""
+        self.feed_override = 100.0
+        """GRBL's feed override (%), from the last ``Ov:`` field of a status report."""
+        self.trust = "not checked yet"
+        """Why this host trusts (or not) that the board is homed: `status` shows it."""
+        self.abort_note = ""
+        """What happened when a homing was aborted (Ctrl-C, stop): the CLI prints it."""
         self._homed = False
         self._stop_requested = False
         self._in_move = False
+        self._homing = False
+        self._h_sent = False
+        self._abort_requested = False
         self._where: float | None = None
         self._rx = bytearray()
         self._pending: deque[_Line] = deque()
+        self._sentinel_wait: _Sentinel | None = None
+        self._last_feed: float | None = None
         self._status: GrblStatus | None = None
         self._status_count = 0
         self._status_asked = 0
+        self._wco_count = 0
         self._resets = 0
         self._alarms: list[int] = []
         self._critical = False
         self._dirty = True  # resynchronise before the next command
         self._wco = [0.0, 0.0, 0.0]
         self._g92 = [0.0, 0.0, 0.0]
+        self._g54 = [0.0, 0.0, 0.0]
+        self._busy_connect = False  # connected to a machine that was moving: identify later
         self._wlock = threading.Lock()
-        self._nonce = itertools.cycle(range(1001, 10000))
         self.resets_seen = 0
         """Resets this host did not ask for (banners, reconnects)."""
         self.stray_replies = 0
         """``ok``/``error`` lines that arrived with no line outstanding (0 on a sound link)."""
         self.late_replies = 0
-        """Replies matched to a line whose command had already timed out."""
+        """Replies to older lines discarded by a resynchronisation (late or orphaned)."""
+        self.lost_replies = 0
+        """Replies that never came (a line's ``ok``, found out by the resync or the state)."""
+        self.homings_sent = 0
+        """``$H`` / ``$HX`` lines this driver wrote."""
 
     @classmethod
-    def from_url(cls, url: str, config: TurntableConfig | None = None) -> GrblTurntable:
+    def from_url(
+        cls, url: str, config: TurntableConfig | None = None, *, state_dir: Path | None = None
+    ) -> GrblTurntable:
         cfg = config or TurntableConfig(dialect="grbl")
 
         def opener() -> Any:
@@ -213,7 +387,8 @@ class GrblTurntable:
             except (serial.SerialException, OSError, ValueError) as exc:
                 raise DeviceDisconnected(f"turntable: cannot open port {url!r} ({exc})") from None
 
-        return cls(opener(), cfg, reopen=opener, port=url)
+        state = GrblHostState.for_port(url, state_dir)
+        return cls(opener(), cfg, reopen=opener, port=url, state=state)
 
     # -- mapping -------------------------------------------------------------------------------
     @property
@@ -229,10 +404,16 @@ class GrblTurntable:
         return round(-pull * spm) / spm
 
     @property
+    def resolution(self) -> float:
+        """What one last digit of a report is (mm = deg): 0.001 mm, or 0.0001 inch with $13=1."""
+        return 0.00254 if self.settings.get(13) else 0.001
+
+    @property
     def tolerance_deg(self) -> float:
         """Half a step, plus the report's rounding (0.001 deg, or 0.0001 inch with $13=1)."""
-        rounding = 0.0254 * 0.0001 if self.settings.get(13) else 0.001
-        return max(self.config.tolerance_deg, 0.5 / self.steps_per_deg + 0.5 * rounding + 1e-9)
+        step = 1.0 / self.steps_per_deg
+        rounding = 0.0 if step > 2 * self.resolution else 0.5 * self.resolution
+        return max(self.config.tolerance_deg, 0.5 * step + rounding + 1e-9)
 
     def mpos_to_deg(self, mpos: float) -> float:
         return self.config.home_deg + (mpos - self.homed_mpos)
@@ -254,19 +435,34 @@ class GrblTurntable:
     # -- setup ---------------------------------------------------------------------------------
     def connect(self) -> Identity:
         """Wait for the board (opening the port may reset it), resynchronise, identify it
-        (``$I``), read its settings (``$$``) and offsets (``$#``), check the configuration."""
+        (``$I``), read its settings (``$$``) and offsets (``$#``), check the configuration and
+        the homed token. A machine found moving is left alone (see `status`)."""
         for _ in range(self.config.retries + 2):
             try:
                 return self._connect()
-            except _Reset:
+            except (_Reset, _Silent):
                 continue
             except _AlarmSeen:
                 self._release_lock()
+            except DeviceTimeout:  # a lost reply: resynchronise and identify again
+                self._dirty = True
         raise DeviceError(f"{self.name}: {self.port} keeps resetting or alarming on connect")
 
     def _connect(self) -> Identity:
         self._first_contact()
-        self._sync()
+        st = self._status
+        if st is not None and st.state in _MOVING:
+            # another program's move or homing: never reset it; identify once it is at rest
+            self._busy_connect = True
+            self.settings = {int(k): v for k, v in self.state.load().get("settings", {}).items()}
+            self._homed = False
+            self.trust = f"not checked: GRBL is busy ({st.state}) with a move rig did not send"
+            return Identity("grbl", "grbl-1.1", "?", "?")
+        return self._connect_at_rest()
+
+    def _connect_at_rest(self) -> Identity:
+        self._busy_connect = False
+        carried = self._sync(connecting=True)
         info = self._command("$I")
         ver = next((x for x in info if x.startswith("[VER:")), None)
         if ver is None:
@@ -283,11 +479,82 @@ class GrblTurntable:
         self._read_settings()
         self._apply_speed()
         self._check_travel()
-        marked = self._read_offsets()
+        self._read_offsets()
         st = self._query_status()
-        self._homed = marked and st.state == "Idle" and bool(self.settings.get(22))
+        if carried and st.state == "Idle" and self._board_key() == carried:
+            self._mark("kept across a soft reset at rest (no alarm, same position)")
+        else:
+            self._check_token(st)
         self._where = st.position_deg if self._homed else None
         return self.identity
+
+    def _board_key(self) -> str:
+        ident = self.identity
+        return f"{self.port}|{ident.firmware}|{ident.serial_number}" if ident else ""
+
+    def _check_token(self, st: GrblStatus) -> None:
+        """Trust the home when GRBL's G92 Y/Z offsets are the token this host wrote after ``$H``
+        on this board (and GRBL is not in alarm)."""
+        rec = self.state.load()
+        token = rec.get("token")
+        g92 = self._g92[1:]
+        tol = 2 * self.resolution
+        self._homed = False
+        if not self.settings.get(22):
+            self.trust = "homing is disabled ($22=0)"
+        elif st.state == "Alarm":
+            self.trust = "GRBL is in alarm (a reset, power-up or alarm since any home)"
+        elif not token:
+            self.trust = "no homed token from this host for this port" + (
+                f" (GRBL has G92 Y/Z {g92[0]:g}, {g92[1]:g}: another sender?)" if any(g92) else ""
+            )
+        elif rec.get("board") != self._board_key():
+            self.trust = f"the token was written to another board ({rec.get('board')})"
+        elif all(abs(a - b) <= tol for a, b in zip(g92, token, strict=True)):
+            self._homed = True
+            self.trust = (
+                f"GRBL's G92 Y/Z offsets are the token this host wrote after $H at "
+                f"{rec.get('homed_at', '?')} on this board, and GRBL clears them at every reset"
+            )
+        elif not any(g92):
+            self.trust = "no G92 mark: GRBL reset or powered up since this host homed it"
+        else:
+            self.trust = (
+                f"G92 Y/Z {g92[0]:g}, {g92[1]:g} are not this host's token (another G-code "
+                "sender's G92?)"
+            )
+
+    def _mark(self, why: str) -> None:
+        """Write a fresh random token as G92 Y/Z offsets, read it back, keep it on the host."""
+        y, z = next(self._tokens)
+        self._command(f"G21 G92 Y{y:.2f} Z{z:.2f}")
+        self._read_offsets()
+        self.state.update(
+            token=self._g92[1:],
+            board=self._board_key(),
+            homed_at=time.strftime("%Y-%m-%d %H:%M:%S"),
+            settings={str(k): self.settings[k] for k in _TOKEN_KEYS if k in self.settings},
+            wco=self._wco[1:],
+        )
+        self._homed = True
+        self.trust = f"homed: {why}; token written as G92 Y/Z and kept on this host"
+
+    def _token_in_wco(self) -> bool:
+        """Before a reset at rest in Hold or Check ($# is refused there): the status report's
+        WCO Y/Z is this host's recorded token plus G54 (a fresh report with WCO is waited for)."""
+        rec = self.state.load()
+        wco = rec.get("wco")
+        if not wco or rec.get("board", "").split("|")[0] != self.port:
+            return False
+        seen = self._wco_count
+        for _ in range(32):  # WCO is in every 10th report at rest, 30th when busy (report.c)
+            self._query_status()
+            if self._wco_count > seen:
+                break
+        else:
+            return False
+        tol = 2 * self.resolution
+        return all(abs(a - b) <= tol for a, b in zip(self._wco[1:], wco, strict=True))
 
     def _read_settings(self) -> None:
         settings = {}
@@ -329,85 +596,220 @@ class GrblTurntable:
                 "home_deg or $130 (docs/real-bench.md, GRBL)"
             )
 
-    def _read_offsets(self) -> bool:
-        """Work offsets from ``$#`` (for WPos reports); True if the homed mark is set."""
+    def _read_offsets(self) -> None:
+        """Work offsets from ``$#`` (G54 and G92, for WPos reports and the homed token)."""
         offsets: dict[str, list[float]] = {}
         for item in self._command("$#"):
             m = re.fullmatch(r"\[(G5[4-9]|G92):([-0-9.]+),([-0-9.]+),([-0-9.]+)\]", item)
             if m:
                 offsets[m.group(1)] = [self._unit(float(x)) for x in m.group(2, 3, 4)]
-        g92 = offsets.get("G92", [0.0, 0.0, 0.0])
-        g54 = offsets.get("G54", [0.0, 0.0, 0.0])
-        self._wco = [a + b for a, b in zip(g54, g92, strict=True)]
-        self._g92 = g92
-        return abs(g92[2]) > 1e-6
+        self._g92 = offsets.get("G92", [0.0, 0.0, 0.0])
+        self._g54 = offsets.get("G54", [0.0, 0.0, 0.0])
+        self._wco = [a + b for a, b in zip(self._g54, self._g92, strict=True)]
 
     # -- Rotator -------------------------------------------------------------------------------
     def home(self) -> None:
         """``$H`` (``$HX`` when GRBL has HOMING_SINGLE_AXIS_COMMANDS); blocks until the cycle
-        ends (deadline from $24-$27, $130); clears any alarm."""
+        ends (GRBL's own longest search is the deadline); clears any alarm. Never sends ``$H``
+        twice for one call unless GRBL provably did not run the first."""
         self._stop_requested = False
+        self._abort_requested = False
+        self.abort_note = ""
         self._where = None
-        self._homed = False
-        reset = False
         for attempt in range(self.config.retries + 1):
             try:
-                if reset:
-                    log.warning("%s: the board reset during homing: homing again", self.name)
-                    self._first_contact()
-                self._home()
-                return
+                if self._home():
+                    return
             except _Reset:
                 self.resets_seen += 1
-                reset = True
+                self._homed = False
                 if attempt >= self.config.retries:
-                    raise DeviceError(
-                        f"{self.name}: the board kept resetting while homing"
-                    ) from None
+                    raise DeviceError(f"{self.name}: the board kept resetting") from None
+                self._first_contact()
             except _AlarmSeen as exc:
                 self._release_lock()
                 raise self._homing_alarm(exc.code) from None
             except DeviceTimeout:
                 self._dirty = True
-                if attempt >= self.config.retries:
-                    raise
+                if attempt >= self.config.retries or self._h_sent:
+                    raise  # a $H that GRBL may have run is never sent again
+        raise DeviceError(
+            f"{self.name}: homing did not start after {self.config.retries + 1} tries"
+        )
 
-    def _home(self) -> None:
+    def _home(self) -> bool:
+        """One homing; False when GRBL provably never ran the ``$H`` (it may be sent again)."""
+        self._ready()
         if not self.settings.get(22):
             raise DeviceError(
                 f"{self.name}: homing is disabled on this GRBL ($22=0); this driver needs a "
                 "homing switch to know the angle: set $22=1 (docs/real-bench.md, GRBL)"
             )
-        self._ready()
         cmd = "$HX" if "H" in self.options else "$H"
-        alarms = len(self._alarms)
+        self._h_sent = False
+        before = self._query_status()
+        self._homed = False
+        self.state.update(homing={"pid": os.getpid(), "since": time.time()})
+        self._homing = True
         try:
-            self._command(cmd, timeout_s=self._homing_s())
-        except _AlarmSeen as exc:
-            raise self._homing_alarm(exc.code) from None
-        if len(self._alarms) > alarms:
-            raise self._homing_alarm(self._alarms[-1])
+            return self._run_homing(cmd, before)
+        except KeyboardInterrupt:
+            self._abort_homing("Ctrl-C")
+            raise
+        finally:
+            self._homing = False
+            self.state.update(homing=None)
+
+    def _run_homing(self, cmd: str, before: GrblStatus) -> bool:
+        cycles = ("X",) if cmd == "$HX" else STOCK_CYCLES
+        limit_s = self._homing_s(cycles)
+        resets, alarms = self._resets, len(self._alarms)
+        tol = self.tolerance_deg
+        at_home_before = before.state == "Idle" and abs(before.mpos - self.homed_mpos) <= tol
+        t0 = self.clock.now()
+        line = self._send(cmd)
+        self._h_sent = True
+        self.homings_sent += 1
+        # GRBL answers a ? sent during homing when the cycle ends (one report, state Home),
+        # then the line's ok; a ? right after $H could be answered before the cycle starts
+        seen, next_poll, ended, others = self._status_count, t0 + 1.0, None, 0
+        while line.reply is None and self._resets == resets and len(self._alarms) == alarms:
+            now = self.clock.now()
+            if self._critical:
+                raise _AlarmSeen(self._alarms[-1] if self._alarms else 0)
+            if self._status_count > seen:
+                seen, r = self._status_count, self._status
+                at_home = r.state == "Idle" and abs(r.mpos - self.homed_mpos) <= tol
+                if r.state == "Home" or (at_home and not at_home_before):
+                    ended = ended if ended is not None else now
+                elif ended is None:
+                    others += 1  # answered at once: GRBL is not homing (or a late old report)
+            if others >= 2 or now > t0 + limit_s:
+                break
+            if ended is not None and now > ended + self.config.timeout_s:
+                break
+            until = min(t0 + limit_s, next_poll)
+            if ended is not None:
+                until = min(until, ended + self.config.timeout_s)
+            self._pump(until)
+            if self.clock.now() >= next_poll:
+                self._write(b"?")
+                next_poll = self.clock.now() + 1.0
+        elapsed = self.clock.now() - t0
+        new_alarms = self._alarms[alarms:]
+        if new_alarms or self._resets > resets:
+            code = new_alarms[0] if new_alarms else 0
+            if self._resets == resets:
+                self._await_banner()  # ALARM:8/9, the line's ok, then GRBL resets itself
+            self._pending.clear()
+            self._dirty = True
+            self._homed = False
+            if code in (0, 6):
+                who = (
+                    "this process (stop or Ctrl-C)"
+                    if self._abort_requested
+                    else "another process or the reset button (rig turntable stop in another "
+                    "terminal sends a reset during homing)"
+                    if code == 6
+                    else "a power loss or a reset of the board"
+                )
+                raise DeviceAlarm(
+                    f"{self.name}: homing aborted after {elapsed:.1f} s: GRBL was reset during "
+                    f"the cycle by {who}" + (" (ALARM:6)" if code == 6 else "") + "; the table "
+                    "is NOT homed; home it again (rig turntable home)"
+                )
+            raise self._homing_alarm(code, elapsed, cmd)
+        if line.reply is None:
+            line.timed_out = True
+            self._dirty = True
+            if ended is None and others >= 2:
+                return False  # GRBL is not homing: the $H never ran (may be sent again)
+            if ended is None:
+                self._abort_homing("no end within GRBL's longest homing search")
+                raise DeviceTimeout(
+                    f"{self.name}: no reply to {cmd!r} within {limit_s:.0f} s, GRBL's longest "
+                    f"homing search for the cycles {', '.join(cycles)} ($25 capped by $11x, "
+                    "$13x, $27, $24, $26): the board's config.h homes differently; rig resets "
+                    "GRBL to end it (docs/real-bench.md, GRBL)"
+                )
+            self.lost_replies += 1
+            log.warning("%s: the ok of %s was lost; checking GRBL's state", self.name, cmd)
+        elif line.reply.startswith("error:"):
+            code = int(line.reply[6:]) if line.reply[6:].isdigit() else -1
+            raise DeviceError(
+                f"{self.name}: {cmd!r} refused: {line.reply} ({GRBL_ERRORS.get(code, 'unknown')})"
+            )
+        if self._dirty:
+            self._sync()
         st = self._query_status()
-        if st.state != "Idle" or abs(st.mpos - self.homed_mpos) > self.tolerance_deg:
+        if st.state != "Idle" or abs(st.mpos - self.homed_mpos) > tol:
+            unchanged = st.state == before.state and abs(st.mpos - before.mpos) <= tol
+            if line.reply is None and unchanged:
+                return False  # GRBL never ran it (the line was lost on its way)
             raise DeviceError(
                 f"{self.name}: after {cmd} GRBL reports {st.state} at MPos {st.mpos:g}; expected "
                 f"Idle at {self.homed_mpos:g} ($27 pull-off, $23 direction)"
             )
-        self._command(HOMED_MARK)
-        self._homed = True
+        self._mark(f"{cmd} completed for this host")
         self._where = self.config.home_deg
+        return True
 
-    def _homing_alarm(self, code: int) -> DeviceAlarm:
-        self._await_banner()
+    def _abort_homing(self, why: str) -> None:
+        """0x18: the only way to end a homing cycle (ALARM:6, then the ``$H`` line's ``ok`` and
+        a reset banner); records what happened in `abort_note`."""
+        self._abort_requested = True
+        resets = self._resets
+        try:
+            self._write(b"\x18")
+            self._await_line(lambda: self._resets > resets, ALARM_DELAY_S + BOOT_S)
+            self._after_banner()
+        except (_Reset, DeviceError):
+            pass
+        finally:
+            self._pending.clear()
+            self._dirty = True
+            self._homed = False
+        self.abort_note = (
+            f"homing aborted ({why}): rig sent a soft reset (0x18), GRBL's only way to end a "
+            "homing cycle (it ignores a feed hold then); GRBL reports ALARM:6 and the table is "
+            "NOT homed: home it again (rig turntable home)"
+        )
+
+    def _homing_alarm(
+        self, code: int, elapsed: float | None = None, cmd: str = "$H"
+    ) -> DeviceAlarm:
         text = GRBL_ALARMS.get(code, "unknown alarm")
-        advice = {
-            8: "increase the pull-off $27 or check the switch wiring",
-            9: "check the switch and its wiring, the direction $23 and the search travel $130 "
-            "(1.5 x $130 is searched); stock GRBL homes Z first: a one-axis table needs "
-            "HOMING_CYCLE_0 (1<<X_AXIS) in config.h, or HOMING_SINGLE_AXIS_COMMANDS "
-            "(docs/real-bench.md, GRBL)",
-        }.get(code, "see docs/real-bench.md, GRBL")
-        return DeviceAlarm(f"{self.name}: homing failed: GRBL ALARM:{code} ({text}); {advice}")
+        head = f"{self.name}: homing failed: GRBL ALARM:{code} ({text})"
+        if elapsed is not None:
+            head += f" after {elapsed:.1f} s"
+        if code == 8:
+            return DeviceAlarm(f"{head}; increase the pull-off $27 or check the switch wiring")
+        if code != 9:
+            return DeviceAlarm(f"{head}; see docs/real-bench.md, GRBL")
+        single = (
+            "in config.h set HOMING_CYCLE_0 to (1<<X_AXIS) and delete HOMING_CYCLE_1, or enable "
+            "HOMING_SINGLE_AXIS_COMMANDS (rig then sends $HX); reflash (docs/real-bench.md, GRBL)"
+        )
+        cands = [("X", self._search_s("X"))]
+        if cmd == "$H":
+            z = self._search_s("Z")
+            cands += [("Z", z), ("XY", self._cycle_s("Z") + self._search_s("XY"))]
+        axis, t = min(cands, key=lambda c: abs(c[1] - elapsed) if elapsed is not None else 0)
+        if axis == "Z":
+            d, v = self._search_geometry("Z")
+            return DeviceAlarm(
+                f"{head}: that is homing cycle 0 searching Z ({SEARCH_SCALAR:g} x $132 = {d:g} at "
+                f"{v:g}/min, $25 capped by $112: {t:.1f} s): stock config.h homes Z first "
+                f"(HOMING_CYCLE_0 (1<<Z_AXIS)) and this table has no Z switch; {single}"
+            )
+        d, v = self._search_geometry(axis)
+        where = "homing cycle 1 (X and Y, after Z)" if axis == "XY" else "the X search"
+        return DeviceAlarm(
+            f"{head}: {where} ran out ({SEARCH_SCALAR:g} x $130 = {d:g} deg at {v:g} deg/min: "
+            f"{t:.1f} s) without finding the switch: check the switch and its wiring, the "
+            "direction $23 and the search travel $130"
+            + (f"; a table with only an X switch: {single}" if axis == "XY" else "")
+        )
 
     def move_to(self, angle_deg: float) -> float:
         """Absolute move (deg); blocks until GRBL is Idle at the target; returns the angle."""
@@ -428,7 +830,7 @@ class GrblTurntable:
                     if rehome:
                         log.warning("%s: the board reset mid-move: re-homing", self.name)
                         self._first_contact()
-                        self._home()
+                        self.home()
                         rehome = False
                     self._ready(moving=True)
                     reached = self._move(float(angle_deg))
@@ -458,13 +860,18 @@ class GrblTurntable:
         mpos = self.deg_to_mpos(target)
         feed = min(self.config.speed_deg_s * 60.0, self.settings[110])
         resets = self._resets
+        lost_ok = False
         try:
             self._command(f"G21 G53 G1 X{mpos:.3f} F{feed:.0f}")
         except _AlarmSeen as exc:
             raise self._alarm(exc.code, f"the move to {target:g} deg") from None
+        except DeviceTimeout:
+            # the line's ok is late or lost: GRBL's state says whether it runs (it is absolute)
+            lost_ok = True
         start = self._status.mpos if self._status else None
         distance = abs(mpos - start) if start is not None else self.settings.get(130, 360.0)
-        deadline = self.clock.now() + self._travel_s(distance) + 2 * self.config.timeout_s + 1.0
+        t0 = self.clock.now()
+        margin = 2 * self.config.timeout_s + 1.0
         early_idle = 0
         while True:
             try:
@@ -478,6 +885,11 @@ class GrblTurntable:
                     return st.position_deg
                 early_idle += 1  # a report can come before the cycle starts
                 if early_idle > 3:
+                    if lost_ok:
+                        raise DeviceTimeout(
+                            f"{self.name}: no reply to the move to {target:g} deg and GRBL is "
+                            f"idle at {st.position_deg:g} deg: resynchronising"
+                        )
                     raise DeviceError(
                         f"{self.name}: asked for {target:g} deg, GRBL is idle at "
                         f"{st.position_deg:g} deg (MPos {st.mpos:g})"
@@ -488,8 +900,12 @@ class GrblTurntable:
                 raise self._alarm(
                     self._alarms[-1] if self._alarms else 0, f"the move to {target:g}"
                 )
-            if self.clock.now() > deadline:
-                raise DeviceTimeout(f"{self.name}: move to {target:g} deg did not finish")
+            # the deadline follows the feed override GRBL reports (Ov:), read at every poll
+            if self.clock.now() > t0 + self._travel_s(distance) + margin:
+                raise DeviceTimeout(
+                    f"{self.name}: move to {target:g} deg did not finish "
+                    f"(feed override {self.feed_override:g} %)"
+                )
             self._idle()
             self.clock.sleep(self.poll_s)
 
@@ -499,27 +915,33 @@ class GrblTurntable:
         if not st.homed:
             raise PositionLost(
                 f"{self.name}: the angle is unknown: GRBL has not been homed since its last reset "
-                f"or alarm ({st.state.lower()}); home it (rig turntable home)"
+                f"or alarm ({st.state.lower()}: {st.note}); home it (rig turntable home)"
             )
         return st.position_deg
 
-    def status(self):
-        """State (IDLE / MOVING / HOLD / HOMING / ALARM), angle (deg), homed. Never moves."""
-        from rig.devices.turntable import TurntableStatus
-
+    def status(self) -> GrblTableStatus:
+        """State (IDLE / MOVING / HOLD / HOMING / ALARM), angle (deg), homed and why. Never
+        moves the table, and never resets a moving machine: while GRBL runs a move (another
+        program's), it reports Run and the angle."""
         reset = False
         for attempt in range(self.config.retries + 2):
             try:
                 if reset:
                     self._first_contact()
                     reset = False
-                if self._dirty or self._critical:
-                    self._sync()
                 st = self._query_status()
+                if st.state not in _MOVING:
+                    if self._busy_connect:
+                        self._connect_at_rest()
+                        st = self._query_status()
+                    elif self._dirty or self._critical:
+                        self._sync()
+                        st = self._query_status()
                 break
             except _Reset:
                 self.resets_seen += 1
                 self._homed = False
+                self.trust = "GRBL reset (a banner): its position is lost"
                 reset = True
             except DeviceTimeout:
                 self._dirty = True
@@ -529,22 +951,37 @@ class GrblTurntable:
                 self._dirty = True
         else:
             raise DeviceError(f"{self.name}: no status from {self.port}")
-        state = st.state.split(":")[0]
-        state = {
-            "Idle": "IDLE",
-            "Run": "MOVING",
-            "Jog": "MOVING",
-            "Hold": "HOLD",
-            "Home": "HOMING",
-        }.get(state, state.upper())
-        return TurntableStatus(state, st.position_deg, self._homed and state != "ALARM")
+        word = st.state.split(":")[0]
+        state = {"Idle": "IDLE", "Run": "MOVING", "Jog": "MOVING", "Hold": "HOLD"}.get(word)
+        state = state or {"Home": "HOMING"}.get(word, word.upper())
+        homed = self._homed and state != "ALARM"
+        note = self.trust
+        position = st.position_deg
+        if st.state in _MOVING and not self._homed:
+            if self._busy_connect and self.settings:
+                note = (
+                    f"GRBL runs a move rig did not send (state {st.state}); the angle uses the "
+                    "settings this host last read from this board; the home is checked at rest"
+                )
+            elif self._busy_connect:
+                position = float("nan")
+                note = (
+                    f"GRBL runs a move rig did not send (state {st.state}, MPos {st.mpos:g}); the "
+                    "angle is unknown until it stops (no settings read from this board yet)"
+                )
+        return GrblTableStatus(state, position, homed, note)
 
     def stop(self) -> None:
         """Feed hold (``!``) now, from any thread. A running `move_to` then waits for
         ``Hold:0``, resets the planner (0x18, position kept) and raises `Stopped`; without one,
-        this call does that itself."""
+        this call does that itself. During homing GRBL ignores ``!``: this sends the soft reset
+        instead (homing aborts: ALARM:6, not homed) and `home` says so."""
         self._stop_requested = True
         try:
+            if self._homing:
+                self._abort_requested = True
+                self._write(b"\x18")
+                return
             self._write(b"!")
             if not self._in_move:
                 st = self._settle()
@@ -561,7 +998,11 @@ class GrblTurntable:
 
     # -- states --------------------------------------------------------------------------------
     def _ready(self, moving: bool = False) -> None:
-        """Resynchronised, and (for a move) homed and not in alarm."""
+        """Resynchronised, identified (a machine found busy is waited for, never reset), and
+        (for a move) homed and not in alarm."""
+        if self._busy_connect:
+            self._settle()
+            self._connect_at_rest()
         if self._dirty or self._critical:
             self._sync()
         if moving and not self._homed:
@@ -572,7 +1013,7 @@ class GrblTurntable:
                 )
             raise PositionLost(
                 f"{self.name}: not homed since the board's last reset, power-up or alarm: its "
-                "position is unknown; home it first (rig turntable home)"
+                f"position is unknown ({self.trust}); home it first (rig turntable home)"
             )
 
     def _finish_stop(self, st: GrblStatus) -> None:
@@ -588,6 +1029,7 @@ class GrblTurntable:
         """After an ALARM:N: release GRBL's lock; ALARM:2 is unlocked ($X), others need $H."""
         was_homed = self._homed and code == 2
         self._homed = False
+        self.trust = f"GRBL ALARM:{code} since the home"
         reset = self._critical or code in (1, 2)
         if reset:
             self._release_lock()
@@ -597,8 +1039,7 @@ class GrblTurntable:
             if st.state == "Alarm":
                 self._command("$X")  # GRBL: "machine position retained, may be safely unlocked"
             if was_homed:
-                self._command(HOMED_MARK)
-                self._homed = True
+                self._mark("kept across ALARM:2 (soft limit: position retained) and $X")
             lo, hi = self.travel_deg() or (float("nan"), float("nan"))
             return LimitError(
                 f"{self.name}: {what} exceeds GRBL's soft limits ({text}): its travel is "
@@ -611,8 +1052,9 @@ class GrblTurntable:
         )
 
     def _settle(self) -> GrblStatus:
-        """Poll until the table is at rest (not Run/Home/Jog/Hold:1)."""
-        deadline = self.clock.now() + self._travel_s(self.settings.get(130, 360.0)) + 5.0
+        """Poll until the table is at rest (not Run/Home/Jog/Hold:1). A machine still moving
+        after the longest move is reported, never reset."""
+        t0 = self.clock.now()
         while True:
             try:
                 st = self._query_status()
@@ -621,68 +1063,106 @@ class GrblTurntable:
                 continue
             if st.state not in _MOVING:
                 return st
-            if self.clock.now() > deadline:
-                raise DeviceTimeout(f"{self.name}: GRBL still {st.state} after the longest move")
+            limit = self._travel_s(max(self.settings.get(130, 360.0), 360.0)) + 5.0
+            if st.state == "Home":
+                limit = max(limit, self._homing_s(STOCK_CYCLES))
+            if self.clock.now() > t0 + limit:
+                raise DeviceTimeout(
+                    f"{self.name}: GRBL is still {st.state} after {limit:.0f} s (a move rig did not "
+                    "send?); rig never resets a moving machine: wait for it to end or stop it "
+                    "(rig turntable stop)"
+                )
             self._idle()
             self.clock.sleep(self.poll_s)
 
-    def _sync(self) -> None:
-        """Resynchronise (see the module docstring): at rest, then a sentinel or a reset."""
+    def _sync(self, connecting: bool = False) -> str | None:
+        """Resynchronise (see the module docstring): at rest, then a sentinel or a reset. With
+        ``connecting``, returns the board key whose token a reset at rest carried (else None)."""
         if self._critical:
             self._soft_reset()
         try:
             st = self._settle()
-        except DeviceTimeout:
+        except _Silent:
             # silent: booting, or a lock whose message we missed; only a reset wakes it
             self._soft_reset()
             st = self._settle()
+        carried = None
         if st.state != "Idle":
-            st = self._reset_at_rest(st)
+            trusted = self._homed
+            if connecting and st.state != "Alarm" and self._token_in_wco():
+                trusted = True
+                carried = self.state.load().get("board")
+            st, kept = self._reset_at_rest(st, trusted, mark=not connecting)
+            if not kept:
+                carried = None
             if st.state not in ("Idle", "Alarm"):
                 raise DeviceError(f"{self.name}: GRBL is {st.state} after a reset")
-        if st.state == "Idle":
-            self._sentinel()
         else:
+            self._sentinel()
+        if st.state != "Idle":
             self._pending.clear()
         self._dirty = False
+        return carried
 
     def _sentinel(self) -> None:
-        nonce = next(self._nonce)
+        """``G21 G90 F<nonce>`` + ``$G``: discard every reply until ``$G``'s answer with this
+        resync's nonce and the ``ok`` after it (never counts replies)."""
+        nonce = next(self._nonces)
+        while self._last_feed is not None and abs(nonce - self._last_feed) < (
+            3 if self.settings.get(13) else 1
+        ):
+            nonce = next(self._nonces)
+        for line in self._pending:
+            line.timed_out = True
+        self._pending.clear()  # older lines: whatever they still get is discarded below
+        s = _Sentinel(nonce, either_unit=13 not in self.settings)
         deadline = self.clock.now() + max(self.config.timeout_s, 0.5) * 4
         resets = self._resets
-        modal = self._send(f"G21 G90 F{nonce}")
-        probe = self._send("$G")
-        while probe.reply is None:
-            if not self._pump(deadline):
-                raise DeviceTimeout(f"{self.name}: no reply to the $G sentinel on {self.port}")
-            if self._resets > resets:
-                raise _Reset()
-        if modal.reply == "error:9":  # in alarm after all (the Idle report was old)
-            self._dirty = True
-            raise DeviceTimeout(f"{self.name}: GRBL is in alarm, not idle: resynchronising")
-        modes = next((x for x in probe.info if x.startswith("[GC:")), "")
-        words = modes[4:-1].split()
-        if f"F{nonce}" not in words:
-            raise DeviceTimeout(f"{self.name}: the $G sentinel's answer {modes!r} is stale")
-        self._pending.clear()  # anything older never got a reply: it was lost
-        if "G21" not in words or "G90" not in words:
-            raise DeviceError(f"{self.name}: GRBL did not take G21 G90 ({modes!r})")
+        self._sentinel_wait = s
+        try:
+            self._write(f"G21 G90 F{nonce}\n$G\n".encode("ascii"))
+            while not s.done:
+                if self._resets > resets:
+                    raise _Reset()
+                if not self._pump(deadline):
+                    self._dirty = True
+                    if s.refused:  # in alarm after all (the Idle report was old)
+                        raise DeviceTimeout(
+                            f"{self.name}: GRBL is in alarm, not idle: resynchronising"
+                        )
+                    self.lost_replies += 1
+                    raise DeviceTimeout(
+                        f"{self.name}: no answer to the $G sentinel F{nonce} on {self.port}"
+                    )
+        finally:
+            self._sentinel_wait = None
+        self._last_feed = nonce
+        self.late_replies += max(0, s.discarded - 1)  # one of them is the sentinel's own line's
+        if "G21" not in s.words or "G90" not in s.words:
+            raise DeviceError(f"{self.name}: GRBL did not take G21 G90 ({' '.join(s.words)})")
 
-    def _reset_at_rest(self, st: GrblStatus | None = None) -> GrblStatus:
-        """0x18 with the table at rest (Idle, Hold:0, Alarm): the position is kept; re-mark a
-        homed board. A board that comes back in Alarm from a non-alarm state lost power."""
+    def _reset_at_rest(
+        self, st: GrblStatus | None = None, trusted: bool | None = None, mark: bool = True
+    ) -> tuple[GrblStatus, bool]:
+        """0x18 with the table at rest (Idle, Hold:0, Check, Alarm): the position is kept. The
+        home is kept when it was trusted, GRBL reports no alarm and the same position (a new
+        token is written unless ``mark`` is False). Returns the state after and whether kept."""
         st = st or self._settle()
-        was_homed = self._homed and st.state != "Alarm"
+        trusted = self._homed if trusted is None else trusted
+        was_homed = trusted and st.state != "Alarm"
+        alarms = len(self._alarms)
         self._soft_reset()
         after = self._query_status()
-        kept = abs(after.mpos - st.mpos) <= self.tolerance_deg
-        if was_homed and kept and after.state == "Idle":
+        same = abs(after.mpos - st.mpos) <= self.tolerance_deg
+        kept = was_homed and same and after.state == "Idle" and len(self._alarms) == alarms
+        if after.state == "Idle":
             self._sentinel()
-            self._command(HOMED_MARK)
-            self._homed = True
-        else:
+        if kept and mark:
+            self._mark("kept across a soft reset at rest (no alarm, same position)")
+        elif not kept:
             self._homed = False
-        return after
+            self.trust = "a soft reset without a trusted home (or with an alarm or a moved table)"
+        return after, kept
 
     def _release_lock(self) -> None:
         """After ALARM:N with [MSG:Reset to continue] (or on its way): wait for the message
@@ -702,7 +1182,7 @@ class GrblTurntable:
 
     def _await_banner(self) -> None:
         resets = self._resets
-        if self._await_line(lambda: self._resets > resets, BOOT_S):
+        if self._await_line(lambda: self._resets > resets, ALARM_DELAY_S + BOOT_S):
             self._after_banner()
         self._dirty = True
 
@@ -782,7 +1262,7 @@ class GrblTurntable:
             )
         if self._resets > resets:
             raise _Reset()
-        if len(self._alarms) > alarms and text not in ("$H", "$HX"):
+        if len(self._alarms) > alarms:
             raise _AlarmSeen(self._alarms[-1])
         return line.info
 
@@ -801,7 +1281,7 @@ class GrblTurntable:
             if self._critical:
                 raise _AlarmSeen(self._alarms[-1] if self._alarms else 0)
         self._dirty = True
-        raise DeviceTimeout(f"{self.name}: no status report from {self.port}")
+        raise _Silent(f"{self.name}: no status report from {self.port}")
 
     def _await_line(self, done: Any, seconds: float) -> bool:
         deadline = self.clock.now() + seconds
@@ -837,7 +1317,15 @@ class GrblTurntable:
             self._idle()
 
     def _dispatch(self, text: str) -> None:
+        s = self._sentinel_wait
         if text == "ok" or text.startswith("error:"):
+            if s is not None:
+                if s.seen:
+                    s.done = True  # the $G's own ok, right after its answer
+                else:
+                    s.discarded += 1
+                    s.refused = s.refused or text == "error:9"
+                return
             if not self._pending:
                 self.stray_replies += 1
                 self._dirty = True
@@ -861,6 +1349,7 @@ class GrblTurntable:
             self._alarms.append(code)
             if code != 2:
                 self._homed = False
+                self.trust = f"GRBL ALARM:{code}"
             return
         if text == "[MSG:Reset to continue]":
             self._critical = True
@@ -870,27 +1359,58 @@ class GrblTurntable:
             self._resets += 1
             self._critical = False
             self._homed = False  # until proven kept (`_reset_at_rest`) or homed again
-            # lines still pending were flushed by the reset, or reached GRBL after it and are
-            # answered after this banner: they stay queued until the next boundary (a sentinel
-            # or a reset of ours) settles which
+            self.trust = "GRBL reset since (a banner): G92 and the home mark are gone"
             self._wco = [self._wco[0] - self._g92[0], self._wco[1] - self._g92[1], 0.0]
-            self._g92 = [0.0, 0.0, 0.0]  # a reset clears G92 (the homed mark with it)
+            self._g92 = [0.0, 0.0, 0.0]  # a reset clears G92 (the homed token with it)
             return
+        if s is not None:
+            if text.startswith("[GC:") and text.endswith("]"):
+                words = text[4:-1].split()
+                if any(w.startswith("F") and self._is_nonce(w, s) for w in words):
+                    s.seen, s.words = True, words
+            return  # anything else before the sentinel's answer belongs to older lines
         if self._pending:
             self._pending[0].info.append(text)
+
+    def _is_nonce(self, word: str, s: _Sentinel) -> bool:
+        """``F<value>`` of ``$G`` is this sentinel's feed: mm/min, or inch/min with $13=1
+        (report.c printFloat_RateValue, 1 decimal); either while $13 is not known yet."""
+        try:
+            value = float(word[1:])
+        except ValueError:
+            return False
+        mm = abs(value - s.nonce) <= 0.5
+        inch = abs(value * 25.4 - s.nonce) <= 0.05 * 25.4 + 1e-6
+        if s.either_unit:
+            return mm or inch
+        return inch if self.settings.get(13) else mm
 
     def _parse_status(self, text: str) -> GrblStatus | None:
         m = _STATUS.fullmatch(text)
         if m is None:
             return None
-        state, kind = m.group(1), m.group(2)
-        pos = [self._unit(float(x)) for x in m.group(3, 4, 5)]
-        wco = re.search(r"\|WCO:([-0-9.]+),([-0-9.]+),([-0-9.]+)", m.group(6))
+        state, kind, tail = m.group(1), m.group(2), m.group(6)
+        try:
+            pos = [self._unit(float(x)) for x in m.group(3, 4, 5)]
+        except ValueError:
+            return None
+        wco = re.search(r"\|WCO:([-0-9.]+),([-0-9.]+),([-0-9.]+)", tail)
         if wco:
-            self._wco = [self._unit(float(x)) for x in wco.groups()]
+            try:
+                self._wco = [self._unit(float(x)) for x in wco.groups()]
+                self._wco_count += 1
+            except ValueError:
+                return None
+        ov = re.search(r"\|Ov:(\d+),(\d+),(\d+)", tail)
+        if ov:
+            self.feed_override = float(ov.group(1))
         if kind == "WPos":
             pos = [p + w for p, w in zip(pos, self._wco, strict=True)]
-        return GrblStatus(state, pos[0], self.mpos_to_deg(pos[0]))
+        x = pos[0]
+        spm = self.steps_per_deg
+        if 1.0 / spm > 2 * self.resolution:  # GRBL counts whole steps: snap the rounding away
+            x = round(x * spm) / spm
+        return GrblStatus(state, x, self.mpos_to_deg(x))
 
     def _unit(self, value: float) -> float:
         return value * 25.4 if self.settings.get(13) else value
@@ -916,38 +1436,72 @@ class GrblTurntable:
         self._rx.clear()
         self._pending.clear()
         self._homed = False  # a replugged board powered up again: its position is gone
+        self.trust = "the port went away and came back (the board powered up again)"
         self._dirty = True
 
     # -- timing --------------------------------------------------------------------------------
     def _travel_s(self, distance_deg: float) -> float:
-        v = max(min(self.config.speed_deg_s * 60.0, self.settings.get(110, 1e9)) / 60.0, 1e-6)
+        """A move's duration at rig's feed, GRBL's max rate and the reported feed override."""
+        feed = self.config.speed_deg_s * 60.0 * max(self.feed_override, 1.0) / 100.0
+        v = max(min(feed, self.settings.get(110, 1e9)) / 60.0, 1e-6)
         a = max(self.settings.get(120, self.config.accel_deg_s2), 1e-6)
-        return distance_deg / v + 2 * v / a
+        return _ramp_s(distance_deg, v, a)
 
-    def _homing_s(self) -> float:
-        """The longest a homing cycle can take (s): GRBL searches 1.5 x $130 at $25, pulls off
-        $27 twice at $25, locates within 5 x $27 at $24, waits $26 ms four times (limits.c);
-        a stock build searches Z ($132) and X+Y ($130, $131) first."""
+    def _axis(self, axes: str, base: int, default: float) -> list[float]:
+        return [self.settings.get(base + "XYZ".index(a), default) for a in axes]
+
+    def _search_geometry(self, axes: str) -> tuple[float, float]:
+        """The first search of a homing cycle (limits.c): distance 1.5 x the largest $13x of
+        its axes, at $25 capped by the smallest $11x (the planner's per-axis max rate)."""
+        d = SEARCH_SCALAR * max(self._axis(axes, 130, 0.0))
+        v = min([self.settings.get(25, 500.0), *self._axis(axes, 110, 1e9)])
+        return d, max(v, 1e-6)
+
+    def _search_s(self, axes: str) -> float:
+        d, v = self._search_geometry(axes)
+        return _ramp_s(d, v / 60.0, max(min(self._axis(axes, 120, 10.0)), 1e-6))
+
+    def _cycle_s(self, axes: str) -> float:
+        """The longest one homing cycle can take (s): the search, a pull-off $27, a locate of
+        5 x $27 at $24, a pull-off, four $26 debounces (limits.c limits_go_home)."""
         s = self.settings
-        seek, feed = max(s.get(25, 500.0), 1e-6) / 60.0, max(s.get(24, 25.0), 1e-6) / 60.0
-        a = max(s.get(120, 10.0), 1e-6)
-        search = 1.5 * (s.get(130, 0.0) + s.get(131, 0.0) + s.get(132, 0.0))
-        pull = s.get(27, 0.0)
-        ramps = 8 * seek / a
+        vmax = min(self._axis(axes, 110, 1e9))
+        a = max(min(self._axis(axes, 120, 10.0)), 1e-6)
+        seek = max(min(s.get(25, 500.0), vmax), 1e-6) / 60.0
+        feed = max(min(s.get(24, 25.0), vmax), 1e-6) / 60.0
+        pull = s.get(27, 1.0)
         return (
-            (search + 2 * pull) / seek
-            + 5 * pull / feed
-            + 4 * s.get(26, 250) / 1000
-            + ramps
-            + (self.config.timeout_s + 2.0)
+            self._search_s(axes)
+            + 2 * _ramp_s(pull, seek, a)
+            + _ramp_s(LOCATE_SCALAR * pull, feed, a)
+            + 4 * s.get(26, 250.0) / 1000.0
         )
+
+    def _homing_s(self, cycles: tuple[str, ...]) -> float:
+        """The homing deadline: every cycle at its longest, GRBL's alarm delay, a margin."""
+        return sum(self._cycle_s(c) for c in cycles) + ALARM_DELAY_S + self.config.timeout_s + 2.0
+
+
+class _Silent(DeviceTimeout):
+    """GRBL answered no ``?`` at all (booting, a critical lock, or homing)."""
+
+
+def _ramp_s(distance: float, v: float, a: float) -> float:
+    """Duration of a trapezoidal move of ``distance`` at peak speed ``v`` and acceleration ``a``."""
+    if distance <= 0:
+        return 0.0
+    if distance <= v * v / a:
+        return 2.0 * math.sqrt(distance / a)
+    return distance / v + v / a
 
 
 __all__ = [
     "GRBL_ALARMS",
     "GRBL_ERRORS",
-    "HOMED_MARK",
+    "GrblHostState",
     "GrblStatus",
+    "GrblTableStatus",
     "GrblTurntable",
     "PositionLost",
+    "stop_bytes",
 ]
