@@ -369,7 +369,7 @@ class GrblTurntable:
         self.late_replies = 0
         """Replies to older lines discarded by a resynchronisation (late or orphaned)."""
         self.lost_replies = 0
-        """Replies that never came (a line's ``ok``, found out by the resync or the state)."""
+        """Replies that did not come in time (lost; a late one is also in `late_replies`)."""
         self.homings_sent = 0
         """``$H`` / ``$HX`` lines this driver wrote."""
 
@@ -463,7 +463,7 @@ class GrblTurntable:
     def _connect_at_rest(self) -> Identity:
         self._busy_connect = False
         carried = self._sync(connecting=True)
-        info = self._command("$I")
+        info = self._ask("$I")
         ver = next((x for x in info if x.startswith("[VER:")), None)
         if ver is None:
             raise DeviceError(f"{self.name}: {self.port} did not answer $I like GRBL ({info!r})")
@@ -527,7 +527,7 @@ class GrblTurntable:
     def _mark(self, why: str) -> None:
         """Write a fresh random token as G92 Y/Z offsets, read it back, keep it on the host."""
         y, z = next(self._tokens)
-        self._command(f"G21 G92 Y{y:.2f} Z{z:.2f}")
+        self._ask(f"G21 G92 Y{y:.2f} Z{z:.2f}")
         self._read_offsets()
         self.state.update(
             token=self._g92[1:],
@@ -558,7 +558,7 @@ class GrblTurntable:
 
     def _read_settings(self) -> None:
         settings = {}
-        for item in self._command("$$"):
+        for item in self._ask("$$"):
             m = re.fullmatch(r"\$(\d+)=([-0-9.]+)", item)
             if m:
                 settings[int(m.group(1))] = float(m.group(2))
@@ -579,7 +579,7 @@ class GrblTurntable:
                 log.info(
                     "%s: setting $%d=%.3f (was %.3f)", self.name, key, value, self.settings[key]
                 )
-                self._command(f"${key}={value:.3f}")
+                self._ask(f"${key}={value:.3f}")
                 self.settings[key] = round(value, 3)
 
     def _check_travel(self) -> None:
@@ -599,7 +599,7 @@ class GrblTurntable:
     def _read_offsets(self) -> None:
         """Work offsets from ``$#`` (G54 and G92, for WPos reports and the homed token)."""
         offsets: dict[str, list[float]] = {}
-        for item in self._command("$#"):
+        for item in self._ask("$#"):
             m = re.fullmatch(r"\[(G5[4-9]|G92):([-0-9.]+),([-0-9.]+),([-0-9.]+)\]", item)
             if m:
                 offsets[m.group(1)] = [self._unit(float(x)) for x in m.group(2, 3, 4)]
@@ -684,9 +684,9 @@ class GrblTurntable:
                     ended = ended if ended is not None else now
                 elif ended is None:
                     others += 1  # answered at once: GRBL is not homing (or a late old report)
-            if others >= 2 or now > t0 + limit_s:
+            if others >= 2 or now >= t0 + limit_s:
                 break
-            if ended is not None and now > ended + self.config.timeout_s:
+            if ended is not None and now >= ended + self.config.timeout_s:
                 break
             until = min(t0 + limit_s, next_poll)
             if ended is not None:
@@ -868,6 +868,7 @@ class GrblTurntable:
         except DeviceTimeout:
             # the line's ok is late or lost: GRBL's state says whether it runs (it is absolute)
             lost_ok = True
+            self.lost_replies += 1
         start = self._status.mpos if self._status else None
         distance = abs(mpos - start) if start is not None else self.settings.get(130, 360.0)
         t0 = self.clock.now()
@@ -1037,7 +1038,7 @@ class GrblTurntable:
         if code == 2:
             st = self._query_status()
             if st.state == "Alarm":
-                self._command("$X")  # GRBL: "machine position retained, may be safely unlocked"
+                self._ask("$X")  # GRBL: "machine position retained, may be safely unlocked"
             if was_homed:
                 self._mark("kept across ALARM:2 (soft limit: position retained) and $X")
             lo, hi = self.travel_deg() or (float("nan"), float("nan"))
@@ -1265,6 +1266,19 @@ class GrblTurntable:
         if len(self._alarms) > alarms:
             raise _AlarmSeen(self._alarms[-1])
         return line.info
+
+    def _ask(self, text: str) -> list[str]:
+        """`_command` for a line that may be sent again (``$I``, ``$$``, ``$#``, a G92, a
+        setting: the same result twice): after a lost reply, resynchronise and send it again."""
+        for attempt in range(self.config.retries + 1):
+            try:
+                return self._command(text)
+            except DeviceTimeout:
+                if attempt >= self.config.retries:
+                    raise
+                log.warning("%s: no reply to %r: resynchronising, asking again", self.name, text)
+                self._sync()
+        raise AssertionError("unreachable")
 
     def _query_status(self, retries: int | None = None) -> GrblStatus:
         """``?`` and its report (resent after a timeout, ``retries`` times)."""
