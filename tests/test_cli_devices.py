@@ -157,7 +157,9 @@ def test_grbl_dialect_status_and_move_sim(capsys, tmp_path):
     assert "grbl 1.1h.20190830 (serial TT0001, protocol grbl-1.1)" in out
 
 
-def test_turntable_stop_from_a_second_terminal_while_a_grbl_move_runs(capsys, tmp_path):
+def test_turntable_stop_from_a_second_terminal_while_a_grbl_move_runs(
+    capsys, tmp_path, monkeypatch
+):
     """Issue 16, point 3: the running process holds the port's lock; `rig turntable stop`
     writes the feed hold through an unlocked handle and the running move ends Stopped, at rest,
     still homed (over a real pty, real clock)."""
@@ -167,6 +169,7 @@ def test_turntable_stop_from_a_second_terminal_while_a_grbl_move_runs(capsys, tm
     from sim.serial_sim import serve_pty
     from sim.turntable import SimTurntable
 
+    monkeypatch.setenv("RIG_STATE_DIR", str(tmp_path / "state"))  # the GRBL host record
     table = SimTurntable(
         RealClock(), dialect="grbl", boot_s=0.0, start_deg=0.5, grbl_settings={25: 36000.0}
     )

@@ -167,6 +167,8 @@ def cmd_status(args: argparse.Namespace) -> int:
             f"turntable    {st.state.lower()}, {st.position_deg:.3f} deg, "
             f"{'homed' if st.homed else 'NOT homed'}"
         )
+        if getattr(st, "note", ""):  # GRBL: why the home is trusted (or not), what it is doing
+            print(f"             ({st.note})")
         levels = dev.lights.read_levels()
         lit = [i for i, v in enumerate(levels) if v > 0]
         print(
@@ -189,17 +191,22 @@ def _stop_through_the_lock(config: BenchConfig, exc: RigError) -> bool:
     if "exclusively lock" not in str(exc):
         return False
     port = resolve_port(config.turntable.port, "turntable")
-    stop = b"!" if config.turntable.dialect == "grbl" else (protocol.ESTOP + protocol.ESTOP) * 2
+    stop = (protocol.ESTOP + protocol.ESTOP) * 2
+    said = (
+        f"turntable: stop sent to {port} (another rig process is using the port; it ends "
+        "the move and reports where the table stopped)"
+    )
+    if config.turntable.dialect == "grbl":
+        from rig.devices.grbl import stop_bytes
+
+        stop, said = stop_bytes(port)  # a feed hold, or a reset while that process homes
     try:
         with serial.serial_for_url(port, baudrate=config.turntable.baudrate, timeout=0.1) as s:
             s.write(stop)
             s.flush()
     except (serial.SerialException, OSError) as err:
         raise RigError(f"turntable: cannot send the stop to {port!r} ({err})") from None
-    print(
-        f"turntable: stop sent to {port} (another rig process is using the port; it ends "
-        "the move and reports where the table stopped)"
-    )
+    print(said)
     return True
 
 
@@ -230,7 +237,12 @@ def cmd_turntable(args: argparse.Namespace) -> int:
             )
     with _open(args) as dev:
         if args.action == "home":
-            dev.turntable.home()
+            try:
+                dev.turntable.home()
+            except KeyboardInterrupt:  # GRBL: the driver reset it (the only way to end homing)
+                note = getattr(dev.turntable, "abort_note", "")
+                print(f"turntable: {note or 'homing interrupted (Ctrl-C)'}", file=sys.stderr)
+                raise
             print(f"turntable homed at {dev.turntable.position():.3f} deg")
         elif args.action == "move":
             try:
