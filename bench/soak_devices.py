@@ -210,29 +210,36 @@ GRBL_PLAN = FaultPlan(
 )
 """GRBL has no checksum: a corrupted G-code byte is a different command nobody can detect, so the
 GRBL soak injects what a sound USB link does suffer: unplugging, power loss (often mid-move),
-late replies (1% of replies 0.8 s late, past the 0.5 s deadline) and jitter; and at the device,
-holds and resets from outside (the hold and reset buttons, another program), hard-limit alarms,
-and stops asked by this host, all at random moments of a move."""
+late replies (1% of replies 0.8 s late, past the 0.5 s deadline) and jitter; at the firmware,
+lost replies (`GRBL_REPLY_LOSS` of the reply lines: an ``ok``, an ``error``, a status report, a
+``[GC:...]``/``[G92:...]`` answer, at random); and at the device, holds and resets from outside
+(the hold and reset buttons, another program), hard-limit alarms, and stops asked by this host,
+all at random moments of a move."""
+GRBL_REPLY_LOSS = 0.01
 
 
-def soak_grbl(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str, object]:
+def soak_grbl(
+    n_ops: int, seed: int, retries: int, plan: FaultPlan, reply_loss: float = GRBL_REPLY_LOSS
+) -> dict[str, object]:
     """The GRBL dialect's soak: every reported success is checked against the simulated table.
 
     *wrong moves*: a move reported done with the table more than half a step from the target;
-    *silent position loss*: a position or status reported as homed that is not where the table
-    physically is (after a reset, power loss or alarm the driver must say it does not know);
-    *desync replies*: a reply the driver could not match to a line (`stray_replies`);
-    *unasked motion*: the table moved during a query.
+    *wrong positions reported*: a position, or a status at rest reported as homed, that is not
+    where the table physically is (after a reset, power loss or alarm the driver must say it does
+    not know); *homings sent twice*: within one host call, a homing cycle started on a board
+    already homed since its last reset (a ``$H`` repeated because its reply was lost or late);
+    *unasked motion*: the table moved during a query; *desync replies*: replies the driver could
+    not match to a line (each then resynchronised).
     """
     cfg = load_config(None)
     cfg = dataclasses.replace(
         cfg, turntable=dataclasses.replace(cfg.turntable, dialect="grbl", retries=retries)
     )
     rng = np.random.default_rng(seed)
-    keys = ["ops", "ops failed", "moves ok", "wrong moves", "silent position loss"]
-    keys += ["desync replies", "late replies matched", "unasked motion", "stops asked"]
-    keys += ["stops ok", "holds from outside", "resets from outside", "hard-limit alarms"]
-    keys += ["position lost reported", "re-homes after a reset"]
+    keys = ["ops", "ops failed", "moves ok", "homes ok", "wrong moves", "wrong positions reported"]
+    keys += ["homings sent twice", "unasked motion", "desync replies", "late replies matched"]
+    keys += ["stops asked", "stops ok", "holds from outside", "resets from outside"]
+    keys += ["hard-limit alarms", "position lost reported", "re-homes after a reset"]
     c: dict[str, object] = dict.fromkeys(keys, 0)
     failures: dict[str, int] = {}
     devices = None
@@ -247,17 +254,29 @@ def soak_grbl(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str,
     assert devices is not None, "could not open the simulated GRBL bench through the faults"
     table = devices.turntable
     sim_t = devices.sim.turntable
-    tol = 0.5 / sim_t.grbl.settings[100] + 1e-3  # half a step + the report's rounding
+    fw = sim_t.grbl
+    fw.lose_replies(reply_loss, seed)
+    tol = 0.5 / fw.settings[100] + 1e-3  # half a step + the report's rounding
 
-    def count(key: str) -> None:
-        c[key] = int(c[key]) + 1  # type: ignore[call-overload]
+    def count(key: str, n: int = 1) -> None:
+        c[key] = int(c[key]) + n  # type: ignore[call-overload]
+
+    def call(fn):
+        """One host call; counts homing cycles it started on a board already homed."""
+        first = len(fw.homing_starts)
+        try:
+            return fn()
+        finally:
+            count(
+                "homings sent twice", sum(1 for _, homed in fw.homing_starts[first + 1 :] if homed)
+            )
 
     for _ in tqdm(range(n_ops), desc="soak grbl", file=sys.stderr, mininterval=1.0):
         count("ops")
         op = str(
             rng.choice(
-                ["move", "pos", "status", "stop", "hold", "reset", "alarm"],
-                p=[0.45, 0.15, 0.1, 0.1, 0.07, 0.07, 0.06],
+                ["move", "pos", "status", "home", "stop", "hold", "reset", "alarm"],
+                p=[0.4, 0.15, 0.1, 0.05, 0.09, 0.07, 0.07, 0.07],
             )
         )
         started, before = sim_t.moves_started, sim_t.angle_deg
@@ -267,8 +286,8 @@ def soak_grbl(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str,
             fired: list[int] = []
 
             def inject(op: str = op, at: float = at, fired: list[int] = fired) -> None:
-                m = sim_t.grbl.motion
-                if fired or m is None or sim_t.grbl.state != "Run":
+                m = fw.motion
+                if fired or m is None or fw.state != "Run":
                     return
                 if (sim_t.clock.now() - m.t0) < at * (m.end - m.t0):
                     return
@@ -278,10 +297,10 @@ def soak_grbl(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str,
                     table.stop()  # as from the Ctrl-C handler or another thread
                 elif op == "hold":
                     count("holds from outside")
-                    sim_t.grbl.receive(b"!")
+                    fw.receive(b"!")
                 elif op == "reset":
                     count("resets from outside")
-                    sim_t.grbl.soft_reset()
+                    fw.soft_reset()
                 else:
                     count("hard-limit alarms")
                     sim_t.inject_alarm("LIMIT")
@@ -293,7 +312,7 @@ def soak_grbl(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str,
             if op in ("move", "stop", "hold", "reset", "alarm"):
                 target = float(np.round(rng.uniform(-180, 180), 3))
                 try:
-                    reached = table.move_to(target)
+                    reached = call(lambda target=target: table.move_to(target))
                 except Stopped:
                     if op == "stop":
                         count("stops ok")
@@ -305,15 +324,21 @@ def soak_grbl(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str,
                     if abs(sim_t.angle_deg - target) > tol or abs(reached - target) > tol:
                         count("wrong moves")
                         _report(f"move to {target}", sim_t.angle_deg, reached)
+            elif op == "home":
+                call(table.home)
+                count("homes ok")
+                if abs(sim_t.angle_deg - cfg.turntable.home_deg) > tol or not fw.homed:
+                    count("wrong moves")
+                    _report("home", sim_t.angle_deg, cfg.turntable.home_deg)
             elif op == "pos":
-                got = table.position()
+                got = call(table.position)
                 if abs(got - sim_t.angle_deg) > tol:
-                    count("silent position loss")
+                    count("wrong positions reported")
                     _report("position", sim_t.angle_deg, got)
             else:
-                st = table.status()
-                if st.homed and abs(st.position_deg - sim_t.angle_deg) > tol:
-                    count("silent position loss")
+                st = call(table.status)
+                if st.homed and st.state == "IDLE" and abs(st.position_deg - sim_t.angle_deg) > tol:
+                    count("wrong positions reported")
                     _report("status", sim_t.angle_deg, st)
             if op in ("pos", "status") and (
                 sim_t.moves_started != started or abs(sim_t.angle_deg - before) > 1e-9
@@ -327,7 +352,7 @@ def soak_grbl(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str,
             kind = _kind(exc)
             failures[kind] = failures.get(kind, 0) + 1
             try:  # re-establish a known state, as a capture would
-                table.home()
+                call(table.home)
             except RigError:
                 pass
         finally:
@@ -338,15 +363,18 @@ def soak_grbl(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str,
         )
         where = table.established_deg
         if where is not None and not sim_t.moving and abs(where - sim_t.angle_deg) > tol:
-            count("silent position loss")
+            count("wrong positions reported")
             _report(f"established after {op}", sim_t.angle_deg, where)
     c["desync replies"] = table.stray_replies
     c["late replies matched"] = table.late_replies
     inj = devices.sim.turntable_port.faults
+    c["replies lost (firmware)"] = fw.replies_dropped
+    c["replies the driver missed"] = table.lost_replies
     c["unplugs injected"] = inj.disconnects
     c["power losses injected"] = inj.reboots
     c["late replies injected"] = inj.late
     c["device reboots"] = sim_t.boots
+    c["homing cycles run"] = fw.homings
     _try(devices.close)
     c["failures"] = failures
     return c
@@ -468,7 +496,7 @@ def latency(n: int, n_stops: int) -> dict[str, float]:
 
 RIG_SAFETY = ["wrong moves", "wrong positions", "unasked motion", "duplicated relative"]
 RIG_SAFETY += ["wrong lights", "LEDs on after close", "LEDs on after watchdog"]
-GRBL_SAFETY = ["wrong moves", "silent position loss", "desync replies", "unasked motion"]
+GRBL_SAFETY = ["wrong moves", "wrong positions reported", "homings sent twice", "unasked motion"]
 
 
 def seeds_table(n_seeds: int, n_ops: int, plan: FaultPlan) -> list[str]:

@@ -138,6 +138,8 @@ class SimGrbl:
         self._drop_next: list[bytes] = []
         self.replies_dropped = 0
         self.homings = 0
+        self.homing_starts: list[tuple[float, bool]] = []
+        """(clock time, board homed then) of every homing cycle started."""
         """Homing cycles started ($H / $HX executed): the soak checks none runs twice."""
         self.resets = 0
         """Soft resets and power-ups."""
@@ -663,6 +665,7 @@ class SimGrbl:
         self.state, self.waiting = "Home", ("home", None)
         self.table.moves_started += 1
         self.homings += 1
+        self.homing_starts.append((self.clock.now(), self.homed))
         s = self.settings
         pull, debounce = s[27], s[26] / 1000.0
         d = -1.0 if self._homes_negative() else 1.0

@@ -49,6 +49,9 @@ class Bench:
 
     def other_program(self, data: bytes) -> None:
         """Another G-code sender writes ``data``; what GRBL answers goes to that program."""
+        while self.table.booting:  # it waits for the banner like any sender
+            self.clock.sleep(0.1)
+            self.table.update()
         self.fw.receive(data)
         self.table.read_output()
 
