@@ -546,6 +546,71 @@ def seeds_table(n_seeds: int, n_ops: int, plan: FaultPlan) -> list[str]:
     return out
 
 
+def grbl_report(n_ops: int, seed: int, n_seeds: int, seed_ops: int) -> str:
+    """The GRBL soak alone (issue 26): one run with retries 3 and 0, then seeds 1..n_seeds."""
+    gplan = dataclasses.replace(GRBL_PLAN, seed=seed)
+    t0 = time.perf_counter()
+    g_on = soak_grbl(n_ops, seed, retries=3, plan=gplan)
+    t_on = time.perf_counter() - t0
+    g_off = soak_grbl(n_ops, seed, retries=0, plan=gplan)
+    p = GRBL_PLAN
+    lines = [
+        f"The simulated GRBL 1.1h behind `rig.devices.grbl`, {n_ops} host operations per run "
+        "(absolute moves 40 %, positions, statuses, homes, and moves during which this host "
+        "stops, or a hold, a soft reset or a hard-limit alarm comes from outside, at a random "
+        f"moment). Faults: {GRBL_REPLY_LOSS:.0%} of reply lines lost at random (an `ok`, an "
+        f"`error`, a status report, a `[...]` answer); {p.late:.0%} of reply chunks "
+        f"{p.late_s} s late (past the 0.5 s deadline); per host line {p.disconnect:.1%} unplug, "
+        f"{p.reboot:.1%} power loss; latency {p.latency_s * 1000:.0f} ms + "
+        f"{p.jitter_s * 1000:.0f} ms jitter. Seed {seed}; wall time with retries: {t_on:.1f} s.",
+        "",
+        "| count | retries = 3 | retries = 0 |",
+        "|---|---:|---:|",
+    ]
+    lines += [f"| {k} | {g_on[k]} | {g_off[k]} |" for k in g_on if k != "failures"]
+    lines += [
+        "",
+        "Failures of the run with retries (each op that raised; the soak then homes):",
+        "",
+    ]
+    lines += [
+        f"- {n} x `{k}`"
+        for k, n in sorted(g_on["failures"].items(), key=lambda x: -x[1])  # type: ignore[union-attr]
+    ] or ["- none"]
+    if n_seeds:
+        lines += [
+            "",
+            f"Seeds 1-{n_seeds}, {seed_ops} operations per run; a violation is any of "
+            f"{', '.join(GRBL_SAFETY)}:",
+            "",
+            "| retries | runs | runs with a violation | violations | ops failed (min-max) | "
+            "replies lost (all runs) | homing cycles (all runs) | wall s |",
+            "|---:|---:|---:|---:|---|---:|---:|---:|",
+        ]
+        for retries in (3, 0):
+            t0 = time.perf_counter()
+            runs = [
+                soak_grbl(seed_ops, k, retries, dataclasses.replace(GRBL_PLAN, seed=k))
+                for k in range(1, n_seeds + 1)
+            ]
+            v = [sum(int(c[k]) for k in GRBL_SAFETY) for c in runs]
+            failed = [int(c["ops failed"]) for c in runs]
+            lost = sum(int(c["replies lost (firmware)"]) for c in runs)
+            homings = sum(int(c["homing cycles run"]) for c in runs)
+            lines.append(
+                f"| {retries} | {n_seeds} | {sum(x > 0 for x in v)} | {sum(v)} | "
+                f"{min(failed)}-{max(failed)} | {lost} | {homings} | "
+                f"{time.perf_counter() - t0:.0f} |"
+            )
+    lines += [
+        "",
+        f"Machine: {machine()}; load average {os.getloadavg()[0]:.1f} at the end. Command: "
+        f"`python bench/soak_devices.py --grbl-only --commands {n_ops} --seed {seed} "
+        f"--seeds {n_seeds} --seed-commands {seed_ops}`.",
+    ]
+    return "\n".join(lines)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--commands", type=int, default=10_000, help="host operations per soak")
@@ -557,7 +622,11 @@ def main() -> int:
     ap.add_argument(
         "--write-docs", action="store_true", help="write the table into docs/benchmarks.md"
     )
+    ap.add_argument("--grbl-only", action="store_true", help="the GRBL soak alone (issue 26)")
     args = ap.parse_args()
+    if args.grbl_only:
+        print(grbl_report(args.commands, args.seed, args.seeds, args.seed_commands))
+        return 0
     plan = FaultPlan(
         drop=0.01, corrupt=0.01, disconnect=0.0005, reboot=0.0005, down_s=0.5, seed=args.seed
     )

@@ -1,8 +1,10 @@
 """The firmware of a simulated GRBL 1.1h turntable: one axis (X, in degrees) behind G-code.
 
 `SimGrbl` is what `sim.turntable.SimTurntable` runs in the ``grbl`` dialect. It copies the
-behaviour of GRBL 1.1h as its source code (github.com/gnea/grbl, v1.1h.20190830) and wiki ("Grbl
-v1.1 Interface", "Grbl v1.1 Commands", doc/csv/error_codes_en_US.csv, alarm_codes_en_US.csv) say:
+behaviour of GRBL 1.1h as its source code (github.com/gnea/grbl, v1.1h.20190830: grbl/protocol.c,
+report.c, limits.c, motion_control.c, system.c, planner.c, config.h) and its documents
+(doc/markdown/interface.md, settings.md, commands.md, doc/csv/error_codes_en_US.csv,
+alarm_codes_en_US.csv) say. The awkward parts a host must survive are all here:
 
 - serial: a 128-byte receive buffer (serial.c RX_BUFFER_SIZE; bytes beyond it are lost); one
   ``ok`` / ``error:N`` per line (protocol.c protocol_main_loop), in order; lines wait in the
@@ -14,16 +16,28 @@ v1.1 Interface", "Grbl v1.1 Commands", doc/csv/error_codes_en_US.csv, alarm_code
 - status (report.c report_realtime_status): ``<Idle|MPos:x,y,z|FS:f,s>``; ``Hold:1`` while a feed
   hold decelerates, ``Hold:0`` once stopped; ``WPos`` instead of ``MPos`` when bit 0 of ``$10`` is
   clear, ``|Bf:15,128`` with bit 1; ``|WCO:`` on the first report and then every 10 (idle) / 30
-  (busy) reports or after an offset changed; ``|Ov:100,100,100`` on the report after; values in
-  inches (4 decimals) with ``$13=1``. During a homing cycle a ``?`` is answered when it ends.
+  (busy) reports or after an offset changed; ``|Ov:<feed>,100,100`` on the report after, then
+  every 10 (idle) / 20 (busy) reports, and on the next report after an override changed; values
+  in inches (4 decimals) with ``$13=1`` (report.c printFloat_CoordValue), and ``$G``'s feed in
+  inch/min with 1 decimal (printFloat_RateValue). During a homing cycle a ``?`` is answered once,
+  when the cycle ends (protocol_execute_realtime after limits_go_home), with state ``Home``.
+- overrides (serial.c, protocol.c): the realtime bytes 0x90 (feed 100 %), 0x91 / 0x92 (+-10 %),
+  0x93 / 0x94 (+-1 %), within 10..200 %; a G1 runs at F x override capped by ``$110``
+  (planner.c plan_compute_profile_nominal_speed); a reset restores 100 %.
 - feed hold ``!``: Run -> Hold:1 (decelerating at ``$120``) -> Hold:0; Idle -> Hold:0. In a hold the
-  main loop answers no line until ``~`` (resume, only from Hold:0) or a reset.
-- soft reset 0x18 (mc_reset): in motion (Run, Home, Hold:1) it kills the steppers: ``ALARM:3``
-  (``ALARM:6`` while homing), the position is lost (here: the table coasts on by half a braking
-  distance the step count never sees); after an alarm line GRBL waits 500 ms
-  (report_alarm_message). Then the banner; an Alarm state survives the reset. A reset keeps the
-  machine position (sys_position) and the G54-G59 offsets (EEPROM); it clears the parser state
-  (G21 G90 G54 G94, F0) and the G92 offset.
+  main loop answers no line until ``~`` (resume, only from Hold:0) or a reset. During homing
+  ``!`` is ignored: limits_go_home polls only EXEC_RESET / door / cycle stop ("Only the abort
+  realtime command can interrupt this process"), and system.c sets Idle after the cycle.
+- soft reset 0x18 (motion_control.c mc_reset): in motion (Run, Home, Hold:1) it kills the
+  steppers: ``ALARM:3`` (``ALARM:6`` while homing, EXEC_ALARM_HOMING_FAIL_RESET), the position is
+  lost (here: the table coasts on by half a braking distance the step count never sees); after
+  an alarm line GRBL waits 500 ms (report_alarm_message). An aborted ``$H`` line still gets its
+  ``ok`` (system.c returns STATUS_OK), then the banner; an Alarm state survives the reset. A reset
+  keeps the machine position (sys_position) and the G54-G59 offsets (EEPROM); it clears the
+  parser state (G21 G90 G54 G94, F0), the G92 offset (gcode.c gc_init), the overrides and check
+  mode.
+- check mode ``$C`` (system.c): from Idle, ``[MSG:Enabled]``, state ``Check``: G-code is parsed
+  and answered but never moves; ``$C`` again: ``[MSG:Disabled]`` and a soft reset.
 - alarms: ALARM:1 (hard limit, `SimGrbl.hard_limit`) and ALARM:2 (soft limit: with ``$20=1`` a
   target outside machine travel -``$130``..0) print ``[MSG:Reset to continue]`` and then answer
   nothing (not even ``?``) until 0x18 (protocol.c, the critical-event loop); the line that hit the
@@ -32,13 +46,21 @@ v1.1 Interface", "Grbl v1.1 Commands", doc/csv/error_codes_en_US.csv, alarm_code
   ``$I``, ``$N``, ``$H``, ``$x=val`` only in Idle or Alarm (``error:8``); ``$G`` and ``$X`` always;
   ``$H`` with ``$22=0`` -> ``error:5``; a negative setting -> ``error:4``; ``$20=1`` without
   homing -> ``error:10``. G-code in Alarm -> ``error:9``.
-- homing (limits.c limits_go_home): search toward the switch (positive; negative with bit 0 of
-  ``$23``) at ``$25`` for up to 1.5 x ``$130``, pull off ``$27`` at ``$25``, locate at ``$24`` within
-  5 x ``$27``, pull off again, ``$26`` ms debounce after each; then MPos = -``$27`` (or -``$130`` +
-  ``$27`` with ``$23``). A switch not found: ``ALARM:9``; a switch still pressed after the pull-off
-  (``$27=0``): ``ALARM:8``; both followed by the cycle's ``ok`` and a reset banner. ``homing_cycles``
-  is config.h's HOMING_CYCLE_n: stock GRBL homes Z first, which a table without a Z switch fails
-  with ALARM:9; ``single_axis_commands`` is HOMING_SINGLE_AXIS_COMMANDS (``$HX``; ``H`` in OPT).
+- homing (limits.c limits_go_home, per cycle): every axis of the cycle searches toward its switch
+  (positive; negative with bit 0 of ``$23``) for up to 1.5 x the largest ``$13x`` of the cycle
+  at ``$25`` capped by the smallest ``$11x`` of the cycle (plan_buffer_line limits each axis to
+  its max rate; the sqrt(n) of the vector rate cancels) with the smallest ``$12x``; pull off
+  ``$27``, locate at ``$24`` within 5 x ``$27``, pull off again, ``$26`` ms debounce after each;
+  then MPos = -``$27`` (or -``$130`` + ``$27`` with ``$23``). A cycle ends only when every axis in
+  it found its switch: on this one-switch table a cycle with Y or Z searches to its end:
+  ``ALARM:9`` (EXEC_ALARM_HOMING_FAIL_APPROACH), and mc_homing_cycle runs no later cycle; a switch
+  still pressed after the pull-off (``$27=0``): ``ALARM:8``; both followed by the cycle's ``ok``
+  and a reset banner. ``homing_cycles`` is config.h's HOMING_CYCLE_0/1/2: stock GRBL homes Z
+  first (HOMING_CYCLE_0 (1<<Z_AXIS), then X and Y); ``single_axis_commands`` is
+  HOMING_SINGLE_AXIS_COMMANDS (``$HX``; ``H`` in OPT).
+- the wire: `lose_replies` loses reply lines (``ok``, ``error:N``, reports, ``[...]`` answers) at
+  random, `drop_next` the next one that starts with a prefix: a serial line loses bytes, and a
+  host must never count replies. (Late replies are `sim.faults.FaultPlan`'s ``late``.)
 - G-code (gcode.c), the part a turntable uses: G0 G1 G4 G10 L2/L20 G17 G20 G21 G53 G54-G59 G90 G91
   G92 G92.1 G94, F, N, M5/M9, S, T; errors 1, 2, 20-22, 25, 26, 28, 30. Targets are planned in
   whole steps of ``$100`` (planner.c lround).
@@ -47,8 +69,9 @@ The turntable's index switch is passed once per turn (physical angles ``switch_d
 homing re-indexes the turn count (the physical angle after homing is that representative). With
 ``$21=1`` a normal move across the switch trips ALARM:1, as on a real table. Simplifications,
 said here: one axis moves (Y and Z words only in G10/G92 offsets), each planner block starts and
-ends at rest (GRBL blends junctions), ``!`` and ``~`` are ignored during homing, no jogging,
-check mode, sleep, probing, spindle or coolant.
+ends at rest (GRBL blends junctions), an override change applies from the next block (GRBL
+re-plans the running one), G0 follows the feed override too, no jogging, sleep, probing,
+spindle or coolant.
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
 """A simulated turntable: finite speed and acceleration, homing, limits, stall, in two dialects.
 
-`SimTurntable` is the physics (a trapezoidal velocity profile on the table's angle) plus the
+`SimTurntable` is the physics (`sim.motion.Motion`, a trapezoidal velocity profile on the table's
+angle, shared with `sim.grbl` without an import circle) plus the
 firmware that speaks either the rig protocol (docs/protocol.md) or GRBL 1.1h (`sim.grbl.SimGrbl`:
 G-code, ``ok`` / ``error:N``, ``ALARM:N``, ``$`` settings, homing, realtime ``?`` ``!`` ``~`` 0x18,
 as GRBL's source and wiki specify). Host it on a port with `sim.serial_sim` to drive it over

@@ -5,8 +5,6 @@ from __future__ import annotations
 import threading
 import time
 
-import pytest
-
 from rig.cli import main
 from rig.config import load_config
 from rig.devices.grbl import GrblTurntable

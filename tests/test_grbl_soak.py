@@ -12,7 +12,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 
-import soak_devices  # noqa: E402
+import soak_devices
 
 
 @pytest.mark.parametrize(("seed", "retries"), [(7, 3), (8, 0)])
