@@ -82,7 +82,8 @@ def bench(request):
 
 
 @pytest.fixture(params=["inproc", "pty"])
-def grbl_bench(request):
+def grbl_bench(request, monkeypatch, tmp_path):
+    monkeypatch.setenv("RIG_STATE_DIR", str(tmp_path))  # the GRBL driver's host record
     b = Bench(request.param, dialect="grbl")
     yield b
     b.close()
