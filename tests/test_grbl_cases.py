@@ -272,9 +272,13 @@ def test_case7_a_feed_override_left_at_10_percent_stretches_the_deadline():
     assert g.lost_replies == 0 and g.late_replies == 0
 
 
-@pytest.mark.parametrize("left", [b"!", b"$C\n"], ids=["hold0", "check-mode"])
-def test_case7_hold_0_or_check_mode_left_by_another_program_keeps_the_home(left):
-    b = Bench()
+@pytest.mark.parametrize(
+    ("left", "settings"),
+    [(b"!", {}), (b"$C\n", {}), (b"!", {13: 1})],
+    ids=["hold0", "check-mode", "hold0-inches"],
+)
+def test_case7_hold_0_or_check_mode_left_by_another_program_keeps_the_home(left, settings):
+    b = Bench(grbl_settings=settings)
     first = b.process()
     first.home()
     first.move_to(33.0)

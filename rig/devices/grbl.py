@@ -361,6 +361,7 @@ class GrblTurntable:
         self._g92 = [0.0, 0.0, 0.0]
         self._g54 = [0.0, 0.0, 0.0]
         self._busy_connect = False  # connected to a machine that was moving: identify later
+        self._settings_read = False
         self._wlock = threading.Lock()
         self.resets_seen = 0
         """Resets this host did not ask for (banners, reconnects)."""
@@ -449,12 +450,14 @@ class GrblTurntable:
         raise DeviceError(f"{self.name}: {self.port} keeps resetting or alarming on connect")
 
     def _connect(self) -> Identity:
+        if not self._settings_read:  # until $$ answers: what this host last read (units, $27)
+            rec = self.state.load().get("settings", {})
+            self.settings = {int(k): float(v) for k, v in rec.items()}
         self._first_contact()
         st = self._status
         if st is not None and st.state in _MOVING:
             # another program's move or homing: never reset it; identify once it is at rest
             self._busy_connect = True
-            self.settings = {int(k): v for k, v in self.state.load().get("settings", {}).items()}
             self._homed = False
             self.trust = f"not checked: GRBL is busy ({st.state}) with a move rig did not send"
             return Identity("grbl", "grbl-1.1", "?", "?")
@@ -570,6 +573,7 @@ class GrblTurntable:
                 f"{self.name}: $$ did not list ${', $'.join(map(str, missing))} ({self.port})"
             )
         self.settings = settings
+        self._settings_read = True
 
     def _apply_speed(self) -> None:
         """$110 (max rate, deg/min) and $120 (acceleration, deg/s^2) from the configuration,
@@ -1116,7 +1120,7 @@ class GrblTurntable:
         for line in self._pending:
             line.timed_out = True
         self._pending.clear()  # older lines: whatever they still get is discarded below
-        s = _Sentinel(nonce, either_unit=13 not in self.settings)
+        s = _Sentinel(nonce, either_unit=not self._settings_read)
         deadline = self.clock.now() + max(self.config.timeout_s, 0.5) * 4
         resets = self._resets
         self._sentinel_wait = s
