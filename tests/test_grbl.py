@@ -541,3 +541,36 @@ def test_unplugging_loses_the_home_and_nothing_moves():
     assert table.moves_started == started and table.angle_deg == pytest.approx(30.0)
     g.home()
     assert g.move_to(30.0) == pytest.approx(30.0)
+
+
+# -- issue 26, the exact bytes --------------------------------------------------------------------
+def test_issue26_case1_a_lost_ok_is_discarded_by_the_sentinel_not_counted():
+    """The first ok after connect (the sentinel's G21 G90 line) is lost: the driver waits for
+    $G's answer with its own nonce and the ok after it, and every later reply is in step."""
+    pairs = connect_idle(29.0)
+    pairs[2] = (b"G21 G90 F1001\n", b"")  # its ok never arrives
+    g, port = grbl([*pairs, (b"?", st("Idle", 29.0)), (b"?", st("Idle", 29.0))])
+    assert g.position() == 30.0 and g.status().homed
+    assert g.stray_replies == 0
+    port.assert_done()
+
+
+def test_issue26_case2_inch_reports_and_the_sentinel_feed_in_inch_per_minute():
+    """$13=1: reports, $# and $G's F are in inches (F1001 mm/min prints as F39.4); a position
+    of 1.1417 in is 29.0 mm, snapped to the step: angle 30.000 exactly."""
+    inch = b"<Idle|MPos:1.1417,0.0000,0.0000|FS:0,0>\r\n"
+    pairs = [
+        (b"?", inch),
+        (b"?", inch),
+        *sentinel(1001, feed="39.4"),
+        (b"$I\n", VER),
+        (b"$$\n", dollars(_13=1)),
+        (b"$#\n", params(G92, inch=True)),
+        (b"?", inch),
+    ]
+    g, port = grbl([*pairs, (b"?", inch)])
+    assert g.position() == 30.0
+    g._dirty = True  # a resync: 1002 and 1003 would print as F39.4/39.4 too: the next is 1004
+    port.pairs += [(b"?", inch), (b"?", inch), *sentinel(1004, feed="39.5"), (b"?", inch)]
+    assert g.status().position_deg == 30.0
+    port.assert_done()
