@@ -267,9 +267,10 @@ def soak_grbl(
         try:
             return fn()
         finally:
-            count(
-                "homings sent twice", sum(1 for _, homed in fw.homing_starts[first + 1 :] if homed)
-            )
+            twice = sum(1 for _, homed in fw.homing_starts[first + 1 :] if homed)
+            if twice:
+                count("homings sent twice", twice)
+                _report("homing started again on a homed board", fw.homing_starts[first:], fn)
 
     for _ in tqdm(range(n_ops), desc="soak grbl", file=sys.stderr, mininterval=1.0):
         count("ops")

@@ -677,6 +677,7 @@ class GrblTurntable:
         # GRBL answers a ? sent during homing when the cycle ends (one report, state Home),
         # then the line's ok; a ? right after $H could be answered before the cycle starts
         seen, next_poll, ended, others = self._status_count, t0 + 1.0, None, 0
+        quiet = 3 * self.config.timeout_s + 1.0  # a late answer to a ? sent before $H is older
         while line.reply is None and self._resets == resets and len(self._alarms) == alarms:
             now = self.clock.now()
             if self._critical:
@@ -686,8 +687,8 @@ class GrblTurntable:
                 at_home = r.state == "Idle" and abs(r.mpos - self.homed_mpos) <= tol
                 if r.state == "Home" or (at_home and not at_home_before):
                     ended = ended if ended is not None else now
-                elif ended is None:
-                    others += 1  # answered at once: GRBL is not homing (or a late old report)
+                elif ended is None and now > t0 + quiet:
+                    others += 1  # answered at once, well after $H: GRBL is not homing
             if others >= 2 or now >= t0 + limit_s:
                 break
             if ended is not None and now >= ended + self.config.timeout_s:
