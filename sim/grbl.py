@@ -79,6 +79,8 @@ from __future__ import annotations
 import math
 import re
 
+import numpy as np
+
 from sim.motion import Motion, Ramp, Still, motion_velocity
 
 BANNER = b"\r\nGrbl 1.1h ['$' for help]\r\n"
@@ -309,8 +311,6 @@ class SimGrbl:
     # -- faults on the wire -------------------------------------------------------------------
     def lose_replies(self, probability: float, seed: int = 0) -> None:
         """From now on each reply line is lost with ``probability`` (seeded)."""
-        import numpy as np
-
         self.reply_loss = probability
         self._loss_rng = np.random.default_rng(seed)
 

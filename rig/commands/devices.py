@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from rig.config import BenchConfig, load_config, resolve_port
+from rig.devices.grbl import stop_bytes
 from rig.errors import ConfigError, LimitError, RigError
 
 SERVE_STOP = threading.Event()
@@ -197,8 +198,6 @@ def _stop_through_the_lock(config: BenchConfig, exc: RigError) -> bool:
         "the move and reports where the table stopped)"
     )
     if config.turntable.dialect == "grbl":
-        from rig.devices.grbl import stop_bytes
-
         stop, said = stop_bytes(port)  # a feed hold, or a reset while that process homes
     try:
         with serial.serial_for_url(port, baudrate=config.turntable.baudrate, timeout=0.1) as s:
