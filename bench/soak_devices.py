@@ -711,13 +711,15 @@ def main() -> int:
     lines += [f"| {k} | {g_on[k]} | {g_off[k]} |" for k in gkeys]
     lines += [
         "",
-        "*silent position loss*: a position or status reported as homed, or an angle the driver "
+        "*wrong positions reported*: a position or status reported as homed, or an angle the driver "
         "holds as established, that is not the table's physical angle (after a reset in motion "
         "the simulated table coasts on unseen, after a power loss GRBL's position restarts at 0); "
         "*desync replies*: an `ok`/`error` the driver could not match to a line it sent; *late "
-        "replies matched*: replies that came after their command had timed out and were matched "
-        "to it by the FIFO and the resynchronisation; *position lost reported*: operations that "
-        "raised because the home was gone (the soak then homes, as a capture would).",
+        "replies matched*: replies that came after their command had timed out (matched to it, "
+        "or discarded by a resynchronisation); *homings sent twice*: a homing cycle started within "
+        "one host call on a board already homed since its last reset; *position lost reported*: "
+        "operations that raised because the home was gone (the soak then homes, as a capture "
+        "would).",
         "",
         "Failures of the run with retries:",
         "",
