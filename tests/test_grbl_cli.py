@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import _thread
 import threading
 import time
 
 from rig.cli import main
+from rig.commands.devices import _config_text, _with_ports
 from rig.config import load_config
 from rig.devices.grbl import GrblTurntable
 from rig.errors import DeviceAlarm
 from sim.clock import RealClock
+from sim.lightstage import SimLightStage
 from sim.serial_sim import serve_pty
 from sim.turntable import SimTurntable
 
@@ -62,3 +65,30 @@ def test_turntable_stop_from_a_second_terminal_during_homing_sends_a_reset(
         assert "homing aborted" in result["home"] and "ALARM:6" in result["home"]
         assert (table.grbl.state, table.grbl.alarm) == ("Alarm", 6) and not table.homed
         g.close()
+
+
+def test_ctrl_c_during_rig_turntable_home_resets_grbl_and_says_so(capsys, tmp_path, monkeypatch):
+    """Case 5 over a real pty: Ctrl-C (KeyboardInterrupt in the main thread) during homing:
+    rig sends 0x18, says what happened, exits 130; GRBL is in ALARM:6, the table not homed."""
+    monkeypatch.setenv("RIG_STATE_DIR", str(tmp_path / "state"))
+    clock = RealClock()
+    table = SimTurntable(clock, dialect="grbl", boot_s=0.0, grbl_settings={25: 600.0})
+    with serve_pty(table) as server, serve_pty(SimLightStage(clock, boot_s=0.0)) as stage:
+        cfg = tmp_path / "rig.toml"
+        bench = _with_ports(_config_text(None), server.path, stage.path)
+        cfg.write_text(bench.replace('dialect = "rig"', 'dialect = "grbl"', 1))
+
+        def ctrl_c() -> None:
+            deadline = time.monotonic() + 20
+            while table.grbl.state != "Home" and time.monotonic() < deadline:
+                time.sleep(0.002)
+            time.sleep(0.3)
+            _thread.interrupt_main()
+
+        th = threading.Thread(target=ctrl_c)
+        th.start()
+        code, _, err = run(capsys, "turntable", "home", "--config", str(cfg))
+        th.join(10)
+    assert code == 130, err
+    assert "homing aborted (Ctrl-C): rig sent a soft reset (0x18)" in err
+    assert (table.grbl.state, table.grbl.alarm) == ("Alarm", 6) and not table.homed
