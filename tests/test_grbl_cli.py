@@ -6,8 +6,8 @@ import _thread
 import threading
 import time
 
+from rig.bench import config_text, with_ports
 from rig.cli import main
-from rig.commands.devices import _config_text, _with_ports
 from rig.config import load_config
 from rig.devices.grbl import GrblTurntable
 from rig.errors import DeviceAlarm
@@ -75,7 +75,7 @@ def test_ctrl_c_during_rig_turntable_home_resets_grbl_and_says_so(capsys, tmp_pa
     table = SimTurntable(clock, dialect="grbl", boot_s=0.0, grbl_settings={25: 600.0})
     with serve_pty(table) as server, serve_pty(SimLightStage(clock, boot_s=0.0)) as stage:
         cfg = tmp_path / "rig.toml"
-        bench = _with_ports(_config_text(None), server.path, stage.path)
+        bench = with_ports(config_text(None), server.path, stage.path)
         cfg.write_text(bench.replace('dialect = "rig"', 'dialect = "grbl"', 1))
 
         def ctrl_c() -> None:

@@ -238,7 +238,7 @@ def _fit(sessions, name, *, distant=False):
     session's LEDs taken as distant lights (what a DiLiGenT set holds)."""
     from reconstruct.bases import make_basis
     from reconstruct.multiframe import fit_frames
-    from rig.commands.reconstruct_sources import frames_from_session
+    from rig.pipeline.frames import frames_from_session
 
     args = Namespace(session=name, sessions_dir=str(sessions), pixels=600, seed=0, env_height=None)
     inp = frames_from_session(args)
@@ -396,7 +396,7 @@ def test_an_srgb_set_imported_as_linear_is_warned_about(tmp_path, capsys):
 def test_clipped_and_near_black_pixels_are_masked_and_left_out_of_the_fit(tmp_path, capsys):
     """A set lit 4x too brightly clips in 8 bits: each frame's mask (processed/*-valid.png)
     marks its clipped and near-black pixels, and the frames the fit reads hold none of them."""
-    from rig.commands.reconstruct_sources import frames_from_session
+    from rig.pipeline.frames import frames_from_session
 
     _plain_set(tmp_path / "hot", saturate=True)
     assert _import(tmp_path / "hot", tmp_path / "S", "hot", "--response", "srgb") == 0
@@ -420,7 +420,7 @@ def test_clipped_and_near_black_pixels_are_masked_and_left_out_of_the_fit(tmp_pa
 
 
 def _fit_mask(root):
-    from rig.commands.reconstruct_sources import fit_mask
+    from rig.pipeline.frames import fit_mask
 
     return fit_mask(np.linalg.norm(read_exr(root / "calibration/normals.exr"), axis=2) >= 0.5)
 
@@ -508,9 +508,9 @@ def test_bad_input_gets_one_clear_error_and_nothing_is_written(
 
 
 def test_a_failure_while_writing_leaves_no_session(diligent_set, tmp_path, monkeypatch, capsys):
-    import capture.exr
+    import capture.image_sets
 
-    real, calls = capture.exr.write_exr, []
+    real, calls = capture.image_sets.write_exr, []
 
     def failing(*a, **k):
         calls.append(1)
@@ -518,7 +518,7 @@ def test_a_failure_while_writing_leaves_no_session(diligent_set, tmp_path, monke
             raise OSError(28, "No space left on device")
         return real(*a, **k)
 
-    monkeypatch.setattr(capture.exr, "write_exr", failing)
+    monkeypatch.setattr(capture.image_sets, "write_exr", failing)  # the writes of the import
     sessions = tmp_path / "S"
     with pytest.raises(OSError, match="No space"):
         _import(diligent_set, sessions, "x")
