@@ -14,6 +14,17 @@ Bin centres (this module's convention, used by `tabulate_merl`): the centre of e
 index space of the lookup, so a centre always looks itself up:
 ``theta_h = ((i + 0.5) / 90)^2 pi/2``, ``theta_d = (j + 0.5) / 90 pi/2``,
 ``phi_d = (k + 0.5) / 180 pi``. (Other readers use i/90 or i/89; only round trips are exact.)
+
+Evaluation (`MerlBRDF.eval`, ``interpolation=``): ``"trilinear"`` (the default) interpolates
+between the 8 bin centres around a direction pair in the table's own index space, where the
+centres sit at integers: ``u_h = sqrt(theta_h / (pi/2)) 90 - 0.5`` (the square-root warp),
+``u_d = theta_d / (pi/2) 90 - 0.5``, ``u_p = phi_d / pi 180 - 0.5``; u_h and u_d are clamped
+to [0, 89] (constant beyond the first and last centres), u_p wraps modulo 180 (rho has period
+pi in phi_d by reciprocity, so bin 179 neighbours bin 0). Corners without data get no weight
+and the others are renormalised; no valid corner gives 0. At a bin centre it returns the bin's
+value. ``"nearest"`` is the reference's lookup, bit-exact with ``lookup_brdf_val``. A table of
+a smooth BRDF reads within 1% of its source (rho cos) for theta_i < 80 deg with trilinear,
+2.9% with nearest (tests/test_merl.py, docs/benchmarks.md issue 27).
 """
 
 from __future__ import annotations
@@ -38,6 +49,8 @@ HEADER_BYTES = 12
 FILE_BYTES = HEADER_BYTES + 3 * N_BINS * 8
 #: the value `tabulate_merl` writes where a bin centre has no valid configuration
 NO_DATA = -1.0
+#: `MerlBRDF` evaluation methods (module docstring); the first is the default
+INTERPOLATIONS = ("trilinear", "nearest")
 
 
 def bin_indices(
@@ -68,16 +81,66 @@ def bin_centres() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.meshgrid(th, td, pd, indexing="ij")
 
 
+def bin_coordinates(
+    theta_h: np.ndarray, theta_d: np.ndarray, phi_d: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Continuous index coordinates (u_h, u_d, u_p) of half/difference angles (radians), bin
+    centres at integers (module docstring); phi_d folded into [0, pi), nothing clamped."""
+    th = np.clip(np.asarray(theta_h, dtype=float), 0.0, None)
+    pd = np.asarray(phi_d, dtype=float)
+    pd = np.where(pd < 0.0, pd + np.pi, pd)
+    return (
+        np.sqrt(th / (np.pi / 2)) * N_THETA_H - 0.5,
+        np.asarray(theta_d, dtype=float) / (np.pi / 2) * N_THETA_D - 0.5,
+        pd / np.pi * N_PHI_D - 0.5,
+    )
+
+
+def _clamped_pair(u: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Lower and upper neighbour indices and the upper's weight, constant outside [0, n-1]."""
+    u = np.clip(u, 0.0, n - 1.0)
+    i0 = np.minimum(np.floor(u), n - 2).astype(np.intp)
+    return i0, i0 + 1, u - i0
+
+
+def trilinear_corners(
+    theta_h: np.ndarray, theta_d: np.ndarray, phi_d: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Flat bin indices (..., 8) and trilinear weights (..., 8) of the 8 bin centres around
+    each (theta_h, theta_d, phi_d) in index space (module docstring); weights sum to 1."""
+    uh, ud, up = bin_coordinates(theta_h, theta_d, phi_d)
+    h0, h1, fh = _clamped_pair(uh, N_THETA_H)
+    d0, d1, fd = _clamped_pair(ud, N_THETA_D)
+    fl = np.floor(up)
+    fp = up - fl
+    p0 = fl.astype(np.intp) % N_PHI_D
+    p1 = (p0 + 1) % N_PHI_D
+    idx, wts = [], []
+    for ih, wh in ((h0, 1.0 - fh), (h1, fh)):
+        for idd, wd in ((d0, 1.0 - fd), (d1, fd)):
+            for ip, wp in ((p0, 1.0 - fp), (p1, fp)):
+                idx.append(ip + N_PHI_D * (idd + N_THETA_D * ih))
+                wts.append(wh * wd * wp)
+    return np.stack(idx, axis=-1), np.stack(wts, axis=-1)
+
+
 @dataclass(frozen=True, eq=False)
 class MerlBRDF:
     """A tabulated MERL BRDF. ``table`` (3, 90, 90, 180) float64 in the FILE's units (multiply
-    by `SCALES` for 1/sr); negative entries mean no data. ``eval`` looks up the nearest bin like
-    the reference ``lookup_brdf_val`` and returns rho (..., 3) in 1/sr, 0 below the horizon and
-    in bins without data (a bin with a negative value in any channel)."""
+    by `SCALES` for 1/sr); negative entries mean no data (a bin with a negative value in any
+    channel). ``eval`` returns rho (..., 3) in 1/sr, 0 below the horizon, interpolated
+    (``interpolation="trilinear"``, the default) or the reference ``lookup_brdf_val``'s nearest
+    bin (``"nearest"``, 0 in bins without data); module docstring."""
 
     table: np.ndarray
+    interpolation: str = INTERPOLATIONS[0]
 
     def __post_init__(self):
+        if self.interpolation not in INTERPOLATIONS:
+            raise InputError(
+                f"MERL table: interpolation {self.interpolation!r} is not known; valid: "
+                f"{', '.join(INTERPOLATIONS)}"
+            )
         t = np.asarray(self.table)
         if t.shape != (3, *SHAPE):
             raise FormatError(
@@ -90,10 +153,25 @@ class MerlBRDF:
     def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         wi, wo = np.broadcast_arrays(np.asarray(wi, dtype=float), np.asarray(wo, dtype=float))
         th, td, pd = half_diff(wi, wo)
-        ih, idd, ip = bin_indices(th, td, pd)
-        vals = self._rows[ip + N_PHI_D * (idd + N_THETA_D * ih)]
+        if self.interpolation == "nearest":
+            ih, idd, ip = bin_indices(th, td, pd)
+            vals = self._rows[ip + N_PHI_D * (idd + N_THETA_D * ih)]
+        else:
+            idx, wts = trilinear_corners(th, td, pd)
+            wts = wts * self._valid_flat[idx]
+            acc = np.einsum("...k,...kc->...c", wts, self._rows[idx])
+            total = wts.sum(axis=-1, keepdims=True)
+            vals = np.where(total > 0, acc / np.where(total > 0, total, 1.0), 0.0)
         ok = (wi[..., 2] > 0) & (wo[..., 2] > 0)
         return np.where(ok[..., None], vals, 0.0)
+
+    def with_interpolation(self, interpolation: str) -> MerlBRDF:
+        """The same table evaluated with ``interpolation`` (`INTERPOLATIONS`)."""
+        return MerlBRDF(self.table, interpolation)
+
+    @cached_property
+    def _valid_flat(self) -> np.ndarray:
+        return np.ascontiguousarray(self.valid.reshape(-1))
 
     @cached_property
     def _rows(self) -> np.ndarray:
@@ -103,14 +181,18 @@ class MerlBRDF:
             np.where(np.all(self.table >= 0, axis=0).reshape(-1, 1), rows, 0.0)
         )
 
+    #: a table holds one value per unordered (wi, wo) pair (phi_d folded): reciprocal
+    reciprocal = True
+
     @property
     def valid(self) -> np.ndarray:
         """(90, 90, 180) bool: bins with data in all three channels."""
         return np.all(self.table >= 0, axis=0)
 
 
-def read_merl(path: str | Path) -> MerlBRDF:
-    """Read a MERL `.binary` file; FormatError naming the file if it is not one."""
+def read_merl(path: str | Path, *, interpolation: str = INTERPOLATIONS[0]) -> MerlBRDF:
+    """Read a MERL `.binary` file, evaluated with ``interpolation`` (`MerlBRDF`); FormatError
+    naming the file if it is not one."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such MERL .binary file")
@@ -132,7 +214,7 @@ def read_merl(path: str | Path) -> MerlBRDF:
                 f"{FILE_BYTES} bytes"
             )
         body = np.frombuffer(f.read(), dtype="<f8")
-    return MerlBRDF(body.reshape(3, *SHAPE))
+    return MerlBRDF(body.reshape(3, *SHAPE), interpolation)
 
 
 def merl_bytes(table: np.ndarray) -> bytes:
@@ -159,13 +241,18 @@ def tabulate_merl(brdf: BRDF, *, chunk: int = 1 << 17) -> MerlBRDF:
     """Sample any BRDF at the bin centres (module docstring) into a `MerlBRDF`.
 
     Each bin centre is turned into local (wi, wo) with phi_h = 0 (isotropy). Bins whose centre
-    has wi or wo at or below the horizon get `NO_DATA` (negative), as in measured files.
+    has wi or wo at or below the horizon get `NO_DATA` (negative), as in measured files. A
+    table holds reciprocal BRDFs only (phi_d is folded by reciprocity), so each bin holds the
+    reciprocal part (rho(wi, wo) + rho(wo, wi)) / 2: the model's own value when it is
+    reciprocal, and the reciprocal BRDF closest to it (least squares) when it is not (e.g. a
+    glTF clear coat, whose Fresnel takes n.v).
     """
     th, td, pd = (a.reshape(-1) for a in bin_centres())
     out = np.empty((N_BINS, 3))
     for s in range(0, N_BINS, chunk):
         wi, wo = half_diff_to_io(th[s : s + chunk], td[s : s + chunk], pd[s : s + chunk])
-        rho = np.asarray(brdf.eval(wi, wo), dtype=float) / SCALES
+        rho = np.asarray(brdf.eval(wi, wo), dtype=float) + np.asarray(brdf.eval(wo, wi), float)
+        rho = 0.5 * rho / SCALES
         ok = (wi[:, 2] > 0) & (wo[:, 2] > 0)
         out[s : s + chunk] = np.where(ok[:, None], rho, NO_DATA)
     return MerlBRDF(out.T.reshape(3, *SHAPE))
@@ -173,13 +260,16 @@ def tabulate_merl(brdf: BRDF, *, chunk: int = 1 << 17) -> MerlBRDF:
 
 __all__ = [
     "FILE_BYTES",
+    "INTERPOLATIONS",
     "NO_DATA",
     "SCALES",
     "MerlBRDF",
     "bin_centres",
+    "bin_coordinates",
     "bin_indices",
     "merl_bytes",
     "read_merl",
     "tabulate_merl",
+    "trilinear_corners",
     "write_merl",
 ]

@@ -393,13 +393,33 @@ def hemisphere_error(
 @dataclass(frozen=True)
 class PrincipledFit:
     """Result of `project_principled`: the material, its hemisphere error (relative RMSE of
-    rho cos theta_i), the final cost of every start and the colour space of the colours."""
+    rho cos theta_i over the projection's pairs), the final cost of every start, the colour
+    space of the colours, the parameters held at their canonical values (name -> value, see
+    `CANDIDATES`), the error with every parameter free, and the settings of the projection."""
 
     material: Principled
     hemisphere_rel_rmse: float
     start_errors: tuple[float, ...] = ()
     colour_space: str = "linear-sRGB"
     settings: dict = field(default_factory=dict)
+    held: dict = field(default_factory=dict)
+    free_rel_rmse: float | None = None
+
+    def summary(self) -> str:
+        """One line for exported files and the command's output: the error, where it was
+        measured, and the held parameters."""
+        where = self.settings.get("theta_d_max_deg")
+        region = "the hemisphere" if where is None else f"theta_d < {where:g} deg (observed)"
+        held = ", ".join(f"{k} {v:g}" for k, v in self.held.items()) or "none"
+        free = (
+            ""
+            if self.free_rel_rmse is None
+            else f" (all parameters free: {self.free_rel_rmse:.2%})"
+        )
+        return (
+            f"principled projection error {self.hemisphere_rel_rmse:.2%} (relative RMSE of rho "
+            f"cos over {region}){free}; held at canonical values: {held}"
+        )
 
 
 # parameter vector: base rgb (3), metalness, specular weight, dielectric f0 (ior), roughness,
@@ -408,26 +428,55 @@ class PrincipledFit:
 # model degenerate (a tinted dielectric lobe trades against metalness exactly).
 _LO = np.r_[np.zeros(3), 0.0, 0.0, 0.0, ROUGHNESS_MIN, 0.0, ROUGHNESS_MIN]
 _HI = np.r_[np.ones(3), 1.0, 1.0, F0_MAX, 1.0, 1.0, 1.0]
+_INDEX = {"specular_weight": 4, "specular_ior": 5, "coat_weight": 7, "coat_roughness": 8}
+#: canonical values a projection holds when the data do not ask otherwise (OpenPBR defaults)
+CANONICAL = {"specular_weight": 1.0, "specular_ior": 1.5, "coat_weight": 0.0, "coat_roughness": 0.0}
+#: held-parameter sets tried in order (simplest first) after the fit with every parameter
+#: free; the first whose error is within `HOLD_MARGIN` of the free fit's is kept. "no
+#: specular" is a dielectric without a specular lobe (a Lambertian: weight 0, IOR held).
+CANDIDATES = (
+    ("canonical", {"specular_weight": 1.0, "specular_ior": 1.5, "coat_weight": 0.0}),
+    ("no specular", {"specular_weight": 0.0, "specular_ior": 1.5, "coat_weight": 0.0}),
+    ("IOR free", {"specular_weight": 1.0, "coat_weight": 0.0}),
+    ("specular free", {"coat_weight": 0.0}),
+    ("coat", {"specular_weight": 1.0, "specular_ior": 1.5}),
+    ("coat, IOR free", {"specular_weight": 1.0}),
+)
+#: a held set is kept when its error <= free error + max(absolute, relative x free error):
+#: a coat, an IOR other than 1.5 or a specular weight below 1 must lower the relative RMSE by
+#: more than 0.5 percentage points and by more than 25% of the free fit's error. (The free
+#: fit also chases the source's own noise: a MERL table of a principled material reads 1-2%
+#: off it, and the free parameters spend that on a faint coat or an IOR off 1.5.)
+HOLD_MARGIN = (0.005, 0.25)
 
 
 def _material(p: np.ndarray) -> Principled:
     q = np.clip(p, _LO, _HI)
+    coat = float(q[7])
     return Principled(
         base_color=tuple(float(x) for x in q[0:3]),
         base_metalness=float(q[3]),
         specular_weight=float(q[4]),
         specular_ior=ior_from_f0(q[5]),
         specular_roughness=float(q[6]),
-        coat_weight=float(q[7]),
-        coat_roughness=float(q[8]),
+        coat_weight=coat,
+        # without a coat its roughness is free of the bound (held at OpenPBR's 0)
+        coat_roughness=float(q[8]) if coat > 0 else float(np.clip(p[8], 0.0, 1.0)),
     )
 
 
-def _weighted_nlls(brdf, samples, model, p0s, lo, hi, max_nfev):
+def _weighted_nlls(brdf, samples, model, p0s, lo, hi, max_nfev, *, reciprocal=False):
     """min over p of || (rho_model(p) - rho_brdf) cos(theta_i) sqrt(w) || / || rho_brdf ... ||
     (the hemisphere error) from each start of ``p0s`` (scipy least_squares, trf, bounds),
     stopping at the first start under `EXACT`. ``model(p)`` builds a BRDF with
-    ``pair_terms(Pairs)``. Returns (best parameters, best error, error per start tried)."""
+    ``pair_terms(Pairs)``; with ``reciprocal`` the model's reciprocal part
+    (rho(wi, wo) + rho(wo, wi)) / 2 is fitted. Returns (best parameters, best error, error per
+    start tried)."""
+    residual = _residual(brdf, samples, model, reciprocal)
+    return _nlls(residual, p0s, lo, hi, max_nfev)
+
+
+def _residual(brdf, samples, model, reciprocal=False):
     s = hemisphere_samples() if samples is None else samples
     target = np.asarray(brdf.eval(s.wi, s.wo), dtype=float)
     if target.shape != (s.wi.shape[0], 3) or not np.all(np.isfinite(target)):
@@ -437,15 +486,19 @@ def _weighted_nlls(brdf, samples, model, p0s, lo, hi, max_nfev):
     norm = float(np.linalg.norm(ref))
     if norm <= 0:
         raise InputError("principled projection: the BRDF is zero over the hemisphere")
-    pairs = Pairs(s.wi[:, 2], s.wo[:, 2], np.sum(s.wi * s.wo, axis=1), cache=True)
+    dot = np.sum(s.wi * s.wo, axis=1)
+    pairs = [Pairs(s.wi[:, 2], s.wo[:, 2], dot, cache=True)]
+    if reciprocal:
+        pairs.append(Pairs(s.wo[:, 2], s.wi[:, 2], dot, cache=True))
 
     def residual(p):
         rho = np.zeros_like(target)
-        for kernel, rgb in model(p).pair_terms(pairs):
-            rho += np.asarray(kernel)[..., None] * np.asarray(rgb)
-        return ((rho * w - ref) / norm).ravel()
+        for pr in pairs:
+            for kernel, rgb in model(p).pair_terms(pr):
+                rho += np.asarray(kernel)[..., None] * np.asarray(rgb)
+        return ((rho / len(pairs) * w - ref) / norm).ravel()
 
-    return _nlls(residual, p0s, lo, hi, max_nfev)
+    return residual
 
 
 def _nlls(residual, p0s, lo, hi, max_nfev):
@@ -480,6 +533,49 @@ def _albedo(brdf, samples) -> np.ndarray:
     return np.clip((rho * (s.wi[:, 2] * s.weights)[:, None]).sum(0) / np.pi, 0.02, 0.98)
 
 
+def _held_fit(residual, x_free, held: dict, max_nfev):
+    """Fit with the parameters ``held`` ({name: value}) fixed, from the free fit's solution
+    (held values imposed) and from it with the roughness at 0.3: (full vector, error)."""
+    fixed = {_INDEX[k]: (schlick_f0(v) if k == "specular_ior" else v) for k, v in held.items()}
+    if held.get("coat_weight", 1.0) == 0.0:
+        fixed[_INDEX["coat_roughness"]] = CANONICAL["coat_roughness"]
+    free = np.array([i for i in range(len(_LO)) if i not in fixed])
+    base = x_free.copy()
+    for i, v in fixed.items():
+        base[i] = v
+
+    def full(q):
+        p = base.copy()
+        p[free] = q
+        return p
+
+    def sub_residual(q):
+        return residual(full(q))
+
+    alt = base.copy()
+    alt[6] = 0.3
+    x, err, _ = _nlls(sub_residual, [base[free], alt[free]], _LO[free], _HI[free], max_nfev)
+    return full(x), err
+
+
+def samples_below(samples: HemisphereSamples, theta_d_max_deg: float) -> HemisphereSamples:
+    """The pairs of ``samples`` whose difference angle theta_d is below ``theta_d_max_deg``."""
+    if not (0.0 < float(theta_d_max_deg) <= 90.0):
+        raise InputError(
+            f"principled projection: theta_d_max_deg={theta_d_max_deg!r} is not allowed; "
+            "expected degrees in (0, 90]"
+        )
+    # theta_d = half the angle between wi and wo
+    td = 0.5 * np.degrees(np.arccos(np.clip(np.sum(samples.wi * samples.wo, axis=1), -1, 1)))
+    keep = td < float(theta_d_max_deg)
+    if keep.sum() < 50:
+        raise InputError(
+            f"principled projection: theta_d < {theta_d_max_deg:g} deg leaves {int(keep.sum())} "
+            "quadrature pairs; the region is too small to fit"
+        )
+    return HemisphereSamples(samples.wi[keep], samples.wo[keep], samples.weights[keep])
+
+
 def project_principled(
     brdf: BRDF,
     *,
@@ -487,6 +583,9 @@ def project_principled(
     samples: HemisphereSamples | None = None,
     starts=STARTS,
     max_nfev: int = 100,
+    theta_d_max_deg: float | None = None,
+    hold: bool = True,
+    reciprocal: bool | None = None,
 ) -> PrincipledFit:
     """Fit a `Principled` material to ``brdf`` by weighted non-linear least squares.
 
@@ -499,6 +598,19 @@ def project_principled(
     base_color, base_metalness, specular_weight, specular_ior, specular_roughness,
     coat_weight, coat_roughness; specular_color is white (see the parameter vector above).
 
+    Canonical parameters (``hold``, the default): the fit is often flat in specular_ior and
+    specular_weight (their product sets F0) and a faint, rough coat buys little, so a free fit
+    lands at bounds that compensate each other. After the free fit, the held sets of
+    `CANDIDATES` are fitted in order (simplest first) and the first whose error is within
+    `HOLD_MARGIN` of the free fit's is returned, its held parameters in ``held``; else the free
+    fit. Without a coat, coat_roughness is held at 0 (OpenPBR's default).
+
+    ``theta_d_max_deg``: fit only the pairs with theta_d below it (the region a measurement
+    observed; beyond it a fitted BRDF is the basis's extrapolation, and the principled model
+    its own physically grounded one). ``reciprocal``: fit the model's reciprocal part, for a
+    source that is reciprocal by construction (default: the source's ``reciprocal`` attribute,
+    True for a `MerlBRDF`, whose table stores the reciprocal part of what it tabulated).
+
     ``brdf``: a `FittedBRDF` (converted exactly to linear sRGB with ``in_space`` first), a
     `MerlBRDF` or an analytic model (both linear sRGB by the colour contract).
     ``colour_space``: the source's space when ``brdf`` has no ``colour_space`` of its own.
@@ -510,15 +622,42 @@ def project_principled(
             f"principled projection: a BRDF in {colour_space!r} without in_space() cannot be "
             "converted; give it in linear-sRGB"
         )
+    if reciprocal is None:
+        reciprocal = bool(getattr(brdf, "reciprocal", False))
+    if samples is None:
+        samples = hemisphere_samples()
+    if theta_d_max_deg is not None:
+        samples = samples_below(samples, theta_d_max_deg)
     albedo = _albedo(brdf, samples)
     p0s = [np.r_[albedo, metal, 0.5, 0.04, rough, coat, 0.3] for metal, rough, coat in starts]
-    x, err, costs = _weighted_nlls(brdf, samples, _material, p0s, _LO, _HI, max_nfev)
-    n = int((hemisphere_samples() if samples is None else samples).wi.shape[0])
+    residual = _residual(brdf, samples, _material, reciprocal)
+    x, err, costs = _nlls(residual, p0s, _LO, _HI, max_nfev)
+    free_err, held, chosen = err, {}, "free"
+    if hold:
+        margin = max(HOLD_MARGIN[0], HOLD_MARGIN[1] * free_err)
+        for name, values in CANDIDATES:
+            xh, eh = _held_fit(residual, x, values, max_nfev)
+            if eh <= free_err + margin:
+                x, err, chosen = xh, eh, name
+                held = dict(values)
+                if values.get("coat_weight", 1.0) == 0.0:
+                    held["coat_roughness"] = CANONICAL["coat_roughness"]
+                break
     return PrincipledFit(
         _material(x),
         err,
         costs,
-        settings={"samples": n, "starts": [list(x) for x in starts], "max_nfev": max_nfev},
+        settings={
+            "samples": int(samples.wi.shape[0]),
+            "starts": [list(x) for x in starts],
+            "max_nfev": max_nfev,
+            "theta_d_max_deg": None if theta_d_max_deg is None else float(theta_d_max_deg),
+            "reciprocal": reciprocal,
+            "held_set": chosen,
+            "hold_margin": list(HOLD_MARGIN),
+        },
+        held=held,
+        free_rel_rmse=free_err,
     )
 
 
@@ -550,7 +689,10 @@ def environment_errors(brdf: BRDF, material: BRDF, environments: dict, size: int
 
 
 __all__ = [
+    "CANDIDATES",
+    "CANONICAL",
     "COAT_IOR",
+    "HOLD_MARGIN",
     "PARAMETER_NAMES",
     "STARTS",
     "HemisphereSamples",
@@ -568,6 +710,7 @@ __all__ = [
     "project_mitsuba",
     "project_principled",
     "render_error",
+    "samples_below",
     "schlick_f0",
     "sphere_renders",
 ]

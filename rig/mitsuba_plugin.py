@@ -11,8 +11,10 @@ Usage::
 
 Colour: Mitsuba's RGB variants work in linear sRGB / Rec.709, MERL's convention, and `rig brdf
 export` converts a BRDF fitted in another space (ACEScg from a session) on the way out, so the
-table needs no conversion here. Mitsuba has no built-in MERL plugin (NOTES.md). The lookup is the reference's nearest bin
-(`reconstruct.merl.bin_indices`), so Mitsuba and ``rig render`` evaluate the same numbers;
+table needs no conversion here. Mitsuba has no built-in MERL plugin (NOTES.md). The lookup is
+`reconstruct.merl.MerlBRDF`'s: trilinear in the table's index space by default, or the
+reference's nearest bin with the property ``interpolation`` = ``"nearest"``, so Mitsuba and
+``rig render`` evaluate the same numbers;
 directions are importance-sampled from the cosine-weighted hemisphere (the emitter sampling of
 Mitsuba's integrators carries glossy lobes under environment lighting). Works in the scalar
 variants, where each call is one direction pair in plain Python.
@@ -25,7 +27,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from reconstruct.merl import N_PHI_D, N_THETA_D, N_THETA_H, SCALES, read_merl
+from reconstruct.merl import INTERPOLATIONS, N_PHI_D, N_THETA_D, N_THETA_H, SCALES, read_merl
 from rig.errors import RigError
 
 PLUGIN_NAME = "rig_merl"
@@ -33,15 +35,16 @@ _HALF_PI = math.pi / 2
 
 
 @lru_cache(maxsize=8)
-def _table(filename: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per-channel flat tables in 1/sr with no-data bins set to 0."""
+def _table(filename: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per-channel flat tables in 1/sr with no-data bins set to 0, and the flat valid mask."""
     t = read_merl(filename).table
     flat = np.where(t < 0, 0.0, t).reshape(3, -1) * SCALES[:, None]
-    return flat[0].copy(), flat[1].copy(), flat[2].copy()
+    valid = np.all(t >= 0, axis=0).reshape(-1)
+    return flat[0].copy(), flat[1].copy(), flat[2].copy(), valid
 
 
-def merl_lookup_index(wi: tuple[float, float, float], wo: tuple[float, float, float]) -> int:
-    """Flat MERL bin index of one local direction pair (pure Python; the reference lookup)."""
+def _half_diff(wi, wo) -> tuple[float, float, float]:
+    """(theta_h, theta_d, phi_d) of one local direction pair (pure Python, as reconstruct)."""
     hx, hy, hz = wi[0] + wo[0], wi[1] + wo[1], wi[2] + wo[2]
     n = math.sqrt(hx * hx + hy * hy + hz * hz)
     hx, hy, hz = hx / n, hy / n, hz / n
@@ -55,7 +58,12 @@ def merl_lookup_index(wi: tuple[float, float, float], wo: tuple[float, float, fl
     x2 = c * x1 + s * z1
     z2 = -s * x1 + c * z1
     theta_d = math.acos(max(-1.0, min(1.0, z2)))
-    phi_d = math.atan2(y1, x2)
+    return theta_h, theta_d, math.atan2(y1, x2)
+
+
+def merl_lookup_index(wi: tuple[float, float, float], wo: tuple[float, float, float]) -> int:
+    """Flat MERL bin index of one local direction pair (pure Python; the reference lookup)."""
+    theta_h, theta_d, phi_d = _half_diff(wi, wo)
     ih = 0 if theta_h <= 0 else int(math.sqrt(theta_h / _HALF_PI) * N_THETA_H)
     idd = int(theta_d / _HALF_PI * N_THETA_D)
     if phi_d < 0:
@@ -65,6 +73,33 @@ def merl_lookup_index(wi: tuple[float, float, float], wo: tuple[float, float, fl
     idd = min(max(idd, 0), N_THETA_D - 1)
     ip = min(max(ip, 0), N_PHI_D - 1)
     return ip + N_PHI_D * (idd + N_THETA_D * ih)
+
+
+def _pair(u: float, n: int) -> tuple[int, float]:
+    u = min(max(u, 0.0), n - 1.0)
+    i0 = min(math.floor(u), n - 2)
+    return i0, u - i0
+
+
+def merl_trilinear_corners(
+    wi: tuple[float, float, float], wo: tuple[float, float, float]
+) -> list[tuple[int, float]]:
+    """[(flat bin index, weight)] of the 8 corners of `reconstruct.merl.trilinear_corners`
+    for one local direction pair (pure Python)."""
+    theta_h, theta_d, phi_d = _half_diff(wi, wo)
+    if phi_d < 0:
+        phi_d += math.pi
+    h0, fh = _pair(math.sqrt(max(theta_h, 0.0) / _HALF_PI) * N_THETA_H - 0.5, N_THETA_H)
+    d0, fd = _pair(theta_d / _HALF_PI * N_THETA_D - 0.5, N_THETA_D)
+    up = phi_d / math.pi * N_PHI_D - 0.5
+    fl = math.floor(up)
+    p0, fp = fl % N_PHI_D, up - fl
+    out = []
+    for ih, wh in ((h0, 1.0 - fh), (h0 + 1, fh)):
+        for idd, wd in ((d0, 1.0 - fd), (d0 + 1, fd)):
+            for ip, wp in ((p0, 1.0 - fp), ((p0 + 1) % N_PHI_D, fp)):
+                out.append((ip + N_PHI_D * (idd + N_THETA_D * ih), wh * wd * wp))
+    return out
 
 
 def register() -> None:
@@ -84,7 +119,15 @@ def register() -> None:
                     f"{PLUGIN_NAME}: the 'filename' property (a MERL .binary) is required"
                 )
             self.filename = str(props["filename"])
-            self.red, self.green, self.blue = _table(self.filename)
+            self.interpolation = (
+                str(props["interpolation"]) if "interpolation" in props else INTERPOLATIONS[0]
+            )
+            if self.interpolation not in INTERPOLATIONS:
+                raise RigError(
+                    f"{PLUGIN_NAME}: interpolation {self.interpolation!r} is not known; valid: "
+                    f"{', '.join(INTERPOLATIONS)}"
+                )
+            self.red, self.green, self.blue, self.valid = _table(self.filename)
             flags = mi.BSDFFlags.GlossyReflection | mi.BSDFFlags.FrontSide
             self.m_components = [flags]
             self.m_flags = flags
@@ -92,11 +135,24 @@ def register() -> None:
         def _value(self, wi, wo):
             if wi[2] <= 0.0 or wo[2] <= 0.0:
                 return mi.Color3f(0.0)
-            k = merl_lookup_index((wi[0], wi[1], wi[2]), (wo[0], wo[1], wo[2]))
+            a, b = (wi[0], wi[1], wi[2]), (wo[0], wo[1], wo[2])
             c = wo[2]
-            return mi.Color3f(
-                float(self.red[k]) * c, float(self.green[k]) * c, float(self.blue[k]) * c
-            )
+            if self.interpolation == "nearest":
+                k = merl_lookup_index(a, b)
+                return mi.Color3f(
+                    float(self.red[k]) * c, float(self.green[k]) * c, float(self.blue[k]) * c
+                )
+            r = g = bl = total = 0.0
+            for k, w in merl_trilinear_corners(a, b):
+                if w > 0.0 and self.valid[k]:
+                    r += w * self.red[k]
+                    g += w * self.green[k]
+                    bl += w * self.blue[k]
+                    total += w
+            if total <= 0.0:
+                return mi.Color3f(0.0)
+            c = c / total
+            return mi.Color3f(float(r * c), float(g * c), float(bl * c))
 
         def eval(self, ctx, si, wo, active=True):
             return self._value(si.wi, wo)
@@ -136,4 +192,10 @@ def mitsuba_scene_snippet(binary_path: str) -> str:
     )
 
 
-__all__ = ["PLUGIN_NAME", "merl_lookup_index", "mitsuba_scene_snippet", "register"]
+__all__ = [
+    "PLUGIN_NAME",
+    "merl_lookup_index",
+    "merl_trilinear_corners",
+    "mitsuba_scene_snippet",
+    "register",
+]

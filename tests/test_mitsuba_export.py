@@ -81,3 +81,18 @@ def test_sphere_in_mitsuba_matches_rig_render_within_monte_carlo_noise(mi, gloss
     se = np.sqrt(noise_var / interior.sum())
     assert np.all(np.abs(np.mean(mean - ref, axis=0)) <= 4 * se)
     assert np.all(np.sqrt(noise_var) < 0.1 * ref.mean(axis=0))  # not vacuous
+
+
+def test_plugin_trilinear_corners_are_the_readers():
+    from reconstruct.frames import half_diff, normalize
+    from reconstruct.merl import trilinear_corners
+    from rig.mitsuba_plugin import merl_trilinear_corners
+
+    rng = np.random.default_rng(5)
+    wi = normalize(rng.normal(size=(300, 3)) * [1, 1, 0] + [0, 0, 1] * rng.uniform(0, 1, (300, 1)))
+    wo = normalize(rng.normal(size=(300, 3)) * [1, 1, 0] + [0, 0, 1] * rng.uniform(0, 1, (300, 1)))
+    idx, wts = trilinear_corners(*half_diff(wi, wo))
+    for k, (a, b) in enumerate(zip(wi, wo, strict=True)):
+        got = merl_trilinear_corners(tuple(a), tuple(b))
+        assert [i for i, _ in got] == idx[k].tolist()
+        np.testing.assert_allclose([w for _, w in got], wts[k], atol=1e-9)
