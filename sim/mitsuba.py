@@ -21,8 +21,8 @@ from rig.errors import ConfigError, RigError
 VARIANT = "scalar_rgb"
 
 
-def _mi():
-    """Import mitsuba and select the scalar_rgb variant, or raise a clear RigError."""
+def _mi(variant: str = VARIANT):
+    """Import mitsuba and select ``variant`` (default scalar_rgb), or raise a clear RigError."""
     try:
         import mitsuba as mi
     except ImportError as e:  # pragma: no cover - depends on the installation
@@ -30,8 +30,8 @@ def _mi():
             "the Mitsuba reference renderer needs the 'mitsuba' package (a test dependency): "
             "pip install 'rig[test]'"
         ) from e
-    if mi.variant() != VARIANT:
-        mi.set_variant(VARIANT)
+    if mi.variant() != variant:
+        mi.set_variant(variant)
     return mi
 
 
@@ -111,6 +111,7 @@ def render_sphere_mitsuba(
     seed: int = 0,
     *,
     upsample: int = 1,
+    variant: str = VARIANT,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Render a unit sphere with Mitsuba: returns (image (size, size, 3) float64, normals).
 
@@ -124,8 +125,9 @@ def render_sphere_mitsuba(
     differ visibly on sharp lobes. ``upsample=k`` hands Mitsuba the map with each texel
     replicated k x k (the same piecewise-constant radiance; interpolation then blends only a
     1/k-texel band at texel edges), so Mitsuba renders the lighting our quadrature integrates.
+    ``variant``: another RGB variant (e.g. ``llvm_ad_rgb``, which needs a system libLLVM).
     """
-    mi = _mi()
+    mi = _mi(variant)
     if int(size) != size or size < 1 or int(spp) != spp or spp < 1:
         raise ConfigError(f"mitsuba: size={size!r}, spp={spp!r}; expected integers >= 1")
     if int(upsample) != upsample or upsample < 1:

@@ -469,13 +469,26 @@ def cmd_export(args: argparse.Namespace) -> int:
         print(f"Exported {args.brdf} as MERL .binary to {args.out}.")
         return 0
     from reconstruct.principled import environment_errors, project_principled
-    from rig.exporters import TEXTURE_FORMATS, write_material
+    from rig.exporters import MEASURED_FORMATS, TEXTURE_FORMATS, write_material
+    from rig.exporters.rgl import rgl_for, write_rgl
     from rig.report.session_report import NOVEL_ENVIRONMENTS
     from sim.environments import make_environment
 
     brdf = load_any_brdf(args.brdf)
     print(f"Projecting {args.brdf} onto the principled model ...", file=sys.stderr)
-    fit = project_principled(brdf)
+    observed = args.observed_theta_d
+    if observed is None:  # the region the BRDF file records as observed, if it does
+        observed = ((getattr(brdf, "settings", None) or {}).get("observed") or {}).get(
+            "theta_d_max_deg"
+        )
+    fit = project_principled(brdf, theta_d_max_deg=observed)
+    if args.format == "rgl":
+        out = write_rgl(args.out, rgl_for(brdf, fit.material))
+        print(f"Exported {args.brdf} as an RGL .bsdf tensor file (linear-sRGB; NDF GGX alpha "
+              f"{fit.material.specular_roughness**2:.4g} from the principled projection) "
+              f"to {out}.")  # fmt: skip
+        return 0
+    measured = rgl_for(brdf, fit.material) if args.format in MEASURED_FORMATS else None
     envs = {k: make_environment(k, height=EXPORT_ENV_HEIGHT, seed=0) for k in NOVEL_ENVIRONMENTS}
     errors = environment_errors(brdf, fit.material, envs, size=EXPORT_SPHERE_SIZE)
     texture = None
@@ -483,7 +496,8 @@ def cmd_export(args: argparse.Namespace) -> int:
         from rig.exporters.texture import spatial_albedo_texture
 
         texture = spatial_albedo_texture(args.brdf, args.calibration)
-    out = write_material(fit.material, args.format, args.out, name=args.name, texture=texture)
+    out = write_material(fit.material, args.format, args.out, name=args.name, texture=texture,
+                         note=fit.summary(), measured=measured)  # fmt: skip
     for key, value in fit.material.params().items():
         text = ", ".join(f"{v:.4g}" for v in value) if isinstance(value, list) else f"{value:.4g}"
         print(f"  {key} = {text}")
@@ -492,8 +506,7 @@ def cmd_export(args: argparse.Namespace) -> int:
               f"{texture.albedo.shape[0]} (the value above is the pixel average): "
               f"{texture.source}")  # fmt: skip
     novel = ", ".join(f"{k} {v:.2%}" for k, v in errors.items())
-    print(f"Projection error: {fit.hemisphere_rel_rmse:.2%} (rho cos over the hemisphere); "
-          f"sphere renders under {novel}.")  # fmt: skip
+    print(f"Projection: {fit.summary()}; sphere renders under {novel}.")
     print(f"Exported {args.brdf} as {args.format} ({fit.colour_space}) to {out}.")
     return 0
 
@@ -646,9 +659,12 @@ def register(subparsers) -> None:
     e.add_argument("brdf", help="rig BRDF file (.npz); or MERL .binary (principled formats)")
     e.add_argument("--format", default="merl",
                    help="mtlx (.mtlx), gltf (.glb/.gltf), usd (.usda), mitsuba (.xml), pbrt "
-                   "(.pbrt) or merl (.binary; default)")  # fmt: skip
+                   "(.pbrt), merl (.binary; default) or rgl (.bsdf)")  # fmt: skip
     e.add_argument("--out", required=True, help="file to write (suffix as the format says)")
     e.add_argument("--name", default="rig_material", help="material name in the file")
+    e.add_argument("--observed-theta-d", type=float, metavar="DEG",
+                   help="fit the principled projection where theta_d < DEG (the observed region, "
+                   "e.g. from rig plan check; default: the BRDF file's record, else everywhere)")  # fmt: skip
     e.add_argument("--calibration", metavar="DIR",
                    help="calibration folder of the session whose spatial maps the BRDF file "
                    "has (mitsuba, gltf: albedo texture; default <session>/calibration beside "

@@ -4,7 +4,11 @@ One module per format, each a pure ``material -> bytes`` function plus the file 
 each heavy library (MaterialX, pygltflib, usd-core) is imported only by its own writer, and
 `reconstruct` stays numpy/scipy (DESIGN.md section 1: file I/O at the edges). `FORMATS` maps
 the names of `rig brdf export --format` to the writers; `merl` is the tabulated export of
-`reconstruct.brdffile.export_merl` and takes the BRDF itself, not its principled fit.
+`reconstruct.brdffile.export_merl` and `rgl` the RGL ``.bsdf`` tensor file of
+`rig.exporters.rgl`: both take the BRDF itself, not its principled fit. Every principled file
+states the projection's error and its held parameters (``note``: `PrincipledFit.summary`), and
+the Mitsuba and pbrt scenes also carry the measured route (``measured``: the BRDF, written as
+``NAME.bsdf`` beside the scene and referenced as a ``measured`` BSDF / material).
 
 Colour (the colour contract): materials come in linear sRGB (Rec.709 primaries, D65), the
 space of glTF, UsdPreviewSurface, Mitsuba's and pbrt's RGB values; the MaterialX document
@@ -48,7 +52,9 @@ def _writers() -> dict[str, tuple[Callable[[Principled, str, str], bytes], tuple
     }
 
 
-FORMATS = ("mtlx", "gltf", "usd", "mitsuba", "pbrt", "merl")
+FORMATS = ("mtlx", "gltf", "usd", "mitsuba", "pbrt", "merl", "rgl")
+#: the formats whose scene also references the RGL .bsdf of the BRDF itself
+MEASURED_FORMATS = ("mitsuba", "pbrt")
 #: the formats whose writer takes an albedo texture
 TEXTURE_FORMATS = ("gltf", "mitsuba")
 
@@ -58,11 +64,26 @@ def texture_file_for(path: Path) -> Path:
     return path.with_name(f"{path.stem}.albedo.exr")
 
 
+def measured_file_for(path: Path) -> Path:
+    """The RGL ``.bsdf`` the Mitsuba / pbrt scene ``path`` references (beside it)."""
+    return path.with_name(f"{path.stem}.bsdf")
+
+
 def write_material(
-    material: Principled, fmt: str, path: str | Path, *, name: str = DEFAULT_NAME, texture=None
+    material: Principled,
+    fmt: str,
+    path: str | Path,
+    *,
+    name: str = DEFAULT_NAME,
+    texture=None,
+    note: str = "",
+    measured=None,
 ) -> Path:
     """Write ``material`` to ``path`` in format ``fmt`` (atomic: temporary name, rename), with
-    the albedo ``texture`` (`AlbedoTexture`) as its base colour in the `TEXTURE_FORMATS`."""
+    the albedo ``texture`` (`AlbedoTexture`) as its base colour in the `TEXTURE_FORMATS`,
+    ``note`` (the projection's summary) in the file's comments / metadata, and in the
+    `MEASURED_FORMATS` the BRDF ``measured`` itself (`rig.exporters.rgl.RglTables`) as an
+    RGL ``.bsdf`` beside the scene (`measured_file_for`), referenced by it."""
     path = Path(path)
     if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]{0,63}", name):
         raise ConfigError(
@@ -89,6 +110,13 @@ def write_material(
             tex_path = texture_file_for(path)
             write_exr(tex_path, texture.albedo, {"rig:space": json.dumps("linear-sRGB")})
             extra["texture_file"] = tex_path.name
+    if note:
+        extra["note"] = note
+    if measured is not None and fmt in MEASURED_FORMATS:
+        from rig.exporters.rgl import write_rgl
+
+        write_rgl(measured_file_for(path), measured)
+        extra["measured_file"] = measured_file_for(path).name
     data = write(material, name, path.suffix, **extra)
     write_atomic(path, data)
     return path
@@ -97,9 +125,11 @@ def write_material(
 __all__ = [
     "DEFAULT_NAME",
     "FORMATS",
+    "MEASURED_FORMATS",
     "MTLX_COLOUR_SPACE",
     "TEXTURE_FORMATS",
     "base_color_of",
+    "measured_file_for",
     "texture_file_for",
     "write_material",
 ]

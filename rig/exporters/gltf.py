@@ -67,8 +67,11 @@ def material_dict(material: Principled) -> dict:
     }
 
 
-def gltf_bytes(material: Principled, name: str, suffix: str = ".glb", texture=None) -> bytes:
-    """The glTF document; ``texture`` (`AlbedoTexture`): the baseColorTexture."""
+def gltf_bytes(
+    material: Principled, name: str, suffix: str = ".glb", texture=None, note: str = ""
+) -> bytes:
+    """The glTF document; ``texture`` (`AlbedoTexture`): the baseColorTexture; ``note`` (the
+    projection's summary) in the material's ``extras``."""
     import pygltflib as g
 
     pos, uv, idx = uv_sphere()
@@ -123,6 +126,8 @@ def gltf_bytes(material: Principled, name: str, suffix: str = ".glb", texture=No
             "textures": [g.Texture(source=0, sampler=0)],
         }
     mat = g.Material(name=name, pbrMetallicRoughness=pbr, extensions=values["extensions"])
+    if note:
+        mat.extras = {"rig": note}
     prim = g.Primitive(
         attributes=g.Attributes(POSITION=0, NORMAL=1, TEXCOORD_0=2), indices=3, material=0
     )

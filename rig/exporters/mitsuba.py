@@ -60,10 +60,19 @@ def _texture_element(parent, key: str, filename: str) -> None:
 
 
 def mitsuba_bytes(
-    material: Principled, name: str, suffix: str = ".xml", texture=None, texture_file: str = ""
+    material: Principled,
+    name: str,
+    suffix: str = ".xml",
+    texture=None,
+    texture_file: str = "",
+    note: str = "",
+    measured_file: str = "",
 ) -> bytes:
     """The scene snippet; ``texture`` (`AlbedoTexture`): base_color is the bitmap
-    ``texture_file`` names (the EXR `rig.exporters.write_material` writes beside the scene)."""
+    ``texture_file`` names (the EXR `rig.exporters.write_material` writes beside the scene);
+    ``note``: the projection's summary, as a comment; ``measured_file``: the RGL ``.bsdf``
+    beside the scene, written as a ``measured`` BSDF (id NAME_measured) beside the principled
+    one (the measured route: the BRDF itself, `rig.exporters.rgl`)."""
     params, err = principled_params(material)
     scene = ET.Element("scene", version="3.0.0")
     scene.append(
@@ -73,6 +82,8 @@ def mitsuba_bytes(
             f"{err:.2%} ({', '.join(FIT_ENVIRONMENTS)}); colours linear sRGB "
         )
     )
+    if note:
+        scene.append(ET.Comment(f" {note} "))
     if texture is not None:
         scene.append(ET.Comment(f" base_color: {texture.source} "))
     bsdf = ET.SubElement(scene, "bsdf", type="principled", id=name)
@@ -83,6 +94,15 @@ def mitsuba_bytes(
             ET.SubElement(bsdf, "rgb", name=key, value=", ".join(repr(v) for v in value))
         else:
             ET.SubElement(bsdf, "float", name=key, value=repr(value))
+    if measured_file:
+        scene.append(
+            ET.Comment(
+                " the measured route: the BRDF itself as an RGL tensor file (rig.exporters.rgl; "
+                f'RGB variants); use <ref id="{name}_measured"/> in place of the principled '
+            )
+        )
+        measured = ET.SubElement(scene, "bsdf", type="measured", id=f"{name}_measured")
+        ET.SubElement(measured, "string", name="filename", value=measured_file)
     shape = ET.SubElement(scene, "shape", type="sphere", id=f"{name}_sphere")
     if texture is not None:
         to_world = ET.SubElement(shape, "transform", name="to_world")

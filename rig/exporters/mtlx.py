@@ -35,7 +35,7 @@ def standard_library():
     return lib
 
 
-def mtlx_document(material: Principled, name: str):
+def mtlx_document(material: Principled, name: str, note: str = ""):
     """The validated MaterialX document (with the standard library as its data library)."""
     import MaterialX as mx
 
@@ -50,19 +50,19 @@ def mtlx_document(material: Principled, name: str):
         values = value if kind == "color3" else (value,)
         shader.addInput(key, kind).setValueString(", ".join(f"{float(v):.9g}" for v in values))
     mat = doc.addMaterialNode(name, shader)
-    mat.setDocString("principled projection of a rig BRDF (reconstruct.principled)")
+    mat.setDocString(note or "principled projection of a rig BRDF (reconstruct.principled)")
     ok, message = doc.validate()
     if not ok:
         raise FormatError(f"MaterialX: the exported document does not validate: {message}")
     return doc
 
 
-def mtlx_bytes(material: Principled, name: str, suffix: str = ".mtlx") -> bytes:
+def mtlx_bytes(material: Principled, name: str, suffix: str = ".mtlx", note: str = "") -> bytes:
     import MaterialX as mx
 
     opts = mx.XmlWriteOptions()
     opts.writeXIncludeEnable = False
-    return mx.writeToXmlString(mtlx_document(material, name), opts).encode("utf-8")
+    return mx.writeToXmlString(mtlx_document(material, name, note), opts).encode("utf-8")
 
 
 __all__ = ["mtlx_bytes", "mtlx_document", "openpbr_inputs", "standard_library"]

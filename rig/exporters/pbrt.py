@@ -7,12 +7,14 @@ strictly between 0 and 1 is pbrt's ``mix`` of the two (the metal with probabilit
 ``amount`` = base_metalness). Roughness is given as GGX alpha = specular_roughness^2 with
 ``remaproughness false``. pbrt's layered material is a stochastic simulation of the layers,
 not our closed form, and pbrt has no separate specular weight or coat here: both are dropped
-(the coat is not written). pbrt-v4's ``measured`` material reads RGL ``.bsdf`` files, which rig
-does not write."""
+(the coat is not written). With the BRDF itself at hand, `rig brdf export --format pbrt` also
+writes it as an RGL ``.bsdf`` beside the scene (`rig.exporters.rgl`) and names a ``measured``
+material NAME_measured that reads it: the measured route."""
 
 from __future__ import annotations
 
 from reconstruct.principled import Principled
+from rig.exporters.rgl import pbrt_measured_lines
 
 
 def _rgb(values) -> str:
@@ -69,11 +71,19 @@ def pbrt_materials(material: Principled, name: str) -> list[tuple[str, str, dict
     return out
 
 
-def pbrt_bytes(material: Principled, name: str, suffix: str = ".pbrt") -> bytes:
+def pbrt_bytes(
+    material: Principled, name: str, suffix: str = ".pbrt", note: str = "", measured_file: str = ""
+) -> bytes:
     lines = [
         "# rig brdf export: principled projection (reconstruct.principled), colours linear sRGB",
+        *([f"# {note}"] if note else []),
         'ColorSpace "srgb"',
     ]
+    if measured_file:
+        lines.append(
+            "# the measured route: the BRDF itself as an RGL tensor file (rig.exporters.rgl)"
+        )
+        lines += pbrt_measured_lines(measured_file, name)
     mats = pbrt_materials(material, name)
     for mname, kind, params in mats:
         lines.append(f'MakeNamedMaterial "{mname}"')

@@ -162,12 +162,24 @@ def rgl_tables(
     return RglTables(fields, float(alpha))
 
 
+def rgl_for(brdf, material, *, description: str = "", **kwargs) -> RglTables:
+    """`rgl_tables` of any rig BRDF (a `FittedBRDF` converted exactly to linear sRGB first)
+    with the NDF of its principled projection ``material``: GGX alpha = specular_roughness^2."""
+    if hasattr(brdf, "in_space"):
+        brdf = brdf.in_space("linear-sRGB")
+    alpha = max(float(material.specular_roughness) ** 2, 1e-4)
+    text = description or f"rig BRDF (NDF: GGX alpha {alpha:.4g} from its principled projection)"
+    return rgl_tables(brdf, alpha, description=text, **kwargs)
+
+
 def tensor_bytes(fields: dict) -> bytes:
     """The tensor-file container (module docstring) holding ``fields`` {name: array}."""
     arrays = {k: np.ascontiguousarray(v) for k, v in fields.items()}
     for k, v in arrays.items():
         if v.dtype not in DTYPES:
-            raise FormatError(f"rgl export: field {k!r} has dtype {v.dtype}; allowed uint8, float32")
+            raise FormatError(
+                f"rgl export: field {k!r} has dtype {v.dtype}; allowed uint8, float32"
+            )
     header = bytearray(b"tensor_file\0" + struct.pack("<BBI", 1, 0, len(arrays)))
     entry_sizes = [2 + len(k.encode()) + 2 + 1 + 8 + 8 * v.ndim for k, v in arrays.items()]
     offset = len(header) + sum(entry_sizes)
@@ -223,6 +235,7 @@ __all__ = [
     "ggx_sigma",
     "mitsuba_measured_snippet",
     "pbrt_measured_lines",
+    "rgl_for",
     "rgl_tables",
     "tensor_bytes",
     "write_rgl",

@@ -68,8 +68,10 @@ def usd_stage(material: Principled, name: str):
     return stage
 
 
-def usd_bytes(material: Principled, name: str, suffix: str = ".usda") -> bytes:
+def usd_bytes(material: Principled, name: str, suffix: str = ".usda", note: str = "") -> bytes:
     stage = usd_stage(material, name)  # keep the stage alive while its layer is exported
+    if note:
+        stage.GetRootLayer().documentation = note
     return stage.GetRootLayer().ExportToString().encode("utf-8")
 
 
