@@ -299,7 +299,12 @@ def mitsuba_start(material: Principled) -> MitsubaPrincipled:
 
 
 def project_mitsuba(
-    material: Principled, environments: dict, *, size: int = 24, max_nfev: int = 100
+    material: Principled,
+    environments: dict,
+    *,
+    size: int = 24,
+    max_nfev: int = 100,
+    hold: bool = False,
 ) -> tuple[MitsubaPrincipled, float]:
     """Mitsuba principled parameters whose sphere renders (``size`` px, `reconstruct.render`)
     under each of ``environments`` ({name: Environment}) match ``material``'s, by least squares
@@ -307,7 +312,9 @@ def project_mitsuba(
     those renders. Render space, not the hemisphere metric: the two models differ in shape
     (Burley's diffuse, GTR1 coat), and a pointwise fit of rho trades a tall peak against broad
     reflection that every render sees (measured: a coated metal whose hemisphere-fitted
-    Mitsuba parameters rendered 6% off renders 1.3% off with the direct mapping)."""
+    Mitsuba parameters rendered 6% off renders 1.3% off with the direct mapping). With
+    ``hold``, eta, clearcoat and clearcoat_gloss are then held at the direct mapping's values
+    and that fit is returned when its render error is within `HOLD_MARGIN` of the free one's."""
     from reconstruct.render import render, render_sphere_normals
 
     if not environments:
@@ -336,6 +343,27 @@ def project_mitsuba(
     p1 = p0.copy()
     p1[6] = 0.0
     x, err, _ = _nlls(residual, [p0, p1], _MI_LO, _MI_HI, max_nfev)
+    if not hold:
+        return _mitsuba_material(x), err
+    # eta and the clear coat held at the direct mapping (eta from F0, clearcoat = coat_weight):
+    # kept when the renders lose at most HOLD_MARGIN (the free fit otherwise trades Burley's
+    # diffuse against a faint, maximally rough GTR1 coat and an eta far from the material's)
+    held = {5: p0[5], 6: p0[6], 7: p0[7] if p0[6] > 0 else 0.0}  # no coat: Mitsuba's gloss 0
+    free = np.array([i for i in range(len(p0)) if i not in held])
+    base = p0.copy()
+    for i, v in held.items():
+        base[i] = v
+
+    def full(q):
+        p = base.copy()
+        p[free] = q
+        return p
+
+    xh, eh, _ = _nlls(
+        lambda q: residual(full(q)), [base[free]], _MI_LO[free], _MI_HI[free], max_nfev
+    )
+    if eh <= err + max(HOLD_MARGIN[0], HOLD_MARGIN[1] * err):
+        return _mitsuba_material(full(xh)), eh
     return _mitsuba_material(x), err
 
 
@@ -535,7 +563,7 @@ def _albedo(brdf, samples) -> np.ndarray:
 
 def _held_fit(residual, x_free, held: dict, max_nfev):
     """Fit with the parameters ``held`` ({name: value}) fixed, from the free fit's solution
-    (held values imposed) and from it with the roughness at 0.3: (full vector, error)."""
+    with the held values imposed: (full vector, error)."""
     fixed = {_INDEX[k]: (schlick_f0(v) if k == "specular_ior" else v) for k, v in held.items()}
     if held.get("coat_weight", 1.0) == 0.0:
         fixed[_INDEX["coat_roughness"]] = CANONICAL["coat_roughness"]
@@ -552,9 +580,7 @@ def _held_fit(residual, x_free, held: dict, max_nfev):
     def sub_residual(q):
         return residual(full(q))
 
-    alt = base.copy()
-    alt[6] = 0.3
-    x, err, _ = _nlls(sub_residual, [base[free], alt[free]], _LO[free], _HI[free], max_nfev)
+    x, err, _ = _nlls(sub_residual, [base[free]], _LO[free], _HI[free], max_nfev)
     return full(x), err
 
 

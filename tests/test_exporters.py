@@ -148,6 +148,22 @@ def test_pbrt_snippet_text(tmp_path):
         '    Shape "sphere" "float radius" [ 1 ]',
         "AttributeEnd",
     ]
+    # the measured route (issue 27): the BRDF itself as an RGL .bsdf beside the scene
+    from rig.exporters.rgl import rgl_tables
+
+    tables = rgl_tables(MATERIAL, 0.1, resolution=4, n_theta_i=3)
+    path = write_material(
+        MATERIAL, "pbrt", tmp_path / "r.pbrt", name="m", note="held: x", measured=tables
+    )
+    lines = path.read_text().splitlines()
+    assert lines[1:6] == [
+        "# held: x",
+        'ColorSpace "srgb"',
+        "# the measured route: the BRDF itself as an RGL tensor file (rig.exporters.rgl)",
+        'MakeNamedMaterial "m_measured"',
+        '    "string type" [ "measured" ]',
+    ]
+    assert lines[6] == '    "string filename" [ "r.bsdf" ]' and (tmp_path / "r.bsdf").is_file()
     lambert = write_material(
         Principled(base_color=0.5, specular_weight=0.0), "pbrt", tmp_path / "l.pbrt", name="l"
     )
@@ -255,13 +271,36 @@ def test_cli_exports_a_fitted_brdf_converting_its_colour_space(tmp_path, capsys)
     out = tmp_path / "m.gltf"
     assert main(["brdf", "export", str(src), "--format", "gltf", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "Projection error:" in printed and "sunny" in printed and "sunset" in printed
+    assert "principled projection error" in printed and "sunny" in printed and "sunset" in printed
+    # a Lambertian: no specular lobe, weight 0 with the IOR and the coat held (issue 27)
+    held = "held at canonical values: specular_weight 0, specular_ior 1.5, coat_weight 0"
+    assert held in printed
     doc = json.loads(out.read_text())
     want = convert_rgb(albedo, "ACEScg", "linear-sRGB")
     np.testing.assert_allclose(
         doc["materials"][0]["pbrMetallicRoughness"]["baseColorFactor"][:3], want, rtol=1e-3
     )
+    assert held in doc["materials"][0]["extras"]["rig"]  # the file states it too
+    # the RGL tensor file of the BRDF itself: rgb x D / (4 sigma) = rho cos(theta_o) = albedo / pi
+    # cos(theta_o) at every vertex above the horizon, in linear sRGB
+    bsdf = tmp_path / "m.bsdf"
+    assert main(["brdf", "export", str(src), "--format", "rgl", "--out", str(bsdf)]) == 0
+    from sim.mitsuba import _mi
+
+    f = _mi().tensor_io.read(str(bsdf))
+    t, n = 3, f["rgb"].shape[-1]
+    th_i = float(f["theta_i"][t])
+    u = np.linspace(0, 1, n)
+    th_m, dphi = np.meshgrid(u**2 * np.pi / 2, (2 * u - 1) * np.pi)
+    wi = np.array([np.sin(th_i), 0, np.cos(th_i)])
+    m = np.stack([np.cos(dphi) * np.sin(th_m), np.sin(dphi) * np.sin(th_m), np.cos(th_m)], -1)
+    wo_z = 2 * (m @ wi) * m[..., 2] - wi[2]
+    value = f["rgb"][0, t] * f["ndf"][0][None, None, :] / (4 * f["sigma"][0, t])
+    ok = (m @ wi > 0) & (wo_z > 1e-3)
+    want_rho_cos = want[:, None] / np.pi * wo_z[ok][None, :]
+    np.testing.assert_allclose(value[:, ok], want_rho_cos, rtol=1e-4, atol=1e-7)
+    assert np.all(value[:, ~ok & (wo_z < 0)] == 0)
     assert main(["brdf", "export", str(src), "--format", "obj", "--out", str(out)]) == 1
-    assert "format 'obj' is unknown; valid formats: mtlx, gltf, usd, mitsuba, pbrt, merl" in (
+    assert "format 'obj' is unknown; valid formats: mtlx, gltf, usd, mitsuba, pbrt, merl, rgl" in (
         capsys.readouterr().err
     )

@@ -169,3 +169,66 @@ def test_merl_table_projects_onto_its_source():
     fit = project_principled(table)
     assert abs(fit.material.specular_roughness / 0.4 - 1) <= ROUGHNESS_RTOL
     assert fit.hemisphere_rel_rmse <= hemisphere_error(source, table)
+
+
+# --- canonical parameters (issue 27) ---------------------------------------------------------
+#: the issue's bounds for rig's own principled materials tabulated as MERL and projected
+MERL_PROJECTION_RMSE = 0.03
+MERL_PARAM_RTOL = 0.05
+QUICK = {"samples": hemisphere_samples(16, 10, 8), "starts": ((0.0, 0.3, 0.0), (1.0, 0.3, 0.0))}
+
+
+@pytest.mark.parametrize(
+    "truth",
+    [
+        Principled(base_color=(0.5, 0.25, 0.1), specular_roughness=0.45, specular_ior=1.5),
+        Principled(
+            base_color=(0.2, 0.4, 0.6), specular_roughness=0.6, coat_weight=0.6, coat_roughness=0.3
+        ),
+    ],
+    ids=["plastic", "coated"],
+)
+def test_merl_table_of_a_principled_material_projects_to_its_parameters(truth):
+    from reconstruct.merl import tabulate_merl
+
+    fit = project_principled(tabulate_merl(truth), **QUICK)
+    mat = fit.material
+    assert fit.hemisphere_rel_rmse <= MERL_PROJECTION_RMSE
+    np.testing.assert_allclose(mat.base_color, truth.base_color, rtol=MERL_PARAM_RTOL)
+    assert mat.base_metalness < 0.01
+    assert abs(mat.specular_roughness / truth.specular_roughness - 1) <= MERL_PARAM_RTOL
+    # IOR 1.5 and weight 1 held (exactly), the coat only where there is one
+    assert mat.specular_ior == 1.5 and mat.specular_weight == 1.0
+    assert fit.held["specular_ior"] == 1.5 and fit.held["specular_weight"] == 1.0
+    if truth.coat_weight == 0:
+        assert mat.coat_weight == 0.0 and fit.held["coat_weight"] == 0.0
+    else:
+        assert "coat_weight" not in fit.held
+        assert abs(mat.coat_weight / truth.coat_weight - 1) <= MERL_PARAM_RTOL
+        assert abs(mat.coat_roughness / truth.coat_roughness - 1) <= MERL_PARAM_RTOL
+    assert "held at canonical values: specular_weight 1, specular_ior 1.5" in fit.summary()
+
+
+def test_projection_fits_only_the_observed_theta_d_when_asked():
+    # a plastic measured up to theta_d 40 deg; beyond it the source is made 5x darker (an
+    # extrapolation gone wrong): fitted below 40 deg, the projection recovers the plastic
+    # exactly; over the whole hemisphere it does not
+    truth = Principled(base_color=(0.5, 0.25, 0.1), specular_roughness=0.45, specular_ior=1.5)
+
+    class Extrapolated:
+        def eval(self, wi, wo):
+            td = 0.5 * np.degrees(np.arccos(np.clip(np.sum(wi * wo, axis=-1), -1, 1)))
+            return truth.eval(wi, wo) * np.where(td < 45.0, 1.0, 0.2)[..., None]
+
+    src = Extrapolated()
+    observed = project_principled(src, theta_d_max_deg=40.0, **QUICK)
+    assert observed.hemisphere_rel_rmse < 1e-4
+    np.testing.assert_allclose(observed.material.base_color, truth.base_color, rtol=1e-3)
+    assert abs(observed.material.specular_roughness / 0.45 - 1) < 1e-3
+    assert "theta_d < 40 deg (observed)" in observed.summary()
+    everywhere = project_principled(src, **QUICK)
+    assert everywhere.hemisphere_rel_rmse > 0.05
+    from rig.errors import InputError
+
+    with pytest.raises(InputError, match=r"theta_d_max_deg=95 is not allowed; expected degrees"):
+        project_principled(src, theta_d_max_deg=95)

@@ -4,8 +4,9 @@ sphere that uses it; no emitter, sensor or integrator (include or paste it into 
 Mitsuba's principled is Burley's (Disney 2012/2015) model, not ours: its parameters are fitted
 to our material in Mitsuba's own model (`reconstruct.principled.project_mitsuba`: least squares
 on sphere renders under `FIT_ENVIRONMENTS`, which are not the report's novel environments, from
-the direct mapping `mitsuba_start`), and the remaining render difference is written in the
-snippet's comment. A conductor (metallic 1: Schlick with
+the direct mapping `mitsuba_start`; eta and the clear coat held at the direct mapping when
+that costs at most `reconstruct.principled.HOLD_MARGIN` of render error), and the remaining
+render difference is written in the snippet's comment. A conductor (metallic 1: Schlick with
 F0 = base_color, GGX, separable Smith) is the same BRDF in both, so its fit is exact; the
 dielectric base differs by Burley's diffuse (with retro-reflection) where ours is Lambertian,
 and the coat by Mitsuba's GTR1 clearcoat (docs/benchmarks.md gives the measured differences).
@@ -38,7 +39,7 @@ def principled_params(material: Principled) -> tuple[dict, float]:
     from sim.environments import make_environment
 
     envs = {k: make_environment(k, height=FIT_ENV_HEIGHT, seed=0) for k in FIT_ENVIRONMENTS}
-    fitted, err = project_mitsuba(material, envs)
+    fitted, err = project_mitsuba(material, envs, hold=True)
     return _params(fitted), err
 
 
