@@ -46,7 +46,7 @@ per-texel albedo replaces (as a texture), and every writer takes it from one pla
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -669,8 +669,9 @@ def project_principled(
                 if values.get("coat_weight", 1.0) == 0.0:
                     held["coat_roughness"] = CANONICAL["coat_roughness"]
                 break
+    material = replace(_material(x), **held)  # held values exactly (not through F0 and back)
     return PrincipledFit(
-        _material(x),
+        material,
         err,
         costs,
         settings={
