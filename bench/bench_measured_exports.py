@@ -4,7 +4,9 @@ tables of rig's own principled materials (canonical parameters held).
 Table 1: each BRDF written as an RGL tensor file (`rig.exporters.rgl`, 64 x 64 vertices, 24
 incident elevations, NDF GGX from the principled projection's roughness or the model's own)
 and rendered by Mitsuba's ``measured`` BSDF on a unit sphere (`sim.mitsuba`, 2 seeds) against
-`reconstruct.render` of the same BRDF (the `rig render` renderer), interior pixels; the
+`reconstruct.render` of the same BRDF (the `rig render` renderer) supersampled 4 x 4 to
+Mitsuba's pixel footprint, the map's texels replicated 4 x 4 for Mitsuba (so both integrate
+the same piecewise-constant lighting, as bench_principled.py does), interior pixels; the
 relative RMSE, the Monte Carlo noise of the two-seed mean, and the RMSE with that noise taken
 out in quadrature. Table 2: `tabulate_merl` of principled materials, projected with the
 default quadrature and starts (`project_principled`); relative RMSE of rho cos, the free fit's,
@@ -29,7 +31,7 @@ from _machine import machine
 from reconstruct.brdffile import load_brdf
 from reconstruct.merl import tabulate_merl
 from reconstruct.principled import Principled, project_principled
-from reconstruct.render import render
+from reconstruct.render import render, render_sphere_normals
 from rig.exporters.rgl import rgl_for, rgl_tables, write_rgl
 from sim.environments import make_environment
 
@@ -70,9 +72,15 @@ def mitsuba_vs_rig(path, brdf, env, size, spp, variant="scalar_rgb"):
     from sim.mitsuba import render_sphere_mitsuba
 
     bsdf = {"type": "measured", "filename": str(path)}
-    m0, normals = render_sphere_mitsuba(bsdf, env, size=size, spp=spp, seed=0, variant=variant)
-    m1, _ = render_sphere_mitsuba(bsdf, env, size=size, spp=spp, seed=1, variant=variant)
-    ours = render(brdf, normals, env)
+    k = 4  # texels replicated 4 x 4 for Mitsuba, ours supersampled 4 x 4 (bench_principled)
+    m0, _ = render_sphere_mitsuba(
+        bsdf, env, size=size, spp=spp, seed=0, upsample=k, variant=variant
+    )
+    m1, _ = render_sphere_mitsuba(
+        bsdf, env, size=size, spp=spp, seed=1, upsample=k, variant=variant
+    )
+    fine = render(brdf, render_sphere_normals(k * size), env)
+    ours = fine.reshape(size, k, size, k, 3).mean(axis=(1, 3))
     c = -1 + (np.arange(size) + 0.5) * 2 / size
     x, y = np.meshgrid(c, -c)
     inside = np.hypot(x, y) < 1 - 2.0 / size
