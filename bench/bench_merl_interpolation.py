@@ -39,6 +39,20 @@ MATERIALS = {
 BANDS = ((0, 80), (0, 60), (60, 80), (80, 90), (0, 90))
 
 
+class ReciprocalPart:
+    """(rho(wi, wo) + rho(wo, wi)) / 2 of a BRDF: what a MERL table of it holds."""
+
+    def __init__(self, brdf):
+        self.brdf = brdf
+
+    def eval(self, wi, wo):
+        return 0.5 * (self.brdf.eval(wi, wo) + self.brdf.eval(wo, wi))
+
+
+# the glTF clear coat takes n.v (not reciprocal): its table is scored against its reciprocal part
+MATERIALS["coated plastic, reciprocal part"] = ReciprocalPart(MATERIALS["coated plastic"])
+
+
 def hemisphere(rng, n):
     z, p = rng.uniform(0, 1, n), rng.uniform(0, 2 * np.pi, n)
     s = np.sqrt(1 - z * z)
