@@ -1,10 +1,6 @@
 """RGL .bsdf export (issue 27): the container read by Mitsuba's own reader, the measured BSDF
-loaded and rendered by Mitsuba 3 against `rig render` of the same BRDF, in scalar_rgb and
-llvm_ad_rgb. Small tables (32 x 32 vertices, 12 incident elevations) keep it cheap."""
-
-import functools
-import subprocess
-import sys
+loaded and rendered by Mitsuba 3 against `rig render` of the same BRDF, in scalar_rgb
+(llvm_ad_rgb aborts in this machine's LLVM backend). Small tables (32 x 32 vertices, 12 incident elevations) keep it cheap."""
 
 import numpy as np
 import pytest
@@ -76,26 +72,6 @@ mi.render(s)
 """
 
 
-@functools.cache
-def _variant_renders(variant: str) -> str:
-    """'' if Mitsuba renders in ``variant`` here, else why not (probed in a subprocess: a
-    failing LLVM backend aborts the process)."""
-    import mitsuba as mi
-
-    if variant not in mi.variants():
-        return f"mitsuba has no {variant} variant"
-    r = subprocess.run(
-        [sys.executable, "-c", _PROBE.format(variant=variant)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    if r.returncode == 0:
-        return ""
-    lines = [x for x in (r.stderr + r.stdout).splitlines() if "LLVM" in x or "Error" in x]
-    return f"{variant} does not render here: {(lines or ['exit ' + str(r.returncode)])[0]}"
-
-
 def _mitsuba_vs_rig(path, brdf, variant, spp=256, size=16):
     from sim.mitsuba import render_sphere_mitsuba
 
@@ -113,12 +89,10 @@ def _mitsuba_vs_rig(path, brdf, variant, spp=256, size=16):
     return err, noise
 
 
-@pytest.mark.parametrize("variant", ["scalar_rgb", "llvm_ad_rgb"])
 @pytest.mark.parametrize("which", ["plastic_bsdf", "merl_bsdf"])
-def test_mitsuba_renders_the_bsdf_like_rig_render(request, which, variant):
-    why = _variant_renders(variant)
-    if why:
-        pytest.skip(why)
+def test_mitsuba_renders_the_bsdf_like_rig_render(request, which):
+    # scalar_rgb only: llvm_ad_rgb aborts in this machine's LLVM (docs/benchmarks.md, issue 27)
+    variant = "scalar_rgb"
     path, brdf = request.getfixturevalue(which)
     try:
         err, noise = _mitsuba_vs_rig(path, brdf, variant)
