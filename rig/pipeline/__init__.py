@@ -6,7 +6,7 @@ One module per thing the pipeline owns (each says what in its docstring):
 - `inputs`: image, normal map, environment, camera and BRDF files -> `Measurements`
 - `frames`: a session or a video -> the frames of a multi-frame fit (`FrameInput`)
 - `fit`: fit and save (one image or many frames), the summary, the plausibility exit code
-- `spatial`: the spatial material store (maps beside the BRDF file) and the spatial fit
+- `spatial`: the spatial material store (maps beside the BRDF file); `spatial_fit`: the fit
 - `validate`: validation folds (held-out lights) beside Lambertian photometric stereo
 - `novel`: the session's novel-lighting set; `plots`: figures of BRDFs; `render`: ``rig render``
 - `calibration`, `plancheck`, `capture`, `run`: the steps of ``rig calibrate``, ``rig plan

@@ -34,7 +34,7 @@ from rig.pipeline.defaults import DEFAULT_FRAME_PIXELS, DEFAULT_PIXELS, SESSION_
 from rig.pipeline.frames import FRAME_SOURCES, FrameInput, _bar
 from rig.pipeline.inputs import SOURCES, Measurements
 from rig.pipeline.sessions import sessions_dir
-from rig.pipeline.spatial import spatial_fit_and_save
+from rig.pipeline.spatial_fit import spatial_fit_and_save
 from rig.progress import progress_bar
 
 #: relative RMSE the merged environment quadrature may add to the fit's system-matrix rows
