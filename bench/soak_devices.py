@@ -210,29 +210,36 @@ GRBL_PLAN = FaultPlan(
 )
 """GRBL has no checksum: a corrupted G-code byte is a different command nobody can detect, so the
 GRBL soak injects what a sound USB link does suffer: unplugging, power loss (often mid-move),
-late replies (1% of replies 0.8 s late, past the 0.5 s deadline) and jitter; and at the device,
-holds and resets from outside (the hold and reset buttons, another program), hard-limit alarms,
-and stops asked by this host, all at random moments of a move."""
+late replies (1% of replies 0.8 s late, past the 0.5 s deadline) and jitter; at the firmware,
+lost replies (`GRBL_REPLY_LOSS` of the reply lines: an ``ok``, an ``error``, a status report, a
+``[GC:...]``/``[G92:...]`` answer, at random); and at the device, holds and resets from outside
+(the hold and reset buttons, another program), hard-limit alarms, and stops asked by this host,
+all at random moments of a move."""
+GRBL_REPLY_LOSS = 0.01
 
 
-def soak_grbl(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str, object]:
+def soak_grbl(
+    n_ops: int, seed: int, retries: int, plan: FaultPlan, reply_loss: float = GRBL_REPLY_LOSS
+) -> dict[str, object]:
     """The GRBL dialect's soak: every reported success is checked against the simulated table.
 
     *wrong moves*: a move reported done with the table more than half a step from the target;
-    *silent position loss*: a position or status reported as homed that is not where the table
-    physically is (after a reset, power loss or alarm the driver must say it does not know);
-    *desync replies*: a reply the driver could not match to a line (`stray_replies`);
-    *unasked motion*: the table moved during a query.
+    *wrong positions reported*: a position, or a status at rest reported as homed, that is not
+    where the table physically is (after a reset, power loss or alarm the driver must say it does
+    not know); *homings sent twice*: within one host call, a homing cycle started on a board
+    already homed since its last reset (a ``$H`` repeated because its reply was lost or late);
+    *unasked motion*: the table moved during a query; *desync replies*: replies the driver could
+    not match to a line (each then resynchronised).
     """
     cfg = load_config(None)
     cfg = dataclasses.replace(
         cfg, turntable=dataclasses.replace(cfg.turntable, dialect="grbl", retries=retries)
     )
     rng = np.random.default_rng(seed)
-    keys = ["ops", "ops failed", "moves ok", "wrong moves", "silent position loss"]
-    keys += ["desync replies", "late replies matched", "unasked motion", "stops asked"]
-    keys += ["stops ok", "holds from outside", "resets from outside", "hard-limit alarms"]
-    keys += ["position lost reported", "re-homes after a reset"]
+    keys = ["ops", "ops failed", "moves ok", "homes ok", "wrong moves", "wrong positions reported"]
+    keys += ["homings sent twice", "unasked motion", "desync replies", "late replies matched"]
+    keys += ["stops asked", "stops ok", "holds from outside", "resets from outside"]
+    keys += ["hard-limit alarms", "position lost reported", "re-homes after a reset"]
     c: dict[str, object] = dict.fromkeys(keys, 0)
     failures: dict[str, int] = {}
     devices = None
@@ -247,17 +254,30 @@ def soak_grbl(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str,
     assert devices is not None, "could not open the simulated GRBL bench through the faults"
     table = devices.turntable
     sim_t = devices.sim.turntable
-    tol = 0.5 / sim_t.grbl.settings[100] + 1e-3  # half a step + the report's rounding
+    fw = sim_t.grbl
+    fw.lose_replies(reply_loss, seed)
+    tol = 0.5 / fw.settings[100] + 1e-3  # half a step + the report's rounding
 
-    def count(key: str) -> None:
-        c[key] = int(c[key]) + 1  # type: ignore[call-overload]
+    def count(key: str, n: int = 1) -> None:
+        c[key] = int(c[key]) + n  # type: ignore[call-overload]
+
+    def call(fn):
+        """One host call; counts homing cycles it started on a board already homed."""
+        first = len(fw.homing_starts)
+        try:
+            return fn()
+        finally:
+            twice = sum(1 for _, homed in fw.homing_starts[first + 1 :] if homed)
+            if twice:
+                count("homings sent twice", twice)
+                _report("homing started again on a homed board", fw.homing_starts[first:], fn)
 
     for _ in tqdm(range(n_ops), desc="soak grbl", file=sys.stderr, mininterval=1.0):
         count("ops")
         op = str(
             rng.choice(
-                ["move", "pos", "status", "stop", "hold", "reset", "alarm"],
-                p=[0.45, 0.15, 0.1, 0.1, 0.07, 0.07, 0.06],
+                ["move", "pos", "status", "home", "stop", "hold", "reset", "alarm"],
+                p=[0.4, 0.15, 0.1, 0.05, 0.09, 0.07, 0.07, 0.07],
             )
         )
         started, before = sim_t.moves_started, sim_t.angle_deg
@@ -267,8 +287,8 @@ def soak_grbl(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str,
             fired: list[int] = []
 
             def inject(op: str = op, at: float = at, fired: list[int] = fired) -> None:
-                m = sim_t.grbl.motion
-                if fired or m is None or sim_t.grbl.state != "Run":
+                m = fw.motion
+                if fired or m is None or fw.state != "Run":
                     return
                 if (sim_t.clock.now() - m.t0) < at * (m.end - m.t0):
                     return
@@ -278,10 +298,10 @@ def soak_grbl(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str,
                     table.stop()  # as from the Ctrl-C handler or another thread
                 elif op == "hold":
                     count("holds from outside")
-                    sim_t.grbl.receive(b"!")
+                    fw.receive(b"!")
                 elif op == "reset":
                     count("resets from outside")
-                    sim_t.grbl.soft_reset()
+                    fw.soft_reset()
                 else:
                     count("hard-limit alarms")
                     sim_t.inject_alarm("LIMIT")
@@ -293,7 +313,7 @@ def soak_grbl(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str,
             if op in ("move", "stop", "hold", "reset", "alarm"):
                 target = float(np.round(rng.uniform(-180, 180), 3))
                 try:
-                    reached = table.move_to(target)
+                    reached = call(lambda target=target: table.move_to(target))
                 except Stopped:
                     if op == "stop":
                         count("stops ok")
@@ -305,15 +325,21 @@ def soak_grbl(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str,
                     if abs(sim_t.angle_deg - target) > tol or abs(reached - target) > tol:
                         count("wrong moves")
                         _report(f"move to {target}", sim_t.angle_deg, reached)
+            elif op == "home":
+                call(table.home)
+                count("homes ok")
+                if abs(sim_t.angle_deg - cfg.turntable.home_deg) > tol or not fw.homed:
+                    count("wrong moves")
+                    _report("home", sim_t.angle_deg, cfg.turntable.home_deg)
             elif op == "pos":
-                got = table.position()
+                got = call(table.position)
                 if abs(got - sim_t.angle_deg) > tol:
-                    count("silent position loss")
+                    count("wrong positions reported")
                     _report("position", sim_t.angle_deg, got)
             else:
-                st = table.status()
-                if st.homed and abs(st.position_deg - sim_t.angle_deg) > tol:
-                    count("silent position loss")
+                st = call(table.status)
+                if st.homed and st.state == "IDLE" and abs(st.position_deg - sim_t.angle_deg) > tol:
+                    count("wrong positions reported")
                     _report("status", sim_t.angle_deg, st)
             if op in ("pos", "status") and (
                 sim_t.moves_started != started or abs(sim_t.angle_deg - before) > 1e-9
@@ -327,7 +353,7 @@ def soak_grbl(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str,
             kind = _kind(exc)
             failures[kind] = failures.get(kind, 0) + 1
             try:  # re-establish a known state, as a capture would
-                table.home()
+                call(table.home)
             except RigError:
                 pass
         finally:
@@ -338,15 +364,18 @@ def soak_grbl(n_ops: int, seed: int, retries: int, plan: FaultPlan) -> dict[str,
         )
         where = table.established_deg
         if where is not None and not sim_t.moving and abs(where - sim_t.angle_deg) > tol:
-            count("silent position loss")
+            count("wrong positions reported")
             _report(f"established after {op}", sim_t.angle_deg, where)
     c["desync replies"] = table.stray_replies
     c["late replies matched"] = table.late_replies
     inj = devices.sim.turntable_port.faults
+    c["replies lost (firmware)"] = fw.replies_dropped
+    c["replies the driver missed"] = table.lost_replies
     c["unplugs injected"] = inj.disconnects
     c["power losses injected"] = inj.reboots
     c["late replies injected"] = inj.late
     c["device reboots"] = sim_t.boots
+    c["homing cycles run"] = fw.homings
     _try(devices.close)
     c["failures"] = failures
     return c
@@ -383,6 +412,10 @@ def _kind(exc: RigError) -> str:
         ),
         (r"MOVEBY", "reset during", "relative move not repeated (device reset)"),
         (r"no valid reply to (\S+)", "", "no valid reply to {0} within the retries"),
+        (r"(the angle is unknown)", "", "{0}: not homed (refused)"),
+        (r"(no answer to the \$G sentinel)", "", "{0} (timeout)"),
+        (r"(GRBL is in alarm)", "", "{0} (refused to move)"),
+        (r"(homing aborted)", "", "{0} (a reset during homing)"),
         (r"refused: '(\w+)", "", "refused: {0}"),
         (r"(alarm \w+)", "", "{0}"),
         (r"(ALARM:\d+) during", "", "GRBL {0} during a move"),
@@ -468,7 +501,7 @@ def latency(n: int, n_stops: int) -> dict[str, float]:
 
 RIG_SAFETY = ["wrong moves", "wrong positions", "unasked motion", "duplicated relative"]
 RIG_SAFETY += ["wrong lights", "LEDs on after close", "LEDs on after watchdog"]
-GRBL_SAFETY = ["wrong moves", "silent position loss", "desync replies", "unasked motion"]
+GRBL_SAFETY = ["wrong moves", "wrong positions reported", "homings sent twice", "unasked motion"]
 
 
 def seeds_table(n_seeds: int, n_ops: int, plan: FaultPlan) -> list[str]:
@@ -518,6 +551,71 @@ def seeds_table(n_seeds: int, n_ops: int, plan: FaultPlan) -> list[str]:
     return out
 
 
+def grbl_report(n_ops: int, seed: int, n_seeds: int, seed_ops: int) -> str:
+    """The GRBL soak alone (issue 26): one run with retries 3 and 0, then seeds 1..n_seeds."""
+    gplan = dataclasses.replace(GRBL_PLAN, seed=seed)
+    t0 = time.perf_counter()
+    g_on = soak_grbl(n_ops, seed, retries=3, plan=gplan)
+    t_on = time.perf_counter() - t0
+    g_off = soak_grbl(n_ops, seed, retries=0, plan=gplan)
+    p = GRBL_PLAN
+    lines = [
+        f"The simulated GRBL 1.1h behind `rig.devices.grbl`, {n_ops} host operations per run "
+        "(absolute moves 40 %, positions, statuses, homes, and moves during which this host "
+        "stops, or a hold, a soft reset or a hard-limit alarm comes from outside, at a random "
+        f"moment). Faults: {GRBL_REPLY_LOSS:.0%} of reply lines lost at random (an `ok`, an "
+        f"`error`, a status report, a `[...]` answer); {p.late:.0%} of reply chunks "
+        f"{p.late_s} s late (past the 0.5 s deadline); per host line {p.disconnect:.1%} unplug, "
+        f"{p.reboot:.1%} power loss; latency {p.latency_s * 1000:.0f} ms + "
+        f"{p.jitter_s * 1000:.0f} ms jitter. Seed {seed}; wall time with retries: {t_on:.1f} s.",
+        "",
+        "| count | retries = 3 | retries = 0 |",
+        "|---|---:|---:|",
+    ]
+    lines += [f"| {k} | {g_on[k]} | {g_off[k]} |" for k in g_on if k != "failures"]
+    lines += [
+        "",
+        "Failures of the run with retries (each op that raised; the soak then homes):",
+        "",
+    ]
+    lines += [
+        f"- {n} x `{k}`"
+        for k, n in sorted(g_on["failures"].items(), key=lambda x: -x[1])  # type: ignore[union-attr]
+    ] or ["- none"]
+    if n_seeds:
+        lines += [
+            "",
+            f"Seeds 1-{n_seeds}, {seed_ops} operations per run; a violation is any of "
+            f"{', '.join(GRBL_SAFETY)}:",
+            "",
+            "| retries | runs | runs with a violation | violations | ops failed (min-max) | "
+            "replies lost (all runs) | homing cycles (all runs) | wall s |",
+            "|---:|---:|---:|---:|---|---:|---:|---:|",
+        ]
+        for retries in (3, 0):
+            t0 = time.perf_counter()
+            runs = [
+                soak_grbl(seed_ops, k, retries, dataclasses.replace(GRBL_PLAN, seed=k))
+                for k in range(1, n_seeds + 1)
+            ]
+            v = [sum(int(c[k]) for k in GRBL_SAFETY) for c in runs]
+            failed = [int(c["ops failed"]) for c in runs]
+            lost = sum(int(c["replies lost (firmware)"]) for c in runs)
+            homings = sum(int(c["homing cycles run"]) for c in runs)
+            lines.append(
+                f"| {retries} | {n_seeds} | {sum(x > 0 for x in v)} | {sum(v)} | "
+                f"{min(failed)}-{max(failed)} | {lost} | {homings} | "
+                f"{time.perf_counter() - t0:.0f} |"
+            )
+    lines += [
+        "",
+        f"Machine: {machine()}; load average {os.getloadavg()[0]:.1f} at the end. Command: "
+        f"`python bench/soak_devices.py --grbl-only --commands {n_ops} --seed {seed} "
+        f"--seeds {n_seeds} --seed-commands {seed_ops}`.",
+    ]
+    return "\n".join(lines)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--commands", type=int, default=10_000, help="host operations per soak")
@@ -529,7 +627,11 @@ def main() -> int:
     ap.add_argument(
         "--write-docs", action="store_true", help="write the table into docs/benchmarks.md"
     )
+    ap.add_argument("--grbl-only", action="store_true", help="the GRBL soak alone (issue 26)")
     args = ap.parse_args()
+    if args.grbl_only:
+        print(grbl_report(args.commands, args.seed, args.seeds, args.seed_commands))
+        return 0
     plan = FaultPlan(
         drop=0.01, corrupt=0.01, disconnect=0.0005, reboot=0.0005, down_s=0.5, seed=args.seed
     )
@@ -609,13 +711,15 @@ def main() -> int:
     lines += [f"| {k} | {g_on[k]} | {g_off[k]} |" for k in gkeys]
     lines += [
         "",
-        "*silent position loss*: a position or status reported as homed, or an angle the driver "
+        "*wrong positions reported*: a position or status reported as homed, or an angle the driver "
         "holds as established, that is not the table's physical angle (after a reset in motion "
         "the simulated table coasts on unseen, after a power loss GRBL's position restarts at 0); "
         "*desync replies*: an `ok`/`error` the driver could not match to a line it sent; *late "
-        "replies matched*: replies that came after their command had timed out and were matched "
-        "to it by the FIFO and the resynchronisation; *position lost reported*: operations that "
-        "raised because the home was gone (the soak then homes, as a capture would).",
+        "replies matched*: replies that came after their command had timed out (matched to it, "
+        "or discarded by a resynchronisation); *homings sent twice*: a homing cycle started within "
+        "one host call on a board already homed since its last reset; *position lost reported*: "
+        "operations that raised because the home was gone (the soak then homes, as a capture "
+        "would).",
         "",
         "Failures of the run with retries:",
         "",

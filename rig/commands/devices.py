@@ -149,6 +149,8 @@ def cmd_status(args: argparse.Namespace) -> int:
             f"turntable    {st.state.lower()}, {st.position_deg:.3f} deg, "
             f"{'homed' if st.homed else 'NOT homed'}"
         )
+        if getattr(st, "note", ""):  # GRBL: why the home is trusted (or not), what it is doing
+            print(f"             ({st.note})")
         levels = dev.lights.read_levels()
         lit = [i for i, v in enumerate(levels) if v > 0]
         print(
@@ -183,7 +185,12 @@ def cmd_turntable(args: argparse.Namespace) -> int:
             )
     with _open(args) as dev:
         if args.action == "home":
-            dev.turntable.home()
+            try:
+                dev.turntable.home()
+            except KeyboardInterrupt:  # GRBL: the driver reset it (the only way to end homing)
+                note = getattr(dev.turntable, "abort_note", "")
+                print(f"turntable: {note or 'homing interrupted (Ctrl-C)'}", file=sys.stderr)
+                raise
             print(f"turntable homed at {dev.turntable.position():.3f} deg")
         elif args.action == "move":
             try:

@@ -220,9 +220,12 @@ def register(subparsers) -> None:
     e.add_argument("brdf", help="rig BRDF file (.npz); or MERL .binary (principled formats)")
     e.add_argument("--format", default="merl",
                    help="mtlx (.mtlx), gltf (.glb/.gltf), usd (.usda), mitsuba (.xml), pbrt "
-                   "(.pbrt) or merl (.binary; default)")  # fmt: skip
+                   "(.pbrt), merl (.binary; default) or rgl (.bsdf)")  # fmt: skip
     e.add_argument("--out", required=True, help="file to write (suffix as the format says)")
     e.add_argument("--name", default="rig_material", help="material name in the file")
+    e.add_argument("--observed-theta-d", type=float, metavar="DEG",
+                   help="fit the principled projection where theta_d < DEG (the observed region, "
+                   "e.g. from rig plan check; default: the BRDF file's record, else everywhere)")  # fmt: skip
     e.add_argument("--calibration", metavar="DIR",
                    help="calibration folder of the session whose spatial maps the BRDF file "
                    "has (mitsuba, gltf: albedo texture; default <session>/calibration beside "

@@ -4,8 +4,9 @@ sphere that uses it; no emitter, sensor or integrator (include or paste it into 
 Mitsuba's principled is Burley's (Disney 2012/2015) model, not ours: its parameters are fitted
 to our material in Mitsuba's own model (`reconstruct.principled.project_mitsuba`: least squares
 on sphere renders under `FIT_ENVIRONMENTS`, which are not the report's novel environments, from
-the direct mapping `mitsuba_start`), and the remaining render difference is written in the
-snippet's comment. A conductor (metallic 1: Schlick with
+the direct mapping `mitsuba_start`; eta and the clear coat held at the direct mapping when
+that costs at most `reconstruct.principled.HOLD_MARGIN` of render error), and the remaining
+render difference is written in the snippet's comment. A conductor (metallic 1: Schlick with
 F0 = base_color, GGX, separable Smith) is the same BRDF in both, so its fit is exact; the
 dielectric base differs by Burley's diffuse (with retro-reflection) where ours is Lambertian,
 and the coat by Mitsuba's GTR1 clearcoat (docs/benchmarks.md gives the measured differences).
@@ -37,7 +38,7 @@ def principled_params(material: Principled) -> tuple[dict, float]:
     sphere renders against ``material``'s under `FIT_ENVIRONMENTS`). The base colour is the
     fitted one (a texture would replace it)."""
     envs = {k: make_environment(k, height=FIT_ENV_HEIGHT, seed=0) for k in FIT_ENVIRONMENTS}
-    fitted, err = project_mitsuba(material, envs)
+    fitted, err = project_mitsuba(material, envs, hold=True)
     return _params(fitted), err
 
 
@@ -59,10 +60,19 @@ def _texture_element(parent, key: str, filename: str) -> None:
 
 
 def mitsuba_bytes(
-    material: Principled, name: str, suffix: str = ".xml", texture=None, texture_file: str = ""
+    material: Principled,
+    name: str,
+    suffix: str = ".xml",
+    texture=None,
+    texture_file: str = "",
+    note: str = "",
+    measured_file: str = "",
 ) -> bytes:
     """The scene snippet; ``texture`` (`AlbedoTexture`): base_color is the bitmap
-    ``texture_file`` names (the EXR `rig.exporters.write_material` writes beside the scene)."""
+    ``texture_file`` names (the EXR `rig.exporters.write_material` writes beside the scene);
+    ``note``: the projection's summary, as a comment; ``measured_file``: the RGL ``.bsdf``
+    beside the scene, written as a ``measured`` BSDF (id NAME_measured) beside the principled
+    one (the measured route: the BRDF itself, `rig.exporters.rgl`)."""
     params, err = principled_params(material)
     scene = ET.Element("scene", version="3.0.0")
     scene.append(
@@ -72,6 +82,8 @@ def mitsuba_bytes(
             f"{err:.2%} ({', '.join(FIT_ENVIRONMENTS)}); colours linear sRGB "
         )
     )
+    if note:
+        scene.append(ET.Comment(f" {note} "))
     if texture is not None:
         scene.append(ET.Comment(f" base_color: {texture.source} "))
     bsdf = ET.SubElement(scene, "bsdf", type="principled", id=name)
@@ -82,6 +94,15 @@ def mitsuba_bytes(
             ET.SubElement(bsdf, "rgb", name=key, value=", ".join(repr(v) for v in value))
         else:
             ET.SubElement(bsdf, "float", name=key, value=repr(value))
+    if measured_file:
+        scene.append(
+            ET.Comment(
+                " the measured route: the BRDF itself as an RGL tensor file (rig.exporters.rgl; "
+                f'RGB variants); use <ref id="{name}_measured"/> in place of the principled '
+            )
+        )
+        measured = ET.SubElement(scene, "bsdf", type="measured", id=f"{name}_measured")
+        ET.SubElement(measured, "string", name="filename", value=measured_file)
     shape = ET.SubElement(scene, "shape", type="sphere", id=f"{name}_sphere")
     if texture is not None:
         to_world = ET.SubElement(shape, "transform", name="to_world")

@@ -35,7 +35,7 @@ from rig.pipeline.defaults import DEFAULT_FRAME_PIXELS, DEFAULT_PIXELS, SESSION_
 from rig.pipeline.frames import FRAME_SOURCES, FrameInput, _bar
 from rig.pipeline.inputs import SOURCES, Measurements
 from rig.pipeline.sessions import sessions_dir
-from rig.pipeline.spatial import spatial_fit_and_save
+from rig.pipeline.spatial_fit import spatial_fit_and_save
 from rig.pipeline.verdict import VERDICT_ENVIRONMENTS, fit_verdict, truth_errors
 from rig.progress import progress_bar
 
