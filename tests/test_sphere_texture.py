@@ -310,8 +310,13 @@ def test_cli_export_writes_the_texture_when_the_brdf_file_has_maps(
     from rig.cli import main
     from rig.exporters.texture import spatial_albedo_texture
 
-    fit = SimpleNamespace(material=LAMBERTIAN, hemisphere_rel_rmse=0.0, colour_space="linear-sRGB")
-    monkeypatch.setattr(export, "project_principled", lambda brdf: fit)
+    fit = SimpleNamespace(
+        material=LAMBERTIAN,
+        hemisphere_rel_rmse=0.0,
+        colour_space="linear-sRGB",
+        summary=lambda: "projection error 0.00% (stubbed)",
+    )
+    monkeypatch.setattr(export, "project_principled", lambda brdf, **kw: fit)
     monkeypatch.setattr(export, "environment_errors", lambda *a, **k: {})
     out = tmp_path / "m.glb"
     assert (
