@@ -16,14 +16,19 @@ Layout (DESIGN.md section 4)::
 Commit order for a frame: the camera writes it into ``.incoming/``; it is flushed and fsynced,
 verified (rawpy decodes it; sha256), renamed into ``frames/``, the directory fsynced, and only then
 a ``{"kind": "frame", ...}`` record is appended to the journal (and fsynced) and the manifest line
-written. The journal is the truth: a file in ``frames/`` without a journal record (a crash between
-the rename and the journal append) is a stray and is removed when the session is next opened, and
-the manifest is rebuilt from the journal then. A torn last journal line (a crash or a full disk
-mid-append) is cut off; a torn line anywhere else is corruption (SessionError).
+written. The journal says what is committed, but it is never the only record of what exists: a
+file in ``frames/`` without a journal record (a crash between the rename and the journal append)
+is kept aside in ``frames/.quarantine/`` when the session is next opened (never deleted), and the
+manifest is rebuilt from the journal then. A manifest that lists committed files the journal does
+not know means the journal was lost or cut short: the session is not opened for writing until
+`rig session repair` (capture.repair) rebuilds the journal from the manifest, the plan and the
+frames' own metadata. A torn last journal line (a crash or a full disk mid-append) is cut off; a
+torn line anywhere else is corruption (SessionError naming the repair).
 
 Other files (calibration, processed images) are committed with :meth:`Session.commit_file`, which
 journals a ``{"kind": "file", ...}`` record. Re-verification of a committed frame that fails (the
-medium corrupted it) appends a ``{"kind": "void", "step": ...}`` record: the step is captured again.
+medium corrupted it) appends a ``{"kind": "void", "step": ...}`` record: the step is captured again
+(the damaged file is kept in the quarantine as ``<name>~damaged<suffix>``).
 """
 
 from __future__ import annotations
@@ -48,6 +53,8 @@ _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
 RAW_SUFFIXES = {".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf", ".orf", ".rw2", ".pef", ".srw"}
 IMAGE_SUFFIXES = {".png", ".tif", ".tiff", ".jpg", ".jpeg"}
 TAIL_VERIFY = 3  # committed frames re-verified (decoded) when a session is reopened
+QUARANTINE = "frames/.quarantine"  # uncommitted and damaged frames, kept aside (never deleted)
+DAMAGED_TAG = "~damaged"  # in a quarantined name: the file failed its checksum or decode
 # the command that rebuilds a damaged committed file, by the folder it lives in
 REBUILD = {
     "frames/": "rig capture --session {name}",
@@ -156,16 +163,71 @@ class FrameRecord:
 
 @dataclass(frozen=True)
 class VerifyReport:
-    """Result of :meth:`Session.verify`: ``problems`` empty means every committed file is intact."""
+    """Result of :meth:`Session.verify`: ``problems`` empty means every committed file is intact
+    and the journal, the manifest and the frames on disk agree. ``notes``: files kept aside in
+    the quarantine (not a mismatch: `rig session repair` restores what it can)."""
 
     session: str
     frames: int
     files: int
     problems: tuple[str, ...]
+    notes: tuple[str, ...] = ()
 
     @property
     def ok(self) -> bool:
         return not self.problems
+
+
+def read_manifest(path: Path) -> dict[str, str]:
+    """``{relative path: sha256}`` of a manifest-sha256.txt (empty when there is none); lines that
+    are not ``<64 hex>  <path>`` are skipped."""
+    out: dict[str, str] = {}
+    if not path.is_file():
+        return out
+    for line in path.read_text("utf-8", errors="replace").splitlines():
+        sha, sep, rel = line.partition("  ")
+        if sep and re.fullmatch(r"[0-9a-f]{64}", sha) and rel:
+            out[rel] = sha
+    return out
+
+
+_INFO_TYPES = {
+    "name": str,
+    "plan_name": str,
+    "plan_toml": str,
+    "plan_sha256": str,
+    "state": str,
+    "bench": str,
+    "config_toml": str,
+}
+
+
+def info_problems(path: Path) -> list[str]:
+    """What is wrong with a session.json: unreadable, not JSON, not an object, a wrong format,
+    or a field of the wrong type (the schema rig writes). Empty when it is sound."""
+    try:
+        doc = json.loads(path.read_text("utf-8"))
+    except FileNotFoundError:
+        return ["session.json is missing"]
+    except (OSError, ValueError) as exc:
+        return [f"session.json is not valid JSON ({exc})"]
+    if not isinstance(doc, dict):
+        return [f"session.json holds a {type(doc).__name__}, not an object"]
+    out = []
+    if doc.get("format") != FORMAT:
+        out.append(f"session.json: format is {doc.get('format')!r}, not {FORMAT!r}")
+    created = doc.get("created")
+    if isinstance(created, bool) or not isinstance(created, int | float):
+        out.append(f"session.json: created is {created!r}, not a time in seconds")
+    planned = doc.get("planned_frames")
+    if planned is not None and (
+        isinstance(planned, bool) or not isinstance(planned, int) or planned < 0
+    ):
+        out.append(f"session.json: planned_frames is {planned!r}, not a count")
+    for key, kind in _INFO_TYPES.items():
+        if key in doc and doc[key] is not None and not isinstance(doc[key], kind):
+            out.append(f"session.json: {key} is {doc[key]!r}, not a {kind.__name__}")
+    return out
 
 
 def read_journal(path: Path) -> tuple[list[dict], int]:
@@ -192,7 +254,9 @@ def read_journal(path: Path) -> tuple[list[dict], int]:
                 break  # a garbled final line is a torn append too
             line_no = data.count(b"\n", 0, pos) + 1
             raise SessionError(
-                f"{path}: line {line_no} is not a journal record ({exc}); the journal is corrupted"
+                f"{path}: line {line_no} is not a journal record ({exc}); the journal is "
+                f"corrupted: `rig session repair --session {path.parent.name}` rebuilds it from "
+                "the manifest and the frames (nothing is deleted)"
             ) from exc
         records.append(rec)
         pos = nl + 1
@@ -245,12 +309,48 @@ class Session:
         out.update({path: rec["sha256"] for path, rec in self.files.items()})
         return out
 
+    def write_manifest(self) -> None:
+        """Rewrite manifest-sha256.txt from the journal (atomically)."""
+        self._write_manifest()
+
     def _write_manifest(self) -> None:
         lines = "".join(f"{sha}  {p}\n" for p, sha in sorted(self._committed_paths().items()))
         write_atomic(self.manifest_path, lines.encode())
 
+    def journal_gaps(self) -> list[str]:
+        """Committed files the manifest lists that no journal record names (voided ones count as
+        named): the journal lost lines (deleted, cut short, an older copy)."""
+        known = {str(r["file"]) for r in self.records if "file" in r}
+        return sorted(rel for rel in read_manifest(self.manifest_path) if rel not in known)
+
+    @property
+    def quarantine_dir(self) -> Path:
+        return self.path / QUARANTINE
+
+    def quarantine(self, p: Path, *, damaged: bool = False) -> str:
+        """Move ``p`` into the quarantine under a free name; returns that name relative to the
+        session."""
+        q = self.quarantine_dir
+        q.mkdir(parents=True, exist_ok=True)
+        stem = p.stem + (DAMAGED_TAG if damaged else "")
+        dest, k = q / f"{stem}{p.suffix}", 1
+        while dest.exists():
+            dest, k = q / f"{stem}~{k}{p.suffix}", k + 1
+        os.replace(p, dest)
+        _fsync_dir(q)
+        return dest.relative_to(self.path).as_posix()
+
     def _recover(self) -> list[str]:
-        """Clean in-flight and stray files, re-verify the tail, rebuild the manifest."""
+        """Refuse a journal that lost lines; clean in-flight files, keep stray frames aside,
+        re-verify the tail, rebuild the manifest."""
+        gaps = self.journal_gaps()
+        if gaps:
+            raise SessionError(
+                f"session {self.name}: the manifest lists {len(gaps)} committed files that "
+                f"journal.jsonl does not (first {gaps[0]}): the journal is missing or cut short. "
+                "Nothing was changed; rebuild it with "
+                f"`rig session repair --session {self.name}`, then rerun"
+            )
         notes = []
         if self.incoming_dir.exists():
             for p in self.incoming_dir.iterdir():
@@ -260,10 +360,13 @@ class Session:
                 else:
                     p.unlink()
         committed = {Path(f.file).name for f in self.frames.values()}
-        for p in self.frames_dir.iterdir():
-            if p.name not in committed:
-                notes.append(f"removed uncommitted {p.name}")
-                p.unlink()
+        for p in sorted(self.frames_dir.iterdir()):
+            if p.name not in committed and not p.name.startswith("."):
+                kept = self.quarantine(p)
+                notes.append(
+                    f"kept uncommitted {p.name} aside as {kept} "
+                    f"(`rig session repair --session {self.name}` restores it)"
+                )
         notes += self._void_damaged(list(self.frames.values())[-TAIL_VERIFY:], decode=True)
         self._write_manifest()
         return notes
@@ -273,9 +376,10 @@ class Session:
         for frame in frames:
             problem = self._check_frame(frame, decode=decode)
             if problem:
-                notes.append(f"re-capturing {frame.step}: {problem}")
-                with contextlib.suppress(FileNotFoundError):
-                    (self.path / frame.file).unlink()
+                note = f"re-capturing {frame.step}: {problem}"
+                if (self.path / frame.file).is_file():
+                    note += f" (the damaged file is kept as {self.quarantine(self.path / frame.file, damaged=True)})"
+                notes.append(note)
                 self._append({"kind": "void", "step": frame.step, "reason": problem})
         return notes
 
@@ -375,6 +479,11 @@ class Session:
                     os.ftruncate(self._journal_fd, size - written)
             raise disk_error("the journal", exc, self.name) from exc
         self._apply(record)
+
+    def append_record(self, record: Mapping[str, object]) -> None:
+        """Journal a record as it is (`rig session repair`: a record rebuilt from the manifest);
+        the caller rewrites the manifest."""
+        self._append(record)
 
     def _apply(self, record: Mapping[str, object]) -> None:
         rec = dict(record)
@@ -486,8 +595,14 @@ class Session:
 
     # -------------------------------------------------------------------------- checks
     def verify(self, *, decode: bool = True) -> VerifyReport:
-        """Check every committed file against the journal and the manifest (and decode frames)."""
-        problems = []
+        """Check session.json (parses, the schema), every committed file against the journal and
+        the manifest (and decode frames), and the frames on disk against the journal."""
+        problems = info_problems(self.path / "session.json")
+        repair = f"`rig session repair --session {self.name}`"
+        if not self.journal_path.exists() and (
+            read_manifest(self.manifest_path) or self._frames_on_disk()
+        ):
+            problems.append(f"journal.jsonl is missing ({repair} rebuilds it)")
         for frame in self.frames.values():
             problem = self._check_frame(frame, decode=decode)
             if problem:
@@ -503,23 +618,42 @@ class Session:
             else:
                 continue
             problems[-1] += f" (rebuild it with `{self.rebuild_command(rel)}`)"
-        manifest = {}
-        if self.manifest_path.exists():
-            for line in self.manifest_path.read_text("utf-8").splitlines():
-                sha, _, rel = line.partition("  ")
-                manifest[rel] = sha
+        manifest = read_manifest(self.manifest_path)
         expected = self._committed_paths()
         for rel, sha in expected.items():
             if manifest.get(rel) != sha:
                 problems.append(f"manifest: {rel} is missing or has another sha256")
+        gaps = set(self.journal_gaps())
         for rel in sorted(set(manifest) - set(expected)):
-            problems.append(f"manifest: {rel} is listed but not committed")
-        if self.frames_dir.exists():
-            committed = {Path(f.file).name for f in self.frames.values()}
-            for p in sorted(self.frames_dir.iterdir()):
-                if p.name not in committed:
-                    problems.append(f"frames/{p.name} is not committed (a stray)")
-        return VerifyReport(self.name, len(self.frames), len(self.files), tuple(problems))
+            if rel in gaps:
+                problems.append(
+                    f"manifest: {rel} is listed but the journal has no record of it "
+                    f"(the journal lost lines: {repair} rebuilds them)"
+                )
+            else:
+                problems.append(f"manifest: {rel} is listed but not committed")
+        committed = {Path(f.file).name for f in self.frames.values()}
+        for p in self._frames_on_disk():
+            if p.name not in committed:
+                problems.append(
+                    f"frames/{p.name} is on disk but not committed ({repair} restores it)"
+                )
+        notes = []
+        if self.quarantine_dir.is_dir():
+            kept = sorted(p.name for p in self.quarantine_dir.iterdir())
+            if kept:
+                notes.append(
+                    f"{len(kept)} files kept aside in {QUARANTINE} ({', '.join(kept[:3])}"
+                    f"{', ...' if len(kept) > 3 else ''}); {repair} restores those it can"
+                )
+        return VerifyReport(
+            self.name, len(self.frames), len(self.files), tuple(problems), tuple(notes)
+        )
+
+    def _frames_on_disk(self) -> list[Path]:
+        if not self.frames_dir.is_dir():
+            return []
+        return sorted(p for p in self.frames_dir.iterdir() if not p.name.startswith("."))
 
     # -------------------------------------------------------------------------- closing
     def close(self) -> None:
@@ -563,6 +697,7 @@ def open_session(
     info: Mapping[str, object] | None = None,
     readonly: bool = False,
     purpose: str = "rig",
+    recover: bool = True,
 ) -> Session:
     """Open (and lock) the session ``name`` under ``sessions_dir``.
 
@@ -572,6 +707,7 @@ def open_session(
     the folder, the session is locked by another process or does not exist (``create=False``).
     ``readonly``: no lock, no recovery, nothing written (for show / verify while a capture runs).
     ``purpose``: the command opening it (``rig process``), named in the lock and its message.
+    ``recover=False``: lock and load only, no clean-up and no journal check (`rig session repair`).
     """
     path = session_path(sessions_dir, name)
     exists = (path / "session.json").is_file()
@@ -598,7 +734,8 @@ def open_session(
             if fmt != FORMAT:
                 raise SessionError(f"session {name}: format {fmt!r} is not {FORMAT!r}")
         session._load(repair=True)
-        session.recovery_notes = session._recover()
+        if recover:
+            session.recovery_notes = session._recover()
     except OSError as exc:
         session.close()
         raise disk_error("the session", exc, name) from exc
@@ -650,9 +787,11 @@ __all__ = [
     "Session",
     "VerifyReport",
     "frames_by_group",
+    "info_problems",
     "list_sessions",
     "open_session",
     "read_journal",
+    "read_manifest",
     "session_path",
     "sha256_file",
     "verify_frame_file",

@@ -63,7 +63,8 @@ class Bench:
         return code, out + err
 
     def snapshot(self, folder: str) -> dict[str, bytes]:
-        return {p.name: p.read_bytes() for p in sorted((self.path / folder).iterdir())}
+        files = sorted((self.path / folder).iterdir())  # not frames/.quarantine/
+        return {p.name: p.read_bytes() for p in files if p.is_file()}
 
     def frame(self, k: int = 5) -> str:
         """The relative path of the k-th committed frame."""

@@ -129,9 +129,15 @@ def test_reopen_removes_strays_and_in_flight_files(tmp_path):
         _dng(s.incoming_path("b"))  # in flight when the process died
         _dng(tmp_path / "s1" / "frames" / "c.dng")  # renamed but never journaled
     with open_session(tmp_path, "s1") as s:
-        assert sorted(s.recovery_notes) == ["removed in-flight b.dng", "removed uncommitted c.dng"]
-        assert sorted(p.name for p in s.frames_dir.iterdir()) == ["a.dng"]
-        assert s.verify().ok
+        assert sorted(s.recovery_notes) == [
+            "kept uncommitted c.dng aside as frames/.quarantine/c.dng "
+            "(`rig session repair --session s1` restores it)",
+            "removed in-flight b.dng",
+        ]
+        assert sorted(p.name for p in s.frames_dir.iterdir()) == [".quarantine", "a.dng"]
+        assert (s.quarantine_dir / "c.dng").is_file()  # a verified frame is never deleted
+        report = s.verify()
+        assert report.ok and "1 files kept aside in frames/.quarantine (c.dng)" in report.notes[0]
 
 
 def test_torn_last_journal_line_is_cut_and_bad_middle_line_is_corruption(tmp_path):
@@ -204,7 +210,7 @@ def test_disk_full_mid_journal_append_leaves_a_consistent_session(tmp_path, monk
     records, _ = read_journal(tmp_path / "s1" / "journal.jsonl")
     assert [r["step"] for r in records] == ["a"]
     with open_session(tmp_path, "s1") as s:
-        assert "removed uncommitted b.dng" in s.recovery_notes
+        assert any(n.startswith("kept uncommitted b.dng aside") for n in s.recovery_notes)
         assert list(s.frames) == ["a"] and s.verify().ok
 
 

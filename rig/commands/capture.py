@@ -38,6 +38,7 @@ from capture import (
 from capture.colour import SPACES
 from capture.hdr import WEIGHTINGS
 from capture.process import process_session
+from capture.repair import repair_session
 from capture.raw import DEMOSAIC
 from rig.commands import sessions_dir
 from rig.errors import ConfigError, RigError
@@ -118,8 +119,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.set_defaults(func=cmd_session_ls)
     for name, func, text in (
         ("show", cmd_session_show, "what a session holds"),
-        ("verify", cmd_session_verify, "check every committed file against its checksum"),
-    ):
+        ("verify", cmd_session_verify, "check session.json, the journal, the manifest and "
+         "every committed file against its checksum"),
+        ("repair", cmd_session_repair, "rebuild a missing, short or corrupted journal from the "
+         "manifest, the plan and the frames (restores kept-aside frames; deletes nothing)"),
+    ):  # fmt: skip
         q = ss.add_parser(name, help=text)
         q.add_argument("--session", help="session name (a folder in --sessions-dir)")
         q.add_argument(
@@ -437,8 +441,28 @@ def cmd_session_verify(args: argparse.Namespace) -> int:
         report = session.verify()
     for problem in report.problems:
         print(f"  {problem}")
+    for note in report.notes:
+        print(f"  note: {note}")
     if report.ok:
         print(f"session {report.session}: ok ({report.frames} frames, {report.files} other files)")
         return 0
     print(f"session {report.session}: {len(report.problems)} problems", file=sys.stderr)
     return 1
+
+
+def cmd_session_repair(args: argparse.Namespace) -> int:
+    _session_arg(args)
+    report = repair_session(sessions_dir(args), args.session)
+    for note in report.notes:
+        print(f"  note: {note}")
+    for lost in report.lost:
+        print(f"  not rebuilt: {lost}")
+    print(
+        f"session {args.session}: {report.frames_rebuilt} frame records and "
+        f"{report.files_rebuilt} file records rebuilt from the manifest, {report.restored} "
+        f"frames restored" + ("" if report.changed else " (nothing to repair)")
+        + (f"; `rig capture --session {args.session}` takes the {len(report.lost)} lost again"
+           if report.lost else "")
+        + f". Check with `rig session verify --session {args.session}`"
+    )  # fmt: skip
+    return 0
