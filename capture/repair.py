@@ -31,7 +31,6 @@ from capture.plan import plan_from_toml
 from capture.raw import read_dng_tags
 from capture.session import (
     DAMAGED_TAG,
-    QUARANTINE,
     Session,
     info_problems,
     open_session,
@@ -85,7 +84,7 @@ def _tidy_journal(path: Path, report: RepairReport) -> None:
             bad += 1
             continue
         good.append(line + b"\n")
-    if bad == 0 and data.endswith(b"\n") or not data:
+    if (bad == 0 and data.endswith(b"\n")) or not data:
         return
     kept = path / f"journal.jsonl.damaged-{int(time.time())}"
     os.replace(journal, kept)
@@ -175,7 +174,9 @@ def repair_session(sessions_dir: str | Path, name: str) -> RepairReport:
     try:
         records = _Records(info)
     except RigError as exc:
-        raise SessionError(f"session {name}: the plan in session.json does not parse ({exc})") from exc
+        raise SessionError(
+            f"session {name}: the plan in session.json does not parse ({exc})"
+        ) from exc
     _tidy_journal(path, report)
     session = open_session(sessions_dir, name, purpose="rig session repair", recover=False)
     with session:

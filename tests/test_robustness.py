@@ -69,9 +69,7 @@ def test_a_lost_journal_loses_no_frame_and_repair_rebuilds_it(s1, capsys):
     assert "ok (4 frames" in capsys.readouterr().out
     rebuilt, _ = read_journal(s1 / "journal.jsonl")
     keys = ("step", "file", "sha256", "bytes", "group", "block", "exposure_s", "lights")
-    assert [{k: r[k] for k in keys} for r in rebuilt] == [
-        {k: r[k] for k in keys} for r in original
-    ]
+    assert [{k: r[k] for k in keys} for r in rebuilt] == [{k: r[k] for k in keys} for r in original]
     assert (s1 / "manifest-sha256.txt").read_text() == manifest
     assert _cli(s1, "process", "--space", "camera", "--no-progress") == 0
 
@@ -117,7 +115,7 @@ def test_verify_fails_on_a_corrupt_session_json(s1, capsys):
     (s1 / "session.json").write_text('{"format": "rig-session/1", "created": "yesterday"}')
     assert _cli(s1, "session", "verify") == 1
     assert "created is 'yesterday'" in capsys.readouterr().out
-    with pytest.raises(SessionError, match="restore session.json first"):
+    with pytest.raises(SessionError, match=r"restore session\.json first"):
         repair_session(s1.parent, "s1")
 
 

@@ -38,8 +38,8 @@ from capture import (
 from capture.colour import SPACES
 from capture.hdr import WEIGHTINGS
 from capture.process import process_session
-from capture.repair import repair_session
 from capture.raw import DEMOSAIC
+from capture.repair import repair_session
 from rig.commands import sessions_dir
 from rig.errors import ConfigError, RigError
 from rig.progress import add_progress_option
