@@ -436,10 +436,18 @@ def choose_response(spec: str, sample: CodeImage, codes, lights, valid) -> Respo
             choice = ResponseChoice(Response("linear"), "16-bit images without an encoding "
                                     "tag are taken as linear (DiLiGenT's convention)", meta)  # fmt: skip
         elif check is not None:
-            best = "srgb" if check.scores["srgb"] < check.scores["linear"] else "linear"
-            choice = ResponseChoice(parse_response(best), "the Lambertian data test "
-                                    f"(linear {check.scores['linear']:.3g}, srgb "
-                                    f"{check.scores['srgb']:.3g})", meta)  # fmt: skip
+            best, why = check.decisive()
+            if best is None:  # a guess would be a silent wrong number: ask
+                raise InputError(
+                    f"{Path(sample.path).name}: 8-bit images without an encoding tag, and the "
+                    f"Lambertian data test is not decisive: {why}. Give the response: "
+                    "--response srgb (most 8-bit files: phones, webcams, exports), linear "
+                    "(raw-like data) or gamma:G"
+                    + (f" (the data test's best here: {check.best})"
+                       if check.best not in ("linear", "srgb") else "")
+                )  # fmt: skip
+            choice = ResponseChoice(parse_response(best), f"the Lambertian data test ({why})",
+                                    meta)  # fmt: skip
         else:
             choice = ResponseChoice(Response("srgb"), "8-bit images without an encoding tag "
                                     "are taken as sRGB (too few lights for the data test)", meta)  # fmt: skip

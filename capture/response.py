@@ -39,6 +39,9 @@ CLIP_FRACTION = 0.99
 NEAR_BLACK_STEPS = 2.0
 #: a declared response is reported when another fits the Lambertian test this much better
 CONSISTENCY_RATIO = 1.5
+#: ``--response auto`` takes the data test's pick only when it is decisive: the better of linear
+#: and sRGB fits to at most this median relative residual (clean 8-bit Lambertian sets: 0.002-0.003)
+DECISIVE_RESIDUAL = 0.02
 #: gammas the data test tries besides linear and sRGB
 TEST_GAMMAS = tuple(np.round(np.arange(1.2, 3.01, 0.2), 2))
 
@@ -176,6 +179,30 @@ class ConsistencyCheck:
     def worse_than_best(self, name: str) -> float:
         """How many times the best response's residual ``name``'s is."""
         return self.scores[name] / max(self.scores[self.best], 1e-300)
+
+    def decisive(self) -> tuple[str | None, str]:
+        """The pick of ``--response auto`` (``linear`` or ``srgb``) and why, or (None, why not).
+
+        Decisive: the better of the two fits the Lambertian model to DECISIVE_RESIDUAL or less,
+        the other fits CONSISTENCY_RATIO times worse, and no candidate (a gamma) fits
+        CONSISTENCY_RATIO times better than the pick (so nothing better is ever reported).
+        """
+        lin, srgb = self.scores.get("linear", np.nan), self.scores.get("srgb", np.nan)
+        if not (np.isfinite(lin) and np.isfinite(srgb)):
+            return None, "the data test scored neither linear nor srgb"
+        pick, other = ("srgb", "linear") if srgb < lin else ("linear", "srgb")
+        scores = f"median residual linear {lin:.3g}, srgb {srgb:.3g}"
+        if self.best not in (pick, other):
+            scores += f", best {self.best} {self.scores[self.best]:.3g}"
+        if self.worse_than_best(pick) > CONSISTENCY_RATIO:
+            why = f"{self.best} fits {self.worse_than_best(pick):.1f}x better than {pick}"
+        elif self.scores[pick] > DECISIVE_RESIDUAL:
+            why = f"neither linear nor srgb makes the images Lambertian to {DECISIVE_RESIDUAL:g}"
+        elif self.worse_than_best(other) / self.worse_than_best(pick) < CONSISTENCY_RATIO:
+            why = f"{pick} is not {CONSISTENCY_RATIO:g}x better than {other}"
+        else:
+            return pick, scores
+        return None, f"{why} ({scores})"
 
 
 def lambertian_consistency(
@@ -323,6 +350,7 @@ def _png_encoding(path: Path) -> str | None:
 __all__ = [
     "CLIP_FRACTION",
     "CONSISTENCY_RATIO",
+    "DECISIVE_RESIDUAL",
     "NEAR_BLACK_STEPS",
     "RESPONSE_KINDS",
     "ConsistencyCheck",

@@ -2,16 +2,21 @@
 bad-input findings (each failed before the fix), on a 4-frame session of 32x48 DNGs."""
 
 import json
+import re
 
+import cv2
 import numpy as np
 import pytest
 
 from capture import Bench, open_capture_session, open_session, plan_from_toml, run_plan
+from capture.image_sets import check_response, read_image_set
 from capture.repair import repair_session
+from capture.response import CONSISTENCY_RATIO, parse_response
 from capture.session import read_journal, read_manifest
+from reconstruct.render import render_sphere_normals
 from rig.cli import main
 from rig.devices.roles import Exposure
-from rig.errors import SessionError
+from rig.errors import InputError, SessionError
 from sim.dng import write_dng
 
 PLAN = '[[block]]\nname = "b"\nlights = ["off"]\nexposures_s = [0.001, 0.002, 0.004, 0.008]\n'
@@ -131,3 +136,48 @@ def test_repair_keeps_a_corrupted_journal_beside_the_new_one(s1):
     ]
     with open_session(s1.parent, "s1", readonly=True) as s:
         assert len(s.frames) == 4 and s.verify().ok
+
+
+# ---------------------------------------------------------------------- --response auto
+def _png_set(folder, encode, ambient=0.0, n=12):
+    """8-bit untagged PNGs of a matte sphere (albedo 0.5) under n distant lights, encoded with
+    ``encode``; ``ambient`` adds light the rank-3 model cannot explain."""
+    rng = np.random.default_rng(2)
+    el, az = rng.uniform(np.radians(25), np.radians(80), n), rng.uniform(0, 2 * np.pi, n)
+    d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+    nm = render_sphere_normals(40)
+    inside = np.linalg.norm(nm, axis=2) > 0.5
+    folder.mkdir(parents=True)
+    for k in range(n):
+        lin = np.clip(nm @ d[k], 0, None) * 2.0 * 0.5 / np.pi + ambient * inside
+        code = parse_response(encode).to_code(np.clip(lin, 0, 1))
+        cv2.imwrite(str(folder / f"img{k:02d}.png"), np.rint(code * 255).astype(np.uint8))
+    cv2.imwrite(str(folder / "mask.png"), inside.astype(np.uint8) * 255)
+    (folder / "lights.txt").write_text("".join(f"{x} {y} {z} 2\n" for x, y, z in d))
+    return read_image_set(folder)
+
+
+@pytest.mark.parametrize(
+    ("encode", "ambient", "said"),
+    [
+        ("gamma:2.2", 0.0, r"gamma:2\.2 fits [0-9.]+x better than srgb"),
+        ("srgb", 0.05, "neither linear nor srgb makes the images Lambertian"),
+    ],
+)
+def test_response_auto_asks_when_the_data_test_is_not_decisive(tmp_path, encode, ambient, said):
+    """`--response auto` picked linear/srgb while printing that gamma 1.6 fits 2.1x better."""
+    image_set = _png_set(tmp_path / "set", encode, ambient)
+    with pytest.raises(InputError, match="not decisive") as info:
+        check_response(image_set, "auto")
+    assert re.search(said, str(info.value)) and "--response srgb" in str(info.value)
+    for given in ("srgb", encode):  # the user's answer goes through
+        assert check_response(image_set, given).response.name == given
+
+
+def test_response_auto_never_reports_a_better_fit_than_its_pick(tmp_path):
+    for encode in ("srgb", "linear"):
+        choice = check_response(_png_set(tmp_path / encode, encode), "auto")
+        assert choice.response.name == encode and "data test" in choice.how
+        assert not choice.warnings
+        scores = choice.check["scores"]
+        assert scores[encode] <= CONSISTENCY_RATIO * min(scores.values())
