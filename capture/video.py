@@ -47,8 +47,9 @@ _CODE_SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".tga")  # 8/16-bit 
 
 @dataclass(frozen=True)
 class VideoInfo:
-    """What a video holds: frame count (0 if the container does not say), rate in frames/s,
-    size in pixels, encoding (one of ENCODINGS) and peak radiance of code 65535 (linear16)."""
+    """What a video holds: frame count (the container's count, else its duration x rate; 0 if
+    it says neither), rate in frames/s, size in pixels, encoding (one of ENCODINGS) and peak
+    radiance of code 65535 (linear16). ``count_from`` says where the frame count came from."""
 
     path: str
     n_frames: int
@@ -57,6 +58,7 @@ class VideoInfo:
     height: int
     encoding: str
     peak: float
+    count_from: str = ""
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,14 +104,23 @@ def video_info(path: str | Path) -> VideoInfo:
         encoding = meta.get("RIG_ENCODING", "srgb8")
         peak = float(meta.get("RIG_PEAK", "1"))
         rate = stream.average_rate or stream.guessed_rate
+        fps = float(rate) if rate else 0.0
+        n, how = int(stream.frames or 0), "the container's frame count"
+        if n == 0 and container.duration and fps > 0:  # Matroska: a duration, no count
+            seconds = container.duration / 1e6  # AV_TIME_BASE
+            n, how = (
+                round(seconds * fps),
+                f"the container's duration {seconds:g} s x {fps:g} frames/s",
+            )
         return VideoInfo(
             str(path),
-            int(stream.frames or 0),
-            float(rate) if rate else 0.0,
+            n,
+            fps,
             int(stream.codec_context.width),
             int(stream.codec_context.height),
             encoding if encoding in ENCODINGS else "srgb8",
             peak,
+            how if n else "",
         )
 
 
@@ -120,9 +131,16 @@ def read_video(
     start: int = 0,
     stop: int | None = None,
     response=None,
+    allow_partial: bool = False,
 ) -> Iterator[VideoFrame]:
     """Decode frames start, start + step, ... (< stop) of a video as linear float32 RGB;
-    ``response`` (a `capture.response.Response`, default sRGB) linearises ``srgb8`` videos."""
+    ``response`` (a `capture.response.Response`, default sRGB) linearises ``srgb8`` videos.
+
+    A video that decodes fewer frames than its container says (truncated, damaged) raises
+    InputError after the last good frame, naming both counts, unless ``allow_partial``.
+    """
+    import av
+
     from capture.response import Response
 
     path = Path(path)
@@ -135,9 +153,19 @@ def read_video(
     with _open(path) as container:
         stream = container.streams.video[0]
         stream.thread_type = "AUTO"
-        for i, frame in enumerate(container.decode(stream)):
-            if stop is not None and i >= stop:
+        decoded, damage = 0, ""
+        frames = container.decode(stream)
+        while True:
+            try:
+                frame = next(frames)
+            except StopIteration:
                 break
+            except av.error.FFmpegError as exc:  # a damaged packet: the frames end here
+                damage = f" ({exc})"
+                break
+            i, decoded = decoded, decoded + 1
+            if stop is not None and i >= stop:
+                return
             if i < start or (i - start) % step:
                 continue
             t = float(frame.time) if frame.time is not None else i / max(info.fps, 1e-9)
@@ -150,6 +178,14 @@ def read_video(
                 code = frame.to_ndarray(format="rgb24")
                 image = resp.to_linear(code.astype(np.float64) / 255.0).astype(np.float32)
                 yield VideoFrame(i, t, image, 8, resp)
+    # a count from the duration may round up by one frame on a sound file
+    slack = 1 if "duration" in info.count_from else 0
+    if decoded < info.n_frames - slack and not allow_partial:
+        raise InputError(
+            f"{path}: {decoded} of {info.n_frames} frames decode ({info.count_from} says "
+            f"{info.n_frames}){damage}: the file is truncated or damaged. Copy it again, or "
+            f"pass --allow-partial to use the {decoded} frames that decode"
+        )
 
 
 def write_video(
@@ -302,9 +338,10 @@ class VideoFrames:
     carries paths, the masked normals and the small per-frame environments, not the pixels."""
 
     def __init__(self, source, indices, environments, normals, mask, views, *, step=1,
-                 response=None):  # fmt: skip
+                 response=None, allow_partial=False):  # fmt: skip
         self.source = source
         self.response = response
+        self.allow_partial = allow_partial
         self.indices = [int(i) for i in indices]
         self.environments = [np.asarray(e, dtype=np.float32) for e in environments]
         self.normals = np.asarray(normals, dtype=float)
@@ -328,7 +365,9 @@ class VideoFrames:
         """The linear image (H, W, 3) of chosen frame i."""
         target = self.indices[i]
         if self._reader is None or self._pos > target:
-            self._reader = iter(read_frames(self.source, response=self.response))
+            self._reader = iter(
+                read_frames(self.source, response=self.response, allow_partial=self.allow_partial)
+            )
             self._pos, self._current = -1, None
         while self._pos < target:
             try:
@@ -376,14 +415,16 @@ def probe_video(
     min_novelty: float = 0.0,
     progress=None,
     response=None,
+    allow_partial: bool = False,
 ) -> tuple[VideoFrames, dict]:
     """Frames of a video (or EXR sequence) for a multi-frame fit, with lighting from the ball.
 
     normal_map (H, W, 3) world normals of the object (length < 0.5 outside); every ``step``-th
     frame is probed; frames are then chosen greedily by the novelty of their lighting (at most
     ``max_frames``, each at least ``min_novelty`` novel). ``progress(done, None)`` per frame
-    read. ``response``: linearises 8/16-bit sources (`read_frames`). Returns the lazy source and
-    a JSON-able report (frames read, chosen, ball, response).
+    read. ``response``: linearises 8/16-bit sources (`read_frames`); ``allow_partial``: use the
+    frames of a truncated video (`read_video`). Returns the lazy source and a JSON-able report
+    (frames read, chosen, ball, response).
     """
     from calibrate.probe import ProbeView, probe_to_environment
     from calibrate.sphere import find_sphere
@@ -397,7 +438,8 @@ def probe_video(
     normals = nm[mask] / length[mask][:, None]
     sphere = probe.sphere
     indices, envs, sigs = [], [], []
-    for n_read, frame in enumerate(read_frames(source, step=step, response=response), start=1):
+    reader = read_frames(source, step=step, response=response, allow_partial=allow_partial)
+    for n_read, frame in enumerate(reader, start=1):
         if frame.image.shape[:2] != mask.shape:
             raise InputError(
                 f"{source}: frame {frame.index} is {frame.image.shape[1]}x{frame.image.shape[0]}"
@@ -432,6 +474,7 @@ def probe_video(
         mask,
         views,
         response=response,
+        allow_partial=allow_partial,
     )
     report = {
         "frames_read": len(indices),
@@ -499,12 +542,17 @@ def read_sequence(
 
 
 def read_frames(
-    source: str | Path | Sequence[str | Path], *, step: int = 1, response=None
+    source: str | Path | Sequence[str | Path],
+    *,
+    step: int = 1,
+    response=None,
+    allow_partial: bool = False,
 ) -> Iterator[VideoFrame]:
     """A video file or a frame sequence, as linear frames (every ``step``-th); ``response``
-    linearises 8/16-bit code values (see `read_video`, `read_sequence`)."""
+    linearises 8/16-bit code values (see `read_video`, `read_sequence`); ``allow_partial``: a
+    truncated video gives the frames that decode instead of an error."""
     if isinstance(source, str | Path) and Path(source).suffix.lower() in VIDEO_SUFFIXES:
-        return read_video(source, step=step, response=response)
+        return read_video(source, step=step, response=response, allow_partial=allow_partial)
     return read_sequence(source, step=step, response=response)
 
 

@@ -13,6 +13,7 @@ from capture.image_sets import check_response, read_image_set
 from capture.repair import repair_session
 from capture.response import CONSISTENCY_RATIO, parse_response
 from capture.session import read_journal, read_manifest
+from capture.video import read_frames, read_video, write_video
 from reconstruct.render import render_sphere_normals
 from rig.cli import main
 from rig.devices.roles import Exposure
@@ -181,3 +182,20 @@ def test_response_auto_never_reports_a_better_fit_than_its_pick(tmp_path):
         assert not choice.warnings
         scores = choice.check["scores"]
         assert scores[encode] <= CONSISTENCY_RATIO * min(scores.values())
+
+
+# ---------------------------------------------------------------------- truncated video
+def test_a_truncated_video_is_an_error_naming_the_frame_counts(tmp_path):
+    """`rig reconstruct --video` of a file cut to 60 of 155 kB fitted 1 frame of 6, exit 0."""
+    path = tmp_path / "v.mkv"
+    rng = np.random.default_rng(0)
+    write_video(path, [rng.random((24, 32, 3)) for _ in range(6)], fps=5)
+    assert len(list(read_video(path))) == 6
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mkv"
+    cut.write_bytes(data[: int(len(data) * 0.4)])
+    with pytest.raises(InputError, match=r"of 6 frames decode .*--allow-partial") as info:
+        list(read_frames(cut))
+    found = int(str(info.value).split(": ")[1].split(" of ")[0])
+    assert 0 < found < 6
+    assert len(list(read_frames(cut, allow_partial=True))) == found
