@@ -12,6 +12,10 @@ The verdict `PlausibilityReport.plausible` asks for all three: at most `NEGATIVE
 values below zero (a sparse fit in a basis of signed functions is not constrained to rho >= 0;
 a fraction above this means the data did not determine the lobe, or the input was not radiance),
 reciprocity to `RECIPROCITY_LIMIT` and energy conservation; `problems` says which failed.
+
+A fitted BRDF also carries its fit residual (``diagnostics["residual_rel"]``, relative RMS):
+above `RESIDUAL_LIMIT` the model cannot explain the data (wrong normals, lighting or response,
+an outlier region), and such a fit is not called plausible whatever its values look like.
 """
 
 from __future__ import annotations
@@ -25,6 +29,8 @@ from reconstruct.frames import from_spherical
 NEGATIVE_LIMIT = 0.005
 RECIPROCITY_LIMIT = 1e-3
 ENERGY_LIMIT = 1.0 + 1e-3
+#: a fit leaving more than this relative RMS residual does not explain its data
+RESIDUAL_LIMIT = 0.20
 
 
 @dataclass(frozen=True, eq=False)
@@ -35,6 +41,7 @@ class PlausibilityReport:
     reciprocity_error: float
     incidence_deg: np.ndarray
     albedo: np.ndarray
+    residual_rel: float | None = None  # the fit's relative RMS residual, when a fit made it
 
     @property
     def max_albedo(self) -> float:
@@ -61,7 +68,17 @@ class PlausibilityReport:
             out.append(f"reciprocity error {self.reciprocity_error:.2g} > {RECIPROCITY_LIMIT:g}")
         if not self.energy_conserving:
             out.append(f"directional albedo up to {self.max_albedo:.3f} > 1 (gains energy)")
+        out += self._residual_problem()
         return "; ".join(out)
+
+    def _residual_problem(self) -> list[str]:
+        r = self.residual_rel
+        if r is None or r <= RESIDUAL_LIMIT:
+            return []
+        return [
+            f"fit residual {r:.0%} > {RESIDUAL_LIMIT:.0%}: the model cannot explain the data "
+            "(check the normals, the lighting, the response and the mask)"
+        ]
 
     def summary(self) -> dict:
         return {
@@ -70,6 +87,7 @@ class PlausibilityReport:
             "incidence_deg": self.incidence_deg.tolist(),
             "albedo": self.albedo.tolist(),
             "max_albedo": self.max_albedo,
+            "residual_rel": self.residual_rel,
             "plausible": self.plausible,
             "problems": self.problems(),
         }
@@ -89,7 +107,8 @@ def hemisphere_quadrature(n_theta: int, n_phi: int) -> tuple[np.ndarray, np.ndar
 def plausibility(
     brdf, *, incidence_deg=(0, 15, 30, 45, 60, 75, 85), n_theta: int = 48, n_phi: int = 96
 ) -> PlausibilityReport:
-    """Plausibility report of any BRDF with ``eval(wi, wo) -> (..., C)``."""
+    """Plausibility report of any BRDF with ``eval(wi, wo) -> (..., C)`` (and of its fit's
+    residual, when it carries ``diagnostics["residual_rel"]``)."""
     inc = np.asarray(incidence_deg, dtype=float)
     wo_q, wts = hemisphere_quadrature(n_theta, n_phi)
     albedo = []
@@ -111,13 +130,20 @@ def plausibility(
         reciprocity_error=float(np.max(np.abs(fwd - bwd)) / scale),
         incidence_deg=inc,
         albedo=np.asarray(albedo),
+        residual_rel=_fit_residual(brdf),
     )
+
+
+def _fit_residual(brdf) -> float | None:
+    r = (getattr(brdf, "diagnostics", None) or {}).get("residual_rel")
+    return None if r is None else float(r)
 
 
 __all__ = [
     "ENERGY_LIMIT",
     "NEGATIVE_LIMIT",
     "RECIPROCITY_LIMIT",
+    "RESIDUAL_LIMIT",
     "PlausibilityReport",
     "hemisphere_quadrature",
     "plausibility",

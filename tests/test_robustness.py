@@ -9,11 +9,13 @@ import numpy as np
 import pytest
 
 from capture import Bench, open_capture_session, open_session, plan_from_toml, run_plan
+from capture.exr import write_exr
 from capture.image_sets import check_response, read_image_set
 from capture.repair import repair_session
 from capture.response import CONSISTENCY_RATIO, parse_response
 from capture.session import read_journal, read_manifest
 from capture.video import read_frames, read_video, write_video
+from reconstruct import Environment, make_brdf, render
 from reconstruct.render import render_sphere_normals
 from rig.cli import main
 from rig.devices.roles import Exposure
@@ -199,3 +201,26 @@ def test_a_truncated_video_is_an_error_naming_the_frame_counts(tmp_path):
     found = int(str(info.value).split(": ")[1].split(" of ")[0])
     assert 0 < found < 6
     assert len(list(read_frames(cut, allow_partial=True))) == found
+
+
+# ------------------------------------------------------------------ residual plausibility
+def test_a_fit_that_cannot_explain_its_image_is_not_called_plausible(tmp_path, capsys):
+    """A third of the object at -0.5 fitted to a residual of 58% and was called plausible (negative
+    radiance is refused now): a third of the object at 3.0, far from what the lighting gives."""
+    rng = np.random.default_rng(0)
+    env = rng.random((8, 16, 3)).astype(np.float32) ** 3 * 4
+    normals = render_sphere_normals(20).astype(np.float32)
+    image = render(make_brdf("lambert", albedo=(0.5, 0.4, 0.3)), normals, Environment(env))
+    inside = np.linalg.norm(normals, axis=2) > 0.5
+    rows = np.nonzero(inside.any(axis=1))[0]
+    image[rows[: len(rows) // 3]] = np.where(inside[rows[: len(rows) // 3], :, None], 3.0, 0.0)
+    for name, data in (("env", env), ("normals", normals), ("image", image)):
+        write_exr(tmp_path / f"{name}.exr", data.astype(np.float32))
+    args = ["reconstruct", "--image", str(tmp_path / "image.exr"), "--normals",
+            str(tmp_path / "normals.exr"), "--env", str(tmp_path / "env.exr"),
+            "--basis-param", "n_theta_h=6", "--out", str(tmp_path / "m.npz")]  # fmt: skip
+    assert main(args) == 1
+    captured = capsys.readouterr()
+    assert "NOT PLAUSIBLE" in captured.out
+    assert re.search(r"fit residual \d+% > 20%: the model cannot explain the data", captured.err)
+    assert (tmp_path / "m.npz").is_file()  # kept for inspection
