@@ -671,6 +671,34 @@ class Session:
         self.close()
 
 
+_HELD: dict[str, int] = {}  # session folders this process holds through `hold_session`
+_HELD_FD = -2  # a Session opened inside `hold_session`: the holder releases the lock
+
+
+@contextlib.contextmanager
+def hold_session(sessions_dir: str | Path, name: str, purpose: str) -> Iterator[Path]:
+    """Lock session ``name`` for the whole of a command that writes it in several steps
+    (`rig run`, reconstruct, report); `open_session` calls inside take the held lock. The
+    session folder is made if missing (a new session); yields its path. SessionError when
+    another process holds it (naming it) or the name escapes the sessions folder."""
+    path = session_path(sessions_dir, name)
+    key = str(path)
+    if key in _HELD:  # already held by this command
+        yield path
+        return
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise disk_error("the session folder", exc, name) from exc
+    fd = _lock(path, name, purpose)
+    _HELD[key] = fd
+    try:
+        yield path
+    finally:
+        del _HELD[key]
+        os.close(fd)
+
+
 def _lock(path: Path, name: str, purpose: str) -> int:
     fd = os.open(path / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
     try:
@@ -721,7 +749,7 @@ def open_session(
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise disk_error("the session folder", exc, name) from exc
-    fd = _lock(path, name, purpose)
+    fd = _HELD_FD if str(path) in _HELD else _lock(path, name, purpose)
     session = Session(path, fd)
     try:
         for sub in ("frames", "calibration", "reconstruct"):
@@ -787,6 +815,7 @@ __all__ = [
     "Session",
     "VerifyReport",
     "frames_by_group",
+    "hold_session",
     "info_problems",
     "list_sessions",
     "open_session",

@@ -3,6 +3,8 @@ bad-input findings (each failed before the fix), on a 4-frame session of 32x48 D
 
 import json
 import re
+import subprocess
+import sys
 
 import cv2
 import numpy as np
@@ -13,7 +15,7 @@ from capture.exr import write_exr
 from capture.image_sets import check_response, read_image_set
 from capture.repair import repair_session
 from capture.response import CONSISTENCY_RATIO, parse_response
-from capture.session import read_journal, read_manifest
+from capture.session import hold_session, read_journal, read_manifest
 from capture.video import read_frames, read_video, write_video
 from reconstruct import Environment, make_brdf, render
 from reconstruct.render import render_sphere_normals
@@ -224,3 +226,21 @@ def test_a_fit_that_cannot_explain_its_image_is_not_called_plausible(tmp_path, c
     assert "NOT PLAUSIBLE" in captured.out
     assert re.search(r"fit residual \d+% > 20%: the model cannot explain the data", captured.err)
     assert (tmp_path / "m.npz").is_file()  # kept for inspection
+
+
+# ------------------------------------------------------------------------------- locks
+def test_a_held_session_locks_out_other_processes_but_not_its_own_steps(s1):
+    """Two `rig run --redo reconstruct` of one session ran at once: no lock (capture had one)."""
+    code = (
+        "import sys; from capture import open_session; "
+        f"open_session({str(s1.parent)!r}, 's1', purpose='rig run')"
+    )
+    with hold_session(s1.parent, "s1", "rig run"):
+        with open_session(s1.parent, "s1", purpose="rig process") as s:  # a step of the run
+            assert len(s.frames) == 4
+        done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                              timeout=120)  # fmt: skip
+        assert done.returncode == 1 and "is in use by pid" in done.stderr
+        assert "(rig run)" in done.stderr
+    with open_session(s1.parent, "s1", purpose="rig process"):
+        pass  # released
