@@ -97,13 +97,15 @@ class ProbeConfig:
 
 @dataclass(frozen=True)
 class BenchConfig:
-    """The whole bench. ``camera`` is the raw ``[camera]`` table (read by the camera drivers)."""
+    """The whole bench. ``camera`` is the raw ``[camera]`` table (read by the camera drivers);
+    ``defaulted``: sections the file does not have, taken from the default (simulated) bench."""
 
     turntable: TurntableConfig
     lightstage: LightStageConfig
     probes: ProbeConfig = field(default_factory=ProbeConfig)
     camera: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
     source: str = "<default bench>"
+    defaulted: tuple[str, ...] = ()
 
 
 def ring_positions(
@@ -365,6 +367,7 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> BenchConf
         probes=_probes(data.get("probes", {}), source),
         camera=MappingProxyType(dict(camera)),
         source=source,
+        defaulted=("lightstage",) if "lightstage" not in data else (),
     )
 
 
