@@ -72,8 +72,7 @@ def _unread() -> dict[str, list[str]]:
             if (
                 dest in GLOBAL
                 or dest == argparse.SUPPRESS
-                or not action.option_strings
-                and (dest.endswith("_command"))
+                or (not action.option_strings and (dest.endswith("_command")))
             ):
                 continue
             read = (
