@@ -68,7 +68,8 @@ class Workspace:
     root: Path  # the case's folder (the command's cwd)
     base: Path  # the base session folder
     files: Path  # shared inputs (images, videos, image sets)
-    deleted: set = field(default_factory=set)  # sha256 of frames the case removes
+    deleted: set = field(default_factory=set)  # names of base frames the case removes
+    target: str = NAME  # the session whose frames are watched
 
     @property
     def sessions(self) -> Path:
@@ -76,7 +77,7 @@ class Workspace:
 
     @property
     def s1(self) -> Path:
-        return self.sessions / NAME
+        return self.sessions / self.target
 
     def d(self) -> list[str]:
         return ["--sessions-dir", str(self.sessions)]
@@ -474,6 +475,20 @@ def cases() -> list[Case]:
     add("inputs", "session import: no such folder", import_case("nothing"),
         "error", r"nothing")  # fmt: skip
 
+    def imported_cut(ws):
+        done = run(["session", "import", str(ws.files / "pngok"), "--session", "imp", "--response",
+                    "srgb", *ws.d(), "--no-progress"], ws.root)  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        ws.target = "imp"
+        lines = (ws.s1 / "journal.jsonl").read_bytes().splitlines(keepends=True)
+        _replace(ws.s1 / "journal.jsonl", b"".join(lines[: len(lines) // 2]))
+        return [["session", "verify", "--session", "imp", *ws.d()],
+                ["session", "repair", "--session", "imp", *ws.d()],
+                ["session", "verify", "--session", "imp", *ws.d()]]  # fmt: skip
+
+    add("inputs", "an imported session, half its journal cut; verify, repair, verify",
+        P(imported_cut), "ok", r"ok \(12 frames")  # fmt: skip
+
     # --- configuration and options ---------------------------------------------------------
     def config_case(text, command):
         def fn(ws):
@@ -549,8 +564,9 @@ def make_files(files: Path) -> None:
     from capture.response import parse_response
     from reconstruct import Environment, make_brdf, render, render_sphere_normals
 
-    if (files / "done").exists():
+    if (files / "done").exists() and (files / "pngok").exists():
         return
+    shutil.rmtree(files, ignore_errors=True)
     files.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(0)
     env = (rng.random((8, 16, 3)) ** 3 * 4).astype(np.float32)
@@ -582,10 +598,11 @@ def make_files(files: Path) -> None:
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     nm = render_sphere_normals(40)
     mask = np.linalg.norm(nm, axis=2) > 0.5
-    for folder in ("pngset", "pngcut", "pngshort"):
+    for folder in ("pngset", "pngcut", "pngshort", "pngok"):
         (files / folder).mkdir()
         for k in range(12):
-            lin = np.clip(nm @ d[k], 0, None) * 2.0 * 0.457 / np.pi + 0.05 * mask
+            ambient = 0.0 if folder == "pngok" else 0.05  # pngok: a clean Lambertian set
+            lin = np.clip(nm @ d[k], 0, None) * 2.0 * 0.457 / np.pi + ambient * mask
             code = parse_response("srgb").to_code(np.clip(lin, 0, 1))
             rgb = np.repeat(np.rint(code * 255).astype(np.uint8)[..., None], 3, axis=2)
             cv2.imwrite(str(files / folder / f"img{k:02d}.png"), rgb)
@@ -743,7 +760,7 @@ def main() -> None:
             continue
         r = run_case(c, work, base, work / "files", cache)
         totals[r.verdict] = totals.get(r.verdict, 0) + 1
-        msg = textwrap.shorten(r.message.replace("|", "/"), 160)
+        msg = textwrap.shorten(r.message.replace("|", "/"), 230)
         print(f"| {c.id} | {c.group} | {c.what} | {r.code} | {r.verdict} | {msg} |", flush=True)
     n = sum(totals.values())
     print(

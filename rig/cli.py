@@ -14,6 +14,8 @@ import sys
 from rig import __version__
 from rig.commands import MODULES
 from rig.errors import RigError
+from rig.paths import os_error
+from rig.preflight import preflight
 from rig.progress import end_bars
 
 
@@ -55,10 +57,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args.func(args) or 0)
+        with preflight(args):  # names, folders, --out, ignored options, sizes, the lock
+            return int(args.func(args) or 0)
     except RigError as exc:
         end_bars()  # the error starts a line of its own, never after a progress bar
         print(f"rig {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # a file error no check foresaw: one line naming the file
+        end_bars()
+        print(f"rig {args.command}: error: {os_error(exc)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         end_bars()

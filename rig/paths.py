@@ -109,7 +109,8 @@ def output_file(path: str | Path, what: str = "--out", *, need_bytes: int = 0) -
     path = Path(path)
     if path.is_dir():
         raise PathError(f"{what} {path} is a folder; give a file name")
-    writable_folder(path.parent, f"{what} {path}: the folder", need_bytes=need_bytes)
+    writable_folder(path.parent, f"{what} {path}: the folder", need_bytes=need_bytes,
+                    fix="remove or rename that file, or choose another path")  # fmt: skip
     return path
 
 

@@ -1,7 +1,10 @@
 """Issue 23: never lose a frame, never a silent wrong number. One test per row of the issue's
 bad-input findings (each failed before the fix), on a 4-frame session of 32x48 DNGs."""
 
+import argparse
+import errno
 import json
+import os
 import re
 import subprocess
 import sys
@@ -19,7 +22,9 @@ from capture.session import hold_session, read_journal, read_manifest
 from capture.video import read_frames, read_video, write_video
 from reconstruct import Environment, make_brdf, render
 from reconstruct.render import render_sphere_normals
-from rig.cli import main
+from rig.cli import build_parser, main
+from rig.commands.setup import _check_devices
+from rig.config import load_config
 from rig.devices.roles import Exposure
 from rig.errors import InputError, SessionError
 from sim.dng import write_dng
@@ -244,3 +249,117 @@ def test_a_held_session_locks_out_other_processes_but_not_its_own_steps(s1):
         assert "(rig run)" in done.stderr
     with open_session(s1.parent, "s1", purpose="rig process"):
         pass  # released
+
+
+# ---------------------------------------------------------------- names, folders, options
+def _leaves(parser, path=()):
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        yield path, parser
+        return
+    for name, sub in subs[0].choices.items():
+        yield from _leaves(sub, (*path, name))
+
+
+EXTRA = {("session", "import"): ["DIR"], ("session", "export"): ["--out", "OUT"]}
+
+
+def test_every_command_with_a_session_refuses_a_name_that_escapes(tmp_path, capsys):
+    """`rig reconstruct --session ../x` (and report, validate) wrote outside the sessions folder."""
+    commands = [p for p, leaf in _leaves(build_parser())
+                if any("--session" in a.option_strings for a in leaf._actions)]  # fmt: skip
+    assert {("reconstruct",), ("report",), ("validate",), ("run",)} <= set(commands)
+    for path in commands:
+        extra = [str(tmp_path / a) if a.isupper() else a for a in EXTRA.get(path, [])]
+        argv = [*path, *extra, "--session", "../x", "--sessions-dir", str(tmp_path / "S")]
+        assert main(argv) == 1, path
+        err = capsys.readouterr().err
+        assert "session name '../x' is not allowed" in err, (path, err)
+        assert "Traceback" not in err and len(err.strip().splitlines()) == 1, (path, err)
+    assert not (tmp_path / "x").exists() and not (tmp_path / "S").exists()
+
+
+@pytest.mark.parametrize("command", [["process"], ["reconstruct"], ["capture", "--sim"], ["run"]])
+def test_sessions_dir_that_is_a_file_is_said_so(tmp_path, capsys, command):
+    (tmp_path / "F").write_text("x")
+    assert main([*command, "--session", "s", "--sessions-dir", str(tmp_path / "F")]) == 1
+    err = capsys.readouterr().err
+    assert f"--sessions-dir {tmp_path / 'F'} is a file, not a folder" in err
+
+
+def test_a_read_only_sessions_folder_is_said_before_any_work(s1, capsys, monkeypatch):
+    """OSError [Errno 30] from reconstruct after the whole fit, from process, calibrate, report."""
+    real = os.statvfs
+
+    class ReadOnly:
+        def __init__(self, st):
+            self.f_flag = st.f_flag | os.ST_RDONLY
+
+    monkeypatch.setattr(os, "statvfs", lambda p: ReadOnly(real(p)))
+    before = sorted(p.name for p in s1.rglob("*"))
+    for command in (["process"], ["calibrate"], ["reconstruct"], ["report"], ["run"]):
+        assert _cli(s1, *command) == 1
+        err = capsys.readouterr().err
+        assert "cannot be written, the file system is read-only" in err, (command, err)
+    assert sorted(p.name for p in s1.rglob("*")) == before
+
+
+def test_out_under_a_file_and_an_oversized_plot_are_refused(tmp_path, capsys):
+    """`brdf export --out I.exr/m.binary`: FileExistsError; `brdf plot --size 100000`: MemoryError."""
+    (tmp_path / "I.exr").write_text("x")
+    brdf = str(tmp_path / "m.npz")
+    for argv in (["brdf", "export", brdf, "--format", "merl", "--out", str(tmp_path / "I.exr/m.binary")],
+                 ["render", "--brdf", brdf, "--normals", "n.exr", "--env", "e.exr", "--out",
+                  str(tmp_path / "I.exr/r.exr")]):  # fmt: skip
+        assert main(argv) == 1
+        assert f"{tmp_path / 'I.exr'} is a file, not a folder" in capsys.readouterr().err
+    assert main(["brdf", "plot", brdf, "--size", "100000", "--out", str(tmp_path / "p.png")]) == 1
+    assert re.search(r"needs about \d+\.\d GiB of memory", capsys.readouterr().err)
+
+
+def test_report_names_a_damaged_calibration_file(s1, capsys):
+    """`rig report` on a damaged calibration/*.json: json.decoder.JSONDecodeError."""
+    with open_session(s1.parent, "s1") as s:
+        s.commit_file("calibration/lights.json", b'{"lights": {}}', what="lights")
+    (s1 / "calibration/lights.json").write_text("{ damaged")
+    assert _cli(s1, "report", "--no-progress") == 1
+    err = capsys.readouterr().err
+    assert "calibration/lights.json" in err and "rig calibrate --session s1" in err
+    assert "Traceback" not in err
+
+
+def test_camera_on_the_simulated_bench_is_refused(tmp_path, capsys):
+    """`rig capture --camera video:0 --session w1` wrote a simulated DNG session, exit 0."""
+    argv = ["capture", "--camera", "video:0", "--session", "w1", "--sessions-dir", str(tmp_path)]
+    assert main(argv) == 1
+    assert "--camera video:0 selects a real camera" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_writer_is_locked_out_of_a_session_another_holds(s1, capsys):
+    """Two `rig run --redo reconstruct` of one session ran at once (capture had a lock)."""
+    with open_session(s1.parent, "s1", purpose="rig capture"):
+        for command in (["reconstruct"], ["report"], ["run"]):
+            assert _cli(s1, *command) == 1
+            assert "is in use by pid" in capsys.readouterr().err
+
+
+def test_a_rig_toml_without_lightstage_says_so(tmp_path):
+    """It reported `light stage port is 'sim' in nols.toml` (no such line)."""
+    (tmp_path / "nols.toml").write_text('[turntable]\nport = "sim"\n')
+    checks = _check_devices(load_config(tmp_path / "nols.toml"), sim=False)
+    stage = next(c for c in checks if c.name == "light stage")
+    assert "has no [lightstage] section" in stage.detail and "port is" not in stage.detail
+
+
+def test_an_unforeseen_file_error_is_one_line_naming_the_file(tmp_path, capsys, monkeypatch):
+    def denied(*a, **k):
+        raise PermissionError(errno.EACCES, "Permission denied", str(tmp_path / "x.json"))
+
+    monkeypatch.setattr("rig.commands.capture.list_sessions", denied)
+    assert main(["session", "ls", "--sessions-dir", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert err.strip() == (
+        f"rig session: error: {tmp_path / 'x.json'}: permission denied; fix the permissions or "
+        "write somewhere else"
+    )

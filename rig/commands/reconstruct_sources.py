@@ -133,6 +133,7 @@ def frames_from_video(args: argparse.Namespace) -> FrameInput:
             min_novelty=args.novelty,
             progress=lambda done, total: bar.update(1),
             response=response,
+            allow_partial=getattr(args, "allow_partial", False),
         )
     finally:
         bar.close()
@@ -638,6 +639,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "8 bits), linear, gamma:G, debevec:DIR or robertson:DIR")  # fmt: skip
     g.add_argument("--step", type=_positive_int, default=1, help="use every STEP-th video frame")
     g.add_argument("--max-frames", type=_positive_int, help="keep at most this many frames")
+    g.add_argument("--allow-partial", action="store_true",
+                   help="fit the frames of a truncated video (default: an error naming the "
+                        "frame counts)")  # fmt: skip
     g.add_argument("--novelty", type=_fraction, default=DEFAULT_MIN_NOVELTY,
                    help="keep a frame only if its lighting is this novel (0..1, default 0)")  # fmt: skip
     g.add_argument("--mode", default="auto", choices=MODES,

@@ -8,6 +8,7 @@ import argparse
 import sys
 
 from rig.commands import sessions_dir
+from rig.errors import ConfigError
 from rig.progress import add_progress_option, progress_bar
 
 
@@ -83,6 +84,8 @@ def cmd_session_export(args: argparse.Namespace) -> int:
     from capture.image_sets import export_diligent
     from capture.session import open_session
 
+    if args.format != "diligent":  # the one layout written (argparse's choices say so too)
+        raise ConfigError(f"session export: --format {args.format!r} is unknown; valid: diligent")
     with open_session(sessions_dir(args), args.session, readonly=True) as session:
         session.check_inputs(
             ["processed/index.json", "calibration/lights.json", "calibration/normals.exr"]

@@ -141,6 +141,12 @@ def _check_devices(config, sim: bool) -> list[Check]:
         ("turntable", config.turntable.port),
         ("light stage", config.lightstage.port),
     ):
+        if port == "sim" and role == "light stage" and "lightstage" in config.defaulted:
+            checks.append(Check(role, False, f"{config.source} has no [lightstage] section (the "
+                                "simulated light stage is assumed)", "add a [lightstage] section "
+                                "with its port and LED positions (`rig init` writes one), or "
+                                "pass --sim"))  # fmt: skip
+            continue
         if port == "sim":
             checks.append(Check(role, False, f"port is 'sim' in {config.source}",
                                 "set the real port (a device path or usb:VID:PID), or pass --sim"))  # fmt: skip
