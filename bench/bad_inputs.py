@@ -252,7 +252,7 @@ def cases() -> list[Case]:
         "error", r"planned_frames is 'many', not a count")  # fmt: skip
     add("store", "session.json deleted; rig session verify",
         S(lambda ws: ((ws.s1 / "session.json").unlink(), [ws.on("session", "verify")])[1]),
-        "error", r"no such session")  # fmt: skip
+        "error", r"no session\.json.*restore session\.json")  # fmt: skip
     add("store", "a raw frame deleted; rig session verify",
         S(lambda ws: (_delete_frame(ws), [ws.on("session", "verify")])[1]),
         "error", r"frames/.*\.dng is missing .*rig capture --session s1")  # fmt: skip

@@ -739,6 +739,12 @@ def open_session(
     """
     path = session_path(sessions_dir, name)
     exists = (path / "session.json").is_file()
+    if not exists and ((path / "journal.jsonl").exists() or any((path / "frames").glob("*"))):
+        raise SessionError(
+            f"session {name}: {path} holds a journal or frames but no session.json (the plan "
+            "the frames were taken with); nothing was changed: restore session.json from a copy "
+            "of the session"
+        )
     if not exists and not create:
         raise SessionError(f"session {name}: no such session in {path.parent}")
     if readonly:

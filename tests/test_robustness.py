@@ -132,6 +132,11 @@ def test_verify_fails_on_a_corrupt_session_json(s1, capsys):
     assert "created is 'yesterday'" in capsys.readouterr().out
     with pytest.raises(SessionError, match=r"restore session\.json first"):
         repair_session(s1.parent, "s1")
+    (s1 / "session.json").unlink()  # it said "no such session" with the frames still there
+    assert _cli(s1, "session", "verify") == 1
+    assert "holds a journal or frames but no session.json" in capsys.readouterr().err
+    assert _cli(s1, "capture", "--sim") == 1  # never a new session over the old frames
+    assert len(_frames(s1)) == 4 and not (s1 / "session.json").exists()
 
 
 def test_repair_keeps_a_corrupted_journal_beside_the_new_one(s1):
