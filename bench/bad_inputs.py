@@ -338,7 +338,7 @@ def cases() -> list[Case]:
         "error", r"session name '' is not allowed")  # fmt: skip
     add("names", "--session nope (no such session); rig reconstruct",
         S(lambda ws: [["reconstruct", "--session", "nope", *ws.d()]]),
-        "error", r"nope.*(no such session|not processed|does not exist)")  # fmt: skip
+        "error", r"nope.*(no such session|no session at|not processed)")  # fmt: skip
 
     # --- folders and output paths --------------------------------------------------------
     def sessions_file(command):

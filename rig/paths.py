@@ -89,8 +89,9 @@ def writable_folder(path: str | Path, what: str, *, need_bytes: int = 0, fix: st
         ro = False
     if ro or not os.access(base, os.W_OK | os.X_OK):
         problem = "the file system is read-only" if ro else "it is not writable (permissions)"
+        where = f"{what} {path}" + ("" if base == path else f": {base}")
         raise PathError(
-            f"{what} {path}: {base} cannot be written, {problem}; "
+            f"{where} cannot be written, {problem}; "
             f"{fix or 'make it writable or choose a writable folder'}"
         )
     if need_bytes > 0:
@@ -133,7 +134,7 @@ def session_folder(sessions: str | Path, name: str, *, write: bool = True) -> Pa
     sessions_root(sessions, write=False)
     path = session_path(sessions, name)
     if write:
-        writable_folder(path, f"session {name}", fix="make the sessions folder writable or "
+        writable_folder(path, f"session {name} at", fix="make the sessions folder writable or "
                         "copy the session to a writable --sessions-dir")  # fmt: skip
     return path
 
