@@ -362,7 +362,7 @@ def cases() -> list[Case]:
         "error", r"read-only", mount="ro")  # fmt: skip
     add("paths", "a 3 MB sessions folder; rig capture --sim",
         P(lambda ws: [["capture", "--sim", "--session", "big", *ws.d(), "--no-progress"]]),
-        "error", r"(MB free|disk is full|free space)", mount="full")  # fmt: skip
+        "error", r"(MB free|MB are free|disk is full)", mount="full")  # fmt: skip
 
     def export_into_file(ws):
         (ws.root / "I.exr").write_text("a file")
@@ -709,8 +709,11 @@ def run_case(case: Case, work: Path, base: Path, files: Path, cache: dict) -> Re
         verdict = "SILENT" if code == 0 else ("ok" if said else "UNCLEAR")
     else:
         verdict = "ok" if code == 0 and said else ("SILENT" if code == 0 else "UNCLEAR")
-    lines = [ln for ln in (last_err + last_out).splitlines() if "error" in ln or "warning" in ln]
-    message = (lines or (last_err + last_out).strip().splitlines() or [""])[-1]
+    err_lines = [ln for ln in last_err.splitlines() if ln.strip()]
+    said_rig = [ln for ln in err_lines if ln.startswith("rig ")]
+    message = (said_rig or err_lines or last_out.strip().splitlines() or [""])[-1]
+    if code == 0 and last_out.strip():
+        message = last_out.strip().splitlines()[-1]
     if lost:
         message = f"{len(lost)} frames lost; " + message
     shutil.rmtree(root, ignore_errors=True)
