@@ -520,14 +520,14 @@ def cases() -> list[Case]:
     add("config", "plan.toml not TOML", plan_case("[[block]\n"), "error", r"plan.*line 1")
     add("config", "plan.toml: an angle past the turntable's limits",
         plan_case('[[block]]\nname = "a"\nangles_deg = [190]\n'), "error", r"190 deg is outside")  # fmt: skip
-    add("config", "plan.toml: LED 40 of a 32-LED stage",
+    add("config", "plan.toml: LED 40 of the 24-LED stage",
         plan_case('[[block]]\nname = "a"\nlights = ["led:40"]\n'), "error", r"LED 40")  # fmt: skip
     add("config", "capture --camera video:0 without --config (the simulated bench)",
         P(lambda ws: [["capture", "--camera", "video:0", "--session", "w1", *ws.d(),
                        "--no-progress"]]),
         "error", r"--camera video:0")  # fmt: skip
     add("config", "capture --camera bogus:1 --config rig.toml",
-        config_case('[turntable]\nport = "sim"\n[lightstage]\nport = "sim"\n',
+        config_case((REPO / "rig/defaults/bench.toml").read_text(),
                     ("capture", "--camera", "bogus:1", "--session", "c", "--no-progress")),
         "error", r"bogus")  # fmt: skip
     add("config", "reconstruct --lambda -1 on a session",
