@@ -716,6 +716,9 @@ def run_case(case: Case, work: Path, base: Path, files: Path, cache: dict) -> Re
         message = last_out.strip().splitlines()[-1]
     if lost:
         message = f"{len(lost)} frames lost; " + message
+    if background is not None and background.returncode != 0 and verdict == "ok":
+        verdict = "UNCLEAR"  # the first writer must finish its work
+        message = "the first command failed: " + (outputs[-1][2].strip().splitlines() or [""])[-1]
     shutil.rmtree(root, ignore_errors=True)
     return Result(case, verdict, code, message, seconds)
 
