@@ -58,9 +58,9 @@ def bench_template() -> str:
         "# rig.toml: this bench. Written by `rig init`; edit the ports, limits and LED positions,\n"
         "# then run `rig doctor`. Reference: docs/real-bench.md, protocol: docs/protocol.md.\n"
     )
-    from rig.commands.devices import _with_ports
+    from rig.bench import with_ports
 
-    text = _with_ports(text.split("\n", 3)[3], "/dev/ttyUSB0", "/dev/ttyUSB1")
+    text = with_ports(text.split("\n", 3)[3], "/dev/ttyUSB0", "/dev/ttyUSB1")
     camera = (
         "\n# The camera. driver: gphoto2 (tethered, raw; pip install 'rig[camera]'), video:INDEX|PATH\n"
         "# (OpenCV), or hotfolder:DIR (frames dropped in by the camera's own software).\n"
@@ -198,7 +198,7 @@ def _check_disk(plan, config, sessions: Path, sim: bool) -> Check:
     if assumed:
         frame_bytes = ASSUMED_RAW_BYTES
     if sim and not frame_bytes:
-        from rig.commands.capture import sim_frame_bytes
+        from rig.pipeline.capture import sim_frame_bytes
 
         frame_bytes = sim_frame_bytes(config, None)
     probe = sessions if sessions.exists() else next(p for p in sessions.parents if p.exists())
@@ -218,7 +218,7 @@ def _check_disk(plan, config, sessions: Path, sim: bool) -> Check:
 
 def _check_prediction(plan, config) -> Check:
     """`rig plan check`'s prediction (quick form): a warning when the plan is predicted to miss."""
-    from rig.commands.plan import quick_check
+    from rig.pipeline.plancheck import quick_check
 
     try:
         check = quick_check(plan, config)

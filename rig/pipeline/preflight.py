@@ -3,7 +3,7 @@
 - The session name, for every command that takes ``--session``: a plain folder name inside the
   sessions folder (capture.session.session_path), and ``--sessions-dir`` a folder;
 - the folders a writing command writes: the session (or the sessions folder) writable, not a
-  file, on a file system that is not read-only (rig.paths);
+  file, on a file system that is not read-only (rig.pipeline.paths);
 - ``--out``: its parent chain holds no file and is writable (a folder for ``session export``
   and ``sim video``);
 - options that would be ignored are refused (``--camera`` on the simulated bench);
@@ -22,9 +22,15 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from capture.session import hold_session, open_session
-from rig.commands import sessions_dir
 from rig.errors import ConfigError
-from rig.paths import bounded_pixels, output_file, session_folder, sessions_root, writable_folder
+from rig.pipeline.paths import (
+    bounded_pixels,
+    output_file,
+    session_folder,
+    sessions_root,
+    writable_folder,
+)
+from rig.pipeline.sessions import sessions_dir
 
 #: commands that write into their session
 WRITES = {"capture", "process", "calibrate", "reconstruct", "report", "run", "validate",
