@@ -2,7 +2,7 @@
 runs it (issue 23: `rig capture --camera video:0` wrote a simulated session, exit 0).
 
 Static and cheap: for each leaf subcommand, the source of the module holding its ``func`` and of
-the rig.commands / rig.pipeline modules that module imports (transitively) must read each dest:
+the rig.commands / rig.pipeline / rig.exporters / rig.report modules it imports (transitively) must read each dest:
 ``args.DEST``, ``getattr(args, "DEST"...)``, or the literal ``"DEST"`` in a module that reads
 options by name (``getattr(args, name``). A new option nobody reads fails here.
 """
@@ -19,8 +19,8 @@ from rig.cli import build_parser
 
 ROOT = Path(__file__).resolve().parent.parent
 GLOBAL = {"help", "version", "verbose", "command", "func"}
-_IMPORT = re.compile(r"^\s*(?:from\s+(rig\.(?:commands|pipeline)[\w.]*)\s+import\s+([\w, ()]+)|"
-                     r"import\s+(rig\.(?:commands|pipeline)[\w.]*))", re.M)  # fmt: skip
+_IMPORT = re.compile(r"^\s*(?:from\s+(rig\.(?:commands|pipeline|exporters|report)[\w.]*)\s+import\s+([\w, ()]+)|"
+                     r"import\s+(rig\.(?:commands|pipeline|exporters|report)[\w.]*))", re.M)  # fmt: skip
 
 
 def _leaves(parser: argparse.ArgumentParser, path: tuple[str, ...] = ()):
