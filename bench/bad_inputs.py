@@ -714,6 +714,9 @@ def run_case(case: Case, work: Path, base: Path, files: Path, cache: dict) -> Re
     message = (said_rig or err_lines or last_out.strip().splitlines() or [""])[-1]
     if code == 0 and last_out.strip():
         message = last_out.strip().splitlines()[-1]
+    hits = [ln for ln in (last_err + last_out).splitlines() if re.search(case.say, ln)]
+    if said and hits:  # the line that says what the case looks for
+        message = hits[0]
     if lost:
         message = f"{len(lost)} frames lost; " + message
     if background is not None and background.returncode != 0 and verdict == "ok":

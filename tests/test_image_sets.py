@@ -520,8 +520,8 @@ def test_a_failure_while_writing_leaves_no_session(diligent_set, tmp_path, monke
 
     monkeypatch.setattr(capture.image_sets, "write_exr", failing)  # the writes of the import
     sessions = tmp_path / "S"
-    with pytest.raises(OSError, match="No space"):
-        _import(diligent_set, sessions, "x")
+    assert _import(diligent_set, sessions, "x") == 1  # one line, no traceback (rig.cli)
+    assert "the disk is full; free space and rerun" in capsys.readouterr().err
     assert len(calls) == 4 and not any(sessions.iterdir())
     monkeypatch.undo()
     assert _import(diligent_set, sessions, "x") == 0  # the same import then goes through

@@ -47,7 +47,6 @@ def reason(exc: OSError) -> str:
 
 def os_error(exc: OSError, fix: str = "") -> RigError:
     """One line for an OSError: the file, what is wrong, and ``fix`` (or a generic one)."""
-    name = exc.filename if exc.filename is not None else "a file"
     problem = reason(exc)
     if not fix:
         fix = {
@@ -59,7 +58,9 @@ def os_error(exc: OSError, fix: str = "") -> RigError:
             errno.ENOTDIR: "remove or rename that file, or choose another path",
             errno.EEXIST: "remove or rename it, or choose another path",
         }.get(exc.errno or 0, "check the path and rerun")
-    return PathError(f"{name}: {problem}; {fix}")
+    if exc.filename is None:  # a write() or read() on a file already open
+        return PathError(f"reading or writing a file failed: {problem}; {fix}")
+    return PathError(f"{exc.filename}: {problem}; {fix}")
 
 
 def _existing(path: Path) -> Path:
