@@ -26,7 +26,7 @@ import serial
 
 from rig.config import BenchConfig, load_config, resolve_port
 from rig.devices import protocol
-from rig.devices.grbl import GrblTurntable
+from rig.devices.grbl import GrblTurntable, stop_bytes
 from rig.devices.lightstage import LightStage
 from rig.devices.link import Link
 from rig.devices.roles import Lights, Rotator
@@ -252,17 +252,20 @@ def stop_through_the_lock(config: BenchConfig, exc: RigError) -> bool:
     if "exclusively lock" not in str(exc):
         return False
     port = resolve_port(config.turntable.port, "turntable")
-    stop = b"!" if config.turntable.dialect == "grbl" else (protocol.ESTOP + protocol.ESTOP) * 2
+    stop = (protocol.ESTOP + protocol.ESTOP) * 2
+    said = (
+        f"turntable: stop sent to {port} (another rig process is using the port; it ends "
+        "the move and reports where the table stopped)"
+    )
+    if config.turntable.dialect == "grbl":
+        stop, said = stop_bytes(port)  # a feed hold, or a reset while that process homes
     try:
         with serial.serial_for_url(port, baudrate=config.turntable.baudrate, timeout=0.1) as s:
             s.write(stop)
             s.flush()
     except (serial.SerialException, OSError) as err:
         raise RigError(f"turntable: cannot send the stop to {port!r} ({err})") from None
-    print(
-        f"turntable: stop sent to {port} (another rig process is using the port; it ends "
-        "the move and reports where the table stopped)"
-    )
+    print(said)
     return True
 
 

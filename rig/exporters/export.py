@@ -1,6 +1,8 @@
-"""``rig brdf export``: a BRDF file as a MERL table, or projected onto the principled model and
-written in a renderer's format (`rig.exporters.write_material`), with an albedo texture when
-the file has spatial maps and the projection error under the novel-lighting set."""
+"""``rig brdf export``: a BRDF file as a MERL table or an RGL ``.bsdf`` tensor file (the BRDF
+itself), or projected onto the principled model and written in a renderer's format
+(`rig.exporters.write_material`), with an albedo texture when the file has spatial maps, the
+projection error under the novel-lighting set and the held parameters stated, and in the
+Mitsuba and pbrt scenes the RGL file beside them as the measured route."""
 
 from __future__ import annotations
 
@@ -10,7 +12,8 @@ import sys
 from reconstruct.brdffile import export_merl, load_brdf
 from reconstruct.principled import environment_errors, project_principled
 from rig.errors import ConfigError
-from rig.exporters import FORMATS, TEXTURE_FORMATS, write_material
+from rig.exporters import FORMATS, MEASURED_FORMATS, TEXTURE_FORMATS, write_material
+from rig.exporters.rgl import rgl_for, write_rgl
 from rig.exporters.texture import spatial_albedo_texture
 from rig.pipeline.inputs import load_any_brdf
 from rig.pipeline.novel import novel_environments
@@ -34,13 +37,26 @@ def export_brdf(args: argparse.Namespace) -> int:
         return 0
     brdf = load_any_brdf(args.brdf)
     print(f"Projecting {args.brdf} onto the principled model ...", file=sys.stderr)
-    fit = project_principled(brdf)
+    observed = getattr(args, "observed_theta_d", None)
+    if observed is None:  # the region the BRDF file records as observed, if it does
+        observed = ((getattr(brdf, "settings", None) or {}).get("observed") or {}).get(
+            "theta_d_max_deg"
+        )
+    fit = project_principled(brdf, theta_d_max_deg=observed)
+    if args.format == "rgl":
+        out = write_rgl(args.out, rgl_for(brdf, fit.material))
+        print(f"Exported {args.brdf} as an RGL .bsdf tensor file (linear-sRGB; NDF GGX alpha "
+              f"{fit.material.specular_roughness**2:.4g} from the principled projection) "
+              f"to {out}.")  # fmt: skip
+        return 0
+    measured = rgl_for(brdf, fit.material) if args.format in MEASURED_FORMATS else None
     envs = novel_environments(EXPORT_ENV_HEIGHT)
     errors = environment_errors(brdf, fit.material, envs, size=EXPORT_SPHERE_SIZE)
     texture = None
     if args.format in TEXTURE_FORMATS:
         texture = spatial_albedo_texture(args.brdf, args.calibration)
-    out = write_material(fit.material, args.format, args.out, name=args.name, texture=texture)
+    out = write_material(fit.material, args.format, args.out, name=args.name, texture=texture,
+                         note=fit.summary(), measured=measured)  # fmt: skip
     for key, value in fit.material.params().items():
         text = ", ".join(f"{v:.4g}" for v in value) if isinstance(value, list) else f"{value:.4g}"
         print(f"  {key} = {text}")
@@ -49,8 +65,7 @@ def export_brdf(args: argparse.Namespace) -> int:
               f"{texture.albedo.shape[0]} (the value above is the pixel average): "
               f"{texture.source}")  # fmt: skip
     novel = ", ".join(f"{k} {v:.2%}" for k, v in errors.items())
-    print(f"Projection error: {fit.hemisphere_rel_rmse:.2%} (rho cos over the hemisphere); "
-          f"sphere renders under {novel}.")  # fmt: skip
+    print(f"Projection: {fit.summary()}; sphere renders under {novel}.")
     print(f"Exported {args.brdf} as {args.format} ({fit.colour_space}) to {out}.")
     return 0
 
