@@ -16,6 +16,8 @@ import sys
 from rig import __version__
 from rig.commands import COMMANDS, MODULES
 from rig.errors import RigError
+from rig.pipeline.paths import os_error
+from rig.pipeline.preflight import preflight
 from rig.progress import end_bars
 
 
@@ -74,10 +76,15 @@ def main(argv: list[str] | None = None) -> int:
             from rig.config import use_bench_files
 
             use_bench_files(args)
-        return int(args.func(args) or 0)
+        with preflight(args):  # names, folders, --out, ignored options, sizes, the lock
+            return int(args.func(args) or 0)
     except RigError as exc:
         end_bars()  # the error starts a line of its own, never after a progress bar
         print(f"rig {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # a file error no check foresaw: one line naming the file
+        end_bars()
+        print(f"rig {args.command}: error: {os_error(exc)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         end_bars()

@@ -121,6 +121,7 @@ def frames_from_video(args: argparse.Namespace) -> FrameInput:
             min_novelty=args.novelty,
             progress=lambda done, total: bar.update(1),
             response=response,
+            allow_partial=getattr(args, "allow_partial", False),
         )
     finally:
         bar.close()
