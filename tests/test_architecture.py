@@ -197,3 +197,62 @@ def test_the_defaults_that_help_shows_are_the_fits_own():
     assert defaults.FIT_MODES == MODES
     assert defaults.DEFAULT_BATCH_FRAMES == DEFAULT_BATCH_FRAMES
     assert defaults.VIDEO_ENCODINGS == tuple(ENCODINGS)
+
+
+def test_the_choices_that_help_shows_are_the_numeric_modules_own():
+    """The choice lists and defaults a parser takes from `rig.pipeline.defaults` (so that it
+    imports no numpy) are those of the modules that use them: same names, same order."""
+    from capture import colour, hdr, image_sets, raw
+    from reconstruct import bases, colourspace
+    from rig.pipeline import calibration, defaults, run
+
+    assert defaults.BASIS_NAMES == tuple(sorted(bases.BASES))
+    assert defaults.DEFAULT_BASIS == bases.DEFAULT_BASIS
+    assert defaults.RGB_SPACES == colourspace.SPACES
+    assert defaults.RGB_SPACE_ALIASES == tuple(colourspace.ALIASES)
+    assert defaults.PROCESS_SPACES == colour.SPACES
+    assert defaults.HDR_WEIGHTINGS == tuple(hdr.WEIGHTINGS)
+    assert defaults.DEMOSAIC_METHODS == tuple(raw.DEMOSAIC)
+    assert defaults.IMAGE_SET_LAYOUTS == image_sets.LAYOUTS
+    assert defaults.LIGHT_FRAMES == image_sets.LIGHT_FRAMES
+    assert defaults.CALIBRATION_STEPS == calibration.STEPS
+    assert defaults.RUN_STEPS == run.STEP_NAMES
+
+
+#: what no ``rig CMD --help`` may import: the numeric stack and what sits on it
+HEAVY = ("numpy", "scipy", "numba", "cv2", "matplotlib", "dask", "colour", "OpenEXR")
+_HELP_PROBE = """
+import contextlib, io, json, sys
+from rig.cli import main
+with contextlib.redirect_stdout(io.StringIO()) as out:
+    try:
+        main(sys.argv[1:])
+    except SystemExit as exc:
+        code = exc.code
+print(json.dumps({"code": code, "help": out.getvalue()[:40],
+                  "heavy": sorted(m for m in sys.modules if m.split(".")[0] in %r)}))
+"""
+
+
+def test_help_of_every_command_imports_no_numeric_module():
+    """``rig --help`` and ``rig CMD --help`` of every command (and a few nested actions), each in
+    a fresh interpreter, print their help and import none of `HEAVY`: a parser needs plain
+    values only (`rig.pipeline.defaults`)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from rig.commands import COMMANDS
+
+    argvs = [[], *([c] for c in COMMANDS), ["session", "import"], ["sim", "video"],
+             ["brdf", "export"], ["turntable", "move"]]  # fmt: skip
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    found = {}
+    for argv in argvs:
+        done = subprocess.run([sys.executable, "-c", _HELP_PROBE % (HEAVY,), *argv, "--help"],
+                              cwd=ROOT, env=env, capture_output=True, text=True, check=True)  # fmt: skip
+        probe = json.loads(done.stdout.strip().splitlines()[-1])
+        assert probe["code"] == 0 and probe["help"].startswith("usage: rig"), (argv, probe)
+        found[" ".join(["rig", *argv])] = probe["heavy"]
+    assert found == {k: [] for k in found}, {k: v for k, v in found.items() if v}

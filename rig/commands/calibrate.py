@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import argparse
 
-from rig.pipeline.calibration import STEPS
+from rig.pipeline.defaults import CALIBRATION_STEPS
 from rig.progress import add_progress_option
 
 
@@ -38,7 +38,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         + (__doc__.split("\n\n", 1)[1] if __doc__ else ""),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("step", nargs="?", choices=STEPS, help="one step (default: all that apply)")
+    p.add_argument(
+        "step", nargs="?", choices=CALIBRATION_STEPS, help="one step (default: all that apply)"
+    )
     p.add_argument("--session", required=True, help="session name (a folder in --sessions-dir)")
     p.add_argument("--sessions-dir", metavar="DIR", help="default: $RIG_SESSIONS_DIR or ./sessions")
     p.add_argument("--config", help="bench rig.toml (LED positions, dome); default bench if absent")

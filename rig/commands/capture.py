@@ -21,16 +21,9 @@ import json
 import sys
 import time
 
-from capture import (
-    list_sessions,
-    open_session,
-)
-from capture.colour import SPACES
-from capture.hdr import WEIGHTINGS
-from capture.process import process_session
-from capture.raw import DEMOSAIC
 from rig.commands import sessions_dir
 from rig.errors import ConfigError
+from rig.pipeline.defaults import DEMOSAIC_METHODS, HDR_WEIGHTINGS, PROCESS_SPACES
 from rig.progress import add_progress_option
 
 CAPTURE_DESCRIPTION = """\
@@ -87,12 +80,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "Groups whose frames and outputs are unchanged are skipped.",
     )
     p.add_argument("--session", required=True, help="session name (a folder in --sessions-dir)")
-    p.add_argument("--space", default="ACEScg", choices=SPACES, help="output colour space")
-    p.add_argument("--method", choices=list(WEIGHTINGS), help="HDR weighting (default: best known)")
+    p.add_argument("--space", default="ACEScg", choices=PROCESS_SPACES, help="output colour space")
+    p.add_argument("--method", choices=HDR_WEIGHTINGS, help="HDR weighting (default: best known)")
     p.add_argument(
         "--demosaic",
         default="bilinear",
-        choices=list(DEMOSAIC),
+        choices=DEMOSAIC_METHODS,
         help="demosaic method (default bilinear)",
     )
     p.add_argument("--force", action="store_true", help="redo groups already processed")
@@ -129,6 +122,9 @@ def cmd_capture(args: argparse.Namespace) -> int:
 
 
 def cmd_process(args: argparse.Namespace) -> int:
+    from capture.process import process_session
+    from capture.session import open_session
+
     with open_session(sessions_dir(args), args.session, purpose="rig process") as session:
         imported = session.info().get("import")
         if imported is not None:  # rig session import linearised its images already
@@ -156,6 +152,8 @@ def cmd_process(args: argparse.Namespace) -> int:
 
 
 def cmd_session_ls(args: argparse.Namespace) -> int:
+    from capture.session import list_sessions
+
     rows = list_sessions(sessions_dir(args))
     if not rows:
         print(f"no sessions in {sessions_dir(args)}")
@@ -192,6 +190,8 @@ def _session_arg(args: argparse.Namespace) -> str:
 
 
 def cmd_session_show(args: argparse.Namespace) -> int:
+    from capture.session import open_session
+
     _session_arg(args)
     with open_session(sessions_dir(args), args.session, readonly=True) as session:
         info = session.info()
@@ -213,6 +213,8 @@ def cmd_session_show(args: argparse.Namespace) -> int:
 
 
 def cmd_session_verify(args: argparse.Namespace) -> int:
+    from capture.session import open_session
+
     _session_arg(args)
     with open_session(sessions_dir(args), args.session, readonly=True) as session:
         report = session.verify()

@@ -7,16 +7,15 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from rig.bench import (
-    _turntable_driver,
-    hold_lights,
-    probe_port,
-    serve_sim_devices,
-    stop_through_the_lock,
-)
-from rig.config import BenchConfig, load_config, resolve_port
 from rig.errors import ConfigError, LimitError, RigError
+
+if TYPE_CHECKING:
+    from rig.config import BenchConfig
+
+# rig.bench and rig.config (numpy, the simulator) are imported when a command runs, not to
+# build the parser
 
 """Set it to end a running `rig sim serve` from another thread (as Ctrl-C does)."""
 
@@ -96,6 +95,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _config(args: argparse.Namespace) -> BenchConfig:
+    from rig.config import load_config
+
     return load_config(args.config)
 
 
@@ -106,6 +107,9 @@ def _open(args: argparse.Namespace, *, home: bool = False):
 
 
 def cmd_devices(args: argparse.Namespace) -> int:
+    from rig.bench import probe_port
+    from rig.config import resolve_port
+
     config = _config(args)
     if args.sim:
         with _open(args) as dev:
@@ -157,6 +161,8 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 
 def cmd_turntable(args: argparse.Namespace) -> int:
+    from rig.bench import _turntable_driver, stop_through_the_lock
+
     config = _config(args)
     if args.action == "stop" and not args.sim:  # the turntable alone: stopping needs no lights
         try:
@@ -203,6 +209,8 @@ def cmd_turntable(args: argparse.Namespace) -> int:
 
 
 def cmd_lights(args: argparse.Namespace) -> int:
+    from rig.bench import hold_lights
+
     config = _config(args)
     if args.action == "set":
         k = config.lightstage.channels
@@ -239,6 +247,8 @@ def cmd_lights(args: argparse.Namespace) -> int:
 
 
 def cmd_sim_serve(args: argparse.Namespace) -> int:
+    from rig.bench import serve_sim_devices
+
     serve_sim_devices(
         _config(args), tcp=args.tcp, drop=args.drop, corrupt=args.corrupt, seed=args.seed,
         write_config=args.write_config, config_path=args.config, duration_s=args.duration,

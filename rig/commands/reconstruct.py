@@ -10,10 +10,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from reconstruct.bases import BASES, DEFAULT_BASIS
-from reconstruct.colourspace import ALIASES, SPACES
 from rig.errors import ConfigError
 from rig.pipeline.defaults import (
+    BASIS_NAMES,
+    DEFAULT_BASIS,
     DEFAULT_BATCH_FRAMES,
     DEFAULT_ENV_HEIGHT,
     DEFAULT_FRAME_PIXELS,
@@ -22,6 +22,8 @@ from rig.pipeline.defaults import (
     DEFAULT_SPATIAL,
     DEFAULT_VIDEO_ENV_HEIGHT,
     FIT_MODES,
+    RGB_SPACE_ALIASES,
+    RGB_SPACES,
     SESSION_BRDF,
 )
 from rig.pipeline.sessions import DEFAULT_SESSIONS_DIR
@@ -175,7 +177,7 @@ def register(subparsers) -> None:
     p.add_argument("--image", help="linear HDR image of the object (EXR, RGB)")
     p.add_argument("--normals", help="world-space normal map (EXR; length < 0.5 = background)")
     p.add_argument("--env", help="lat-long environment map that lit the image (EXR)")
-    p.add_argument("--basis", default=DEFAULT_BASIS, choices=[*sorted(BASES), "auto"],
+    p.add_argument("--basis", default=DEFAULT_BASIS, choices=[*BASIS_NAMES, "auto"],
                    help=f"basis (default {DEFAULT_BASIS}); auto: for --session / --video the "
                    "multi-frame default chosen by how widely the frames observe theta_d, for "
                    "--image the single-image default")  # fmt: skip
@@ -191,7 +193,7 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="pixel sampling seed (default 0)")
     p.add_argument("--float32", action="store_true", help="assemble A in float32")
     p.add_argument("--out", required=True, help="BRDF file to write (.npz)")
-    p.add_argument("--space", choices=[*SPACES, *ALIASES], help="linear RGB space of the image "
+    p.add_argument("--space", choices=[*RGB_SPACES, *RGB_SPACE_ALIASES], help="linear RGB space of the image "
                    "and the map (default: their rig:space attribute, else linear-sRGB)")  # fmt: skip
     add_progress_option(p)
     add_frame_arguments(p)  # --session / --video
@@ -208,7 +210,7 @@ def register(subparsers) -> None:
                    "(deg) of the maps to use (default: the maps whose size is the normal map's)")  # fmt: skip
     r.add_argument("--camera", help="calibration/camera.json: perspective views from the "
                    "calibrated camera (default: the orthographic camera at +Z)")  # fmt: skip
-    r.add_argument("--space", choices=[*SPACES, *ALIASES], help="linear RGB space of the "
+    r.add_argument("--space", choices=[*RGB_SPACES, *RGB_SPACE_ALIASES], help="linear RGB space of the "
                    "environment and the output (default: the map's rig:space, else linear-sRGB)")  # fmt: skip
     add_progress_option(r)
     r.set_defaults(func=cmd_render)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 
-from rig.pipeline.run import STEP_NAMES
+from rig.pipeline.defaults import RUN_STEPS
 from rig.progress import add_progress_option
 
 
@@ -36,11 +36,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--redo",
         action="append",
-        choices=[*STEP_NAMES, "all"],
+        choices=[*RUN_STEPS, "all"],
         default=[],
         metavar="STEP",
         help="run STEP even if it is up to date (repeatable; all: every step; "
-        f"one of {', '.join(STEP_NAMES)})",
+        f"one of {', '.join(RUN_STEPS)})",
     )
     p.set_defaults(func=cmd_run)
 

@@ -8,13 +8,12 @@ import argparse
 import sys
 
 from rig.commands import sessions_dir
+from rig.pipeline.defaults import IMAGE_SET_LAYOUTS, LIGHT_FRAMES
 from rig.progress import add_progress_option, progress_bar
 
 
 def add_session_actions(ss: argparse._SubParsersAction) -> None:
     """Add ``import`` and ``export`` to the ``rig session`` parser's actions."""
-    from capture.image_sets import LAYOUTS, LIGHT_FRAMES
-
     q = ss.add_parser(
         "import",
         help="build a session from an image set (DiLiGenT or a plain folder of images)",
@@ -25,7 +24,7 @@ def add_session_actions(ss: argparse._SubParsersAction) -> None:
     )
     q.add_argument("folder", metavar="DIR", help="the image set's folder")
     q.add_argument("--session", required=True, help="name of the new session")
-    q.add_argument("--layout", default="auto", choices=LAYOUTS,
+    q.add_argument("--layout", default="auto", choices=IMAGE_SET_LAYOUTS,
                    help="auto: diligent when DIR has filenames.txt, else plain")  # fmt: skip
     q.add_argument("--response", default="auto",
                    help="camera response: auto (the file's tags, else the Lambertian data test), "

@@ -5,8 +5,13 @@ from __future__ import annotations
 
 import argparse
 
-from reconstruct.bases import BASES, DEFAULT_BASIS
-from rig.pipeline.defaults import DEFAULT_FRAME_PIXELS, DEFAULT_MAX_FOLDS, VALIDATE_FILE
+from rig.pipeline.defaults import (
+    BASIS_NAMES,
+    DEFAULT_BASIS,
+    DEFAULT_FRAME_PIXELS,
+    DEFAULT_MAX_FOLDS,
+    VALIDATE_FILE,
+)
 from rig.progress import add_progress_option
 
 
@@ -37,7 +42,7 @@ def register(subparsers) -> None:
                    help=f"folds at most (default {DEFAULT_MAX_FOLDS}), spread over the lights")  # fmt: skip
     p.add_argument("--materials", type=int, default=1,
                    help="also validate materials:K with this K (default 1: only off and albedo)")  # fmt: skip
-    p.add_argument("--basis", default=DEFAULT_BASIS, choices=sorted(BASES),
+    p.add_argument("--basis", default=DEFAULT_BASIS, choices=BASIS_NAMES,
                    help=f"basis of the fitted materials (default {DEFAULT_BASIS})")  # fmt: skip
     p.add_argument("--pixels", type=int, default=DEFAULT_FRAME_PIXELS,
                    help=f"random object pixels per frame (default {DEFAULT_FRAME_PIXELS})")  # fmt: skip

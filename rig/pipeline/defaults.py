@@ -32,3 +32,21 @@ DEFAULT_BATCH_FRAMES = 8
 #: ``rig sim video --encoding``: `sim.video.ENCODINGS`, named here so that ``--help`` renders
 #: nothing (tests/test_architecture.py checks they agree)
 VIDEO_ENCODINGS = ("linear16", "srgb8")
+#: choices and defaults of the numeric modules, named here so that a parser imports no numpy
+#: (tests/test_architecture.py checks each against its source, named beside it)
+#: `reconstruct.bases`: sorted(BASES), DEFAULT_BASIS
+BASIS_NAMES = ("halfdiff", "halfdiff_td", "paper")
+DEFAULT_BASIS = "halfdiff"
+#: `reconstruct.colourspace`: SPACES and the names of ALIASES
+RGB_SPACES = ("ACEScg", "linear-sRGB")
+RGB_SPACE_ALIASES = ("sRGB", "linear-srgb", "Rec.709")
+#: `capture.colour.SPACES`, `capture.hdr.WEIGHTINGS`, `capture.raw.DEMOSAIC` (``rig process``)
+PROCESS_SPACES = ("ACEScg", "sRGB", "camera")
+HDR_WEIGHTINGS = ("noise-optimal", "exposure", "hat", "uniform")
+DEMOSAIC_METHODS = ("bilinear", "ea", "half", "rawpy")
+#: `capture.image_sets.LAYOUTS`, `LIGHT_FRAMES` (``rig session import``)
+IMAGE_SET_LAYOUTS = ("auto", "diligent", "plain")
+LIGHT_FRAMES = ("diligent", "opencv")
+#: `rig.pipeline.calibration.STEPS` (``rig calibrate STEP``), `rig.pipeline.run.STEP_NAMES`
+CALIBRATION_STEPS = ("camera", "turntable", "lights", "probe", "normals")
+RUN_STEPS = ("capture", "process", "calibrate", "reconstruct", "report")
