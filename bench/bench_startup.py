@@ -1,22 +1,23 @@
 """Start-up of the `rig` command (issue 21): what a command costs before it does its work.
 
-Each row runs ``python -m rig ...`` as a new process from the repository root (this tree first
-on the path), --repeat times, and prints the median wall time and the peak resident memory
-(``/usr/bin/time -f %M``); beside them the bare interpreter and ``import numpy``, the floor every
-command that builds a numeric option (``--basis``) stands on. The last rows are ``rig render``
-of a 1024 x 1024 normal map (a sphere filling the frame, 823,592 object pixels) under a 64 x 128
-`sunny` map with a fitted BRDF: as a new process, and the same call of `rig.cli.main` in this
-process once it has rendered once (imports done, compiled loops cached). Target: the new process
-within 1.3x of the one in process.
+Each row runs ``python ...`` as a new process from the repository root (this tree first on the
+path), --repeat times, and prints the median wall time and the peak resident memory
+(``/usr/bin/time -f %M``): the bare interpreter, ``import numpy``, ``rig --help`` and
+``rig CMD --help`` of every command in `rig.commands.COMMANDS`. With ``--before DIR`` (another
+tree, e.g. ``git archive`` of an older commit) every row is measured for that tree too, the two
+interleaved, in the same run. The last table is ``rig render`` of a 1024 x 1024 normal map (a
+sphere filling the frame, 823,592 object pixels) under a 64 x 128 `sunny` map with a fitted
+BRDF: as a new process, and in one process that calls `rig.cli.main` 1 + --repeat times (the
+first call pays the imports and the loading of the compiled loops; the later calls are the
+render in process). Target: the new process within 1.3x of the one in process.
 
-    python bench/bench_startup.py [--repeat 5] [--size 1024]
+    python bench/bench_startup.py [--repeat 5] [--size 1024] [--before DIR] [--no-render]
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
+import json
 import os
 import statistics
 import subprocess
@@ -33,26 +34,44 @@ from reconstruct.brdf import CookTorrance
 from reconstruct.brdffile import save_brdf
 from reconstruct.fit import fit_brdf
 from reconstruct.render import render, render_sphere_normals
-from rig.cli import main as rig_main
+from rig.commands import COMMANDS
 from sim.environments import make_environment
 
 ROOT = Path(__file__).resolve().parents[1]
 GGX = CookTorrance(0.0, (0.95, 0.7, 0.4), 0.2, "none")
 
 
-def run(argv: list[str]) -> tuple[float, int]:
-    """(wall s, peak RSS MiB) of one new process ``python argv...`` from the repository root."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+IN_PROCESS = """
+import contextlib, io, json, sys, time
+from rig.cli import main
+times = []
+for _ in range(int(sys.argv[1])):
+    t0 = time.perf_counter()
+    with contextlib.redirect_stdout(io.StringIO()):
+        main(sys.argv[2:])
+    times.append(time.perf_counter() - t0)
+print(json.dumps(times))
+"""
+
+
+def run(argv: list[str], tree: Path = ROOT) -> tuple[float, int, str]:
+    """(wall s, peak RSS MiB, stdout) of one new process ``python argv...`` run from ``tree``
+    with ``tree`` first on the path."""
+    env = dict(os.environ, PYTHONPATH=str(tree))
     cmd = ["/usr/bin/time", "-f", "%M", sys.executable, *argv]
     t0 = time.perf_counter()
-    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, check=True)
+    done = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True, check=True)
     wall = time.perf_counter() - t0
-    return wall, int(done.stderr.strip().splitlines()[-1]) // 1024
+    return wall, int(done.stderr.strip().splitlines()[-1]) // 1024, done.stdout
 
 
-def median_run(argv: list[str], repeat: int) -> tuple[float, int]:
-    runs = [run(argv) for _ in range(repeat)]
-    return statistics.median(r[0] for r in runs), max(r[1] for r in runs)
+def median_runs(argv: list[str], trees: list[Path], repeat: int) -> list[tuple[float, int]]:
+    """Per tree (median wall, max RSS) of ``repeat`` new processes, the trees interleaved."""
+    runs: list[list] = [[] for _ in trees]
+    for _ in range(repeat):
+        for k, tree in enumerate(trees):
+            runs[k].append(run(argv, tree))
+    return [(statistics.median(r[0] for r in rs), max(r[1] for r in rs)) for rs in runs]
 
 
 def main(argv=None) -> int:
@@ -60,25 +79,27 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--size", type=int, default=1024)
     ap.add_argument("--no-render", action="store_true", help="the --help rows only")
+    ap.add_argument("--before", type=Path, metavar="DIR",
+                    help="another tree of rig (e.g. `git archive` of an older commit): every row "
+                    "for it too, interleaved with this tree's, in the same run")  # fmt: skip
     args = ap.parse_args(argv)
+    trees = [ROOT] + ([args.before.resolve()] if args.before else [])
+    names = ["this tree"] + (["before"] if args.before else [])
     print(f"machine: {machine()}; {load()}")
-    print(f"median of {args.repeat} new processes each\n")
-    print("| what | command | wall (s) | peak RSS (MiB) |")
-    print("|---|---|---|---|")
-    rows = [
-        ("interpreter", ["-c", "pass"]),
-        ("import numpy", ["-c", "import numpy"]),
-        ("rig --help", ["-m", "rig", "--help"]),
-        ("rig reconstruct --help", ["-m", "rig", "reconstruct", "--help"]),
-        ("rig render --help", ["-m", "rig", "render", "--help"]),
-        ("rig capture --help", ["-m", "rig", "capture", "--help"]),
-        ("rig devices --help", ["-m", "rig", "devices", "--help"]),
-        ("rig report --help", ["-m", "rig", "report", "--help"]),
-    ]
+    print(f"median of {args.repeat} new processes each; trees: " +
+          ", ".join(f"{n} = {t}" for n, t in zip(names, trees, strict=True)) + "\n")  # fmt: skip
+    head = " | ".join(f"{n}: wall (s) | {n}: RSS (MiB)" for n in reversed(names))
+    print(f"| what | {head} |")
+    print("|---|" + "---|---|" * len(trees))
+    rows = [("interpreter", ["-c", "pass"]), ("import numpy", ["-c", "import numpy"]),
+            ("rig --help", ["-m", "rig", "--help"])]  # fmt: skip
+    rows += [(f"rig {c} --help", ["-m", "rig", c, "--help"]) for c in COMMANDS]
     for name, cmd in rows:
-        wall, rss = median_run(cmd, args.repeat)
-        print(f"| {name} | `python {' '.join(cmd)}` | {wall:.3f} | {rss} |")
+        got = median_runs(cmd, trees, args.repeat)
+        cells = " | ".join(f"{w:.3f} | {m}" for w, m in reversed(got))
+        print(f"| {name} | {cells} |", flush=True)
     if args.no_render:
+        print(f"\n{load()}")
         return 0
     env = make_environment("sunny", 64)
     normals = render_sphere_normals(args.size)
@@ -91,26 +112,29 @@ def main(argv=None) -> int:
         save_brdf(d / "fitted.npz", fitted)
         cmd = ["render", "--brdf", str(d / "fitted.npz"), "--normals", str(d / "normals.exr"),
                "--env", str(d / "env.exr"), "--out", str(d / "out.exr"), "--progress", "none"]  # fmt: skip
-        with contextlib.redirect_stdout(io.StringIO()):
-            t0 = time.perf_counter()
-            rig_main(cmd)  # warm: this process's imports and the compiled loops' cache
-            t_first = time.perf_counter() - t0
-            inproc = []
-            for _ in range(args.repeat):
-                t0 = time.perf_counter()
-                rig_main(cmd)
-                inproc.append(time.perf_counter() - t0)
-        wall, rss = median_run(["-m", "rig", *cmd], args.repeat)
-    t_in = statistics.median(inproc)
+        for tree in trees:  # fills each tree's compiled-loop cache (numba, __pycache__)
+            run(["-m", "rig", *cmd], tree)
+        new = median_runs(["-m", "rig", *cmd], trees, args.repeat)
+        inproc = [json.loads(run(["-c", IN_PROCESS, str(1 + args.repeat), *cmd], t)[2])
+                  for t in trees]  # fmt: skip
+        imp = median_runs(["-c", "import rig.pipeline.render"], trees, args.repeat)
     pixels = f"{args.size}x{args.size}"
-    print(f"| rig render {pixels}, new process | `python -m rig render ...` | {wall:.3f} | {rss} |")
+    later = [statistics.median(t[1:]) for t in inproc]
     print(
-        f"| rig render {pixels}, in process, first call (modules imported) | - | {t_first:.3f} | - |"
+        f"\n| rig render {pixels} | " + " | ".join(f"{n}: wall (s)" for n in reversed(names)) + " |"
     )
-    print(f"| rig render {pixels}, in process (rig.cli.main), later calls | - | {t_in:.3f} | - |")
-    imp, _ = median_run(["-c", "import rig.pipeline.render"], args.repeat)
-    print(f"| import rig.pipeline.render, new process | - | {imp:.3f} | - |")
-    print(f"\nnew process / in process: {wall / t_in:.2f}x (target <= 1.3x)")
+    print("|---|" + "---|" * len(trees))
+    for what, vals in (("new process, `python -m rig render ...`", [w for w, _ in new]),
+                       ("in process, first call (imports, compiled loops loaded)", [t[0] for t in inproc]),
+                       ("in process (rig.cli.main), later calls: median", later),
+                       ("`import rig.pipeline.render`, new process", [w for w, _ in imp]),
+                       ("new process / in process", [w / t for (w, _), t in zip(new, later, strict=True)])):  # fmt: skip
+        print(f"| {what} | " + " | ".join(f"{v:.3f}" for v in reversed(vals)) + " |")
+    print(
+        "\nnew process peak RSS (MiB): "
+        + ", ".join(f"{n} {m}" for n, (_, m) in zip(names, new, strict=True))
+    )
+    print(f"target: new process <= 1.3x in process; {load()}")
     return 0
 
 

@@ -288,6 +288,17 @@ class CameraCalibration:
 _STD_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 
 
+def pixel_views(camera: CameraModel | None, mask: np.ndarray) -> np.ndarray | None:
+    """Unit directions (P, 3) from the object's pixels (``mask``) toward a calibrated camera
+    (world); None without a camera."""
+    if camera is None:
+        return None
+    rows, cols = np.nonzero(mask)
+    uv = np.stack([cols, rows], axis=1).astype(float)  # OpenCV: integer coordinates = centres
+    rays = camera.rays_camera(uv) @ camera.R  # camera -> world: R^T r, row-vector form
+    return -rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+
 def _calibrate(dets: Sequence[BoardDetection], size, flags, K0=None, d0=None):
     obj = [d.object_points.astype(np.float32).reshape(-1, 1, 3) for d in dets]
     img = [d.image_points.astype(np.float32).reshape(-1, 1, 2) for d in dets]
@@ -450,4 +461,5 @@ __all__ = [
     "calibrate_camera",
     "detect_board",
     "detect_boards",
+    "pixel_views",
 ]

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.ndimage import map_coordinates
 
 from calibrate.camera import CameraModel
 from rig.errors import CalibrationError
@@ -240,6 +239,10 @@ def _refine_edge(
     lum: np.ndarray, cx: float, cy: float, r0: float, max_slope: float = 0.1
 ) -> np.ndarray:
     """Sub-pixel outline points: half-way crossing along radial profiles around (cx, cy)."""
+    # scipy.ndimage costs 0.3-0.7 s to import on a loaded machine, and calibrate.io reaches this
+    # module (calibrate.lights), so `rig render` would pay it for nothing (issue 21)
+    from scipy.ndimage import map_coordinates
+
     n_ang = int(np.clip(6 * r0, 90, 1440))
     ang = np.linspace(0, 2 * np.pi, n_ang, endpoint=False)
     span = max(4.0, 0.08 * r0)

@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from calibrate.camera import pixel_views as _pixel_views
 from calibrate.io import read_json
 from calibrate.probe import ProbeView, probe_to_environment
 from calibrate.sphere import find_sphere, sphere_from_truth
@@ -285,16 +286,6 @@ def parse_probe(text: str, camera=None) -> dict:
         f"--probe {text!r}: expected 'auto', a region 'x0,y0,x1,y1' (pixels, x0 < x1, y0 < y1) "
         "or a pixel 'u,v' on the chrome ball"
     )
-
-
-def _pixel_views(camera, mask: np.ndarray) -> np.ndarray | None:
-    """Unit directions (P, 3) from the object's pixels toward a calibrated camera (world)."""
-    if camera is None:
-        return None
-    rows, cols = np.nonzero(mask)
-    uv = np.stack([cols, rows], axis=1).astype(float)  # OpenCV: integer coordinates = centres
-    rays = camera.rays_camera(uv) @ camera.R  # camera -> world: R^T r, row-vector form
-    return -rays / np.linalg.norm(rays, axis=1, keepdims=True)
 
 
 class VideoFrames:

@@ -9,6 +9,8 @@ their one-line help, so ``rig --help`` and ``rig CMD --help`` start quickly.
 from __future__ import annotations
 
 import argparse
+import atexit
+import gc
 import importlib
 import logging
 import sys
@@ -61,6 +63,12 @@ def _command_in(argv: list[str]) -> str | None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    if argv is None:  # rig as a program (the console script, python -m rig)
+        # The interpreter's exit then skips the garbage collector's walks over every object left
+        # (numba's, numpy's, ours): 0.7-1.0 s of a 1 MP ``rig render`` at load 11 (issue 21,
+        # docs/benchmarks.md). Finalizers and atexit handlers still run; only unreachable cycles
+        # left at exit go unfreed, as the process ends anyway.
+        atexit.register(gc.freeze)
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(_command_in(argv))
     args = parser.parse_args(argv)

@@ -168,6 +168,12 @@ class SessionFrames:
     def __getstate__(self):
         return {**self.__dict__, "_cache": {}}
 
+    def subset(self, entries, keep) -> SessionFrames:
+        """The same session's frames ``entries`` alone, fitting the pixels ``keep`` (angle ->
+        indices of the masked pixels)."""
+        return SessionFrames(self.root, entries, self.normal_files, self.lights, self.env_path,
+                             self.views, self.env_height, keep, self.noise)  # fmt: skip
+
     def _normals(self, angle):
         key = ("normals", angle)
         if key not in self._cache:

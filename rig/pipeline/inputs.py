@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
+from calibrate.camera import pixel_views
 from calibrate.io import read_camera
 from capture.exr import read_exr
-from capture.video import _pixel_views
 from reconstruct.brdffile import load_brdf
 from reconstruct.colourspace import canonical_space
 from reconstruct.envmap import Environment
@@ -86,7 +86,7 @@ def camera_views(path: str | None, mask: np.ndarray) -> np.ndarray | None:
             f"{path}: the camera's image is {camera.image_size[0]}x{camera.image_size[1]} but the "
             f"normal map is {mask.shape[1]}x{mask.shape[0]}; they must match"
         )
-    return _pixel_views(camera, mask)
+    return pixel_views(camera, mask)
 
 
 def read_environment(path: str, height: int | None):

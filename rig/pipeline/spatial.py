@@ -36,7 +36,6 @@ from reconstruct.svbrdf import (
     spatial_rows,
 )
 from rig.errors import ConfigError, FormatError, InputError
-from rig.pipeline.frames import SessionFrames
 from rig.pipeline.plots import convergence_plot
 
 SPATIAL_FORMAT = "rig-svbrdf"
@@ -215,9 +214,7 @@ def _full_maps(inp, fit, angles) -> dict:
         weights = np.zeros((n, fit.n_materials))
         for s in range(0, n, MAP_CHUNK_PIXELS):
             keep = np.arange(s, min(n, s + MAP_CHUNK_PIXELS))
-            sub = SessionFrames(frames.root, use, frames.normal_files, frames.lights,
-                                frames.env_path, frames.views, frames.env_height, {a: keep},
-                                frames.noise)  # fmt: skip
+            sub = frames.subset(use, {a: keep})  # `rig.pipeline.frames.SessionFrames`
             rows = spatial_rows(sub, fit.basis, [a] * len(use))
             al, w = maps_given_materials(rows, fit)
             albedo[keep], weights[keep] = al[a], w[a]
