@@ -3,7 +3,7 @@
 Each row runs ``python ...`` as a new process from the repository root (this tree first on the
 path), --repeat times, and prints the median wall time and the peak resident memory
 (``/usr/bin/time -f %M``): the bare interpreter, ``import numpy``, ``rig --help`` and
-``rig CMD --help`` of every command in `rig.commands.COMMANDS`. With ``--before DIR`` (another
+``rig CMD --help`` of every command ``rig --help`` lists. With ``--before DIR`` (another
 tree, e.g. ``git archive`` of an older commit) every row is measured for that tree too, the two
 interleaved, in the same run. The last table is ``rig render`` of a 1024 x 1024 normal map (a
 sphere filling the frame, 823,592 object pixels) under a 64 x 128 `sunny` map with a fitted
@@ -34,7 +34,7 @@ from reconstruct.brdf import CookTorrance
 from reconstruct.brdffile import save_brdf
 from reconstruct.fit import fit_brdf
 from reconstruct.render import render, render_sphere_normals
-from rig.commands import COMMANDS
+from rig.cli import build_parser
 from sim.environments import make_environment
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -93,7 +93,8 @@ def main(argv=None) -> int:
     print("|---|" + "---|---|" * len(trees))
     rows = [("interpreter", ["-c", "pass"]), ("import numpy", ["-c", "import numpy"]),
             ("rig --help", ["-m", "rig", "--help"])]  # fmt: skip
-    rows += [(f"rig {c} --help", ["-m", "rig", c, "--help"]) for c in COMMANDS]
+    commands = next(a.choices for a in build_parser(None)._actions if a.dest == "command")
+    rows += [(f"rig {c} --help", ["-m", "rig", c, "--help"]) for c in commands]
     for name, cmd in rows:
         got = median_runs(cmd, trees, args.repeat)
         cells = " | ".join(f"{w:.3f} | {m}" for w, m in reversed(got))

@@ -12,7 +12,6 @@ import argparse
 import atexit
 import gc
 import importlib
-import logging
 import sys
 
 from rig import __version__
@@ -72,6 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(_command_in(argv))
     args = parser.parse_args(argv)
+    import logging  # here, not for --help (which exits in parse_args): 20-50 ms at load 11
+
     level = {0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     if not getattr(args, "func", None):
