@@ -256,3 +256,32 @@ def test_help_of_every_command_imports_no_numeric_module():
         assert probe["code"] == 0 and probe["help"].startswith("usage: rig"), (argv, probe)
         found[" ".join(["rig", *argv])] = probe["heavy"]
     assert found == {k: [] for k in found}, {k: v for k, v in found.items() if v}
+
+
+_EXIT_PROBE = """
+import atexit, gc, sys
+from rig.cli import main
+atexit.register(lambda: print("frozen", gc.get_freeze_count()))  # runs after main's handlers
+sys.argv, argv = ["rig", "plan", "--help"], %r
+try:
+    main(list(argv)) if argv else main()  # a call with its arguments, or the program
+except SystemExit:
+    pass
+"""
+
+
+def test_rig_as_a_program_freezes_the_heap_at_exit_and_a_call_does_not():
+    """`rig.cli.main()` run as the program (argv from sys.argv) has the interpreter's exit skip
+    the garbage collector's walks (`gc.freeze` at exit: issue 21, docs/benchmarks.md); a call
+    with an argument list, as the tests and the benches make, leaves the collector alone."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    counts = []
+    for argv in ((), ("plan", "--help")):
+        done = subprocess.run([sys.executable, "-c", _EXIT_PROBE % (argv,)], cwd=ROOT, env=env,
+                              capture_output=True, text=True, check=True)  # fmt: skip
+        counts.append(int(done.stdout.split("frozen")[-1]))
+    assert counts[0] > 10_000 and counts[1] == 0, counts
