@@ -9,8 +9,9 @@ their one-line help, so ``rig --help`` and ``rig CMD --help`` start quickly.
 from __future__ import annotations
 
 import argparse
+import atexit
+import gc
 import importlib
-import logging
 import sys
 
 from rig import __version__
@@ -63,9 +64,17 @@ def _command_in(argv: list[str]) -> str | None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    if argv is None:  # rig as a program (the console script, python -m rig)
+        # The interpreter's exit then skips the garbage collector's walks over every object left
+        # (numba's, numpy's, ours): 0.7-1.0 s of a 1 MP ``rig render`` at load 11 (issue 21,
+        # docs/benchmarks.md). Finalizers and atexit handlers still run; only unreachable cycles
+        # left at exit go unfreed, as the process ends anyway.
+        atexit.register(gc.freeze)
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(_command_in(argv))
     args = parser.parse_args(argv)
+    import logging  # here, not for --help (which exits in parse_args): 20-50 ms at load 11
+
     level = {0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     if not getattr(args, "func", None):
