@@ -322,6 +322,7 @@ class HalfDiffBasis:
 
 
 THETA_D_TERMS = ("cos", "hat")
+PHI_D_TERMS = ("cos", "hat")
 
 
 @dataclass(frozen=True)
@@ -355,17 +356,19 @@ class HalfDiffThetaDBasis:
     phi_d_penalty: float = 1.0
     lobe_scale: str = "microfacet"
     cos_floor: float = 0.2
+    phi_d: str = "cos"
     name: str = field(default="halfdiff_td", init=False)
 
     def __post_init__(self):
         chk, who = _check_int, "halfdiff_td"
         object.__setattr__(self, "n_theta_h", chk(who, "n_theta_h", self.n_theta_h, 2, 512))
-        lo_d = 2 if self.theta_d == "hat" else 1
-        object.__setattr__(self, "n_theta_d", chk(who, "n_theta_d", self.n_theta_d, lo_d, 64))
+        # one theta_d hat is the constant 1 (no theta_d dependence)
+        object.__setattr__(self, "n_theta_d", chk(who, "n_theta_d", self.n_theta_d, 1, 64))
         object.__setattr__(self, "n_phi_d", chk(who, "n_phi_d", self.n_phi_d, 1, 64))
         for key in ("theta_d_penalty", "phi_d_penalty", "cos_floor"):
             object.__setattr__(self, key, _check_float(who, key, getattr(self, key), 0.0))
         _check_choice(who, "theta_d", self.theta_d, THETA_D_TERMS)
+        _check_choice(who, "phi_d", self.phi_d, PHI_D_TERMS)
         _check_choice(who, "lobe_scale", self.lobe_scale, LOBE_SCALES)
 
     # the same J, parameters, lobe scale, L1 weights (b: the cosine order or the theta_d hat
@@ -376,15 +379,25 @@ class HalfDiffThetaDBasis:
     penalty = HalfDiffBasis.penalty
     eval = HalfDiffBasis.eval
 
+    @property
+    def nonnegative(self) -> bool:
+        """Every function >= 0 (hats in theta_d and in phi_d, or no phi_d dependence): with
+        coefficients >= 0 the BRDF cannot be negative anywhere."""
+        return self.theta_d == "hat" and (self.phi_d == "hat" or self.n_phi_d == 1)
+
     def factors(self, cd: np.ndarray, c2: np.ndarray) -> np.ndarray:
-        """(n_theta_d * n_phi_d, N) products g_b(theta_d) cos(2 m phi_d) from cos theta_d and
-        cos 2 phi_d."""
+        """(n_theta_d * n_phi_d, N) products g_b(theta_d) h_m(phi_d) from cos theta_d and
+        cos 2 phi_d; h_m = cos(2 m phi_d) (``phi_d="cos"``) or hats on sin^2 phi_d =
+        (1 - cos 2 phi_d) / 2 (``"hat"``: non-negative, the same span as cos for n_phi_d = 2)."""
         cd = np.clip(cd, 0.0, 1.0)  # theta_d <= pi/2 for directions above the horizon
         if self.theta_d == "cos":
             gb = chebyshev_cos(cd, self.n_theta_d)
         else:
             gb = hat_values(np.arccos(cd) / (0.5 * math.pi), self.n_theta_d)
-        gm = chebyshev_cos(c2, self.n_phi_d)
+        if self.phi_d == "hat" and self.n_phi_d > 1:
+            gm = hat_values(0.5 * (1.0 - np.asarray(c2)), self.n_phi_d)
+        else:
+            gm = chebyshev_cos(c2, self.n_phi_d)
         return (gb[:, None, :] * gm[None, :, :]).reshape(self.n_theta_d * self.n_phi_d, -1)
 
 

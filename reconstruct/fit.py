@@ -23,6 +23,8 @@ import numpy as np
 
 from reconstruct.bases import DEFAULT_BASIS, make_basis
 from reconstruct.colourspace import canonical_space, convert_rgb
+from reconstruct.hybrid import NAME as SINGLE_IMAGE_BASIS
+from reconstruct.hybrid import describe_base, fit_base, observed_coverage
 from reconstruct.sparsa import Gram, SparsaResult, parse_lambda, sparsa
 from reconstruct.system import assemble, select_pixels
 from rig.errors import ConfigError, InputError
@@ -175,6 +177,11 @@ def fit_brdf(
     idx = select_pixels(b_all.shape[0], pixels, gen)
     n_rows = idx.size
     hook = None if progress is None else (lambda k: progress("assemble", k, n_rows))
+    base = None
+    if getattr(basis, "fitted", True) is False:  # a parametric base to fit first (hybrid)
+        base = fit_base(b_all[idx], n_all[idx], lighting, None if v_all is None else v_all[idx],
+                        rng=gen)  # fmt: skip
+        basis = basis.with_base(base.material)
     A = (assemble_rows or assemble)(basis, n_all[idx], None if v_all is None else v_all[idx],
                                     lighting, dtype=dtype, progress=hook)  # fmt: skip
     fitted = fit_system(A, b_all[idx].T, basis, lam=lam, rng=gen, tol=tol, debias=debias,
@@ -184,7 +191,11 @@ def fit_brdf(
         {"pixels_masked": int(b_all.shape[0]), "dtype": np.dtype(dtype).name, "views": (
             "orthographic" if views is None else "given")}
     )  # fmt: skip
-    return FittedBRDF(fitted.basis, fitted.coefficients, settings, fitted.diagnostics)
+    settings["coverage"] = observed_coverage(n_all, v_all, lighting)
+    diagnostics = dict(fitted.diagnostics)
+    if base is not None:
+        diagnostics["base"] = dict(base.summary(), description=describe_base(basis))
+    return FittedBRDF(fitted.basis, fitted.coefficients, settings, diagnostics)
 
 
 def fit_system(
@@ -200,8 +211,11 @@ def fit_system(
     nonnegative: bool = True,
 ) -> FittedBRDF:
     """Fit from an assembled system: A (C, P, J) (C = 1: the same A for every channel) and
-    b (3, P) (or (C, P)). One SpaRSA fit per channel with ``basis.penalty()`` as L1 weights;
-    ``nonnegative``: then `keep_nonnegative` (the penalty of `reconstruct.nonnegative`)."""
+    b (3, P) (or (C, P)). One SpaRSA fit per channel with ``basis.penalty()`` as L1 weights.
+    ``nonnegative``: a basis of non-negative functions (``basis.nonnegative``) is fitted with
+    x >= 0 (SpaRSA's projected step: rho >= 0 everywhere by construction); a signed basis is
+    refitted by `keep_nonnegative` (the penalty of `reconstruct.nonnegative`). A basis with
+    ``channel_columns(c)`` restricts channel c to those columns (`reconstruct.hybrid`)."""
     A = np.asarray(A)
     b = np.asarray(b, dtype=float)
     if A.ndim != 3 or b.ndim != 2 or A.shape[1] != b.shape[1] or A.shape[0] not in (1, b.shape[0]):
@@ -214,9 +228,12 @@ def fit_system(
     weights = basis.penalty()
     C = b.shape[0]
     gen = np.random.default_rng(rng)
-    diag: dict = {"channels": []}
+    exact = bool(nonnegative and getattr(basis, "nonnegative", False))
+    diag: dict = {"channels": [], "nonnegative": "constraint" if exact else (
+        "penalty" if nonnegative else "none")}  # fmt: skip
+    A = _channel_matrices(A, basis, C)
     if kind == "auto":
-        fraction, curve = _choose_fraction(A, b, weights, gen, tol, debias, progress)
+        fraction, curve = _choose_fraction(A, b, weights, gen, tol, debias, progress, exact)
         kind, value = "fraction", fraction
         diag["auto"] = {"fractions": list(AUTO_FRACTIONS), "holdout_error": curve,
                         "chosen_fraction": fraction}  # fmt: skip
@@ -225,14 +242,14 @@ def fit_system(
         Ac = A[c if A.shape[0] > 1 else 0].astype(float, copy=False)
         spec = f"{value}max" if kind == "fraction" else value
         kw = {"lam": spec, "weights": weights, "tol": tol, "tol_objective": TOL_OBJECTIVE,
-              "debias": debias}  # fmt: skip
+              "debias": debias, "nonnegative": exact}  # fmt: skip
         if _use_gram(Ac):
             res = sparsa(gram=Gram.from_matrix(Ac, b[c]), **kw)
         else:
             res = sparsa(Ac, b[c], **kw)
         x = res.x
         summary = res.summary()
-        if nonnegative:
+        if nonnegative and not exact:
             x, summary["nonnegative"] = keep_nonnegative(Gram.from_matrix(Ac, b[c]), res, basis, kw)
         coefs.append(x)
         summary["residual_rel"] = _rel(Ac @ x, b[c])
@@ -247,6 +264,18 @@ def fit_system(
         "tol": tol, "debias": debias,
     }  # fmt: skip
     return FittedBRDF(basis, np.stack(coefs), settings, diag)
+
+
+def _channel_matrices(A: np.ndarray, basis, C: int) -> np.ndarray:
+    """A with the columns channel c may not use (``basis.channel_columns(c)``) zeroed: a zero
+    column is dead in SpaRSA (its coefficient stays 0). Unchanged for other bases."""
+    cols = getattr(basis, "channel_columns", None)
+    if cols is None:
+        return A
+    out = np.array(np.broadcast_to(A, (C, *A.shape[1:])))
+    for c in range(C):
+        out[c][:, ~cols(c)] = 0.0
+    return out
 
 
 def keep_nonnegative(gram: Gram, res: SparsaResult, basis, kw: dict) -> tuple[np.ndarray, dict]:
@@ -321,7 +350,7 @@ def _rel(pred: np.ndarray, ref: np.ndarray) -> float:
     return float(np.linalg.norm(pred - ref) / den) if den > 0 else 0.0
 
 
-def _choose_fraction(A, b, weights, gen, tol, debias, progress):
+def _choose_fraction(A, b, weights, gen, tol, debias, progress, nonnegative=False):
     """The fraction of lambda_max with the smallest held-out error (summed over channels),
     along a warm-started path from large to small lambda that stops once the error has risen
     for `PATIENCE` consecutive fractions. Returns (fraction, errors per fraction tried)."""
@@ -345,7 +374,8 @@ def _choose_fraction(A, b, weights, gen, tol, debias, progress):
         for c, (At, bt, gram, Av, bv) in enumerate(problems):
             kw = {"gram": gram} if gram is not None else {"A": At, "b": bt}
             res: SparsaResult = sparsa(**kw, lam=f"{f}max", weights=weights, tol=tol,
-                                       tol_objective=TOL_OBJECTIVE, debias=debias, x0=x0[c])  # fmt: skip
+                                       tol_objective=TOL_OBJECTIVE, debias=debias, x0=x0[c],
+                                       nonnegative=nonnegative)  # fmt: skip
             x0[c] = res.x
             r = Av @ res.x - bv
             err += float(r @ r) / (float(bv @ bv) or 1.0)
@@ -362,6 +392,7 @@ def _choose_fraction(A, b, weights, gen, tol, debias, progress):
 
 __all__ = [
     "AUTO_FRACTIONS",
+    "SINGLE_IMAGE_BASIS",
     "FittedBRDF",
     "fit_brdf",
     "fit_gram",

@@ -24,7 +24,7 @@ THETA_D_EVEN, THETA_D_COS, THETA_D_HAT = 0, 1, 2
 @njit(cache=True, nogil=True, boundscheck=False)
 def halfdiff_rows(
     frames, views, dirs, weights, n_theta_h, n_theta_d, theta_d_kind, n_phi_d, cos_floor, out,
-    coef, radiance,
+    coef, radiance, phi_d_hat,
 ):  # fmt: skip
     """Accumulate halfdiff system-matrix rows into ``out`` (C, P, J), zero on entry; or, when
     ``coef`` (C', J) has rows, the radiance ``A[c] @ coef[c]`` into ``radiance`` (P, C') (a
@@ -37,6 +37,8 @@ def halfdiff_rows(
     "none"; otherwise the microfacet scale 1 / (4 max(cos_i, f) max(cos_o, f)).
     ``theta_d_kind``: the theta_d factors g_b, `THETA_D_EVEN` cos(2 b theta_d) (``halfdiff``),
     `THETA_D_COS` cos(b theta_d) or `THETA_D_HAT` hats on theta_d / (pi/2) (``halfdiff_td``).
+    ``phi_d_hat``: the phi_d factors are hats on sin^2 phi_d = (1 - cos 2 phi_d) / 2 (else
+    cos(2 m phi_d)).
     """
     n_pix = frames.shape[0]
     n_dir = dirs.shape[1]
@@ -102,8 +104,13 @@ def halfdiff_rows(
                     x2 = min(1.0, max(0.0, cd))  # theta_d <= pi/2 above the horizon
                 for b in range(n_theta_d):
                     gb[b] = 1.0 if b == 0 else (x2 if b == 1 else 2.0 * x2 * gb[b - 1] - gb[b - 2])
-            for m in range(n_phi_d):
-                gm[m] = 1.0 if m == 0 else (c2 if m == 1 else 2.0 * c2 * gm[m - 1] - gm[m - 2])
+            if phi_d_hat and n_phi_d > 1:
+                gp = min(1.0, max(0.0, 0.5 * (1.0 - c2))) * (n_phi_d - 1)
+                for m in range(n_phi_d):
+                    gm[m] = max(0.0, 1.0 - abs(gp - m))
+            else:
+                for m in range(n_phi_d):
+                    gm[m] = 1.0 if m == 0 else (c2 if m == 1 else 2.0 * c2 * gm[m - 1] - gm[m - 2])
             if cos_floor >= 0.0:
                 scale = 0.25 / (max(iz, cos_floor) * so)
             else:
@@ -166,6 +173,7 @@ def halfdiff_rows_into(frames, views, dirs, weights, basis, out, coef=None, radi
         out,
         coef,
         radiance,
+        getattr(basis, "phi_d", "cos") == "hat",
     )
 
 
@@ -284,6 +292,35 @@ def lasso_gap(atb, btb, x, loss, g, lam_w):
 
 
 @njit(cache=True)
+def nonneg_lasso_gap(atb, btb, x, loss, g, lam_w):
+    """`lasso_gap` of the non-negative lasso (x >= 0): its dual feasible set is one-sided,
+    -A^T r <= lam w, so the residual is scaled by s = min(1, 1 / max_j (-A^T r)_j / lam w_j)."""
+    primal = loss + np.dot(lam_w, x)
+    worst = np.max(-g / lam_w) if g.size else 0.0
+    s = 1.0 if worst <= 1.0 else 1.0 / worst
+    dual = s * (btb - np.dot(atb, x)) - s * s * loss
+    if primal <= 0.0:
+        return primal, 0.0
+    return primal, max(0.0, (primal - dual) / primal)
+
+
+@njit(cache=True)
+def _gap(nonneg, atb, btb, x, loss, g, lam_w):
+    if nonneg:
+        return nonneg_lasso_gap(atb, btb, x, loss, g, lam_w)
+    return lasso_gap(atb, btb, x, loss, g, lam_w)
+
+
+@njit(cache=True)
+def _lam_top(nonneg, g, lam_w_unit):
+    """The smallest lambda at which x = 0 is optimal for gradient g: max |g| / w (max of -g / w
+    when x >= 0)."""
+    if nonneg:
+        return max(0.0, np.max(-g / lam_w_unit))
+    return np.max(np.abs(g) / lam_w_unit)
+
+
+@njit(cache=True)
 def _loss(gram, b, atb, btb, x, u):
     """1/2 ||A x - b||^2 from u = A x (matrix) or u = A^T A x (Gram)."""
     if gram:
@@ -303,13 +340,14 @@ def _grad(gram, M, b, atb, u):
 @njit(cache=True)
 def sparsa_loop(
     gram, M, b, atb, btb, lam_w_unit, lam_final, dead, z, tol, tol_objective, max_iter,
-    continuation, m_nonmonotone, sigma, alpha_min, alpha_max, cont_factor, window,
+    continuation, m_nonmonotone, sigma, alpha_min, alpha_max, cont_factor, window, nonneg,
 ):  # fmt: skip
     """SpaRSA with BB steps, safeguarded non-monotone acceptance and continuation, in the
     column-scaled variables z (modified in place and returned).
 
     ``gram``: M is A^T A (J, J) (else A (n, J) with b). ``tol_objective < 0``: no objective
-    stop. Returns (z, objectives, gaps, nnz per iteration (measured at lam_final), iterations,
+    stop. ``nonneg``: x >= 0, the projected soft threshold max(0, v - lam w / alpha) (the
+    proximal step of lam w.x plus the indicator of x >= 0). Returns (z, objectives, gaps, nnz per iteration (measured at lam_final), iterations,
     stop code `STOP_*`).
     """
     objs = np.empty(max_iter)
@@ -325,7 +363,7 @@ def sparsa_loop(
     stop = STOP_MAX_ITER
     lam_k = lam_final
     if continuation:
-        lam_k = max(lam_final, cont_factor * np.max(np.abs(g) / lam_w_unit))
+        lam_k = max(lam_final, cont_factor * _lam_top(nonneg, g, lam_w_unit))
     while True:
         final_stage = lam_k <= lam_final
         stage_tol = tol if final_stage else max(tol, 1e-2)
@@ -346,7 +384,10 @@ def sparsa_loop(
             ref = hist[max(0, n_hist - m_nonmonotone) : n_hist].max()
             while True:
                 v = z - g / alpha
-                z_new = np.sign(v) * np.maximum(np.abs(v) - lw / alpha, 0.0)
+                if nonneg:
+                    z_new = np.maximum(v - lw / alpha, 0.0)
+                else:
+                    z_new = np.sign(v) * np.maximum(np.abs(v) - lw / alpha, 0.0)
                 z_new[dead] = 0.0
                 dz = z_new - z
                 dz2 = np.dot(dz, dz)
@@ -372,12 +413,12 @@ def sparsa_loop(
             n_hist += 1
             if dz2 > 0.0:
                 alpha = min(alpha_max, max(alpha_min, quad / dz2))
-            primal, rel_gap = lasso_gap(atb, btb, z, loss, g, lw)
+            primal, rel_gap = _gap(nonneg, atb, btb, z, loss, g, lw)
             k = iterations - 1
             if final_stage:
                 objs[k], gaps[k] = primal, rel_gap
             else:  # the history is measured at the final lambda in every stage
-                objs[k], gaps[k] = lasso_gap(atb, btb, z, loss, g, lw_final)
+                objs[k], gaps[k] = _gap(nonneg, atb, btb, z, loss, g, lw_final)
             nnzs[k] = np.count_nonzero(z)
             if rel_gap <= stage_tol:
                 stop = STOP_GAP
@@ -401,7 +442,7 @@ def sparsa_loop(
             ):
                 stop = STOP_MAX_ITER
             break
-        lam_k = max(lam_final, cont_factor * min(lam_k, np.max(np.abs(g) / lam_w_unit)))
+        lam_k = max(lam_final, cont_factor * min(lam_k, _lam_top(nonneg, g, lam_w_unit)))
         stop = STOP_MAX_ITER
     return z, objs[:iterations], gaps[:iterations], nnzs[:iterations], iterations, stop
 
@@ -414,6 +455,7 @@ __all__ = [
     "halfdiff_rows",
     "halfdiff_rows_into",
     "lasso_gap",
+    "nonneg_lasso_gap",
     "paper_rows",
     "sparsa_loop",
 ]

@@ -20,6 +20,8 @@ MATRIX_BUDGET = 512 * 2**20
 
 def pair_work(basis) -> int:
     """Basis values one (pixel, lighting term) pair updates per channel, plus its setup."""
+    if hasattr(basis, "pair_work"):
+        return int(basis.pair_work())
     if isinstance(basis, (HalfDiffBasis, HalfDiffThetaDBasis)):
         return 2 * basis.n_theta_d * basis.n_phi_d + 1 + 4
     if isinstance(basis, PaperBasis):

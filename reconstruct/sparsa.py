@@ -38,6 +38,7 @@ from reconstruct.kernels import (
     STOP_MAX_ITER,
     STOP_OBJECTIVE,
     lasso_gap,
+    nonneg_lasso_gap,
     sparsa_loop,
 )
 from rig.errors import ConfigError, InputError
@@ -216,6 +217,7 @@ def sparsa(
     debias: bool = False,
     x0: np.ndarray | None = None,
     scale_columns: bool = True,
+    nonnegative: bool = False,
 ) -> SparsaResult:
     """Solve ``min 1/2 ||A x - b||^2 + lam sum_j weights_j |x_j|`` by SpaRSA.
 
@@ -227,6 +229,10 @@ def sparsa(
     intermediate continuation stages use max(tol_objective, 1e-3)). The
     residual-scaled dual point is a loose certificate at small lambda (the objective can be
     within 1e-9 of optimal while the gap still reads 1e-3), so fits use both.
+    ``nonnegative``: solve the non-negative lasso (x >= 0): every step is the projected soft
+    threshold ``x+ = max(0, x - g / alpha - lam w / alpha)``, lam_max = max_j (A^T b)_j / w_j,
+    the duality gap is the one-sided one (`reconstruct.kernels.nonneg_lasso_gap`); a debiased x
+    is clipped at 0.
     """
     if gram is None:
         if A is None or b is None:
@@ -256,7 +262,11 @@ def sparsa(
     op = _Operator(A, b, gram, scale)
     lam_w_unit = w / scale  # weights in scaled variables
     dead = colnorm == 0
-    lam_max = float(np.max(np.abs(op.atb) / lam_w_unit)) if J else 0.0
+    if nonnegative:
+        lam_max = float(max(0.0, np.max(op.atb / lam_w_unit))) if J else 0.0
+    else:
+        lam_max = float(np.max(np.abs(op.atb) / lam_w_unit)) if J else 0.0
+    gap_of = nonneg_lasso_gap if nonnegative else lasso_gap
 
     if lambda_fraction is not None:
         if lam is not None:
@@ -272,8 +282,10 @@ def sparsa(
 
     z = np.zeros(J) if x0 is None else np.asarray(x0, dtype=float).reshape(J) * scale
     z[dead] = 0.0
+    if nonnegative:
+        z = np.maximum(z, 0.0)
     if lam_final >= lam_max and x0 is None:  # x = 0 is optimal: residual b, gradient -A^T b
-        p, gp = lasso_gap(op.atb, op.btb, z, 0.5 * op.btb, -op.atb, lam_final * lam_w_unit)
+        p, gp = gap_of(op.atb, op.btb, z, 0.5 * op.btb, -op.atb, lam_final * lam_w_unit)
         return SparsaResult(
             np.zeros(J), np.array([p]), np.array([gp]), np.array([0]), "zero", 0,
             lam_final, lam_max, False,
@@ -285,11 +297,14 @@ def sparsa(
         op.atb, op.btb, lam_w_unit, float(lam_final), dead, z, float(tol),
         -1.0 if tol_objective is None else float(tol_objective), int(max_iter), bool(continuation),
         M_NONMONOTONE, SIGMA, ALPHA_MIN, ALPHA_MAX, CONTINUATION_FACTOR, OBJECTIVE_WINDOW,
+        bool(nonnegative),
     )  # fmt: skip
     stop = _STOP_REASONS[code]
 
     if debias and np.any(z != 0):
         z = _debias(op, z)
+        if nonnegative:
+            z = np.maximum(z, 0.0)
     x = z / scale
     return SparsaResult(
         x, objs.copy(), gaps.copy(), nnzs.astype(int), stop, int(iterations),

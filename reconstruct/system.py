@@ -151,6 +151,19 @@ def assemble(
     """
     dt = _check_dtype(dtype)
     n, v, d, w = _prepare(normals, views, lighting, pixels, rng, points)
+    return _assemble_any(basis, n, v, d, w, dt, chunk_pixels, progress)
+
+
+def _assemble_any(basis, n, v, d, w, dt, chunk_pixels, progress):
+    parts = getattr(basis, "parts", None)
+    if parts is not None:  # a basis made of blocks (reconstruct.hybrid): each its own way
+        blocks = [_assemble_any(p, n, v, d, w, dt, chunk_pixels, None) for p in parts()]
+        if progress is not None:
+            progress(n.shape[0])
+        return np.concatenate(blocks, axis=2)
+    rows = getattr(basis, "rows", None)
+    if rows is not None:  # a block with its own assembly (reconstruct.hybrid's base)
+        return rows(n, v, d, w).astype(dt, copy=False)
     if isinstance(basis, PaperBasis):
         return _assemble_paper(basis, n, v, d, w, dt, chunk_pixels, progress)
     if isinstance(basis, (HalfDiffBasis, HalfDiffThetaDBasis)):
