@@ -179,8 +179,7 @@ class _BaseColumns:
         column j is the material's channel-j rho (a grey copy of it rendered by
         `BaseRenderer`, exact at its own roughnesses) under each lighting channel c."""
         m = self.material
-        r = sorted({max(m.specular_roughness, 1e-3), max(m.coat_roughness, 1e-3)})
-        nodes = r if len(r) == 2 else [r[0], r[0] * 1.001]
+        nodes = [m.specular_roughness, m.coat_roughness]
         grey = [replace(m, base_color=(b, b, b)) for b in m.base_color]
         C = np.shape(weights)[-1]
         out = np.zeros((C, n.shape[0], 3))
@@ -220,7 +219,11 @@ class BaseRenderer:
     def __init__(self, ci, co, dot, lam, roughness=None, cos_view=None):
         pairs = Pairs(ci, co, dot)
         m5 = pairs.m5
-        self.nodes = ROUGHNESS_GRID if roughness is None else np.asarray(roughness, float)
+        if roughness is None:
+            self.nodes = ROUGHNESS_GRID
+        else:  # given nodes (exact there); one node gets a neighbour to interpolate between
+            r = np.unique(np.maximum(np.asarray(roughness, float), 1e-3))
+            self.nodes = r if r.size > 1 else np.r_[r, r * 1.001]
         self.grid = np.log(self.nodes)
         k1, k2 = [], []
         for r in self.nodes:
@@ -430,7 +433,14 @@ def describe_base(basis) -> str:
             f"{m.coat_weight:.2f}")  # fmt: skip
 
 
-BASES[NAME] = PrincipledResidualBasis
+def make_principled_residual(base=None, residual=None, base_penalty=BASE_PENALTY,
+                             **residual_params) -> PrincipledResidualBasis:
+    """The registry's constructor: residual parameters may also be given flat
+    (``make_basis("principled_residual", n_theta_h=16)``, ``--basis-param n_theta_h=16``)."""
+    return PrincipledResidualBasis(base, {**(residual or {}), **residual_params}, base_penalty)
+
+
+BASES[NAME] = make_principled_residual
 
 
 __all__ = [

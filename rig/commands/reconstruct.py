@@ -246,13 +246,13 @@ def _lambda_arg(text: str):
 
 def fit_and_save(meas: Measurements, args: argparse.Namespace) -> int:
     """Fit, check plausibility, print the summary paragraph and save the BRDF file."""
-    from reconstruct.bases import DEFAULT_BASIS, make_basis
+    from reconstruct.bases import make_basis
     from reconstruct.brdffile import save_brdf
-    from reconstruct.fit import FittedBRDF, fit_brdf
+    from reconstruct.fit import SINGLE_IMAGE_BASIS, FittedBRDF, fit_brdf
     from reconstruct.pixelbudget import fit_pixels
     from reconstruct.plausibility import plausibility
 
-    name = DEFAULT_BASIS if args.basis == "auto" else args.basis
+    name = SINGLE_IMAGE_BASIS if args.basis in (None, "auto") else args.basis
     basis = make_basis(name, **_parse_basis_params(args.basis_param))
     rows, record = _map_rows(meas, basis) if args.pixels is None else (None, {})
     lighting, quadrature = (meas.lighting, None) if rows else fit_lighting(meas, basis)
@@ -599,10 +599,11 @@ def register(subparsers) -> None:
     p.add_argument("--image", help="linear HDR image of the object (EXR, RGB)")
     p.add_argument("--normals", help="world-space normal map (EXR; length < 0.5 = background)")
     p.add_argument("--env", help="lat-long environment map that lit the image (EXR)")
-    p.add_argument("--basis", default=DEFAULT_BASIS, choices=[*sorted(BASES), "auto"],
-                   help=f"basis (default {DEFAULT_BASIS}); auto: for --session / --video the "
-                   "multi-frame default chosen by how widely the frames observe theta_d, for "
-                   "--image the single-image default")  # fmt: skip
+    p.add_argument("--basis", default=None, choices=[*sorted(BASES), "auto"],
+                   help="basis (default: principled_residual for --image, a fitted principled "
+                   f"base + non-negative residual; {DEFAULT_BASIS} otherwise); auto: for "
+                   "--session / --video the multi-frame default chosen by how widely the frames "
+                   "observe theta_d, for --image the single-image default")  # fmt: skip
     p.add_argument("--basis-param", action="append", metavar="KEY=VALUE",
                    help="basis parameter (repeatable), e.g. n_theta_h=32")  # fmt: skip
     p.add_argument("--lambda", dest="lam", default="auto",

@@ -489,7 +489,7 @@ def _bar(desc: str, unit: str, total, args):
 
 def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
     """Fit every frame, check plausibility, print the summary and save the BRDF file."""
-    from reconstruct.bases import make_basis
+    from reconstruct.bases import DEFAULT_BASIS, make_basis
     from reconstruct.brdffile import save_brdf
     from reconstruct.fit import FittedBRDF
     from reconstruct.multiframe import count_rows, fit_frames, frames_basis, get_frame
@@ -502,6 +502,7 @@ def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
     )
 
     frames = inp.frames
+    args.basis = args.basis or DEFAULT_BASIS  # the multi-frame default when none is given
     if args.basis == "auto":
         if args.basis_param:
             raise ConfigError("--basis-param: not allowed with --basis auto (the rule sets them)")

@@ -1,0 +1,132 @@
+"""Non-negative by construction (issue 22): the projected SpaRSA step, the principled base with a
+non-negative residual, its extrapolation beyond the observed theta_d, and no refusal."""
+
+import numpy as np
+import pytest
+from scipy.optimize import nnls
+
+from capture.exr import write_exr
+from reconstruct import CookTorrance, render, render_sphere_normals
+from reconstruct.brdffile import load_brdf
+from reconstruct.fit import fit_brdf
+from reconstruct.frames import half_diff_to_io
+from reconstruct.hybrid import base_renderer, coverage_mask, material_of, renderer_for_terms
+from reconstruct.kernels import nonneg_lasso_gap
+from reconstruct.metrics import negative_fraction_merl
+from reconstruct.principled import Principled
+from reconstruct.quadrature import merge_dim_texels
+from reconstruct.sparsa import Gram, sparsa
+from rig.cli import main
+from sim.environments import make_environment
+
+
+def test_projected_step_is_the_closed_form_on_orthonormal_columns():
+    # with A^T A = I the non-negative weighted lasso is x = max(0, A^T b - lam w), exactly
+    rng = np.random.default_rng(0)
+    Q, _ = np.linalg.qr(rng.normal(size=(30, 6)))
+    b = Q @ np.array([1.0, -0.8, 0.6, 0.1, -0.3, 2.0]) + 0.01 * rng.normal(size=30)
+    w = np.array([1.0, 0.5, 2.0, 1.0, 0.1, 1.5])
+    lam = 0.2
+    expect = np.maximum(0.0, Q.T @ b - lam * w)
+    assert np.any(expect == 0) and np.any(expect > 0)  # both sides of the projection occur
+    for kw in ({"A": Q, "b": b}, {"gram": Gram.from_matrix(Q, b)}):
+        r = sparsa(**kw, lam=lam, weights=w, nonnegative=True, tol=1e-12, scale_columns=False)
+        np.testing.assert_allclose(r.x, expect, atol=1e-12)
+        assert r.stop_reason == "gap"
+    # the signed lasso on the same problem keeps the negative soft-thresholded values
+    signed = sparsa(Q, b, lam=lam, weights=w, tol=1e-12, scale_columns=False).x
+    t = Q.T @ b
+    np.testing.assert_allclose(signed, np.sign(t) * np.maximum(np.abs(t) - lam * w, 0), atol=1e-12)
+
+
+def test_nonnegative_lasso_tends_to_nnls_and_its_gap_vanishes_at_the_optimum():
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(40, 7))
+    b = A @ np.abs(rng.normal(size=7)) - 2.0 * A[:, 0]  # the unconstrained optimum has x0 < 0
+    ref, _ = nnls(A, b)
+    x = sparsa(A, b, lam=1e-10, nonnegative=True, tol=1e-13).x
+    np.testing.assert_allclose(x, ref, atol=1e-6)
+    assert x.min() >= 0 and ref[0] == 0
+    r = A @ ref - b
+    _, gap = nonneg_lasso_gap(A.T @ b, float(b @ b), ref, 0.5 * r @ r, A.T @ r, np.full(7, 1e-10))
+    assert gap < 1e-9
+
+
+def test_base_renderer_matches_the_principled_model():
+    # the tabulated-lobe renderer (exact at its nodes) against render() of Principled.eval
+    env = make_environment("sunny", height=16, seed=0)
+    n = render_sphere_normals(16)
+    n = n[np.linalg.norm(n, axis=2) > 0.5]
+    lights = merge_dim_texels(env, 3e-4)
+    for p in ([0.2, 0.5, 0.7, 0.0, 1.0, 0.04, 0.3, 0.0, 0.3],
+              [0.9, 0.6, 0.5, 0.7, 0.5, 0.1, 0.2, 0.5, 0.6]):  # fmt: skip
+        m = material_of(np.array(p))
+        ref = render(m, n, lights, reflectance_map=False)
+        got = renderer_for_terms(
+            n, np.broadcast_to([0.0, 0.0, 1.0], n.shape), lights.directions, lights.weighted,
+            sorted({m.specular_roughness, m.coat_roughness}),
+        ).render(m)  # fmt: skip
+        np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)
+    assert base_renderer(n, env).n_terms == lights.directions.shape[0]
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    env = make_environment("sunny", height=16, seed=0)
+    normals = render_sphere_normals(24)
+    mask = np.linalg.norm(normals, axis=2) > 0.5
+    return env, normals, mask
+
+
+def test_fit_is_nonnegative_on_the_merl_grid_and_records_what_it_observed(sphere):
+    env, normals, mask = sphere
+    copper = CookTorrance(0.0, (0.95, 0.64, 0.54), 0.15, "none")
+    image = render(copper, normals, env)
+    fit = fit_brdf(image[mask], normals[mask], env, basis="principled_residual",
+                   basis_params={"n_theta_h": 8}, rng=0)  # fmt: skip
+    assert fit.diagnostics["nonnegative"] == "constraint"
+    assert np.all(fit.coefficients >= 0)
+    assert negative_fraction_merl(fit) == 0.0  # not "at most 0.5%": none, anywhere
+    cov = fit.settings["coverage"]
+    mask_td = coverage_mask(cov)
+    assert mask_td.shape == tuple(cov["bins"]) and mask_td.any() and not mask_td.all()
+    lo, hi = cov["theta_d_observed_deg"]
+    assert 0 <= lo < hi < 90
+
+
+def test_base_extrapolates_a_fresnel_rise_the_image_never_observed(sphere):
+    # a dielectric seen under one sun: theta_d observed only up to ~60 deg; the fitted BRDF's
+    # specular reflection at theta_d = 80 deg (theta_h = 0) follows the true Fresnel rise
+    env, normals, mask = sphere
+    truth = Principled(base_color=(0.3, 0.2, 0.1), specular_roughness=0.35, specular_ior=1.6)
+    image = render(truth, normals, env)
+    fit = fit_brdf(image[mask], normals[mask], env, basis="principled_residual",
+                   basis_params={"n_theta_h": 8}, rng=0)  # fmt: skip
+    assert fit.settings["coverage"]["theta_d_observed_deg"][1] < 75
+    wi, wo = half_diff_to_io(np.zeros(2), np.radians([20.0, 80.0]), np.zeros(2))
+
+    def specular(brdf):  # rho at theta_h = 0 minus its diffuse part's value there (grey mean)
+        return np.asarray(brdf.eval(wi, wo)).mean(axis=1)
+
+    t, f = specular(truth), specular(fit)
+    rise_truth, rise_fit = t[1] / t[0], f[1] / f[0]
+    assert rise_truth > 3  # the rise is real (Fresnel + the microfacet denominator)
+    assert abs(rise_fit / rise_truth - 1) < 0.15
+
+
+def test_a_previously_refused_conductor_is_written_and_exits_0(tmp_path, sphere, capsys):
+    # issue 22: copper from one image was refused (38.1% negative values) with exit 1
+    env, normals, _ = sphere
+    copper = CookTorrance(0.0, (0.95, 0.64, 0.54), 0.1, "none")
+    write_exr(tmp_path / "env.exr", env.radiance.astype(np.float32))
+    write_exr(tmp_path / "n.exr", normals.astype(np.float32))
+    write_exr(tmp_path / "i.exr", render(copper, normals, env).astype(np.float32))
+    rc = main(["reconstruct", "--image", str(tmp_path / "i.exr"), "--normals",
+               str(tmp_path / "n.exr"), "--env", str(tmp_path / "env.exr"), "--basis-param",
+               "n_theta_h=8", "--out", str(tmp_path / "m.npz"), "--progress", "none"])  # fmt: skip
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert "not physically plausible" not in captured.err
+    fit = load_brdf(tmp_path / "m.npz")
+    assert fit.basis.name == "principled_residual" and fit.basis.fitted
+    assert fit.diagnostics["plausibility"]["negative_fraction"] == 0.0
