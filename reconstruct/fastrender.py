@@ -58,8 +58,9 @@ def has_compiled_rows(brdf) -> bool:
     """True for a `FittedBRDF` whose basis has a compiled assembly."""
     from reconstruct.fit import FittedBRDF
 
-    return isinstance(brdf, FittedBRDF) and isinstance(
-        brdf.basis, (PaperBasis, HalfDiffBasis, HalfDiffThetaDBasis)
+    return isinstance(brdf, FittedBRDF) and (
+        isinstance(brdf.basis, (PaperBasis, HalfDiffBasis, HalfDiffThetaDBasis))
+        or hasattr(brdf.basis, "parts")
     )
 
 
@@ -77,6 +78,13 @@ def render_rows(brdf, normals: np.ndarray, views: np.ndarray | None, dirs, weigh
     n = np.ascontiguousarray(normals, dtype=float)
     v = np.broadcast_to([0.0, 0.0, 1.0], n.shape) if views is None else views
     v = np.ascontiguousarray(v, dtype=float)
+    if hasattr(brdf.basis, "parts"):  # reconstruct.hybrid: the base's rows + the residual's
+        base, residual = brdf.basis.parts()
+        coef = np.broadcast_to(brdf.coefficients, (3, brdf.basis.n_functions))
+        rows = base.rows(n, v, dirs, weights)  # (C, P, 3)
+        out = np.einsum("cpj,cj->pc", np.broadcast_to(rows, (3, *rows.shape[1:])), coef[:, :3])
+        return out + halfdiff_radiance(residual, n, v, dirs, weights,
+                                       np.ascontiguousarray(coef[:, 3:]))  # fmt: skip
     if not isinstance(brdf.basis, PaperBasis):
         coef = np.broadcast_to(brdf.coefficients, (3, brdf.basis.n_functions))
         return halfdiff_radiance(brdf.basis, n, v, dirs, weights, coef)

@@ -26,7 +26,7 @@ the measured ones, on `BASE_PIXELS` pixels under the lighting with its dim texel
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -437,6 +437,13 @@ def make_principled_residual(base=None, residual=None, base_penalty=BASE_PENALTY
                              **residual_params) -> PrincipledResidualBasis:
     """The registry's constructor: residual parameters may also be given flat
     (``make_basis("principled_residual", n_theta_h=16)``, ``--basis-param n_theta_h=16``)."""
+    valid = [f.name for f in fields(HalfDiffThetaDBasis) if f.init]
+    unknown = sorted(k for k in {**(residual or {}), **residual_params} if k not in valid)
+    if unknown:
+        raise ConfigError(
+            f"basis {NAME!r}: unknown parameter(s) {', '.join(unknown)}; valid: base, residual, "
+            f"base_penalty and the halfdiff_td residual's {', '.join(valid)}"
+        )
     return PrincipledResidualBasis(base, {**(residual or {}), **residual_params}, base_penalty)
 
 

@@ -25,9 +25,10 @@ def files(tmp_path_factory):
 
 def test_reconstruct_then_render_reproduces_the_image(files, capsys):
     d = files
+    # halfdiff: its function 0 is the Lambertian term, whose coefficient is the albedo
     rc = main(["reconstruct", "--image", str(d / "image.exr"), "--normals", str(d / "normals.exr"),
-               "--env", str(d / "env.exr"), "--basis-param", "n_theta_h=6", "--out",
-               str(d / "m.npz")])  # fmt: skip
+               "--env", str(d / "env.exr"), "--basis", "halfdiff", "--basis-param", "n_theta_h=6",
+               "--out", str(d / "m.npz")])  # fmt: skip
     assert rc == 0
     out = capsys.readouterr().out
     assert "fit residual" in out and "non-zero coefficients" in out and "Plausibility" in out

@@ -110,7 +110,8 @@ POWER_FRACTION = 0.01
 (channel mean of the quadrature weight) do not count as observed."""
 WIDE_THETA_D_BASIS = (
     "halfdiff_td",
-    {"n_theta_h": 24, "n_theta_d": 8, "n_phi_d": 2, "theta_d": "hat", "cos_floor": 0.02},
+    {"n_theta_h": 24, "n_theta_d": 8, "n_phi_d": 2, "theta_d": "hat", "phi_d": "hat",
+     "cos_floor": 0.02},
 )
 NARROW_THETA_D_BASIS = ("halfdiff", {"n_theta_h": 24, "n_theta_d": 4, "n_phi_d": 2})
 
@@ -378,7 +379,10 @@ def fit_frames(
     t1 = time.perf_counter()
 
     weights = _penalty(basis)
-    opts = {"weights": weights, "tol": tol, "max_iter": max_iter}
+    # a basis of non-negative functions is fitted with x >= 0 (rho >= 0 by construction);
+    # a signed one gets the penalty refit below
+    exact = bool(nonnegative and getattr(basis, "nonnegative", False))
+    opts = {"weights": weights, "tol": tol, "max_iter": max_iter, "nonnegative": exact}
 
     def gram(ne: NormalEquations, c: int) -> Gram:
         return Gram(ne.ata[c], ne.atb[c], float(ne.btb[c]), ne.n_rows)
@@ -413,7 +417,7 @@ def fit_frames(
         results.append(r)
     X = np.stack([r.x for r in results])
     nonneg = []
-    if nonnegative:
+    if nonnegative and not exact:
         from reconstruct.fit import keep_nonnegative
 
         for c, r in enumerate(results):
@@ -454,6 +458,7 @@ def fit_frames(
             "batch_frames": batch_size,
             "cv_folds": K if auto else 0,
             "nonnegative_penalty": nonneg,
+            "nonnegative": "constraint" if exact else ("penalty" if nonnegative else "none"),
         },
     )
 
