@@ -60,8 +60,9 @@ class RetroFabric(_Isotropic):
 ANALYTIC = {
     "dielectric rough (ior 1.5)": Principled(base_color=(0.55, 0.25, 0.1), specular_roughness=0.5),
     "dielectric sharp (ior 1.5)": Principled(base_color=(0.1, 0.2, 0.45), specular_roughness=0.2),
-    "dielectric sharp (ior 1.7)": Principled(base_color=(0.05, 0.05, 0.05), specular_roughness=0.15,
-                                             specular_ior=1.7),
+    "dielectric sharp (ior 1.7)": Principled(
+        base_color=(0.05, 0.05, 0.05), specular_roughness=0.15, specular_ior=1.7
+    ),
     "conductor (Schlick tint)": CookTorrance(0.0, (0.95, 0.64, 0.54), 0.15, "schlick"),
     "retro-reflective fabric": RetroFabric(),
 }

@@ -241,7 +241,10 @@ class BaseRenderer:
         x = np.log(np.clip(r, self.nodes[0], self.nodes[-1]))
         i = int(np.clip(np.searchsorted(self.grid, x) - 1, 0, len(self.grid) - 2))
         t = (x - self.grid[i]) / (self.grid[i + 1] - self.grid[i])
-        return ((1 - t) * self.k1[i] + t * self.k1[i + 1], (1 - t) * self.k2[i] + t * self.k2[i + 1])
+        return (
+            (1 - t) * self.k1[i] + t * self.k1[i + 1],
+            (1 - t) * self.k2[i] + t * self.k2[i + 1],
+        )
 
     def render(self, m: Principled) -> np.ndarray:
         """(p, 3) radiance of the material at the pixels."""
@@ -288,8 +291,9 @@ def renderer_for_terms(n, v, dirs, weights, roughness=None) -> BaseRenderer:
     lit = (ci > 0) & (co > 0)
     dot = np.where(lit, np.einsum("pdi,pi->pd", wi, wo), 1.0)
     lam = np.where(lit[..., None], wts * np.maximum(ci, 0.0)[..., None], 0.0)
-    out = BaseRenderer(np.where(lit, ci, 1.0), np.where(lit, co, 1.0), dot, lam, roughness,
-                       wo[:, 2])
+    out = BaseRenderer(
+        np.where(lit, ci, 1.0), np.where(lit, co, 1.0), dot, lam, roughness, wo[:, 2]
+    )
     out.n_terms = int(np.shape(dirs)[-2])
     return out
 
@@ -384,7 +388,9 @@ def observed_coverage(normals, views, lighting, points=None, *, sample: int = 20
     if isinstance(lighting, Environment):
         dirs, weights = np.asarray(lighting.directions), np.asarray(lighting.weighted)
     else:
-        dirs, weights = lighting_terms(lighting, None if points is None else np.asarray(points)[idx])
+        dirs, weights = lighting_terms(
+            lighting, None if points is None else np.asarray(points)[idx]
+        )
     power = np.abs(np.asarray(weights, float)).mean(axis=-1)
     frames = tangent_frame(n)
     wo = np.einsum("pij,pj->pi", frames, v)
@@ -433,8 +439,9 @@ def describe_base(basis) -> str:
             f"{m.coat_weight:.2f}")  # fmt: skip
 
 
-def make_principled_residual(base=None, residual=None, base_penalty=BASE_PENALTY,
-                             **residual_params) -> PrincipledResidualBasis:
+def make_principled_residual(
+    base=None, residual=None, base_penalty=BASE_PENALTY, **residual_params
+) -> PrincipledResidualBasis:
     """The registry's constructor: residual parameters may also be given flat
     (``make_basis("principled_residual", n_theta_h=16)``, ``--basis-param n_theta_h=16``)."""
     valid = [f.name for f in fields(HalfDiffThetaDBasis) if f.init]

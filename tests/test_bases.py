@@ -183,8 +183,13 @@ def test_halfdiff_td_cosines_hold_a_schlick_fresnel_rise_exactly():
 def test_halfdiff_td_bad_parameters():
     with pytest.raises(ConfigError, match="theta_d='legendre' is unknown; valid: cos, hat"):
         make_basis("halfdiff_td", theta_d="legendre")
-    with pytest.raises(ConfigError, match=r"n_theta_d=1 is not an integer in \[2, 64\]"):
-        make_basis("halfdiff_td", theta_d="hat", n_theta_d=1)
+    # one theta_d hat is the constant 1 (issue 22: a theta_d-free non-negative residual)
+    with pytest.raises(ConfigError, match=r"n_theta_d=0 is not an integer in \[1, 64\]"):
+        make_basis("halfdiff_td", theta_d="hat", n_theta_d=0)
+    one = make_basis("halfdiff_td", n_theta_h=3, theta_d="hat", n_theta_d=1)
+    np.testing.assert_allclose(one.factors(np.array([1.0, 0.5, 0.01]), np.zeros(3)), 1.0)
+    with pytest.raises(ConfigError, match="phi_d='sin' is unknown; valid: cos, hat"):
+        make_basis("halfdiff_td", phi_d="sin")
     with pytest.raises(ConfigError, match="lobe_scale"):
         make_basis("halfdiff_td", lobe_scale="smith")
     b = make_basis("halfdiff_td", n_theta_h=2, n_theta_d=2, n_phi_d=2, theta_d_penalty=3,
@@ -201,8 +206,9 @@ def test_halfdiff_td_system_matrix_equals_the_direct_quadrature():
     nm = render_sphere_normals(12)
     n = nm[np.linalg.norm(nm, axis=2) > 0.5]
     views = np.tile([0.2, 0.1, 1.0], (len(n), 1))
-    for kind in ("cos", "hat"):
-        b = make_basis("halfdiff_td", n_theta_h=5, n_theta_d=4, n_phi_d=2, theta_d=kind)
+    for kind, phi in (("cos", "cos"), ("hat", "cos"), ("hat", "hat")):
+        b = make_basis("halfdiff_td", n_theta_h=5, n_theta_d=4, n_phi_d=3 if phi == "hat" else 2,
+                       theta_d=kind, phi_d=phi)  # fmt: skip
         for light in (make_environment("studio", 8), PointLights([[0.3, 0.4, 0.8]], [[1, 2, 3]])):
             for v in (None, views):
                 ref = assemble_direct(b, n, v, light)

@@ -130,3 +130,21 @@ def test_a_previously_refused_conductor_is_written_and_exits_0(tmp_path, sphere,
     fit = load_brdf(tmp_path / "m.npz")
     assert fit.basis.name == "principled_residual" and fit.basis.fitted
     assert fit.diagnostics["plausibility"]["negative_fraction"] == 0.0
+
+
+def test_the_nonnegative_bases_have_no_negative_function_and_phi_d_hats_span_the_cosines():
+    from reconstruct.bases import make_basis
+    from reconstruct.hybrid import PrincipledResidualBasis
+    from reconstruct.multiframe import WIDE_THETA_D_BASIS
+
+    rng = np.random.default_rng(3)
+    wi, wo = half_diff_to_io(*(rng.uniform(0, 1, 4000) * [[np.pi / 2], [np.pi / 2], [np.pi]]))
+    wide = make_basis(WIDE_THETA_D_BASIS[0], **WIDE_THETA_D_BASIS[1])
+    hybrid = PrincipledResidualBasis(Principled(coat_weight=0.3).params())
+    for basis in (wide, hybrid):
+        assert basis.nonnegative and basis.eval(wi, wo).min() >= 0.0
+    signed = make_basis("halfdiff_td", **{**WIDE_THETA_D_BASIS[1], "phi_d": "cos"})
+    assert not signed.nonnegative and signed.eval(wi, wo).min() < 0
+    # the same span: hats (1 + c)/2, (1 - c)/2 of c = cos 2 phi_d against 1, c
+    x, *_ = np.linalg.lstsq(wide.eval(wi, wo), signed.eval(wi, wo), rcond=None)
+    np.testing.assert_allclose(wide.eval(wi, wo) @ x, signed.eval(wi, wo), atol=1e-9)

@@ -110,8 +110,14 @@ POWER_FRACTION = 0.01
 (channel mean of the quadrature weight) do not count as observed."""
 WIDE_THETA_D_BASIS = (
     "halfdiff_td",
-    {"n_theta_h": 24, "n_theta_d": 8, "n_phi_d": 2, "theta_d": "hat", "phi_d": "hat",
-     "cos_floor": 0.02},
+    {
+        "n_theta_h": 24,
+        "n_theta_d": 8,
+        "n_phi_d": 2,
+        "theta_d": "hat",
+        "phi_d": "hat",
+        "cos_floor": 0.02,
+    },
 )
 NARROW_THETA_D_BASIS = ("halfdiff", {"n_theta_h": 24, "n_theta_d": 4, "n_phi_d": 2})
 
