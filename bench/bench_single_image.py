@@ -109,6 +109,13 @@ def main(argv=None) -> int:
     ap.add_argument("--novel", default="sunset,studio")
     ap.add_argument("--materials", default=None, help="comma-separated subset")
     ap.add_argument("--old", action="store_true", help="also the previous default (halfdiff)")
+    ap.add_argument(
+        "--basis-param",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="passed to rig reconstruct (e.g. n_theta_d=4: theta_d hats)",
+    )
     args = ap.parse_args(argv)
     novel = args.novel.split(",")
     envs = {k: make_environment(k, height=args.env_height, seed=0)
@@ -123,10 +130,11 @@ def main(argv=None) -> int:
         names = [n for n in names if n in args.materials.split(",")]
     print(f"machine: {machine()}; sphere {args.size}x{args.size}, maps {args.env_height}x"
           f"{2 * args.env_height}, Mitsuba {args.spp} spp (maps replicated 4x4); fit from one "
-          f"image under {args.fit_env!r}, scored unscaled under {', '.join(novel)}")  # fmt: skip
+          f"image under {args.fit_env!r}, scored unscaled under {', '.join(novel)}; "
+          f"rig reconstruct basis params {args.basis_param or 'default'}")  # fmt: skip
     head = (f"| material | exit | MERL neg | fit {' / '.join(novel)} | peer {' / '.join(novel)} "
             f"|{' old exit | old neg | old ' + ' / '.join(novel) + ' |' if args.old else ''} "
-            "theta_d seen | base | time |")  # fmt: skip
+            "theta_d seen | hybrid's base | time |")  # fmt: skip
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
     rows = []
@@ -144,7 +152,8 @@ def main(argv=None) -> int:
             else:
                 truth = {k: render(ANALYTIC[name], normals, env) for k, env in envs.items()}
             t0 = time.perf_counter()
-            rc, fit, err = cli_fit(d, truth[args.fit_env], normals, envs[args.fit_env])
+            extra = [a for kv in args.basis_param for a in ("--basis-param", kv)]
+            rc, fit, err = cli_fit(d, truth[args.fit_env], normals, envs[args.fit_env], extra)
             dt = time.perf_counter() - t0
             errs, neg = [float("nan")] * len(novel), float("nan")
             if fit is not None:
@@ -153,7 +162,13 @@ def main(argv=None) -> int:
                     got = np.zeros_like(truth[k])
                     got[mask] = render(fit, normals[mask], envs[k])
                     errs[i] = rel(got, truth[k], interior)
-            base = fit_base(truth[args.fit_env][mask], normals[mask], envs[args.fit_env], rng=0)
+            base = fit_base(
+                truth[args.fit_env][mask],
+                normals[mask],
+                envs[args.fit_env],
+                rng=0,
+                parameters="all",
+            )
             peer = [rel(render(base.material, normals, envs[k]), truth[k], interior)
                     for k in novel]  # fmt: skip
             old = ""
@@ -168,7 +183,11 @@ def main(argv=None) -> int:
                 old = (f" {orc} | {negative_fraction_merl(ofit):.2%} | "
                        f"{' / '.join(f'{100 * e:.1f}%' for e in oe)} |")  # fmt: skip
             td = fit.settings["coverage"]["theta_d_observed_deg"] if fit is not None else [0, 0]
-            m = base.material
+            m = (
+                fit.basis.material
+                if fit is not None and hasattr(fit.basis, "material")
+                else base.material
+            )
             rows.append((rc, neg, errs, peer))
             print(f"| {name} | {rc} | {neg:.2%} | {' / '.join(f'{100 * e:.1f}%' for e in errs)} "
                   f"| {' / '.join(f'{100 * e:.1f}%' for e in peer)} |{old} "

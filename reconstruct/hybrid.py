@@ -15,12 +15,12 @@ an effective IOR, the GGX shape of the lobe); the sparse residual corrects what 
 model cannot express (a conductor's tinted Fresnel, a measured lobe's tail), and where a residual
 function is not observed its coefficient stays 0 (x >= 0 with an L1 weight: no data, no mass).
 
-`fit_base` is the base: the 9 parameters of `Principled` (base colour, metalness, specular
-weight, dielectric F0, roughness, coat weight and roughness; specular colour white) by weighted
-non-linear least squares (scipy ``least_squares``, trf, bounds) of the rendered pixels against
+`fit_base` is the base: `Principled` parameters (base colour, metalness, dielectric F0,
+roughness; specular weight 1, no coat: see `fit_base`; with ``parameters="all"`` also specular
+weight, coat weight and coat roughness: the 9-parameter peer) by weighted non-linear least squares (scipy ``least_squares``, trf, bounds) of the rendered pixels against
 the measured ones, on `BASE_PIXELS` pixels under the lighting with its dim texels merged
 (`BASE_MERGE`), rendered by `BaseRenderer` (tabulated lobes: the NLLS costs seconds), from
-`BASE_STARTS`. The same fit alone is the "principled peer" of the benchmarks.
+`BASE_STARTS`. The 9-parameter fit alone is the "principled peer" of the benchmarks.
 """
 
 from __future__ import annotations
@@ -55,6 +55,8 @@ BASE_ITERATIONS = 60
 #: parameter vector of the base fit: base rgb, metalness, specular weight, F0, roughness, coat
 #: weight, coat roughness (the 9 parameters)
 _LO = np.r_[np.zeros(3), 0.0, 0.0, 0.0, 0.03, 0.0, 0.03]
+#: the free entries of that vector: the hybrid's base, or all 9 (the peer)
+PARAMETER_SETS = {"base": np.array([0, 1, 2, 3, 5, 6]), "all": np.arange(9)}
 _HI = np.r_[np.ones(3), 1.0, 1.0, 0.25, 1.0, 1.0, 1.0]
 
 
@@ -326,10 +328,20 @@ def fit_base(
     rng=None,
     starts=BASE_STARTS,
     max_nfev: int = BASE_ITERATIONS,
+    parameters: str = "base",
 ) -> BaseFit:
-    """The 9-parameter `Principled` whose render of the pixels (P, 3) of world ``normals`` (P, 3)
+    """The `Principled` whose render of the pixels (P, 3) of world ``normals`` (P, 3)
     (``views`` (P, 3) or None: orthographic) under ``lighting`` best matches ``b`` (P, 3), by
-    non-linear least squares on at most ``pixels`` of them (module docstring)."""
+    non-linear least squares on at most ``pixels`` of them (module docstring).
+
+    ``parameters``: "base" fits base colour, metalness, F0 and roughness with specular weight 1
+    and no coat: the physical dielectric, whose Fresnel rise beyond the observed theta_d follows
+    from its F0 (from one theta_d, specular weight, F0 and a coat trade against each other, and
+    a weight < 1 or a coat flattens the rise; the coat's view-only Fresnel is also not
+    reciprocal); "all" fits all 9 (the principled peer of the benchmarks)."""
+    if parameters not in PARAMETER_SETS:
+        raise ConfigError(f"principled base: parameters={parameters!r}; valid: base, all")
+    free = PARAMETER_SETS[parameters]
     b = np.asarray(b, dtype=float)
     n = np.asarray(normals, dtype=float)
     gen = np.random.default_rng(rng)
@@ -343,20 +355,33 @@ def fit_base(
     if scale <= 0:
         raise InputError("principled base: the pixels are black")
 
-    def residual(p):
-        return ((renderer.render(material_of(p)) - target) / scale).ravel()
+    full = np.r_[np.zeros(3), 0.0, 1.0, 0.04, 0.3, 0.0, 0.3]  # the fixed values
+
+    def vector(q):
+        p = full.copy()
+        p[free] = q
+        return p
+
+    def residual(q):
+        return ((renderer.render(material_of(vector(q))) - target) / scale).ravel()
 
     albedo = _albedo_start(target, renderer.d0)
     best, errs = None, []
+    tried = set()
     for metal, rough, coat in starts:
-        p0 = np.r_[albedo, metal, 0.5, 0.04, rough, coat, 0.3]
-        p0 = np.clip(p0, _LO + 1e-6, _HI - 1e-6)
-        sol = least_squares(residual, p0, bounds=(_LO, _HI), x_scale="jac", max_nfev=max_nfev,
+        p0 = np.r_[albedo, metal, 0.5 if parameters == "all" else 1.0, 0.04, rough, coat, 0.3]
+        key = tuple(p0[free])
+        if key in tried:  # a start that differs only in fixed parameters
+            continue
+        tried.add(key)
+        lo, hi = _LO[free], _HI[free]
+        q0 = np.clip(p0[free], lo + 1e-6, hi - 1e-6)
+        sol = least_squares(residual, q0, bounds=(lo, hi), x_scale="jac", max_nfev=max_nfev,
                             tr_solver="lsmr")  # fmt: skip
         errs.append(float(np.linalg.norm(sol.fun)))
         if best is None or sol.cost < best.cost:
             best = sol
-    return BaseFit(material_of(best.x), float(np.linalg.norm(best.fun)), tuple(errs),
+    return BaseFit(material_of(vector(best.x)), float(np.linalg.norm(best.fun)), tuple(errs),
                    int(n.shape[0]), renderer.n_terms)  # fmt: skip
 
 
