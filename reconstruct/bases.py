@@ -409,6 +409,9 @@ BASES: dict[str, Callable[..., Any]] = {
     "halfdiff_td": HalfDiffThetaDBasis,
 }
 DEFAULT_BASIS = "halfdiff"
+#: the single-image default of `rig reconstruct --image`: a fitted principled base with a
+#: non-negative sparse residual (registered by `reconstruct.hybrid`, which reconstruct imports)
+SINGLE_IMAGE_BASIS = "principled_residual"
 
 
 def make_basis(name: str, **params) -> PaperBasis | HalfDiffBasis | HalfDiffThetaDBasis:
@@ -424,6 +427,7 @@ def make_basis(name: str, **params) -> PaperBasis | HalfDiffBasis | HalfDiffThet
 __all__ = [
     "BASES",
     "DEFAULT_BASIS",
+    "SINGLE_IMAGE_BASIS",
     "HalfDiffBasis",
     "HalfDiffThetaDBasis",
     "PaperBasis",

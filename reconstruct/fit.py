@@ -21,10 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from reconstruct.bases import DEFAULT_BASIS, make_basis
+from reconstruct.bases import DEFAULT_BASIS, SINGLE_IMAGE_BASIS, make_basis
 from reconstruct.colourspace import canonical_space, convert_rgb
-from reconstruct.hybrid import NAME as SINGLE_IMAGE_BASIS
-from reconstruct.hybrid import describe_base, fit_base, observed_coverage
+from reconstruct.coverage import observed_coverage
+from reconstruct.nonnegative import basis_samples, nonnegative_refit
 from reconstruct.sparsa import Gram, SparsaResult, parse_lambda, sparsa
 from reconstruct.system import assemble, select_pixels
 from rig.errors import ConfigError, InputError
@@ -179,9 +179,8 @@ def fit_brdf(
     hook = None if progress is None else (lambda k: progress("assemble", k, n_rows))
     base = None
     if getattr(basis, "fitted", True) is False:  # a parametric base to fit first (hybrid)
-        base = fit_base(b_all[idx], n_all[idx], lighting, None if v_all is None else v_all[idx],
-                        rng=gen)  # fmt: skip
-        basis = basis.with_base(base.material)
+        basis, base = basis.fit_to(b_all[idx], n_all[idx], lighting,
+                                   None if v_all is None else v_all[idx], rng=gen)  # fmt: skip
     A = (assemble_rows or assemble)(basis, n_all[idx], None if v_all is None else v_all[idx],
                                     lighting, dtype=dtype, progress=hook)  # fmt: skip
     fitted = fit_system(A, b_all[idx].T, basis, lam=lam, rng=gen, tol=tol, debias=debias,
@@ -194,7 +193,7 @@ def fit_brdf(
     settings["coverage"] = observed_coverage(n_all, v_all, lighting)
     diagnostics = dict(fitted.diagnostics)
     if base is not None:
-        diagnostics["base"] = dict(base.summary(), description=describe_base(basis))
+        diagnostics["base"] = base
     return FittedBRDF(fitted.basis, fitted.coefficients, settings, diagnostics)
 
 
@@ -281,8 +280,6 @@ def _channel_matrices(A: np.ndarray, basis, C: int) -> np.ndarray:
 def keep_nonnegative(gram: Gram, res: SparsaResult, basis, kw: dict) -> tuple[np.ndarray, dict]:
     """One channel refitted by `reconstruct.nonnegative.nonnegative_refit` at the absolute
     lambda ``res`` ended with and the other SpaRSA options ``kw``."""
-    from reconstruct.nonnegative import nonnegative_refit
-
     opts = {k: v for k, v in kw.items() if k not in ("lam", "lambda_fraction")}
 
     def solve(g: Gram, x0: np.ndarray) -> np.ndarray:
@@ -293,8 +290,6 @@ def keep_nonnegative(gram: Gram, res: SparsaResult, basis, kw: dict) -> tuple[np
 
 def _samples(basis) -> np.ndarray:
     """`reconstruct.nonnegative.basis_samples`, kept for the last basis used."""
-    from reconstruct.nonnegative import basis_samples
-
     key = (basis.name, json.dumps(basis.params, sort_keys=True, default=str))
     if _SAMPLES.get("key") != key:
         _SAMPLES.update(key=key, G=basis_samples(basis))

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, fields, replace
 import numpy as np
 from scipy.optimize import least_squares
 
-from reconstruct.bases import BASES, HalfDiffThetaDBasis
+from reconstruct.bases import BASES, SINGLE_IMAGE_BASIS, HalfDiffThetaDBasis
 from reconstruct.envmap import Environment, NearLights, PointLights
 from reconstruct.frames import tangent_frame
 from reconstruct.principled import COAT_IOR, Pairs, Principled, ggx_lobe, ior_from_f0, schlick_f0
@@ -39,7 +39,7 @@ from reconstruct.quadrature import merge_dim_texels
 from reconstruct.system import lighting_terms
 from rig.errors import ConfigError, InputError
 
-NAME = "principled_residual"
+NAME = SINGLE_IMAGE_BASIS
 #: the residual basis (``halfdiff_td``, non-negative: theta_d and phi_d factors are hats or 1)
 RESIDUAL = {"n_theta_h": 24, "n_theta_d": 1, "n_phi_d": 1, "theta_d": "hat", "phi_d": "hat",
             "cos_floor": 0.2}  # fmt: skip
@@ -136,6 +136,13 @@ class PrincipledResidualBasis:
                 "residual": self._residual.params, "base_penalty": self.base_penalty}  # fmt: skip
 
     nonnegative = True
+
+    def fit_to(self, b, normals, lighting, views=None, *, rng=None):
+        """(this basis with its base fitted to the pixels by `fit_base`, the base fit's record):
+        what `reconstruct.fit.fit_brdf` calls on an unfitted basis."""
+        base = fit_base(b, normals, lighting, views, rng=rng)
+        fitted = self.with_base(base.material)
+        return fitted, dict(base.summary(), description=describe_base(fitted))
 
     def with_base(self, material: Principled) -> PrincipledResidualBasis:
         return PrincipledResidualBasis(material.params(), self._residual.params, self.base_penalty)
@@ -391,68 +398,6 @@ def _albedo_start(target, irr) -> np.ndarray:
     return np.clip(a, 0.02, 0.98)
 
 
-# ---------------------------------------------------------------------------------------------
-# the observed region
-
-
-COVERAGE_BINS = (18, 18)  # (u_h = sqrt(theta_h / 90 deg), theta_d) uniform bins
-COVERAGE_POWER = 0.01
-
-
-def observed_coverage(normals, views, lighting, points=None, *, sample: int = 2000,
-                      rng=0) -> dict:  # fmt: skip
-    """Where a fit's rows observe the BRDF: a mask over (theta_h, theta_d) (bins of u_h =
-    sqrt(theta_h / 90 deg) and of theta_d, `COVERAGE_BINS`) of the bins that some (pixel,
-    lighting term) pair carrying >= `COVERAGE_POWER` of the strongest term's power falls in,
-    and the observed theta_d range (degrees). JSON-able; stored in the BRDF file's settings."""
-    n = np.asarray(normals, dtype=float)
-    gen = np.random.default_rng(rng)
-    idx = np.sort(gen.choice(n.shape[0], size=min(sample, n.shape[0]), replace=False))
-    n = n[idx] / np.linalg.norm(n[idx], axis=1, keepdims=True)
-    v = np.broadcast_to([0.0, 0.0, 1.0], n.shape) if views is None else np.asarray(views)[idx]
-    if isinstance(lighting, Environment):
-        dirs, weights = np.asarray(lighting.directions), np.asarray(lighting.weighted)
-    else:
-        dirs, weights = lighting_terms(
-            lighting, None if points is None else np.asarray(points)[idx]
-        )
-    power = np.abs(np.asarray(weights, float)).mean(axis=-1)
-    frames = tangent_frame(n)
-    wo = np.einsum("pij,pj->pi", frames, v)
-    if np.ndim(dirs) == 2:
-        keep = power >= COVERAGE_POWER * power.max()
-        wi = np.einsum("pij,dj->pdi", frames, np.asarray(dirs)[keep])
-    else:
-        keep = power >= COVERAGE_POWER * power.max(axis=1, keepdims=True)
-        wi = np.einsum("pij,pdj->pdi", frames, np.asarray(dirs))
-        wi = np.where(keep[..., None], wi, -1.0)
-    wo_b = np.broadcast_to(wo[:, None, :], wi.shape)
-    ok = (wi[..., 2] > 0) & (wo_b[..., 2] > 0)
-    wi, wo_b = wi[ok], wo_b[ok]
-    h = wi + wo_b
-    h /= np.linalg.norm(h, axis=1, keepdims=True)
-    th = np.degrees(np.arccos(np.clip(h[:, 2], -1, 1)))
-    td = np.degrees(np.arccos(np.clip(np.sum(wi * h, axis=1), -1, 1)))
-    nh, nd = COVERAGE_BINS
-    ih = np.minimum((np.sqrt(th / 90.0) * nh).astype(int), nh - 1)
-    idd = np.minimum((td / 90.0 * nd).astype(int), nd - 1)
-    mask = np.zeros(COVERAGE_BINS, dtype=bool)
-    mask[ih, idd] = True
-    return {
-        "theta_d_observed_deg": [float(td.min()), float(td.max())] if td.size else [0.0, 0.0],
-        "theta_h_observed_deg": [float(th.min()), float(th.max())] if th.size else [0.0, 0.0],
-        "bins": list(COVERAGE_BINS),
-        "theta_h_axis": "sqrt(theta_h / 90 deg), uniform bins",
-        "theta_d_axis": "theta_d / 90 deg, uniform bins",
-        "mask": ["".join("1" if m else "0" for m in row) for row in mask],
-    }
-
-
-def coverage_mask(coverage: dict) -> np.ndarray:
-    """The (theta_h, theta_d) bool mask of an `observed_coverage` record."""
-    return np.array([[ch == "1" for ch in row] for row in coverage["mask"]], dtype=bool)
-
-
 def describe_base(basis) -> str:
     """One line on a fitted base (for summaries)."""
     if not isinstance(basis, PrincipledResidualBasis) or not basis.fitted:
@@ -488,9 +433,7 @@ __all__ = [
     "RESIDUAL",
     "BaseFit",
     "PrincipledResidualBasis",
-    "coverage_mask",
     "describe_base",
     "fit_base",
     "material_of",
-    "observed_coverage",
 ]

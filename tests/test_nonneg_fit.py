@@ -8,9 +8,10 @@ from scipy.optimize import nnls
 from capture.exr import write_exr
 from reconstruct import CookTorrance, render, render_sphere_normals
 from reconstruct.brdffile import load_brdf
+from reconstruct.coverage import coverage_mask
 from reconstruct.fit import fit_brdf
 from reconstruct.frames import half_diff_to_io
-from reconstruct.hybrid import base_renderer, coverage_mask, material_of, renderer_for_terms
+from reconstruct.hybrid import base_renderer, material_of, renderer_for_terms
 from reconstruct.kernels import nonneg_lasso_gap
 from reconstruct.metrics import negative_fraction_merl
 from reconstruct.principled import Principled

@@ -16,6 +16,8 @@ import base64
 import numpy as np
 
 from reconstruct.principled import Principled
+from rig.exporters.material import base_color_of
+from rig.exporters.texture import texture_png
 
 #: sphere tessellation: rings (latitude) x segments (longitude)
 RINGS, SEGMENTS = 32, 64
@@ -47,8 +49,6 @@ def uv_sphere(rings: int = RINGS, segments: int = SEGMENTS):
 
 def material_dict(material: Principled) -> dict:
     """The glTF material's values: pbrMetallicRoughness plus the three extensions."""
-    from rig.exporters import base_color_of
-
     return {
         "baseColorFactor": [*(float(c) for c in base_color_of(material)), 1.0],
         "metallicFactor": float(material.base_metalness),
@@ -67,15 +67,16 @@ def material_dict(material: Principled) -> dict:
     }
 
 
-def gltf_bytes(material: Principled, name: str, suffix: str = ".glb", texture=None) -> bytes:
-    """The glTF document; ``texture`` (`AlbedoTexture`): the baseColorTexture."""
+def gltf_bytes(
+    material: Principled, name: str, suffix: str = ".glb", texture=None, note: str = ""
+) -> bytes:
+    """The glTF document; ``texture`` (`AlbedoTexture`): the baseColorTexture; ``note`` (the
+    projection's summary) in the material's ``extras``."""
     import pygltflib as g
 
     pos, uv, idx = uv_sphere()
     blobs = [pos.tobytes(), pos.tobytes(), uv.tobytes(), idx.tobytes()]  # normals = positions
     if texture is not None:
-        from rig.exporters.texture import texture_png
-
         idx_bytes = blobs[3] + b"\0" * (-len(blobs[3]) % 4)  # keep the PNG 4-byte aligned
         blobs = [*blobs[:3], idx_bytes, texture_png(texture)]
     offsets = np.cumsum([0, *(len(b) for b in blobs)])
@@ -123,6 +124,8 @@ def gltf_bytes(material: Principled, name: str, suffix: str = ".glb", texture=No
             "textures": [g.Texture(source=0, sampler=0)],
         }
     mat = g.Material(name=name, pbrMetallicRoughness=pbr, extensions=values["extensions"])
+    if note:
+        mat.extras = {"rig": note}
     prim = g.Primitive(
         attributes=g.Attributes(POSITION=0, NORMAL=1, TEXCOORD_0=2), indices=3, material=0
     )

@@ -7,12 +7,11 @@ from __future__ import annotations
 
 from reconstruct.principled import COAT_IOR, Principled
 from rig.errors import FormatError
+from rig.exporters.material import MTLX_COLOUR_SPACE, base_color_of
 
 
 #: OpenPBR inputs written: (input name, MaterialX type, value of the material)
 def openpbr_inputs(material: Principled) -> list[tuple[str, str, object]]:
-    from rig.exporters import base_color_of
-
     return [
         ("base_weight", "float", 1.0),
         ("base_color", "color3", base_color_of(material)),
@@ -35,11 +34,9 @@ def standard_library():
     return lib
 
 
-def mtlx_document(material: Principled, name: str):
+def mtlx_document(material: Principled, name: str, note: str = ""):
     """The validated MaterialX document (with the standard library as its data library)."""
     import MaterialX as mx
-
-    from rig.exporters import MTLX_COLOUR_SPACE
 
     doc = mx.createDocument()
     doc.setDataLibrary(standard_library())
@@ -50,19 +47,19 @@ def mtlx_document(material: Principled, name: str):
         values = value if kind == "color3" else (value,)
         shader.addInput(key, kind).setValueString(", ".join(f"{float(v):.9g}" for v in values))
     mat = doc.addMaterialNode(name, shader)
-    mat.setDocString("principled projection of a rig BRDF (reconstruct.principled)")
+    mat.setDocString(note or "principled projection of a rig BRDF (reconstruct.principled)")
     ok, message = doc.validate()
     if not ok:
         raise FormatError(f"MaterialX: the exported document does not validate: {message}")
     return doc
 
 
-def mtlx_bytes(material: Principled, name: str, suffix: str = ".mtlx") -> bytes:
+def mtlx_bytes(material: Principled, name: str, suffix: str = ".mtlx", note: str = "") -> bytes:
     import MaterialX as mx
 
     opts = mx.XmlWriteOptions()
     opts.writeXIncludeEnable = False
-    return mx.writeToXmlString(mtlx_document(material, name), opts).encode("utf-8")
+    return mx.writeToXmlString(mtlx_document(material, name, note), opts).encode("utf-8")
 
 
 __all__ = ["mtlx_bytes", "mtlx_document", "openpbr_inputs", "standard_library"]
