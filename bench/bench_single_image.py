@@ -134,7 +134,7 @@ def main(argv=None) -> int:
           f"rig reconstruct basis params {args.basis_param or 'default'}")  # fmt: skip
     head = (f"| material | exit | MERL neg | fit {' / '.join(novel)} | peer {' / '.join(novel)} "
             f"|{' old exit | old neg | old ' + ' / '.join(novel) + ' |' if args.old else ''} "
-            "theta_d seen | hybrid's base | time |")  # fmt: skip
+            "theta_d seen | hybrid's base | truth noise | time |")  # fmt: skip
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
     rows = []
@@ -149,8 +149,12 @@ def main(argv=None) -> int:
                 truth = {k: render_sphere_mitsuba(MITSUBA[name], env, size=args.size,
                                                   spp=args.spp, seed=0, upsample=4)[0]
                          for k, env in envs.items()}  # fmt: skip
+                again = render_sphere_mitsuba(MITSUBA[name], envs[novel[0]], size=args.size,
+                                              spp=args.spp, seed=1, upsample=4)[0]  # fmt: skip
+                noise = rel(again, truth[novel[0]], interior) / np.sqrt(2)  # per image
             else:
                 truth = {k: render(ANALYTIC[name], normals, env) for k, env in envs.items()}
+                noise = 0.0
             t0 = time.perf_counter()
             extra = [a for kv in args.basis_param for a in ("--basis-param", kv)]
             rc, fit, err = cli_fit(d, truth[args.fit_env], normals, envs[args.fit_env], extra)
@@ -193,7 +197,7 @@ def main(argv=None) -> int:
                   f"| {' / '.join(f'{100 * e:.1f}%' for e in peer)} |{old} "
                   f"{td[0]:.0f}-{td[1]:.0f} deg | metal {m.base_metalness:.2f}, r "
                   f"{m.specular_roughness:.2f}, ior {m.specular_ior:.2f}, coat "
-                  f"{m.coat_weight:.2f} | {dt:.0f} s |", flush=True)  # fmt: skip
+                  f"{m.coat_weight:.2f} | {100 * noise:.1f}% | {dt:.0f} s |", flush=True)  # fmt: skip
             if rc != 0:
                 print(f"  refused: {err}", flush=True)
     fit_e = [e for r in rows for e in r[2]]
