@@ -100,6 +100,7 @@ __all__ = [
     "MerlBRDF",
     "PlausibilityReport",
     "PointLights",
+    "PrincipledResidualBasis",
     "SparsaResult",
     "Ward",
     "assemble",

@@ -206,7 +206,7 @@ def test_the_choices_that_help_shows_are_the_numeric_modules_own():
     from reconstruct import bases, colourspace
     from rig.pipeline import calibration, defaults, run
 
-    assert defaults.BASIS_NAMES == tuple(sorted(bases.BASES))
+    assert defaults.BASIS_NAMES == tuple(bases.basis_names())
     assert defaults.DEFAULT_BASIS == bases.DEFAULT_BASIS
     assert defaults.RGB_SPACES == colourspace.SPACES
     assert defaults.RGB_SPACE_ALIASES == tuple(colourspace.ALIASES)

@@ -180,10 +180,11 @@ def register(subparsers) -> None:
     p.add_argument("--image", help="linear HDR image of the object (EXR, RGB)")
     p.add_argument("--normals", help="world-space normal map (EXR; length < 0.5 = background)")
     p.add_argument("--env", help="lat-long environment map that lit the image (EXR)")
-    p.add_argument("--basis", default=DEFAULT_BASIS, choices=[*BASIS_NAMES, "auto"],
-                   help=f"basis (default {DEFAULT_BASIS}); auto: for --session / --video the "
-                   "multi-frame default chosen by how widely the frames observe theta_d, for "
-                   "--image the single-image default")  # fmt: skip
+    p.add_argument("--basis", default=None, choices=[*BASIS_NAMES, "auto"],
+                   help="basis (default: principled_residual for --image, a fitted principled "
+                   f"base + non-negative residual; {DEFAULT_BASIS} otherwise); auto: for "
+                   "--session / --video the multi-frame default chosen by how widely the frames "
+                   "observe theta_d, for --image the single-image default")  # fmt: skip
     p.add_argument("--basis-param", action="append", metavar="KEY=VALUE",
                    help="basis parameter (repeatable), e.g. n_theta_h=32")  # fmt: skip
     p.add_argument("--lambda", dest="lam", default="auto",

@@ -34,8 +34,8 @@ DEFAULT_BATCH_FRAMES = 8
 VIDEO_ENCODINGS = ("linear16", "srgb8")
 #: choices and defaults of the numeric modules, named here so that a parser imports no numpy
 #: (tests/test_architecture.py checks each against its source, named beside it)
-#: `reconstruct.bases`: sorted(BASES), DEFAULT_BASIS
-BASIS_NAMES = ("halfdiff", "halfdiff_td", "paper")
+#: `reconstruct.bases`: basis_names(), DEFAULT_BASIS
+BASIS_NAMES = ("halfdiff", "halfdiff_td", "paper", "principled_residual")
 DEFAULT_BASIS = "halfdiff"
 #: `reconstruct.colourspace`: SPACES and the names of ALIASES
 RGB_SPACES = ("ACEScg", "linear-sRGB")

@@ -22,7 +22,7 @@ from reconstruct.brdffile import save_brdf
 from reconstruct.distributed import dask_client
 from reconstruct.envmap import Environment
 from reconstruct.fastrender import SAFETY, assemble_by_map
-from reconstruct.fit import FittedBRDF, fit_brdf
+from reconstruct.fit import SINGLE_IMAGE_BASIS, FittedBRDF, fit_brdf
 from reconstruct.metrics import frame_errors
 from reconstruct.multiframe import choose_mode, count_rows, fit_frames, frames_basis, get_frame
 from reconstruct.pixelbudget import fit_pixels
@@ -101,7 +101,7 @@ def lambda_arg(text: str):
 
 def fit_and_save(meas: Measurements, args: argparse.Namespace) -> int:
     """Fit, check plausibility, print the summary paragraph and save the BRDF file."""
-    name = DEFAULT_BASIS if args.basis == "auto" else args.basis
+    name = SINGLE_IMAGE_BASIS if args.basis in (None, "auto") else args.basis
     basis = make_basis(name, **parse_basis_params(args.basis_param))
     rows, record = _map_rows(meas, basis) if args.pixels is None else (None, {})
     lighting, quadrature = (meas.lighting, None) if rows else fit_lighting(meas, basis)
@@ -220,6 +220,7 @@ def implausible_exit(report, out: Path) -> int:
 def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
     """Fit every frame, check plausibility, print the summary and save the BRDF file."""
     frames = inp.frames
+    args.basis = args.basis or DEFAULT_BASIS  # the multi-frame default when none is given
     if args.basis == "auto":
         if args.basis_param:
             raise ConfigError("--basis-param: not allowed with --basis auto (the rule sets them)")
