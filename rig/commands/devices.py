@@ -90,6 +90,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     from rig.commands.sim_video import add_sim_video
 
     add_sim_video(ssub)  # rig sim video: a clip of the bench for rig reconstruct --video
+    from rig.commands.sim_imageset import add_sim_imageset
+
+    add_sim_imageset(ssub)  # rig sim imageset: a photometric-stereo set with its truth
 
 
 def _config(args: argparse.Namespace) -> BenchConfig:
