@@ -79,20 +79,23 @@ def _solve(S: np.ndarray, I: np.ndarray, keep: np.ndarray) -> np.ndarray:
     return g
 
 
-def _woodham(S, I, **_):
-    keep = np.ones(I.shape, bool)
+def _woodham(S, I, valid=None, **_):
+    keep = np.ones(I.shape, bool) if valid is None else valid.copy()
     return _solve(S, I, keep), keep
 
 
-def _robust(S, I, *, shadow_frac=0.05, highlight_k=2.5, iterations=6, **_):
+def _robust(S, I, *, valid=None, shadow_frac=0.05, highlight_k=2.5, iterations=6, **_):
     K = I.shape[1]
-    # reference level: the third brightest sample, so that a highlight does not set the shadow
-    # threshold (NOTES.md: 5% of the pixel's Lambertian maximum)
-    ref = np.sort(I, axis=1)[:, -min(3, K)][:, None]
-    base = I > shadow_frac * ref
+    valid = np.ones(I.shape, bool) if valid is None else valid
+    Iv = np.where(valid, I, -np.inf)
+    # reference level: the third brightest valid sample, so that a highlight does not set the
+    # shadow threshold (NOTES.md: 5% of the pixel's Lambertian maximum)
+    ref = np.sort(Iv, axis=1)[:, -min(3, K)][:, None]
+    ref = np.where(np.isfinite(ref), ref, 0.0)
+    base = valid & (I > shadow_frac * ref)
     keep = base.copy()
     if K >= 6:  # start without each pixel's brightest sample, the likeliest highlight
-        keep[np.arange(len(I)), np.argmax(I, axis=1)] = False
+        keep[np.arange(len(I)), np.argmax(Iv, axis=1)] = False
     g = _solve(S, I, keep)
     for _ in range(iterations):
         pred = np.einsum("pki,pi->pk", S, g) if S.ndim == 3 else g @ S.T
@@ -119,13 +122,16 @@ def photometric_stereo(
     mask: np.ndarray,
     *,
     method: str = "robust",
+    valid: np.ndarray | None = None,
     **options,
 ) -> PhotometricStereo:
     """Normals and albedo from K frames lit one LED at a time.
 
     images (K, H, W) or (K, H, W, C) linear; lights: (K, 3) light vectors E_k l_k (direction
     times irradiance, the same for every pixel) or (K, P, 3) per masked pixel (near LEDs: see
-    `near_light_vectors`); mask (H, W) bool. ``method`` is a name in METHODS.
+    `near_light_vectors`); mask (H, W) bool; ``valid`` (K, H, W) bool: the samples usable in
+    each frame (not clipped, near black or shadowed; None: all), the others are never used.
+    ``method`` is a name in METHODS.
     """
     if method not in METHODS:
         raise ConfigError(
@@ -150,6 +156,11 @@ def photometric_stereo(
         S = S.transpose(1, 0, 2)  # (P, K, 3)
     Ic = imgs[:, mask, :].transpose(1, 0, 2)  # (P, K, C)
     I = Ic.mean(axis=2)
+    if valid is not None:
+        valid = np.asarray(valid, bool)
+        if valid.shape != (K, H, W):
+            raise CalibrationError(f"photometric stereo: valid {valid.shape} is not {(K, H, W)}")
+        options["valid"] = valid[:, mask].T
     g, keep = METHODS[method](S, I, **options)
     norm = np.linalg.norm(g, axis=1)
     n = g / np.maximum(norm, 1e-30)[:, None]

@@ -35,6 +35,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import math
 import os
 import shutil
 from dataclasses import dataclass, field
@@ -65,6 +66,8 @@ UNIT_TOLERANCE = 1e-3
 FLIP_YZ = np.diag([1.0, -1.0, -1.0])
 EXPORT_SIDECAR = "rig-export.json"
 UNITS = "relative radiance: the source images linearised by the recorded response"
+#: a sample below this fraction of its pixel's third-brightest is in shadow (`shadow_masks`)
+SHADOW_FRACTION = 0.05
 
 
 @dataclass(frozen=True, eq=False)
@@ -482,6 +485,8 @@ class ImportReport:
     clipped_pixels: int
     near_black_pixels: int
     warnings: tuple[str, ...]
+    shadowed_pixels: int = 0
+    radiometry: dict = field(default_factory=dict)
 
 
 def _sample_columns(mask: np.ndarray, n: int = 4000, seed: int = 0) -> np.ndarray:
@@ -530,10 +535,21 @@ def import_image_set(
     response: str = "auto",
     space: str | None = None,
     progress=None,
+    reference_albedo: str | None = None,
+    shadow_fraction: float = SHADOW_FRACTION,
 ) -> ImportReport:
     """Build session ``name`` from ``image_set`` (see the module docstring); nothing is left
     behind on error. ``space``: the linear RGB space of the images (default: the set's own, or
-    ``linear-sRGB``); ``progress(done, total)`` after each frame."""
+    ``linear-sRGB``); ``progress(done, total)`` after each frame; ``shadow_fraction``: a sample
+    below this fraction of its pixel's third-brightest is in shadow and not valid in its frame
+    (`shadow_masks`; 0: none).
+
+    Radiometry: an imported set's light intensities are relative (one unknown common scale:
+    DiLiGenT's and sets with all ones are), recorded as ``intensity_scale: relative`` in
+    lights.json and ``radiometry`` in session.json's import block, unless ``reference_albedo``
+    (`parse_reference_albedo`: ``A`` or ``A:MASK``) gives the albedo of the object or of a
+    diffuse target in view: the intensities are then scaled so that its Lambertian albedo
+    (photometric stereo, median) reads A, and they are absolute."""
     from capture.session import open_session, session_path
     from reconstruct.colourspace import canonical_space
 
@@ -545,6 +561,16 @@ def import_image_set(
         raise InputError(f"session {name}: {final} exists already; import into a new --session")
     s = image_set
     n = len(s.files)
+    if not 0 <= shadow_fraction < 1:
+        raise ConfigError(f"--shadow-fraction {shadow_fraction!r}: allowed 0 (no shadow mask) "
+                          "up to below 1")  # fmt: skip
+    reference = parse_reference_albedo(reference_albedo, s.root)
+    target = None
+    if reference is not None and reference[1] is not None:
+        target = read_mask(reference[1])
+        if target.shape != s.mask.shape or not (target & s.mask).any():
+            raise InputError(f"{reference[1]}: the reference target's mask must have the images' "
+                             "size and overlap the object mask")  # fmt: skip
     choice = check_response(s, response)
     staging_root = Path(sessions_dir) / ".importing" / str(os.getpid())  # one per process
     staging = staging_root / name
@@ -567,9 +593,27 @@ def import_image_set(
             staging_root, name, create=True, info=info, purpose="rig session import"
         )
         with session:
-            totals = _write_session(session, s, choice.response, space, progress)
-            normals_how = _write_calibration(session, s, choice.response, space)
-            session.update_info(**{"import": {**provenance, "normals": normals_how}})
+            totals, grey, valid = _write_session(session, s, choice.response, space, progress,
+                                                 shadow_fraction)  # fmt: skip
+            radiometry = {"scale": "relative",
+                          "how": "imported light intensities: relative (one unknown common "
+                                 "scale); give --reference-albedo to make them absolute"}  # fmt: skip
+            if reference is not None:
+                from calibrate import photometric_stereo
+
+                lights = s.directions * s.intensities.mean(axis=1, keepdims=True)
+                ps = photometric_stereo(np.stack(grey), lights, s.mask, valid=valid)
+                where = s.mask & ps.mask if target is None else target & s.mask & ps.mask
+                factor = reference_scale(ps.albedo, where, reference[0])
+                radiometry = {"scale": "absolute", "scale_factor": factor,
+                              "how": f"--reference-albedo {reference_albedo}: the intensities x "
+                                     f"{factor:.6g} make the median Lambertian albedo of "
+                                     f"{'the target' if target is not None else 'the object'} "
+                                     f"{reference[0]:g}"}  # fmt: skip
+            normals_how = _write_calibration(session, s, choice.response, space, grey, valid,
+                                             radiometry)  # fmt: skip
+            session.update_info(**{"import": {**provenance, "normals": normals_how,
+                                              "radiometry": radiometry}})  # fmt: skip
         os.replace(staging, final)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
@@ -579,7 +623,8 @@ def import_image_set(
             staging_root.rmdir()
             staging_root.parent.rmdir()
     return ImportReport(final, n, choice.response.name, choice.how, normals_how, space,
-                        totals[0], totals[1], tuple(provenance["warnings"]))  # fmt: skip
+                        totals[0], totals[1], tuple(provenance["warnings"]), totals[2],
+                        radiometry)  # fmt: skip
 
 
 def _relative(path: Path, root: Path) -> str:
@@ -593,12 +638,28 @@ def _group(k: int) -> str:
     return f"{IMPORT_BLOCK}-a0-led{k:03d}"
 
 
-def _write_session(session, s: ImageSet, response: Response, space: str, progress):
+def shadow_masks(grey: np.ndarray, valid: np.ndarray, mask: np.ndarray,
+                 fraction: float = SHADOW_FRACTION) -> np.ndarray:  # fmt: skip
+    """(N, H, W) bool: the object pixels (``mask``) in shadow in each frame, attached or cast:
+    linear grey values (N, H, W) below ``fraction`` of the pixel's third-brightest valid value
+    over the frames (the third, so a highlight does not set the level; NOTES.md: 5% of the
+    Lambertian maximum removes the shadow bias of photometric stereo). ``valid`` (N, H, W) the
+    frames' other validity (not clipped, not near black)."""
+    g = np.where(valid, grey, -np.inf)
+    k = min(3, g.shape[0])
+    ref = np.sort(g, axis=0)[-k]
+    ref = np.where(np.isfinite(ref), ref, 0.0)
+    return mask[None] & (grey < fraction * ref[None]) & (ref[None] > 0)
+
+
+def _write_session(session, s: ImageSet, response: Response, space: str, progress,
+                   shadow_fraction: float = SHADOW_FRACTION):  # fmt: skip
     import cv2
 
     from capture.exr import write_exr
 
-    index, totals = {}, [0, 0]
+    index, totals = {}, [0, 0, 0]
+    linear, clips, blacks, bits = [], [], [], None
     for k, path in enumerate(s.files):
         step = _group(k)
         img = read_image(path)
@@ -611,39 +672,57 @@ def _write_session(session, s: ImageSet, response: Response, space: str, progres
         rec = {"block": IMPORT_BLOCK, "group": step, "angle_deg": 0.0, "lights": f"led:{k}",
                "source_file": path.name, "source_sha256": sha256_file(path)}  # fmt: skip
         session.commit_frame(step, incoming, rec)
-        linear = response.to_linear(img.code).astype(np.float32)
+        linear.append(response.to_linear(img.code).astype(np.float32))
+        bits = img.bits
+        clipped, black = pixel_validity(img.code, img.bits)
+        clips.append(clipped)
+        blacks.append(black)
+        if progress is not None:
+            progress(k + 1, len(s.files))
+    shadow = shadow_masks(np.stack([im.mean(axis=2) for im in linear]),
+                          ~(np.stack(clips) | np.stack(blacks)), s.mask, shadow_fraction)  # fmt: skip
+    (session.path / "processed").mkdir(exist_ok=True)
+    for k, step in enumerate(_group(k) for k in range(len(s.files))):
+        clipped, black = clips[k], blacks[k]
         rel = f"processed/{step}.exr"
         entry = {"file": rel, "block": IMPORT_BLOCK, "angle_deg": 0.0, "lights": f"led:{k}",
                  "board_view": None, "environment": False, "exposures_s": None,
-                 "frames": [f"frames/{step}{incoming.suffix}"],
+                 "frames": [session.frames[step].file],
                  "sources": [session.frames[step].sha256], "space": space, "method": "import",
                  "response": response.name, "units": UNITS}  # fmt: skip
-        clipped, black = pixel_validity(img.code, img.bits)
         entry["saturated_pixels"] = int(clipped.sum())
-        if img.bits is not None:
+        # per-frame validity: clipped, near black (integer images) or in shadow: weight 0 there
+        ok = ~(clipped | black | shadow[k])
+        if bits is not None or not ok[s.mask].all():
             vrel = f"processed/{step}-valid.png"
-            ok = ~(clipped | black)
-            (session.path / "processed").mkdir(exist_ok=True)
             if not cv2.imwrite(str(session.path / vrel), ok.astype(np.uint8) * 255):
                 raise InputError(f"session {session.name}: cannot write {vrel}")
             session.record_file(vrel, group=step, what="valid-mask")
             entry["valid"] = vrel
-            entry["clipped_pixels"] = int((clipped & s.mask).sum())
-            entry["near_black_pixels"] = int((black & ~clipped & s.mask).sum())
-            totals[0] += entry["clipped_pixels"]
-            totals[1] += entry["near_black_pixels"]
+        entry["clipped_pixels"] = int((clipped & s.mask).sum())
+        entry["near_black_pixels"] = int((black & ~clipped & s.mask).sum())
+        entry["shadowed_pixels"] = int((shadow[k] & ~black & ~clipped).sum())
+        totals[0] += entry["clipped_pixels"]
+        totals[1] += entry["near_black_pixels"]
+        totals[2] += entry["shadowed_pixels"]
         meta = {f"rig:{key}": json.dumps(v) for key, v in entry.items() if key != "sources"}
-        write_exr(session.path / rel, linear, meta)
+        write_exr(session.path / rel, linear[k], meta)
         session.record_file(rel, group=step, what="hdr")
         index[step] = entry
-        if progress is not None:
-            progress(k + 1, len(s.files))
     doc = json.dumps({"units": UNITS, "groups": index}, indent=1, sort_keys=True).encode()
     session.commit_file("processed/index.json", doc, what="index")
-    return totals
+    grey = [np.where(ok, im.mean(axis=2), 0.0).astype(np.float32) for im, ok in
+            zip(linear, valid_stack(clips, blacks, shadow), strict=True)]  # fmt: skip
+    return totals, grey, valid_stack(clips, blacks, shadow)
 
 
-def _write_calibration(session, s: ImageSet, response: Response, space: str) -> str:
+def valid_stack(clips, blacks, shadow) -> np.ndarray:
+    """(N, H, W) bool: valid in each frame (neither clipped, near black nor shadowed)."""
+    return ~(np.stack(clips) | np.stack(blacks) | shadow)
+
+
+def _write_calibration(session, s: ImageSet, response: Response, space: str, grey, valid,
+                       radiometry: dict) -> str:  # fmt: skip
     from calibrate import LightCalibration
     from calibrate.io import lights_doc, write_json
     from capture.exr import write_exr
@@ -669,21 +748,18 @@ def _write_calibration(session, s: ImageSet, response: Response, space: str) -> 
         refined=None,
     )  # fmt: skip
     source = "chrome-ball images (orthographic)" if s.chrome else "import"
+    if radiometry.get("scale_factor"):  # --reference-albedo: absolute intensities
+        cal = dataclasses.replace(cal, irradiance=s.intensities * radiometry["scale_factor"])
     write_json(calib / "lights.json", lights_doc(cal, angle_deg=0.0, source=source,
-               distant=True, space=space, advice=[]))  # fmt: skip
+               distant=True, space=space, advice=[],
+               intensity_scale=radiometry["scale"]))  # fmt: skip
     session.record_file("calibration/lights.json", what="lights")
     if s.camera is not None:
         write_json(calib / "camera.json", s.camera)
         session.record_file("calibration/camera.json", what="camera")
     normals, how = s.normals, "given"
     if normals is None:
-        images = []
-        for path in s.files:
-            img = read_image(path)
-            clipped, black = pixel_validity(img.code, img.bits)
-            lin = response.to_linear(img.code).mean(axis=2)  # grey: what photometric stereo uses
-            images.append(np.where(clipped | black, 0.0, lin).astype(np.float32))
-        normals = photometric_normals(images, s.directions, s.intensities, s.mask)
+        normals = photometric_normals(grey, s.directions, s.intensities, s.mask, valid=valid)
         how = "Lambertian photometric stereo"
     _write_normals(session, normals, how)
     return how
@@ -697,16 +773,49 @@ def _write_normals(session, normals: np.ndarray, how: str) -> None:
     session.record_file("calibration/normals.exr", what="normals")
 
 
-def photometric_normals(images, directions, intensities, mask) -> np.ndarray:
+def photometric_normals(images, directions, intensities, mask, valid=None) -> np.ndarray:
     """World normals (H, W, 3), 0 outside ``mask``, by Lambertian photometric stereo of linear
-    images (N of (H, W) or (H, W, 3); invalid samples 0, i.e. below the shadow threshold) under distant
-    lights (unit directions (N, 3), per-channel intensities (N, 3))."""
+    images (N of (H, W) or (H, W, 3)) under distant lights (unit directions (N, 3), per-channel
+    intensities (N, 3)), each sample used only where ``valid`` (N, H, W) (None: everywhere;
+    invalid samples may also be 0, below the shadow threshold)."""
     from calibrate import photometric_stereo
 
     full = np.stack([np.asarray(im, np.float32) for im in images])
     lights = np.asarray(directions) * np.asarray(intensities).mean(axis=1, keepdims=True)
-    ps = photometric_stereo(full, lights, mask)
+    ps = photometric_stereo(full, lights, mask, valid=valid)
     return np.where(mask[..., None], np.asarray(ps.normals, float), 0.0)
+
+
+def parse_reference_albedo(spec: str | None, root: Path | None = None):
+    """``--reference-albedo``: None, ``A`` (the object's median diffuse albedo, in (0, 1]) or
+    ``A:MASK`` (a known diffuse target: the pixels of image MASK, relative to the set's folder)
+    -> None or (A, mask path or None)."""
+    if spec is None:
+        return None
+    value, _, mask = str(spec).partition(":")
+    try:
+        a = float(value)
+    except ValueError:
+        a = math.nan
+    if not 0 < a <= 1:
+        raise ConfigError(f"--reference-albedo {spec!r}: the albedo must be a number in (0, 1], "
+                          "optionally followed by :MASK (an image of the diffuse target)")  # fmt: skip
+    path = None
+    if mask:
+        path = Path(mask) if root is None or Path(mask).is_absolute() else Path(root) / mask
+        _need(path, "the reference target's mask")
+    return a, path
+
+
+def reference_scale(albedo: np.ndarray, target: np.ndarray, value: float) -> float:
+    """The factor taking relative light intensities to absolute ones: Lambertian albedo
+    (H, W, C) measured with the relative intensities, its median (channel mean) over
+    ``target`` (H, W) should read ``value``; intensities x factor give that."""
+    a = np.asarray(albedo, float).mean(axis=2)[np.asarray(target, bool)]
+    a = a[np.isfinite(a) & (a > 0)]
+    if a.size == 0:
+        raise InputError("--reference-albedo: no lit pixel of the reference target")
+    return float(np.median(a)) / float(value)
 
 
 def _chrome_directions(calib: Path):

@@ -32,7 +32,9 @@ would be collinear with the albedo), and the L1 penalty falls on X only; a mater
 and the albedo still trade a few percent of diffuse level (docs/benchmarks.md). Rows are the frames' weighted rows (`reconstruct.multiframe.frame_rows`: the
 system matrix of `reconstruct.system.assemble`, NearLights per-pixel terms, inverse noise
 variance weights); the Lambertian shading is `lambert_shading` of the same lighting, weighted the
-same way. Every frame of a view must hold the same pixels in the same order.
+same way. Every frame of a view holds the same pixels in the same order; a pixel that is not
+valid in one frame (clipped, near black, in shadow) has weight 0 there (`Frame`), so it drops
+out of that frame only.
 
 `select_spatial` compares models by the median relative RMSE of held-out frames (folds of whole
 frames: held-out lighting) and adds materials while each one lowers it by more than
@@ -186,7 +188,7 @@ def spatial_rows(
 ) -> SpatialRows:
     """Assemble `SpatialRows` of a frame list or `FrameSource`. ``view_keys`` gives each frame's
     view (pixel grid), e.g. its turntable angle; None: one view. Frames of one view must hold the
-    same pixels (same count and normals)."""
+    same pixels (same count and normals); their valid pixels (weight > 0) may differ."""
     n = len(frames)
     if n == 0:
         raise InputError("spatial fit: no frames")
@@ -207,7 +209,8 @@ def spatial_rows(
         elif acc[v]["n"].shape != fr.normals.shape or not np.allclose(acc[v]["n"], fr.normals):
             raise InputError(
                 f"spatial fit: frame {fr.name or i!r} of view {v!r} does not hold the pixels of "
-                "the view's first frame; every frame of a view must show the same pixels"
+                "the view's first frame; every frame of a view must show the same pixels (a "
+                "pixel not valid in a frame takes weight 0 there)"
             )
         a = acc[v]
         a["A"].append(A)
@@ -381,42 +384,62 @@ def _weights_step(
     the prior weights (its weights are otherwise undetermined) while the others follow their
     data. The weights are a partition of unity (a mixture of the materials, as in Goldman et
     al.), which also fixes the scale between w and S. ``hard``: each pixel takes the one material
-    that fits it best (w = 1; clustering, as Lensch et al. do before their refinement)."""
-    from scipy.optimize import nnls
+    that fits it best (w = 1; clustering, as Lensch et al. do before their refinement).
 
+    Every pixel's problem has C + K unknowns, so it is solved for all pixels at once
+    (`batched_nnls`: the exact optimum over the active sets) on its normal equations."""
     Y = _specular_predictions(rows, v, X)  # (K, C, F, P)
-    K, C, F, P = Y.shape
+    K, C, _, P = Y.shape
     shade, b = rows.shading[v], rows.b[v]
     mu = WEIGHT_RIDGE * float(np.mean(np.einsum("kcfp,kcfp->p", Y, Y))) / K
-    root = math.sqrt(max(mu, 0.0))
-    albedo = np.zeros((P, C))
-    w = np.zeros((P, K))
-    n = C * F
-    M = np.zeros((n + K + 1, C + K))
-    M[n : n + K, C:] = root * np.eye(K)
-    rhs = np.zeros(n + K + 1)
-    rhs[n : n + K] = root * prior
     ll = np.einsum("cfp,cfp->cp", shade, shade)
-    for p in range(P):
-        if hard:  # the best single material per pixel (albedo in closed form, clipped)
-            r = b[:, :, p][None] - Y[:, :, :, p]  # (K, C, F)
-            a = np.clip(np.einsum("cf,kcf->kc", shade[:, :, p], r) /
-                        np.where(ll[:, p] > 0, ll[:, p], 1.0), 0.0, None)  # fmt: skip
-            res = np.sum((r - a[:, :, None] * shade[:, :, p][None]) ** 2, axis=(1, 2))
-            k = int(np.argmin(res))
-            albedo[p], w[p, k] = a[k], 1.0
-            continue
-        M[:n, :C] = 0.0
-        for c in range(C):
-            M[c * F : (c + 1) * F, c] = shade[c, :, p]
-        M[:n, C:] = Y[:, :, :, p].reshape(K, n).T
-        big = SUM_WEIGHT * max(float(np.max(np.linalg.norm(M[:n, C:], axis=0))), root, 1e-300)
-        M[-1, C:] = big
-        rhs[:n] = b[:, :, p].reshape(-1)
-        rhs[-1] = big
-        z, _ = nnls(M, rhs, maxiter=50 * (C + K))
-        albedo[p], w[p] = z[:C], z[C:]
-    return albedo, w
+    if hard:  # the best single material per pixel (albedo in closed form, clipped)
+        r = b[None] - Y  # (K, C, F, P)
+        a = np.clip(np.einsum("cfp,kcfp->kcp", shade, r) / np.where(ll > 0, ll, 1.0)[None],
+                    0.0, None)  # fmt: skip
+        res = np.sum((r - a[:, :, None, :] * shade[None]) ** 2, axis=(1, 2))  # (K, P)
+        k = np.argmin(res, axis=0)
+        albedo = a[k, :, np.arange(P)]  # (P, C)
+        return albedo, np.eye(K)[k]
+    # normal equations of the rows [shade_c | Y_k] per pixel, the sum row and the ridge rows
+    n = C + K
+    G = np.zeros((P, n, n))
+    h = np.zeros((P, n))
+    G[:, np.arange(C), np.arange(C)] = ll.T
+    G[:, :C, C:] = np.einsum("cfp,kcfp->pck", shade, Y)
+    G[:, C:, :C] = G[:, :C, C:].transpose(0, 2, 1)
+    G[:, C:, C:] = np.einsum("kcfp,mcfp->pkm", Y, Y)
+    h[:, :C] = np.einsum("cfp,cfp->pc", shade, b)
+    h[:, C:] = np.einsum("kcfp,cfp->pk", Y, b)
+    norms = np.sqrt(np.einsum("kcfp,kcfp->pk", Y, Y))
+    big = SUM_WEIGHT * np.maximum(np.maximum(norms.max(axis=1), math.sqrt(max(mu, 0.0))), 1e-300)
+    G[:, C:, C:] += (big**2)[:, None, None] + mu * np.eye(K)[None]
+    h[:, C:] += (big**2)[:, None] + mu * np.asarray(prior, float)[None, :]
+    z = batched_nnls(G, h)
+    return z[:, :C], z[:, C:]
+
+
+def batched_nnls(G: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """argmin_{z >= 0} z^T G z / 2 - h^T z for every row of G (P, n, n) symmetric positive
+    (semi)definite and h (P, n), n small: the least-squares solution on every support, kept
+    where it is feasible; the best feasible one is the optimum (a convex problem's KKT point is
+    the unconstrained optimum on its support). 2^n - 1 batched solves."""
+    P, n = h.shape
+    best = np.zeros((P, n))
+    best_val = np.zeros(P)  # z = 0
+    scale = np.maximum(np.einsum("pii->p", G), 1e-300)
+    for mask in range(1, 2**n):
+        idx = [i for i in range(n) if mask >> i & 1]
+        Gs = G[:, idx][:, :, idx] + (1e-12 * scale)[:, None, None] * np.eye(len(idx))
+        zs = np.linalg.solve(Gs, h[:, idx][..., None])[..., 0]
+        feasible = np.all(zs >= 0, axis=1)
+        val = -0.5 * np.einsum("pi,pi->p", h[:, idx], zs)  # at the optimum on the support
+        take = feasible & (val < best_val)
+        if np.any(take):
+            best[take] = 0.0
+            best[np.ix_(np.flatnonzero(take), idx)] = zs[take]
+            best_val = np.where(take, val, best_val)
+    return best
 
 
 def sharp_functions(basis) -> np.ndarray:
@@ -558,9 +581,16 @@ def _penalty(basis) -> np.ndarray:
 # -- held-out frames ---------------------------------------------------------------------------
 
 
+def _unweight(a: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """(P, C) of weighted rows (C, P) divided by sqrt(weight) (P,); 0 where the weight is 0."""
+    s = np.sqrt(w)
+    return np.where(s > 0, a / np.where(s > 0, s, 1.0)[None, :], 0.0).T
+
+
 def predict_frames(rows: SpatialRows, fit: SpatialFit, frames: Sequence[int]) -> dict:
     """{source frame index: (P, C) unweighted radiance} of ``fit`` at frames of ``rows`` (rows
-    of any frames of the fit's views: the fit's maps are per pixel of a view)."""
+    of any frames of the fit's views: the fit's maps are per pixel of a view); 0 at the pixels
+    not valid in the frame (`valid_frames`)."""
     out = {}
     for v in rows.views:
         if v not in fit.albedo:
@@ -568,19 +598,24 @@ def predict_frames(rows: SpatialRows, fit: SpatialFit, frames: Sequence[int]) ->
         pred = predict_rows(rows, v, fit.albedo[v], fit.weights[v], fit.materials)
         for j, i in enumerate(rows.frames[v]):
             if i in frames:
-                s = np.sqrt(rows.weights[v][j])
-                out[i] = (pred[:, j] / s[None, :]).T
+                out[i] = _unweight(pred[:, j], rows.weights[v][j])
     return out
 
 
 def measured_frames(rows: SpatialRows, frames: Sequence[int]) -> dict:
-    """{source frame index: (P, C) unweighted measured radiance}."""
+    """{source frame index: (P, C) unweighted measured radiance} (0 where not valid)."""
     out = {}
     for v in rows.views:
         for j, i in enumerate(rows.frames[v]):
             if i in frames:
-                out[i] = (rows.b[v][:, j] / np.sqrt(rows.weights[v][j])[None, :]).T
+                out[i] = _unweight(rows.b[v][:, j], rows.weights[v][j])
     return out
+
+
+def valid_frames(rows: SpatialRows, frames: Sequence[int]) -> dict:
+    """{source frame index: (P,) bool} the pixels valid in the frame (weight > 0)."""
+    return {i: rows.weights[v][j] > 0 for v in rows.views
+            for j, i in enumerate(rows.frames[v]) if i in frames}  # fmt: skip
 
 
 def fold_frames(n_frames: int, n_folds: int) -> list[list[int]]:
@@ -718,17 +753,21 @@ def photometric_stereo(
     lightings: Sequence,
     points: np.ndarray | None = None,
     shadow_fraction: float = PS_SHADOW_FRACTION,
+    valid: Sequence[np.ndarray] | None = None,
 ) -> np.ndarray:
     """(P, 3) unit normals by least-squares photometric stereo (Woodham) from frames (P, C) lit
     by point lights (`PointLights` of one light, or `NearLights`: per-pixel directions and 1/r^2
     from the surface points), on the channel mean, samples below ``shadow_fraction`` of the
-    pixel's brightest dropped. Environment frames are ignored."""
+    pixel's brightest valid one dropped, and those not ``valid`` (per frame (P,) bool) in their
+    frame. Environment frames are ignored."""
     from reconstruct.envmap import PointLights
 
     P = np.asarray(pixels[0]).shape[0]
     M = np.zeros((P, 3, 3))
     r = np.zeros((P, 3))
     grey = [np.asarray(p, float).mean(axis=1) for p in pixels]
+    if valid is not None:
+        grey = [np.where(np.asarray(ok, bool), g, 0.0) for g, ok in zip(grey, valid, strict=True)]
     use = [i for i, lt in enumerate(lightings)
            if isinstance(lt, PointLights | NearLights) and len(lt.directions) == 1]  # fmt: skip
     if len(use) < 3:
@@ -756,8 +795,16 @@ def photometric_stereo(
     return n
 
 
-def lambertian_albedo(pixels: Sequence[np.ndarray], shadings: Sequence[np.ndarray]) -> np.ndarray:
-    """(P, C) least-squares albedo per pixel and channel: sum l b / sum l^2 over frames."""
+def lambertian_albedo(
+    pixels: Sequence[np.ndarray],
+    shadings: Sequence[np.ndarray],
+    valid: Sequence[np.ndarray] | None = None,
+) -> np.ndarray:
+    """(P, C) least-squares albedo per pixel and channel: sum l b / sum l^2 over the frames in
+    which the pixel is ``valid`` (per frame (P,) bool; None: every frame)."""
+    if valid is not None:
+        shadings = [np.asarray(s) * np.asarray(ok, float)[:, None]
+                    for s, ok in zip(shadings, valid, strict=True)]  # fmt: skip
     num = sum(np.asarray(s) * np.asarray(p) for p, s in zip(pixels, shadings, strict=True))
     den = sum(np.asarray(s) ** 2 for s in shadings)
     return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
@@ -773,6 +820,7 @@ __all__ = [
     "SpatialChoice",
     "SpatialFit",
     "SpatialRows",
+    "batched_nnls",
     "choose_fraction",
     "fit_spatial",
     "fold_frames",
@@ -792,6 +840,7 @@ __all__ = [
     "render_spatial",
     "select_spatial",
     "spatial_rows",
+    "valid_frames",
 ]
 
 

@@ -270,7 +270,7 @@ def test_diligent_round_trip_fits_the_same_brdf(sim_session, tmp_path, capsys):
     )
     back = tmp_path / "sessions"
     assert main(["session", "import", str(out), "--session", "back", "--sessions-dir", str(back),
-                 "--no-progress"]) == 0  # fmt: skip
+                 "--no-progress", "--shadow-fraction", "0"]) == 0  # fmt: skip
     assert "diligent layout" in capsys.readouterr().out
     info = json.loads((back / "back/session.json").read_text())["import"]
     assert info["layout"] == "diligent" and info["response"]["name"] == "linear"
@@ -283,7 +283,8 @@ def test_diligent_round_trip_fits_the_same_brdf(sim_session, tmp_path, capsys):
     assert got_inp.colour_space == ref_inp.colour_space == "ACEScg"
     assert got_inp.description["perspective"] and not got_inp.description["near_field_leds"]
     assert len(got_inp.frames) == len(ref_inp.frames) == N_LEDS
-    assert got_inp.frames.entries[0]["valid"] is None  # float EXR: nothing clipped
+    # float EXR, no shadow mask: nothing clipped or masked
+    assert got_inp.frames.entries[0]["valid"] is None
     scale = np.abs(ref.coefficients).max()
     np.testing.assert_allclose(got.coefficients, ref.coefficients, rtol=0, atol=1e-6 * scale)
     # and the near-field fit of the original is another fit: that part is not round-tripped
@@ -395,7 +396,9 @@ def test_an_srgb_set_imported_as_linear_is_warned_about(tmp_path, capsys):
 
 def test_clipped_and_near_black_pixels_are_masked_and_left_out_of_the_fit(tmp_path, capsys):
     """A set lit 4x too brightly clips in 8 bits: each frame's mask (processed/*-valid.png)
-    marks its clipped and near-black pixels, and the frames the fit reads hold none of them."""
+    marks its clipped, near-black and shadowed pixels, and the frames the fit reads give them
+    weight 0 (the frame keeps every pixel of the view: frames differ in their valid pixels)."""
+    from capture.image_sets import shadow_masks
     from rig.commands.reconstruct_sources import frames_from_session
 
     _plain_set(tmp_path / "hot", saturate=True)
@@ -405,8 +408,15 @@ def test_clipped_and_near_black_pixels_are_masked_and_left_out_of_the_fit(tmp_pa
     code = cv2.imread(str(tmp_path / "hot/img05.png"))[..., ::-1] / 255.0
     clipped, black = pixel_validity(code, 8)
     valid = cv2.imread(str(root / groups["import-a0-led005"]["valid"]), cv2.IMREAD_GRAYSCALE)
-    np.testing.assert_array_equal(valid == 255, ~(clipped | black))
     mask = cv2.imread(str(tmp_path / "hot/mask.png"), cv2.IMREAD_GRAYSCALE) > 127
+    srgb = parse_response("srgb")
+    codes = [
+        cv2.imread(str(p))[..., ::-1] / 255.0 for p in sorted((tmp_path / "hot").glob("img*.png"))
+    ]
+    other = np.stack([~np.logical_or(*pixel_validity(c, 8)) for c in codes])
+    shadow = shadow_masks(np.stack([srgb.to_linear(c).mean(axis=2) for c in codes]), other, mask)
+    np.testing.assert_array_equal(valid == 255, ~(clipped | black | shadow[5]))
+    assert shadow[5].any() and not (shadow[5] & ~mask).any()
     assert groups["import-a0-led005"]["clipped_pixels"] == int((clipped & mask).sum()) > 50
     assert sum(g["near_black_pixels"] for g in groups.values()) > 0
     args = Namespace(session="hot", sessions_dir=str(tmp_path / "S"), pixels=None, seed=0,
@@ -414,8 +424,11 @@ def test_clipped_and_near_black_pixels_are_masked_and_left_out_of_the_fit(tmp_pa
     inp = frames_from_session(args)
     frame = inp.frames.load(5)
     top = parse_response("srgb").to_linear(np.array([CLIP_FRACTION]))[0]
-    assert frame.pixels.max() < top  # no clipped value reaches the fit
-    assert frame.n_pixels == int((~(clipped | black))[_fit_mask(root)].sum())
+    used = frame.weight > 0
+    assert frame.pixels[used].max() < top  # no clipped value reaches the fit
+    assert frame.pixels[~used].max() >= top  # the clipped ones are there with weight 0
+    assert frame.n_pixels == int(_fit_mask(root).sum())
+    assert int(used.sum()) == int((valid == 255)[_fit_mask(root)].sum())
     assert "2 x" not in capsys.readouterr().err
 
 

@@ -36,7 +36,8 @@ class Frame:
     lighting an `Environment`, `PointLights` or `NearLights` with C channels; points (P, 3) the
     pixels' world surface points in metres (needed by `NearLights`, else unused); weight > 0 the
     inverse noise variance of the rows, a number or one per pixel (P,) (rows are scaled by
-    sqrt(weight)); kind a label of the frame's class for reports ("leds", "environment", ...).
+    sqrt(weight); a pixel of weight 0 is not valid in this frame, clipped, near black or in
+    shadow: frames of one view hold the same pixels, not the same valid ones); kind a label of the frame's class for reports ("leds", "environment", ...).
     """
 
     pixels: np.ndarray
@@ -101,10 +102,11 @@ class Frame:
                 f"{who}: near-field lighting (light positions) needs the pixels' surface points"
             )
         w = np.asarray(self.weight, dtype=float)
-        if w.shape not in ((), (n.shape[0],)) or not np.all(np.isfinite(w)) or np.any(w <= 0):
+        bad = w.shape not in ((), (n.shape[0],)) or not np.all(np.isfinite(w)) or np.any(w < 0)
+        if bad or (w.ndim == 0 and w <= 0):
             raise InputError(
                 f"{who}: weight must be a finite number > 0 or {n.shape[0]} of them (one per "
-                f"pixel), got shape {w.shape}"
+                f"pixel, >= 0; 0 drops a pixel from this frame), got shape {w.shape}"
             )
         object.__setattr__(self, "weight", float(w) if w.ndim == 0 else w)
 

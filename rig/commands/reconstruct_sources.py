@@ -238,12 +238,12 @@ class SessionFrames:
         weight = 1.0
         if self.noise is not None:
             weight = frame_noise_weights(img, e["exposures_s"], *self.noise)[mask]
+        if e.get("valid"):  # clipped / near-black / shadowed pixels of this frame: weight 0
+            valid = frame_validity(Path(self.root) / e["valid"], mask)
+            weight = np.where(valid, weight, 0.0)
         frame = Frame(img[mask], normals, lighting, views=views, weight=weight,
                       name=Path(e["file"]).stem, points=points, kind=e["kind"])  # fmt: skip
         keep = None if self.keep is None else self.keep.get(e["angle"])
-        if e.get("valid"):  # clipped / near-black pixels of this frame are left out
-            valid = frame_validity(Path(self.root) / e["valid"], mask)
-            keep = np.flatnonzero(valid) if keep is None else keep[valid[keep]]
         return frame if keep is None else frame.subset(keep)
 
 

@@ -32,6 +32,12 @@ def add_session_actions(ss: argparse._SubParsersAction) -> None:
                         "linear, srgb, gamma:G, debevec:DIR or robertson:DIR (an exposure bracket: "
                         "8-bit images and exposures.txt with 'file seconds' lines)")  # fmt: skip
     q.add_argument("--space", help="linear RGB space of the images (default: linear-sRGB)")
+    q.add_argument("--reference-albedo", metavar="A[:MASK]",
+                   help="make the relative light intensities absolute: the object's median "
+                        "diffuse albedo is A, or that of a diffuse target (pixels of image MASK)")  # fmt: skip
+    q.add_argument("--shadow-fraction", type=float, default=0.05, metavar="F",
+                   help="a sample below F of its pixel's third-brightest is in shadow and left "
+                        "out of its frame (default 0.05; 0: no shadow mask)")  # fmt: skip
     q.add_argument(
         "--lights", metavar="FILE", help="plain layout: the lights file (default DIR/lights.txt)"
     )
@@ -64,7 +70,8 @@ def cmd_session_import(args: argparse.Namespace) -> int:
     with bar:
         report = import_image_set(
             image_set, sessions_dir(args), args.session, response=args.response, space=args.space,
-            progress=lambda done, total: bar.update(1),
+            progress=lambda done, total: bar.update(1), reference_albedo=args.reference_albedo,
+            shadow_fraction=args.shadow_fraction,
         )  # fmt: skip
     for w in report.warnings:
         print(f"rig session import: warning: {w}", file=sys.stderr)
@@ -72,8 +79,9 @@ def cmd_session_import(args: argparse.Namespace) -> int:
         f"imported {report.frames} images ({image_set.layout} layout) into session "
         f"{args.session} at {report.session}: response {report.response} ({report.response_how}), "
         f"colour space {report.space}, normals {report.normals}; masked per frame: "
-        f"{report.clipped_pixels} clipped and {report.near_black_pixels} near-black object pixels "
-        f"in all. Next: `rig reconstruct --session {args.session}` and "
+        f"{report.clipped_pixels} clipped, {report.near_black_pixels} near-black and "
+        f"{report.shadowed_pixels} shadowed object pixels in all; light intensities "
+        f"{report.radiometry.get('scale', 'relative')} ({report.radiometry.get('how', '')}). Next: `rig reconstruct --session {args.session}` and "
         f"`rig report --session {args.session}`."
     )
     return 0

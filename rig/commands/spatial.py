@@ -356,6 +356,7 @@ def validate_rows(rows, lights: list, folds: list, models=("off", "albedo"), pro
         parse_spatial,
         photometric_stereo,
         predict_frames,
+        valid_frames,
     )
 
     results = {m: {} for m in (*models, "lambertian_ps", "lambertian_normals")}
@@ -366,6 +367,7 @@ def validate_rows(rows, lights: list, folds: list, models=("off", "albedo"), pro
         train = [i for i in range(len(lights)) if i not in held]
         tr = rows.restrict(train)
         measured = measured_frames(rows, held)
+        ok = valid_frames(rows, held)  # each frame scored on its own valid pixels
         chosen = {}
         for m in sorted(models, key=lambda m: parse_spatial(m)[1]):
             _, K = parse_spatial(m)
@@ -376,9 +378,10 @@ def validate_rows(rows, lights: list, folds: list, models=("off", "albedo"), pro
             g = chosen.get(K, chosen.get(1, VALIDATE_LAMBDA_GRID[1]))
             fit = _homogeneous(tr, g) if K == 0 else fit_spatial(tr, K, lambda_fraction=g)
             for i, p in predict_frames(rows, fit, held).items():
-                results[m][i] = rel_rmse(p, measured[i])
+                results[m][i] = rel_rmse(p[ok[i]], measured[i][ok[i]])
         for v in tr.views:
             pix = measured_frames(tr, tr.frames[v])
+            tr_ok = valid_frames(tr, tr.frames[v])
             tr_idx = list(tr.frames[v])
             pts = rows.points[v]
             single = [i for i in tr_idx if isinstance(rows.lightings[i], PointLights | NearLights)
@@ -386,14 +389,18 @@ def validate_rows(rows, lights: list, folds: list, models=("off", "albedo"), pro
             normals = {"lambertian_normals": rows.normals[v]}
             if len(single) >= 3:
                 normals["lambertian_ps"] = photometric_stereo(
-                    [pix[i] for i in single], [rows.lightings[i] for i in single], pts
+                    [pix[i] for i in single],
+                    [rows.lightings[i] for i in single],
+                    pts,
+                    valid=[tr_ok[i] for i in single],
                 )
             for name, nrm in normals.items():
                 shade = {i: lambert_shading(nrm, rows.lightings[i], pts) for i in rows.frames[v]}
-                a = lambertian_albedo([pix[i] for i in tr_idx], [shade[i] for i in tr_idx])
+                a = lambertian_albedo([pix[i] for i in tr_idx], [shade[i] for i in tr_idx],
+                                      [tr_ok[i] for i in tr_idx])  # fmt: skip
                 for i in rows.frames[v]:
                     if i in held:
-                        results[name][i] = rel_rmse(a * shade[i], measured[i])
+                        results[name][i] = rel_rmse((a * shade[i])[ok[i]], measured[i][ok[i]])
     return results
 
 

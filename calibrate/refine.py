@@ -1,0 +1,247 @@
+"""Shape and spatially varying material together: photometric stereo refined by the fitted
+material (Goldman, Curless, Hertzmann, Seitz, ICCV 2005 / TPAMI 2010, "Shape and
+spatially-varying BRDFs from photometric stereo"; Alldrin, Zickler, Kriegman, CVPR 2008).
+
+Lambertian photometric stereo takes every sample for a Lambertian one: highlights tilt the
+normals toward the lights that make them, and a set whose light intensities are only nominal
+(relative, off by tens of percent per light) tilts them toward the brighter lights. Here
+(`refine_normals`, on pixel arrays (K lights, P pixels)):
+
+1. start: robust Lambertian photometric stereo (`calibrate.normals` ``robust``: per-pixel
+   least squares dropping attached shadows and highlights as outliers, each sample only where it
+   is valid in its frame: not clipped, near black or in shadow), alternated with the per-light
+   intensities when they are to be refined (``refine_intensities``): each light's intensity is
+   the least-squares scale of its frame's prediction, the lights' mean kept (one global scale,
+   which the albedo absorbs, is left);
+2. alternate: the material given the normals (`reconstruct.svbrdf.fit_spatial`: an albedo map and
+   ``n_materials`` specular materials mixed per pixel, on ``fit_pixels`` pixels; its maps then at
+   every pixel, `maps_given_materials`), then each pixel's normal given its material by damped
+   Gauss-Newton on the two tangent angles (finite-difference Jacobian of the rendered samples,
+   at most `MAX_STEP_RAD` per step, a step kept only when the pixel's residual falls), then the
+   intensities again.
+
+Pure numpy/scipy over `reconstruct`; no files.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from calibrate.normals import _robust
+from reconstruct.envmap import PointLights
+from reconstruct.frames import tangent_frame, to_local
+from reconstruct.multiframe.frames import Frame
+from reconstruct.svbrdf import fit_spatial, maps_given_materials, pixel_coefficients, spatial_rows
+from rig.errors import CalibrationError
+
+#: refinement iterations (material | normals | intensities) by default
+ITERATIONS = 3
+#: damped Gauss-Newton steps on the normals per iteration
+NORMAL_STEPS = 4
+#: largest change of a normal per Gauss-Newton step (rad)
+MAX_STEP_RAD = 0.15
+#: finite-difference step of the tangent angles (rad)
+FD_RAD = 1e-3
+#: pixels the material is fitted on (evenly spread over the pixels)
+FIT_PIXELS = 3000
+#: lambda fraction of the material fits
+LAMBDA_FRACTION = 1e-4
+#: pixels per chunk of the rendered samples
+CHUNK_PIXELS = 4000
+
+
+@dataclass(frozen=True, eq=False)
+class Refinement:
+    """What `refine_normals` found: ``normals`` (P, 3) refined, ``start`` (P, 3) the robust
+    Lambertian ones, ``intensities`` (K, C) (the given mean kept per channel), ``fit`` the last
+    `reconstruct.svbrdf.SpatialFit`, ``albedo`` (P, C) and ``weights`` (P, K_materials) at every
+    pixel, ``history`` one dict per iteration (relative residual, median normal change deg,
+    largest intensity change)."""
+
+    normals: np.ndarray
+    start: np.ndarray
+    intensities: np.ndarray
+    fit: object
+    albedo: np.ndarray
+    weights: np.ndarray
+    history: tuple = ()
+    settings: dict = field(default_factory=dict)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-300)
+
+
+def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angles (deg) between unit vectors (..., 3)."""
+    c = np.linalg.norm(np.cross(a, b), axis=-1)
+    return np.degrees(np.arctan2(c, np.sum(a * b, axis=-1)))
+
+
+def _normalise(E: np.ndarray, given: np.ndarray) -> np.ndarray:
+    """Intensities scaled per channel so that their mean over the lights is the given one."""
+    return E * (given.mean(axis=0) / np.maximum(E.mean(axis=0), 1e-300))[None, :]
+
+
+def lambertian_start(pixels, valid, directions, intensities, *, refine_intensities=True,
+                     iterations=5):  # fmt: skip
+    """(normals (P, 3), intensities (K, C), keep (P, K)) by robust Lambertian photometric stereo
+    on the channel mean, alternated with the per-light intensities (module doc, step 1)."""
+    I = np.asarray(pixels, float).mean(axis=2).T  # (P, K)
+    E = np.asarray(intensities, float).copy()
+    d = np.asarray(directions, float)
+    given = E.copy()
+    ok = np.asarray(valid, bool).T
+    for it in range(iterations if refine_intensities else 1):
+        S = d * E.mean(axis=1, keepdims=True)
+        g, keep = _robust(S, I, valid=ok)
+        if not refine_intensities or it == iterations - 1:
+            break
+        m = np.clip(g @ S.T, 0, None)  # (P, K) predicted
+        w = keep & (m > 0)
+        scale = np.sum(w * I * m, axis=0) / np.maximum(np.sum(w * m * m, axis=0), 1e-300)
+        E = _normalise(E * np.where(scale > 0, scale, 1.0)[:, None], given)
+    n = _unit(g)
+    n[np.linalg.norm(g, axis=1) == 0] = (0.0, 0.0, 1.0)
+    return n, E, keep
+
+
+def _frames(pixels, valid, directions, E, normals, sel) -> list[Frame]:
+    return [Frame(pixels[k, sel], normals[sel], PointLights(directions[k : k + 1], E[k : k + 1]),
+                  weight=valid[k, sel].astype(float), name=f"light {k}")
+            for k in range(len(directions))]  # fmt: skip
+
+
+def render_samples(coef: np.ndarray, normals: np.ndarray, directions: np.ndarray, basis):
+    """(K, P, C) radiance per unit intensity of pixels with basis coefficients (P, C, J) and
+    normals (P, 3) under distant lights (K, 3), view (0, 0, 1): cos x rho."""
+    frame = tangent_frame(normals)
+    wo = to_local(frame, np.array([0.0, 0.0, 1.0]))  # (P, 3)
+    K, P = len(directions), len(normals)
+    wi = np.einsum("pij,kj->kpi", frame, directions)  # (K, P, 3)
+    cos = np.clip(wi[..., 2], 0.0, None)
+    lit = cos > 0
+    wi_safe = np.where(lit[..., None], wi, wo[None])  # unlit pairs: harmless, weight 0
+    B = np.asarray(
+        basis.eval(wi_safe.reshape(-1, 3), np.broadcast_to(wo, (K, P, 3)).reshape(-1, 3))
+    )
+    B = B.reshape(K, P, -1)
+    return np.einsum("kpj,pcj->kpc", B, coef) * cos[..., None]
+
+
+def _normal_steps(I, ok, E, coef, normals, directions, basis, steps=NORMAL_STEPS):
+    """Damped Gauss-Newton on the tangent angles of every pixel's normal (module doc)."""
+    n = normals.copy()
+    w = ok.astype(float)[..., None]  # (K, P, 1)
+
+    def cost_of(nn):
+        r = I - E[:, None, :] * render_samples(coef, nn, directions, basis)
+        return r, np.sum(w * r * r, axis=(0, 2))
+
+    mu = np.full(len(n), 1e-3)
+    r, cost = cost_of(n)
+    for _ in range(steps):
+        fr = tangent_frame(n)
+        t1, t2 = fr[:, 0], fr[:, 1]
+        J = []
+        for t in (t1, t2):
+            rt, _ = cost_of(_unit(n + FD_RAD * t))
+            J.append(((r - rt) / FD_RAD).reshape(len(directions), len(n), -1))  # d pred / d a
+        J = np.stack(J, axis=-1)  # (K, P, C, 2)
+        A = np.einsum("kpci,kpcj->pij", w[..., None] * J, J)
+        g = np.einsum("kpci,kpc->pi", w[..., None] * J, r)
+        A = A + (
+            mu[:, None, None] * np.trace(A, axis1=1, axis2=2)[:, None, None] + 1e-300
+        ) * np.eye(2)
+        delta = np.linalg.solve(A, g[..., None])[..., 0]
+        size = np.linalg.norm(delta, axis=1)
+        delta *= np.minimum(1.0, MAX_STEP_RAD / np.maximum(size, 1e-300))[:, None]
+        cand = _unit(n + delta[:, :1] * t1 + delta[:, 1:] * t2)
+        r_new, c_new = cost_of(cand)
+        better = c_new < cost
+        n[better] = cand[better]
+        r[:, better] = r_new[:, better]
+        cost = np.where(better, c_new, cost)
+        mu = np.where(better, mu * 0.3, mu * 10.0)
+    return n, cost
+
+
+def refine_normals(
+    pixels: np.ndarray,
+    valid: np.ndarray,
+    directions: np.ndarray,
+    intensities: np.ndarray,
+    basis,
+    *,
+    n_materials: int = 2,
+    start: np.ndarray | None = None,
+    iterations: int = ITERATIONS,
+    refine_intensities: bool = True,
+    fit_pixels: int = FIT_PIXELS,
+    lambda_fraction: float = LAMBDA_FRACTION,
+    progress: Callable[[str], object] | None = None,
+) -> Refinement:
+    """Normals, material and light intensities of pixels (K, P, C) linear, ``valid`` (K, P)
+    bool, under distant lights (unit directions (K, 3), intensities (K, C)); ``start`` (P, 3)
+    normals to start from instead of the robust Lambertian ones (module doc)."""
+    I = np.asarray(pixels, float)
+    if I.ndim != 3 or I.shape[0] != len(directions) or I.shape[0] < 3:
+        raise CalibrationError(f"refine normals: pixels {I.shape} must be (K >= 3 lights, P, C) "
+                               f"for {len(directions)} lights")  # fmt: skip
+    ok = np.asarray(valid, bool) & np.all(np.isfinite(I), axis=2)
+    d = np.asarray(directions, float)
+    given = np.asarray(intensities, float)
+    K, P, C = I.shape
+    n0, E, _ = lambertian_start(I, ok, d, given, refine_intensities=refine_intensities)
+    if start is not None:
+        n0 = _unit(np.asarray(start, float))
+    n = n0.copy()
+    sel = np.unique(np.linspace(0, P - 1, min(P, fit_pixels)).astype(int))
+    history = []
+    fit = albedo = weights = None
+    for it in range(iterations):
+        rows = spatial_rows(_frames(I, ok, d, E, n, sel), basis)
+        fit = fit_spatial(rows, n_materials, lambda_fraction=lambda_fraction, nonnegative=False)
+        albedo, weights = np.zeros((P, C)), np.zeros((P, fit.n_materials))
+        for s in range(0, P, CHUNK_PIXELS):
+            ch = np.arange(s, min(P, s + CHUNK_PIXELS))
+            sub = spatial_rows(_frames(I, ok, d, E, n, ch), basis)
+            a, wts = maps_given_materials(sub, fit)
+            albedo[ch], weights[ch] = a[0], wts[0]
+        before = n.copy()
+        cost = np.zeros(P)
+        for s in range(0, P, CHUNK_PIXELS):
+            ch = slice(s, min(P, s + CHUNK_PIXELS))
+            coef = pixel_coefficients(albedo[ch], weights[ch], fit.materials, basis)
+            n[ch], cost[ch] = _normal_steps(I[:, ch], ok[:, ch], E, coef, n[ch], d, basis)
+        change = float(np.median(angle_deg(n, before)))
+        moved = 0.0
+        if refine_intensities:
+            num, den = np.zeros((K, C)), np.zeros((K, C))
+            for s in range(0, P, CHUNK_PIXELS):
+                ch = slice(s, min(P, s + CHUNK_PIXELS))
+                coef = pixel_coefficients(albedo[ch], weights[ch], fit.materials, basis)
+                m = render_samples(coef, n[ch], d, basis)  # per unit intensity
+                w = ok[:, ch, None]
+                num += np.sum(w * I[:, ch] * m, axis=1)
+                den += np.sum(w * m * m, axis=1)
+            new = _normalise(np.where(den > 0, num / np.maximum(den, 1e-300), E), given)
+            moved = float(np.max(np.abs(new / E - 1.0)))
+            E = new
+        rel = math.sqrt(float(cost.sum()) / max(float(np.sum(ok[..., None] * I * I)), 1e-300))
+        history.append({"iteration": it + 1, "relative_residual": rel,
+                        "median_normal_change_deg": change, "max_intensity_change": moved})  # fmt: skip
+        if progress is not None:
+            progress(f"iteration {it + 1}: residual {rel:.2%}, normals moved {change:.2f} deg "
+                     f"(median), intensities by up to {moved:.1%}")  # fmt: skip
+    return Refinement(n, n0, E, fit, albedo, weights, tuple(history),
+                      {"n_materials": n_materials, "iterations": iterations,
+                       "refine_intensities": refine_intensities, "fit_pixels": len(sel),
+                       "lambda_fraction": lambda_fraction, "basis": basis.name})  # fmt: skip
+
+
+__all__ = ["Refinement", "angle_deg", "lambertian_start", "refine_normals", "render_samples"]
