@@ -30,6 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from calibrate.normals import _robust
 from reconstruct.envmap import PointLights
@@ -101,13 +102,34 @@ def lambertian_start(pixels, valid, directions, intensities, *, refine_intensiti
         g, keep = _robust(S, I, valid=ok)
         if not refine_intensities or it == iterations - 1:
             break
-        m = np.clip(g @ S.T, 0, None)  # (P, K) predicted
-        w = keep & (m > 0)
-        scale = np.sum(w * I * m, axis=0) / np.maximum(np.sum(w * m * m, axis=0), 1e-300)
-        E = _normalise(E * np.where(scale > 0, scale, 1.0)[:, None], given)
+        f = lambertian_light_scales(I, keep, d)  # 1 / relative intensity per light
+        E = _normalise(given / f[:, None], given)
     n = _unit(g)
     n[np.linalg.norm(g, axis=1) == 0] = (0.0, 0.0, 1.0)
     return n, E, keep
+
+
+def lambertian_light_scales(I: np.ndarray, keep: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(K,) f_k = 1 / e_k of the lights' relative intensities e_k (mean f = 1) from Lambertian
+    samples I (P, K) used where ``keep`` (P, K), unit directions d (K, 3): f_k I_kp = d_k . g_p
+    is linear in (f, g); eliminating each pixel's g_p (weighted least squares) leaves
+    f^T M f with M = sum_p diag(I_p) Q_p^T W_p Q_p diag(I_p), Q_p = 1 - D (D^T W_p D)^-1 D^T W_p:
+    f is M's eigenvector of the smallest eigenvalue (global, not alternating)."""
+    W = keep.astype(float)
+    good = W.sum(axis=1) >= 5  # pixels with spare samples carry the information
+    W, I = W[good], I[good]
+    A = np.einsum("pk,ki,kj->pij", W, d, d) + 1e-12 * np.eye(3)
+    Ainv = np.linalg.inv(A)
+    H = np.einsum("ki,pij,lj->pkl", d, Ainv, d)  # D A^-1 D^T, (P, K, K)
+    Q = np.eye(len(d))[None] - H * W[:, None, :]  # 1 - D A^-1 D^T W
+    R = Q * I[:, None, :]  # Q diag(I)
+    M = np.einsum("pmk,pm,pml->kl", R, W, R)
+    _, vecs = np.linalg.eigh(0.5 * (M + M.T))
+    f = vecs[:, 0]
+    f = f * np.sign(f.sum())
+    if np.any(f <= 0):
+        return np.ones(len(d))
+    return f / f.mean()
 
 
 def _frames(pixels, valid, directions, E, normals, sel) -> list[Frame]:
@@ -188,6 +210,13 @@ def refine_normals(
     """Normals, material and light intensities of pixels (K, P, C) linear, ``valid`` (K, P)
     bool, under distant lights (unit directions (K, 3), intensities (K, C)); ``start`` (P, 3)
     normals to start from instead of the robust Lambertian ones (module doc)."""
+    with threadpool_limits(limits=1, user_api="blas"):  # small products (reconstruct/blas.py)
+        return _refine(pixels, valid, directions, intensities, basis, n_materials, start,
+                       iterations, refine_intensities, fit_pixels, lambda_fraction, progress)  # fmt: skip
+
+
+def _refine(pixels, valid, directions, intensities, basis, n_materials, start, iterations,
+            refine_intensities, fit_pixels, lambda_fraction, progress) -> Refinement:  # fmt: skip
     I = np.asarray(pixels, float)
     if I.ndim != 3 or I.shape[0] != len(directions) or I.shape[0] < 3:
         raise CalibrationError(f"refine normals: pixels {I.shape} must be (K >= 3 lights, P, C) "
@@ -244,4 +273,11 @@ def refine_normals(
                        "lambda_fraction": lambda_fraction, "basis": basis.name})  # fmt: skip
 
 
-__all__ = ["Refinement", "angle_deg", "lambertian_start", "refine_normals", "render_samples"]
+__all__ = [
+    "Refinement",
+    "angle_deg",
+    "lambertian_light_scales",
+    "lambertian_start",
+    "refine_normals",
+    "render_samples",
+]

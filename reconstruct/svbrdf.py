@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from reconstruct.blas import narrow_product_threads
 from reconstruct.envmap import NearLights
 from reconstruct.multiframe.frames import Frame, get_frame
 from reconstruct.multiframe.normal_equations import frame_rows
@@ -284,6 +285,11 @@ def _material_grams(rows: SpatialRows, weights: dict) -> list[Gram]:
     C = rows.n_channels
     J = int(rows.basis.n_functions)
     K = next(iter(weights.values())).shape[1]
+    with narrow_product_threads(K * J):  # tall, narrow products: one BLAS thread (blas.py)
+        return _material_grams_of(rows, weights, C, J, K)
+
+
+def _material_grams_of(rows: SpatialRows, weights: dict, C: int, J: int, K: int) -> list[Gram]:
     grams = []
     for c in range(C):
         G = np.zeros((K * J, K * J))
