@@ -18,7 +18,8 @@ normals toward the lights that make them, and a set whose light intensities are 
    every pixel, `maps_given_materials`), then each pixel's normal given its material by damped
    Gauss-Newton on the two tangent angles (finite-difference Jacobian of the rendered samples,
    at most `MAX_STEP_RAD` per step, a step kept only when the pixel's residual falls), then the
-   intensities again.
+   intensities again. The iterate of the smallest residual (the intensities it was fitted
+   with) is kept: with the lambda of the material fits, the alternation need not descend.
 
 Pure numpy/scipy over `reconstruct`; no files.
 """
@@ -231,7 +232,7 @@ def _refine(pixels, valid, directions, intensities, basis, n_materials, start, i
     n = n0.copy()
     sel = np.unique(np.linspace(0, P - 1, min(P, fit_pixels)).astype(int))
     history = []
-    fit = albedo = weights = None
+    fit = albedo = weights = best = None
     for it in range(iterations):
         rows = spatial_rows(_frames(I, ok, d, E, n, sel), basis)
         fit = fit_spatial(rows, n_materials, lambda_fraction=lambda_fraction, nonnegative=False)
@@ -249,6 +250,7 @@ def _refine(pixels, valid, directions, intensities, basis, n_materials, start, i
             n[ch], cost[ch] = _normal_steps(I[:, ch], ok[:, ch], E, coef, n[ch], d, basis)
         change = float(np.median(angle_deg(n, before)))
         moved = 0.0
+        E_used = E
         if refine_intensities:
             num, den = np.zeros((K, C)), np.zeros((K, C))
             for s in range(0, P, CHUNK_PIXELS):
@@ -262,11 +264,14 @@ def _refine(pixels, valid, directions, intensities, basis, n_materials, start, i
             moved = float(np.max(np.abs(new / E - 1.0)))
             E = new
         rel = math.sqrt(float(cost.sum()) / max(float(np.sum(ok[..., None] * I * I)), 1e-300))
+        if best is None or rel < best[0]:  # the alternation need not descend: keep the best
+            best = (rel, n.copy(), E_used, fit, albedo, weights)
         history.append({"iteration": it + 1, "relative_residual": rel,
                         "median_normal_change_deg": change, "max_intensity_change": moved})  # fmt: skip
         if progress is not None:
             progress(f"iteration {it + 1}: residual {rel:.2%}, normals moved {change:.2f} deg "
                      f"(median), intensities by up to {moved:.1%}")  # fmt: skip
+    _, n, E, fit, albedo, weights = best
     return Refinement(n, n0, E, fit, albedo, weights, tuple(history),
                       {"n_materials": n_materials, "iterations": iterations,
                        "refine_intensities": refine_intensities, "fit_pixels": len(sel),

@@ -43,6 +43,11 @@ from pathlib import Path
 
 import numpy as np
 
+from calibrate import LightCalibration, photometric_stereo
+from calibrate.chrome_ortho import directions_from_chrome
+from calibrate.io import lights_doc, read_camera, read_lights, write_json
+from calibrate.refine import angle_deg, refine_normals
+from capture.exr import read_exr, write_exr
 from capture.images import IMAGE_SUFFIXES, CodeImage, read_image, read_mask
 from capture.response import (
     CONSISTENCY_RATIO,
@@ -53,8 +58,10 @@ from capture.response import (
     pixel_validity,
     recover_response,
 )
-from capture.session import sha256_file
-from rig.errors import ConfigError, InputError
+from capture.session import open_session, session_path, sha256_file
+from reconstruct.bases import make_basis
+from reconstruct.colourspace import canonical_space
+from rig.errors import CalibrationError, ConfigError, InputError
 
 LAYOUTS = ("auto", "diligent", "plain")
 LIGHT_FRAMES = ("diligent", "opencv")
@@ -291,8 +298,6 @@ def read_plain(
     inputs = [lpath, masks[0], *files]
     normals = None
     if (root / "normals.exr").is_file():
-        from capture.exr import read_exr
-
         n = np.asarray(read_exr(root / "normals.exr"), float)
         if n.shape != (*mask.shape, 3):
             raise InputError(
@@ -327,8 +332,6 @@ def _images(folder: Path, skip: set[str]) -> list[Path]:
 def _plain_chrome_set(root, files, mask_path, chrome, cmask_path, chrome_mask, lpath) -> ImageSet:
     """A plain set whose light directions come from its chrome-ball images (chrome/: one per
     light, and the ball's mask); ``lpath``, if any, holds one intensity (I or R G B) per line."""
-    from calibrate.chrome_ortho import directions_from_chrome
-
     if not files:
         raise InputError(f"{root}: no images ({', '.join(IMAGE_SUFFIXES)})")
     mask = read_mask(mask_path)
@@ -550,9 +553,6 @@ def import_image_set(
     (`parse_reference_albedo`: ``A`` or ``A:MASK``) gives the albedo of the object or of a
     diffuse target in view: the intensities are then scaled so that its Lambertian albedo
     (photometric stereo, median) reads A, and they are absolute."""
-    from capture.session import open_session, session_path
-    from reconstruct.colourspace import canonical_space
-
     space = canonical_space(space or image_set.space or "linear-sRGB")
     if response != "auto" and not response.startswith(("debevec:", "robertson:")):
         parse_response(response)  # a misspelt response fails before any image is read
@@ -599,8 +599,6 @@ def import_image_set(
                           "how": "imported light intensities: relative (one unknown common "
                                  "scale); give --reference-albedo to make them absolute"}  # fmt: skip
             if reference is not None:
-                from calibrate import photometric_stereo
-
                 lights = s.directions * s.intensities.mean(axis=1, keepdims=True)
                 ps = photometric_stereo(np.stack(grey), lights, s.mask, valid=valid)
                 where = s.mask & ps.mask if target is None else target & s.mask & ps.mask
@@ -655,8 +653,6 @@ def shadow_masks(grey: np.ndarray, valid: np.ndarray, mask: np.ndarray,
 def _write_session(session, s: ImageSet, response: Response, space: str, progress,
                    shadow_fraction: float = SHADOW_FRACTION):  # fmt: skip
     import cv2
-
-    from capture.exr import write_exr
 
     index, totals = {}, [0, 0, 0]
     linear, clips, blacks, bits = [], [], [], None
@@ -723,10 +719,6 @@ def valid_stack(clips, blacks, shadow) -> np.ndarray:
 
 def _write_calibration(session, s: ImageSet, response: Response, space: str, grey, valid,
                        radiometry: dict) -> str:  # fmt: skip
-    from calibrate import LightCalibration
-    from calibrate.io import lights_doc, write_json
-    from capture.exr import write_exr
-
     calib = session.path / "calibration"
     n = len(s.files)
     highlight = np.full((n, 2), np.nan)
@@ -766,8 +758,6 @@ def _write_calibration(session, s: ImageSet, response: Response, space: str, gre
 
 
 def _write_normals(session, normals: np.ndarray, how: str) -> None:
-    from capture.exr import write_exr
-
     meta = {"rig:angle_deg": repr(0.0), "rig:method": json.dumps(how)}
     write_exr(session.path / "calibration" / "normals.exr", normals.astype(np.float32), meta)
     session.record_file("calibration/normals.exr", what="normals")
@@ -778,8 +768,6 @@ def photometric_normals(images, directions, intensities, mask, valid=None) -> np
     images (N of (H, W) or (H, W, 3)) under distant lights (unit directions (N, 3), per-channel
     intensities (N, 3)), each sample used only where ``valid`` (N, H, W) (None: everywhere;
     invalid samples may also be 0, below the shadow threshold)."""
-    from calibrate import photometric_stereo
-
     full = np.stack([np.asarray(im, np.float32) for im in images])
     lights = np.asarray(directions) * np.asarray(intensities).mean(axis=1, keepdims=True)
     ps = photometric_stereo(full, lights, mask, valid=valid)
@@ -821,26 +809,19 @@ def reference_scale(albedo: np.ndarray, target: np.ndarray, value: float) -> flo
 def _chrome_directions(calib: Path):
     import cv2
 
-    from calibrate.chrome_ortho import directions_from_chrome
-    from capture.exr import read_exr
-
     images = [read_exr(p) for p in sorted(calib.glob("chrome-[0-9]*.exr"))]
     mask = cv2.imread(str(calib / "chrome-mask.png"), cv2.IMREAD_GRAYSCALE) > 127
     dirs, _, px, _ = directions_from_chrome(images, mask)
     return dirs, px
 
 
-def calibrate_imported(session, step: str | None = None) -> list[str]:
+def calibrate_imported(session, step: str | None = None, *, refine: bool = False,
+                       materials: int = 2, basis: str = "halfdiff", progress=None) -> list[str]:  # fmt: skip
     """`rig calibrate [STEP]` on an imported session: ``lights`` again from its chrome-ball
     images (calibration/chrome-*.exr), ``normals`` again by photometric stereo of its frames
     with calibration/lights.json (all steps: only when the import did not get normals); there is
     no board, turntable or environment for ``camera``, ``turntable``, ``probe``."""
     import cv2
-
-    from calibrate import LightCalibration
-    from calibrate.io import lights_doc, read_lights, write_json
-    from capture.exr import read_exr
-    from rig.errors import CalibrationError
 
     calib = session.path / "calibration"
     info = session.info().get("import", {})
@@ -878,6 +859,10 @@ def calibrate_imported(session, step: str | None = None) -> list[str]:
                 continue
             index = json.loads((session.path / "processed" / "index.json").read_text("utf-8"))
             mask = np.linalg.norm(read_exr(calib / "normals.exr"), axis=2) >= 0.5
+            if refine:
+                lines += _refine_imported(session, index, cal, doc, mask, materials, basis,
+                                          progress)  # fmt: skip
+                continue
             images = []
             for g in sorted(index["groups"].values(), key=lambda g: g["lights"]):
                 img = np.asarray(read_exr(session.path / g["file"]), float)
@@ -893,6 +878,57 @@ def calibrate_imported(session, step: str | None = None) -> list[str]:
             _write_normals(session, normals, "Lambertian photometric stereo")
             lines.append(f"normals: normals.exr by photometric stereo of {len(images)} frames")
     return lines
+
+
+def _refine_imported(session, index, cal, doc, mask, materials, basis_name, progress):
+    """``rig calibrate normals --refine`` on an imported set: `calibrate.refine.refine_normals`
+    on every object pixel of its frames (each sample where valid), from robust photometric
+    stereo; writes normals.exr (refined), normals-lambertian.exr (the start, for the report's
+    before / after) and the refined relative intensities into lights.json (the given ones kept
+    as ``irradiance_given``)."""
+    import cv2
+
+    calib = session.path / "calibration"
+    groups = sorted(index["groups"].values(), key=lambda g: int(g["lights"][4:]))
+    order = [int(g["lights"][4:]) for g in groups]
+    pixels, valid = [], []
+    for g in groups:
+        img = np.asarray(read_exr(session.path / g["file"]), float)
+        ok = np.ones(mask.shape, bool)
+        if g.get("valid"):
+            ok = cv2.imread(str(session.path / g["valid"]), cv2.IMREAD_GRAYSCALE) > 127
+        pixels.append(img[mask])
+        valid.append(ok[mask])
+    given = np.asarray(cal.irradiance, float)[order]
+    r = refine_normals(np.stack(pixels), np.stack(valid), np.asarray(cal.directions)[order],
+                       given, make_basis(basis_name), n_materials=materials,
+                       progress=progress)  # fmt: skip
+    start, refined = np.zeros((*mask.shape, 3)), np.zeros((*mask.shape, 3))
+    start[mask], refined[mask] = r.start, r.normals
+    meta = {"rig:angle_deg": repr(0.0), "rig:method": json.dumps("Lambertian photometric stereo")}
+    write_exr(calib / "normals-lambertian.exr", start.astype(np.float32), meta)
+    session.record_file("calibration/normals-lambertian.exr", what="normals before refinement")
+    how = (f"refined with the material (calibrate.refine: albedo map + {materials} materials, "
+           f"{len(r.history)} iterations) from Lambertian photometric stereo")  # fmt: skip
+    _write_normals(session, refined, how)
+    irr = np.asarray(cal.irradiance, float).copy()
+    irr[order] = r.intensities
+    new = dataclasses.replace(cal, irradiance=irr)
+    write_json(calib / "lights.json", {**doc, **lights_doc(new),
+               "irradiance_given": np.asarray(cal.irradiance, float).tolist(),
+               "irradiance_source": "refined from the images by rig calibrate normals --refine "
+                                    "(relative: the given mean kept per channel)",
+               "refine_history": list(r.history)})  # fmt: skip
+    session.record_file("calibration/lights.json", what="lights")
+    info = session.info().get("import", {})
+    session.update_info(**{"import": {**info, "normals": how}})
+    change = angle_deg(r.normals, r.start)
+    moved = np.abs(r.intensities / given - 1.0).max()
+    return [f"normals: refined at {int(mask.sum())} pixels; they moved from the Lambertian ones by "
+            f"{np.median(change):.2f} deg (median), {np.percentile(change, 95):.2f} deg (95th "
+            f"percentile); light intensities changed by up to {moved:.1%} (relative); residual "
+            f"{r.history[-1]['relative_residual']:.2%}; wrote normals.exr and "
+            "normals-lambertian.exr (before)"]  # fmt: skip
 
 
 # -------------------------------------------------------------------------------- exporting
@@ -918,9 +954,6 @@ def export_diligent(session_root: str | Path, out: str | Path, *, image_format: 
     ``dropped``). The folder is written beside ``out`` and renamed into place when complete.
     """
     import scipy.io
-
-    from calibrate.io import read_camera, read_lights
-    from capture.exr import read_exr
 
     if image_format not in ("exr", "png16"):
         raise ConfigError(f"image format {image_format!r} is unknown; valid: exr, png16")

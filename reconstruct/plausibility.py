@@ -11,7 +11,10 @@ returns a frozen `PlausibilityReport`:
 The verdict `PlausibilityReport.plausible` asks for all three: at most `NEGATIVE_LIMIT` of the
 values below zero (a sparse fit in a basis of signed functions is not constrained to rho >= 0;
 a fraction above this means the data did not determine the lobe, or the input was not radiance),
-reciprocity to `RECIPROCITY_LIMIT` and energy conservation; `problems` says which failed.
+reciprocity to `RECIPROCITY_LIMIT` and energy conservation; `problems` says which failed. A
+BRDF fitted under relative light intensities (``relative``: an imported image set) is known up
+to one common scale only: its shape is checked (negativity, reciprocity) and the energy check
+becomes a warning (`warnings`), since any albedo is one scale away from <= 1.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ class PlausibilityReport:
     reciprocity_error: float
     incidence_deg: np.ndarray
     albedo: np.ndarray
+    relative: bool = False
 
     @property
     def max_albedo(self) -> float:
@@ -59,9 +63,18 @@ class PlausibilityReport:
             )
         if not self.reciprocity_error <= RECIPROCITY_LIMIT:
             out.append(f"reciprocity error {self.reciprocity_error:.2g} > {RECIPROCITY_LIMIT:g}")
-        if not self.energy_conserving:
+        if not self.energy_conserving and not self.relative:
             out.append(f"directional albedo up to {self.max_albedo:.3f} > 1 (gains energy)")
         return "; ".join(out)
+
+    def warnings(self) -> str:
+        """What cannot be checked ('' when nothing): the energy of a relative-scale BRDF."""
+        if self.relative:
+            return (f"relative scale: the light intensities are relative, so the BRDF is known up "
+                    f"to one common factor; its directional albedo reads up to "
+                    f"{self.max_albedo:.3f} in these units and energy conservation is not "
+                    "checked (give the set a --reference-albedo to make it absolute)")  # fmt: skip
+        return ""
 
     def summary(self) -> dict:
         return {
@@ -72,6 +85,8 @@ class PlausibilityReport:
             "max_albedo": self.max_albedo,
             "plausible": self.plausible,
             "problems": self.problems(),
+            "scale": "relative" if self.relative else "absolute",
+            "warnings": self.warnings(),
         }
 
 
@@ -87,9 +102,15 @@ def hemisphere_quadrature(n_theta: int, n_phi: int) -> tuple[np.ndarray, np.ndar
 
 
 def plausibility(
-    brdf, *, incidence_deg=(0, 15, 30, 45, 60, 75, 85), n_theta: int = 48, n_phi: int = 96
+    brdf,
+    *,
+    incidence_deg=(0, 15, 30, 45, 60, 75, 85),
+    n_theta: int = 48,
+    n_phi: int = 96,
+    relative: bool = False,
 ) -> PlausibilityReport:
-    """Plausibility report of any BRDF with ``eval(wi, wo) -> (..., C)``."""
+    """Plausibility report of any BRDF with ``eval(wi, wo) -> (..., C)`` (``relative``: its
+    scale is relative, module doc)."""
     inc = np.asarray(incidence_deg, dtype=float)
     wo_q, wts = hemisphere_quadrature(n_theta, n_phi)
     albedo = []
@@ -111,6 +132,7 @@ def plausibility(
         reciprocity_error=float(np.max(np.abs(fwd - bwd)) / scale),
         incidence_deg=inc,
         albedo=np.asarray(albedo),
+        relative=relative,
     )
 
 

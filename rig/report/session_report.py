@@ -13,15 +13,35 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 
+from capture.exr import read_exr
+from capture.session import open_session
+from reconstruct.brdf import make_brdf
+from reconstruct.brdffile import load_brdf
+from reconstruct.envmap import Environment
+from reconstruct.metrics import (
+    frame_errors,
+    negative_fraction_merl,
+    novel_lighting_error,
+    predict,
+    predict_frame,
+    rel_rmse,
+)
+from reconstruct.plausibility import plausibility
+from reconstruct.render import render_sphere_normals
 from rig.errors import InputError
+from rig.pipeline.novel import NOVEL_ENVIRONMENTS
+from rig.pipeline.plots import plot_brdf
+from rig.report.frames import _measured_vs_fitted, _reference_fit_error, _session_frames
 from rig.report.html import Figure, Page, Section, figure_png, image_png
+from rig.report.plan_section import plan_section
+from rig.report.principled_section import principled_section
+from rig.report.spatial_section import spatial_sections
+from sim.environments import make_environment
 
 CALIBRATION_STEPS = ("camera", "turntable", "lights", "probe", "normals")
-NOVEL_ENVIRONMENTS = ("sunny", "sunset")
 #: frames shown as measured / fitted / error
 SHOWN_FRAMES = 4
 #: random object pixels per frame behind the per-frame error statistics
@@ -72,9 +92,6 @@ def _thumb(image: np.ndarray, width: int = 320) -> np.ndarray:
 
 
 def capture_section(root: Path, numbers: dict) -> Section:
-    from capture.exr import read_exr
-    from capture.session import open_session
-
     with open_session(root.parent, root.name, readonly=True) as session:
         info = session.info()
         frames = [f.record for f in session.frame_records()]  # committed, voided ones left out
@@ -167,8 +184,6 @@ def _probe_rows(doc: dict, truth: dict | None) -> list[tuple[str, object]]:
 
 
 def _normals_rows(root: Path, truth: dict | None) -> list[tuple[str, object]]:
-    from capture.exr import read_exr
-
     n = read_exr(root / "calibration" / "normals.exr")
     mask = np.linalg.norm(n, axis=2) >= 0.5
     rows: list[tuple[str, object]] = [("pixels", int(mask.sum()))]
@@ -224,9 +239,6 @@ def calibration_sections(root: Path, numbers: dict) -> list[Section]:
 
 
 def environment_section(root: Path, numbers: dict) -> Section:
-    from capture.exr import read_exr
-    from reconstruct.envmap import Environment
-
     path = root / "calibration" / "environment.exr"
     if not path.is_file():
         return Section("Recovered environment", "no calibration/environment.exr", status="missing")
@@ -266,15 +278,6 @@ def environment_section(root: Path, numbers: dict) -> Section:
     )
 
 
-def _session_frames(root: Path, pixels: int | None, env_height: int | None = REPORT_ENV_HEIGHT):
-    from rig.commands.reconstruct_sources import frames_from_session
-
-    args = SimpleNamespace(sessions_dir=str(root.parent), session=root.name, pixels=pixels, seed=0,
-                           env_height=env_height)  # fmt: skip
-    inp = frames_from_session(args)
-    return getattr(inp.frames, "source", inp.frames)
-
-
 #: verdicts: a figure at most OK is reported "ok", at most WARN "warn", beyond it "bad"
 FRAME_ERROR_OK, FRAME_ERROR_WARN = 0.03, 0.10
 NOVEL_ERROR_OK, NOVEL_ERROR_WARN = 0.03, 0.10
@@ -288,9 +291,6 @@ def _verdict(value: float, ok: float, warn: float) -> str:
 def fit_sections(
     root: Path, brdf_path: Path, numbers: dict, progress: Callable[[str], None]
 ) -> list[Section]:
-    from reconstruct.brdffile import load_brdf
-    from rig.commands.reconstruct import plot_brdf
-
     brdf = load_brdf(brdf_path)
     sections = []
     diag = brdf.diagnostics or {}
@@ -318,11 +318,9 @@ def fit_sections(
     progress("novel lighting")
     sections.append(novel_lighting_section(root, brdf, numbers))
     progress("plan coverage")
-    from rig.report.plan_section import plan_section
 
     sections.append(plan_section(root, numbers))
     progress("principled fit")
-    from rig.report.principled_section import principled_section
 
     sections.append(principled_section(brdf, numbers))
 
@@ -344,10 +342,6 @@ def fit_sections(
 def plausibility_section(root: Path, brdf, numbers: dict) -> Section:
     """Negative values (sampled and on the MERL grid), reciprocity, the white furnace; against
     the true material's albedo when the session has ground truth (in the truth's space)."""
-    from reconstruct.brdf import make_brdf
-    from reconstruct.metrics import negative_fraction_merl
-    from reconstruct.plausibility import plausibility
-
     truth_doc = (_truth(root) or {}).get("object", {})
     space = truth_doc.get("colour_space", "linear-sRGB")
     rep = plausibility(brdf.in_space(space))
@@ -377,8 +371,6 @@ def plausibility_section(root: Path, brdf, numbers: dict) -> Section:
 def _measured_vs_fitted_section(brdf, source, full, numbers: dict) -> Section:
     """Every usable frame predicted under its own calibrated lighting: per frame, per frame
     class and pooled (`reconstruct.metrics.frame_errors`), and a few frames as images."""
-    from reconstruct.metrics import frame_errors, predict_frame, rel_rmse
-
     fe = frame_errors(brdf, source)
     n = len(fe.errors)
     numbers["fit.frames"] = int(n)
@@ -413,27 +405,6 @@ def _measured_vs_fitted_section(brdf, source, full, numbers: dict) -> Section:
     return Section("Measured vs fitted", text, figs, rows, status=status)
 
 
-def _measured_vs_fitted(source, i, fr, pred, err) -> Figure:
-    mask = None
-    if hasattr(source, "_normals") and hasattr(source, "entries"):
-        mask = source._normals(source.entries[i]["angle"])[0]
-    if mask is None or mask.sum() != len(fr.pixels):
-        side = int(np.ceil(np.sqrt(len(fr.pixels))))
-        mask = np.zeros(side * side, bool)
-        mask[: len(fr.pixels)] = True
-        mask = mask.reshape(side, side)
-    rows, cols = np.nonzero(mask)
-    r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
-
-    def img(values):
-        out = np.zeros((*mask.shape, values.shape[1]))
-        out[mask] = values
-        return out[r0:r1, c0:c1]
-
-    png = _reference_fit_error(img(fr.pixels), img(pred), ("measured", "fitted"))
-    return Figure(fr.name or f"frame {i}", png, "", [("relative RMSE", f"{err:.2%}")])
-
-
 def _error_bars(fe) -> bytes:
     import matplotlib
 
@@ -458,11 +429,6 @@ def novel_lighting_section(root: Path, brdf, numbers: dict) -> Section:
     """The fitted material on a sphere under environments it was never seen in; beside the
     simulator's true material when the session has ground truth, compared in the truth's colour
     space with no scale (the per-channel factor is a diagnostic that should read 1.00)."""
-    from reconstruct.brdf import make_brdf
-    from reconstruct.metrics import novel_lighting_error, predict
-    from reconstruct.render import render_sphere_normals
-    from sim.environments import make_environment
-
     size = 96
     truth_doc = (_truth(root) or {}).get("object", {})
     mat = dict(truth_doc.get("material", {}))
@@ -509,34 +475,6 @@ def novel_lighting_section(root: Path, brdf, numbers: dict) -> Section:
             f"{CHANNEL_FACTOR_OK:.0%} of 1, <= {NOVEL_ERROR_WARN:.0%} warn)."
         )
     return Section("Material under other lighting", text, figs, rows, status=status)
-
-
-def _reference_fit_error(ref: np.ndarray, fit: np.ndarray, titles: tuple[str, str]) -> bytes:
-    """Three panels: the reference and the fit tone-mapped at one exposure (from the
-    reference's 99th percentile) and |fit - ref| / the reference's 99th-percentile norm."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from rig.report.html import tonemap
-
-    lit = ref[ref > 0]
-    scale = 0.9 / max(float(np.percentile(lit, 99)), 1e-12) if lit.size else 1.0
-    norm = np.linalg.norm(ref, axis=2)
-    err = np.linalg.norm(fit - ref, axis=2) / max(float(np.percentile(norm[norm > 0], 99))
-                                                  if np.any(norm > 0) else 1.0, 1e-12)  # fmt: skip
-    fig, ax = plt.subplots(1, 3, figsize=(9, 3.2))
-    ax[0].imshow(tonemap(ref, exposure=scale))
-    ax[0].set_title(titles[0])
-    ax[1].imshow(tonemap(fit, exposure=scale))
-    ax[1].set_title(f"{titles[1]} (same exposure)")
-    im = ax[2].imshow(err, cmap="magma", vmin=0, vmax=0.2)
-    ax[2].set_title("|error| / p99")
-    fig.colorbar(im, ax=ax[2], fraction=0.046)
-    for a in ax:
-        a.axis("off")
-    return figure_png(fig)
 
 
 def convergence_section(diag: dict, numbers: dict) -> Section:
@@ -624,7 +562,6 @@ def build_report(
                                 f"--session {root.name}`)", status="missing"))  # fmt: skip
     else:
         sections += fit_sections(root, Path(brdf_path), numbers, progress)
-    from rig.report.spatial_section import spatial_sections
 
     sections += spatial_sections(root, brdf_path, numbers)
     page = Page(f"rig report: session {root.name}", f"{root}", tuple(sections))
