@@ -30,6 +30,8 @@ from capture.exr import read_exr
 from rig.cli import main
 
 SETS = [("crater", "linear16"), ("crater", "linear8"), ("crater", "srgb8"), ("sphere", "linear8")]
+#: sets of the default run (``--all``: every one of `SETS`)
+DEFAULT_SETS = 2
 
 
 def _run(argv: list[str]) -> float:
@@ -116,14 +118,16 @@ def cli() -> None:
     ap.add_argument("--quick", action="store_true", help="one set, 2 folds")
     ap.add_argument("--speed", action="store_true", help="the 612x512 timing only")
     ap.add_argument("--size", default="96x96", help="image size of the accuracy sets")
+    ap.add_argument("--folds", type=int, default=4, help="validate --max-folds (default 4)")
+    ap.add_argument("--all", action="store_true", help="every set (default: the first two)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         if args.speed:
             print(speed(work))
             return
-        sets = SETS[:1] if args.quick else SETS
-        rows = [one_set(work, s, e, args.size, 2 if args.quick else 8) for s, e in sets]
+        sets = SETS[:1] if args.quick else SETS if args.all else SETS[:DEFAULT_SETS]
+        rows = [one_set(work, s, e, args.size, 2 if args.quick else args.folds) for s, e in sets]
         print(table(rows))
         for r in rows:
             print(f"{r['set']}: refine {r['refine_s']:.1f} s, validate {r['ps_validate_s']:.1f} s "

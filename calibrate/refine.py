@@ -18,7 +18,9 @@ normals toward the lights that make them, and a set whose light intensities are 
    every pixel, `maps_given_materials`), then each pixel's normal given its material by damped
    Gauss-Newton on the two tangent angles (finite-difference Jacobian of the rendered samples,
    at most `MAX_STEP_RAD` per step, a step kept only when the pixel's residual falls), then the
-   intensities again. The iterate of the smallest residual (the intensities it was fitted
+   intensities again, and (``refine_directions``) each light's direction by the same damped
+   Gauss-Newton on its two tangent angles over the material's pixels: a highlight is where the
+   light's mirror direction is, so a glossy object locates its lights. The iterate of the smallest residual (the intensities it was fitted
    with) is kept: with the lambda of the material fits, the alternation need not descend.
 
 Pure numpy/scipy over `reconstruct`; no files.
@@ -46,6 +48,8 @@ ITERATIONS = 3
 NORMAL_STEPS = 4
 #: largest change of a normal per Gauss-Newton step (rad)
 MAX_STEP_RAD = 0.15
+#: largest change of a light direction per Gauss-Newton step (rad)
+MAX_DIRECTION_STEP_RAD = math.radians(1.0)
 #: finite-difference step of the tangent angles (rad)
 FD_RAD = 1e-3
 #: pixels the material is fitted on (evenly spread over the pixels)
@@ -71,6 +75,7 @@ class Refinement:
     albedo: np.ndarray
     weights: np.ndarray
     history: tuple = ()
+    directions: np.ndarray | None = None
     settings: dict = field(default_factory=dict)
 
 
@@ -193,6 +198,42 @@ def _normal_steps(I, ok, E, coef, normals, directions, basis, steps=NORMAL_STEPS
     return n, cost
 
 
+def _direction_steps(I, ok, E, coef, n, d, basis, steps=3, max_step=MAX_DIRECTION_STEP_RAD):
+    """Damped Gauss-Newton on each light's direction (two tangent angles, at most ``max_step``
+    rad per step, kept when the frame's residual falls) given the pixels' normals and
+    material: (K, 3) directions."""
+    d = d.copy()
+    w = ok.astype(float)[..., None]
+
+    def cost_of(k, dk):
+        r = I[k] - E[k][None, :] * render_samples(coef, n, dk[None], basis)[0]
+        return r, float(np.sum(w[k] * r * r))
+
+    for k in range(len(d)):
+        mu = 1e-3
+        r, cost = cost_of(k, d[k])
+        for _ in range(steps):
+            fr = tangent_frame(d[k])
+            Jc = []
+            for t in (fr[0], fr[1]):
+                rt, _ = cost_of(k, _unit(d[k] + FD_RAD * t))
+                Jc.append(((r - rt) / FD_RAD).reshape(-1))
+            J = np.stack(Jc, axis=1) * np.sqrt(w[k].repeat(I.shape[2], axis=1).reshape(-1))[:, None]
+            rw = r.reshape(-1) * np.sqrt(w[k].repeat(I.shape[2], axis=1).reshape(-1))
+            A = J.T @ J
+            A = A + (mu * np.trace(A) + 1e-300) * np.eye(2)
+            delta = np.linalg.solve(A, J.T @ rw)
+            size = float(np.linalg.norm(delta))
+            delta *= min(1.0, max_step / max(size, 1e-300))
+            cand = _unit(d[k] + delta[0] * fr[0] + delta[1] * fr[1])
+            r_new, c_new = cost_of(k, cand)
+            if c_new < cost:
+                d[k], r, cost, mu = cand, r_new, c_new, mu * 0.3
+            else:
+                mu *= 10.0
+    return d
+
+
 def refine_normals(
     pixels: np.ndarray,
     valid: np.ndarray,
@@ -207,17 +248,20 @@ def refine_normals(
     fit_pixels: int = FIT_PIXELS,
     lambda_fraction: float = LAMBDA_FRACTION,
     progress: Callable[[str], object] | None = None,
+    refine_directions: bool = False,
 ) -> Refinement:
     """Normals, material and light intensities of pixels (K, P, C) linear, ``valid`` (K, P)
     bool, under distant lights (unit directions (K, 3), intensities (K, C)); ``start`` (P, 3)
     normals to start from instead of the robust Lambertian ones (module doc)."""
     with threadpool_limits(limits=1, user_api="blas"):  # small products (reconstruct/blas.py)
         return _refine(pixels, valid, directions, intensities, basis, n_materials, start,
-                       iterations, refine_intensities, fit_pixels, lambda_fraction, progress)  # fmt: skip
+                       iterations, refine_intensities, fit_pixels, lambda_fraction, progress,
+                       refine_directions)  # fmt: skip
 
 
 def _refine(pixels, valid, directions, intensities, basis, n_materials, start, iterations,
-            refine_intensities, fit_pixels, lambda_fraction, progress) -> Refinement:  # fmt: skip
+            refine_intensities, fit_pixels, lambda_fraction, progress,
+            refine_directions) -> Refinement:  # fmt: skip
     I = np.asarray(pixels, float)
     if I.ndim != 3 or I.shape[0] != len(directions) or I.shape[0] < 3:
         raise CalibrationError(f"refine normals: pixels {I.shape} must be (K >= 3 lights, P, C) "
@@ -250,7 +294,11 @@ def _refine(pixels, valid, directions, intensities, basis, n_materials, start, i
             n[ch], cost[ch] = _normal_steps(I[:, ch], ok[:, ch], E, coef, n[ch], d, basis)
         change = float(np.median(angle_deg(n, before)))
         moved = 0.0
-        E_used = E
+        E_used, d_used = E, d
+        if refine_directions:
+            sub = sel  # the material's pixels carry enough of every highlight
+            coef = pixel_coefficients(albedo[sub], weights[sub], fit.materials, basis)
+            d = _direction_steps(I[:, sub], ok[:, sub], E, coef, n[sub], d, basis)
         if refine_intensities:
             num, den = np.zeros((K, C)), np.zeros((K, C))
             for s in range(0, P, CHUNK_PIXELS):
@@ -265,16 +313,17 @@ def _refine(pixels, valid, directions, intensities, basis, n_materials, start, i
             E = new
         rel = math.sqrt(float(cost.sum()) / max(float(np.sum(ok[..., None] * I * I)), 1e-300))
         if best is None or rel < best[0]:  # the alternation need not descend: keep the best
-            best = (rel, n.copy(), E_used, fit, albedo, weights)
+            best = (rel, n.copy(), E_used, d_used, fit, albedo, weights)
         history.append({"iteration": it + 1, "relative_residual": rel,
                         "median_normal_change_deg": change, "max_intensity_change": moved})  # fmt: skip
         if progress is not None:
             progress(f"iteration {it + 1}: residual {rel:.2%}, normals moved {change:.2f} deg "
                      f"(median), intensities by up to {moved:.1%}")  # fmt: skip
-    _, n, E, fit, albedo, weights = best
-    return Refinement(n, n0, E, fit, albedo, weights, tuple(history),
+    _, n, E, d, fit, albedo, weights = best
+    return Refinement(n, n0, E, fit, albedo, weights, tuple(history), d,
                       {"n_materials": n_materials, "iterations": iterations,
                        "refine_intensities": refine_intensities, "fit_pixels": len(sel),
+                       "refine_directions": refine_directions,
                        "lambda_fraction": lambda_fraction, "basis": basis.name})  # fmt: skip
 
 

@@ -902,7 +902,7 @@ def _refine_imported(session, index, cal, doc, mask, materials, basis_name, prog
     given = np.asarray(cal.irradiance, float)[order]
     r = refine_normals(np.stack(pixels), np.stack(valid), np.asarray(cal.directions)[order],
                        given, make_basis(basis_name), n_materials=materials,
-                       progress=progress)  # fmt: skip
+                       progress=progress, refine_directions=True)  # fmt: skip
     start, refined = np.zeros((*mask.shape, 3)), np.zeros((*mask.shape, 3))
     start[mask], refined[mask] = r.start, r.normals
     meta = {"rig:angle_deg": repr(0.0), "rig:method": json.dumps("Lambertian photometric stereo")}
@@ -913,9 +913,14 @@ def _refine_imported(session, index, cal, doc, mask, materials, basis_name, prog
     _write_normals(session, refined, how)
     irr = np.asarray(cal.irradiance, float).copy()
     irr[order] = r.intensities
-    new = dataclasses.replace(cal, irradiance=irr)
+    dirs = np.asarray(cal.directions, float).copy()
+    dirs[order] = r.directions
+    new = dataclasses.replace(cal, irradiance=irr, directions=dirs)
     write_json(calib / "lights.json", {**doc, **lights_doc(new),
                "irradiance_given": np.asarray(cal.irradiance, float).tolist(),
+               "directions_given": np.asarray(cal.directions, float).tolist(),
+               "directions_source": "refined from the highlights and shading by rig calibrate "
+                                    "normals --refine",
                "irradiance_source": "refined from the images by rig calibrate normals --refine "
                                     "(relative: the given mean kept per channel)",
                "refine_history": list(r.history)})  # fmt: skip
@@ -924,9 +929,11 @@ def _refine_imported(session, index, cal, doc, mask, materials, basis_name, prog
     session.update_info(**{"import": {**info, "normals": how}})
     change = angle_deg(r.normals, r.start)
     moved = np.abs(r.intensities / given - 1.0).max()
+    turned = angle_deg(r.directions, np.asarray(cal.directions, float)[order])
     return [f"normals: refined at {int(mask.sum())} pixels; they moved from the Lambertian ones by "
             f"{np.median(change):.2f} deg (median), {np.percentile(change, 95):.2f} deg (95th "
-            f"percentile); light intensities changed by up to {moved:.1%} (relative); residual "
+            f"percentile); light intensities changed by up to {moved:.1%} (relative), directions "
+            f"by up to {turned.max():.2f} deg; residual "
             f"{r.history[-1]['relative_residual']:.2%}; wrote normals.exr and "
             "normals-lambertian.exr (before)"]  # fmt: skip
 
