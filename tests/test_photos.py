@@ -156,9 +156,7 @@ def test_reconstruct_of_a_relative_set_exits_0_and_says_so(eight_bit_session, ca
 
 # ---------------------------------------------------------------------- relative radiometry
 def test_relative_plausibility_checks_shape_and_warns_about_energy():
-    bright = Lambert(albedo=(1.0, 1.0, 1.0))
-    hot = type(bright)(albedo=(1.0, 1.0, 1.0))
-    object.__setattr__(hot, "albedo", (2.5, 2.5, 2.5))  # gains energy
+    bright, hot = Lambert(albedo=(1.0, 1.0, 1.0)), Lambert(albedo=(2.5, 2.5, 2.5))
     absolute, relative = plausibility(hot), plausibility(hot, relative=True)
     assert not absolute.plausible and "gains energy" in absolute.problems()
     assert relative.plausible and "relative scale" in relative.warnings()
