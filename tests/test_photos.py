@@ -11,6 +11,7 @@ import pytest
 from scipy.optimize import nnls
 
 from calibrate.refine import angle_deg, lambertian_light_scales, lambertian_start, refine_normals
+from capture.exr import read_exr
 from capture.response import metadata_encoding
 from reconstruct.bases import make_basis
 from reconstruct.brdf import Lambert
@@ -21,6 +22,7 @@ from reconstruct.plausibility import plausibility
 from reconstruct.render import render_sphere_normals
 from reconstruct.svbrdf import batched_nnls, fit_spatial, spatial_rows
 from rig.cli import main
+from rig.pipeline.validate import normals_source
 from sim.imageset import cast_shadows, encode, render_set
 
 SMALL = make_basis("halfdiff", n_theta_h=6, n_theta_d=2, n_phi_d=1)
@@ -222,3 +224,25 @@ def test_refined_normals_beat_lambertian_photometric_stereo_on_a_glossy_set():
     e_ps = np.median(angle_deg(ps, truth))
     e_ref = np.median(angle_deg(r.normals, truth))
     assert e_ref <= 0.5 * e_ps, (e_ref, e_ps)
+
+
+def test_calibrate_normals_refine_on_an_imported_set(eight_bit_session, capsys):
+    """`rig calibrate normals --refine` writes the refined normals, keeps the Lambertian ones
+    (before / after) and the given lights beside the refined ones; `rig validate` then refines
+    in every fold (last in this file: it changes the shared session)."""
+    S = eight_bit_session / "S"
+    before = read_exr(S / "c8/calibration/normals.exr")
+    capsys.readouterr()
+    assert main(["calibrate", "normals", "--session", "c8", "--sessions-dir", str(S),
+                 "--refine", "--materials", "1"]) == 0  # fmt: skip
+    assert "normals: refined at" in capsys.readouterr().out
+    np.testing.assert_array_equal(read_exr(S / "c8/calibration/normals-lambertian.exr") != 0,
+                                  before != 0)  # fmt: skip
+    after = read_exr(S / "c8/calibration/normals.exr")
+    inside = np.linalg.norm(before, axis=2) > 0.5
+    assert np.median(angle_deg(after[inside], before[inside])) > 0.05
+    lights = json.loads((S / "c8/calibration/lights.json").read_text())
+    assert lights["irradiance_given"] == np.ones((6, 3)).tolist()
+    assert lights["lights"]["irradiance"] != lights["irradiance_given"]
+    info = json.loads((S / "c8/session.json").read_text())
+    assert normals_source(info) == "refine"
