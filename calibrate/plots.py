@@ -127,6 +127,24 @@ def plot_normals(
     return _save(fig, path)
 
 
+def plot_normals_change(before: np.ndarray, after: np.ndarray, path: str | Path) -> Path:
+    """Normal maps before and after refinement ((n + 1) / 2 as RGB) and the angle between them
+    (deg) per pixel (`rig calibrate normals --refine`)."""
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4), squeeze=False)
+    mask = np.linalg.norm(before, axis=2) > 0.5
+    for a, nm, title in ((ax[0, 0], before, "Lambertian photometric stereo"),
+                         (ax[0, 1], after, "refined with the material")):  # fmt: skip
+        a.imshow(np.clip(np.where(mask[..., None], (nm + 1) / 2, 0.0), 0, 1))
+        a.set_title(title)
+    c = np.linalg.norm(np.cross(before, after), axis=2)
+    ang = np.degrees(np.arctan2(c, np.sum(before * after, axis=2)))
+    im = ax[0, 2].imshow(np.where(mask, ang, np.nan), cmap="magma")
+    fig.colorbar(im, ax=ax[0, 2])
+    ax[0, 2].set_title(f"change (deg), median {np.median(ang[mask]):.2f}")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def plot_turntable(tt: TurntableCalibration, path: str | Path) -> Path:
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(tt.commanded_deg, tt.residual_deg, "o-")
@@ -138,4 +156,11 @@ def plot_turntable(tt: TurntableCalibration, path: str | Path) -> Path:
     return _save(fig, path)
 
 
-__all__ = ["plot_camera", "plot_lights", "plot_normals", "plot_probe", "plot_turntable"]
+__all__ = [
+    "plot_camera",
+    "plot_lights",
+    "plot_normals",
+    "plot_normals_change",
+    "plot_probe",
+    "plot_turntable",
+]

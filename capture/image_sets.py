@@ -911,6 +911,10 @@ def _refine_imported(session, index, cal, doc, mask, materials, basis_name, prog
     how = (f"refined with the material (calibrate.refine: albedo map + {materials} materials, "
            f"{len(r.history)} iterations) from Lambertian photometric stereo")  # fmt: skip
     _write_normals(session, refined, how)
+    from calibrate.plots import plot_normals_change  # matplotlib: only when refining
+
+    plot_normals_change(start, refined, calib / "normals-refine.png")
+    session.record_file("calibration/normals-refine.png", what="normals before / after refinement")
     irr = np.asarray(cal.irradiance, float).copy()
     irr[order] = r.intensities
     dirs = np.asarray(cal.directions, float).copy()

@@ -236,6 +236,7 @@ def test_calibrate_normals_refine_on_an_imported_set(eight_bit_session, capsys):
     assert main(["calibrate", "normals", "--session", "c8", "--sessions-dir", str(S),
                  "--refine", "--materials", "1"]) == 0  # fmt: skip
     assert "normals: refined at" in capsys.readouterr().out
+    assert (S / "c8/calibration/normals-refine.png").stat().st_size > 1000  # before / after
     np.testing.assert_array_equal(read_exr(S / "c8/calibration/normals-lambertian.exr") != 0,
                                   before != 0)  # fmt: skip
     after = read_exr(S / "c8/calibration/normals.exr")
