@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from calibrate.refine import refine_normals
+from capture.exr import read_exr
 from reconstruct.bases import make_basis
 from reconstruct.envmap import NearLights, PointLights
 from reconstruct.metrics import rel_rmse
@@ -175,18 +176,19 @@ def validate_rows(rows, lights: list, folds: list, models=("off", "albedo"), pro
     return results
 
 
-def normals_source(info: dict, choice: str = "auto") -> str:
+def normals_source(info: dict, choice: str = "auto", method: str = "") -> str:
     """Where the models' normals come from in the folds: ``session`` (the session's normal map:
     given with an imported set, or a sphere fit / calibration of its own), ``ps`` (photometric
     stereo of the fold's training frames) or ``refine`` (refined with the material, the same);
     ``auto``: the session's normals unless they came from photometric stereo of its own frames,
-    then that method again per fold."""
+    then that method again per fold. ``method``: the normal map's own ``rig:method`` (a bench
+    session's `rig calibrate normals`: ``sphere`` or ``photometric``)."""
     if choice != "auto":
         return choice
-    how = str((info.get("import") or {}).get("normals", info.get("normals_method", "")))
+    how = str((info.get("import") or {}).get("normals", "")) + " " + str(method)
     if "refined" in how:
         return "refine"
-    if "photometric stereo" in how:
+    if "photometric" in how:
         return "ps"
     return "session"
 
@@ -209,7 +211,11 @@ def validate_session(args: argparse.Namespace) -> tuple[dict, Path]:
     rows = spatial_rows(frames, basis, keys)
     models = ["off", "albedo", *([f"materials:{args.materials}"] if args.materials > 1 else [])]
     info = json.loads((sessions_dir(args) / args.session / "session.json").read_text("utf-8"))
-    source = normals_source(info, getattr(args, "normals", "auto"))
+    nm_path = sessions_dir(args) / args.session / "calibration" / "normals.exr"
+    method = (
+        read_exr(nm_path, with_metadata=True)[1].get("rig:method", "") if nm_path.is_file() else ""
+    )
+    source = normals_source(info, getattr(args, "normals", "auto"), method)
     fold_normals = {"session": None, "ps": fold_normals_ps,
                     "refine": lambda tr: fold_normals_refined(tr, basis)}[source]  # fmt: skip
     with progress_bar(mode=args.progress, total=len(folds), desc="validate folds",
