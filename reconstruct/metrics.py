@@ -76,6 +76,11 @@ class FrameErrors:
         return out
 
 
+def valid_pixels(frame) -> np.ndarray:
+    """(P,) bool: the frame's valid pixels (weight > 0: not clipped, near black or shadowed)."""
+    return np.broadcast_to(np.asarray(frame.weight, float) > 0, (frame.n_pixels,))
+
+
 def frame_errors(brdf, frames, progress: Callable[[int, int], object] | None = None) -> FrameErrors:
     """`FrameErrors` of ``brdf`` on every frame of a list or `FrameSource` (see module doc)."""
     errs, names, kinds = [], [], []
@@ -83,12 +88,13 @@ def frame_errors(brdf, frames, progress: Callable[[int, int], object] | None = N
     n = len(frames)
     for i in range(n):
         fr = get_frame(frames, i)
-        pred = predict_frame(brdf, fr)
-        errs.append(rel_rmse(pred, fr.pixels))
+        ok = valid_pixels(fr)  # a pixel of weight 0 is not valid in this frame
+        pred, meas = predict_frame(brdf, fr)[ok], fr.pixels[ok]
+        errs.append(rel_rmse(pred, meas))
         names.append(fr.name)
         kinds.append(fr.kind)
-        sq_err += float(np.sum((pred - fr.pixels) ** 2))
-        sq_ref += float(np.sum(fr.pixels**2))
+        sq_err += float(np.sum((pred - meas) ** 2))
+        sq_ref += float(np.sum(meas**2))
         if progress is not None:
             progress(i + 1, n)
     pooled = float(np.sqrt(sq_err / max(sq_ref, 1e-300)))
@@ -151,4 +157,5 @@ __all__ = [
     "predict",
     "predict_frame",
     "rel_rmse",
+    "valid_pixels",
 ]

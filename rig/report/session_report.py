@@ -28,6 +28,7 @@ from reconstruct.metrics import (
     predict,
     predict_frame,
     rel_rmse,
+    valid_pixels,
 )
 from reconstruct.plausibility import plausibility
 from reconstruct.render import render_sphere_normals
@@ -391,7 +392,8 @@ def _measured_vs_fitted_section(brdf, source, full, numbers: dict) -> Section:
     for i in show:
         fr = full.load(i)
         pred = predict_frame(brdf, fr)
-        figs.append(_measured_vs_fitted(full, i, fr, pred, rel_rmse(pred, fr.pixels)))
+        ok = valid_pixels(fr)  # scored on the frame's valid pixels
+        figs.append(_measured_vs_fitted(full, i, fr, pred, rel_rmse(pred[ok], fr.pixels[ok])))
     status = _verdict(fe.median, FRAME_ERROR_OK, FRAME_ERROR_WARN)
     text = (
         f"Every usable frame of the session ({n}) rendered with the fitted BRDF under its own "

@@ -12,7 +12,7 @@ import numpy as np
 
 from capture.exr import read_exr
 from reconstruct.colourspace import convert_rgb
-from reconstruct.metrics import rel_rmse
+from reconstruct.metrics import rel_rmse, valid_pixels
 from reconstruct.svbrdf import render_spatial
 from rig.errors import RigError
 from rig.pipeline.defaults import VALIDATE_FILE
@@ -111,7 +111,8 @@ def _fitted_vs_measured(root: Path, sm, numbers: dict) -> list:
         fr = full.load(int(i))
         pred = render_spatial(sm.albedo[view][mask], sm.weights[view][mask], sm.materials,
                               fr.normals, fr.lighting, fr.views, points=fr.points)  # fmt: skip
-        err = rel_rmse(pred, fr.pixels)
+        ok = valid_pixels(fr)  # scored on the frame's valid pixels
+        err = rel_rmse(pred[ok], fr.pixels[ok])
         numbers[f"spatial.frame.{fr.name}.rel_rmse"] = err
         figs.append(_measured_vs_fitted(full, int(i), fr, pred, err))
     return figs
