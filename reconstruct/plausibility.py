@@ -11,7 +11,10 @@ returns a frozen `PlausibilityReport`:
 The verdict `PlausibilityReport.plausible` asks for all three: at most `NEGATIVE_LIMIT` of the
 values below zero (a sparse fit in a basis of signed functions is not constrained to rho >= 0;
 a fraction above this means the data did not determine the lobe, or the input was not radiance),
-reciprocity to `RECIPROCITY_LIMIT` and energy conservation; `problems` says which failed.
+reciprocity to `RECIPROCITY_LIMIT` and energy conservation; `problems` says which failed. A
+BRDF fitted under relative light intensities (``relative``: an imported image set) is known up
+to one common scale only: its shape is checked (negativity, reciprocity) and the energy check
+becomes a warning (`warnings`), since any albedo is one scale away from <= 1.
 
 A fitted BRDF also carries its fit residual (``diagnostics["residual_rel"]``, relative RMS):
 above `RESIDUAL_LIMIT` the model cannot explain the data (wrong normals, lighting or response,
@@ -42,6 +45,7 @@ class PlausibilityReport:
     incidence_deg: np.ndarray
     albedo: np.ndarray
     residual_rel: float | None = None  # the fit's relative RMS residual, when a fit made it
+    relative: bool = False
 
     @property
     def max_albedo(self) -> float:
@@ -66,7 +70,7 @@ class PlausibilityReport:
             )
         if not self.reciprocity_error <= RECIPROCITY_LIMIT:
             out.append(f"reciprocity error {self.reciprocity_error:.2g} > {RECIPROCITY_LIMIT:g}")
-        if not self.energy_conserving:
+        if not self.energy_conserving and not self.relative:
             out.append(f"directional albedo up to {self.max_albedo:.3f} > 1 (gains energy)")
         out += self._residual_problem()
         return "; ".join(out)
@@ -80,6 +84,15 @@ class PlausibilityReport:
             "(check the normals, the lighting, the response and the mask)"
         ]
 
+    def warnings(self) -> str:
+        """What cannot be checked ('' when nothing): the energy of a relative-scale BRDF."""
+        if self.relative:
+            return (f"relative scale: the light intensities are relative, so the BRDF is known up "
+                    f"to one common factor; its directional albedo reads up to "
+                    f"{self.max_albedo:.3f} in these units and energy conservation is not "
+                    "checked (give the set a --reference-albedo to make it absolute)")  # fmt: skip
+        return ""
+
     def summary(self) -> dict:
         return {
             "negative_fraction": self.negative_fraction,
@@ -90,6 +103,8 @@ class PlausibilityReport:
             "residual_rel": self.residual_rel,
             "plausible": self.plausible,
             "problems": self.problems(),
+            "scale": "relative" if self.relative else "absolute",
+            "warnings": self.warnings(),
         }
 
 
@@ -105,10 +120,16 @@ def hemisphere_quadrature(n_theta: int, n_phi: int) -> tuple[np.ndarray, np.ndar
 
 
 def plausibility(
-    brdf, *, incidence_deg=(0, 15, 30, 45, 60, 75, 85), n_theta: int = 48, n_phi: int = 96
+    brdf,
+    *,
+    incidence_deg=(0, 15, 30, 45, 60, 75, 85),
+    n_theta: int = 48,
+    n_phi: int = 96,
+    relative: bool = False,
 ) -> PlausibilityReport:
     """Plausibility report of any BRDF with ``eval(wi, wo) -> (..., C)`` (and of its fit's
-    residual, when it carries ``diagnostics["residual_rel"]``)."""
+    residual, when it carries ``diagnostics["residual_rel"]``; ``relative``: its scale is
+    relative, module doc)."""
     inc = np.asarray(incidence_deg, dtype=float)
     wo_q, wts = hemisphere_quadrature(n_theta, n_phi)
     albedo = []
@@ -131,6 +152,7 @@ def plausibility(
         incidence_deg=inc,
         albedo=np.asarray(albedo),
         residual_rel=_fit_residual(brdf),
+        relative=relative,
     )
 
 

@@ -69,6 +69,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--normals", default="auto", choices=("auto", "sphere", "photometric"),
         help="normal estimator for the object (auto: sphere if its outline fits one)",
     )  # fmt: skip
+    p.add_argument("--refine", action="store_true",
+                   help="imported sets: refine the photometric-stereo normals and the light "
+                        "intensities with a spatially varying material (shape and material "
+                        "together)")  # fmt: skip
+    p.add_argument("--materials", type=int, default=2,
+                   help="materials of the refinement's model (default 2)")  # fmt: skip
     add_progress_option(p)
     p.set_defaults(func=cmd_calibrate)
 

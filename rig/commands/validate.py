@@ -48,6 +48,11 @@ def register(subparsers) -> None:
                    help=f"random object pixels per frame (default {DEFAULT_FRAME_PIXELS})")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="pixel sampling seed (default 0)")
     p.add_argument("--env-height", type=int, default=64, help="environment height (default 64)")
+    p.add_argument("--normals", default="auto", choices=("auto", "session", "ps", "refine"),
+                   help="the models' normals in each fold: auto (the session's, unless they came "
+                        "from photometric stereo of its frames: then recomputed from the fold's "
+                        "training frames only, refined if the session's were), session, ps, "
+                        "refine")  # fmt: skip
     add_progress_option(p)
     p.set_defaults(func=cmd_validate)
 

@@ -17,6 +17,7 @@ from rig.exporters.rgl import rgl_for, write_rgl
 from rig.exporters.texture import spatial_albedo_texture
 from rig.pipeline.inputs import load_any_brdf
 from rig.pipeline.novel import novel_environments
+from rig.pipeline.render import brdf_scale
 
 #: `rig brdf export`: sphere (pixels) and environment height of the novel-lighting error
 EXPORT_SPHERE_SIZE = 48
@@ -32,8 +33,9 @@ def export_brdf(args: argparse.Namespace) -> int:
             f"brdf export: format {args.format!r} is unknown; valid formats: {', '.join(FORMATS)}"
         )
     if args.format == "merl":
-        export_merl(load_brdf(args.brdf), args.out)
-        print(f"Exported {args.brdf} as MERL .binary to {args.out}.")
+        brdf = load_brdf(args.brdf)
+        export_merl(brdf, args.out)
+        print(f"Exported {args.brdf} as MERL .binary ({brdf_scale(brdf)} scale) to {args.out}.")
         return 0
     if args.format != "rgl":  # a wrong suffix fails before the projection
         check_output(args.format, args.out)
@@ -41,9 +43,7 @@ def export_brdf(args: argparse.Namespace) -> int:
     print(f"Projecting {args.brdf} onto the principled model ...", file=sys.stderr)
     observed = getattr(args, "observed_theta_d", None)
     if observed is None:  # the region the BRDF file records as observed, if it does
-        observed = ((getattr(brdf, "settings", None) or {}).get("observed") or {}).get(
-            "theta_d_max_deg"
-        )
+        observed = recorded_theta_d_max(getattr(brdf, "settings", None) or {})
     fit = project_principled(brdf, theta_d_max_deg=observed)
     if args.format == "rgl":
         out = write_rgl(args.out, rgl_for(brdf, fit.material))
@@ -68,8 +68,18 @@ def export_brdf(args: argparse.Namespace) -> int:
               f"{texture.source}")  # fmt: skip
     novel = ", ".join(f"{k} {v:.2%}" for k, v in errors.items())
     print(f"Projection: {fit.summary()}; sphere renders under {novel}.")
-    print(f"Exported {args.brdf} as {args.format} ({fit.colour_space}) to {out}.")
+    scale = brdf_scale(brdf)
+    print(f"Exported {args.brdf} as {args.format} ({fit.colour_space}, {scale} scale) to {out}.")
     return 0
 
 
 __all__ = ["export_brdf"]
+
+
+def recorded_theta_d_max(settings: dict) -> float | None:
+    """The largest theta_d (degrees) a BRDF file records as observed: its ``observed`` entry, or
+    the fit's coverage record (`reconstruct.coverage`); None when it records neither."""
+    observed = (settings.get("observed") or {}).get("theta_d_max_deg")
+    if observed is None and settings.get("coverage"):
+        observed = settings["coverage"].get("theta_d_observed_deg", [None, None])[1]
+    return None if observed is None else float(observed)

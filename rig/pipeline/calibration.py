@@ -632,7 +632,10 @@ def calibrate_session(args: argparse.Namespace) -> int:
     session = open_session(sessions_dir(args), args.session, purpose="rig calibrate")
     try:
         if session.info().get("import") is not None:  # an image set: its own calibration
-            print("\n".join(calibrate_imported(session, args.step)))
+            print("\n".join(calibrate_imported(
+                session, args.step, refine=getattr(args, "refine", False),
+                materials=getattr(args, "materials", 2),
+                progress=lambda text: print(f"refine normals: {text}", flush=True))))  # fmt: skip
             return 0
         index_path = session.path / "processed" / "index.json"
         if not index_path.is_file():

@@ -261,9 +261,11 @@ def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
     finally:
         bar.close()
     fitted = result.brdf
-    report = plausibility(fitted)
+    relative = inp.description.get("radiometry") == "relative"
+    report = plausibility(fitted, relative=relative)
     settings = dict(fitted.settings, pixels_masked=inp.masked_pixels * n,
-                    input=inp.description, seed=args.seed)  # fmt: skip
+                    input=inp.description, seed=args.seed,
+                    radiometry="relative" if relative else "absolute")  # fmt: skip
     diagnostics = dict(fitted.diagnostics, plausibility=report.summary())
     fitted = FittedBRDF(fitted.basis, fitted.coefficients, settings, diagnostics,
                         colour_space=inp.colour_space)  # fmt: skip
@@ -281,6 +283,8 @@ def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
     )
     if getattr(args, "video", None):  # no report follows a video fit: its verdict here
         print(video_verdict(fitted, frames, Path(args.video))[1])
+    if report.warnings():
+        print(f"Note: {report.warnings()}.")
     return implausible_exit(report, out)
 
 

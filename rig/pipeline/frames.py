@@ -224,12 +224,12 @@ class SessionFrames:
         weight = 1.0
         if self.noise is not None:
             weight = frame_noise_weights(img, e["exposures_s"], *self.noise)[mask]
+        if e.get("valid"):  # clipped / near-black / shadowed pixels of this frame: weight 0
+            valid = frame_validity(Path(self.root) / e["valid"], mask)
+            weight = np.where(valid, weight, 0.0)
         frame = Frame(img[mask], normals, lighting, views=views, weight=weight,
                       name=Path(e["file"]).stem, points=points, kind=e["kind"])  # fmt: skip
         keep = None if self.keep is None else self.keep.get(e["angle"])
-        if e.get("valid"):  # clipped / near-black pixels of this frame are left out
-            valid = frame_validity(Path(self.root) / e["valid"], mask)
-            keep = np.flatnonzero(valid) if keep is None else keep[valid[keep]]
         return frame if keep is None else frame.subset(keep)
 
 
@@ -321,8 +321,10 @@ def frames_from_session(args: argparse.Namespace) -> FrameInput:
         )
     calib = root / "calibration"
     lights = None
+    radiometry = "absolute"
     if (calib / "lights.json").is_file():
-        cal, _ = read_lights(calib / "lights.json")
+        cal, lights_json = read_lights(calib / "lights.json")
+        radiometry = str(lights_json.get("intensity_scale", "absolute"))
         irr = cal.irradiance if cal.irradiance is not None else np.ones((len(cal.found), 3))
         positions = None
         if cal.positions is not None and cal.reference is not None:
@@ -411,6 +413,7 @@ def frames_from_session(args: argparse.Namespace) -> FrameInput:
     n_masked = int(np.mean([int(masks[e["angle"]].sum()) for e in entries]))
     desc = {
         "source": f"session {args.session}",
+        "radiometry": radiometry,
         "session": str(root),
         "frames_used": len(entries),
         "skipped": skipped,

@@ -45,13 +45,22 @@ def render_file(args: argparse.Namespace) -> str:
                           unit="px") as bar:  # fmt: skip
             image, report = render_report(brdf, normals, env, views, progress=bar.update)
         how = "exact per pixel" if report is None else report.reason
+    scale = brdf_scale(brdf)
     meta = {"rig:brdf": json.dumps(str(args.brdf)), "rig:env": json.dumps(str(args.env)),
+            "rig:scale": json.dumps(scale),
             "rig:space": json.dumps(space),
             "rig:camera": json.dumps(None if args.camera is None else str(args.camera))}  # fmt: skip
     write_exr(args.out, image.astype(np.float32), meta)
     view = "perspective views of " + args.camera if args.camera else "orthographic views"
-    return (f"Rendered {args.brdf} on {args.normals} under {args.env} ({space}, {view}; {how}); "
-            f"wrote {args.out}.")  # fmt: skip
+    return (f"Rendered {args.brdf} on {args.normals} under {args.env} ({space}, {view}; {how}; "
+            f"scale {scale}); wrote {args.out}.")  # fmt: skip
+
+
+def brdf_scale(brdf) -> str:
+    """``relative`` for a BRDF fitted under relative light intensities (its settings say so:
+    known up to one common factor), else ``absolute``."""
+    settings = getattr(brdf, "settings", None) or {}
+    return "relative" if settings.get("radiometry") == "relative" else "absolute"
 
 
 class _Converted:

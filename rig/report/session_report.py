@@ -31,6 +31,7 @@ from reconstruct.metrics import (
     predict,
     predict_frame,
     rel_rmse,
+    valid_pixels,
 )
 from reconstruct.plausibility import plausibility
 from reconstruct.render import render_sphere_normals
@@ -636,7 +637,8 @@ def _measured_vs_fitted_section(
     for i in show:
         fr = full.load(i)
         pred = predict_frame(brdf, fr)
-        err = rel_rmse(pred, fr.pixels)
+        ok = valid_pixels(fr)  # scored on the frame's valid pixels
+        err = rel_rmse(pred[ok], fr.pixels[ok])
         fig, (meas_img, fit_img) = _measured_vs_fitted(full, i, fr, pred, err, images=True)
         figs.append(fig)
         if shared is not None and i == first:

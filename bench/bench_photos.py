@@ -1,0 +1,138 @@
+"""Issue 24: real-photograph conditions on the simulated image sets (`rig sim imageset`).
+
+For each set (shape x encoding): `rig session import` (normals by Lambertian photometric
+stereo of the file's lights, per-frame masks), then
+
+* normals: median angular error against truth/ of the import's Lambertian photometric stereo
+  and of `rig calibrate normals --refine` (shape and material together);
+* `rig validate --holdout 1 --materials 2` (honest folds: every fold's normals from its
+  training frames only) on the Lambertian session and on the refined one (its lights.json then
+  holds the refined intensities); the best fitted model's median held-out relative RMSE over
+  that of `lambertian_ps` (photometric stereo of the training lights, the same lights file).
+
+``--speed``: `rig validate --materials 2` wall time on 12 images of 612x512 (the issue's size).
+
+    PYTHONPATH=$PWD python bench/bench_photos.py [--quick] [--speed]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from capture.exr import read_exr
+from rig.cli import main
+
+SETS = [("crater", "linear16"), ("crater", "linear8"), ("crater", "srgb8"), ("sphere", "linear8")]
+#: sets of the default run (``--all``: every one of `SETS`)
+DEFAULT_SETS = 2
+
+
+def _run(argv: list[str]) -> float:
+    t = time.perf_counter()
+    code = main(argv)
+    if code != 0:
+        raise SystemExit(f"{' '.join(argv)} exited {code}")
+    return time.perf_counter() - t
+
+
+def _angles(root: Path, name: str, truth: np.ndarray) -> float:
+    est = read_exr(root / f"calibration/{name}")
+    m = np.linalg.norm(truth, axis=2) > 0.5
+    a, b = est[m], truth[m]
+    c = np.linalg.norm(np.cross(a, b), axis=1)
+    return float(np.median(np.degrees(np.arctan2(c, np.sum(a * b, axis=1)))))
+
+
+def _validate(sessions: Path, name: str, extra: list[str]) -> tuple[dict, float]:
+    dt = _run(["validate", "--session", name, "--sessions-dir", str(sessions), "--holdout", "1",
+               "--materials", "2", "--no-progress", *extra])  # fmt: skip
+    doc = json.loads((sessions / name / "reconstruct/validate.json").read_text())
+    return {m: r["median"] for m, r in doc["models"].items()}, dt
+
+
+def one_set(work: Path, shape: str, encoding: str, size: str, max_folds: int) -> dict:
+    out = work / f"{shape}-{encoding}"
+    sessions = work / "sessions"
+    _run(["sim", "imageset", "--out", str(out), "--shape", shape, "--encoding", encoding,
+          "--size", size])  # fmt: skip
+    name = f"{shape}-{encoding}"
+    _run(["session", "import", str(out), "--session", name, "--sessions-dir", str(sessions),
+          "--no-progress"])  # fmt: skip
+    truth = read_exr(out / "truth/normals.exr")
+    row = {"set": f"{shape} {encoding} {size}", "ps_deg": _angles(sessions / name, "normals.exr",
+                                                                   truth)}  # fmt: skip
+    folds = ["--max-folds", str(max_folds)]
+    row["ps_validate"], row["ps_validate_s"] = _validate(sessions, name, folds)
+    refined = name + "-refined"
+    shutil.copytree(sessions / name, sessions / refined)
+    row["refine_s"] = _run(["calibrate", "normals", "--session", refined, "--sessions-dir",
+                            str(sessions), "--refine"])  # fmt: skip
+    row["refined_deg"] = _angles(sessions / refined, "normals.exr", truth)
+    row["ref_validate"], row["ref_validate_s"] = _validate(sessions, refined, folds)
+    return row
+
+
+def _best(v: dict) -> tuple[str, float]:
+    fitted = {m: e for m, e in v.items() if not m.startswith("lambertian")}
+    m = min(fitted, key=fitted.get)
+    return m, fitted[m]
+
+
+def table(rows: list[dict]) -> str:
+    lines = [
+        "| set | Lambertian PS normals (deg) | refined (deg) | ratio | lights | off | albedo | "
+        "materials:2 | lambertian_ps | best / lambertian_ps |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        for label, v in (("file (PS normals per fold)", r["ps_validate"]),
+                         ("refined (refined normals per fold)", r["ref_validate"])):  # fmt: skip
+            m, e = _best(v)
+            lines.append(
+                f"| {r['set']} | {r['ps_deg']:.2f} | {r['refined_deg']:.2f} | "
+                f"{r['refined_deg'] / r['ps_deg']:.2f} | {label} | {v['off']:.2%} | "
+                f"{v['albedo']:.2%} | {v['materials:2']:.2%} | {v['lambertian_ps']:.2%} | "
+                f"{m} {e / v['lambertian_ps']:.2f} |"
+            )
+    return "\n".join(lines)
+
+
+def speed(work: Path) -> str:
+    out, sessions = work / "speed", work / "sessions"
+    _run(["sim", "imageset", "--out", str(out), "--size", "612x512"])
+    _run(["session", "import", str(out), "--session", "speed", "--sessions-dir", str(sessions),
+          "--no-progress"])  # fmt: skip
+    _, dt = _validate(sessions, "speed", [])
+    return f"rig validate --materials 2 on 12 images of 612x512 (default folds): {dt:.1f} s wall"
+
+
+def cli() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="one set, 2 folds")
+    ap.add_argument("--speed", action="store_true", help="the 612x512 timing only")
+    ap.add_argument("--size", default="96x96", help="image size of the accuracy sets")
+    ap.add_argument("--folds", type=int, default=4, help="validate --max-folds (default 4)")
+    ap.add_argument("--all", action="store_true", help="every set (default: the first two)")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        if args.speed:
+            print(speed(work))
+            return
+        sets = SETS[:1] if args.quick else SETS if args.all else SETS[:DEFAULT_SETS]
+        rows = [one_set(work, s, e, args.size, 2 if args.quick else args.folds) for s, e in sets]
+        print(table(rows))
+        for r in rows:
+            print(f"{r['set']}: refine {r['refine_s']:.1f} s, validate {r['ps_validate_s']:.1f} s "
+                  f"(PS folds), {r['ref_validate_s']:.1f} s (refined folds)")  # fmt: skip
+
+
+if __name__ == "__main__":
+    cli()
