@@ -63,8 +63,9 @@ def one_set(work: Path, shape: str, encoding: str, size: str, max_folds: int) ->
     _run(["sim", "imageset", "--out", str(out), "--shape", shape, "--encoding", encoding,
           "--size", size])  # fmt: skip
     name = f"{shape}-{encoding}"
+    response = "srgb" if encoding.startswith("srgb") else "linear"  # as the set was written
     _run(["session", "import", str(out), "--session", name, "--sessions-dir", str(sessions),
-          "--no-progress"])  # fmt: skip
+          "--no-progress", "--response", response])  # fmt: skip
     truth = read_exr(out / "truth/normals.exr")
     row = {"set": f"{shape} {encoding} {size}", "ps_deg": _angles(sessions / name, "normals.exr",
                                                                    truth)}  # fmt: skip

@@ -5,15 +5,17 @@ The names below are imported on first use (PEP 562), so that importing one submo
 
 from __future__ import annotations
 
-import importlib
 import sys
 import types
+
+from rig.lazy import lazy_exports
 
 #: public name -> the module that defines it
 _EXPORTS = {
     "BASES": "reconstruct.bases",
     "DEFAULT_BASIS": "reconstruct.bases",
     "make_basis": "reconstruct.bases",
+    "PrincipledResidualBasis": "reconstruct.hybrid",
     "BRDF": "reconstruct.brdf",
     "MODELS": "reconstruct.brdf",
     "BlinnPhong": "reconstruct.brdf",
@@ -73,17 +75,7 @@ class _Face(types.ModuleType):
 sys.modules[__name__].__class__ = _Face
 
 
-def __getattr__(name: str):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'reconstruct' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *_EXPORTS})
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())
 
 
 __all__ = [

@@ -10,15 +10,18 @@ the rig pipeline -> report / exporters -> commands -> cli; bench/ (benchmarks) o
 from __future__ import annotations
 
 import ast
+import importlib
 from functools import cache
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("reconstruct", "calibrate", "capture", "rig", "sim", "bench")
 
 #: (layer, module prefixes), lowest first; the longest prefix that matches places a module
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
-    ("base", ("rig.errors", "rig.progress", "rig.devices.roles", "rig")),
+    ("base", ("rig.errors", "rig.lazy", "rig.progress", "rig.devices.roles", "rig")),
     ("reconstruct", ("reconstruct",)),
     ("calibrate", ("calibrate",)),
     ("capture", ("capture",)),
@@ -174,7 +177,6 @@ def test_the_command_table_names_every_command_as_its_module_does():
     """`rig.commands.COMMANDS` (what ``rig --help`` lists without importing the modules) is what
     the modules register: the same commands, modules and one-line help, in the same order."""
     import argparse
-    import importlib
 
     from rig.commands import COMMANDS, MODULES
 
@@ -192,11 +194,15 @@ def test_the_defaults_that_help_shows_are_the_fits_own():
     built without numba (and `sim.video`'s encodings): they are the same values."""
     from reconstruct.multiframe import DEFAULT_BATCH_FRAMES, MODES
     from rig.pipeline import defaults
+    from sim import imageset
     from sim.video import ENCODINGS
 
     assert defaults.FIT_MODES == MODES
     assert defaults.DEFAULT_BATCH_FRAMES == DEFAULT_BATCH_FRAMES
     assert defaults.VIDEO_ENCODINGS == tuple(ENCODINGS)
+    assert defaults.IMAGESET_SHAPES == imageset.SHAPES
+    assert defaults.IMAGESET_ENCODINGS == tuple(imageset.ENCODINGS)
+    assert defaults.IMAGESET_INTENSITY_FILES == imageset.INTENSITY_FILES
 
 
 def test_the_choices_that_help_shows_are_the_numeric_modules_own():
@@ -285,3 +291,15 @@ def test_rig_as_a_program_freezes_the_heap_at_exit_and_a_call_does_not():
                               capture_output=True, text=True, check=True)  # fmt: skip
         counts.append(int(done.stdout.split("frozen")[-1]))
     assert counts[0] > 10_000 and counts[1] == 0, counts
+
+
+@pytest.mark.parametrize(
+    "package", ["reconstruct", "reconstruct.multiframe", "calibrate", "capture", "sim"]
+)
+def test_every_public_name_of_a_lazy_package_face_resolves(package):
+    """A name in a package's ``__all__`` that its face cannot import fails at first use, far
+    from the cause (``from reconstruct import *``): each must resolve, from the module named."""
+    face = importlib.import_module(package)
+    assert sorted(face.__all__) == sorted(face._EXPORTS)
+    for name in face.__all__:
+        assert getattr(face, name) is getattr(importlib.import_module(face._EXPORTS[name]), name)

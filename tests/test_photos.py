@@ -119,8 +119,9 @@ def eight_bit_session(tmp_path_factory):
     root = tmp_path_factory.mktemp("photos")
     assert main(["sim", "imageset", "--out", str(root / "set"), "--size", "40x40", "--lights",
                  "6", "--encoding", "linear8"]) == 0  # fmt: skip
+    # untagged 8-bit PNGs: the response is said (auto refuses an undecided data test, issue 23)
     assert main(["session", "import", str(root / "set"), "--session", "c8", "--sessions-dir",
-                 str(root / "S"), "--no-progress"]) == 0  # fmt: skip
+                 str(root / "S"), "--no-progress", "--response", "linear"]) == 0  # fmt: skip
     return root
 
 
@@ -149,7 +150,7 @@ def test_reconstruct_of_a_relative_set_exits_0_and_says_so(eight_bit_session, ca
     lights = json.loads((S / "c8/calibration/lights.json").read_text())
     assert lights["intensity_scale"] == "relative"
     capsys.readouterr()
-    assert main(["reconstruct", "--session", "c8", "--sessions-dir", str(S), "--pixels", "600",
+    assert main(["reconstruct", "--session", "c8", "--sessions-dir", str(S), "--spatial", "albedo",
                  "--no-progress"]) == 0  # fmt: skip
     out = capsys.readouterr().out
     assert "relative scale" in out and "energy conservation is not checked" in out

@@ -14,7 +14,7 @@ The names below are imported on first use (PEP 562), so that importing one submo
 
 from __future__ import annotations
 
-import importlib
+from rig.lazy import lazy_exports
 
 #: public name -> the module that defines it
 _EXPORTS = {
@@ -64,17 +64,7 @@ _EXPORTS = {
 }
 
 
-def __getattr__(name: str):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'reconstruct.multiframe' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *_EXPORTS})
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())
 
 
 __all__ = [

@@ -6,21 +6,20 @@ from __future__ import annotations
 import argparse
 
 from rig.errors import ConfigError
+from rig.pipeline.defaults import IMAGESET_ENCODINGS, IMAGESET_INTENSITY_FILES, IMAGESET_SHAPES
 
 
 def add_sim_imageset(ssub: argparse._SubParsersAction) -> None:
     """Add ``imageset`` to the ``rig sim`` parser's actions."""
-    from sim.imageset import ENCODINGS, INTENSITY_FILES, SHAPES
-
     s = ssub.add_parser("imageset", help="write a simulated DiLiGenT-layout image set with truth/")
     s.add_argument("--out", required=True, metavar="DIR", help="folder to write (must not exist)")
-    s.add_argument("--shape", default="crater", choices=SHAPES,
+    s.add_argument("--shape", default="crater", choices=IMAGESET_SHAPES,
                    help="sphere, or crater (non-convex: cast shadows) (default crater)")  # fmt: skip
-    s.add_argument("--encoding", default="linear16", choices=list(ENCODINGS),
+    s.add_argument("--encoding", default="linear16", choices=IMAGESET_ENCODINGS,
                    help="bit depth and curve of the PNGs (default linear16)")  # fmt: skip
     s.add_argument("--size", default="96x96", metavar="WxH", help="image size (default 96x96)")
     s.add_argument("--lights", type=int, default=12, help="lights (default 12)")
-    s.add_argument("--intensities", default="ones", choices=list(INTENSITY_FILES),
+    s.add_argument("--intensities", default="ones", choices=IMAGESET_INTENSITY_FILES,
                    help="what light_intensities.txt says (the truth is off by up to 20%%)")  # fmt: skip
     s.add_argument("--seed", type=int, default=0, help="texture, light-error and noise seed")
     s.set_defaults(func=cmd_sim_imageset)

@@ -32,6 +32,10 @@ DEFAULT_BATCH_FRAMES = 8
 #: ``rig sim video --encoding``: `sim.video.ENCODINGS`, named here so that ``--help`` renders
 #: nothing (tests/test_architecture.py checks they agree)
 VIDEO_ENCODINGS = ("linear16", "srgb8")
+#: ``rig sim imageset``: `sim.imageset`'s SHAPES, ENCODINGS and INTENSITY_FILES
+IMAGESET_SHAPES = ("sphere", "crater")
+IMAGESET_ENCODINGS = ("linear16", "linear8", "srgb8", "srgb16")
+IMAGESET_INTENSITY_FILES = ("ones", "nominal")
 #: choices and defaults of the numeric modules, named here so that a parser imports no numpy
 #: (tests/test_architecture.py checks each against its source, named beside it)
 #: `reconstruct.bases`: basis_names(), DEFAULT_BASIS

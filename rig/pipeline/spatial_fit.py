@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from reconstruct.fit import FittedBRDF
+from reconstruct.plausibility import plausibility
 from reconstruct.sparsa import parse_lambda
 from reconstruct.svbrdf import (
     choose_fraction,
@@ -97,7 +98,8 @@ def spatial_fit_and_save(inp, args, basis) -> int | None:
                            for v in rows.views]).mean(axis=0)  # fmt: skip
     settings = {"basis": basis.name, "basis_params": basis.params, "input": inp.description,
                 "lambda_fraction": fraction, "frames": rows.n_frames, "seed": args.seed,
-                "pixels": int(sum(rows.b[v].shape[1] * rows.b[v].shape[2] for v in rows.views))}  # fmt: skip
+                "pixels": int(sum(rows.b[v].shape[1] * rows.b[v].shape[2] for v in rows.views)),
+                "radiometry": inp.description.get("radiometry", "absolute")}  # fmt: skip
     mean = FittedBRDF(basis, coef, settings, {"spatial_history": list(fit.history)},
                       colour_space=space)  # fmt: skip
     extra = {"model": model_label(K), "n_materials": K, "history": list(fit.history),
@@ -112,6 +114,8 @@ def spatial_fit_and_save(inp, args, basis) -> int | None:
           f"lambda {fraction:g} lambda_max; objective {fit.history[0]:.4g} -> "
           f"{fit.history[-1]:.4g} in {len(fit.history)} iteration(s). Wrote {out} (maps beside "
           "it).")  # fmt: skip
+    if settings["radiometry"] == "relative":  # the scale is one unknown factor: say so
+        print(f"Note: {plausibility(mean, relative=True).warnings()}.")
     return 0
 
 
