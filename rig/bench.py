@@ -82,20 +82,9 @@ class Devices:
         self.close()
 
 
-def make_sim_devices(
-    config: BenchConfig,
-    *,
-    clock: Any = None,
-    faults: Any = None,
-    reboot_on_open: bool = False,
-) -> SimDevices:
-    """Simulated turntable + light stage built from ``config`` (not yet connected)."""
-    clock = clock or VirtualClock()
+def sim_models(config: BenchConfig, clock: Any) -> tuple[SimTurntable, SimLightStage]:
+    """The simulated turntable and light stage of ``config``'s sections, on ``clock``."""
     t, ls = config.turntable, config.lightstage
-    faults_t = faults_l = faults
-    if isinstance(faults, FaultPlan):  # independent fault streams per link
-        faults_t = FaultInjector(faults)
-        faults_l = FaultInjector(dataclasses.replace(faults, seed=faults.seed + 1))
     table = SimTurntable(
         clock,
         dialect=t.dialect,
@@ -106,12 +95,25 @@ def make_sim_devices(
         home_deg=t.home_deg,
     )
     stage = SimLightStage(
-        clock,
-        channels=ls.channels,
-        watchdog_s=ls.watchdog_s,
-        patterns=ls.patterns,
-        rings=ls.rings,
+        clock, channels=ls.channels, watchdog_s=ls.watchdog_s, patterns=ls.patterns, rings=ls.rings
     )
+    return table, stage
+
+
+def make_sim_devices(
+    config: BenchConfig,
+    *,
+    clock: Any = None,
+    faults: Any = None,
+    reboot_on_open: bool = False,
+) -> SimDevices:
+    """Simulated turntable + light stage built from ``config`` (not yet connected)."""
+    clock = clock or VirtualClock()
+    faults_t = faults_l = faults
+    if isinstance(faults, FaultPlan):  # independent fault streams per link
+        faults_t = FaultInjector(faults)
+        faults_l = FaultInjector(dataclasses.replace(faults, seed=faults.seed + 1))
+    table, stage = sim_models(config, clock)
     return SimDevices(
         turntable=table,
         lightstage=stage,
@@ -299,19 +301,8 @@ def serve_sim_devices(
     except ValueError as exc:
         raise ConfigError(f"sim serve: {exc}") from None
     clock = RealClock()
-    t, ls = config.turntable, config.lightstage
-    table = SimTurntable(
-        clock,
-        dialect=t.dialect,
-        min_deg=t.min_deg,
-        max_deg=t.max_deg,
-        speed_deg_s=t.speed_deg_s,
-        accel_deg_s2=t.accel_deg_s2,
-        home_deg=t.home_deg,
-    )
-    stage = SimLightStage(
-        clock, channels=ls.channels, watchdog_s=ls.watchdog_s, patterns=ls.patterns, rings=ls.rings
-    )
+    t = config.turntable
+    table, stage = sim_models(config, clock)
     if tcp:
         tcp = [TcpServer(table, faults).start(), TcpServer(stage, faults).start()]
         servers, ports = tcp, [srv.url for srv in tcp]
