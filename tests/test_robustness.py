@@ -361,7 +361,7 @@ def test_an_unforeseen_file_error_is_one_line_naming_the_file(tmp_path, capsys, 
     def denied(*a, **k):
         raise PermissionError(errno.EACCES, "Permission denied", str(tmp_path / "x.json"))
 
-    monkeypatch.setattr("rig.commands.capture.list_sessions", denied)
+    monkeypatch.setattr("capture.session.list_sessions", denied)  # read at call time
     assert main(["session", "ls", "--sessions-dir", str(tmp_path)]) == 1
     err = capsys.readouterr().err
     assert err.strip() == (

@@ -1,6 +1,25 @@
 """`rig calibrate camera|probe|lights|normals|turntable --session s1` (and `rig calibrate
---session s1`: every step the session's frames allow, in dependency order): the options; what
-each step reads, checks and writes is `rig.pipeline.calibration`'s (its module docstring)."""
+--session s1`: every step the session's frames allow, in dependency order).
+
+Inputs are the session's HDR images, ``processed/index.json`` (``rig process``; run here first
+if missing). Each step prints its quality report (and what to do when it is poor), writes its
+PNG and its files into ``calibration/``, atomically and only on success, and journals them:
+
+- camera:    ChArUco/chessboard views (index entries with a ``board_view``) -> camera.json
+- turntable: one board view shown at >= 2 turntable angles -> turntable.json, and the bench pose
+             (world -> camera) written into camera.json
+- lights:    single-LED frames ("led:K") -> lights.json, probes.json (chrome and diffuse balls:
+             the diffuse ball's outline, the chrome ball from its LED highlights)
+- probe:     environment frames + the chrome ball -> environment.exr (lat-long, DESIGN.md;
+             compact sources such as the sun measured and checked on the diffuse ball) and
+             probe.json (chrome reflectance from rig.toml [probes], the sources, the check)
+- normals:   the object at each turntable angle: sphere outline or photometric stereo ->
+             normals.exr (first angle) and normals-a<angle>.exr (world normals, 0 outside)
+
+Bench constants a lab knows (ball radii, diffuse albedo, board) are options with the default
+bench's values; LED positions (nominal, to locate the chrome ball) and the dome radius come from
+the bench configuration (--config, default bench otherwise).
+"""
 
 from __future__ import annotations
 
