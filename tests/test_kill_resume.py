@@ -122,7 +122,7 @@ def test_sigkill_at_random_moments_then_resume(tmp_path):
         _wait_until(proc, lambda p=proc: _holds_lock(lock, p.pid), "locking the session")
         target = _committed(journal) + int(rng.integers(0, 3))
         _wait_until(proc, lambda t=target: _committed(journal) >= t, f"{target} frames")
-        time.sleep(rng.uniform(0.0, 0.1))
+        time.sleep(rng.uniform(0.0, 0.01))  # with 0.1 s an idle machine finished the plan first
         status = _kill(proc)
         assert status in (signal.SIGKILL, 0), status  # killed, or ended on its own successfully
         records, _ = read_journal(journal)
@@ -134,8 +134,13 @@ def test_sigkill_at_random_moments_then_resume(tmp_path):
     assert done.returncode == 0, done.stderr
 
     root = sessions / "k"
-    frames = sorted(p.name for p in (root / "frames").iterdir())
+    frames = sorted(p.name for p in (root / "frames").iterdir() if p.name != ".quarantine")
     assert frames == sorted(f"{s}.dng" for s in planned)  # each planned frame exactly once
+    # a kill between a frame's rename and its journal line leaves that frame uncommitted: it is
+    # kept aside (issue 23: never deleted), under its own step's name, and the step is retaken
+    quarantine = root / "frames" / ".quarantine"
+    kept = sorted(p.name for p in quarantine.iterdir()) if quarantine.is_dir() else []
+    assert all(re.sub(r"~\d+(?=\.dng$)", "", k) in frames for k in kept), kept
     records, valid = read_journal(journal)
     assert valid == journal.stat().st_size  # the journal parses to its last byte
     live: dict[str, int] = {}
