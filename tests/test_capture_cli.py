@@ -5,27 +5,9 @@ import pytest
 
 from capture import Bench, open_capture_session, plan_from_toml, run_plan
 from rig.cli import main
-from rig.devices.roles import Exposure
-from sim.dng import write_dng
+from tests.support.cameras import FlatCamera
 
 PLAN = '[[block]]\nname = "b"\nlights = ["off"]\nexposures_s = [0.001, 0.004]\n'
-
-
-class FlatCamera:
-    def expose(self, exposure_s, dest):
-        write_dng(
-            dest,
-            np.full((32, 48), 512 + int(1e6 * exposure_s), np.uint16),
-            black_level=512,
-            white_level=16383,
-            color_matrix=np.eye(3),
-            as_shot_neutral=np.ones(3),
-            exposure_s=exposure_s,
-        )
-        return Exposure(dest, exposure_s)
-
-    def close(self):
-        pass
 
 
 @pytest.fixture
