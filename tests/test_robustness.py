@@ -8,6 +8,8 @@ import os
 import re
 import subprocess
 import sys
+from pathlib import Path
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -21,11 +23,13 @@ from capture.response import CONSISTENCY_RATIO, parse_response
 from capture.session import hold_session, read_journal, read_manifest
 from capture.video import read_frames, read_video, write_video
 from reconstruct import Environment, make_brdf, render
+from reconstruct.plausibility import RESIDUAL_LIMIT
 from reconstruct.render import render_sphere_normals
 from rig.cli import build_parser, main
 from rig.commands.setup import _check_devices
 from rig.config import load_config
 from rig.errors import InputError, SessionError
+from rig.pipeline.fit import implausible_exit, spatial_hint
 from tests.support.cameras import FlatCamera
 
 PLAN = '[[block]]\nname = "b"\nlights = ["off"]\nexposures_s = [0.001, 0.002, 0.004, 0.008]\n'
@@ -218,6 +222,24 @@ def test_a_fit_that_cannot_explain_its_image_is_not_called_plausible(tmp_path, c
     assert "NOT PLAUSIBLE" in captured.out
     assert re.search(r"fit residual \d+% > 20%: the model cannot explain the data", captured.err)
     assert (tmp_path / "m.npz").is_file()  # kept for inspection
+
+
+def test_a_session_fit_left_with_a_large_residual_names_the_spatially_varying_fit(capsys):
+    """A textured imported set fitted with one material exited 1 on the residual rule, and the
+    message named the normals and the lighting but not the fit that explains texture."""
+
+    def report(residual):
+        return SimpleNamespace(plausible=False, residual_rel=residual,
+                               problems=lambda: f"fit residual {residual:.0%} > 20%")  # fmt: skip
+
+    session = SimpleNamespace(session="figure")
+    hint = spatial_hint(report(RESIDUAL_LIMIT + 0.05), session)
+    assert "--session figure --spatial albedo" in hint
+    assert implausible_exit(report(0.31), Path("m.npz"), hint) == 1
+    assert "rig reconstruct --session figure --spatial albedo" in capsys.readouterr().err
+    # nothing to say when the residual is fine, or when no session was fitted (one image)
+    assert spatial_hint(report(RESIDUAL_LIMIT - 0.01), session) == ""
+    assert spatial_hint(report(0.31), SimpleNamespace(image="i.exr")) == ""
 
 
 # ------------------------------------------------------------------------------- locks

@@ -26,7 +26,7 @@ from reconstruct.fit import SINGLE_IMAGE_BASIS, FittedBRDF, fit_brdf
 from reconstruct.metrics import frame_errors
 from reconstruct.multiframe import choose_mode, count_rows, fit_frames, frames_basis, get_frame
 from reconstruct.pixelbudget import fit_pixels
-from reconstruct.plausibility import plausibility
+from reconstruct.plausibility import RESIDUAL_LIMIT, plausibility
 from reconstruct.quadrature import merged_for_rows
 from reconstruct.render import MAP_MIN_PIXELS
 from reconstruct.sparsa import parse_lambda
@@ -199,18 +199,29 @@ def summary(fitted, report, meas: Measurements, out: Path) -> str:
     )
 
 
-def implausible_exit(report, out: Path) -> int:
+def implausible_exit(report, out: Path, hint: str = "") -> int:
     """0 when the fit is plausible; else one clear message on stderr and 1 (the file is kept
-    for inspection: nothing is lost)."""
+    for inspection: nothing is lost). ``hint``: a further sentence for this input."""
     if report.plausible:
         return 0
     print(
         f"rig reconstruct: the fitted BRDF is not physically plausible: {report.problems()}. "
         f"It was written to {out} for inspection; check that the input is linear radiance in "
-        "the lighting's units, the normals and the lighting, or capture more views or lights",
+        "the lighting's units, the normals and the lighting, or capture more views or lights"
+        + (f"; {hint}" if hint else ""),
         file=sys.stderr,
     )
     return 1
+
+
+def spatial_hint(report, args: argparse.Namespace) -> str:
+    """The spatially varying fit, named when one material leaves too large a residual of a
+    session (a textured object: one BRDF cannot explain pixels of different albedo)."""
+    session = getattr(args, "session", None)
+    if not session or report.residual_rel is None or report.residual_rel <= RESIDUAL_LIMIT:
+        return ""
+    return (f"if the object is textured, fit a spatially varying material: rig reconstruct "
+            f"--session {session} --spatial albedo (or --spatial materials:2)")  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------
@@ -285,7 +296,7 @@ def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
         print(video_verdict(fitted, frames, Path(args.video))[1])
     if report.warnings():
         print(f"Note: {report.warnings()}.")
-    return implausible_exit(report, out)
+    return implausible_exit(report, out, spatial_hint(report, args))
 
 
 def video_verdict(fitted, frames, video: Path) -> tuple[str, str]:
