@@ -71,4 +71,19 @@ def coverage_mask(coverage: dict) -> np.ndarray:
     return np.array([[ch == "1" for ch in row] for row in coverage["mask"]], dtype=bool)
 
 
-__all__ = ["COVERAGE_BINS", "COVERAGE_POWER", "coverage_mask", "observed_coverage"]
+def recorded_theta_d_max(settings: dict) -> float | None:
+    """The largest theta_d (degrees) a BRDF file records as observed: its ``observed`` entry, or
+    the fit's coverage record (`observed_coverage`); None when it records neither."""
+    observed = (settings.get("observed") or {}).get("theta_d_max_deg")
+    if observed is None and settings.get("coverage"):
+        observed = settings["coverage"].get("theta_d_observed_deg", [None, None])[1]
+    return None if observed is None else float(observed)
+
+
+__all__ = [
+    "COVERAGE_BINS",
+    "COVERAGE_POWER",
+    "coverage_mask",
+    "observed_coverage",
+    "recorded_theta_d_max",
+]

@@ -38,3 +38,33 @@ def test_section_without_a_fit_says_why():
     assert (
         "no principled fit: principled projection: the BRDF is zero over the hemisphere" in sec.text
     )
+
+
+def test_section_projects_the_region_the_file_records_as_observed():
+    """The report projected over the whole hemisphere while `rig brdf export` fitted the observed
+    theta_d: a source right below theta_d 45 deg and 5x dark beyond (an extrapolation gone
+    wrong) must land on the true plastic when its file says theta_d was observed to 40 deg."""
+    from reconstruct.principled import Principled
+
+    truth = Principled(base_color=(0.5, 0.25, 0.1), specular_roughness=0.45, specular_ior=1.5)
+
+    class Extrapolated:
+        colour_space = "linear-sRGB"
+
+        def __init__(self, settings):
+            self.settings = settings
+
+        def eval(self, wi, wo):
+            td = 0.5 * np.degrees(np.arccos(np.clip(np.sum(wi * wo, axis=-1), -1, 1)))
+            return truth.eval(wi, wo) * np.where(td < 45.0, 1.0, 0.2)[..., None]
+
+    observed, everywhere = {}, {}
+    sec = principled_section(
+        Extrapolated({"observed": {"theta_d_max_deg": 40.0}}), observed, {}, size=16
+    )
+    principled_section(Extrapolated({}), everywhere, {}, size=16)
+    assert observed["principled.hemisphere_rel_rmse"] < 1e-3
+    assert everywhere["principled.hemisphere_rel_rmse"] > 0.05
+    label = "relative RMSE of ρ cos θ over the observed θd < 40°, principled vs measured"
+    assert dict(sec.table)[label] == f"{observed['principled.hemisphere_rel_rmse']:.1%}"
+    assert dict(sec.table)["specular roughness"] == "0.450"

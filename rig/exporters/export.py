@@ -10,6 +10,7 @@ import argparse
 import sys
 
 from reconstruct.brdffile import export_merl, load_brdf
+from reconstruct.coverage import recorded_theta_d_max
 from reconstruct.principled import environment_errors, project_principled
 from rig.errors import ConfigError
 from rig.exporters import FORMATS, MEASURED_FORMATS, TEXTURE_FORMATS, check_output, write_material
@@ -74,12 +75,3 @@ def export_brdf(args: argparse.Namespace) -> int:
 
 
 __all__ = ["export_brdf"]
-
-
-def recorded_theta_d_max(settings: dict) -> float | None:
-    """The largest theta_d (degrees) a BRDF file records as observed: its ``observed`` entry, or
-    the fit's coverage record (`reconstruct.coverage`); None when it records neither."""
-    observed = (settings.get("observed") or {}).get("theta_d_max_deg")
-    if observed is None and settings.get("coverage"):
-        observed = settings["coverage"].get("theta_d_observed_deg", [None, None])[1]
-    return None if observed is None else float(observed)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from reconstruct.coverage import recorded_theta_d_max
 from reconstruct.frames import half_diff_to_io
 from reconstruct.principled import project_principled, render_error, sphere_renders
 from reconstruct.render import render, render_sphere_normals
@@ -36,14 +37,18 @@ def principled_section(
         environments = {
             k: make_environment(k, height=ENV_HEIGHT, seed=0) for k in REPORT_ENVIRONMENTS
         }
+    # fit the region the measurement observed (beyond it the basis extrapolates, and the
+    # principled model has its own physically grounded extrapolation)
+    observed = recorded_theta_d_max(getattr(brdf, "settings", None) or {})
     try:
-        fit = project_principled(brdf)
+        fit = project_principled(brdf, theta_d_max_deg=observed)
     except InputError as exc:  # e.g. a BRDF that is zero everywhere: say so, keep the report
         return Section(TITLE, f"no principled fit: {exc}", status="missing")
     numbers["principled.hemisphere_rel_rmse"] = fit.hemisphere_rel_rmse
     rows = [(_param_label(k, fit.colour_space), _param_text(v))
             for k, v in fit.material.params().items()]  # fmt: skip
-    rows.append(("relative RMSE of ρ cos θ over the hemisphere, principled vs measured",
+    region = "the hemisphere" if observed is None else f"the observed θd < {observed:.0f}°"
+    rows.append((f"relative RMSE of ρ cos θ over {region}, principled vs measured",
                  f"{fit.hemisphere_rel_rmse:.1%}"))  # fmt: skip
     figs = []
     if references is not None and set(references) >= set(environments):
