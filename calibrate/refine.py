@@ -39,11 +39,22 @@ from calibrate.normals import _robust
 from reconstruct.envmap import PointLights
 from reconstruct.frames import tangent_frame, to_local
 from reconstruct.multiframe.frames import Frame
-from reconstruct.svbrdf import fit_spatial, maps_given_materials, pixel_coefficients, spatial_rows
+from reconstruct.svbrdf import (
+    batched_nnls,
+    fit_spatial,
+    lambertian_functions,
+    maps_given_materials,
+    pixel_coefficients,
+    spatial_rows,
+)
 from rig.errors import CalibrationError
 
-#: refinement iterations (material | normals | intensities) by default
-ITERATIONS = 3
+#: largest number of refinement iterations (material | normals | lights) by default
+ITERATIONS = 8
+#: the alternation stops when the median normal moved less than this in an iteration (deg)
+STOP_CHANGE_DEG = 0.03
+#: scale of the material fit's robust pixel weights, x the median relative residual
+ROBUST_SCALE = 2.0
 #: damped Gauss-Newton steps on the normals per iteration
 NORMAL_STEPS = 4
 #: largest change of a normal per Gauss-Newton step (rad)
@@ -144,42 +155,69 @@ def _frames(pixels, valid, directions, E, normals, sel) -> list[Frame]:
             for k in range(len(directions))]  # fmt: skip
 
 
-def render_samples(coef: np.ndarray, normals: np.ndarray, directions: np.ndarray, basis):
-    """(K, P, C) radiance per unit intensity of pixels with basis coefficients (P, C, J) and
-    normals (P, 3) under distant lights (K, 3), view (0, 0, 1): cos x rho."""
+def basis_samples(normals: np.ndarray, directions: np.ndarray, basis) -> np.ndarray:
+    """(K, P, J) cos x basis functions of pixels with normals (P, 3) under distant lights (K, 3),
+    view (0, 0, 1); a light below a pixel's horizon gives 0."""
     frame = tangent_frame(normals)
     wo = to_local(frame, np.array([0.0, 0.0, 1.0]))  # (P, 3)
     K, P = len(directions), len(normals)
     wi = np.einsum("pij,kj->kpi", frame, directions)  # (K, P, 3)
     cos = np.clip(wi[..., 2], 0.0, None)
-    lit = cos > 0
-    wi_safe = np.where(lit[..., None], wi, wo[None])  # unlit pairs: harmless, weight 0
+    wi_safe = np.where((cos > 0)[..., None], wi, wo[None])  # unlit pairs: harmless, weight 0
     B = np.asarray(
         basis.eval(wi_safe.reshape(-1, 3), np.broadcast_to(wo, (K, P, 3)).reshape(-1, 3))
     )
-    B = B.reshape(K, P, -1)
-    return np.einsum("kpj,pcj->kpc", B, coef) * cos[..., None]
+    return B.reshape(K, P, -1) * cos[..., None]
 
 
-def _normal_steps(I, ok, E, coef, normals, directions, basis, steps=NORMAL_STEPS):
-    """Damped Gauss-Newton on the tangent angles of every pixel's normal (module doc)."""
+def render_samples(coef: np.ndarray, normals: np.ndarray, directions: np.ndarray, basis):
+    """(K, P, C) radiance per unit intensity of pixels with basis coefficients (P, C, J) and
+    normals (P, 3) under distant lights (K, 3), view (0, 0, 1): cos x rho."""
+    return np.einsum("kpj,pcj->kpc", basis_samples(normals, directions, basis), coef)
+
+
+def projected_maps(I, w, E, materials, normals, directions, basis):
+    """The pixels' own maps given their normals and the materials (K_m, C, J): (residual
+    (K, P, C), albedo (P, C), weights (P, K_m)), albedo and weights >= 0 by each pixel's exact
+    non-negative least squares over its samples I (K, P, C) of weight w (K, P, C) under
+    intensities E (K, C). The weights are free here (no partition of unity): a normal is judged
+    with the best maps it can have, so stale maps cannot hold it where it is."""
+    B = basis_samples(normals, directions, basis)
+    lam = np.flatnonzero(lambertian_functions(basis))[0]
+    L = E[:, None, :] * B[..., lam : lam + 1]  # (K, P, C) shading of albedo 1
+    S = E[None, :, None, :] * np.einsum("kpj,mcj->mkpc", B, materials)  # (K_m, K, P, C)
+    P, C, M = I.shape[1], I.shape[2], len(materials)
+    G, h = np.zeros((P, C + M, C + M)), np.zeros((P, C + M))
+    G[:, np.arange(C), np.arange(C)] = np.einsum("kpc,kpc->pc", w * L, L)
+    G[:, :C, C:] = np.einsum("kpc,mkpc->pcm", w * L, S)
+    G[:, C:, :C] = G[:, :C, C:].transpose(0, 2, 1)
+    G[:, C:, C:] = np.einsum("mkpc,lkpc->pml", w * S, S)
+    h[:, :C] = np.einsum("kpc,kpc->pc", w * L, I)
+    h[:, C:] = np.einsum("mkpc,kpc->pm", w * S, I)
+    G += (1e-9 * np.einsum("pii->p", G))[:, None, None] * np.eye(C + M)  # pixels seeing nothing
+    z = batched_nnls(G, h)
+    pred = L * z[None, :, :C] + np.einsum("mkpc,pm->kpc", S, z[:, C:])
+    return I - pred, z[:, :C], z[:, C:]
+
+
+def _normal_steps(I, ok, E, materials, normals, directions, basis, steps=NORMAL_STEPS):
+    """Damped Gauss-Newton on the tangent angles of every pixel's normal, the pixel's albedo and
+    weights projected out at every trial (`projected_maps`; module doc): (normals, cost (P,),
+    albedo (P, C), weights (P, K_m))."""
     n = normals.copy()
-    w = ok.astype(float)[..., None]  # (K, P, 1)
+    w = np.broadcast_to(ok[..., None], I.shape).astype(float)
 
     def cost_of(nn):
-        r = I - E[:, None, :] * render_samples(coef, nn, directions, basis)
-        return r, np.sum(w * r * r, axis=(0, 2))
+        r, a, wts = projected_maps(I, w, E, materials, nn, directions, basis)
+        return r, np.sum(w * r * r, axis=(0, 2)), a, wts
 
     mu = np.full(len(n), 1e-3)
-    r, cost = cost_of(n)
+    r, cost, albedo, weights = cost_of(n)
     for _ in range(steps):
         fr = tangent_frame(n)
         t1, t2 = fr[:, 0], fr[:, 1]
-        J = []
-        for t in (t1, t2):
-            rt, _ = cost_of(_unit(n + FD_RAD * t))
-            J.append(((r - rt) / FD_RAD).reshape(len(directions), len(n), -1))  # d pred / d a
-        J = np.stack(J, axis=-1)  # (K, P, C, 2)
+        J = np.stack([(r - cost_of(_unit(n + FD_RAD * t))[0]) / FD_RAD for t in (t1, t2)],
+                     axis=-1)  # d pred / d angle, (K, P, C, 2)  # fmt: skip
         A = np.einsum("kpci,kpcj->pij", w[..., None] * J, J)
         g = np.einsum("kpci,kpc->pi", w[..., None] * J, r)
         A = A + (
@@ -189,13 +227,22 @@ def _normal_steps(I, ok, E, coef, normals, directions, basis, steps=NORMAL_STEPS
         size = np.linalg.norm(delta, axis=1)
         delta *= np.minimum(1.0, MAX_STEP_RAD / np.maximum(size, 1e-300))[:, None]
         cand = _unit(n + delta[:, :1] * t1 + delta[:, 1:] * t2)
-        r_new, c_new = cost_of(cand)
+        r_new, c_new, a_new, w_new = cost_of(cand)
         better = c_new < cost
-        n[better] = cand[better]
+        n[better], albedo[better], weights[better] = cand[better], a_new[better], w_new[better]
         r[:, better] = r_new[:, better]
         cost = np.where(better, c_new, cost)
         mu = np.where(better, mu * 0.3, mu * 10.0)
-    return n, cost
+    return n, cost, albedo, weights
+
+
+def material_weights(cost: np.ndarray, I: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """(P,) weights of the pixels in the next material fit, Cauchy in each pixel's relative
+    residual r_p (scale `ROBUST_SCALE` x the median): 1 / (1 + (r_p / s)^2). A pixel whose normal
+    is still wrong (far off the others' fit) bends the shared materials less."""
+    r = np.sqrt(cost / np.maximum(np.sum(ok[..., None] * I * I, axis=(0, 2)), 1e-300))
+    s = ROBUST_SCALE * max(float(np.median(r)), 1e-300)
+    return 1.0 / (1.0 + (r / s) ** 2)
 
 
 def _direction_steps(I, ok, E, coef, n, d, basis, steps=3, max_step=MAX_DIRECTION_STEP_RAD):
@@ -276,25 +323,24 @@ def _refine(pixels, valid, directions, intensities, basis, n_materials, start, i
     n = n0.copy()
     sel = np.unique(np.linspace(0, P - 1, min(P, fit_pixels)).astype(int))
     history = []
-    fit = albedo = weights = best = None
+    best = None
+    pixel_weight = np.ones(P)
     for it in range(iterations):
-        rows = spatial_rows(_frames(I, ok, d, E, n, sel), basis)
+        rows = spatial_rows(_frames(I, ok * pixel_weight[None], d, E, n, sel), basis)
         fit = fit_spatial(rows, n_materials, lambda_fraction=lambda_fraction, nonnegative=False)
-        albedo, weights = np.zeros((P, C)), np.zeros((P, fit.n_materials))
-        for s in range(0, P, CHUNK_PIXELS):
-            ch = np.arange(s, min(P, s + CHUNK_PIXELS))
-            sub = spatial_rows(_frames(I, ok, d, E, n, ch), basis)
-            a, wts = maps_given_materials(sub, fit)
-            albedo[ch], weights[ch] = a[0], wts[0]
         before = n.copy()
-        cost = np.zeros(P)
+        cost, albedo, weights = np.zeros(P), np.zeros((P, C)), np.zeros((P, fit.n_materials))
         for s in range(0, P, CHUNK_PIXELS):
             ch = slice(s, min(P, s + CHUNK_PIXELS))
-            coef = pixel_coefficients(albedo[ch], weights[ch], fit.materials, basis)
-            n[ch], cost[ch] = _normal_steps(I[:, ch], ok[:, ch], E, coef, n[ch], d, basis)
+            n[ch], cost[ch], albedo[ch], weights[ch] = _normal_steps(
+                I[:, ch], ok[:, ch], E, fit.materials, n[ch], d, basis
+            )
         change = float(np.median(angle_deg(n, before)))
+        rel = math.sqrt(float(cost.sum()) / max(float(np.sum(ok[..., None] * I * I)), 1e-300))
+        if best is None or rel < best[0]:  # the alternation need not descend: keep the best
+            best = (rel, n.copy(), E, d, fit)
+        pixel_weight = material_weights(cost, I, ok)
         moved = 0.0
-        E_used, d_used = E, d
         if refine_directions:
             sub = sel  # the material's pixels carry enough of every highlight
             coef = pixel_coefficients(albedo[sub], weights[sub], fit.materials, basis)
@@ -311,15 +357,19 @@ def _refine(pixels, valid, directions, intensities, basis, n_materials, start, i
             new = _normalise(np.where(den > 0, num / np.maximum(den, 1e-300), E), given)
             moved = float(np.max(np.abs(new / E - 1.0)))
             E = new
-        rel = math.sqrt(float(cost.sum()) / max(float(np.sum(ok[..., None] * I * I)), 1e-300))
-        if best is None or rel < best[0]:  # the alternation need not descend: keep the best
-            best = (rel, n.copy(), E_used, d_used, fit, albedo, weights)
         history.append({"iteration": it + 1, "relative_residual": rel,
                         "median_normal_change_deg": change, "max_intensity_change": moved})  # fmt: skip
         if progress is not None:
             progress(f"iteration {it + 1}: residual {rel:.2%}, normals moved {change:.2f} deg "
                      f"(median), intensities by up to {moved:.1%}")  # fmt: skip
-    _, n, E, d, fit, albedo, weights = best
+        if change < STOP_CHANGE_DEG:
+            break
+    _, n, E, d, fit = best
+    albedo, weights = np.zeros((P, C)), np.zeros((P, fit.n_materials))
+    for s in range(0, P, CHUNK_PIXELS):  # the fit's own maps (weights a partition of unity)
+        ch = np.arange(s, min(P, s + CHUNK_PIXELS))
+        a, wts = maps_given_materials(spatial_rows(_frames(I, ok, d, E, n, ch), basis), fit)
+        albedo[ch], weights[ch] = a[0], wts[0]
     return Refinement(n, n0, E, fit, albedo, weights, tuple(history), d,
                       {"n_materials": n_materials, "iterations": iterations,
                        "refine_intensities": refine_intensities, "fit_pixels": len(sel),
