@@ -14,14 +14,25 @@ normals toward the lights that make them, and a set whose light intensities are 
    the least-squares scale of its frame's prediction, the lights' mean kept (one global scale,
    which the albedo absorbs, is left);
 2. alternate: the material given the normals (`reconstruct.svbrdf.fit_spatial`: an albedo map and
-   ``n_materials`` specular materials mixed per pixel, on ``fit_pixels`` pixels; its maps then at
-   every pixel, `maps_given_materials`), then each pixel's normal given its material by damped
-   Gauss-Newton on the two tangent angles (finite-difference Jacobian of the rendered samples,
-   at most `MAX_STEP_RAD` per step, a step kept only when the pixel's residual falls), then the
-   intensities again, and (``refine_directions``) each light's direction by the same damped
-   Gauss-Newton on its two tangent angles over the material's pixels: a highlight is where the
-   light's mirror direction is, so a glossy object locates its lights. The iterate of the smallest residual (the intensities it was fitted
-   with) is kept: with the lambda of the material fits, the alternation need not descend.
+   ``n_materials`` specular materials mixed per pixel, on ``fit_pixels`` pixels, each pixel
+   weighted by `material_weights` of its last residual), then each pixel's normal given the
+   materials by damped Gauss-Newton on the two tangent angles (finite-difference Jacobian, at
+   most `MAX_STEP_RAD` per step, a step kept only when the pixel's residual falls), the pixel's
+   albedo and material weights solved again at every trial normal (`projected_maps`: variable
+   projection), then the intensities again, and (``refine_directions``) each light's direction
+   by the same damped Gauss-Newton on its two tangent angles over the material's pixels: a
+   highlight is where the light's mirror direction is, so a glossy object locates its lights.
+   Up to ``iterations`` rounds, until the median normal moves less than `STOP_CHANGE_DEG`; the
+   iterate of the smallest residual (the lights it was fitted with) is kept.
+
+Why the projection and the weights (measured on the glossy textured sphere of `sim.imageset`,
+docs/benchmarks.md, issue 24): with the true normals and lights the material fit reaches the
+noise (1.89% residual against 1.88% of the true model), and from the truth the alternation stays
+there; from robust photometric stereo (7.4 deg off at the centre, where the rough lobe touches
+every sample) the material fitted to wrong normals takes the wrong albedo and weights (median
+albedo 37% off), and normal steps holding those maps fixed did not move (2.34 -> 2.21 deg in 3
+iterations, 2.24 in 10, with the true lights): a fixed point of the alternation. With the maps
+projected out the same alternation descends (2.34 -> 1.25 deg in 8 iterations).
 
 Pure numpy/scipy over `reconstruct`; no files.
 """
@@ -200,7 +211,7 @@ def projected_maps(I, w, E, materials, normals, directions, basis):
     return I - pred, z[:, :C], z[:, C:]
 
 
-def _normal_steps(I, ok, E, materials, normals, directions, basis, steps=NORMAL_STEPS):
+def normal_steps(I, ok, E, materials, normals, directions, basis, steps=NORMAL_STEPS):
     """Damped Gauss-Newton on the tangent angles of every pixel's normal, the pixel's albedo and
     weights projected out at every trial (`projected_maps`; module doc): (normals, cost (P,),
     albedo (P, C), weights (P, K_m))."""
@@ -332,7 +343,7 @@ def _refine(pixels, valid, directions, intensities, basis, n_materials, start, i
         cost, albedo, weights = np.zeros(P), np.zeros((P, C)), np.zeros((P, fit.n_materials))
         for s in range(0, P, CHUNK_PIXELS):
             ch = slice(s, min(P, s + CHUNK_PIXELS))
-            n[ch], cost[ch], albedo[ch], weights[ch] = _normal_steps(
+            n[ch], cost[ch], albedo[ch], weights[ch] = normal_steps(
                 I[:, ch], ok[:, ch], E, fit.materials, n[ch], d, basis
             )
         change = float(np.median(angle_deg(n, before)))
