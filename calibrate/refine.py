@@ -19,7 +19,8 @@ normals toward the lights that make them, and a set whose light intensities are 
    materials by damped Gauss-Newton on the two tangent angles (finite-difference Jacobian, at
    most `MAX_STEP_RAD` per step, a step kept only when the pixel's residual falls), the pixel's
    albedo and material weights solved again at every trial normal (`projected_maps`: variable
-   projection), then the intensities again, and (``refine_directions``) each light's direction
+   projection), then the intensities again (`INTENSITY_ROUNDS` rounds of each light's
+   least-squares intensity and each pixel's maps given them), and (``refine_directions``) each light's direction
    by the same damped Gauss-Newton on its two tangent angles over the material's pixels: a
    highlight is where the light's mirror direction is, so a glossy object locates its lights.
    Up to ``iterations`` rounds, until the median normal moves less than `STOP_CHANGE_DEG`; the
@@ -32,7 +33,10 @@ there; from robust photometric stereo (7.4 deg off at the centre, where the roug
 every sample) the material fitted to wrong normals takes the wrong albedo and weights (median
 albedo 37% off), and normal steps holding those maps fixed did not move (2.34 -> 2.21 deg in 3
 iterations, 2.24 in 10, with the true lights): a fixed point of the alternation. With the maps
-projected out the same alternation descends (2.34 -> 1.25 deg in 8 iterations).
+projected out the same alternation descends (2.34 -> 1.25 deg in 8 iterations). With the file's
+lights the intensities were then the limit (up to 9.9% off after 8 iterations, srgb8 sphere):
+one intensity step per iteration with the maps held fixed moved them by about 1% an iteration;
+4 rounds with the maps following left 4.5% (normals 2.92 -> 2.04 deg).
 
 Pure numpy/scipy over `reconstruct`; no files.
 """
@@ -76,6 +80,8 @@ MAX_DIRECTION_STEP_RAD = math.radians(1.0)
 FD_RAD = 1e-3
 #: pixels the material is fitted on (evenly spread over the pixels)
 FIT_PIXELS = 3000
+#: rounds of (intensities | each pixel's maps) after the normal steps of an iteration
+INTENSITY_ROUNDS = 4
 #: lambda fraction of the material fits
 LAMBDA_FRACTION = 1e-4
 #: pixels per chunk of the rendered samples
@@ -292,6 +298,21 @@ def _direction_steps(I, ok, E, coef, n, d, basis, steps=3, max_step=MAX_DIRECTIO
     return d
 
 
+def _intensity_step(I, ok, E, albedo, weights, materials, n, d, basis, given) -> np.ndarray:
+    """(K, C) each light's least-squares intensity given the pixels' normals and maps (the
+    given mean kept per channel)."""
+    K, P, C = I.shape
+    num, den = np.zeros((K, C)), np.zeros((K, C))
+    for s in range(0, P, CHUNK_PIXELS):
+        ch = slice(s, min(P, s + CHUNK_PIXELS))
+        coef = pixel_coefficients(albedo[ch], weights[ch], materials, basis)
+        m = render_samples(coef, n[ch], d, basis)  # per unit intensity
+        w = ok[:, ch, None]
+        num += np.sum(w * I[:, ch] * m, axis=1)
+        den += np.sum(w * m * m, axis=1)
+    return _normalise(np.where(den > 0, num / np.maximum(den, 1e-300), E), given)
+
+
 def refine_normals(
     pixels: np.ndarray,
     valid: np.ndarray,
@@ -327,7 +348,7 @@ def _refine(pixels, valid, directions, intensities, basis, n_materials, start, i
     ok = np.asarray(valid, bool) & np.all(np.isfinite(I), axis=2)
     d = np.asarray(directions, float)
     given = np.asarray(intensities, float)
-    K, P, C = I.shape
+    P, C = I.shape[1:]
     n0, E, _ = lambertian_start(I, ok, d, given, refine_intensities=refine_intensities)
     if start is not None:
         n0 = _unit(np.asarray(start, float))
@@ -357,17 +378,15 @@ def _refine(pixels, valid, directions, intensities, basis, n_materials, start, i
             coef = pixel_coefficients(albedo[sub], weights[sub], fit.materials, basis)
             d = _direction_steps(I[:, sub], ok[:, sub], E, coef, n[sub], d, basis)
         if refine_intensities:
-            num, den = np.zeros((K, C)), np.zeros((K, C))
-            for s in range(0, P, CHUNK_PIXELS):
-                ch = slice(s, min(P, s + CHUNK_PIXELS))
-                coef = pixel_coefficients(albedo[ch], weights[ch], fit.materials, basis)
-                m = render_samples(coef, n[ch], d, basis)  # per unit intensity
-                w = ok[:, ch, None]
-                num += np.sum(w * I[:, ch] * m, axis=1)
-                den += np.sum(w * m * m, axis=1)
-            new = _normalise(np.where(den > 0, num / np.maximum(den, 1e-300), E), given)
-            moved = float(np.max(np.abs(new / E - 1.0)))
-            E = new
+            E0, w = E, np.broadcast_to(ok[..., None], I.shape).astype(float)
+            for _ in range(INTENSITY_ROUNDS):
+                E = _intensity_step(I, ok, E, albedo, weights, fit.materials, n, d, basis, given)
+                for s in range(0, P, CHUNK_PIXELS):  # the maps follow the intensities
+                    ch = slice(s, min(P, s + CHUNK_PIXELS))
+                    _, albedo[ch], weights[ch] = projected_maps(
+                        I[:, ch], w[:, ch], E, fit.materials, n[ch], d, basis
+                    )
+            moved = float(np.max(np.abs(E / E0 - 1.0)))
         history.append({"iteration": it + 1, "relative_residual": rel,
                         "median_normal_change_deg": change, "max_intensity_change": moved})  # fmt: skip
         if progress is not None:

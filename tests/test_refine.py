@@ -71,7 +71,7 @@ def test_normal_steps_find_the_normals_when_the_pixel_maps_are_unknown():
     start = n * math.cos(a) + np.cross(axis, n) * math.sin(a)
     assert np.allclose(angle_deg(start, n), 4.0)
     ok = np.ones(I.shape[:2], bool)
-    out, cost, a_out, w_out = normal_steps(I, ok, E, X, start, d, SMALL, steps=10)
+    out, _, a_out, w_out = normal_steps(I, ok, E, X, start, d, SMALL, steps=10)
     err = angle_deg(out, n)
     assert np.median(err) < 1e-4
     assert np.mean(err < 0.01) >= 0.95
