@@ -118,7 +118,7 @@ def test_refined_normals_halve_photometric_stereo_error_on_the_glossy_sphere():
     """The textured glossy sphere, 8-bit linear, the file's lights (directions 1-2 deg off,
     intensities ones while the truth is off by up to 20%): the refined normals' median error is
     at most half that of Lambertian photometric stereo (issue 24's target; the refinement as it
-    was, maps held fixed in the normal steps, reached 1.2x here)."""
+    was, maps held fixed in the normal steps, reached 1.13x here)."""
     s = render_set("sphere", 40, 40, 10, 0)
     codes = encode(s.images, "linear8")
     I = (codes / 255.0)[:, s.mask]
