@@ -410,8 +410,12 @@ def _refine(pixels, valid, directions, intensities, basis, n_materials, start, i
 __all__ = [
     "Refinement",
     "angle_deg",
+    "basis_samples",
     "lambertian_light_scales",
     "lambertian_start",
+    "material_weights",
+    "normal_steps",
+    "projected_maps",
     "refine_normals",
     "render_samples",
 ]
