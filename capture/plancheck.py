@@ -35,19 +35,24 @@ at the edge). Novel-lighting error is relative RMSE over sphere pixels and chann
 from __future__ import annotations
 
 import math
+import os
+import time
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from capture.hdr import NoiseModel, bracket_information
 from capture.plan import Expose, Plan, pattern_channels
-from reconstruct.bases import make_basis
+from reconstruct.bases import HalfDiffBasis, HalfDiffThetaDBasis, make_basis
 from reconstruct.brdf import make_brdf
 from reconstruct.envmap import Environment, NearLights
 from reconstruct.frames import half_diff, tangent_frame, to_local
 from reconstruct.gram_lasso import lasso_gram
+from reconstruct.kernels import halfdiff_rows_into
 from reconstruct.multiframe import (
     DEFAULT_LAMBDA_GRID,
     GRAZING_THETA_D_DEG,
@@ -61,7 +66,7 @@ from reconstruct.multiframe import (
 from reconstruct.multiframe.fit import _penalty
 from reconstruct.nonnegative import basis_samples, nonnegative_refit
 from reconstruct.render import render, render_sphere_normals
-from reconstruct.sparsa import Gram, parse_lambda
+from reconstruct.sparsa import Gram, parse_lambda, sparsa
 from rig.errors import ConfigError, InputError
 
 REFERENCE_MATERIALS: dict[str, tuple[str, dict]] = {
@@ -303,6 +308,14 @@ def coverage(frames: Sequence[Frame]) -> Coverage:
     return Coverage(hist, edges, td_max, pairs)
 
 
+def _threads() -> int:
+    """Threads of the compiled row kernel: the usable cores (at most 4)."""
+    try:
+        return max(1, min(4, len(os.sched_getaffinity(0))))
+    except AttributeError:  # not on Linux
+        return max(1, min(4, os.cpu_count() or 1))
+
+
 # -- the system's conditioning --------------------------------------------------------------------
 
 
@@ -326,6 +339,63 @@ class RowCache:
             A = assemble_rows(basis, normals, views, lighting, **kw)
             self.rows[key] = (lighting, normals, A)
         return self.rows[key][2]
+
+    def key(self, basis, fr: Frame) -> tuple:
+        return (
+            basis.name,
+            tuple(sorted(basis.params.items())),
+            id(fr.lighting),
+            fr.normals.__array_interface__["data"][0],
+            fr.normals.shape,
+            np.float64,
+        )
+
+    def prefetch(self, basis, frames: Sequence[Frame]) -> None:
+        """Assemble the rows (float64) of every LED frame of ``frames`` not yet cached in one
+        pass of the compiled ``halfdiff`` kernel (the frames' pixels stacked, each with its own
+        lights): the same rows as one `assemble_rows` call per frame, without a thread pool and
+        the input checks per frame (48 frames of 800 pixels: 1.8 s -> 0.1 s under load). Other
+        bases and lightings are left to `__call__`."""
+        if not isinstance(basis, (HalfDiffBasis, HalfDiffThetaDBasis)):
+            return
+        todo: dict[tuple, Frame] = {}
+        for fr in frames:
+            k = self.key(basis, fr)
+            if isinstance(fr.lighting, NearLights) and fr.points is not None and k not in self.rows:
+                todo.setdefault(k, fr)
+        by_lights: dict[int, list[tuple[tuple, Frame]]] = {}
+        for k, fr in todo.items():
+            by_lights.setdefault(len(fr.lighting.positions), []).append((k, fr))
+        for group in by_lights.values():
+            ns, vs, ds, ws = [], [], [], []
+            for _, fr in group:  # what reconstruct.system's input preparation does per frame
+                n = np.asarray(fr.normals, dtype=float)
+                n = n / np.linalg.norm(n, axis=1)[:, None]
+                if fr.views is None:
+                    v = np.broadcast_to(np.array([0.0, 0.0, 1.0]), n.shape)
+                else:
+                    v = np.asarray(fr.views, dtype=float)
+                    v = v / np.linalg.norm(v, axis=1, keepdims=True)
+                d, w = fr.lighting.at(np.asarray(fr.points, dtype=float))
+                ns.append(n), vs.append(v), ds.append(d), ws.append(w)
+            n, v = np.concatenate(ns), np.concatenate(vs)
+            d, w = np.concatenate(ds), np.concatenate(ws)
+            out = np.zeros((w.shape[2], len(n), int(basis.n_functions)))
+            bounds = np.linspace(0, len(n), _threads() + 1).astype(int)
+
+            def block(i, n=n, v=v, d=d, w=w, out=out, bounds=bounds):
+                sl = slice(bounds[i], bounds[i + 1])
+                part = np.zeros((out.shape[0], sl.stop - sl.start, out.shape[2]))
+                halfdiff_rows_into(tangent_frame(n[sl]), v[sl], d[sl], w[sl], basis, part)
+                out[:, sl] = part
+
+            with ThreadPoolExecutor(len(bounds) - 1) as pool:  # the kernel releases the GIL
+                list(pool.map(block, range(len(bounds) - 1)))
+            start = 0
+            for k, fr in group:
+                stop = start + fr.n_pixels
+                self.rows[k] = (fr.lighting, fr.normals, np.ascontiguousarray(out[:, start:stop]))
+                start = stop
 
 
 def frame_weights(fr: Frame, radiance: np.ndarray, bracket: Sequence[float], sensor: Sensor):
@@ -356,6 +426,8 @@ def information(
     A is the radiance of a white one)."""
     J = int(basis.n_functions)
     G = np.zeros((J, J))
+    if hasattr(cache, "prefetch"):
+        cache.prefetch(basis, frames_of(planned))
     for p in planned:
         fr = p.frame
         A = cache(
@@ -407,6 +479,9 @@ FOLDS = 4
 SOLVERS = ("sparsa", "frames", "auto", "ridge")
 PREDICTION_TOL = 1e-4
 """Relative duality gap the ``sparsa`` prediction's fits are solved to (`Evaluator.gram_fit`)."""
+PREDICTION_MAX_ITER = 20000
+"""SpaRSA's iteration cap of the x >= 0 fits of the ``sparsa`` prediction (they certify the
+gap in 100-200)."""
 PREDICTION_LAMBDA = "3e-6max"
 """lambda of the ``sparsa`` prediction: the fraction of lambda_max the held-out rule of
 `fit_frames` picks on the default plan (3e-6); the novel error of its fits moves by < 0.2
@@ -618,12 +693,15 @@ class Evaluator:
 
     def gram_fit(self, m: str, planned: Sequence[PlannedFrame], basis, draw: int = 0):
         """Coefficients (C, J): `fit_frames`' lasso at `PREDICTION_LAMBDA` with its penalty
-        weights and non-negativity refit, on the normal equations of the frames (noise
+        weights and its non-negativity, on the normal equations of the frames (noise
         ``draw``) summed from the cached rows (`normal_equations`, with the weights normalised
         to a mean of 1 as `frames` does) and solved to a relative duality gap of
-        `PREDICTION_TOL` (`reconstruct.gram_lasso.lasso_gram`), warm-started at the last fit
-        of ``m`` on this basis (the plan before a candidate, the draw before). The gaps reached
-        are kept in ``gaps`` (material -> (C,), the last refit of each channel)."""
+        `PREDICTION_TOL`, warm-started at the last fit of ``m`` on this basis (the plan before
+        a candidate, the draw before). Non-negativity as `fit_frames` has it: a basis of
+        non-negative functions (``basis.nonnegative``, e.g. `WIDE_THETA_D_BASIS`) is fitted with
+        x >= 0 (`reconstruct.sparsa.sparsa`, its one-sided gap: 100-200 iterations); a signed
+        one by `reconstruct.gram_lasso.lasso_gram` and the penalty refit. The gaps reached are
+        kept in ``gaps`` (material -> (C,), the last solve of each channel)."""
         parts = [self.normal_equations(m, p, basis, draw) for p in planned]
         n_rows = sum(p.frame.n_pixels for p in planned)
         mean = sum(q[3] for q in parts) / n_rows
@@ -633,8 +711,16 @@ class Evaluator:
         key = (m, basis.name, tuple(sorted(basis.params.items())))
         warm = self._warm.setdefault(key, ({}, {}, {}))  # per channel: x and the ADMM dual
         X, gaps = np.zeros(g.shape), np.zeros(g.shape[0])
+        exact = bool(getattr(basis, "nonnegative", False))
         for c in range(g.shape[0]):
             gram = Gram(G[c], g[c], float(btb[c]), n_rows)
+            if exact:  # x >= 0, as `fit_frames` fits a basis of non-negative functions
+                r = sparsa(gram=gram, lambda_fraction=frac, weights=weights, tol=PREDICTION_TOL,
+                           max_iter=PREDICTION_MAX_ITER, x0=warm[c].get("x"), nonnegative=True)  # fmt: skip
+                self.iterations += r.iterations
+                X[c] = warm[c]["x"] = r.x
+                gaps[c] = r.final_gap
+                continue
             last = {}
 
             def solve(gr, x0, last=last, state=warm[c]):
@@ -670,6 +756,11 @@ class Evaluator:
         if draws < 1:
             raise ConfigError(f"plan check: draws={draws} must be >= 1 (noise draws to average)")
         chosen = frames_basis(frames_of(planned)) if basis == "auto" else basis
+        with threadpool_limits(limits=1, user_api="blas"):  # see `check_plan_frames`
+            self.cache.prefetch(chosen, frames_of(planned))
+            return self._predict(planned, chosen, materials, draws)
+
+    def _predict(self, planned, chosen, materials, draws) -> Prediction:
         errors: dict = {}
         for m in materials or self.materials:
             errors[m] = dict.fromkeys(self.novel, 0.0)
@@ -824,6 +915,7 @@ def suggest(
     basis = design_basis()
     R = novel_render_rows(evaluator, basis)
     R = R / np.sqrt(np.mean(R**2))
+    evaluator.cache.prefetch(basis, [p.frame for c in candidates for p in c.frames])
     G = information(planned, basis, evaluator.sensor, evaluator.cache)
     base = design_criterion(G, R)
     scores = [
@@ -967,8 +1059,20 @@ def check_plan_frames(
     suggestions: int = 3,
 ) -> PlanCheck:
     """The whole check of a plan's frames (`plan_frames`): coverage, coefficient variances of the
-    fit basis and of `design_basis`, the prediction and the greedy suggestions."""
-    import time
+    fit basis and of `design_basis`, the prediction and the greedy suggestions.
+
+    BLAS runs on one thread: the check's products and factorisations are J x J (J <= 385), and
+    OpenBLAS's threads on a busy 2-core machine made them 10-70x slower (`numpy.linalg.eigh`
+    of 193 x 193: 0.79 s on 2 threads, 0.012 s on one, load ~9; docs/benchmarks.md, issue 22).
+    """
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _check_plan_frames(
+            planned, evaluator, candidates, plan_name=plan_name, basis=basis,
+            suggestions=suggestions,
+        )  # fmt: skip
+
+
+def _check_plan_frames(planned, evaluator, candidates, *, plan_name, basis, suggestions):
 
     t0 = time.perf_counter()
     frames = frames_of(planned)
