@@ -43,6 +43,8 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from scipy import sparse
+from scipy.linalg import cho_factor, cho_solve
 from threadpoolctl import threadpool_limits
 
 from capture.hdr import NoiseModel, bracket_information
@@ -394,7 +396,7 @@ class RowCache:
             start = 0
             for k, fr in group:
                 stop = start + fr.n_pixels
-                self.rows[k] = (fr.lighting, fr.normals, np.ascontiguousarray(out[:, start:stop]))
+                self.rows[k] = (fr.lighting, fr.normals, out[:, start:stop])
                 start = stop
 
 
@@ -489,11 +491,45 @@ points between 1e-5 and 1e-6 (docs/benchmarks.md, issue 13), so the rule's 132 h
 per material are skipped."""
 
 
+def channel_gram(A: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """A^T W A (C, J, J) of rows A (C, P, J) and weights w (P,): one product for channels with
+    the same rows (LED frames), dense (800 x 385 rows: as fast as a sparse product, without
+    its conversions)."""
+    G0 = (A[0] * w[:, None]).T @ A[0]
+    same = all(np.array_equal(A[0], A[c]) for c in range(1, A.shape[0]))
+    return np.stack(
+        [G0 if same or c == 0 else (A[c] * w[:, None]).T @ A[c] for c in range(A.shape[0])]
+    )
+
+
+def block_gram(rows: Sequence[np.ndarray], weights: Sequence[np.ndarray]) -> np.ndarray:
+    """sum_f A_f^T W_f A_f (C, J, J) over frames of rows A_f (C, P_f, J) and weights (P_f,):
+    the frames whose channels share their rows (LED frames) stacked into one sparse product (a
+    point light touches a few hats: 9 of 193 functions a row), the others by `channel_gram`."""
+    C, J = rows[0].shape[0], rows[0].shape[2]
+    G = np.zeros((C, J, J))
+    shared, ws = [], []
+    for A, w in zip(rows, weights, strict=True):
+        if all(np.array_equal(A[0], A[c]) for c in range(1, C)):
+            shared.append(A[0])
+            ws.append(w)
+        else:
+            G += channel_gram(A, w)
+    if shared:
+        s = sparse.csr_matrix(np.concatenate(shared))
+        G0 = (s.T @ s.multiply(np.concatenate(ws)[:, None]).tocsr()).toarray()
+        G += G0[None]
+    return G
+
+
+def _basis_key(basis) -> tuple:
+    return (basis.name, tuple(sorted(basis.params.items())))
+
+
 def channel_normal_equations(A: np.ndarray, b: np.ndarray, w: np.ndarray) -> tuple:
     """Weighted normal equations of one frame: rows A (C, P, J), pixels b (P, C), weights w
     (P,) -> (A^T W A (C, J, J), A^T W b (C, J), b^T W b (C,)); channels with the same rows share
     one product, and sparse rows (a point light touches a few hats) are multiplied as sparse."""
-    from scipy import sparse
 
     def gram(a):
         if np.count_nonzero(a) < 0.2 * a.size:
@@ -608,6 +644,8 @@ class Evaluator:
         self._warm: dict[tuple, tuple] = {}
         self.iterations = 0  # ADMM iterations of every `gram_fit` (diagnostic)
         self._grams: dict[tuple, tuple] = {}
+        self._weights: dict[tuple, tuple] = {}
+        self._plans: dict[tuple, list] = {}  # frame ids -> the frames (`blocks`)
         self.gaps: dict[str, np.ndarray] = {}
 
     def observed(self, m: str, p: PlannedFrame) -> np.ndarray:
@@ -637,9 +675,13 @@ class Evaluator:
     def noisy(self, m: str, p: PlannedFrame, draw: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """(pixels (P, C), raw weights (P,)) of frame ``p`` of material ``m`` (see `frames`)."""
         b = self.observed(m, p)
-        w = frame_weights(p.frame, b, p.exposures_s, self.sensor)
-        if self.pixels_fitted:
-            w = w * (self.pixels_fitted / p.frame.n_pixels)
+        key = (m, id(p.frame))
+        if key not in self._weights:  # the value holds the frame, so its id stays its own
+            w = frame_weights(p.frame, b, p.exposures_s, self.sensor)
+            if self.pixels_fitted:
+                w = w * (self.pixels_fitted / p.frame.n_pixels)
+            self._weights[key] = (p.frame, w)
+        w = self._weights[key][1]
         if self.noise:
             extra = [256 + draw] if draw else []  # name bytes are < 256: no clash
             rng = np.random.default_rng([self.seed, *p.frame.name.encode(), *extra])
@@ -678,18 +720,41 @@ class Evaluator:
 
     def normal_equations(self, m: str, p: PlannedFrame, basis, draw: int = 0) -> tuple:
         """(A^T W A (C, J, J), A^T W b (C, J), b^T W b (C,), sum of W) of frame ``p`` of material
-        ``m`` (noise ``draw``) with its raw weights (`frames` before the normalisation), cached:
-        A^T W A per material and frame, the rest per draw too (candidates and draws share them)."""
-        key = (m, id(p.frame), basis.name, tuple(sorted(basis.params.items())))
-        b, w = self.noisy(m, p, draw)
-        A = self.rows(basis, p.frame)
-        if key not in self._grams:  # the value holds the frame, so its id stays its own
-            G, g, btb = channel_normal_equations(A, b, w)
-            self._grams[key] = (p.frame, G)
-        else:
-            g = np.einsum("cpj,p,pc->cj", A, w, b)
-            btb = np.einsum("p,pc->c", w, b * b)
-        return self._grams[key][1], g, btb, float(w.sum())
+        ``m`` (noise ``draw``) with its raw weights (`frames` before the normalisation)."""
+        return self.block_normal_equations(m, (p,), basis, draw)
+
+    def block_normal_equations(
+        self, m: str, block: Sequence[PlannedFrame], basis, draw: int = 0
+    ) -> tuple:
+        """`normal_equations` summed over the frames of ``block``; A^T W A is cached per
+        material, basis and block (the plan, a candidate: draws and candidates share them)."""
+        key = (m, _basis_key(basis), tuple(id(p.frame) for p in block))
+        fresh = key not in self._grams
+        G = None
+        g = btb = 0.0
+        total = 0.0
+        if fresh:
+            G = block_gram([self.rows(basis, p.frame) for p in block],
+                           [self.noisy(m, p, draw)[1] for p in block])  # fmt: skip
+        for p in block:
+            b, w = self.noisy(m, p, draw)
+            A = self.rows(basis, p.frame)
+            wb = w[:, None] * b
+            g = g + np.matmul(A.transpose(0, 2, 1), wb.T[:, :, None])[..., 0]
+            btb = btb + np.sum(wb * b, axis=0)
+            total += float(w.sum())
+        if fresh:  # the value holds the frames, so their ids stay theirs
+            self._grams[key] = ([p.frame for p in block], G)
+        return self._grams[key][1], g, btb, total
+
+    def blocks(self, planned: Sequence[PlannedFrame]) -> list[Sequence[PlannedFrame]]:
+        """``planned`` as blocks of frames whose normal equations are cached apart: a plan
+        predicted before (`predict` registers each) and what follows it (a candidate)."""
+        ids = tuple(id(p.frame) for p in planned)
+        for known in sorted(self._plans, key=len, reverse=True):
+            if len(known) < len(ids) and ids[: len(known)] == known:
+                return [planned[: len(known)], planned[len(known) :]]
+        return [planned]
 
     def gram_fit(self, m: str, planned: Sequence[PlannedFrame], basis, draw: int = 0):
         """Coefficients (C, J): `fit_frames`' lasso at `PREDICTION_LAMBDA` with its penalty
@@ -702,7 +767,7 @@ class Evaluator:
         x >= 0 (`reconstruct.sparsa.sparsa`, its one-sided gap: 100-200 iterations); a signed
         one by `reconstruct.gram_lasso.lasso_gram` and the penalty refit. The gaps reached are
         kept in ``gaps`` (material -> (C,), the last solve of each channel)."""
-        parts = [self.normal_equations(m, p, basis, draw) for p in planned]
+        parts = [self.block_normal_equations(m, b, basis, draw) for b in self.blocks(planned)]
         n_rows = sum(p.frame.n_pixels for p in planned)
         mean = sum(q[3] for q in parts) / n_rows
         G, g, btb = (sum(q[i] for q in parts) / mean for i in range(3))
@@ -756,6 +821,7 @@ class Evaluator:
         if draws < 1:
             raise ConfigError(f"plan check: draws={draws} must be >= 1 (noise draws to average)")
         chosen = frames_basis(frames_of(planned)) if basis == "auto" else basis
+        self._plans.setdefault(tuple(id(p.frame) for p in planned), list(planned))
         with threadpool_limits(limits=1, user_api="blas"):  # see `check_plan_frames`
             self.cache.prefetch(chosen, frames_of(planned))
             return self._predict(planned, chosen, materials, draws)
@@ -769,7 +835,7 @@ class Evaluator:
                 X = self.fit(m, planned, chosen, draw)
                 for e, env in self.novel.items():
                     A = self.cache(chosen, self.eval_normals, None, env, dtype=np.float64)
-                    pred = np.einsum("cpj,cj->pc", A, X)
+                    pred = np.matmul(A, X[:, :, None])[..., 0].T
                     truth = self.truth[(m, e)]
                     err = float(np.linalg.norm(pred - truth) / np.linalg.norm(truth))
                     errors[m][e] += err / n
@@ -886,10 +952,14 @@ def novel_render_rows(evaluator: Evaluator, basis) -> np.ndarray:
 
 def design_criterion(G: np.ndarray, R: np.ndarray, prior_variance: float = 1.0) -> float:
     """Predicted variance of the novel renders R (N, J) x: trace(R (G + I/prior)^-1 R^T) / N."""
-    from scipy.linalg import cho_factor, cho_solve
+    return moment_criterion(G, R.T @ R, R.shape[0], prior_variance)
 
+
+def moment_criterion(G: np.ndarray, S: np.ndarray, n: int, prior_variance: float = 1.0) -> float:
+    """`design_criterion` from the moments S = R^T R (J, J) of its n rows:
+    trace((G + I/prior)^-1 S) / n (J right-hand sides instead of N)."""
     factor = cho_factor(G + np.eye(G.shape[0]) / prior_variance)
-    return float(np.sum(R.T * cho_solve(factor, R.T)) / R.shape[0])
+    return float(np.trace(cho_solve(factor, S)) / n)
 
 
 SUGGESTION_DRAWS = 4
@@ -916,10 +986,11 @@ def suggest(
     R = novel_render_rows(evaluator, basis)
     R = R / np.sqrt(np.mean(R**2))
     evaluator.cache.prefetch(basis, [p.frame for c in candidates for p in c.frames])
+    S, n = R.T @ R, R.shape[0]
     G = information(planned, basis, evaluator.sensor, evaluator.cache)
-    base = design_criterion(G, R)
+    base = moment_criterion(G, S, n)
     scores = [
-        design_criterion(G + information(c.frames, basis, evaluator.sensor, evaluator.cache), R)
+        moment_criterion(G + information(c.frames, basis, evaluator.sensor, evaluator.cache), S, n)
         for c in candidates
     ]
     out = []
