@@ -19,11 +19,24 @@ of `rig plan check` on the default plan (the CLI, in process).
 
 Run: python bench/bench_plan_check.py [--size 40] [--materials ...] [--plans ...]
      python bench/bench_plan_check.py --cli-only   (the time of `rig plan check` only)
+
+Issue 22 (`--speed`): `rig plan check` (a subprocess, `python -m rig plan check --json`) timed
+beside a fixed numpy workload (`numpy_workload`: three 2048 x 2048 float64 matrix products,
+numpy's BLAS threads), one right before and one right after each check, on the plan with a
+theta_d gap of bench/fixtures (the default bench and plan of main c4552a2) and on the current
+default; ``--before TREE`` runs the same checks with TREE (e.g. an export of c4552a2) first on
+the path, in the same run. Then the top suggestion's predicted novel error on the gap plan: the
+worst (material, environment) of the plan, before and with the suggestion, and their ratio.
+
+     python bench/bench_plan_check.py --speed [--before /tmp/c4552a2] [--repeat 2]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -32,7 +45,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _machine import machine
+from _machine import load, machine
 
 from capture.plan import parse_plan
 from capture.plancheck import (
@@ -133,7 +146,12 @@ def main(argv=None) -> int:
         action="store_true",
         help="print the predictions only (measured columns: -)",
     )
+    ap.add_argument("--speed", action="store_true", help="issue 22: time and suggestion table")
+    ap.add_argument("--before", default=None, help="--speed: a source tree to compare with")
+    ap.add_argument("--repeat", type=int, default=1, help="--speed: runs per tree and plan")
     args = ap.parse_args(argv)
+    if args.speed:
+        return speed(args.before, args.repeat)
     if args.cli_only:
         return time_cli()
     mats = [m.strip() for m in args.materials.split(",") if m.strip()]
@@ -199,6 +217,87 @@ def time_cli() -> int:
         f"# `rig plan check` (default plan, in process): {time.perf_counter() - t:.1f} s wall, "
         f"{time.process_time() - c:.1f} s CPU; load average after {os.getloadavg()[0]:.2f}"
     )
+    return 0
+
+
+FIXTURES = Path(__file__).resolve().parent / "fixtures"
+GAP = ("--config", str(FIXTURES / "gap_bench.toml"), "--plan", str(FIXTURES / "gap_plan.toml"))
+TREE = Path(__file__).resolve().parents[1]
+
+
+def numpy_workload(n: int = 2048, products: int = 3) -> float:
+    """Wall time (s) of ``products`` n x n float64 matrix products (numpy's BLAS threads)."""
+    rng = np.random.default_rng(0)
+    a, b = rng.random((n, n)), rng.random((n, n))
+    t = time.perf_counter()
+    for _ in range(products):
+        a @ b
+    return time.perf_counter() - t
+
+
+def run_check(tree: Path, files: tuple[str, ...]) -> tuple[float, float, dict]:
+    """(wall s, CPU s of the child, --json document) of `python -m rig plan check` with
+    ``tree`` first on the path."""
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    before = os.times()
+    t = time.perf_counter()
+    out = subprocess.run(
+        [sys.executable, "-m", "rig", "plan", "check", *files, "--json"],
+        env=env, cwd=tree, capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    wall = time.perf_counter() - t
+    after = os.times()
+    cpu = (after.children_user - before.children_user) + (
+        after.children_system - before.children_system
+    )
+    return wall, cpu, json.loads(out.stdout)
+
+
+def top_gain(doc: dict) -> tuple[str, str, float, float, str]:
+    """(material, environment, predicted error of the plan, with its top suggestion, label) at
+    the plan's worst predicted (material, environment)."""
+    errs = doc["predicted_novel_error"]
+    m, e = max(((m, e) for m in errs for e in errs[m]), key=lambda k: errs[k[0]][k[1]])
+    if not doc["suggestions"]:
+        return m, e, errs[m][e], float("nan"), "(none)"
+    top = doc["suggestions"][0]
+    return m, e, errs[m][e], top["predicted_novel_error"][m][e], top["label"]
+
+
+def speed(before: str | None, repeat: int) -> int:
+    """The issue-22 table (module doc)."""
+    trees = [("after (this tree)", TREE)]
+    if before:
+        trees.insert(0, (f"before ({before})", Path(before).resolve()))
+    print(f"# {machine()}; {load()}", flush=True)
+    for _, tree in trees:  # warm-up: numba's caches of each tree compiled before timing
+        run_check(tree, (*GAP, "--suggestions", "0", "--pixels", "50"))
+    print("| tree | plan | numpy before (s) | plan check wall (s) | CPU (s) | numpy after (s) | "
+          "ratio (check / mean numpy) | load |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|")
+    docs = {}
+    for _ in range(repeat):
+        for name, tree in trees:
+            for plan, files in (("gap (c4552a2 default)", GAP), ("default", ())):
+                if plan == "default" and tree != TREE:
+                    continue
+                n0 = numpy_workload()
+                wall, cpu, doc = run_check(tree, files)
+                n1 = numpy_workload()
+                docs.setdefault((name, plan), doc)
+                print(
+                    f"| {name} | {plan} | {n0:.2f} | {wall:.2f} | {cpu:.2f} | {n1:.2f} | "
+                    f"{wall / (0.5 * (n0 + n1)):.2f} | {os.getloadavg()[0]:.1f} |",
+                    flush=True,
+                )
+    print()
+    print("| tree | plan | worst predicted (material, environment) | plan | with top suggestion | "
+          "ratio | top suggestion |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
+    for (name, plan), doc in docs.items():
+        m, e, base, top, label = top_gain(doc)
+        print(f"| {name} | {plan} | {m}, {e} | {base:.2%} | {top:.2%} | {base / top:.2f}x | "
+              f"{label} |")  # fmt: skip
     return 0
 
 
