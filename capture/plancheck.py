@@ -298,16 +298,40 @@ def coverage(frames: Sequence[Frame]) -> Coverage:
     )
     hist = np.zeros(COVERAGE_BINS)
     td_max, pairs = 0.0, 0
+    seen: dict[tuple, tuple] = {}  # frames of the same geometry count alike, computed once
     for fr in frames:
-        th, td, pd, w = _frame_pairs(fr)
-        keep = w >= POWER_FRACTION * w.max() if w.max() > 0 else np.zeros(w.shape, bool)
-        if not keep.any():
-            continue
-        sample = np.stack([th[keep], td[keep], pd[keep]], axis=1)
-        hist += np.histogramdd(sample, bins=edges, weights=w[keep])[0]
-        td_max = max(td_max, float(td[keep].max()))
-        pairs += int(keep.sum())
+        sig = frame_signature(fr)
+        if sig not in seen:
+            th, td, pd, w = _frame_pairs(fr)
+            keep = w >= POWER_FRACTION * w.max() if w.max() > 0 else np.zeros(w.shape, bool)
+            if not keep.any():
+                seen[sig] = (0.0, 0.0, 0)
+                continue
+            sample = np.stack([th[keep], td[keep], pd[keep]], axis=1)
+            seen[sig] = (
+                np.histogramdd(sample, bins=edges, weights=w[keep])[0],
+                float(td[keep].max()),
+                int(keep.sum()),
+            )
+        h, t, n = seen[sig]
+        hist += h
+        td_max = max(td_max, t)
+        pairs += n
     return Coverage(hist, edges, td_max, pairs)
+
+
+def frame_signature(fr: Frame) -> tuple:
+    """What a frame's rows and coverage depend on: its LEDs' positions and irradiance (or the
+    lighting object), normals, views and surface points (two frames with equal signatures have
+    equal rows)."""
+    lit = fr.lighting
+    light = (
+        ("leds", lit.positions.tobytes(), lit.irradiance.tobytes(), lit.reference.tobytes())
+        if isinstance(lit, NearLights)
+        else ("object", id(lit))
+    )
+    arrays = [None if a is None else (a.shape, a.tobytes()) for a in (fr.views, fr.points)]
+    return (light, fr.normals.shape, fr.normals.tobytes(), *arrays)
 
 
 def _threads() -> int:
@@ -353,6 +377,18 @@ class RowCache:
         )
 
     def prefetch(self, basis, frames: Sequence[Frame]) -> None:
+        """`_prefetch`, with frames of the same geometry (`frame_signature`: the turned
+        sphere's LED frames are those at angle 0) sharing one array of rows."""
+        first: dict[tuple, Frame] = {}
+        for fr in frames:
+            first.setdefault(frame_signature(fr), fr)
+        self._prefetch(basis, list(first.values()))
+        for fr in frames:
+            k, src = self.key(basis, fr), first[frame_signature(fr)]
+            if k not in self.rows and self.key(basis, src) in self.rows:
+                self.rows[k] = (fr.lighting, fr.normals, self.rows[self.key(basis, src)][2])
+
+    def _prefetch(self, basis, frames: Sequence[Frame]) -> None:
         """Assemble the rows (float64) of every LED frame of ``frames`` not yet cached in one
         pass of the compiled ``halfdiff`` kernel (the frames' pixels stacked, each with its own
         lights): the same rows as one `assemble_rows` call per frame, without a thread pool and
@@ -491,35 +527,16 @@ points between 1e-5 and 1e-6 (docs/benchmarks.md, issue 13), so the rule's 132 h
 per material are skipped."""
 
 
-def channel_gram(A: np.ndarray, w: np.ndarray) -> np.ndarray:
+def channel_gram(A: np.ndarray, w: np.ndarray, shared: bool | None = None) -> np.ndarray:
     """A^T W A (C, J, J) of rows A (C, P, J) and weights w (P,): one product for channels with
-    the same rows (LED frames), dense (800 x 385 rows: as fast as a sparse product, without
-    its conversions)."""
+    the same rows (``shared``; None: compared), dense (800 x 385 rows: as fast as a sparse
+    product, without its conversions)."""
+    if shared is None:
+        shared = all(np.array_equal(A[0], A[c]) for c in range(1, A.shape[0]))
     G0 = (A[0] * w[:, None]).T @ A[0]
-    same = all(np.array_equal(A[0], A[c]) for c in range(1, A.shape[0]))
     return np.stack(
-        [G0 if same or c == 0 else (A[c] * w[:, None]).T @ A[c] for c in range(A.shape[0])]
+        [G0 if shared or c == 0 else (A[c] * w[:, None]).T @ A[c] for c in range(A.shape[0])]
     )
-
-
-def block_gram(rows: Sequence[np.ndarray], weights: Sequence[np.ndarray]) -> np.ndarray:
-    """sum_f A_f^T W_f A_f (C, J, J) over frames of rows A_f (C, P_f, J) and weights (P_f,):
-    the frames whose channels share their rows (LED frames) stacked into one sparse product (a
-    point light touches a few hats: 9 of 193 functions a row), the others by `channel_gram`."""
-    C, J = rows[0].shape[0], rows[0].shape[2]
-    G = np.zeros((C, J, J))
-    shared, ws = [], []
-    for A, w in zip(rows, weights, strict=True):
-        if all(np.array_equal(A[0], A[c]) for c in range(1, C)):
-            shared.append(A[0])
-            ws.append(w)
-        else:
-            G += channel_gram(A, w)
-    if shared:
-        s = sparse.csr_matrix(np.concatenate(shared))
-        G0 = (s.T @ s.multiply(np.concatenate(ws)[:, None]).tocsr()).toarray()
-        G += G0[None]
-    return G
 
 
 def _basis_key(basis) -> tuple:
@@ -645,6 +662,7 @@ class Evaluator:
         self.iterations = 0  # ADMM iterations of every `gram_fit` (diagnostic)
         self._grams: dict[tuple, tuple] = {}
         self._weights: dict[tuple, tuple] = {}
+        self._shared: dict[int, tuple] = {}
         self._plans: dict[tuple, list] = {}  # frame ids -> the frames (`blocks`)
         self.gaps: dict[str, np.ndarray] = {}
 
@@ -727,25 +745,39 @@ class Evaluator:
         self, m: str, block: Sequence[PlannedFrame], basis, draw: int = 0
     ) -> tuple:
         """`normal_equations` summed over the frames of ``block``; A^T W A is cached per
-        material, basis and block (the plan, a candidate: draws and candidates share them)."""
+        material, basis and block (the plan, a candidate: draws and candidates share them).
+        Frames with the same rows (`RowCache.prefetch`) are summed as one: A^T (W1 + W2) A."""
         key = (m, _basis_key(basis), tuple(id(p.frame) for p in block))
         fresh = key not in self._grams
-        G = None
-        g = btb = 0.0
-        total = 0.0
-        if fresh:
-            G = block_gram([self.rows(basis, p.frame) for p in block],
-                           [self.noisy(m, p, draw)[1] for p in block])  # fmt: skip
+        groups: dict[int, list] = {}  # id(A) -> [A, summed weights, summed W b]
+        btb, total = 0.0, 0.0
         for p in block:
             b, w = self.noisy(m, p, draw)
             A = self.rows(basis, p.frame)
             wb = w[:, None] * b
-            g = g + np.matmul(A.transpose(0, 2, 1), wb.T[:, :, None])[..., 0]
+            group = groups.setdefault(id(A), [A, 0.0, 0.0])
+            group[1], group[2] = group[1] + w, group[2] + wb
             btb = btb + np.sum(wb * b, axis=0)
             total += float(w.sum())
+        g, G = 0.0, 0.0
+        for A, w, wb in groups.values():
+            shared = self.shared_rows(A)
+            if shared:
+                g = g + wb.T @ A[0]
+            else:
+                g = g + np.stack([wb[:, c] @ A[c] for c in range(A.shape[0])])
+            if fresh:
+                G = G + channel_gram(A, w, shared)
         if fresh:  # the value holds the frames, so their ids stay theirs
             self._grams[key] = ([p.frame for p in block], G)
         return self._grams[key][1], g, btb, total
+
+    def shared_rows(self, A: np.ndarray) -> bool:
+        """Whether every channel of rows A (C, P, J) has the same rows (LED frames), cached."""
+        if id(A) not in self._shared:  # the value holds A, so its id stays its own
+            same = all(np.array_equal(A[0], A[c]) for c in range(1, A.shape[0]))
+            self._shared[id(A)] = (A, same)
+        return self._shared[id(A)][1]
 
     def blocks(self, planned: Sequence[PlannedFrame]) -> list[Sequence[PlannedFrame]]:
         """``planned`` as blocks of frames whose normal equations are cached apart: a plan
