@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 from scipy import sparse
 from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg.blas import dsyrk
 from threadpoolctl import threadpool_limits
 
 from capture.hdr import NoiseModel, bracket_information
@@ -539,6 +540,13 @@ def channel_gram(A: np.ndarray, w: np.ndarray, shared: bool | None = None) -> np
     )
 
 
+def weighted_gram(A: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """A^T W A (J, J) of rows A (P, J) and weights w (P,) >= 0: BLAS's symmetric rank-k
+    update of sqrt(W) A (half the products of a general one)."""
+    U = dsyrk(1.0, (A * np.sqrt(w)[:, None]).T, trans=0)  # the upper triangle
+    return np.triu(U) + np.triu(U, 1).T
+
+
 def _basis_key(basis) -> tuple:
     return (basis.name, tuple(sorted(basis.params.items())))
 
@@ -663,6 +671,7 @@ class Evaluator:
         self._grams: dict[tuple, tuple] = {}
         self._weights: dict[tuple, tuple] = {}
         self._shared: dict[int, tuple] = {}
+        self._stacked: dict[tuple, tuple] = {}
         self._plans: dict[tuple, list] = {}  # frame ids -> the frames (`blocks`)
         self.gaps: dict[str, np.ndarray] = {}
 
@@ -760,17 +769,27 @@ class Evaluator:
             btb = btb + np.sum(wb * b, axis=0)
             total += float(w.sum())
         g, G = 0.0, 0.0
-        for A, w, wb in groups.values():
-            shared = self.shared_rows(A)
-            if shared:
-                g = g + wb.T @ A[0]
-            else:
-                g = g + np.stack([wb[:, c] @ A[c] for c in range(A.shape[0])])
+        shared = [grp for grp in groups.values() if self.shared_rows(grp[0])]
+        if shared:  # LED frames: their channel-0 rows stacked (cached), one product
+            S = self.stacked([grp[0] for grp in shared])
+            wb = np.concatenate([grp[2] for grp in shared])
+            g = g + wb.T @ S
             if fresh:
-                G = G + channel_gram(A, w, shared)
+                G = G + weighted_gram(S, np.concatenate([grp[1] for grp in shared]))[None]
+        for A, w, wb in (grp for grp in groups.values() if not self.shared_rows(grp[0])):
+            g = g + np.stack([wb[:, c] @ A[c] for c in range(A.shape[0])])
+            if fresh:
+                G = G + channel_gram(A, w, False)
         if fresh:  # the value holds the frames, so their ids stay theirs
             self._grams[key] = ([p.frame for p in block], G)
         return self._grams[key][1], g, btb, total
+
+    def stacked(self, rows: Sequence[np.ndarray]) -> np.ndarray:
+        """(sum P, J) channel-0 rows of ``rows`` (each (C, P, J)) one under another, cached."""
+        key = tuple(id(A) for A in rows)
+        if key not in self._stacked:  # the value holds the arrays, so their ids stay theirs
+            self._stacked[key] = (list(rows), np.concatenate([A[0] for A in rows]))
+        return self._stacked[key][1]
 
     def shared_rows(self, A: np.ndarray) -> bool:
         """Whether every channel of rows A (C, P, J) has the same rows (LED frames), cached."""
