@@ -45,7 +45,6 @@ from typing import Any
 import numpy as np
 from scipy import sparse
 from scipy.linalg import cho_factor, cho_solve
-from scipy.linalg.blas import dsyrk
 from threadpoolctl import threadpool_limits
 
 from capture.hdr import NoiseModel, bracket_information
@@ -540,13 +539,6 @@ def channel_gram(A: np.ndarray, w: np.ndarray, shared: bool | None = None) -> np
     )
 
 
-def weighted_gram(A: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """A^T W A (J, J) of rows A (P, J) and weights w (P,) >= 0: BLAS's symmetric rank-k
-    update of sqrt(W) A (half the products of a general one)."""
-    U = dsyrk(1.0, (A * np.sqrt(w)[:, None]).T, trans=0)  # the upper triangle
-    return np.triu(U) + np.triu(U, 1).T
-
-
 def _basis_key(basis) -> tuple:
     return (basis.name, tuple(sorted(basis.params.items())))
 
@@ -679,10 +671,13 @@ class Evaluator:
         key = (m, id(p.frame))
         if key not in self._renders:  # the value holds the frame, so its id stays its own
             fr = p.frame
-            self._renders[key] = (
-                fr,
-                render(self.brdfs[m], fr.normals, fr.lighting, fr.views, points=fr.points),
-            )
+            same = (m, frame_signature(fr))  # the turned sphere's frames render alike
+            if same not in self._renders:
+                self._renders[same] = (
+                    fr,
+                    render(self.brdfs[m], fr.normals, fr.lighting, fr.views, points=fr.points),
+                )
+            self._renders[key] = (fr, self._renders[same][1])
         return self._renders[key][1]
 
     def frames(self, m: str, planned: Sequence[PlannedFrame], draw: int = 0) -> list[Frame]:
@@ -770,12 +765,14 @@ class Evaluator:
             total += float(w.sum())
         g, G = 0.0, 0.0
         shared = [grp for grp in groups.values() if self.shared_rows(grp[0])]
-        if shared:  # LED frames: their channel-0 rows stacked (cached), one product
-            S = self.stacked([grp[0] for grp in shared])
+        if shared:  # LED frames: their channel-0 rows stacked, sparse (cached), one product
+            S, St = self.stacked([grp[0] for grp in shared])
             wb = np.concatenate([grp[2] for grp in shared])
-            g = g + wb.T @ S
+            g = g + (St @ wb).T
             if fresh:
-                G = G + weighted_gram(S, np.concatenate([grp[1] for grp in shared]))[None]
+                w = np.concatenate([grp[1] for grp in shared])
+                G0 = (St @ S.multiply(w[:, None]).tocsr()).toarray()
+                G = G + np.repeat(G0[None], wb.shape[1], axis=0)
         for A, w, wb in (grp for grp in groups.values() if not self.shared_rows(grp[0])):
             g = g + np.stack([wb[:, c] @ A[c] for c in range(A.shape[0])])
             if fresh:
@@ -784,11 +781,15 @@ class Evaluator:
             self._grams[key] = ([p.frame for p in block], G)
         return self._grams[key][1], g, btb, total
 
-    def stacked(self, rows: Sequence[np.ndarray]) -> np.ndarray:
-        """(sum P, J) channel-0 rows of ``rows`` (each (C, P, J)) one under another, cached."""
+    def stacked(self, rows: Sequence[np.ndarray]) -> tuple:
+        """The channel-0 rows of ``rows`` (each (C, P, J)) one under another, as a sparse
+        (sum P, J) matrix and its transpose (CSR), cached: an LED frame's row has a few
+        non-zero functions (6 of 385, 11 of 193), so A^T W A costs 10-30 ms instead of a
+        dense product's 90-240 ms (19,200 x 385 rows)."""
         key = tuple(id(A) for A in rows)
         if key not in self._stacked:  # the value holds the arrays, so their ids stay theirs
-            self._stacked[key] = (list(rows), np.concatenate([A[0] for A in rows]))
+            S = sparse.csr_matrix(np.concatenate([A[0] for A in rows]))
+            self._stacked[key] = (list(rows), (S, S.T.tocsr()))
         return self._stacked[key][1]
 
     def shared_rows(self, A: np.ndarray) -> bool:
