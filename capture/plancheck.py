@@ -15,7 +15,8 @@ where, lit from where) gives the system matrix of every frame it will capture. F
 * `Evaluator.predict`: for reference materials (`REFERENCE_MATERIALS`), the frames are rendered
   by the true BRDF through the plan's own geometry, given the sensor's noise (one seeded draw at
   the plan's exposures, weighted by its inverse variance), fitted with the real fit's lasso
-  (the same basis rule, penalty and non-negativity refit, at the lambda its held-out rule picks
+  (the same basis rule, penalty and non-negativity: x >= 0 for a basis of non-negative
+  functions, else the penalty refit, at the lambda its held-out rule picks
   on the default plan, `PREDICTION_LAMBDA`, in Gram form and solved to a duality gap of
   `PREDICTION_TOL`; or `fit_frames` with the rule itself, ``solver='auto'``), rendered under
   novel environments and compared with the truth, unscaled. This captures the bias of what the
@@ -26,6 +27,11 @@ where, lit from where) gives the system matrix of every frame it will capture. F
   basis, `design_basis`, with the sensor noise model: cheap), and the best few are checked by
   `Evaluator.predict` (the predicted gain, the mean over `SUGGESTION_DRAWS` noise draws) and
   ranked by it.
+
+Speed (issue 22): BLAS on one thread (`check_plan_frames`); the rows of LED frames assembled in
+one kernel pass and shared by frames of the same geometry (`RowCache.prefetch`); A^T W A per block
+of frames (the plan, a candidate), the LED frames' stacked rows as one sparse matrix
+(`Evaluator.block_normal_equations`).
 
 Pure numpy (no files, no printing); `rig.pipeline.plancheck` runs it on a bench (`rig plan check`
 at the edge). Novel-lighting error is relative RMSE over sphere pixels and channels,
@@ -614,7 +620,7 @@ class Evaluator:
     """The prediction's fixed parts: the sphere pixels it is judged on and the true renders
     there under every novel environment, the row cache and the sensor (reused for every plan
     and candidate it evaluates). ``solver``: ``sparsa`` (default: the real fit's lasso, basis
-    rule, noise weights and non-negativity refit at `PREDICTION_LAMBDA`, in Gram form and
+    rule, noise weights and non-negativity at `PREDICTION_LAMBDA`, in Gram form and
     converged: `gram_fit`), ``frames`` (`fit_frames` itself at `PREDICTION_LAMBDA`: stacked
     rows, SpaRSA capped at ``max_iter``; the same optimum, but it stops at gaps of 0.3-0.9),
     ``auto`` (the same with the held-out lambda rule, ``lam='auto'``: ~40x slower) or ``ridge``
@@ -1256,6 +1262,7 @@ __all__ = [
     "MISS_ERROR",
     "PREDICTION_ENVIRONMENTS",
     "PREDICTION_LAMBDA",
+    "PREDICTION_MAX_ITER",
     "PREDICTION_TOL",
     "REFERENCE_MATERIALS",
     "SUGGESTION_DRAWS",
@@ -1271,16 +1278,19 @@ __all__ = [
     "Sensor",
     "Suggestion",
     "arc_candidate",
+    "channel_gram",
     "check_plan_frames",
     "coefficient_variance",
     "coverage",
     "design_basis",
     "design_criterion",
     "dome_candidates",
+    "frame_signature",
     "frame_weights",
     "frames_of",
     "information",
     "led_candidate",
+    "moment_criterion",
     "pair_angles",
     "plan_frames",
     "rotation_y",

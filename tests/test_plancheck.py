@@ -15,6 +15,7 @@ from capture.plan import load_plan, parse_plan
 from capture.plancheck import (
     PREDICTION_TOL,
     Evaluator,
+    RowCache,
     Sensor,
     arc_candidate,
     check_plan_frames,
@@ -26,6 +27,7 @@ from capture.plancheck import (
     frames_of,
     information,
     led_candidate,
+    moment_criterion,
     novel_render_rows,
     pair_angles,
     plan_frames,
@@ -33,9 +35,9 @@ from capture.plancheck import (
     suggest,
 )
 from reconstruct.envmap import PointLights
-from reconstruct.multiframe import GRAZING_THETA_D_DEG, Frame
+from reconstruct.multiframe import GRAZING_THETA_D_DEG, Frame, frames_basis
 from rig.cli import main
-from rig.config import load_config
+from rig.config import load_config, ring_positions
 from sim.environments import make_environment
 
 EACH = {"name": "lights", "lights": ["each"], "exposures_s": [0.032, 0.004]}
@@ -157,6 +159,13 @@ def test_gram_form_prediction_is_certified_and_uses_the_fit_frames_system(defaul
     np.testing.assert_allclose(G, ne.ata, rtol=1e-9, atol=1e-12 * np.abs(ne.ata).max())
     np.testing.assert_allclose(g, ne.atb, rtol=1e-9, atol=1e-12 * np.abs(ne.atb).max())
     np.testing.assert_allclose(btb, ne.btb, rtol=1e-9)
+    # ... and so are those of the whole plan as one block (the fit's path: frames of the same
+    # geometry summed as one, the LED frames' rows stacked and sparse)
+    Gb, gb, btbb, wb = ev.block_normal_equations(m, planned, basis)
+    np.testing.assert_allclose(Gb / mean, ne.ata, rtol=1e-9, atol=1e-12 * np.abs(ne.ata).max())
+    np.testing.assert_allclose(gb / mean, ne.atb, rtol=1e-9, atol=1e-12 * np.abs(ne.atb).max())
+    np.testing.assert_allclose(btbb / mean, ne.btb, rtol=1e-9)
+    assert wb == pytest.approx(sum(q[3] for q in parts), rel=1e-12)
     with pytest.raises(ConfigError, match="draws=0 must be >= 1"):
         ev.predict(planned, draws=0)
 
@@ -261,3 +270,81 @@ def test_report_section_shows_the_plan_coverage_beside_the_measured_errors(tmp_p
     assert sec.figures[0].png.startswith(b"\x89PNG")
     (tmp_path / "session.json").write_text("{}")
     assert plan_section(tmp_path, {}).status == "missing"
+
+
+# -- issue 22: the fast paths give the same numbers -------------------------------------------
+
+
+def _grazing_leds():
+    """8 LEDs of the default bench's 40 deg ring and 3 behind the object (theta_d past 60 deg)."""
+    return np.concatenate(
+        [load_config(None).lightstage.led_positions[8:16], ring_positions(0.0, 3, 150, 210, 1.0)]
+    )
+
+
+def _grazing_plan(pixels=60):
+    """Each of `_grazing_leds` alone, on ``pixels`` of a sphere."""
+    return plan_frames(
+        parse_plan({"block": [EACH]}), _grazing_leds(), normals=sphere_pixels(32, pixels)
+    )
+
+
+def _turned_pair():
+    """One LED behind the object at turntable angles 0 and 90 deg on the default sphere (whose
+    image does not turn): two frames of the same geometry."""
+    block = {"name": "l", "lights": ["led:9"], "angles_deg": [0.0, 90.0], "exposures_s": [0.032]}
+    return plan_frames(parse_plan({"block": [block]}), _grazing_leds())
+
+
+def test_prefetched_rows_are_those_of_one_assembly_per_frame():
+    from reconstruct.bases import make_basis
+    from reconstruct.multiframe import NARROW_THETA_D_BASIS, WIDE_THETA_D_BASIS, assemble_rows
+
+    planned = _grazing_plan(40)
+    frames = [p.frame for p in planned]
+    for name, params in (NARROW_THETA_D_BASIS, WIDE_THETA_D_BASIS):
+        basis = make_basis(name, **params)
+        cache = RowCache()
+        cache.prefetch(basis, frames)
+        for fr in frames:
+            A = cache(basis, fr.normals, fr.views, fr.lighting, dtype=np.float64, points=fr.points)
+            ref = assemble_rows(basis, fr.normals, fr.views, fr.lighting, points=fr.points)
+            assert A.shape == ref.shape and np.array_equal(A, ref), (name, fr.name)
+    # the turned sphere's frame (same LED, same image) shares the rows of the one at angle 0
+    f0, f90 = (p.frame for p in _turned_pair())
+    cache.prefetch(basis, [f0, f90])
+    a0 = cache(basis, f0.normals, None, f0.lighting, dtype=np.float64, points=f0.points)
+    a90 = cache(basis, f90.normals, None, f90.lighting, dtype=np.float64, points=f90.points)
+    assert f90.name.startswith("l-a90") and a0 is a90
+    ref = assemble_rows(basis, f90.normals, None, f90.lighting, points=f90.points)
+    assert np.array_equal(a90, ref)
+
+
+def test_coverage_counts_frames_of_the_same_geometry_alike():
+    f0, f90 = (p.frame for p in _turned_pair())
+    once, twice = coverage([f0]), coverage([f0, f90])
+    np.testing.assert_allclose(twice.histogram, 2 * once.histogram, rtol=1e-12)
+    assert twice.pairs == 2 * once.pairs and twice.theta_d_max_deg == once.theta_d_max_deg
+
+
+def test_non_negative_basis_is_fitted_with_x_at_least_0_as_fit_frames_does():
+    planned = _grazing_plan(80)
+    env = {"overcast": make_environment("overcast", 16)}
+    gram = Evaluator(env, materials=["plastic r=0.1"], eval_pixels=150)
+    frames = Evaluator(env, materials=["plastic r=0.1"], eval_pixels=150, solver="frames")
+    p_gram, p_frames = gram.predict(planned), frames.predict(planned)
+    assert p_gram.basis["name"] == "halfdiff_td" and p_gram.basis["phi_d"] == "hat"
+    X = gram.fit("plastic r=0.1", planned, frames_basis(frames_of(planned)))
+    assert X.min() >= 0.0 and np.all(gram.gaps["plastic r=0.1"] <= PREDICTION_TOL)
+    # the same optimum as fit_frames' x >= 0 lasso on the stacked rows
+    e_gram = p_gram.errors["plastic r=0.1"]["overcast"]
+    assert e_gram == pytest.approx(p_frames.errors["plastic r=0.1"]["overcast"], rel=1e-3)
+
+
+def test_design_criterion_is_the_trace_of_the_posterior_render_variance():
+    rng = np.random.default_rng(3)
+    A, R = rng.normal(size=(40, 6)), rng.normal(size=(25, 6))
+    G = A.T @ A
+    direct = np.trace(R @ np.linalg.inv(G + np.eye(6)) @ R.T) / 25
+    assert design_criterion(G, R) == pytest.approx(direct, rel=1e-12)
+    assert moment_criterion(G, R.T @ R, 25) == pytest.approx(direct, rel=1e-12)
