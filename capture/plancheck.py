@@ -1024,6 +1024,24 @@ SUGGESTION_DRAWS = 4
 """Noise draws the predicted error of a suggestion is averaged over (`suggest`)."""
 
 
+def screen_candidates(
+    planned: Sequence[PlannedFrame], candidates: Sequence[Candidate], evaluator: Evaluator
+) -> tuple[list[float], float, np.ndarray]:
+    """The screen of `suggest`: (`design_criterion` of the plan with each candidate, of the
+    plan alone, the plan's information on `design_basis` (J, J))."""
+    basis = design_basis()
+    R = novel_render_rows(evaluator, basis)
+    R = R / np.sqrt(np.mean(R**2))
+    evaluator.cache.prefetch(basis, [p.frame for c in candidates for p in c.frames])
+    S, n = R.T @ R, R.shape[0]
+    G = information(planned, basis, evaluator.sensor, evaluator.cache)
+    scores = [
+        moment_criterion(G + information(c.frames, basis, evaluator.sensor, evaluator.cache), S, n)
+        for c in candidates
+    ]
+    return scores, moment_criterion(G, S, n), G
+
+
 def suggest(
     planned: Sequence[PlannedFrame],
     candidates: Sequence[Candidate],
@@ -1033,24 +1051,15 @@ def suggest(
     screen: int = 2,
     materials: Sequence[str] | None = None,
     draws: int = SUGGESTION_DRAWS,
+    screened: tuple | None = None,
 ) -> list[Suggestion]:
     """One greedy experimental-design step. The candidates are screened by `design_criterion`
     after adding each to the plan (the predicted variance of the novel renders on
     `design_basis`, with the sensor noise model: cheap); the ``screen`` best are then predicted
     (`Evaluator.predict` of the plan with the candidate, for ``materials``, default all) and
     the ``top`` of those with the lowest mean predicted error (over ``draws`` noise draws) are
-    returned, best first."""
-    basis = design_basis()
-    R = novel_render_rows(evaluator, basis)
-    R = R / np.sqrt(np.mean(R**2))
-    evaluator.cache.prefetch(basis, [p.frame for c in candidates for p in c.frames])
-    S, n = R.T @ R, R.shape[0]
-    G = information(planned, basis, evaluator.sensor, evaluator.cache)
-    base = moment_criterion(G, S, n)
-    scores = [
-        moment_criterion(G + information(c.frames, basis, evaluator.sensor, evaluator.cache), S, n)
-        for c in candidates
-    ]
+    returned, best first. ``screened``: `screen_candidates` of these arguments, if done."""
+    scores, base, _ = screened or screen_candidates(planned, candidates, evaluator)
     out = []
     for k in np.argsort(scores)[: max(screen, 1)]:
         c = candidates[int(k)]
@@ -1206,19 +1215,33 @@ def _check_plan_frames(planned, evaluator, candidates, *, plan_name, basis, sugg
     t0 = time.perf_counter()
     frames = frames_of(planned)
     chosen = frames_basis(frames) if basis == "auto" else basis
-    cov = coverage(frames)
-    t1 = time.perf_counter()
-    pred = evaluator.predict(planned, chosen)  # assembles (and caches) the fit basis' rows
-    t2 = time.perf_counter()
-    var = coefficient_variance(information(planned, chosen, evaluator.sensor, evaluator.cache))
     dbasis = design_basis()
-    dvar = coefficient_variance(information(planned, dbasis, evaluator.sensor, evaluator.cache))
+    # the suggestions' screen (design basis rows and information) runs beside the prediction
+    # (its own cache entries; compiled kernels and BLAS release the GIL)
+    with ThreadPoolExecutor(1) as pool:
+        screening = (
+            pool.submit(screen_candidates, planned, candidates, evaluator) if candidates else None
+        )
+        cov = coverage(frames)
+        t1 = time.perf_counter()
+        pred = evaluator.predict(planned, chosen)  # assembles (and caches) the fit basis' rows
+        t2 = time.perf_counter()
+        var = coefficient_variance(information(planned, chosen, evaluator.sensor, evaluator.cache))
+        screened = screening.result() if screening else None
+    G_design = (
+        screened[2] if screened else information(planned, dbasis, evaluator.sensor, evaluator.cache)
+    )
+    dvar = coefficient_variance(G_design)
     t3 = time.perf_counter()
     worst = [m for m in pred.errors if max(pred.errors[m].values()) > MISS_ERROR] or [
         pred.worst()[0]
     ]  # the gain is predicted for the materials the plan misses
     picks = (
-        tuple(suggest(planned, candidates, evaluator, top=suggestions, materials=worst))
+        tuple(
+            suggest(
+                planned, candidates, evaluator, top=suggestions, materials=worst, screened=screened
+            )
+        )
         if candidates
         else ()
     )
@@ -1294,6 +1317,7 @@ __all__ = [
     "pair_angles",
     "plan_frames",
     "rotation_y",
+    "screen_candidates",
     "sphere_pixels",
     "subsample",
     "suggest",
