@@ -47,6 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _machine import load, machine
 
+from capture import plancheck
 from capture.plan import parse_plan
 from capture.plancheck import (
     PREDICTION_ENVIRONMENTS,
@@ -146,6 +147,12 @@ def main(argv=None) -> int:
         action="store_true",
         help="print the predictions only (measured columns: -)",
     )
+    ap.add_argument(
+        "--gap-bench",
+        action="store_true",
+        help="the LEDs of bench/fixtures/gap_bench.toml (main c4552a2's default bench)",
+    )
+    ap.add_argument("--lam", default=None, help="the prediction's lambda, e.g. 1e-7max")
     ap.add_argument("--speed", action="store_true", help="issue 22: time and suggestion table")
     ap.add_argument("--before", default=None, help="--speed: a source tree to compare with")
     ap.add_argument("--repeat", type=int, default=1, help="--speed: runs per tree and plan")
@@ -157,7 +164,10 @@ def main(argv=None) -> int:
     mats = [m.strip() for m in args.materials.split(",") if m.strip()]
     novel = {n: make_environment(n, 16) for n in PREDICTION_ENVIRONMENTS}
     sunny = make_environment("sunny", 16)
-    bench = load_config(None).lightstage.led_positions
+    bench = load_config(str(FIXTURES / "gap_bench.toml") if args.gap_bench else None)
+    bench = bench.lightstage.led_positions
+    if args.lam:  # the prediction's lambda (the measured fit keeps its held-out rule)
+        plancheck.PREDICTION_LAMBDA = args.lam
     chosen = {
         k: v
         for k, v in plans(bench).items()
