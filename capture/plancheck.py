@@ -1216,18 +1216,19 @@ def _check_plan_frames(planned, evaluator, candidates, *, plan_name, basis, sugg
     frames = frames_of(planned)
     chosen = frames_basis(frames) if basis == "auto" else basis
     dbasis = design_basis()
-    # the suggestions' screen (design basis rows and information) runs beside the prediction
-    # (its own cache entries; compiled kernels and BLAS release the GIL)
-    with ThreadPoolExecutor(1) as pool:
+    # the suggestions' screen (design basis rows and information) and the coverage run beside
+    # the prediction (their own cache entries; compiled kernels and BLAS release the GIL)
+    with ThreadPoolExecutor(2) as pool:
         screening = (
             pool.submit(screen_candidates, planned, candidates, evaluator) if candidates else None
         )
-        cov = coverage(frames)
+        covering = pool.submit(coverage, frames)
         t1 = time.perf_counter()
         pred = evaluator.predict(planned, chosen)  # assembles (and caches) the fit basis' rows
         t2 = time.perf_counter()
         var = coefficient_variance(information(planned, chosen, evaluator.sensor, evaluator.cache))
         screened = screening.result() if screening else None
+        cov = covering.result()
     G_design = (
         screened[2] if screened else information(planned, dbasis, evaluator.sensor, evaluator.cache)
     )
