@@ -1042,13 +1042,38 @@ def screen_candidates(
     return scores, moment_criterion(G, S, n), G
 
 
+SUGGESTION_SCREEN = 2
+"""Candidates `suggest` predicts (the best by the design criterion)."""
+
+
+def assemble_screened(
+    planned: Sequence[PlannedFrame],
+    candidates: Sequence[Candidate],
+    evaluator: Evaluator,
+    scores: Sequence[float],
+    screen: int = SUGGESTION_SCREEN,
+) -> None:
+    """Assemble (cache) the material-independent rows the prediction of the ``screen`` best
+    candidates by ``scores`` will use: the plan's and the candidate's frames and the novel
+    renders, on the basis of the plan with the candidate (what `check_plan_frames` runs
+    beside the plan's own prediction)."""
+    for k in np.argsort(scores)[: max(screen, 1)]:
+        frames = frames_of([*planned, *candidates[int(k)].frames])
+        chosen = frames_basis(frames)
+        evaluator.cache.prefetch(chosen, frames)
+        for fr in frames:
+            evaluator.rows(chosen, fr)
+        for env in evaluator.novel.values():
+            evaluator.cache(chosen, evaluator.eval_normals, None, env, dtype=np.float64)
+
+
 def suggest(
     planned: Sequence[PlannedFrame],
     candidates: Sequence[Candidate],
     evaluator: Evaluator,
     *,
     top: int = 3,
-    screen: int = 2,
+    screen: int = SUGGESTION_SCREEN,
     materials: Sequence[str] | None = None,
     draws: int = SUGGESTION_DRAWS,
     screened: tuple | None = None,
@@ -1223,12 +1248,21 @@ def _check_plan_frames(planned, evaluator, candidates, *, plan_name, basis, sugg
             pool.submit(screen_candidates, planned, candidates, evaluator) if candidates else None
         )
         covering = pool.submit(coverage, frames)
+        warming = (
+            pool.submit(
+                lambda: assemble_screened(planned, candidates, evaluator, screening.result()[0])
+            )
+            if screening
+            else None
+        )
         t1 = time.perf_counter()
         pred = evaluator.predict(planned, chosen)  # assembles (and caches) the fit basis' rows
         t2 = time.perf_counter()
         var = coefficient_variance(information(planned, chosen, evaluator.sensor, evaluator.cache))
         screened = screening.result() if screening else None
         cov = covering.result()
+        if warming:
+            warming.result()
     G_design = (
         screened[2] if screened else information(planned, dbasis, evaluator.sensor, evaluator.cache)
     )
@@ -1290,6 +1324,7 @@ __all__ = [
     "PREDICTION_TOL",
     "REFERENCE_MATERIALS",
     "SUGGESTION_DRAWS",
+    "SUGGESTION_SCREEN",
     "UNOBSERVED_VARIANCE",
     "WEAK_VARIANCE",
     "Candidate",
@@ -1302,6 +1337,7 @@ __all__ = [
     "Sensor",
     "Suggestion",
     "arc_candidate",
+    "assemble_screened",
     "channel_gram",
     "check_plan_frames",
     "coefficient_variance",
