@@ -15,7 +15,8 @@ where, lit from where) gives the system matrix of every frame it will capture. F
 * `Evaluator.predict`: for reference materials (`REFERENCE_MATERIALS`), the frames are rendered
   by the true BRDF through the plan's own geometry, given the sensor's noise (one seeded draw at
   the plan's exposures, weighted by its inverse variance), fitted with the real fit's lasso
-  (the same basis rule, penalty and non-negativity refit, at the lambda its held-out rule picks
+  (the same basis rule, penalty and non-negativity: x >= 0 for a basis of non-negative
+  functions, else the penalty refit, at the lambda its held-out rule picks
   on the default plan, `PREDICTION_LAMBDA`, in Gram form and solved to a duality gap of
   `PREDICTION_TOL`; or `fit_frames` with the rule itself, ``solver='auto'``), rendered under
   novel environments and compared with the truth, unscaled. This captures the bias of what the
@@ -27,6 +28,11 @@ where, lit from where) gives the system matrix of every frame it will capture. F
   `Evaluator.predict` (the predicted gain, the mean over `SUGGESTION_DRAWS` noise draws) and
   ranked by it.
 
+Speed (issue 22): BLAS on one thread (`check_plan_frames`); the rows of LED frames assembled in
+one kernel pass and shared by frames of the same geometry (`RowCache.prefetch`); A^T W A per block
+of frames (the plan, a candidate), the LED frames' stacked rows as one sparse matrix
+(`Evaluator.block_normal_equations`).
+
 Pure numpy (no files, no printing); `rig.pipeline.plancheck` runs it on a bench (`rig plan check`
 at the edge). Novel-lighting error is relative RMSE over sphere pixels and channels,
 ||pred - truth|| / ||truth||.
@@ -35,19 +41,26 @@ at the edge). Novel-lighting error is relative RMSE over sphere pixels and chann
 from __future__ import annotations
 
 import math
+import os
+import time
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from scipy import sparse
+from scipy.linalg import cho_factor, cho_solve
+from threadpoolctl import threadpool_limits
 
 from capture.hdr import NoiseModel, bracket_information
 from capture.plan import Expose, Plan, pattern_channels
-from reconstruct.bases import make_basis
+from reconstruct.bases import HalfDiffBasis, HalfDiffThetaDBasis, make_basis
 from reconstruct.brdf import make_brdf
 from reconstruct.envmap import Environment, NearLights
 from reconstruct.frames import half_diff, tangent_frame, to_local
 from reconstruct.gram_lasso import lasso_gram
+from reconstruct.kernels import halfdiff_rows_into
 from reconstruct.multiframe import (
     DEFAULT_LAMBDA_GRID,
     GRAZING_THETA_D_DEG,
@@ -61,7 +74,7 @@ from reconstruct.multiframe import (
 from reconstruct.multiframe.fit import _penalty
 from reconstruct.nonnegative import basis_samples, nonnegative_refit
 from reconstruct.render import render, render_sphere_normals
-from reconstruct.sparsa import Gram, parse_lambda
+from reconstruct.sparsa import Gram, parse_lambda, sparsa
 from rig.errors import ConfigError, InputError
 
 REFERENCE_MATERIALS: dict[str, tuple[str, dict]] = {
@@ -291,16 +304,48 @@ def coverage(frames: Sequence[Frame]) -> Coverage:
     )
     hist = np.zeros(COVERAGE_BINS)
     td_max, pairs = 0.0, 0
+    seen: dict[tuple, tuple] = {}  # frames of the same geometry count alike, computed once
     for fr in frames:
-        th, td, pd, w = _frame_pairs(fr)
-        keep = w >= POWER_FRACTION * w.max() if w.max() > 0 else np.zeros(w.shape, bool)
-        if not keep.any():
-            continue
-        sample = np.stack([th[keep], td[keep], pd[keep]], axis=1)
-        hist += np.histogramdd(sample, bins=edges, weights=w[keep])[0]
-        td_max = max(td_max, float(td[keep].max()))
-        pairs += int(keep.sum())
+        sig = frame_signature(fr)
+        if sig not in seen:
+            th, td, pd, w = _frame_pairs(fr)
+            keep = w >= POWER_FRACTION * w.max() if w.max() > 0 else np.zeros(w.shape, bool)
+            if not keep.any():
+                seen[sig] = (0.0, 0.0, 0)
+                continue
+            sample = np.stack([th[keep], td[keep], pd[keep]], axis=1)
+            seen[sig] = (
+                np.histogramdd(sample, bins=edges, weights=w[keep])[0],
+                float(td[keep].max()),
+                int(keep.sum()),
+            )
+        h, t, n = seen[sig]
+        hist += h
+        td_max = max(td_max, t)
+        pairs += n
     return Coverage(hist, edges, td_max, pairs)
+
+
+def frame_signature(fr: Frame) -> tuple:
+    """What a frame's rows and coverage depend on: its LEDs' positions and irradiance (or the
+    lighting object), normals, views and surface points (two frames with equal signatures have
+    equal rows)."""
+    lit = fr.lighting
+    light = (
+        ("leds", lit.positions.tobytes(), lit.irradiance.tobytes(), lit.reference.tobytes())
+        if isinstance(lit, NearLights)
+        else ("object", id(lit))
+    )
+    arrays = [None if a is None else (a.shape, a.tobytes()) for a in (fr.views, fr.points)]
+    return (light, fr.normals.shape, fr.normals.tobytes(), *arrays)
+
+
+def _threads() -> int:
+    """Threads of the compiled row kernel: the usable cores (at most 4)."""
+    try:
+        return max(1, min(4, len(os.sched_getaffinity(0))))
+    except AttributeError:  # not on Linux
+        return max(1, min(4, os.cpu_count() or 1))
 
 
 # -- the system's conditioning --------------------------------------------------------------------
@@ -326,6 +371,75 @@ class RowCache:
             A = assemble_rows(basis, normals, views, lighting, **kw)
             self.rows[key] = (lighting, normals, A)
         return self.rows[key][2]
+
+    def key(self, basis, fr: Frame) -> tuple:
+        return (
+            basis.name,
+            tuple(sorted(basis.params.items())),
+            id(fr.lighting),
+            fr.normals.__array_interface__["data"][0],
+            fr.normals.shape,
+            np.float64,
+        )
+
+    def prefetch(self, basis, frames: Sequence[Frame]) -> None:
+        """`_prefetch`, with frames of the same geometry (`frame_signature`: the turned
+        sphere's LED frames are those at angle 0) sharing one array of rows."""
+        first: dict[tuple, Frame] = {}
+        for fr in frames:
+            first.setdefault(frame_signature(fr), fr)
+        self._prefetch(basis, list(first.values()))
+        for fr in frames:
+            k, src = self.key(basis, fr), first[frame_signature(fr)]
+            if k not in self.rows and self.key(basis, src) in self.rows:
+                self.rows[k] = (fr.lighting, fr.normals, self.rows[self.key(basis, src)][2])
+
+    def _prefetch(self, basis, frames: Sequence[Frame]) -> None:
+        """Assemble the rows (float64) of every LED frame of ``frames`` not yet cached in one
+        pass of the compiled ``halfdiff`` kernel (the frames' pixels stacked, each with its own
+        lights): the same rows as one `assemble_rows` call per frame, without a thread pool and
+        the input checks per frame (48 frames of 800 pixels: 1.8 s -> 0.1 s under load). Other
+        bases and lightings are left to `__call__`."""
+        if not isinstance(basis, (HalfDiffBasis, HalfDiffThetaDBasis)):
+            return
+        todo: dict[tuple, Frame] = {}
+        for fr in frames:
+            k = self.key(basis, fr)
+            if isinstance(fr.lighting, NearLights) and fr.points is not None and k not in self.rows:
+                todo.setdefault(k, fr)
+        by_lights: dict[int, list[tuple[tuple, Frame]]] = {}
+        for k, fr in todo.items():
+            by_lights.setdefault(len(fr.lighting.positions), []).append((k, fr))
+        for group in by_lights.values():
+            ns, vs, ds, ws = [], [], [], []
+            for _, fr in group:  # what reconstruct.system's input preparation does per frame
+                n = np.asarray(fr.normals, dtype=float)
+                n = n / np.linalg.norm(n, axis=1)[:, None]
+                if fr.views is None:
+                    v = np.broadcast_to(np.array([0.0, 0.0, 1.0]), n.shape)
+                else:
+                    v = np.asarray(fr.views, dtype=float)
+                    v = v / np.linalg.norm(v, axis=1, keepdims=True)
+                d, w = fr.lighting.at(np.asarray(fr.points, dtype=float))
+                ns.append(n), vs.append(v), ds.append(d), ws.append(w)
+            n, v = np.concatenate(ns), np.concatenate(vs)
+            d, w = np.concatenate(ds), np.concatenate(ws)
+            out = np.zeros((w.shape[2], len(n), int(basis.n_functions)))
+            bounds = np.linspace(0, len(n), _threads() + 1).astype(int)
+
+            def block(i, n=n, v=v, d=d, w=w, out=out, bounds=bounds):
+                sl = slice(bounds[i], bounds[i + 1])
+                part = np.zeros((out.shape[0], sl.stop - sl.start, out.shape[2]))
+                halfdiff_rows_into(tangent_frame(n[sl]), v[sl], d[sl], w[sl], basis, part)
+                out[:, sl] = part
+
+            with ThreadPoolExecutor(len(bounds) - 1) as pool:  # the kernel releases the GIL
+                list(pool.map(block, range(len(bounds) - 1)))
+            start = 0
+            for k, fr in group:
+                stop = start + fr.n_pixels
+                self.rows[k] = (fr.lighting, fr.normals, out[:, start:stop])
+                start = stop
 
 
 def frame_weights(fr: Frame, radiance: np.ndarray, bracket: Sequence[float], sensor: Sensor):
@@ -356,6 +470,8 @@ def information(
     A is the radiance of a white one)."""
     J = int(basis.n_functions)
     G = np.zeros((J, J))
+    if hasattr(cache, "prefetch"):
+        cache.prefetch(basis, frames_of(planned))
     for p in planned:
         fr = p.frame
         A = cache(
@@ -407,6 +523,9 @@ FOLDS = 4
 SOLVERS = ("sparsa", "frames", "auto", "ridge")
 PREDICTION_TOL = 1e-4
 """Relative duality gap the ``sparsa`` prediction's fits are solved to (`Evaluator.gram_fit`)."""
+PREDICTION_MAX_ITER = 20000
+"""SpaRSA's iteration cap of the x >= 0 fits of the ``sparsa`` prediction (they certify the
+gap in 100-200)."""
 PREDICTION_LAMBDA = "3e-6max"
 """lambda of the ``sparsa`` prediction: the fraction of lambda_max the held-out rule of
 `fit_frames` picks on the default plan (3e-6); the novel error of its fits moves by < 0.2
@@ -414,11 +533,26 @@ points between 1e-5 and 1e-6 (docs/benchmarks.md, issue 13), so the rule's 132 h
 per material are skipped."""
 
 
+def channel_gram(A: np.ndarray, w: np.ndarray, shared: bool | None = None) -> np.ndarray:
+    """A^T W A (C, J, J) of rows A (C, P, J) and weights w (P,): one product for channels with
+    the same rows (``shared``; None: compared), dense (800 x 385 rows: as fast as a sparse
+    product, without its conversions)."""
+    if shared is None:
+        shared = all(np.array_equal(A[0], A[c]) for c in range(1, A.shape[0]))
+    G0 = (A[0] * w[:, None]).T @ A[0]
+    return np.stack(
+        [G0 if shared or c == 0 else (A[c] * w[:, None]).T @ A[c] for c in range(A.shape[0])]
+    )
+
+
+def _basis_key(basis) -> tuple:
+    return (basis.name, tuple(sorted(basis.params.items())))
+
+
 def channel_normal_equations(A: np.ndarray, b: np.ndarray, w: np.ndarray) -> tuple:
     """Weighted normal equations of one frame: rows A (C, P, J), pixels b (P, C), weights w
     (P,) -> (A^T W A (C, J, J), A^T W b (C, J), b^T W b (C,)); channels with the same rows share
     one product, and sparse rows (a point light touches a few hats) are multiplied as sparse."""
-    from scipy import sparse
 
     def gram(a):
         if np.count_nonzero(a) < 0.2 * a.size:
@@ -486,7 +620,7 @@ class Evaluator:
     """The prediction's fixed parts: the sphere pixels it is judged on and the true renders
     there under every novel environment, the row cache and the sensor (reused for every plan
     and candidate it evaluates). ``solver``: ``sparsa`` (default: the real fit's lasso, basis
-    rule, noise weights and non-negativity refit at `PREDICTION_LAMBDA`, in Gram form and
+    rule, noise weights and non-negativity at `PREDICTION_LAMBDA`, in Gram form and
     converged: `gram_fit`), ``frames`` (`fit_frames` itself at `PREDICTION_LAMBDA`: stacked
     rows, SpaRSA capped at ``max_iter``; the same optimum, but it stops at gaps of 0.3-0.9),
     ``auto`` (the same with the held-out lambda rule, ``lam='auto'``: ~40x slower) or ``ridge``
@@ -533,16 +667,23 @@ class Evaluator:
         self._warm: dict[tuple, tuple] = {}
         self.iterations = 0  # ADMM iterations of every `gram_fit` (diagnostic)
         self._grams: dict[tuple, tuple] = {}
+        self._weights: dict[tuple, tuple] = {}
+        self._shared: dict[int, tuple] = {}
+        self._stacked: dict[tuple, tuple] = {}
+        self._plans: dict[tuple, list] = {}  # frame ids -> the frames (`blocks`)
         self.gaps: dict[str, np.ndarray] = {}
 
     def observed(self, m: str, p: PlannedFrame) -> np.ndarray:
         key = (m, id(p.frame))
         if key not in self._renders:  # the value holds the frame, so its id stays its own
             fr = p.frame
-            self._renders[key] = (
-                fr,
-                render(self.brdfs[m], fr.normals, fr.lighting, fr.views, points=fr.points),
-            )
+            same = (m, frame_signature(fr))  # the turned sphere's frames render alike
+            if same not in self._renders:
+                self._renders[same] = (
+                    fr,
+                    render(self.brdfs[m], fr.normals, fr.lighting, fr.views, points=fr.points),
+                )
+            self._renders[key] = (fr, self._renders[same][1])
         return self._renders[key][1]
 
     def frames(self, m: str, planned: Sequence[PlannedFrame], draw: int = 0) -> list[Frame]:
@@ -562,9 +703,13 @@ class Evaluator:
     def noisy(self, m: str, p: PlannedFrame, draw: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """(pixels (P, C), raw weights (P,)) of frame ``p`` of material ``m`` (see `frames`)."""
         b = self.observed(m, p)
-        w = frame_weights(p.frame, b, p.exposures_s, self.sensor)
-        if self.pixels_fitted:
-            w = w * (self.pixels_fitted / p.frame.n_pixels)
+        key = (m, id(p.frame))
+        if key not in self._weights:  # the value holds the frame, so its id stays its own
+            w = frame_weights(p.frame, b, p.exposures_s, self.sensor)
+            if self.pixels_fitted:
+                w = w * (self.pixels_fitted / p.frame.n_pixels)
+            self._weights[key] = (p.frame, w)
+        w = self._weights[key][1]
         if self.noise:
             extra = [256 + draw] if draw else []  # name bytes are < 256: no clash
             rng = np.random.default_rng([self.seed, *p.frame.name.encode(), *extra])
@@ -603,28 +748,84 @@ class Evaluator:
 
     def normal_equations(self, m: str, p: PlannedFrame, basis, draw: int = 0) -> tuple:
         """(A^T W A (C, J, J), A^T W b (C, J), b^T W b (C,), sum of W) of frame ``p`` of material
-        ``m`` (noise ``draw``) with its raw weights (`frames` before the normalisation), cached:
-        A^T W A per material and frame, the rest per draw too (candidates and draws share them)."""
-        key = (m, id(p.frame), basis.name, tuple(sorted(basis.params.items())))
-        b, w = self.noisy(m, p, draw)
-        A = self.rows(basis, p.frame)
-        if key not in self._grams:  # the value holds the frame, so its id stays its own
-            G, g, btb = channel_normal_equations(A, b, w)
-            self._grams[key] = (p.frame, G)
-        else:
-            g = np.einsum("cpj,p,pc->cj", A, w, b)
-            btb = np.einsum("p,pc->c", w, b * b)
-        return self._grams[key][1], g, btb, float(w.sum())
+        ``m`` (noise ``draw``) with its raw weights (`frames` before the normalisation)."""
+        return self.block_normal_equations(m, (p,), basis, draw)
+
+    def block_normal_equations(
+        self, m: str, block: Sequence[PlannedFrame], basis, draw: int = 0
+    ) -> tuple:
+        """`normal_equations` summed over the frames of ``block``; A^T W A is cached per
+        material, basis and block (the plan, a candidate: draws and candidates share them).
+        Frames with the same rows (`RowCache.prefetch`) are summed as one: A^T (W1 + W2) A."""
+        key = (m, _basis_key(basis), tuple(id(p.frame) for p in block))
+        fresh = key not in self._grams
+        groups: dict[int, list] = {}  # id(A) -> [A, summed weights, summed W b]
+        btb, total = 0.0, 0.0
+        for p in block:
+            b, w = self.noisy(m, p, draw)
+            A = self.rows(basis, p.frame)
+            wb = w[:, None] * b
+            group = groups.setdefault(id(A), [A, 0.0, 0.0])
+            group[1], group[2] = group[1] + w, group[2] + wb
+            btb = btb + np.sum(wb * b, axis=0)
+            total += float(w.sum())
+        g, G = 0.0, 0.0
+        shared = [grp for grp in groups.values() if self.shared_rows(grp[0])]
+        if shared:  # LED frames: their channel-0 rows stacked, sparse (cached), one product
+            S, St = self.stacked([grp[0] for grp in shared])
+            wb = np.concatenate([grp[2] for grp in shared])
+            g = g + (St @ wb).T
+            if fresh:
+                w = np.concatenate([grp[1] for grp in shared])
+                G0 = (St @ S.multiply(w[:, None]).tocsr()).toarray()
+                G = G + np.repeat(G0[None], wb.shape[1], axis=0)
+        for A, w, wb in (grp for grp in groups.values() if not self.shared_rows(grp[0])):
+            g = g + np.stack([wb[:, c] @ A[c] for c in range(A.shape[0])])
+            if fresh:
+                G = G + channel_gram(A, w, False)
+        if fresh:  # the value holds the frames, so their ids stay theirs
+            self._grams[key] = ([p.frame for p in block], G)
+        return self._grams[key][1], g, btb, total
+
+    def stacked(self, rows: Sequence[np.ndarray]) -> tuple:
+        """The channel-0 rows of ``rows`` (each (C, P, J)) one under another, as a sparse
+        (sum P, J) matrix and its transpose (CSR), cached: an LED frame's row has a few
+        non-zero functions (6 of 385, 11 of 193), so A^T W A costs 10-30 ms instead of a
+        dense product's 90-240 ms (19,200 x 385 rows)."""
+        key = tuple(id(A) for A in rows)
+        if key not in self._stacked:  # the value holds the arrays, so their ids stay theirs
+            S = sparse.csr_matrix(np.concatenate([A[0] for A in rows]))
+            self._stacked[key] = (list(rows), (S, S.T.tocsr()))
+        return self._stacked[key][1]
+
+    def shared_rows(self, A: np.ndarray) -> bool:
+        """Whether every channel of rows A (C, P, J) has the same rows (LED frames), cached."""
+        if id(A) not in self._shared:  # the value holds A, so its id stays its own
+            same = all(np.array_equal(A[0], A[c]) for c in range(1, A.shape[0]))
+            self._shared[id(A)] = (A, same)
+        return self._shared[id(A)][1]
+
+    def blocks(self, planned: Sequence[PlannedFrame]) -> list[Sequence[PlannedFrame]]:
+        """``planned`` as blocks of frames whose normal equations are cached apart: a plan
+        predicted before (`predict` registers each) and what follows it (a candidate)."""
+        ids = tuple(id(p.frame) for p in planned)
+        for known in sorted(self._plans, key=len, reverse=True):
+            if len(known) < len(ids) and ids[: len(known)] == known:
+                return [planned[: len(known)], planned[len(known) :]]
+        return [planned]
 
     def gram_fit(self, m: str, planned: Sequence[PlannedFrame], basis, draw: int = 0):
         """Coefficients (C, J): `fit_frames`' lasso at `PREDICTION_LAMBDA` with its penalty
-        weights and non-negativity refit, on the normal equations of the frames (noise
+        weights and its non-negativity, on the normal equations of the frames (noise
         ``draw``) summed from the cached rows (`normal_equations`, with the weights normalised
         to a mean of 1 as `frames` does) and solved to a relative duality gap of
-        `PREDICTION_TOL` (`reconstruct.gram_lasso.lasso_gram`), warm-started at the last fit
-        of ``m`` on this basis (the plan before a candidate, the draw before). The gaps reached
-        are kept in ``gaps`` (material -> (C,), the last refit of each channel)."""
-        parts = [self.normal_equations(m, p, basis, draw) for p in planned]
+        `PREDICTION_TOL`, warm-started at the last fit of ``m`` on this basis (the plan before
+        a candidate, the draw before). Non-negativity as `fit_frames` has it: a basis of
+        non-negative functions (``basis.nonnegative``, e.g. `WIDE_THETA_D_BASIS`) is fitted with
+        x >= 0 (`reconstruct.sparsa.sparsa`, its one-sided gap: 100-200 iterations); a signed
+        one by `reconstruct.gram_lasso.lasso_gram` and the penalty refit. The gaps reached are
+        kept in ``gaps`` (material -> (C,), the last solve of each channel)."""
+        parts = [self.block_normal_equations(m, b, basis, draw) for b in self.blocks(planned)]
         n_rows = sum(p.frame.n_pixels for p in planned)
         mean = sum(q[3] for q in parts) / n_rows
         G, g, btb = (sum(q[i] for q in parts) / mean for i in range(3))
@@ -633,8 +834,16 @@ class Evaluator:
         key = (m, basis.name, tuple(sorted(basis.params.items())))
         warm = self._warm.setdefault(key, ({}, {}, {}))  # per channel: x and the ADMM dual
         X, gaps = np.zeros(g.shape), np.zeros(g.shape[0])
+        exact = bool(getattr(basis, "nonnegative", False))
         for c in range(g.shape[0]):
             gram = Gram(G[c], g[c], float(btb[c]), n_rows)
+            if exact:  # x >= 0, as `fit_frames` fits a basis of non-negative functions
+                r = sparsa(gram=gram, lambda_fraction=frac, weights=weights, tol=PREDICTION_TOL,
+                           max_iter=PREDICTION_MAX_ITER, x0=warm[c].get("x"), nonnegative=True)  # fmt: skip
+                self.iterations += r.iterations
+                X[c] = warm[c]["x"] = r.x
+                gaps[c] = r.final_gap
+                continue
             last = {}
 
             def solve(gr, x0, last=last, state=warm[c]):
@@ -670,6 +879,12 @@ class Evaluator:
         if draws < 1:
             raise ConfigError(f"plan check: draws={draws} must be >= 1 (noise draws to average)")
         chosen = frames_basis(frames_of(planned)) if basis == "auto" else basis
+        self._plans.setdefault(tuple(id(p.frame) for p in planned), list(planned))
+        with threadpool_limits(limits=1, user_api="blas"):  # see `check_plan_frames`
+            self.cache.prefetch(chosen, frames_of(planned))
+            return self._predict(planned, chosen, materials, draws)
+
+    def _predict(self, planned, chosen, materials, draws) -> Prediction:
         errors: dict = {}
         for m in materials or self.materials:
             errors[m] = dict.fromkeys(self.novel, 0.0)
@@ -678,7 +893,7 @@ class Evaluator:
                 X = self.fit(m, planned, chosen, draw)
                 for e, env in self.novel.items():
                     A = self.cache(chosen, self.eval_normals, None, env, dtype=np.float64)
-                    pred = np.einsum("cpj,cj->pc", A, X)
+                    pred = np.matmul(A, X[:, :, None])[..., 0].T
                     truth = self.truth[(m, e)]
                     err = float(np.linalg.norm(pred - truth) / np.linalg.norm(truth))
                     errors[m][e] += err / n
@@ -795,14 +1010,61 @@ def novel_render_rows(evaluator: Evaluator, basis) -> np.ndarray:
 
 def design_criterion(G: np.ndarray, R: np.ndarray, prior_variance: float = 1.0) -> float:
     """Predicted variance of the novel renders R (N, J) x: trace(R (G + I/prior)^-1 R^T) / N."""
-    from scipy.linalg import cho_factor, cho_solve
+    return moment_criterion(G, R.T @ R, R.shape[0], prior_variance)
 
+
+def moment_criterion(G: np.ndarray, S: np.ndarray, n: int, prior_variance: float = 1.0) -> float:
+    """`design_criterion` from the moments S = R^T R (J, J) of its n rows:
+    trace((G + I/prior)^-1 S) / n (J right-hand sides instead of N)."""
     factor = cho_factor(G + np.eye(G.shape[0]) / prior_variance)
-    return float(np.sum(R.T * cho_solve(factor, R.T)) / R.shape[0])
+    return float(np.trace(cho_solve(factor, S)) / n)
 
 
 SUGGESTION_DRAWS = 4
 """Noise draws the predicted error of a suggestion is averaged over (`suggest`)."""
+
+
+def screen_candidates(
+    planned: Sequence[PlannedFrame], candidates: Sequence[Candidate], evaluator: Evaluator
+) -> tuple[list[float], float, np.ndarray]:
+    """The screen of `suggest`: (`design_criterion` of the plan with each candidate, of the
+    plan alone, the plan's information on `design_basis` (J, J))."""
+    basis = design_basis()
+    R = novel_render_rows(evaluator, basis)
+    R = R / np.sqrt(np.mean(R**2))
+    evaluator.cache.prefetch(basis, [p.frame for c in candidates for p in c.frames])
+    S, n = R.T @ R, R.shape[0]
+    G = information(planned, basis, evaluator.sensor, evaluator.cache)
+    scores = [
+        moment_criterion(G + information(c.frames, basis, evaluator.sensor, evaluator.cache), S, n)
+        for c in candidates
+    ]
+    return scores, moment_criterion(G, S, n), G
+
+
+SUGGESTION_SCREEN = 2
+"""Candidates `suggest` predicts (the best by the design criterion)."""
+
+
+def assemble_screened(
+    planned: Sequence[PlannedFrame],
+    candidates: Sequence[Candidate],
+    evaluator: Evaluator,
+    scores: Sequence[float],
+    screen: int = SUGGESTION_SCREEN,
+) -> None:
+    """Assemble (cache) the material-independent rows the prediction of the ``screen`` best
+    candidates by ``scores`` will use: the plan's and the candidate's frames and the novel
+    renders, on the basis of the plan with the candidate (what `check_plan_frames` runs
+    beside the plan's own prediction)."""
+    for k in np.argsort(scores)[: max(screen, 1)]:
+        frames = frames_of([*planned, *candidates[int(k)].frames])
+        chosen = frames_basis(frames)
+        evaluator.cache.prefetch(chosen, frames)
+        for fr in frames:
+            evaluator.rows(chosen, fr)
+        for env in evaluator.novel.values():
+            evaluator.cache(chosen, evaluator.eval_normals, None, env, dtype=np.float64)
 
 
 def suggest(
@@ -811,25 +1073,18 @@ def suggest(
     evaluator: Evaluator,
     *,
     top: int = 3,
-    screen: int = 2,
+    screen: int = SUGGESTION_SCREEN,
     materials: Sequence[str] | None = None,
     draws: int = SUGGESTION_DRAWS,
+    screened: tuple | None = None,
 ) -> list[Suggestion]:
     """One greedy experimental-design step. The candidates are screened by `design_criterion`
     after adding each to the plan (the predicted variance of the novel renders on
     `design_basis`, with the sensor noise model: cheap); the ``screen`` best are then predicted
     (`Evaluator.predict` of the plan with the candidate, for ``materials``, default all) and
     the ``top`` of those with the lowest mean predicted error (over ``draws`` noise draws) are
-    returned, best first."""
-    basis = design_basis()
-    R = novel_render_rows(evaluator, basis)
-    R = R / np.sqrt(np.mean(R**2))
-    G = information(planned, basis, evaluator.sensor, evaluator.cache)
-    base = design_criterion(G, R)
-    scores = [
-        design_criterion(G + information(c.frames, basis, evaluator.sensor, evaluator.cache), R)
-        for c in candidates
-    ]
+    returned, best first. ``screened``: `screen_candidates` of these arguments, if done."""
+    scores, base, _ = screened or screen_candidates(planned, candidates, evaluator)
     out = []
     for k in np.argsort(scores)[: max(screen, 1)]:
         c = candidates[int(k)]
@@ -967,25 +1222,61 @@ def check_plan_frames(
     suggestions: int = 3,
 ) -> PlanCheck:
     """The whole check of a plan's frames (`plan_frames`): coverage, coefficient variances of the
-    fit basis and of `design_basis`, the prediction and the greedy suggestions."""
-    import time
+    fit basis and of `design_basis`, the prediction and the greedy suggestions.
+
+    BLAS runs on one thread: the check's products and factorisations are J x J (J <= 385), and
+    OpenBLAS's threads on a busy 2-core machine made them 10-70x slower (`numpy.linalg.eigh`
+    of 193 x 193: 0.79 s on 2 threads, 0.012 s on one, load ~9; docs/benchmarks.md, issue 22).
+    """
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _check_plan_frames(
+            planned, evaluator, candidates, plan_name=plan_name, basis=basis,
+            suggestions=suggestions,
+        )  # fmt: skip
+
+
+def _check_plan_frames(planned, evaluator, candidates, *, plan_name, basis, suggestions):
 
     t0 = time.perf_counter()
     frames = frames_of(planned)
     chosen = frames_basis(frames) if basis == "auto" else basis
-    cov = coverage(frames)
-    t1 = time.perf_counter()
-    pred = evaluator.predict(planned, chosen)  # assembles (and caches) the fit basis' rows
-    t2 = time.perf_counter()
-    var = coefficient_variance(information(planned, chosen, evaluator.sensor, evaluator.cache))
     dbasis = design_basis()
-    dvar = coefficient_variance(information(planned, dbasis, evaluator.sensor, evaluator.cache))
+    # the suggestions' screen (design basis rows and information) and the coverage run beside
+    # the prediction (their own cache entries; compiled kernels and BLAS release the GIL)
+    with ThreadPoolExecutor(2) as pool:
+        screening = (
+            pool.submit(screen_candidates, planned, candidates, evaluator) if candidates else None
+        )
+        covering = pool.submit(coverage, frames)
+        warming = (
+            pool.submit(
+                lambda: assemble_screened(planned, candidates, evaluator, screening.result()[0])
+            )
+            if screening
+            else None
+        )
+        t1 = time.perf_counter()
+        pred = evaluator.predict(planned, chosen)  # assembles (and caches) the fit basis' rows
+        t2 = time.perf_counter()
+        var = coefficient_variance(information(planned, chosen, evaluator.sensor, evaluator.cache))
+        screened = screening.result() if screening else None
+        cov = covering.result()
+        if warming:
+            warming.result()
+    G_design = (
+        screened[2] if screened else information(planned, dbasis, evaluator.sensor, evaluator.cache)
+    )
+    dvar = coefficient_variance(G_design)
     t3 = time.perf_counter()
     worst = [m for m in pred.errors if max(pred.errors[m].values()) > MISS_ERROR] or [
         pred.worst()[0]
     ]  # the gain is predicted for the materials the plan misses
     picks = (
-        tuple(suggest(planned, candidates, evaluator, top=suggestions, materials=worst))
+        tuple(
+            suggest(
+                planned, candidates, evaluator, top=suggestions, materials=worst, screened=screened
+            )
+        )
         if candidates
         else ()
     )
@@ -1029,9 +1320,11 @@ __all__ = [
     "MISS_ERROR",
     "PREDICTION_ENVIRONMENTS",
     "PREDICTION_LAMBDA",
+    "PREDICTION_MAX_ITER",
     "PREDICTION_TOL",
     "REFERENCE_MATERIALS",
     "SUGGESTION_DRAWS",
+    "SUGGESTION_SCREEN",
     "UNOBSERVED_VARIANCE",
     "WEAK_VARIANCE",
     "Candidate",
@@ -1044,19 +1337,24 @@ __all__ = [
     "Sensor",
     "Suggestion",
     "arc_candidate",
+    "assemble_screened",
+    "channel_gram",
     "check_plan_frames",
     "coefficient_variance",
     "coverage",
     "design_basis",
     "design_criterion",
     "dome_candidates",
+    "frame_signature",
     "frame_weights",
     "frames_of",
     "information",
     "led_candidate",
+    "moment_criterion",
     "pair_angles",
     "plan_frames",
     "rotation_y",
+    "screen_candidates",
     "sphere_pixels",
     "subsample",
     "suggest",
