@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -41,6 +42,9 @@ from rig.config import load_config, ring_positions
 from sim.environments import make_environment
 
 EACH = {"name": "lights", "lights": ["each"], "exposures_s": [0.032, 0.004]}
+# a bench and plan with a theta_d gap (main c4552a2's defaults: 24 LEDs on the camera's side)
+GAP_BENCH = Path(__file__).resolve().parents[1] / "bench" / "fixtures" / "gap_bench.toml"
+GAP_PLAN = GAP_BENCH.with_name("gap_plan.toml")
 
 
 def _unit(v):
@@ -105,10 +109,10 @@ def test_unobserved_theta_d_is_flagged_only_where_the_plan_cannot_see_it():
 
 @pytest.fixture(scope="module")
 def default_check():
-    cfg = load_config(None)
+    cfg = load_config(GAP_BENCH)
     n = sphere_pixels(32, 300)
     planned = plan_frames(
-        load_plan(None),
+        load_plan(GAP_PLAN),
         cfg.lightstage.led_positions,
         normals=n,
         environment=make_environment("sunny", 16),
@@ -173,7 +177,7 @@ def test_gram_form_prediction_is_certified_and_uses_the_fit_frames_system(defaul
 def test_greedy_first_pick_lowers_the_design_criterion_and_the_predicted_error(default_check):
     _, ev = default_check
     # the default bench's 24 LEDs alone (no environment frames: cheaper rows for the fine basis)
-    planned = _plan_of(load_config(None).lightstage.led_positions, pixels=200)
+    planned = _plan_of(load_config(GAP_BENCH).lightstage.led_positions, pixels=200)
     normals, bracket = planned[0].frame.normals, planned[0].exposures_s
     cands = [
         arc_candidate(el, (120.0, 150.0, 180.0, 210.0, 240.0), 1.0, bracket, normals, 1.0, 0.09)
@@ -242,7 +246,9 @@ def test_plan_check_cli_text_and_json(tmp_path, capsys):
 
 
 def test_dry_run_prints_the_prediction(tmp_path, capsys):
-    assert main(["capture", "--session", "d", "--dry-run", "--sessions-dir", str(tmp_path)]) == 0
+    gap = ["--config", str(GAP_BENCH), "--plan", str(GAP_PLAN)]
+    args = ["capture", "--session", "d", "--dry-run", "--sessions-dir", str(tmp_path), *gap]
+    assert main(args) == 0
     out = capsys.readouterr().out
     assert "all limits checked: ok" in out
     assert "predicted novel-lighting error (relative RMSE, unscaled)" in out
@@ -254,10 +260,10 @@ def test_dry_run_prints_the_prediction(tmp_path, capsys):
 def test_report_section_shows_the_plan_coverage_beside_the_measured_errors(tmp_path):
     from rig.report.plan_section import plan_section
 
-    doc = {"plan_toml": load_plan(None).source, "config_toml": ""}
+    doc = {"plan_toml": GAP_PLAN.read_text(), "config_toml": GAP_BENCH.read_text()}
     (tmp_path / "session.json").write_text(json.dumps(doc))
     numbers = {"novel.sunset.rel_rmse_vs_truth": 0.0123}
-    sec = plan_section(tmp_path, numbers)  # the default plan: shares dry-run's cached check
+    sec = plan_section(tmp_path, numbers)  # the gap plan: shares dry-run's cached check
     table = dict(sec.table)
     assert sec.status == "warn" and "theta_d gap" in sec.text
     assert table["measured: this fit under 'sunset' (vs the true material, unscaled)"] == "1.2%"
@@ -276,9 +282,12 @@ def test_report_section_shows_the_plan_coverage_beside_the_measured_errors(tmp_p
 
 
 def _grazing_leds():
-    """8 LEDs of the default bench's 40 deg ring and 3 behind the object (theta_d past 60 deg)."""
+    """8 LEDs of the gap bench's 40 deg ring and 3 behind the object (theta_d past 60 deg)."""
     return np.concatenate(
-        [load_config(None).lightstage.led_positions[8:16], ring_positions(0.0, 3, 150, 210, 1.0)]
+        [
+            load_config(GAP_BENCH).lightstage.led_positions[8:16],
+            ring_positions(0.0, 3, 150, 210, 1.0),
+        ]
     )
 
 
