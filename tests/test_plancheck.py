@@ -207,6 +207,8 @@ def test_plan_check_cli_text_and_json(tmp_path, capsys):
     args = [
         "plan",
         "check",
+        "--config",
+        str(GAP_BENCH),
         "--plan",
         str(plan),
         "--pixels",
