@@ -8,6 +8,7 @@ import argparse
 from rig.pipeline.defaults import (
     BASIS_NAMES,
     DEFAULT_BASIS,
+    DEFAULT_CALIBRATION_BLOCK_PX,
     DEFAULT_FRAME_PIXELS,
     DEFAULT_MAX_FOLDS,
     VALIDATE_FILE,
@@ -20,6 +21,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
     doc, path = validate_session(args)
     print(doc["what"] + ".")
+    print(f"  lights: {doc['lights_mode']} (start: {doc['lights_start']}); normals: "
+          f"{doc['normals_source']}")  # fmt: skip
     for m, r in doc["models"].items():
         print(f"  {m:20s} held-out relative RMSE median {r['median']:.2%}, max {r['max']:.2%} "
               f"over {len(r['frames'])} frames")  # fmt: skip
@@ -53,6 +56,17 @@ def register(subparsers) -> None:
                         "from photometric stereo of its frames: then recomputed from the fold's "
                         "training frames only, refined if the session's were), session, ps, "
                         "refine")  # fmt: skip
+    p.add_argument("--lights", default="auto", choices=("auto", "given", "calibrate"),
+                   help="the lights in each fold: given (lights.json as it is), calibrate (the "
+                        "training lights from the training frames, each held-out light from "
+                        "the calibration pixels of its own frame, scored on the other pixels), "
+                        "auto (calibrate when the intensities are relative, e.g. an imported "
+                        "set, and the frames are single distant lights; else given)")  # fmt: skip
+    p.add_argument("--calibration-block", type=int, default=DEFAULT_CALIBRATION_BLOCK_PX,
+                   metavar="PX",
+                   help="side of the image blocks dealt as a checkerboard into calibration and "
+                        "scoring pixels with --lights calibrate (default "
+                        f"{DEFAULT_CALIBRATION_BLOCK_PX})")  # fmt: skip
     add_progress_option(p)
     p.set_defaults(func=cmd_validate)
 

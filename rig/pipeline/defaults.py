@@ -20,6 +20,9 @@ DEFAULT_SPATIAL = "off"
 DEFAULT_MAX_FOLDS = 8
 #: ``rig validate``'s record, in the session
 VALIDATE_FILE = "reconstruct/validate.json"
+#: ``rig validate --calibration-block``: side (px) of the checkerboard blocks of calibration and
+#: scoring pixels (`rig.pipeline.validate`, issue 24)
+DEFAULT_CALIBRATION_BLOCK_PX = 8
 #: the plan check: the environment of a plan's ``environment`` groups (the simulated scene's,
 #: sim/defaults/scene.toml) and the sampled object pixels per frame
 PLAN_ENVIRONMENT = "sunny"
