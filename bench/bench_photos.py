@@ -5,10 +5,18 @@ stereo of the file's lights, per-frame masks), then
 
 * normals: median angular error against truth/ of the import's Lambertian photometric stereo
   and of `rig calibrate normals --refine` (shape and material together);
-* `rig validate --holdout 1 --materials 2` (honest folds: every fold's normals from its
-  training frames only) on the Lambertian session and on the refined one (its lights.json then
-  holds the refined intensities); the best fitted model's median held-out relative RMSE over
-  that of `lambertian_ps` (photometric stereo of the training lights, the same lights file).
+* `rig validate --holdout 1 --materials 2` (every fold's normals from its training frames
+  only), three ways (issue 24, honest folds):
+  - ``file``: the Lambertian session, ``--lights given``: the file's lights as they are;
+  - ``before``: the refined session, ``--lights given``: its lights.json holds the intensities
+    and directions `rig calibrate normals --refine` estimated from all frames, so a held-out
+    light's calibration saw its frame;
+  - ``after``: the refined session, ``--lights calibrate``: every fold refines the normals and
+    the training lights from its training frames only (starting from the file's lights), and
+    calibrates each held-out light on the calibration pixels of its own frame (checkerboard of
+    8 px blocks) with each model's own prediction, scoring the other pixels only;
+  the best fitted model's median held-out relative RMSE over that of `lambertian_ps`
+  (photometric stereo of the training lights, the same lights).
 
 ``--speed``: `rig validate --materials 2` wall time on 12 images of 612x512 (the issue's size).
 
@@ -70,13 +78,14 @@ def one_set(work: Path, shape: str, encoding: str, size: str, max_folds: int) ->
     row = {"set": f"{shape} {encoding} {size}", "ps_deg": _angles(sessions / name, "normals.exr",
                                                                    truth)}  # fmt: skip
     folds = ["--max-folds", str(max_folds)]
-    row["ps_validate"], row["ps_validate_s"] = _validate(sessions, name, folds)
+    row["file"], row["file_s"] = _validate(sessions, name, [*folds, "--lights", "given"])
     refined = name + "-refined"
     shutil.copytree(sessions / name, sessions / refined)
     row["refine_s"] = _run(["calibrate", "normals", "--session", refined, "--sessions-dir",
                             str(sessions), "--refine"])  # fmt: skip
     row["refined_deg"] = _angles(sessions / refined, "normals.exr", truth)
-    row["ref_validate"], row["ref_validate_s"] = _validate(sessions, refined, folds)
+    row["before"], row["before_s"] = _validate(sessions, refined, [*folds, "--lights", "given"])
+    row["after"], row["after_s"] = _validate(sessions, refined, [*folds, "--lights", "calibrate"])
     return row
 
 
@@ -93,8 +102,11 @@ def table(rows: list[dict]) -> str:
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        for label, v in (("file (PS normals per fold)", r["ps_validate"]),
-                         ("refined (refined normals per fold)", r["ref_validate"])):  # fmt: skip
+        for label, v in (("file, as given (PS normals per fold)", r["file"]),
+                         ("before: refined from all frames (refined normals per fold)",
+                          r["before"]),
+                         ("after: honest, calibrated per fold (refined normals per fold)",
+                          r["after"])):  # fmt: skip
             m, e = _best(v)
             lines.append(
                 f"| {r['set']} | {r['ps_deg']:.2f} | {r['refined_deg']:.2f} | "
@@ -110,8 +122,11 @@ def speed(work: Path) -> str:
     _run(["sim", "imageset", "--out", str(out), "--size", "612x512"])
     _run(["session", "import", str(out), "--session", "speed", "--sessions-dir", str(sessions),
           "--no-progress"])  # fmt: skip
-    _, dt = _validate(sessions, "speed", [])
-    return f"rig validate --materials 2 on 12 images of 612x512 (default folds): {dt:.1f} s wall"
+    doc, dt = _validate(sessions, "speed", [])
+    mode = json.loads((sessions / "speed/reconstruct/validate.json").read_text())["lights_mode"]
+    return (f"rig validate --materials 2 on 12 images of 612x512 (default folds, --lights auto = "
+            f"{mode}): {dt:.1f} s wall; best / lambertian_ps "
+            f"{_best(doc)[1] / doc['lambertian_ps']:.2f}")  # fmt: skip
 
 
 def cli() -> None:
@@ -121,6 +136,7 @@ def cli() -> None:
     ap.add_argument("--size", default="96x96", help="image size of the accuracy sets")
     ap.add_argument("--folds", type=int, default=4, help="validate --max-folds (default 4)")
     ap.add_argument("--all", action="store_true", help="every set (default: the first two)")
+    ap.add_argument("--sets", help="comma-separated indices into SETS (e.g. 2,3)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -128,11 +144,16 @@ def cli() -> None:
             print(speed(work))
             return
         sets = SETS[:1] if args.quick else SETS if args.all else SETS[:DEFAULT_SETS]
-        rows = [one_set(work, s, e, args.size, 2 if args.quick else args.folds) for s, e in sets]
+        if args.sets:
+            sets = [SETS[int(i)] for i in args.sets.split(",")]
+        rows = []
+        for s, e in sets:  # each set's rows as it finishes, then the whole table
+            rows.append(one_set(work, s, e, args.size, 2 if args.quick else args.folds))
+            print(table(rows[-1:]).splitlines()[-3:], flush=True)
         print(table(rows))
         for r in rows:
-            print(f"{r['set']}: refine {r['refine_s']:.1f} s, validate {r['ps_validate_s']:.1f} s "
-                  f"(PS folds), {r['ref_validate_s']:.1f} s (refined folds)")  # fmt: skip
+            print(f"{r['set']}: refine {r['refine_s']:.1f} s, validate {r['file_s']:.1f} s (file), "
+                  f"{r['before_s']:.1f} s (before), {r['after_s']:.1f} s (after)")  # fmt: skip
 
 
 if __name__ == "__main__":

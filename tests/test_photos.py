@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 from scipy.optimize import nnls
+from scipy.spatial.transform import Rotation
 
 from calibrate.refine import angle_deg, lambertian_light_scales, lambertian_start, refine_normals
 from capture.exr import read_exr
@@ -22,7 +23,16 @@ from reconstruct.plausibility import plausibility
 from reconstruct.render import render_sphere_normals
 from reconstruct.svbrdf import batched_nnls, fit_spatial, spatial_rows
 from rig.cli import main
-from rig.pipeline.validate import normals_source
+from rig.pipeline.validate import (
+    FramesWithNormals,
+    calibrate_light,
+    fold_lights_ps,
+    fold_lights_refined,
+    lambertian_predictor,
+    normals_source,
+    pixel_split,
+    validate_rows,
+)
 from sim.imageset import cast_shadows, encode, render_set
 
 SMALL = make_basis("halfdiff", n_theta_h=6, n_theta_d=2, n_phi_d=1)
@@ -248,3 +258,128 @@ def test_calibrate_normals_refine_on_an_imported_set(eight_bit_session, capsys):
     assert lights["lights"]["irradiance"] != lights["irradiance_given"]
     info = json.loads((S / "c8/session.json").read_text())
     assert normals_source(info) == "refine"
+
+
+# ------------------------------------------------------ honest folds: per-fold light calibration
+def test_a_held_out_light_is_calibrated_exactly_from_its_calibration_pixels():
+    """A Lambertian frame lit by intensity (1.3, 0.9, 1.1) from 2 deg off the given direction:
+    `calibrate_light` with the model's own prediction recovers both (closed-form intensity per
+    channel, Gauss-Newton direction), and keeps the given light when too few pixels are lit."""
+    nm = render_sphere_normals(32)
+    n = nm[np.linalg.norm(nm, axis=2) > 0.5]
+    albedo = np.random.default_rng(3).uniform(0.2, 0.8, (len(n), 3))
+    given = _dome(1, 6)[0]
+    tilt = np.cross(given, [0.0, 0.0, 1.0])
+    true_d = Rotation.from_rotvec(np.radians(2.0) * tilt / np.linalg.norm(tilt)).apply(given)
+    e = np.array([1.3, 0.9, 1.1])
+    predict = lambertian_predictor(albedo, n)
+    use = np.arange(len(n))
+    measured = e * predict(true_d, use)
+    fit = calibrate_light(lambda d: predict(d, use), measured, given)
+    assert fit.fitted and fit.pixels > 100
+    assert float(angle_deg(fit.direction, true_d)) < 1e-3
+    np.testing.assert_allclose(fit.intensity, e, rtol=1e-5)
+    few = use[:5]
+    kept = calibrate_light(lambda d: predict(d, few), measured[few], given, given=np.ones(3))
+    assert not kept.fitted and kept.intensity.tolist() == [1.0, 1.0, 1.0]
+
+
+def _crater_frames(garbage=None):
+    """Frames of a small simulated crater (6 lights, the file's lights); ``garbage`` (frame,
+    (P,) bool): those pixels of that frame replaced by noise, still valid."""
+    s = render_set("crater", 28, 28, 6, 0)
+    I = np.clip(s.images[:, s.mask], 0.0, 1.0)
+    valid = np.all(I < 1.0, axis=2) & (I.mean(axis=2) > 0.002)
+    if garbage is not None:
+        k, where = garbage
+        I = I.copy()
+        I[k, where] = np.random.default_rng(9).uniform(0.0, 2.0, (int(where.sum()), 3))
+    frames = [Frame(I[k], s.normals[s.mask],
+                    PointLights(s.file_directions[k : k + 1], s.file_intensities[k : k + 1]),
+                    weight=valid[k].astype(float), name=f"light {k}") for k in range(6)]  # fmt: skip
+    return frames, np.argwhere(s.mask)
+
+
+def _honest_folds(frames, split, fold_lights):
+    keys = [0] * len(frames)
+    rows = spatial_rows(frames, SMALL, keys)
+    record = []
+    res = validate_rows(
+        rows, list(range(6)), [[2]], ("off", "albedo"), fold_normals=fold_lights,
+        rebuild=lambda nm, lt: spatial_rows(FramesWithNormals(frames, keys, nm, lt), SMALL, keys),
+        split={0: split}, record=record,
+    )  # fmt: skip
+    return res, record[0]
+
+
+def _same_fold(a, b) -> bool:
+    same = a["held"] == b["held"] and a["training_lights"].keys() == b["training_lights"].keys()
+    for i, lt in a["training_lights"].items():
+        other = b["training_lights"][i]
+        same &= np.array_equal(lt.irradiance, other.irradiance)
+        same &= np.array_equal(lt.directions, other.directions)
+    for m, fit in a["fits"].items():
+        same &= np.array_equal(fit.materials, b["fits"][m].materials)
+        same &= np.array_equal(fit.albedo[0], b["fits"][m].albedo[0])
+        same &= np.array_equal(fit.weights[0], b["fits"][m].weights[0])
+    return bool(same) and a["held_lights"] == b["held_lights"]
+
+
+@pytest.mark.parametrize("refined", [False, True], ids=["ps", "refined"])
+def test_scored_pixels_of_a_held_out_frame_change_no_fit_and_no_light_calibration(refined):
+    """Honest folds (`--lights calibrate`): garbage in the scored pixels of the held-out frame
+    leaves every fitted model, the training lights' calibration and every model's held-out
+    light calibration bit for bit the same (only the scores change); garbage in its
+    calibration pixels does change the held-out light's calibration (the check can fail)."""
+    frames, coords = _crater_frames()
+    split = pixel_split(coords, 4)
+    assert 0.4 < split.mean() < 0.6
+    fold_lights = ((lambda tr: fold_lights_refined(tr, SMALL, n_materials=1, iterations=1))
+                   if refined else fold_lights_ps)  # fmt: skip
+    res, rec = _honest_folds(frames, split, fold_lights)
+    assert rec["training_lights"] and set(rec["training_lights"]) == {0, 1, 3, 4, 5}
+    models = ("off", "albedo", "lambertian_ps", "lambertian_normals")
+    assert all(rec["held_lights"][m][2]["fitted"] for m in models)
+    garbage, rec_g = _honest_folds(_crater_frames((2, ~split))[0], split, fold_lights)
+    assert _same_fold(rec, rec_g)
+    assert all(garbage[m][2] > 1.2 * res[m][2] for m in models)  # the scores do change
+    _, rec_c = _honest_folds(_crater_frames((2, split))[0], split, fold_lights)
+    assert all(rec_c["held_lights"][m][2] != rec["held_lights"][m][2] for m in models)
+    assert _same_fold({**rec, "held_lights": {}}, {**rec_c, "held_lights": {}})
+
+
+def test_validate_calibrates_lights_per_fold_and_records_it(eight_bit_session, capsys):
+    """`rig validate` on the (refined) imported set: auto calibrates the lights of a relative
+    set in every fold, from the lights as given (not the refined ones, which saw every frame),
+    and validate.json says per model where its normals and lights came from and how the pixels
+    were split; `--lights given` keeps the old folds (every valid pixel scored)."""
+    S = eight_bit_session / "S"
+    if "irradiance_given" not in (S / "c8/calibration/lights.json").read_text():  # run alone
+        assert main(["calibrate", "normals", "--session", "c8", "--sessions-dir", str(S),
+                     "--refine", "--materials", "1"]) == 0  # fmt: skip
+    base = ["validate", "--session", "c8", "--sessions-dir", str(S), "--max-folds", "1",
+            "--pixels", "250", "--normals", "ps", "--no-progress"]  # fmt: skip
+    capsys.readouterr()
+    assert main(base) == 0
+    assert "lights: calibrate" in capsys.readouterr().out
+    doc = json.loads((S / "c8/reconstruct/validate.json").read_text())
+    assert doc["lights_mode"] == "calibrate" and "irradiance_given" in doc["lights_start"]
+    split = doc["pixel_split"]
+    assert split["block_px"] == 8 and "checkerboard" in split["rule"]
+    assert sum(split["views"]["0.0"].values()) == 250
+    given = np.asarray(json.loads((S / "c8/calibration/lights.json").read_text())
+                       ["irradiance_given"])  # fmt: skip
+    (held,) = doc["fold_lights"][0]["held_out"]
+    assert len(doc["fold_lights"][0]["training_lights"]) == 5
+    for m in ("off", "albedo", "lambertian_ps", "lambertian_normals"):
+        r = doc["models"][m]
+        assert "training frames" in r["light_calibration"]["training"]
+        assert "calibration pixels of its own frame" in r["light_calibration"]["held_out"]
+        assert "normals" in r and set(r["frames"]) == {held}
+        cal = r["held_out_lights"][held]
+        assert cal["fitted"] and cal["scored_pixels"] + cal["calibration_pixels"] <= 250
+        assert not np.allclose(cal["irradiance"], given[0])
+    assert main([*base, "--lights", "given"]) == 0
+    doc = json.loads((S / "c8/reconstruct/validate.json").read_text())
+    assert doc["lights_mode"] == "given" and "every valid pixel" in doc["pixel_split"]["scored"]
+    assert "held_out_lights" not in doc["models"]["albedo"]
