@@ -149,7 +149,7 @@ def cli() -> None:
         rows = []
         for s, e in sets:  # each set's rows as it finishes, then the whole table
             rows.append(one_set(work, s, e, args.size, 2 if args.quick else args.folds))
-            print(table(rows[-1:]).splitlines()[-3:], flush=True)
+            print("\n".join(table(rows[-1:]).splitlines()[-3:]), flush=True)
         print(table(rows))
         for r in rows:
             print(f"{r['set']}: refine {r['refine_s']:.1f} s, validate {r['file_s']:.1f} s (file), "
