@@ -20,7 +20,8 @@ stereo of the file's lights, per-frame masks), then
 
 ``--speed``: `rig validate --materials 2` wall time on 12 images of 612x512 (the issue's size).
 
-    PYTHONPATH=$PWD python bench/bench_photos.py [--quick] [--speed]
+    PYTHONPATH=$PWD python bench/bench_photos.py [--quick] [--all] [--sets 1,2] [--pixels N]
+    PYTHONPATH=$PWD python bench/bench_photos.py --speed
 """
 
 from __future__ import annotations
@@ -65,7 +66,8 @@ def _validate(sessions: Path, name: str, extra: list[str]) -> tuple[dict, float]
     return {m: r["median"] for m, r in doc["models"].items()}, dt
 
 
-def one_set(work: Path, shape: str, encoding: str, size: str, max_folds: int) -> dict:
+def one_set(work: Path, shape: str, encoding: str, size: str, max_folds: int,
+            pixels: int | None = None) -> dict:  # fmt: skip
     out = work / f"{shape}-{encoding}"
     sessions = work / "sessions"
     _run(["sim", "imageset", "--out", str(out), "--shape", shape, "--encoding", encoding,
@@ -77,7 +79,7 @@ def one_set(work: Path, shape: str, encoding: str, size: str, max_folds: int) ->
     truth = read_exr(out / "truth/normals.exr")
     row = {"set": f"{shape} {encoding} {size}", "ps_deg": _angles(sessions / name, "normals.exr",
                                                                    truth)}  # fmt: skip
-    folds = ["--max-folds", str(max_folds)]
+    folds = ["--max-folds", str(max_folds), *(["--pixels", str(pixels)] if pixels else [])]
     row["file"], row["file_s"] = _validate(sessions, name, [*folds, "--lights", "given"])
     refined = name + "-refined"
     shutil.copytree(sessions / name, sessions / refined)
@@ -136,6 +138,7 @@ def cli() -> None:
     ap.add_argument("--size", default="96x96", help="image size of the accuracy sets")
     ap.add_argument("--folds", type=int, default=4, help="validate --max-folds (default 4)")
     ap.add_argument("--all", action="store_true", help="every set (default: the first two)")
+    ap.add_argument("--pixels", type=int, help="validate --pixels (default: validate's 2000)")
     ap.add_argument("--sets", help="comma-separated indices into SETS (e.g. 2,3)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -148,7 +151,9 @@ def cli() -> None:
             sets = [SETS[int(i)] for i in args.sets.split(",")]
         rows = []
         for s, e in sets:  # each set's rows as it finishes, then the whole table
-            rows.append(one_set(work, s, e, args.size, 2 if args.quick else args.folds))
+            rows.append(
+                one_set(work, s, e, args.size, 2 if args.quick else args.folds, args.pixels)
+            )
             print("\n".join(table(rows[-1:]).splitlines()[-3:]), flush=True)
         print(table(rows))
         for r in rows:
