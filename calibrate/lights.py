@@ -1,5 +1,7 @@
 """Light-stage LEDs: directions from their highlights on a chrome ball, positions where the dome
-radius (or a second ball) allows, and irradiance from a diffuse ball of known albedo.
+radius (or a second ball) allows, and irradiance from a diffuse ball of known albedo; LEDs whose
+highlight the ball cannot show (behind the object: the highlight sits on the ball's rim) from the
+stage's mechanical layout registered to the LEDs the ball does calibrate (`calibrate_stage`).
 
 Perspective throughout: the highlight pixel's ray hits the ball at P with normal n, and the LED
 lies along the mirror reflection r = d - 2 (d . n) n of the ray direction d, from P. An LED at a
@@ -22,6 +24,12 @@ from rig.errors import CalibrationError
 
 #: Highlights narrower than this (weighted RMS radius, px) are refined on the diffuse ball.
 MIN_SPREAD_PX = 0.5
+#: An LED whose highlight on the chrome ball would sit where the ball's normal is more than this
+#: from the view is not calibrated from the highlight: the highlight is then within
+#: R (1 - sin 65 deg) = 0.09 R of the outline (3.7 px on the default bench's 40 px ball), where
+#: the outline's anti-aliasing and the rim's compression of the reflection bias its centroid; an
+#: LED 160 deg from the view (theta_d = 80 deg) puts it at 80 deg, 0.6 px inside.
+GRAZING_HIGHLIGHT_DEG = 65.0
 
 
 def find_highlight(
@@ -123,15 +131,26 @@ class LightCalibration:
     highlight_px: np.ndarray
     fit_residual: np.ndarray | None
     refined: np.ndarray | None = None
+    stage_model: np.ndarray | None = None
+    registration: dict | None = None
+
+    @property
+    def calibrated(self) -> np.ndarray:
+        """(K,) bool: the LED has a calibrated direction (from its highlight, ``found``, or from
+        the registered stage model, ``stage_model``)."""
+        if self.stage_model is None:
+            return self.found
+        return self.found | self.stage_model
 
     def point_lights(self) -> PointLights:
         """The LEDs as distant lights at the reference point (missing irradiance -> 1)."""
         irr = self.irradiance if self.irradiance is not None else np.ones((len(self.found), 3))
-        return PointLights(self.directions[self.found], irr[self.found])
+        use = self.calibrated
+        return PointLights(self.directions[use], irr[use])
 
     def advice(self) -> list[str]:
         out = []
-        missing = np.flatnonzero(~self.found)
+        missing = np.flatnonzero(~self.calibrated)
         if missing.size:
             out.append(
                 f"no highlight for LED(s) {missing.tolist()} on the chrome ball: check that they "
@@ -155,6 +174,8 @@ class LightCalibration:
             "highlight_px": lst(self.highlight_px),
             "fit_residual": lst(self.fit_residual),
             "refined_on_diffuse": lst(self.refined),
+            "from_stage_model": lst(self.stage_model),
+            "registration": self.registration,
         }
 
     @classmethod
@@ -173,6 +194,8 @@ class LightCalibration:
                 arr("highlight_px"),
                 arr("fit_residual"),
                 arr("refined_on_diffuse", bool),
+                arr("from_stage_model", bool),
+                d.get("registration"),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise CalibrationError(f"lights: malformed calibration ({exc})") from exc
@@ -301,6 +324,8 @@ def calibrate_lights(
     ball's outline (~0.2 deg). Measured: on the simulated bench auto gives 0.05 deg and True
     0.18 deg, but on the ray-cast bench of the tests (larger LEDs, 0.6 px blur) auto gives
     0.85 deg and True 0.17 deg; True is the default because it meets the 0.5 deg bar on both.
+    An LED with a position that lights too little of the diffuse ball (behind it) gets the
+    median radiant intensity of the measured LEDs over its r^2; its ``fit_residual`` is NaN.
     """
     K = len(frames)
     if K == 0:
@@ -367,17 +392,32 @@ def calibrate_lights(
         irr = np.zeros((K, C))
         resid = np.full(K, np.nan)
         dc = diffuse.centre_world
+        unseen = []
         for k in np.flatnonzero(found):
-            if pos is not None and np.all(np.isfinite(pos[k])):
-                E, resid[k] = diffuse_irradiance(
-                    frames[k], diffuse, diffuse_albedo, position=pos[k]
-                )
-                irr[k] = E * (np.linalg.norm(pos[k] - dc) / np.linalg.norm(pos[k] - ref)) ** 2
-            else:
-                E, resid[k] = diffuse_irradiance(
-                    frames[k], diffuse, diffuse_albedo, direction=dirs[k]
-                )
-                irr[k] = E
+            placed = pos is not None and np.all(np.isfinite(pos[k]))
+            try:
+                if placed:
+                    E, resid[k] = diffuse_irradiance(
+                        frames[k], diffuse, diffuse_albedo, position=pos[k]
+                    )
+                    irr[k] = E * (np.linalg.norm(pos[k] - dc) / np.linalg.norm(pos[k] - ref)) ** 2
+                else:
+                    E, resid[k] = diffuse_irradiance(
+                        frames[k], diffuse, diffuse_albedo, direction=dirs[k]
+                    )
+                    irr[k] = E
+            except CalibrationError:
+                if not placed:
+                    raise
+                unseen.append(k)  # an LED behind the diffuse ball lights only its rim
+        if unseen:
+            seen = np.setdiff1d(np.flatnonzero(found & np.all(np.isfinite(pos), axis=1)), unseen)
+            if seen.size == 0:
+                raise CalibrationError("lights: no LED lights enough of the diffuse ball")
+            # alike LEDs: the median radiant intensity of those measured, over r^2
+            intensity = np.median(irr[seen] * np.sum((pos[seen] - ref) ** 2, axis=1)[:, None], 0)
+            for k in unseen:
+                irr[k] = intensity / np.sum((pos[k] - ref) ** 2)
     return LightCalibration(
         ball_directions=dirs,
         positions=pos,
@@ -388,6 +428,187 @@ def calibrate_lights(
         highlight_px=px,
         fit_residual=resid,
         refined=refined,
+    )
+
+
+def highlight_angle_deg(chrome: SphereFit, positions: np.ndarray) -> np.ndarray:
+    """(K,) angle (deg) between the chrome ball's normal at the highlight of an LED at each
+    position (K, 3) m and the direction to the camera (0: the ball's centre, 90: its rim): the
+    normal bisects the directions from the ball's centre to the LED and to the camera."""
+    c = chrome.centre_world
+    o = chrome._cam().centre
+    to_cam = (o - c) / np.linalg.norm(o - c)
+    to_led = np.asarray(positions, float).reshape(-1, 3) - c
+    to_led /= np.linalg.norm(to_led, axis=1, keepdims=True)
+    n = to_led + to_cam
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    return np.degrees(np.arccos(np.clip(n @ to_cam, -1.0, 1.0)))
+
+
+@dataclass(frozen=True, eq=False)
+class StageRegistration:
+    """The rigid motion taking the stage's mechanical LED layout (the bench file) onto the LEDs
+    calibrated from their highlights: ``position = rotation @ nominal + translation`` (m);
+    ``residual_m`` (M,) the distance of each calibrated LED ``leds`` (M,) from its registered
+    nominal position."""
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    leds: np.ndarray
+    residual_m: np.ndarray
+
+    def apply(self, nominal: np.ndarray) -> np.ndarray:
+        return np.asarray(nominal, float) @ self.rotation.T + self.translation
+
+    @property
+    def rotation_deg(self) -> float:
+        return float(np.degrees(np.arccos(np.clip((np.trace(self.rotation) - 1) / 2, -1, 1))))
+
+    def to_dict(self) -> dict:
+        return {
+            "kind": "rigid (rotation + translation) of the bench file's LED positions",
+            "rotation": self.rotation.tolist(),
+            "translation_m": self.translation.tolist(),
+            "rotation_deg": self.rotation_deg,
+            "leds": self.leds.tolist(),
+            "residual_m": self.residual_m.tolist(),
+            "residual_rms_m": float(np.sqrt(np.mean(self.residual_m**2))),
+            "residual_max_m": float(np.max(self.residual_m)),
+        }
+
+
+def register_stage(nominal: np.ndarray, measured: np.ndarray, leds=None) -> StageRegistration:
+    """Least-squares rigid motion (Kabsch) from nominal (M, 3) onto measured (M, 3) positions
+    (m), M >= 3 not on one line; ``leds`` (M,) their channel numbers (for the record)."""
+    N = np.asarray(nominal, float).reshape(-1, 3)
+    P = np.asarray(measured, float).reshape(-1, 3)
+    if len(N) < 3 or len(N) != len(P) or not np.all(np.isfinite(P)):
+        raise CalibrationError(
+            f"lights: registering the stage layout needs >= 3 LEDs with calibrated positions, "
+            f"got {int(np.all(np.isfinite(P), axis=1).sum())}"
+        )
+    cn, cp = N.mean(axis=0), P.mean(axis=0)
+    U, sv, Vt = np.linalg.svd((P - cp).T @ (N - cn))
+    if sv[1] < 1e-9 * max(sv[0], 1e-300):
+        raise CalibrationError("lights: the calibrated LEDs lie on a line; cannot register")
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    t = cp - R @ cn
+    res = np.linalg.norm(N @ R.T + t - P, axis=1)
+    ids = np.arange(len(N)) if leds is None else np.asarray(leds, int)
+    return StageRegistration(R, t, ids, res)
+
+
+def calibrate_stage(
+    frames: Sequence[np.ndarray],
+    nominal: np.ndarray,
+    chrome: SphereFit,
+    *,
+    diffuse: SphereFit | None = None,
+    diffuse_albedo: float | Sequence[float] | None = None,
+    dome_radius: float | None = None,
+    reference=(0.0, 0.0, 0.0),
+    max_highlight_deg: float = GRAZING_HIGHLIGHT_DEG,
+    refine: bool | None = True,
+) -> LightCalibration:
+    """One frame per LED (K) and the stage's mechanical LED positions (K, 3) m -> the
+    LightCalibration of every LED, as a light stage is calibrated.
+
+    LEDs whose highlight on the chrome ball lies within ``max_highlight_deg`` of the view
+    (`highlight_angle_deg` of the nominal position) are calibrated from it (`calibrate_lights`);
+    the layout is registered to them (`register_stage`, a rigid fit; needs positions, so a dome
+    radius or a diffuse ball) and the other LEDs (behind the object, whose highlights sit on the
+    ball's rim) take their registered mechanical positions, marked ``stage_model``. Their
+    irradiance is the highlight LEDs' median radiant intensity (E r^2 at the reference) over
+    their r^2; the diffuse ball, where it sees such an LED, measures it as a check
+    (``registration["diffuse_check"]``: measured / model per LED, NaN where unseen).
+    """
+    nominal = np.asarray(nominal, float).reshape(-1, 3)
+    K = len(frames)
+    if len(nominal) != K:
+        raise CalibrationError(f"lights: {K} frames but {len(nominal)} nominal LED positions")
+    angle = highlight_angle_deg(chrome, nominal)
+    ball = np.flatnonzero(angle <= max_highlight_deg)
+    staged = np.flatnonzero(angle > max_highlight_deg)
+    if ball.size == 0:
+        raise CalibrationError(
+            f"lights: every LED's highlight is more than {max_highlight_deg:g} deg from the view "
+            "on the chrome ball; none can be calibrated from it"
+        )
+    cal = calibrate_lights([frames[k] for k in ball], chrome, diffuse=diffuse,
+                           diffuse_albedo=diffuse_albedo, dome_radius=dome_radius,
+                           reference=reference, refine=refine)  # fmt: skip
+    ref = np.asarray(reference, float)
+
+    def grow(a, fill, dtype=float):
+        if a is None:
+            return None
+        out = np.full((K, *np.shape(a)[1:]), fill, dtype=dtype)
+        out[ball] = a
+        return out
+
+    pos = grow(cal.positions, np.nan)
+    dirs = grow(cal.directions, 0.0)
+    irr = grow(cal.irradiance, 0.0)
+    stage = np.zeros(K, bool)
+    record = None
+    if staged.size:
+        if pos is None:
+            raise CalibrationError(
+                f"lights: LED(s) {staged.tolist()} are behind the object (highlight more than "
+                f"{max_highlight_deg:g} deg from the view); registering the stage layout needs "
+                "calibrated positions (a dome radius)"
+            )
+        ok = ball[cal.found & np.all(np.isfinite(cal.positions), axis=1)]
+        reg = register_stage(nominal[ok], pos[ok], ok)
+        pos[staged] = reg.apply(nominal[staged])
+        to = pos[staged] - ref
+        dist = np.linalg.norm(to, axis=1)
+        dirs[staged] = to / dist[:, None]
+        stage[staged] = True
+        check = np.full(len(staged), np.nan)
+        if irr is not None:
+            intensity = np.median(irr[ok] * np.sum((pos[ok] - ref) ** 2, axis=1)[:, None], axis=0)
+            irr[staged] = intensity[None, :] / dist[:, None] ** 2
+            if diffuse is not None and diffuse_albedo is not None:
+                dc = diffuse.centre_world
+                for i, k in enumerate(staged):
+                    try:
+                        E, _ = diffuse_irradiance(frames[k], diffuse, diffuse_albedo,
+                                                  position=pos[k])  # fmt: skip
+                    except CalibrationError:
+                        continue  # the diffuse ball barely sees this LED
+                    at_ref = E * (np.linalg.norm(pos[k] - dc) / dist[i]) ** 2
+                    check[i] = float(np.mean(at_ref) / np.mean(irr[k]))
+        record = {
+            **reg.to_dict(),
+            "from_stage_model": staged.tolist(),
+            "highlight_angle_deg": angle.tolist(),
+            "max_highlight_deg": max_highlight_deg,
+            "irradiance": "median radiant intensity of the highlight LEDs / r^2",
+            "irradiance_from_model": [
+                int(k)
+                for k in np.flatnonzero(
+                    stage
+                    | (grow(cal.found, False, bool) & ~np.isfinite(grow(cal.fit_residual, np.nan)))
+                )
+            ]
+            if cal.fit_residual is not None
+            else staged.tolist(),
+            "diffuse_check": [None if not np.isfinite(c) else c for c in check],
+        }
+    return LightCalibration(
+        ball_directions=grow(cal.ball_directions, 0.0),
+        positions=pos,
+        directions=dirs,
+        irradiance=irr,
+        reference=ref,
+        found=grow(cal.found, False, bool),
+        highlight_px=grow(cal.highlight_px, np.nan),
+        fit_residual=grow(cal.fit_residual, np.nan),
+        refined=grow(cal.refined, False, bool),
+        stage_model=stage,
+        registration=record,
     )
 
 
@@ -402,13 +623,18 @@ def angular_error_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 __all__ = [
+    "GRAZING_HIGHLIGHT_DEG",
     "LightCalibration",
+    "StageRegistration",
     "angular_error_deg",
     "calibrate_lights",
+    "calibrate_stage",
     "diffuse_irradiance",
     "find_highlight",
+    "highlight_angle_deg",
     "highlight_to_ray",
     "intersect_dome",
     "refine_on_diffuse",
+    "register_stage",
     "triangulate",
 ]

@@ -84,6 +84,23 @@ def object_and_diffuse_blobs(stack: np.ndarray, camera: CameraModel):
     return obj, [b for b in blobs if b is not obj]
 
 
+def leds_in_view(camera: CameraModel, positions: np.ndarray, margin_px: float = 20.0) -> np.ndarray:
+    """(K,) bool: the LED at each position (K, 3) m, world, is in front of the camera and
+    inside the image grown by ``margin_px`` (compared in undistorted normalised coordinates: a
+    distortion polynomial can fold points far outside the field back into the image)."""
+    p = np.asarray(positions, float).reshape(-1, 3)
+    pc = p @ camera.R.T + camera.t
+    w, h = camera.image_size
+    m = margin_px
+    corners = np.array([[-m, -m], [w + m, -m], [-m, h + m], [w + m, h + m],
+                        [w / 2, -m], [w / 2, h + m], [-m, h / 2], [w + m, h / 2]], float)  # fmt: skip
+    rays = camera.rays_camera(corners)
+    xy_max = np.max(np.abs(rays[:, :2] / rays[:, 2:3]), axis=0)
+    front = pc[:, 2] > 1e-6
+    xy = np.abs(pc[:, :2]) / np.where(front, pc[:, 2], 1.0)[:, None]
+    return front & np.all(xy <= xy_max, axis=1)
+
+
 def locate_probes(
     led_frames: Mapping[int, np.ndarray],
     camera: CameraModel,
@@ -98,6 +115,11 @@ def locate_probes(
     keys) in single-LED frames. A ``chrome`` given (e.g. `sphere_from_circle`) is used as is."""
     if not led_frames:
         raise CalibrationError("probes: no single-LED frames")
+    # an LED the camera sees directly (behind the object, beside it in the frame) is far
+    # brighter than any highlight: its frame would be taken for one, so it locates nothing
+    seen = leds_in_view(camera, np.asarray(nominal_positions, float)[list(led_frames)])
+    if np.count_nonzero(~seen) >= 3:
+        led_frames = {k: f for (k, f), s in zip(led_frames.items(), seen, strict=True) if not s}
     stack = np.max(np.stack([np.asarray(f, float) for f in led_frames.values()]), axis=0)
     obj, rest = object_and_diffuse_blobs(stack, camera)
     # an HDR image holds a clipped pixel at its clip level, the image's maximum: a ball that
@@ -138,6 +160,7 @@ def locate_probes(
 
 __all__ = [
     "Probes",
+    "leds_in_view",
     "locate_probes",
     "object_and_diffuse_blobs",
     "round_blobs",

@@ -3,6 +3,8 @@
 `observed_coverage` is stored in a single-image BRDF file's settings (docs/formats.md): the bins
 of (u_h = sqrt(theta_h / 90 deg), theta_d) that some (pixel, lighting term) pair of the fit's rows
 falls in, and the observed theta_d and theta_h ranges; everything else is extrapolated.
+`frames_coverage` is the same record of a multi-frame fit (a session, a video): the union over
+its frames, each frame's terms judged against its own strongest.
 """
 
 from __future__ import annotations
@@ -66,9 +68,56 @@ def observed_coverage(normals, views, lighting, points=None, *, sample: int = 20
     }
 
 
+def frames_coverage(frames, *, sample: int = 500) -> dict:
+    """`observed_coverage` of a multi-frame fit: ``frames`` an iterable of frames (objects with
+    ``normals`` (P, 3), ``views`` (P, 3) or None, ``lighting``, ``points`` (P, 3) or None, and
+    optionally ``weight``: pixels of weight 0 observe nothing), up to ``sample`` pixels each;
+    the bins are the union over the frames, the ranges the extremes, ``frames`` their number."""
+    mask = np.zeros(COVERAGE_BINS, dtype=bool)
+    td, th = [np.inf, -np.inf], [np.inf, -np.inf]
+    count = 0
+    for k, fr in enumerate(frames):
+        use = np.ones(len(fr.normals), bool)
+        w = getattr(fr, "weight", None)
+        if w is not None and np.ndim(w) == 1:
+            use = np.asarray(w) > 0
+        if not use.any():
+            continue
+
+        def pick(a, use=use):
+            return None if a is None else np.asarray(a)[use]
+
+        rec = observed_coverage(pick(fr.normals), pick(fr.views), fr.lighting, pick(fr.points),
+                                sample=sample, rng=k)  # fmt: skip
+        count += 1
+        if rec["theta_d_observed_deg"] == [0.0, 0.0] and not coverage_mask(rec).any():
+            continue
+        mask |= coverage_mask(rec)
+        td = [
+            min(td[0], rec["theta_d_observed_deg"][0]),
+            max(td[1], rec["theta_d_observed_deg"][1]),
+        ]
+        th = [
+            min(th[0], rec["theta_h_observed_deg"][0]),
+            max(th[1], rec["theta_h_observed_deg"][1]),
+        ]
+    if not np.isfinite(td[0]):
+        td, th = [0.0, 0.0], [0.0, 0.0]
+    return {
+        "theta_d_observed_deg": [float(td[0]), float(td[1])],
+        "theta_h_observed_deg": [float(th[0]), float(th[1])],
+        "bins": list(COVERAGE_BINS),
+        "theta_h_axis": "sqrt(theta_h / 90 deg), uniform bins",
+        "theta_d_axis": "theta_d / 90 deg, uniform bins",
+        "mask": ["".join("1" if m else "0" for m in row) for row in mask],
+        "frames": count,
+    }
+
+
 def coverage_mask(coverage: dict) -> np.ndarray:
     """The (theta_h, theta_d) bool mask of an `observed_coverage` record."""
     return np.array([[ch == "1" for ch in row] for row in coverage["mask"]], dtype=bool)
 
 
-__all__ = ["COVERAGE_BINS", "COVERAGE_POWER", "coverage_mask", "observed_coverage"]
+__all__ = ["COVERAGE_BINS", "COVERAGE_POWER", "coverage_mask", "frames_coverage",
+           "observed_coverage"]  # fmt: skip

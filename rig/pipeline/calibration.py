@@ -38,7 +38,7 @@ from calibrate import (
     ProbeView,
     board_pose,
     calibrate_camera,
-    calibrate_lights,
+    calibrate_stage,
     calibrate_turntable,
     check_with_diffuse,
     detect_board,
@@ -77,6 +77,10 @@ SPHERE_OUTLINE_PX = 0.5
 #: 1.00-1.02 on the default session's geometry (1.00 on the true map); a ball of reflectance 0.8
 #: calibrated as a perfect mirror reads 1.26-1.27 (1 / 0.8 = 1.25).
 MAX_REST_SCALE_DEVIATION = 0.1
+#: the bench file's LED layout, registered to the LEDs calibrated from their highlights, may miss
+#: one of them by this much before the report asks to check it (the LEDs behind the object are
+#: placed by it): on the default bench the residuals are 1-3 mm (docs/benchmarks.md, issue 22)
+MAX_REGISTRATION_M = 0.01
 
 
 # ---------------------------------------------------------------------------------- inputs
@@ -282,8 +286,8 @@ def step_lights(ctx: _Ctx) -> list[str]:
     )  # fmt: skip
     chrome, diffuse = pr.chrome, pr.diffuse
     ks = sorted(frames)
-    cal = calibrate_lights(
-        [frames[k] for k in ks], chrome, diffuse=diffuse,
+    cal = calibrate_stage(
+        [frames[k] for k in ks], nominal[ks], chrome, diffuse=diffuse,
         diffuse_albedo=ctx.args.diffuse_albedo, dome_radius=dome,
     )  # fmt: skip
     advice = cal.advice()
@@ -293,14 +297,33 @@ def step_lights(ctx: _Ctx) -> list[str]:
     dev = np.degrees(np.arccos(np.clip(np.sum(full.directions * _unit(nominal), axis=1), -1, 1)))[
         full.found
     ]
+    staged = np.flatnonzero(full.stage_model)
     lines = [
-        f"lights: {int(cal.found.sum())} of {len(ks)} LEDs found (frames at {angle} deg)",
+        f"lights: {int(cal.found.sum())} of {len(ks)} LEDs found from their chrome-ball highlights"
+        f" (frames at {angle} deg)",
         f"  chrome ball at {np.round(chrome.centre_world, 4).tolist()} m (highlight fit "
         f"{chrome.edge_rms_px:.2f} px), diffuse ball at "
         f"{np.round(diffuse.centre_world, 4).tolist()} m (outline {diffuse.edge_rms_px:.2f} px)",
         f"  directions differ from the nominal layout by mean {dev.mean():.2f} deg, max "
         f"{dev.max():.2f} deg",
     ]
+    if staged.size:
+        reg = full.registration
+        check = [c for c in reg["diffuse_check"] if c is not None]
+        lines.append(
+            f"  {staged.size} LED(s) {staged.tolist()} behind the object (highlight more than "
+            f"{reg['max_highlight_deg']:g} deg from the view) from the stage's layout registered "
+            f"to the {len(reg['leds'])} found: residual RMS {1e3 * reg['residual_rms_m']:.1f} mm, "
+            f"max {1e3 * reg['residual_max_m']:.1f} mm, rotation {reg['rotation_deg']:.2f} deg"
+            + (f"; diffuse ball / model irradiance {', '.join(f'{c:.3f}' for c in check)}"
+               if check else "; the diffuse ball does not see them")
+        )  # fmt: skip
+        if reg["residual_max_m"] > MAX_REGISTRATION_M:
+            advice.append(
+                f"the stage layout fits the calibrated LEDs only to {1e3 * reg['residual_max_m']:.0f}"
+                f" mm (> {1e3 * MAX_REGISTRATION_M:.0f} mm): check the LED positions in the bench"
+                " file; the LEDs behind the object are placed by it"
+            )
     if cal.irradiance is not None:
         irr = cal.irradiance[cal.found].mean(axis=1)
         lines.append(
@@ -348,7 +371,22 @@ def _expand_lights(cal, ks: list[int], n: int):
         highlight_px=grow(cal.highlight_px, np.nan),
         fit_residual=grow(cal.fit_residual, np.nan),
         refined=grow(cal.refined, False, bool),
+        stage_model=grow(cal.stage_model, False, bool),
+        registration=_channel_record(cal.registration, ks),
     )
+
+
+def _channel_record(record: dict | None, ks: list[int]) -> dict | None:
+    """The stage registration's record with frame positions turned into LED channel numbers."""
+    if record is None:
+        return None
+    out = dict(record)
+    for key in ("leds", "from_stage_model"):
+        out[key] = [int(ks[i]) for i in record[key]]
+    angles = np.full(max(ks) + 1, np.nan)
+    angles[ks] = record["highlight_angle_deg"]
+    out["highlight_angle_deg"] = [None if not np.isfinite(a) else float(a) for a in angles]
+    return out
 
 
 def _hand_chrome(ctx, cam):
@@ -532,7 +570,11 @@ def step_normals(ctx: _Ctx) -> list[str]:
     first = True
     for angle in sorted(leds, key=lambda a: (abs(a), a)):
         frames = _load_led_frames(ctx, leds[angle])
-        stack = np.max(np.stack(list(frames.values())), axis=0)
+        # the outline from the LEDs in front (one behind the object lights its rim alone and
+        # may be in the frame itself)
+        front = [f for k, f in frames.items()
+                 if lights is None or (k < len(lights.found) and lights.found[k])]  # fmt: skip
+        stack = np.max(np.stack(front or list(frames.values())), axis=0)
         ob, _ = object_and_diffuse_blobs(stack, cam)
         fit = find_sphere(stack, camera=cam, radius_m=None, near_px=ob[:2], name="object")
         # the outline gives the centre's direction and the apparent size; the object sits on the

@@ -19,12 +19,21 @@ import numpy as np
 
 from reconstruct.bases import DEFAULT_BASIS, make_basis
 from reconstruct.brdffile import save_brdf
+from reconstruct.coverage import frames_coverage
 from reconstruct.distributed import dask_client
 from reconstruct.envmap import Environment
 from reconstruct.fastrender import SAFETY, assemble_by_map
 from reconstruct.fit import SINGLE_IMAGE_BASIS, FittedBRDF, fit_brdf
 from reconstruct.metrics import frame_errors
-from reconstruct.multiframe import choose_mode, count_rows, fit_frames, frames_basis, get_frame
+from reconstruct.multiframe import (
+    GRAZING_THETA_D_DEG,
+    choose_mode,
+    count_rows,
+    fit_frames,
+    frames_basis,
+    get_frame,
+    theta_d_reach,
+)
 from reconstruct.pixelbudget import fit_pixels
 from reconstruct.plausibility import plausibility
 from reconstruct.quadrature import merged_for_rows
@@ -220,7 +229,9 @@ def implausible_exit(report, out: Path) -> int:
 def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
     """Fit every frame, check plausibility, print the summary and save the BRDF file."""
     frames = inp.frames
-    args.basis = args.basis or DEFAULT_BASIS  # the multi-frame default when none is given
+    if args.basis is None and not args.basis_param:
+        args.basis = session_basis(frames)
+    args.basis = args.basis or DEFAULT_BASIS
     if args.basis == "auto":
         if args.basis_param:
             raise ConfigError("--basis-param: not allowed with --basis auto (the rule sets them)")
@@ -266,6 +277,9 @@ def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
     settings = dict(fitted.settings, pixels_masked=inp.masked_pixels * n,
                     input=inp.description, seed=args.seed,
                     radiometry="relative" if relative else "absolute")  # fmt: skip
+    # where the frames observed the BRDF (the rest is extrapolated): `rig brdf export` projects
+    # onto the principled model over it, the report shades the rest (docs/formats.md)
+    settings["coverage"] = frames_coverage(get_frame(frames, i) for i in range(n))
     diagnostics = dict(fitted.diagnostics, plausibility=report.summary())
     fitted = FittedBRDF(fitted.basis, fitted.coefficients, settings, diagnostics,
                         colour_space=inp.colour_space)  # fmt: skip
@@ -286,6 +300,17 @@ def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
     if report.warnings():
         print(f"Note: {report.warnings()}.")
     return implausible_exit(report, out)
+
+
+def session_basis(frames) -> str:
+    """The multi-frame default when no --basis is given: ``auto`` (`frames_basis`: hats in
+    theta_d, `WIDE_THETA_D_BASIS`) when the frames reach grazing theta_d (`theta_d_reach` >=
+    `GRAZING_THETA_D_DEG`, e.g. the default bench's LEDs behind the object), which a cos(2 b
+    theta_d) series cannot follow up a Fresnel rise; else `DEFAULT_BASIS`, which extrapolates
+    smoothly past the theta_d the frames saw."""
+    if len(frames) >= 2 and theta_d_reach(frames) >= GRAZING_THETA_D_DEG:
+        return "auto"
+    return DEFAULT_BASIS
 
 
 def video_verdict(fitted, frames, video: Path) -> tuple[str, str]:
@@ -358,5 +383,6 @@ __all__ = [
     "parse_basis_params",
     "reconstruct",
     "reconstruct_image",
+    "session_basis",
     "summary",
 ]

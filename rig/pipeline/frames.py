@@ -334,7 +334,7 @@ def frames_from_session(args: argparse.Namespace) -> FrameInput:
             "irradiance": np.asarray(irr, float),
             "positions": positions,
             "reference": None if cal.reference is None else np.asarray(cal.reference, float),
-            "found": np.asarray(cal.found, bool),
+            "found": np.asarray(cal.calibrated, bool),  # from highlights or the stage model
         }
     env_path = calib / "environment.exr"
     camera = None

@@ -316,6 +316,20 @@ def _lights_rows(doc: dict, truth: dict | None) -> list[tuple[str, str, str, obj
                   f"{err.mean():.2f} / {err.max():.2f} deg", "direction_error_mean_deg",
                   float(err.mean())),
                  ("", "", "direction_error_max_deg", float(err.max()))]  # fmt: skip
+    staged = np.asarray(L.get("from_stage_model") or [False] * found.size, bool)
+    reg = L.get("registration")
+    if staged.any() and reg:
+        rows.append((f"LEDs behind the object, from the registered stage layout "
+                     f"(residual RMS / max over the {len(reg['leds'])} found)",
+                     f"{int(staged.sum())}: {1e3 * reg['residual_rms_m']:.1f} / "
+                     f"{1e3 * reg['residual_max_m']:.1f} mm", "leds_from_stage_model",
+                     int(staged.sum())))  # fmt: skip
+        if truth is not None:
+            err = _angle_deg(np.asarray(L["directions"])[staged],
+                             np.asarray(truth["lights"]["directions_from_object"])[staged])  # fmt: skip
+            rows.append(("their direction vs the simulator's truth, max",
+                         f"{err.max():.2f} deg", "stage_direction_error_max_deg",
+                         float(err.max())))  # fmt: skip
     return rows
 
 
