@@ -1,7 +1,7 @@
 """Directional albedo of a session's fitted BRDF at grazing views, against the simulator's truth
 (issue 22), and the report's novel-lighting errors.
 
-    python bench/bench_grazing_albedo.py SESSION_DIR [SESSION_DIR ...]
+    python bench/bench_grazing_albedo.py SESSION_DIR [SESSION_DIR ...] [--brdf FILE.npz]
 
 For each view angle theta_o (0, 30, 60, 75 deg) and channel: the directional albedo
 a(wo) = integral over the hemisphere of rho(wi, wo) cos(theta_i) dwi, evaluated with each
@@ -10,7 +10,9 @@ BRDF's own ``eval`` on a Gauss-Legendre x midpoint quadrature (`hemisphere_quadr
 (``reconstruct/brdf.npz``, in its own colour space) and the true material of ``truth/scene.json``
 converted to the file's space (albedo is linear in rho: the conversion of the albedo is exact).
 No scale is fitted. The novel-lighting errors are the report's (``reconstruct/report.json``,
-unscaled, in the truth's space); the coverage the file records is printed beside them.
+unscaled, in the truth's space), or computed as the report does (`novel_lighting_error` on its
+160 px sphere under its 32-row maps) for a ``--brdf`` file other than the session's; the coverage
+the file records is printed beside them.
 """
 
 from __future__ import annotations
@@ -31,7 +33,10 @@ from reconstruct.brdf import make_brdf
 from reconstruct.brdffile import load_brdf
 from reconstruct.colourspace import convert_rgb
 from reconstruct.frames import from_spherical
+from reconstruct.metrics import novel_lighting_error
 from reconstruct.plausibility import hemisphere_quadrature
+from rig.report.maps import REPORT_ENV_HEIGHT, SPHERE_SIZE
+from sim.environments import make_environment
 
 VIEWS_DEG = (0.0, 30.0, 60.0, 75.0)
 NOVEL = ("sunny", "sunset", "studio")
@@ -50,8 +55,8 @@ def directional_albedo(brdf, views_deg=VIEWS_DEG, n_theta: int = 256, n_phi: int
     return np.asarray(out)
 
 
-def session_table(root: Path) -> tuple[list[str], bool]:
-    fitted = load_brdf(root / "reconstruct" / "brdf.npz")
+def session_table(root: Path, brdf: Path | None = None) -> tuple[list[str], bool]:
+    fitted = load_brdf(brdf or root / "reconstruct" / "brdf.npz")
     truth_doc = json.loads((root / "truth" / "scene.json").read_text("utf-8"))["object"]
     mat = dict(truth_doc["material"])
     truth = make_brdf(mat.pop("model"), **mat)
@@ -62,10 +67,14 @@ def session_table(root: Path) -> tuple[list[str], bool]:
     s = fitted.settings
     cov = s.get("coverage") or {}
     lines = [
-        f"session {root}: basis {s.get('basis')} ({fitted.basis.n_functions} functions), "
-        f"{s.get('frames', '?')} frames; the file's colour space {fitted.colour_space}; "
-        f"observed theta_d max {cov.get('theta_d_max_deg', 'not recorded')}"
-        + (" deg" if "theta_d_max_deg" in cov else ""),
+        f"session {root}" + (f" (BRDF {brdf})" if brdf else "") + f": basis {s.get('basis')} "
+        f"({fitted.basis.n_functions} functions), {s.get('frames', '?')} frames; the file's "
+        f"colour space {fitted.colour_space}; observed theta_d "
+        + (
+            "not recorded"
+            if "theta_d_observed_deg" not in cov
+            else "{:.1f}-{:.1f} deg".format(*cov.get("theta_d_observed_deg", [0, 0]))
+        ),
         "",
         "| view theta_o | fit albedo R / G / B | true albedo R / G / B | fit / truth - 1, R / G / B |",
         "|---|---|---|---|",
@@ -76,13 +85,18 @@ def session_table(root: Path) -> tuple[list[str], bool]:
             f"{' / '.join(f'{x:.4f}' for x in at)} | {' / '.join(f'{100 * x:+.1f}%' for x in r)} |"
         )
     report = root / "reconstruct" / "report.json"
-    novel = {}
-    if report.is_file():
+    if brdf is None and report.is_file():
         numbers = json.loads(report.read_text("utf-8"))
         novel = {m: numbers.get(f"novel.{m}.rel_rmse_vs_truth") for m in NOVEL}
+        how = "the report's"
+    else:
+        novel = {m: novel_lighting_error(fitted, truth, make_environment(
+            m, height=REPORT_ENV_HEIGHT, seed=0), size=SPHERE_SIZE, space=truth_space).rel_rmse
+            for m in NOVEL}  # fmt: skip
+        how = "as the report computes them"
     lines.append("")
     lines.append(
-        "novel lighting (the report's, unscaled): "
+        f"novel lighting ({how}, unscaled): "
         + ", ".join(f"{m} " + ("n/a" if e is None else f"{100 * e:.1f}%") for m, e in novel.items())
     )
     worst_albedo = float(np.max(np.abs(rel)))
@@ -99,11 +113,12 @@ def session_table(root: Path) -> tuple[list[str], bool]:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("sessions", nargs="+", type=Path, help="session folders (sessions/s1)")
+    p.add_argument("--brdf", type=Path, help="a BRDF file to judge instead of the session's")
     args = p.parse_args(argv)
     print(machine())
     ok = True
     for root in args.sessions:
-        lines, met = session_table(root)
+        lines, met = session_table(root, args.brdf)
         print()
         print("\n".join(lines))
         ok &= met

@@ -333,7 +333,10 @@ class HalfDiffThetaDBasis:
     ``hat_a(sqrt(theta_h/(pi/2))) g_b(theta_d) cos(2 m phi_d)`` times the same lobe scale, plus
     the Lambertian 1/pi, with g_b either ``cos(b theta_d)`` (``theta_d="cos"``, b = 0..n-1: every
     harmonic, where ``halfdiff`` has only the even ones cos(2 b theta_d)) or piecewise-linear hats
-    on a uniform grid of theta_d in [0, pi/2] (``theta_d="hat"``).
+    on a uniform grid of theta_d in [0, pi/2] (``theta_d="hat"``), or in [``theta_d_min_deg``,
+    pi/2] with the value at ``theta_d_min_deg`` below it (a camera and an LED cannot be closer
+    than the camera's own body: the smallest theta_d is unobserved, and constant is how a
+    Fresnel factor behaves there).
 
     Why: a Fresnel rise such as Schlick's (1 - cos theta_d)^5 is a polynomial of degree 5 in
     cos theta_d, so six ``cos`` terms hold it exactly, while in cos 2 theta_d = 2 cos^2 theta_d - 1
@@ -358,6 +361,7 @@ class HalfDiffThetaDBasis:
     lobe_scale: str = "microfacet"
     cos_floor: float = 0.2
     phi_d: str = "cos"
+    theta_d_min_deg: float = 0.0
     name: str = field(default="halfdiff_td", init=False)
 
     def __post_init__(self):
@@ -366,8 +370,13 @@ class HalfDiffThetaDBasis:
         # one theta_d hat is the constant 1 (no theta_d dependence)
         object.__setattr__(self, "n_theta_d", chk(who, "n_theta_d", self.n_theta_d, 1, 64))
         object.__setattr__(self, "n_phi_d", chk(who, "n_phi_d", self.n_phi_d, 1, 64))
-        for key in ("theta_d_penalty", "phi_d_penalty", "cos_floor"):
+        for key in ("theta_d_penalty", "phi_d_penalty", "cos_floor", "theta_d_min_deg"):
             object.__setattr__(self, key, _check_float(who, key, getattr(self, key), 0.0))
+        if self.theta_d_min_deg >= 90.0 or (self.theta_d_min_deg > 0 and self.theta_d != "hat"):
+            raise ConfigError(
+                f"{who}: theta_d_min_deg = {self.theta_d_min_deg:g} must be in [0, 90) deg, and "
+                "0 unless theta_d = 'hat'"
+            )
         _check_choice(who, "theta_d", self.theta_d, THETA_D_TERMS)
         _check_choice(who, "phi_d", self.phi_d, PHI_D_TERMS)
         _check_choice(who, "lobe_scale", self.lobe_scale, LOBE_SCALES)
@@ -393,8 +402,10 @@ class HalfDiffThetaDBasis:
         cd = np.clip(cd, 0.0, 1.0)  # theta_d <= pi/2 for directions above the horizon
         if self.theta_d == "cos":
             gb = chebyshev_cos(cd, self.n_theta_d)
-        else:
-            gb = hat_values(np.arccos(cd) / (0.5 * math.pi), self.n_theta_d)
+        else:  # hats on [lo, 90 deg]; below lo the value at lo
+            lo = math.radians(self.theta_d_min_deg)
+            td = np.maximum(np.arccos(cd), lo)
+            gb = hat_values((td - lo) / (0.5 * math.pi - lo), self.n_theta_d)
         if self.phi_d == "hat" and self.n_phi_d > 1:
             gm = hat_values(0.5 * (1.0 - np.asarray(c2)), self.n_phi_d)
         else:

@@ -24,7 +24,7 @@ THETA_D_EVEN, THETA_D_COS, THETA_D_HAT = 0, 1, 2
 @njit(cache=True, nogil=True, boundscheck=False)
 def halfdiff_rows(
     frames, views, dirs, weights, n_theta_h, n_theta_d, theta_d_kind, n_phi_d, cos_floor, out,
-    coef, radiance, phi_d_hat,
+    coef, radiance, phi_d_hat, theta_d_lo,
 ):  # fmt: skip
     """Accumulate halfdiff system-matrix rows into ``out`` (C, P, J), zero on entry; or, when
     ``coef`` (C', J) has rows, the radiance ``A[c] @ coef[c]`` into ``radiance`` (P, C') (a
@@ -38,7 +38,8 @@ def halfdiff_rows(
     ``theta_d_kind``: the theta_d factors g_b, `THETA_D_EVEN` cos(2 b theta_d) (``halfdiff``),
     `THETA_D_COS` cos(b theta_d) or `THETA_D_HAT` hats on theta_d / (pi/2) (``halfdiff_td``).
     ``phi_d_hat``: the phi_d factors are hats on sin^2 phi_d = (1 - cos 2 phi_d) / 2 (else
-    cos(2 m phi_d)).
+    cos(2 m phi_d)). ``theta_d_lo`` (rad): the theta_d hats span [theta_d_lo, pi/2], and a
+    smaller theta_d takes the value at theta_d_lo (0: hats on [0, pi/2]).
     """
     n_pix = frames.shape[0]
     n_dir = dirs.shape[1]
@@ -94,7 +95,8 @@ def halfdiff_rows(
             t = g - a
             # factor tables cos(2 b theta_d), cos(2 m phi_d) by Chebyshev recurrences
             if theta_d_kind == THETA_D_HAT:
-                gd = math.acos(min(1.0, max(0.0, cd))) / half_pi * (n_theta_d - 1)
+                td = max(math.acos(min(1.0, max(0.0, cd))), theta_d_lo)
+                gd = (td - theta_d_lo) / (half_pi - theta_d_lo) * (n_theta_d - 1)
                 for b in range(n_theta_d):
                     gb[b] = max(0.0, 1.0 - abs(gd - b))
             else:
@@ -174,6 +176,7 @@ def halfdiff_rows_into(frames, views, dirs, weights, basis, out, coef=None, radi
         coef,
         radiance,
         getattr(basis, "phi_d", "cos") == "hat",
+        math.radians(float(getattr(basis, "theta_d_min_deg", 0.0))),
     )
 
 

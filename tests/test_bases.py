@@ -163,6 +163,25 @@ def test_halfdiff_td_is_reciprocal_isotropic_and_the_formula(kind):
     np.testing.assert_allclose(vals[:, 0], 1 / np.pi)
 
 
+def test_halfdiff_td_hats_from_a_smallest_theta_d():
+    """theta_d_min_deg: hats on [lo, 90 deg] (nodes lo + b (90 - lo) / (n - 1)) and below lo
+    the value at lo (issue 22: the camera's body leaves theta_d < ~10 deg unobserved)."""
+    b = make_basis("halfdiff_td", n_theta_h=3, n_theta_d=4, theta_d="hat", theta_d_min_deg=18.0,
+                   lobe_scale="none")  # fmt: skip
+    rng = np.random.default_rng(5)
+    wi, wo = hemisphere(rng, 400), hemisphere(rng, 400)
+    _, td, _ = half_diff(wi, wo)
+    g = np.clip(1 - np.abs((np.maximum(np.degrees(td), 18.0) - 18.0) / 24.0
+                           - np.arange(4)[:, None]), 0, None)  # fmt: skip
+    vals = b.eval(wi, wo)[:, 1:].reshape(-1, 3, 4).sum(axis=1)  # summed over the theta_h hats
+    th, _, _ = half_diff(wi, wo)
+    lobes = hat_values(np.sqrt(th / (np.pi / 2)), 3).sum(axis=0)  # 1: the hats partition
+    np.testing.assert_allclose(vals, (g * lobes).T, atol=1e-9)
+    assert np.all(g[0][np.degrees(td) < 18.0] == 1.0)  # constant below lo
+    with pytest.raises(ConfigError, match="theta_d_min_deg"):
+        make_basis("halfdiff_td", theta_d="cos", theta_d_min_deg=5.0)
+
+
 def test_halfdiff_td_cosines_hold_a_schlick_fresnel_rise_exactly():
     # (1 - cos theta_d)^5 is a degree-5 polynomial of cos theta_d: six cos(b theta_d) terms span
     # it; the even cos(2 b theta_d) terms of `halfdiff` do not (square-root branch at 90 deg)

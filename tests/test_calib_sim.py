@@ -27,6 +27,7 @@ from calibrate import (
     sphere_normal_map,
 )
 from calibrate.camera import CameraModel
+from rig.config import load_config
 from sim.camera import SceneState, SimCamera
 from sim.environments import features
 from sim.scene import load_scene
@@ -43,7 +44,10 @@ def led_states(n, angle=0.0):
 
 @pytest.fixture(scope="module")
 def scene():
-    return load_scene(None)
+    # the default bench's three rings (channels 0-23), which the chrome ball calibrates; the
+    # LEDs behind the object (24-28) are placed by the stage layout (tests/test_lights_stage.py)
+    rings = [k for ring in load_config(None).lightstage.rings[:3] for k in ring]
+    return load_scene(None, led_positions=load_config(None).lightstage.led_positions[rings])
 
 
 @pytest.fixture(scope="module")

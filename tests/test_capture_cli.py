@@ -21,13 +21,13 @@ def sessions(tmp_path):
 def test_dry_run_of_the_default_plan(tmp_path, capsys):
     assert main(["capture", "--session", "d", "--dry-run", "--sessions-dir", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert "plan 'default': 146 frames" in out and "all limits checked: ok" in out
+    assert "plan 'default': 162 frames" in out and "all limits checked: ok" in out
     assert "MB a frame" in out and "bench: simulated" in out
-    # the disk it needs: 146 frames of the default 800 x 600 16-bit mosaic + the DNG overhead,
-    # 66 processed float32 RGB EXRs (12 bytes a pixel) and 5 MB of results
+    # the disk it needs: 162 frames of the default 800 x 600 16-bit mosaic + the DNG overhead,
+    # 71 processed float32 RGB EXRs (12 bytes a pixel) and 5 MB of results
     frame = 800 * 600 * 2 + 8192
-    total = 146 * frame + 66 * 6 * frame + 5e6
-    assert f"disk: {total / 1e6:.1f} MB for the session ({146 * frame / 1e6:.1f} MB" in out
+    total = 162 * frame + 71 * 6 * frame + 5e6
+    assert f"disk: {total / 1e6:.1f} MB for the session ({162 * frame / 1e6:.1f} MB" in out
     assert f"at {frame / 1e6:.2f} MB a frame" in out
     # within 10% of a real default session: 513,874,591 bytes measured (docs/benchmarks.md)
     assert abs(total / 513_874_591 - 1) < 0.10

@@ -22,7 +22,7 @@ def test_status_sim(capsys):
     code, out, err = run(capsys, "status", "--sim")
     assert code == 0, err
     assert "turntable    idle, 0.000 deg, homed" in out
-    assert "light stage  24 channels, 0 on" in out
+    assert "light stage  29 channels, 0 on" in out
 
 
 def test_devices_sim_names_both_devices(capsys):
@@ -48,7 +48,7 @@ def test_move_outside_limits_is_one_line_and_exit_1(capsys):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["lights", "set", "30", "1", "--sim"], "channel 30 does not exist; channels are 0..23"),
+        (["lights", "set", "30", "1", "--sim"], "channel 30 does not exist; channels are 0..28"),
         (["lights", "set", "3", "1.5", "--sim"], "level 1.5 of channel 3 is outside [0, 1]"),
         (["lights", "pattern", "nope", "--sim"], "unknown pattern 'nope'; valid: all, off"),
         (["status", "--config", "/nonexistent/rig.toml"], "no such configuration file"),

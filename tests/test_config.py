@@ -18,16 +18,21 @@ def test_default_bench():
     assert (t.dialect, t.min_deg, t.max_deg) == ("rig", -180.0, 180.0)
     assert 0 < t.speed_deg_s < np.inf and 0 < t.accel_deg_s2 < np.inf
     p = ls.led_positions
-    assert p.shape == (24, 3) and ls.channels == 24
+    assert p.shape == (29, 3) and ls.channels == 29
     np.testing.assert_allclose(np.linalg.norm(p, axis=1), 1.0, atol=1e-12)
     elevations = np.degrees(np.arcsin(p[:, 1]))
-    np.testing.assert_allclose(elevations, np.repeat([15.0, 40.0, 65.0], 8), atol=1e-9)
-    assert [len(r) for r in ls.rings] == [8, 8, 8]
-    # the camera's side and the sides only: z >= 0, nothing behind the object
-    assert p[:, 2].min() > -1e-12
-    azimuth = np.degrees(np.arctan2(p[:, 0], p[:, 2]))
+    np.testing.assert_allclose(elevations, np.repeat([15.0, 40.0, 65.0, 20.0], [8, 8, 8, 5]),
+                               atol=1e-9)  # fmt: skip
+    assert [len(r) for r in ls.rings] == [8, 8, 8, 3, 2]
+    # the three rings: the camera's side and the sides only (z >= 0)
+    front = p[:24]
+    assert front[:, 2].min() > -1e-12
+    azimuth = np.degrees(np.arctan2(front[:, 0], front[:, 2]))
     assert np.all(np.abs(azimuth) <= 90.0 + 1e-9)
     assert len(np.unique(azimuth.round(6))) > 8  # the middle ring is staggered
+    # five behind the object (issue 22): 110-165 deg from the camera's side, theta_d to ~80 deg
+    behind = np.degrees(np.arctan2(p[24:, 0], p[24:, 2]))
+    np.testing.assert_allclose(behind, [110.0, 130.0, 150.0, -165.0, -160.0], atol=1e-9)
     np.testing.assert_allclose(ls.led_directions, p, atol=1e-12)
     with pytest.raises(ValueError, match="read-only"):
         p[0, 0] = 1.0

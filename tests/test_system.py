@@ -24,6 +24,17 @@ BASES = [
     ("halfdiff", {"n_theta_h": 4, "n_theta_d": 4, "cos_floor": 0.0}),
     ("halfdiff_td", {"n_theta_h": 6, "n_theta_d": 5, "n_phi_d": 2, "theta_d": "cos"}),
     ("halfdiff_td", {"n_theta_h": 5, "n_theta_d": 4, "theta_d": "hat", "lobe_scale": "none"}),
+    (
+        "halfdiff_td",
+        {
+            "n_theta_h": 5,
+            "n_theta_d": 4,
+            "theta_d": "hat",
+            "n_phi_d": 2,
+            "phi_d": "hat",
+            "theta_d_min_deg": 10.0,
+        },
+    ),
 ]
 
 

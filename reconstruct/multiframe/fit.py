@@ -121,6 +121,7 @@ WIDE_THETA_D_BASIS = (
         "theta_d": "hat",
         "phi_d": "hat",
         "cos_floor": 0.02,
+        "theta_d_min_deg": 10.0,
     },
 )
 NARROW_THETA_D_BASIS = ("halfdiff", {"n_theta_h": 24, "n_theta_d": 4, "n_phi_d": 2})
@@ -151,7 +152,10 @@ def frames_basis(frames: Frames) -> Any:
       theta_d (12.9 deg apart, so a Fresnel rise toward grazing is followed), cos(2 m
       phi_d), m < 2, and the microfacet scale floored at cos 0.02 instead of 0.2 (the rim
       pixels that see grazing theta_d have cos theta_o < 0.2; r = 0.1 plastic under overcast
-      3.8% -> 2.9%; on noise-free frames, a low floor amplifies rim noise). Hats rather than the cos(b theta_d) terms: those span a Schlick rise
+      3.8% -> 2.9%; on noise-free frames, a low floor amplifies rim noise), the hats on
+      [10, 90] deg with constant below 10 deg (the camera's body keeps the LEDs >= ~20 deg from
+      it: on the default session a hat at 0 deg left the BRDF 13-53% low there and the albedo
+      at normal view 2.4% low; docs/benchmarks.md, issue 22). Hats rather than the cos(b theta_d) terms: those span a Schlick rise
       exactly but are nearly collinear over [0, 90] deg, and SpaRSA did not reach their least-
       squares fit (6.2% / 7.6% against 1.9% / 4.9% for hats on the r = 0.1 plastic, 96 LEDs);
     * otherwise (e.g. the default bench, LEDs in front only, theta_d <= 45 deg):

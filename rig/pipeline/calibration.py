@@ -56,7 +56,12 @@ from calibrate import (
 )
 from calibrate.io import camera_doc, lights_doc, read_camera, read_json, read_lights, write_json
 from calibrate.plots import plot_camera, plot_lights, plot_normals, plot_probe, plot_turntable
-from calibrate.probes import locate_probes, object_and_diffuse_blobs, sphere_from_circle
+from calibrate.probes import (
+    leds_in_view,
+    locate_probes,
+    object_and_diffuse_blobs,
+    sphere_from_circle,
+)
 from capture.exr import read_exr, write_exr
 from capture.image_sets import calibrate_imported
 from capture.process import process_session
@@ -570,10 +575,15 @@ def step_normals(ctx: _Ctx) -> list[str]:
     first = True
     for angle in sorted(leds, key=lambda a: (abs(a), a)):
         frames = _load_led_frames(ctx, leds[angle])
-        # the outline from the LEDs in front (one behind the object lights its rim alone and
-        # may be in the frame itself)
-        front = [f for k, f in frames.items()
-                 if lights is None or (k < len(lights.found) and lights.found[k])]  # fmt: skip
+        # the outline from the LEDs the chrome ball calibrated that the camera does not see
+        # (one behind the object lights its rim alone, one in the frame adds its own blob)
+        keep = list(frames)
+        if lights is not None:
+            keep = [k for k in keep if k < len(lights.found) and lights.found[k]]
+            if lights.positions is not None and keep:
+                seen = leds_in_view(cam, np.nan_to_num(lights.positions[keep], nan=0.0))
+                keep = [k for k, s in zip(keep, seen, strict=True) if not s] or keep
+        front = [frames[k] for k in keep]
         stack = np.max(np.stack(front or list(frames.values())), axis=0)
         ob, _ = object_and_diffuse_blobs(stack, cam)
         fit = find_sphere(stack, camera=cam, radius_m=None, near_px=ob[:2], name="object")
