@@ -29,8 +29,9 @@ def test_dry_run_of_the_default_plan(tmp_path, capsys):
     total = 162 * frame + 71 * 6 * frame + 5e6
     assert f"disk: {total / 1e6:.1f} MB for the session ({162 * frame / 1e6:.1f} MB" in out
     assert f"at {frame / 1e6:.2f} MB a frame" in out
-    # within 10% of a real default session: 513,874,591 bytes measured (docs/benchmarks.md)
-    assert abs(total / 513_874_591 - 1) < 0.10
+    # within 10% of a real default session: 559,812,329 bytes measured (the 162-frame plan of
+    # issue 22; the 146-frame plan's was 513,874,591, docs/benchmarks.md)
+    assert abs(total / 559_812_329 - 1) < 0.10
     assert "9 turntable moves, 66 light changes, 28 operator requests" in out
     assert list(tmp_path.iterdir()) == []  # a dry run writes nothing
 

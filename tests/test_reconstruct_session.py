@@ -86,14 +86,15 @@ def test_session_fit_with_the_multi_frame_default_basis(tmp_path, capsys):
     # the session's LEDs go all round (azimuth 0-270 deg, some behind the object), so the
     # frames reach grazing theta_d and the rule takes the theta_d hats of a backlit dome
     fitted = load_brdf(tmp_path / "s1" / "reconstruct" / "brdf.npz")
-    # 9 frames of 208 pixels for 385 functions: 1.6% of the values come out negative, so the
+    # 9 frames of 208 pixels for 225 functions: some values may come out negative, so the
     # verdict refuses the fit (exit 1, file kept) and says why
     verdict = fitted.diagnostics["plausibility"]
     assert code == (0 if verdict["plausible"] else 1)
     if code:
         assert "not physically plausible: " + verdict["problems"] in capsys.readouterr().err
     assert fitted.basis.name == "halfdiff_td"
-    assert (fitted.basis.theta_d, fitted.basis.n_theta_d, fitted.basis.n_phi_d) == ("hat", 8, 2)
+    assert (fitted.basis.theta_d, fitted.basis.n_theta_d, fitted.basis.n_phi_d) == ("hat", 7, 2)
+    assert (fitted.basis.n_theta_h, fitted.basis.theta_d_min_deg) == (16, 90.0 / 7)
     assert fitted.diagnostics["residual_rel"] < 0.05
     capsys.readouterr()
     assert main([*argv, "--basis-param", "n_theta_h=8"]) != 0

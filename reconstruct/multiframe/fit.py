@@ -115,13 +115,13 @@ POWER_FRACTION = 0.01
 WIDE_THETA_D_BASIS = (
     "halfdiff_td",
     {
-        "n_theta_h": 24,
-        "n_theta_d": 8,
+        "n_theta_h": 16,
+        "n_theta_d": 7,
         "n_phi_d": 2,
         "theta_d": "hat",
         "phi_d": "hat",
         "cos_floor": 0.02,
-        "theta_d_min_deg": 10.0,
+        "theta_d_min_deg": 90.0 / 7,
     },
 )
 NARROW_THETA_D_BASIS = ("halfdiff", {"n_theta_h": 24, "n_theta_d": 4, "n_phi_d": 2})
@@ -148,14 +148,18 @@ def frames_basis(frames: Frames) -> Any:
 
     * one frame: the single-image default (`reconstruct.bases.DEFAULT_BASIS`, its defaults);
     * frames reaching grazing theta_d (`theta_d_reach` >= `GRAZING_THETA_D_DEG`, e.g. a dome
-      with LEDs behind the object): `WIDE_THETA_D_BASIS`, ``halfdiff_td`` with 8 hats in
-      theta_d (12.9 deg apart, so a Fresnel rise toward grazing is followed), cos(2 m
-      phi_d), m < 2, and the microfacet scale floored at cos 0.02 instead of 0.2 (the rim
+      with LEDs behind the object): `WIDE_THETA_D_BASIS`, ``halfdiff_td`` with hats in
+      theta_d (12.9 deg apart, so a Fresnel rise toward grazing is followed), two hats in
+      phi_d, and the microfacet scale floored at cos 0.02 instead of 0.2 (the rim
       pixels that see grazing theta_d have cos theta_o < 0.2; r = 0.1 plastic under overcast
-      3.8% -> 2.9%; on noise-free frames, a low floor amplifies rim noise), the hats on
-      [10, 90] deg with constant below 10 deg (the camera's body keeps the LEDs >= ~20 deg from
-      it: on the default session a hat at 0 deg left the BRDF 13-53% low there and the albedo
-      at normal view 2.4% low; docs/benchmarks.md, issue 22). Hats rather than the cos(b theta_d) terms: those span a Schlick rise
+      3.8% -> 2.9%; on noise-free frames, a low floor amplifies rim noise), 7 hats 12.9 deg
+      apart on [12.9, 90] deg, constant below (the camera's body keeps the LEDs >= ~20 deg from
+      it, so theta_d < 10 deg is unobserved: on the default session a hat at 0 deg left the BRDF
+      13-53% low there and the albedo at normal view 2.4% low; docs/benchmarks.md, issue 22),
+      and 16 theta_h hats (24 left 46 of 337 coefficients unobserved by the default plan and
+      its check predicted a metal of roughness 0.15 11.3% off; 16: 8.1%, the default session's
+      albedo within 1.0% at 0-75 deg view either way);
+      Hats rather than the cos(b theta_d) terms: those span a Schlick rise
       exactly but are nearly collinear over [0, 90] deg, and SpaRSA did not reach their least-
       squares fit (6.2% / 7.6% against 1.9% / 4.9% for hats on the r = 0.1 plastic, 96 LEDs);
     * otherwise (e.g. the default bench, LEDs in front only, theta_d <= 45 deg):
