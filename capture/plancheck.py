@@ -336,7 +336,8 @@ def frame_weights(fr: Frame, radiance: np.ndarray, bracket: Sequence[float], sen
     return bracket_information(rate, bracket, sensor.noise) * k * k
 
 
-DESIGN_BASIS = ("halfdiff_td", {**WIDE_THETA_D_BASIS[1], "n_theta_h": 12, "n_phi_d": 1})
+DESIGN_BASIS = ("halfdiff_td", {**WIDE_THETA_D_BASIS[1], "n_theta_h": 12, "n_phi_d": 1,
+                                 "n_theta_d": 8, "theta_d_min_deg": 0.0})  # fmt: skip
 """The basis of the coverage verdict and the design criterion: `WIDE_THETA_D_BASIS` (8 hats in
 theta_d, 12.9 deg apart) at 12 theta_h hats and no phi_d term (J = 97, cheap to invert)."""
 

@@ -32,7 +32,7 @@ def test_dry_run_of_the_default_plan(tmp_path, capsys):
     # within 10% of a real default session: 559,812,329 bytes measured (the 162-frame plan of
     # issue 22; the 146-frame plan's was 513,874,591, docs/benchmarks.md)
     assert abs(total / 559_812_329 - 1) < 0.10
-    assert "9 turntable moves, 66 light changes, 28 operator requests" in out
+    assert "9 turntable moves, 71 light changes, 28 operator requests" in out
     assert list(tmp_path.iterdir()) == []  # a dry run writes nothing
 
 

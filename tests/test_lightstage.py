@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -12,7 +14,11 @@ from rig.errors import DeviceError, LimitError
 from sim.clock import VirtualClock
 from sim.scripted_port import ScriptedPort, ref_line
 
-CONFIG = load_config(None).lightstage
+_DEFAULT = load_config(None).lightstage
+#: the transcripts below are of a 24-channel stage: the default bench's three rings (its five
+#: LEDs behind the object, issue 22, left out)
+CONFIG = dataclasses.replace(_DEFAULT, positions_m=_DEFAULT.positions_m[:24],
+                             rings=_DEFAULT.rings[:3])  # fmt: skip
 CONNECT = [
     (b"1 HELLO*7DF0\n", b"1 OK rig-lightstage 1.0 sim-1.0 LS0001*7E0B\n"),
     (b"2 CH?*690B\n", b"2 OK 24*6A5C\n"),

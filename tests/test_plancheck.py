@@ -39,6 +39,15 @@ from rig.config import load_config
 from sim.environments import make_environment
 
 EACH = {"name": "lights", "lights": ["each"], "exposures_s": [0.032, 0.004]}
+#: the default bench and plan before issue 22: the three rings only, every LED on the camera's
+#: side (theta_d <= 48 deg), at 0 and 90 deg, and the environment
+FRONT = load_config(None).lightstage.led_positions[:24]
+FRONT_PLAN = parse_plan({"name": "front", "block": [
+    {"name": "lights", "lights": ["each"], "exposures_s": [0.032, 0.004, 0.0005, 0.0000625]},
+    {"name": "turned", "angles_deg": [90.0], "lights": ["each"], "exposures_s": [0.032]},
+    {"name": "environment", "angles_deg": [0.0, 90.0], "lights": ["environment"],
+     "exposures_s": [0.004, 0.0005, 0.0000625, 0.0000078125, 0.0000009765625]},
+]})  # fmt: skip
 
 
 def _unit(v):
@@ -103,11 +112,10 @@ def test_unobserved_theta_d_is_flagged_only_where_the_plan_cannot_see_it():
 
 @pytest.fixture(scope="module")
 def default_check():
-    cfg = load_config(None)
     n = sphere_pixels(32, 300)
     planned = plan_frames(
-        load_plan(None),
-        cfg.lightstage.led_positions,
+        FRONT_PLAN,
+        FRONT,
         normals=n,
         environment=make_environment("sunny", 16),
     )
@@ -163,8 +171,8 @@ def test_gram_form_prediction_is_certified_and_uses_the_fit_frames_system(defaul
 
 def test_greedy_first_pick_lowers_the_design_criterion_and_the_predicted_error(default_check):
     _, ev = default_check
-    # the default bench's 24 LEDs alone (no environment frames: cheaper rows for the fine basis)
-    planned = _plan_of(load_config(None).lightstage.led_positions, pixels=200)
+    # the three rings' 24 LEDs alone (no environment frames: cheaper rows for the fine basis)
+    planned = _plan_of(FRONT, pixels=200)
     normals, bracket = planned[0].frame.normals, planned[0].exposures_s
     cands = [
         arc_candidate(el, (120.0, 150.0, 180.0, 210.0, 240.0), 1.0, bracket, normals, 1.0, 0.09)
@@ -190,7 +198,8 @@ def test_greedy_first_pick_lowers_the_design_criterion_and_the_predicted_error(d
 
 def test_plan_check_cli_text_and_json(tmp_path, capsys):
     plan = tmp_path / "p.toml"
-    plan.write_text('[[block]]\nname = "lights"\nlights = ["each"]\nexposures_s = [0.032]\n')
+    rings = ", ".join(f'"led:{k}"' for k in range(24))  # the rings: LEDs in front only
+    plan.write_text(f'[[block]]\nname = "lights"\nlights = [{rings}]\nexposures_s = [0.032]\n')
     args = [
         "plan",
         "check",
@@ -237,9 +246,13 @@ def test_dry_run_prints_the_prediction(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "all limits checked: ok" in out
     assert "predicted novel-lighting error (relative RMSE, unscaled)" in out
-    assert "WARNING: theta_d gap" in out
+    # the default plan's LEDs behind the object reach theta_d 80 deg (issue 22): no gap, and
+    # the fit's rule takes the theta_d hats
+    assert "coverage: theta_d observed up to 80 deg" in out and "WARNING" not in out
     # "functions per colour channel", the fit's and the report's word for the basis size
-    assert re.search(r"fit basis: halfdiff \(\d+ functions per colour channel, \d+ theta_h x", out)
+    assert re.search(
+        r"fit basis: halfdiff_td \(\d+ functions per colour channel, \d+ theta_h x", out
+    )
 
 
 def test_report_section_shows_the_plan_coverage_beside_the_measured_errors(tmp_path):
@@ -250,14 +263,15 @@ def test_report_section_shows_the_plan_coverage_beside_the_measured_errors(tmp_p
     numbers = {"novel.sunset.rel_rmse_vs_truth": 0.0123}
     sec = plan_section(tmp_path, numbers)  # the default plan: shares dry-run's cached check
     table = dict(sec.table)
-    assert sec.status == "warn" and "theta_d gap" in sec.text
+    # the default plan reaches theta_d 80 deg (issue 22): no gap, no predicted miss
+    assert sec.status == "ok" and "theta_d gap" not in sec.text
     assert table["measured: this fit under 'sunset' (vs the true material, unscaled)"] == "1.2%"
     assert (
         f"{numbers['plan.predicted.plastic r=0.1.overcast']:.1%}"
         == table["predicted: plastic r=0.1 under 'overcast' (relative RMSE, unscaled)"]
     )
-    assert numbers["verdict.coverage"] == "warn" and numbers["plan.theta_d_needed_deg"] == 60
-    assert 45 < numbers["plan.theta_d_max_deg"] < 50
+    assert numbers["verdict.coverage"] == "ok" and numbers["plan.theta_d_needed_deg"] == 60
+    assert 80 <= numbers["plan.theta_d_max_deg"] < 85
     assert sec.figures[0].png.startswith(b"\x89PNG")
     (tmp_path / "session.json").write_text("{}")
     assert plan_section(tmp_path, {}).status == "missing"

@@ -46,11 +46,12 @@ def test_init_never_overwrites_without_force(tmp_path, capsys):
 
 def test_doctor_sim_bench_is_all_ok(tmp_path, capsys):
     code, out, _ = run(capsys, "doctor", "--sim", "--sessions-dir", str(tmp_path / "s"))
-    assert code == 0, out  # a predicted miss is a warning, not a failure
-    # the default plan's LEDs reach theta_d <= 48 deg: `rig plan check` predicts the miss
-    assert "6 of 7 checks ok; warnings: prediction" in out
-    line = next(ln for ln in out.splitlines() if ln.startswith("[warn] prediction"))
-    assert "theta_d gap" in line and "plastic r=0.1" in line
+    assert code == 0, out  # a predicted miss would be a warning, not a failure
+    # the default plan's LEDs behind the object reach theta_d 80 deg (issue 22): no theta_d gap
+    # and no predicted miss (before it, "6 of 7 checks ok; warnings: prediction")
+    assert "7 of 7 checks ok" in out and "[warn]" not in out
+    line = next(ln for ln in out.splitlines() if "prediction" in ln)
+    assert "worst predicted novel-lighting error" in line and "theta_d gap" not in line
     assert "rig-turntable sim-1.0" in out and "rig-lightstage sim-1.0" in out
 
 
