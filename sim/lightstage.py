@@ -34,7 +34,7 @@ class SimLightStage(SimDevice):
         self,
         clock: Clock,
         *,
-        channels: int = 24,
+        channels: int = 29,  # the default bench's (rig/defaults/bench.toml)
         watchdog_s: float = 2.0,
         serial_number: str = "LS0001",
         boot_s: float = 0.2,

@@ -61,13 +61,13 @@ def test_small_plan_expands_to_the_exact_step_sequence():
 
 def test_step_ids_are_stable_and_unique():
     plan = load_plan(None)
-    ids = [s.step_id for s in plan.exposures(24)]
-    assert ids == [s.step_id for s in load_plan(None).exposures(24)]
+    ids = [s.step_id for s in plan.exposures(29)]
+    assert ids == [s.step_id for s in load_plan(None).exposures(29)]
     assert len(set(ids)) == len(ids)
 
 
 def test_default_plan_covers_what_the_pipeline_needs():
-    exposes = load_plan(None).exposures(24)
+    exposes = load_plan(None).exposures(29)  # the default bench's channels
     camera_views = {e.board_view for e in exposes if e.block == "camera"}
     assert len(camera_views) >= 10
     axis_angles = {e.angle_deg for e in exposes if e.block == "axis"}
@@ -75,7 +75,7 @@ def test_default_plan_covers_what_the_pipeline_needs():
         e.board_view is not None for e in exposes if e.block == "axis"
     )
     single = {e.lights for e in exposes if e.lights.startswith("led:")}
-    assert single == {f"led:{k}" for k in range(24)}
+    assert single == {f"led:{k}" for k in range(29)}  # the rings and the five behind (issue 22)
     led_angles = {e.angle_deg for e in exposes if e.lights == "led:5"}
     assert len(led_angles) >= 2
     env = [e for e in exposes if e.environment]

@@ -119,7 +119,7 @@ def test_relative_move(bench):
 def test_light_patterns_reach_the_stage(bench):
     cfg = load_config(None).lightstage
     bench.lights.pattern("ring:2")
-    want = np.zeros(24)
+    want = np.zeros(cfg.channels)
     want[list(cfg.rings[2])] = 1.0
     np.testing.assert_array_equal(bench.sim_stage.levels, want)
     bench.lights.set_levels({0: 0.25, 23: 1.0})
@@ -130,8 +130,8 @@ def test_light_patterns_reach_the_stage(bench):
     assert set(np.flatnonzero(bench.sim_stage.levels)) == set(cfg.patterns["front"])
     bench.lights.all_off()
     assert not bench.sim_stage.any_on
-    with pytest.raises(LimitError, match=r"channel 24 does not exist; channels are 0\.\.23"):
-        bench.lights.set_levels({24: 1.0})
+    with pytest.raises(LimitError, match=r"channel 29 does not exist; channels are 0\.\.28"):
+        bench.lights.set_levels({29: 1.0})
     with pytest.raises(LimitError, match=r"level 1\.5 of channel 3 is outside"):
         bench.lights.set_levels({3: 1.5})
     with pytest.raises(LimitError, match="unknown pattern 'sideways'; valid: all, off, led:K"):
@@ -309,7 +309,7 @@ def test_drivers_and_simulated_devices_satisfy_the_roles():
     table.home()  # the in-process models obey the roles directly too (no serial)
     assert table.move_to(12.5) == 12.5 and table.angle_deg == 12.5
     stage.pattern("led:2")
-    assert stage.levels.tolist() == [0.0, 0.0, 1.0] + [0.0] * 21
+    assert stage.levels.tolist() == [0.0, 0.0, 1.0] + [0.0] * 26
     with pytest.raises(LimitError, match="sim turntable: 200 deg is outside"):
         table.move_to(200.0)
 

@@ -290,5 +290,5 @@ def test_led_positions_reach_the_driver():
 
     with open_devices(sim=True) as d:
         np_positions = d.lights.led_positions
-        assert np_positions.shape == (24, 3)
+        assert np_positions.shape == (29, 3)
         assert (np_positions == load_config(None).lightstage.led_positions).all()
