@@ -95,6 +95,9 @@ def test_session_fit_with_the_multi_frame_default_basis(tmp_path, capsys):
     assert fitted.basis.name == "halfdiff_td"
     assert (fitted.basis.theta_d, fitted.basis.n_theta_d, fitted.basis.n_phi_d) == ("hat", 7, 2)
     assert (fitted.basis.n_theta_h, fitted.basis.theta_d_min_deg) == (16, 90.0 / 7)
+    # the file records what its frames observed (issue 22): all 9 frames, theta_d past 60 deg
+    cov = fitted.settings["coverage"]
+    assert cov["frames"] == 9 and cov["theta_d_observed_deg"][1] > 60
     assert fitted.diagnostics["residual_rel"] < 0.05
     capsys.readouterr()
     assert main([*argv, "--basis-param", "n_theta_h=8"]) != 0
