@@ -203,7 +203,8 @@ def test_greedy_first_pick_lowers_the_design_criterion_and_the_predicted_error(d
 
 def test_plan_check_cli_text_and_json(tmp_path, capsys):
     plan = tmp_path / "p.toml"
-    plan.write_text('[[block]]\nname = "lights"\nlights = ["each"]\nexposures_s = [0.032]\n')
+    rings = ", ".join(f'"led:{k}"' for k in range(24))  # the rings: LEDs in front only
+    plan.write_text(f'[[block]]\nname = "lights"\nlights = [{rings}]\nexposures_s = [0.032]\n')
     args = [
         "plan",
         "check",
@@ -254,9 +255,13 @@ def test_dry_run_prints_the_prediction(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "all limits checked: ok" in out
     assert "predicted novel-lighting error (relative RMSE, unscaled)" in out
-    assert "WARNING: theta_d gap" in out
+    # the default plan's LEDs behind the object reach theta_d 80 deg (issue 22): no gap, and
+    # the fit's rule takes the theta_d hats
+    assert "coverage: theta_d observed up to 80 deg" in out and "WARNING" not in out
     # "functions per colour channel", the fit's and the report's word for the basis size
-    assert re.search(r"fit basis: halfdiff \(\d+ functions per colour channel, \d+ theta_h x", out)
+    assert re.search(
+        r"fit basis: halfdiff_td \(\d+ functions per colour channel, \d+ theta_h x", out
+    )
 
 
 def test_report_section_shows_the_plan_coverage_beside_the_measured_errors(tmp_path):
@@ -267,14 +272,15 @@ def test_report_section_shows_the_plan_coverage_beside_the_measured_errors(tmp_p
     numbers = {"novel.sunset.rel_rmse_vs_truth": 0.0123}
     sec = plan_section(tmp_path, numbers)  # the gap plan: shares dry-run's cached check
     table = dict(sec.table)
-    assert sec.status == "warn" and "theta_d gap" in sec.text
+    # the default plan reaches theta_d 80 deg (issue 22): no gap, no predicted miss
+    assert sec.status == "ok" and "theta_d gap" not in sec.text
     assert table["measured: this fit under 'sunset' (vs the true material, unscaled)"] == "1.2%"
     assert (
         f"{numbers['plan.predicted.plastic r=0.1.overcast']:.1%}"
         == table["predicted: plastic r=0.1 under 'overcast' (relative RMSE, unscaled)"]
     )
-    assert numbers["verdict.coverage"] == "warn" and numbers["plan.theta_d_needed_deg"] == 60
-    assert 45 < numbers["plan.theta_d_max_deg"] < 50
+    assert numbers["verdict.coverage"] == "ok" and numbers["plan.theta_d_needed_deg"] == 60
+    assert 80 <= numbers["plan.theta_d_max_deg"] < 85
     assert sec.figures[0].png.startswith(b"\x89PNG")
     (tmp_path / "session.json").write_text("{}")
     assert plan_section(tmp_path, {}).status == "missing"
