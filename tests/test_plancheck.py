@@ -249,8 +249,7 @@ def test_plan_check_cli_text_and_json(tmp_path, capsys):
 
 
 def test_dry_run_prints_the_prediction(tmp_path, capsys):
-    gap = ["--config", str(GAP_BENCH), "--plan", str(GAP_PLAN)]
-    args = ["capture", "--session", "d", "--dry-run", "--sessions-dir", str(tmp_path), *gap]
+    args = ["capture", "--session", "d", "--dry-run", "--sessions-dir", str(tmp_path)]
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "all limits checked: ok" in out
@@ -262,26 +261,40 @@ def test_dry_run_prints_the_prediction(tmp_path, capsys):
     assert re.search(
         r"fit basis: halfdiff_td \(\d+ functions per colour channel, \d+ theta_h x", out
     )
+    # the bench and plan before issue 22 (every LED on the camera's side): the gap is named
+    gap = ["--config", str(GAP_BENCH), "--plan", str(GAP_PLAN)]
+    assert main([*args, *gap]) == 0
+    out = capsys.readouterr().out
+    assert "WARNING: theta_d gap" in out
+    assert re.search(r"fit basis: halfdiff \(\d+ functions per colour channel, \d+ theta_h x", out)
 
 
 def test_report_section_shows_the_plan_coverage_beside_the_measured_errors(tmp_path):
     from rig.report.plan_section import plan_section
 
-    doc = {"plan_toml": GAP_PLAN.read_text(), "config_toml": GAP_BENCH.read_text()}
-    (tmp_path / "session.json").write_text(json.dumps(doc))
     numbers = {"novel.sunset.rel_rmse_vs_truth": 0.0123}
-    sec = plan_section(tmp_path, numbers)  # the gap plan: shares dry-run's cached check
-    table = dict(sec.table)
+    measured = "measured: this fit under 'sunset' (vs the true material, unscaled)"
+    predicted = "predicted: plastic r=0.1 under 'overcast' (relative RMSE, unscaled)"
     # the default plan reaches theta_d 80 deg (issue 22): no gap, no predicted miss
+    doc = {"plan_toml": load_plan(None).source, "config_toml": ""}
+    (tmp_path / "session.json").write_text(json.dumps(doc))
+    sec = plan_section(tmp_path, numbers)  # shares dry-run's cached check
+    table = dict(sec.table)
     assert sec.status == "ok" and "theta_d gap" not in sec.text
-    assert table["measured: this fit under 'sunset' (vs the true material, unscaled)"] == "1.2%"
-    assert (
-        f"{numbers['plan.predicted.plastic r=0.1.overcast']:.1%}"
-        == table["predicted: plastic r=0.1 under 'overcast' (relative RMSE, unscaled)"]
-    )
+    assert table[measured] == "1.2%"
+    assert f"{numbers['plan.predicted.plastic r=0.1.overcast']:.1%}" == table[predicted]
     assert numbers["verdict.coverage"] == "ok" and numbers["plan.theta_d_needed_deg"] == 60
     assert 80 <= numbers["plan.theta_d_max_deg"] < 85
     assert sec.figures[0].png.startswith(b"\x89PNG")
+    # the plan before issue 22: the gap, in the section and in the coverage verdict
+    numbers = {"novel.sunset.rel_rmse_vs_truth": 0.0123}
+    doc = {"plan_toml": GAP_PLAN.read_text(), "config_toml": GAP_BENCH.read_text()}
+    (tmp_path / "session.json").write_text(json.dumps(doc))
+    sec = plan_section(tmp_path, numbers)
+    table = dict(sec.table)
+    assert sec.status == "warn" and "theta_d gap" in sec.text
+    assert f"{numbers['plan.predicted.plastic r=0.1.overcast']:.1%}" == table[predicted]
+    assert numbers["verdict.coverage"] == "warn" and 45 < numbers["plan.theta_d_max_deg"] < 50
     (tmp_path / "session.json").write_text("{}")
     assert plan_section(tmp_path, {}).status == "missing"
 
