@@ -20,7 +20,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import hashlib
 import io
+import json
+import os
 import sys
 import tempfile
 import time
@@ -36,6 +39,7 @@ from capture.exr import write_exr
 from reconstruct import CookTorrance, render, render_sphere_normals
 from reconstruct.brdf import _Isotropic
 from reconstruct.brdffile import load_brdf
+from reconstruct.envmap import Environment, PointLights
 from reconstruct.hybrid import fit_base
 from reconstruct.metrics import negative_fraction_merl
 from reconstruct.principled import Principled
@@ -87,6 +91,76 @@ def rel(a, ref, mask) -> float:
     return float(np.linalg.norm(a[mask] - ref[mask]) / np.linalg.norm(ref[mask]))
 
 
+# ---------------------------------------------------------------------------------------------
+# converged reference renders: what a camera pixel integrates, to well below the errors scored
+
+#: sub-pixels a side of the reference renders (a pixel integrates its footprint on the sphere)
+SUB_PIXELS = 4
+#: texels carrying more than this fraction of a map's energy (the sun) are split into
+#: SUB_TEXELS x SUB_TEXELS sub-texels of their own solid angle (the disc, not one point)
+BRIGHT_TEXEL = 1e-3
+SUB_TEXELS = 8
+
+
+def split_bright_texels(env: Environment) -> PointLights:
+    """The quadrature of ``env``'s piecewise-constant radiance with its bright texels split into
+    sub-texels (exact sub-texel solid angles: the power is kept to rounding)."""
+    H, W = env.height, env.width
+    w = env.weighted.reshape(H, W, -1)
+    e = np.clip(w, 0.0, None).sum(axis=2)
+    bright = e > BRIGHT_TEXEL * e.sum()
+    keep = ~bright & np.any(w != 0, axis=2)
+    dirs, wts = [env.directions.reshape(H, W, 3)[keep]], [w[keep]]
+    k = SUB_TEXELS
+    o = (np.arange(k) + 0.5) / k
+    for i, j in np.argwhere(bright):
+        th, ph = np.pi * (i + o) / H, 2 * np.pi * (j + o) / W
+        edge = np.pi * (i + np.arange(k + 1) / k) / H
+        sa = (np.cos(edge[:-1]) - np.cos(edge[1:])) * 2 * np.pi / W / k  # (k,) per sub-row
+        st = np.sin(th)[:, None]
+        d = np.stack(np.broadcast_arrays(st * np.sin(ph), np.cos(th)[:, None], -st * np.cos(ph)),
+                     -1)  # fmt: skip
+        dirs.append(d.reshape(-1, 3))
+        wts.append(np.repeat(sa, k)[:, None] * env.radiance[i, j][None, :])
+    return PointLights(np.concatenate(dirs), np.concatenate(wts))
+
+
+def footprint_normals(size: int, sub: int = SUB_PIXELS) -> np.ndarray:
+    """Unit-sphere normals (size sub, size sub, 3) at the sub-pixel centres (0 outside)."""
+    return render_sphere_normals(size * sub)
+
+
+def reference_render(brdf, env: Environment, size: int, sub: int = SUB_PIXELS) -> np.ndarray:
+    """(size, size, 3) orthographic sphere image of ``brdf`` under ``env``: each pixel the mean
+    of sub x sub sub-pixels (its footprint, as a camera pixel and Mitsuba's box filter
+    integrate), each sub-pixel under `split_bright_texels` (the sun as a disc)."""
+    n = footprint_normals(size, sub)
+    inside = np.linalg.norm(n, axis=2) > 0.5
+    out = np.zeros(n.shape)
+    out[inside] = render(brdf, n[inside], split_bright_texels(env))
+    return out.reshape(size, sub, size, sub, 3).mean(axis=(1, 3))
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(root) / "rig" / "bench_single_image"
+
+
+def cached(key: dict, make, cache: Path | None):
+    """``make()`` (an array), stored under ``cache`` by a hash of ``key`` (None: not stored)."""
+    if cache is None:
+        return make()
+    name = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:24]
+    path = cache / f"{name}.npy"
+    if path.exists():
+        return np.load(path, allow_pickle=False)
+    out = make()
+    cache.mkdir(parents=True, exist_ok=True)
+    np.save(path.with_suffix(".tmp.npy"), out)
+    os.replace(path.with_suffix(".tmp.npy"), path)
+    return out
+
+
 def cli_fit(d: Path, image, normals, env, extra=()):
     write_exr(d / "i.exr", image.astype(np.float32))
     out = d / "m.npz"
@@ -100,15 +174,47 @@ def cli_fit(d: Path, image, normals, env, extra=()):
     return rc, (load_brdf(out) if out.exists() else None), err.getvalue().strip()
 
 
+def truths_for(name, envs, args, size, interior, cache):
+    """{map: truth image}, the truth's own noise (relative RMSE of the novel-map truths used:
+    the mean of two independent Mitsuba renders; 0 for the analytic materials, whose reference
+    render is deterministic)."""
+    if name in MITSUBA:
+        from sim.mitsuba import render_sphere_mitsuba
+
+        def mi(k, seed):
+            key = {"bsdf": MITSUBA[name], "map": k, "height": args.env_height, "size": size,
+                   "spp": args.spp, "seed": seed, "upsample": 4}  # fmt: skip
+            return cached(key, lambda: render_sphere_mitsuba(
+                MITSUBA[name], envs[k], size=size, spp=args.spp, seed=seed, upsample=4)[0],
+                cache)  # fmt: skip
+
+        truth, noise = {args.fit_env: mi(args.fit_env, 0)}, 0.0
+        for k in envs:
+            if k == args.fit_env:
+                continue
+            a, b = mi(k, 0), mi(k, 1)
+            truth[k] = 0.5 * (a + b)
+            noise = max(noise, rel(a, b, interior) / 2)  # per image / sqrt 2: the mean's
+        return truth, noise
+    truth = {}
+    for k, env in envs.items():
+        key = {"brdf": repr(ANALYTIC[name]), "map": k, "height": args.env_height, "size": size,
+               "sub": SUB_PIXELS, "bright": BRIGHT_TEXEL, "sub_texels": SUB_TEXELS}  # fmt: skip
+        truth[k] = cached(key, lambda env=env: reference_render(ANALYTIC[name], env, size), cache)
+    return truth, 0.0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=64)
     ap.add_argument("--env-height", type=int, default=64)
-    ap.add_argument("--spp", type=int, default=256)
+    ap.add_argument("--spp", type=int, default=4096)
     ap.add_argument("--fit-env", default="sunny")
     ap.add_argument("--novel", default="sunset,studio")
     ap.add_argument("--materials", default=None, help="comma-separated subset")
     ap.add_argument("--old", action="store_true", help="also the previous default (halfdiff)")
+    ap.add_argument("--cache", default=str(_cache_dir()),
+                    help="folder of the cached truth renders ('none': render every time)")  # fmt: skip
     ap.add_argument(
         "--basis-param",
         action="append",
@@ -117,6 +223,7 @@ def main(argv=None) -> int:
         help="passed to rig reconstruct (e.g. n_theta_d=4: theta_d hats)",
     )
     args = ap.parse_args(argv)
+    cache = None if args.cache == "none" else Path(args.cache)
     novel = args.novel.split(",")
     envs = {k: make_environment(k, height=args.env_height, seed=0)
             for k in [args.fit_env, *novel]}  # fmt: skip
@@ -129,43 +236,44 @@ def main(argv=None) -> int:
     if args.materials:
         names = [n for n in names if n in args.materials.split(",")]
     print(f"machine: {machine()}; sphere {args.size}x{args.size}, maps {args.env_height}x"
-          f"{2 * args.env_height}, Mitsuba {args.spp} spp (maps replicated 4x4); fit from one "
-          f"image under {args.fit_env!r}, scored unscaled under {', '.join(novel)}; "
+          f"{2 * args.env_height}; truths: Mitsuba {args.spp} spp (maps replicated 4x4; novel "
+          f"maps: mean of 2 renders), analytic by the reference render ({SUB_PIXELS}x"
+          f"{SUB_PIXELS} sub-pixels, texels above {BRIGHT_TEXEL:g} of the power split "
+          f"{SUB_TEXELS}x{SUB_TEXELS}); fit from one image under {args.fit_env!r} (the truth "
+          f"there), scored unscaled under {', '.join(novel)} by the same reference render; "
           f"rig reconstruct basis params {args.basis_param or 'default'}")  # fmt: skip
     head = (f"| material | exit | MERL neg | fit {' / '.join(novel)} | peer {' / '.join(novel)} "
             f"|{' old exit | old neg | old ' + ' / '.join(novel) + ' |' if args.old else ''} "
-            "theta_d seen | hybrid's base | truth noise | time |")  # fmt: skip
+            f"fit, pixel-centre render {' / '.join(novel)} | theta_d seen | hybrid's base | "
+            "truth noise | time |")  # fmt: skip
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
     rows = []
+
+    def score(brdf):
+        ref = [rel(reference_render(brdf, envs[k], args.size), truth[k], interior) for k in novel]
+        centre = []
+        for k in novel:
+            got = np.zeros_like(truth[k])
+            got[mask] = render(brdf, normals[mask], envs[k])
+            centre.append(rel(got, truth[k], interior))
+        return ref, centre
+
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
         write_exr(d / "env.exr", envs[args.fit_env].radiance.astype(np.float32))
         write_exr(d / "n.exr", normals.astype(np.float32))
         for name in names:
-            if name in MITSUBA:
-                from sim.mitsuba import render_sphere_mitsuba
-
-                truth = {k: render_sphere_mitsuba(MITSUBA[name], env, size=args.size,
-                                                  spp=args.spp, seed=0, upsample=4)[0]
-                         for k, env in envs.items()}  # fmt: skip
-                again = render_sphere_mitsuba(MITSUBA[name], envs[novel[0]], size=args.size,
-                                              spp=args.spp, seed=1, upsample=4)[0]  # fmt: skip
-                noise = rel(again, truth[novel[0]], interior) / np.sqrt(2)  # per image
-            else:
-                truth = {k: render(ANALYTIC[name], normals, env) for k, env in envs.items()}
-                noise = 0.0
+            truth, noise = truths_for(name, envs, args, args.size, interior, cache)
             t0 = time.perf_counter()
             extra = [a for kv in args.basis_param for a in ("--basis-param", kv)]
             rc, fit, err = cli_fit(d, truth[args.fit_env], normals, envs[args.fit_env], extra)
             dt = time.perf_counter() - t0
-            errs, neg = [float("nan")] * len(novel), float("nan")
+            errs, centre = [float("nan")] * len(novel), [float("nan")] * len(novel)
+            neg = float("nan")
             if fit is not None:
                 neg = negative_fraction_merl(fit)
-                for i, k in enumerate(novel):
-                    got = np.zeros_like(truth[k])
-                    got[mask] = render(fit, normals[mask], envs[k])
-                    errs[i] = rel(got, truth[k], interior)
+                errs, centre = score(fit)
             base = fit_base(
                 truth[args.fit_env][mask],
                 normals[mask],
@@ -173,17 +281,13 @@ def main(argv=None) -> int:
                 rng=0,
                 parameters="all",
             )
-            peer = [rel(render(base.material, normals, envs[k]), truth[k], interior)
+            peer = [rel(reference_render(base.material, envs[k], args.size), truth[k], interior)
                     for k in novel]  # fmt: skip
             old = ""
             if args.old:
                 orc, ofit, _ = cli_fit(d, truth[args.fit_env], normals, envs[args.fit_env],
                                        ("--basis", "halfdiff"))  # fmt: skip
-                oe = []
-                for k in novel:
-                    got = np.zeros_like(truth[k])
-                    got[mask] = render(ofit, normals[mask], envs[k])
-                    oe.append(rel(got, truth[k], interior))
+                oe = score(ofit)[0]
                 old = (f" {orc} | {negative_fraction_merl(ofit):.2%} | "
                        f"{' / '.join(f'{100 * e:.1f}%' for e in oe)} |")  # fmt: skip
             td = fit.settings["coverage"]["theta_d_observed_deg"] if fit is not None else [0, 0]
@@ -195,6 +299,7 @@ def main(argv=None) -> int:
             rows.append((rc, neg, errs, peer))
             print(f"| {name} | {rc} | {neg:.2%} | {' / '.join(f'{100 * e:.1f}%' for e in errs)} "
                   f"| {' / '.join(f'{100 * e:.1f}%' for e in peer)} |{old} "
+                  f"{' / '.join(f'{100 * e:.1f}%' for e in centre)} | "
                   f"{td[0]:.0f}-{td[1]:.0f} deg | metal {m.base_metalness:.2f}, r "
                   f"{m.specular_roughness:.2f}, ior {m.specular_ior:.2f}, coat "
                   f"{m.coat_weight:.2f} | {100 * noise:.1f}% | {dt:.0f} s |", flush=True)  # fmt: skip

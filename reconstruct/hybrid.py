@@ -47,6 +47,7 @@ RESIDUAL = {"n_theta_h": 24, "n_theta_d": 1, "n_phi_d": 1, "theta_d": "hat", "ph
 BASE_PENALTY = 0.01
 #: pixels and lighting terms the base's non-linear least squares renders
 BASE_PIXELS = 400
+BASE_BRIGHTEST = 0.25  # fraction of them that are the image's brightest (see `base_pixels`)
 BASE_MERGE = 3e-4  # `reconstruct.quadrature.merge_dim_texels` threshold of an environment
 ROUGHNESS_GRID = np.geomspace(0.03, 1.0, 64)
 #: starts (metalness, roughness, coat weight) of the base fit
@@ -351,14 +352,12 @@ def fit_base(
     free = PARAMETER_SETS[parameters]
     b = np.asarray(b, dtype=float)
     n = np.asarray(normals, dtype=float)
-    gen = np.random.default_rng(rng)
-    P = b.shape[0]
-    idx = np.sort(gen.choice(P, size=min(P, pixels), replace=False)) if P > pixels else np.arange(P)
+    idx, weight = base_pixels(b, pixels, rng)
     n = n[idx] / np.linalg.norm(n[idx], axis=1, keepdims=True)
     v = None if views is None else np.asarray(views)[idx]
     renderer = base_renderer(n, lighting, v, None if points is None else np.asarray(points)[idx])
     target = b[idx]
-    scale = float(np.linalg.norm(target))
+    scale = float(np.linalg.norm(weight * target))
     if scale <= 0:
         raise InputError("principled base: the pixels are black")
 
@@ -370,7 +369,7 @@ def fit_base(
         return p
 
     def residual(q):
-        return ((renderer.render(material_of(vector(q))) - target) / scale).ravel()
+        return (weight * (renderer.render(material_of(vector(q))) - target) / scale).ravel()
 
     albedo = _albedo_start(target, renderer.d0)
     best, errs = None, []
@@ -390,6 +389,26 @@ def fit_base(
             best = sol
     return BaseFit(material_of(vector(best.x)), float(np.linalg.norm(best.fun)), tuple(errs),
                    int(n.shape[0]), renderer.n_terms)  # fmt: skip
+
+
+def base_pixels(b: np.ndarray, pixels: int, rng=None) -> tuple[np.ndarray, np.ndarray]:
+    """(indices, (p, 1) weights) of the pixels the base fit renders: all of them when there
+    are at most ``pixels``; else the `BASE_BRIGHTEST` fraction of ``pixels`` brightest ones
+    (weight 1) and a uniform sample of the others weighted by sqrt(others / sampled), so the
+    weighted squared error estimates the whole image's without missing a sharp highlight
+    (a uniform sample of 400 of 3200 pixels of a sharp gold sphere held ~2 highlight pixels:
+    the fit read 0.5% on its sample and 5.3% on the image)."""
+    P = b.shape[0]
+    if P <= pixels:
+        return np.arange(P), np.ones((P, 1))
+    gen = np.random.default_rng(rng)
+    top = max(1, round(BASE_BRIGHTEST * pixels))
+    order = np.argsort(-np.sum(b, axis=1), kind="stable")
+    rest = gen.choice(order[top:], size=pixels - top, replace=False)
+    idx = np.r_[order[:top], rest]
+    weight = np.r_[np.ones(top), np.full(rest.size, np.sqrt((P - top) / rest.size))]
+    keep = np.argsort(idx)
+    return idx[keep], weight[keep, None]
 
 
 def _albedo_start(target, irr) -> np.ndarray:
