@@ -79,10 +79,11 @@ def render_rows(brdf, normals: np.ndarray, views: np.ndarray | None, dirs, weigh
     if hasattr(brdf.basis, "parts"):  # reconstruct.hybrid: the base's rows + the residual's
         base, residual = brdf.basis.parts()
         coef = np.broadcast_to(brdf.coefficients, (3, brdf.basis.n_functions))
-        rows = base.rows(n, v, dirs, weights)  # (C, P, 3)
-        out = np.einsum("cpj,cj->pc", np.broadcast_to(rows, (3, *rows.shape[1:])), coef[:, :3])
+        rows = base.rows(n, v, dirs, weights)  # (C, P, J of the base block)
+        nb = base.n_functions
+        out = np.einsum("cpj,cj->pc", np.broadcast_to(rows, (3, *rows.shape[1:])), coef[:, :nb])
         return out + halfdiff_radiance(residual, n, v, dirs, weights,
-                                       np.ascontiguousarray(coef[:, 3:]))  # fmt: skip
+                                       np.ascontiguousarray(coef[:, nb:]))  # fmt: skip
     if not isinstance(brdf.basis, PaperBasis):
         coef = np.broadcast_to(brdf.coefficients, (3, brdf.basis.n_functions))
         return halfdiff_radiance(brdf.basis, n, v, dirs, weights, coef)

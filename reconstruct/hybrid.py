@@ -45,6 +45,9 @@ RESIDUAL = {"n_theta_h": 24, "n_theta_d": 1, "n_phi_d": 1, "theta_d": "hat", "ph
             "cos_floor": 0.2}  # fmt: skip
 #: L1 weight of the base columns relative to the residual's (cheap: the base is kept)
 BASE_PENALTY = 0.01
+#: the retro block: hats in theta_d at 0, RETRO_STEP_DEG, ... (RETRO_HATS of them), each / pi
+RETRO_HATS = 4
+RETRO_STEP_DEG = 10.0
 #: pixels and lighting terms the base's non-linear least squares renders
 BASE_PIXELS = 400
 BASE_BRIGHTEST = 0.25  # fraction of them that are the image's brightest (see `base_pixels`)
@@ -91,11 +94,13 @@ class PrincipledResidualBasis:
     """The basis of the module docstring. ``base``: `Principled` parameters (OpenPBR names;
     None: not fitted yet, `fit_brdf` fits it and an unfitted basis evaluates the default
     material); ``residual``: ``halfdiff_td`` parameters (must be non-negative);
-    ``base_penalty``: the base columns' L1 weight. J = 3 + the residual's J."""
+    ``base_penalty``: the base columns' L1 weight; ``retro``: hats of the retro block (0: none).
+    J = 3 + retro + the residual's J, in that order."""
 
     base: dict | None = None
     residual: dict = field(default_factory=lambda: dict(RESIDUAL))
     base_penalty: float = BASE_PENALTY
+    retro: int = RETRO_HATS
     name: str = field(default=NAME, init=False)
 
     def __post_init__(self):
@@ -114,6 +119,13 @@ class PrincipledResidualBasis:
         if not (math.isfinite(bp) and bp > 0):
             raise ConfigError(f"basis {NAME!r}: base_penalty={self.base_penalty!r} must be > 0")
         object.__setattr__(self, "base_penalty", bp)
+        if (
+            isinstance(self.retro, bool)
+            or int(self.retro) != self.retro
+            or not 0 <= self.retro <= 9
+        ):
+            raise ConfigError(f"basis {NAME!r}: retro={self.retro!r} must be an integer in 0..9")
+        object.__setattr__(self, "retro", int(self.retro))
 
     @property
     def material(self) -> Principled:
@@ -129,12 +141,13 @@ class PrincipledResidualBasis:
 
     @property
     def n_functions(self) -> int:
-        return 3 + self._residual.n_functions
+        return 3 + self.retro + self._residual.n_functions
 
     @property
     def params(self) -> dict:
         return {"base": None if self.base is None else self._material.params(),
-                "residual": self._residual.params, "base_penalty": self.base_penalty}  # fmt: skip
+                "residual": self._residual.params, "base_penalty": self.base_penalty,
+                "retro": self.retro}  # fmt: skip
 
     nonnegative = True
 
@@ -146,13 +159,18 @@ class PrincipledResidualBasis:
         return fitted, dict(base.summary(), description=describe_base(fitted))
 
     def with_base(self, material: Principled) -> PrincipledResidualBasis:
-        return PrincipledResidualBasis(material.params(), self._residual.params, self.base_penalty)
+        return PrincipledResidualBasis(
+            material.params(), self._residual.params, self.base_penalty, self.retro
+        )
 
     def penalty(self) -> np.ndarray:
-        return np.concatenate([np.full(3, self.base_penalty), self._residual.penalty()])
+        return np.concatenate(
+            [np.full(3 + self.retro, self.base_penalty), self._residual.penalty()]
+        )
 
     def channel_columns(self, c: int) -> np.ndarray:
-        """(J,) bool: the columns channel c may use (its own base column, every residual one)."""
+        """(J,) bool: the columns channel c may use (its own base column, every retro and
+        residual one)."""
         keep = np.ones(self.n_functions, dtype=bool)
         keep[:3] = False
         keep[c] = True
@@ -161,44 +179,73 @@ class PrincipledResidualBasis:
     def pair_work(self) -> int:
         """Basis values a (pixel, lighting term) pair costs in the assembly (pixel budget)."""
         r = self._residual
-        return 2 * r.n_theta_d * r.n_phi_d + 1 + 4 + 60
+        return 2 * r.n_theta_d * r.n_phi_d + 1 + 4 + 60 + 4 * self.retro
 
     def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         wi, wo = np.broadcast_arrays(np.asarray(wi, float), np.asarray(wo, float))
         wi, wo = wi.reshape(-1, 3), wo.reshape(-1, 3)
-        return np.concatenate([self._material.eval(wi, wo), self._residual.eval(wi, wo)], axis=1)
+        base = _BaseColumns(self._material, self.retro)
+        return np.concatenate([base.eval(wi, wo), self._residual.eval(wi, wo)], axis=1)
 
     def parts(self) -> tuple:
-        """The column blocks `reconstruct.system.assemble` assembles one by one: the base
-        (by direct quadrature) and the residual (its compiled loop)."""
-        return (_BaseColumns(self._material), self._residual)
+        """The column blocks `reconstruct.system.assemble` assembles one by one: the base and
+        retro columns (by direct quadrature) and the residual (its compiled loop)."""
+        return (_BaseColumns(self._material, self.retro), self._residual)
+
+
+def retro_hats(cos_wi_wo: np.ndarray, n: int) -> np.ndarray:
+    """(N, n) the retro functions at wi.wo: hats in theta_d = acos(wi.wo) / 2 centred at
+    0, `RETRO_STEP_DEG`, ..., of half-width `RETRO_STEP_DEG`, divided by pi (a Lambertian
+    scale: a coefficient is the albedo the lobe adds at its theta_d). Functions of wi.wo
+    alone: reciprocal, >= 0, and 0 beyond theta_d = n RETRO_STEP_DEG."""
+    td = np.degrees(0.5 * np.arccos(np.clip(cos_wi_wo, -1.0, 1.0)))[..., None]
+    centres = RETRO_STEP_DEG * np.arange(n)
+    return np.maximum(0.0, 1.0 - np.abs(td - centres) / RETRO_STEP_DEG) / np.pi
 
 
 @dataclass(frozen=True, eq=False)
 class _BaseColumns:
-    """The three base columns alone (rho of the material per channel), for the assembly."""
+    """The three base columns (rho of the material per channel) and the ``retro`` columns
+    (`retro_hats`), for the assembly."""
 
     material: Principled
-    n_functions: int = 3
+    retro: int = 0
+
+    @property
+    def n_functions(self) -> int:
+        return 3 + self.retro
 
     def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-        return np.asarray(self.material.eval(wi, wo), dtype=float).reshape(-1, 3)
+        wi, wo = np.broadcast_arrays(np.asarray(wi, float), np.asarray(wo, float))
+        wi, wo = wi.reshape(-1, 3), wo.reshape(-1, 3)
+        base = np.asarray(self.material.eval(wi, wo), dtype=float).reshape(-1, 3)
+        above = ((wi[:, 2] > 0) & (wo[:, 2] > 0))[:, None]
+        retro = retro_hats(np.sum(wi * wo, axis=1), self.retro) * above
+        return np.concatenate([base, retro], axis=1)
 
     def rows(self, n, v, dirs, weights, chunk: int = 256) -> np.ndarray:
         """(C, P, 3) system-matrix columns at unit normals, views (P, 3) under lighting terms:
         column j is the material's channel-j rho (a grey copy of it rendered by
-        `BaseRenderer`, exact at its own roughnesses) under each lighting channel c."""
+        `BaseRenderer`, exact at its own roughnesses) under each lighting channel c; the
+        retro columns by direct quadrature (functions of wi.wo = d.v: no local frame)."""
         m = self.material
         nodes = [m.specular_roughness, m.coat_roughness]
         grey = [replace(m, base_color=(b, b, b)) for b in m.base_color]
         C = np.shape(weights)[-1]
-        out = np.zeros((C, n.shape[0], 3))
+        out = np.zeros((C, n.shape[0], self.n_functions))
         for s in range(0, n.shape[0], chunk):
             sl = slice(s, min(n.shape[0], s + chunk))
             d, w = (dirs[sl], weights[sl]) if np.ndim(dirs) == 3 else (dirs, weights)
             rend = renderer_for_terms(n[sl], v[sl], d, w, nodes)
             for j, g in enumerate(grey):
                 out[:, sl, j] = rend.render(g)[:, :C].T
+            if self.retro:
+                dd = d if np.ndim(d) == 3 else np.broadcast_to(d, (sl.stop - sl.start, *d.shape))
+                ww = w if np.ndim(w) == 3 else np.broadcast_to(w, (sl.stop - sl.start, *w.shape))
+                ci = np.einsum("pdi,pi->pd", dd, n[sl])
+                lit = (ci > 0) & (np.sum(n[sl] * v[sl], axis=1) > 0)[:, None]
+                hats = retro_hats(np.einsum("pdi,pi->pd", dd, v[sl]), self.retro)  # (p, D, K)
+                out[:, sl, 3:] = np.einsum("pdc,pd,pdk->cpk", ww, np.where(lit, ci, 0.0), hats)
         return out
 
 
@@ -429,10 +476,14 @@ def describe_base(basis) -> str:
 
 
 def make_principled_residual(
-    base=None, residual=None, base_penalty=BASE_PENALTY, **residual_params
+    base=None, residual=None, base_penalty=BASE_PENALTY, retro=None, **residual_params
 ) -> PrincipledResidualBasis:
     """The registry's constructor: residual parameters may also be given flat
-    (``make_basis("principled_residual", n_theta_h=16)``, ``--basis-param n_theta_h=16``)."""
+    (``make_basis("principled_residual", n_theta_h=16)``, ``--basis-param n_theta_h=16``).
+    ``retro`` None: `RETRO_HATS` for a new basis (no ``residual`` dict), 0 for stored
+    parameters without the key (files written before the retro block)."""
+    if retro is None:
+        retro = RETRO_HATS if residual is None else 0
     valid = [f.name for f in fields(HalfDiffThetaDBasis) if f.init]
     unknown = sorted(k for k in {**(residual or {}), **residual_params} if k not in valid)
     if unknown:
@@ -440,7 +491,9 @@ def make_principled_residual(
             f"basis {NAME!r}: unknown parameter(s) {', '.join(unknown)}; valid: base, residual, "
             f"base_penalty and the halfdiff_td residual's {', '.join(valid)}"
         )
-    return PrincipledResidualBasis(base, {**(residual or {}), **residual_params}, base_penalty)
+    return PrincipledResidualBasis(
+        base, {**(residual or {}), **residual_params}, base_penalty, retro
+    )
 
 
 BASES[NAME] = make_principled_residual

@@ -149,3 +149,71 @@ def test_the_nonnegative_bases_have_no_negative_function_and_phi_d_hats_span_the
     # the same span: hats (1 + c)/2, (1 - c)/2 of c = cos 2 phi_d against 1, c
     x, *_ = np.linalg.lstsq(wide.eval(wi, wo), signed.eval(wi, wo), rcond=None)
     np.testing.assert_allclose(wide.eval(wi, wo) @ x, signed.eval(wi, wo), atol=1e-9)
+
+
+def test_base_pixels_keep_every_highlight_pixel_and_estimate_the_whole_image():
+    from reconstruct.hybrid import BASE_BRIGHTEST, base_pixels
+
+    rng = np.random.default_rng(4)
+    b = rng.uniform(0.1, 0.2, size=(3000, 3))
+    b[rng.choice(3000, 30, replace=False)] = 50.0  # a sharp highlight: 1% of the pixels
+    idx, w = base_pixels(b, 400, rng=0)
+    top = round(BASE_BRIGHTEST * 400)
+    assert idx.size == 400 and np.unique(idx).size == 400 and np.all(np.diff(idx) > 0)
+    assert set(np.flatnonzero(b[:, 0] == 50.0)) <= set(idx[w[:, 0] == 1.0])
+    assert int(np.sum(w == 1.0)) == top
+    # the weights make a count (and any sum over the uniform part) unbiased: sum w^2 = P
+    assert np.sum(w**2) == pytest.approx(3000, rel=1e-12)
+    small, ws = base_pixels(b[:300], 400, rng=0)
+    assert np.array_equal(small, np.arange(300)) and np.all(ws == 1.0)
+
+
+def _retro_fabric():
+    from dataclasses import dataclass
+
+    from reconstruct.brdf import _Isotropic
+
+    @dataclass(frozen=True)
+    class Fabric(_Isotropic):  # Lambertian + a back-scattering lobe exp((wi.wo - 1) / s^2)
+        def terms(self, ci, co, dot):
+            return [(1.0 / np.pi, (0.35, 0.1, 0.08)),
+                    (np.exp((dot - 1.0) / 0.0625) / (np.pi * 0.0625), (0.35,) * 3)]  # fmt: skip
+
+    return Fabric()
+
+
+def test_the_retro_columns_assemble_as_their_direct_quadrature_and_are_reciprocal():
+    from reconstruct.hybrid import make_principled_residual, retro_hats
+    from reconstruct.system import assemble, assemble_direct
+
+    env = make_environment("sunny", height=16, seed=0)
+    n = render_sphere_normals(10)
+    n = n[np.linalg.norm(n, axis=2) > 0.5]
+    basis = make_principled_residual(n_theta_h=4).with_base(Principled(specular_roughness=0.4))
+    assert basis.retro == 4 and basis.n_functions == 3 + 4 + 5
+    A, B = assemble(basis, n, None, env), assemble_direct(basis, n, None, env)
+    np.testing.assert_allclose(A, B, rtol=1e-12, atol=1e-14)
+    assert np.abs(B[:, :, 3:7]).max() > 0
+    # a hat is 1/pi at its centre and 0 one step away; wi.wo = cos(2 theta_d)
+    vals = retro_hats(np.cos(2 * np.radians([0.0, 10.0, 15.0, 40.0])), 4) * np.pi
+    np.testing.assert_allclose(vals[:, :2], [[1, 0], [0, 1], [0, 0.5], [0, 0]], atol=1e-12)
+    # a stored file written before the block (no "retro" key) reads as before
+    stored = make_principled_residual(residual=basis.residual_basis.params)
+    assert stored.retro == 0 and stored.n_functions == 3 + 5
+
+
+def test_a_retro_reflective_lobe_is_recovered_from_the_sky_near_the_view(sphere):
+    # one image under a sun (theta_d ~ 27 deg): the lobe around wi = wo is seen only in the sky
+    # light from near the camera; the retro hats recover it, the theta_d-constant residual not
+    env, normals, mask = sphere
+    truth = _retro_fabric()
+    image = render(truth, normals, env)
+    novel = make_environment("sunset", height=16, seed=0)
+    ref = render(truth, normals, novel)[mask]
+    errs = {}
+    for retro in (0, 4):
+        fit = fit_brdf(image[mask], normals[mask], env, basis="principled_residual",
+                       basis_params={"n_theta_h": 8, "retro": retro}, rng=0)  # fmt: skip
+        errs[retro] = np.linalg.norm(render(fit, normals[mask], novel) - ref) / np.linalg.norm(ref)
+    # measured: 18.9% without the retro block, 1.8% with it
+    assert errs[0] > 0.1 and errs[4] < 0.04, errs
