@@ -1,13 +1,17 @@
 """A parametric base with a non-negative sparse residual: the single-image fit (pure numpy/scipy).
 
 ``principled_residual`` is a basis whose first three functions are one fitted `Principled`
-material (`reconstruct.principled`), each column that material's rho in one colour channel, and
-whose other functions are a non-negative ``halfdiff_td`` basis (`RESIDUAL`: hats in
+material (`reconstruct.principled`), each column that material's rho in one colour channel, then
+`RETRO_HATS` retro functions (`retro_hats`: hats in theta_d near 0, functions of wi.wo alone, a
+back-scattering lobe around wi = wo that no principled material has: retro-reflective fabric;
+one image observes them in the sky light arriving from near the view direction), and whose
+other functions are a non-negative ``halfdiff_td`` basis (`RESIDUAL`: hats in
 sqrt(theta_h / (pi/2)), the microfacet scale, the Lambertian 1/pi; hats in theta_d if asked).
 The fit (`reconstruct.fit.fit_system`) solves the non-negative lasso (SpaRSA with the projected
 soft threshold, x >= 0) in it, channel c using base column c only, with a small L1 weight on the
-base (`BASE_PENALTY`): every function is >= 0, so the BRDF is >= 0 everywhere by construction,
-and reciprocal (the base and the residual both are).
+base and retro columns (`BASE_PENALTY`; at the residual's weight 1 the retro columns, whose
+norms are small, stayed 0 at every lambda tried): every function is >= 0, so the BRDF is >= 0
+everywhere by construction, and reciprocal (the base, retro and residual functions all are).
 
 Why both: from one image under a sun and an orthographic view, every pixel sees the sun at one
 theta_d. The base carries a physical extrapolation where the data are silent (a Fresnel rise with
@@ -18,7 +22,9 @@ function is not observed its coefficient stays 0 (x >= 0 with an L1 weight: no d
 `fit_base` is the base: `Principled` parameters (base colour, metalness, dielectric F0,
 roughness; specular weight 1, no coat: see `fit_base`; with ``parameters="all"`` also specular
 weight, coat weight and coat roughness: the 9-parameter peer) by weighted non-linear least squares (scipy ``least_squares``, trf, bounds) of the rendered pixels against
-the measured ones, on `BASE_PIXELS` pixels under the lighting with its dim texels merged
+the measured ones, on `BASE_PIXELS` pixels (`base_pixels`: the brightest quarter and a
+weighted uniform sample of the rest, so a sharp highlight is never missed) under the lighting
+with its dim texels merged
 (`BASE_MERGE`), rendered by `BaseRenderer` (tabulated lobes: the NLLS costs seconds), from
 `BASE_STARTS`. The 9-parameter fit alone is the "principled peer" of the benchmarks.
 """
