@@ -39,10 +39,11 @@ from capture.exr import write_exr
 from reconstruct import CookTorrance, render, render_sphere_normals
 from reconstruct.brdf import _Isotropic
 from reconstruct.brdffile import load_brdf
-from reconstruct.envmap import Environment, PointLights
+from reconstruct.envmap import Environment
 from reconstruct.hybrid import fit_base
 from reconstruct.metrics import negative_fraction_merl
 from reconstruct.principled import Principled
+from reconstruct.quadrature import BRIGHT_TEXEL, SUB_TEXELS, split_bright_texels
 from rig.cli import main as rig_main
 from sim.environments import make_environment
 
@@ -96,33 +97,6 @@ def rel(a, ref, mask) -> float:
 
 #: sub-pixels a side of the reference renders (a pixel integrates its footprint on the sphere)
 SUB_PIXELS = 4
-#: texels carrying more than this fraction of a map's energy (the sun) are split into
-#: SUB_TEXELS x SUB_TEXELS sub-texels of their own solid angle (the disc, not one point)
-BRIGHT_TEXEL = 1e-3
-SUB_TEXELS = 8
-
-
-def split_bright_texels(env: Environment) -> PointLights:
-    """The quadrature of ``env``'s piecewise-constant radiance with its bright texels split into
-    sub-texels (exact sub-texel solid angles: the power is kept to rounding)."""
-    H, W = env.height, env.width
-    w = env.weighted.reshape(H, W, -1)
-    e = np.clip(w, 0.0, None).sum(axis=2)
-    bright = e > BRIGHT_TEXEL * e.sum()
-    keep = ~bright & np.any(w != 0, axis=2)
-    dirs, wts = [env.directions.reshape(H, W, 3)[keep]], [w[keep]]
-    k = SUB_TEXELS
-    o = (np.arange(k) + 0.5) / k
-    for i, j in np.argwhere(bright):
-        th, ph = np.pi * (i + o) / H, 2 * np.pi * (j + o) / W
-        edge = np.pi * (i + np.arange(k + 1) / k) / H
-        sa = (np.cos(edge[:-1]) - np.cos(edge[1:])) * 2 * np.pi / W / k  # (k,) per sub-row
-        st = np.sin(th)[:, None]
-        d = np.stack(np.broadcast_arrays(st * np.sin(ph), np.cos(th)[:, None], -st * np.cos(ph)),
-                     -1)  # fmt: skip
-        dirs.append(d.reshape(-1, 3))
-        wts.append(np.repeat(sa, k)[:, None] * env.radiance[i, j][None, :])
-    return PointLights(np.concatenate(dirs), np.concatenate(wts))
 
 
 def footprint_normals(size: int, sub: int = SUB_PIXELS) -> np.ndarray:

@@ -217,3 +217,52 @@ def test_a_retro_reflective_lobe_is_recovered_from_the_sky_near_the_view(sphere)
         errs[retro] = np.linalg.norm(render(fit, normals[mask], novel) - ref) / np.linalg.norm(ref)
     # measured: 18.9% without the retro block, 1.8% with it
     assert errs[0] > 0.1 and errs[4] < 0.04, errs
+
+
+def test_a_sun_texel_split_into_sub_texels_integrates_a_sharp_lobe_like_brute_force():
+    # one bright texel (a sun) over a faint sky, a GGX lobe of alpha 0.05 at normals whose
+    # mirror directions fall inside that texel and at its edge: one term per texel (a point)
+    # is off, the split quadrature agrees with a brute-force midpoint integral over the texel
+    from reconstruct.envmap import Environment, PointLights
+    from reconstruct.frames import tangent_frame
+    from reconstruct.quadrature import split_bright_texels
+
+    H, W, (i, j) = 32, 64, (11, 27)
+    rad = np.full((H, W, 3), 1e-4)
+    rad[i, j] = (500.0, 400.0, 300.0)
+    env = Environment(rad)
+    lobe = CookTorrance(0.0, (1.0, 1.0, 1.0), 0.05, "none")
+    split = split_bright_texels(env)
+    assert split.directions.shape[0] == H * W - 1 + 64
+    np.testing.assert_allclose(split.weighted.sum(0), env.power(), rtol=1e-12)
+    # the texel by brute force: 400 x 400 midpoints with their exact solid angles
+    m = 400
+    th = np.pi * (i + (np.arange(m) + 0.5) / m) / H
+    ph = 2 * np.pi * (j + (np.arange(m) + 0.5) / m) / W
+    edge = np.pi * (i + np.arange(m + 1) / m) / H
+    dw = np.repeat((np.cos(edge[:-1]) - np.cos(edge[1:])) * 2 * np.pi / W / m, m)
+    st = np.sin(th)[:, None]
+    d = np.stack(np.broadcast_arrays(st * np.sin(ph), np.cos(th)[:, None], -st * np.cos(ph)), -1)
+    d = d.reshape(-1, 3)
+    centre = env.directions.reshape(H, W, 3)[i, j]
+    v = np.array([0.0, 0.0, 1.0])
+    normals = []
+    for off in (0.0, 0.3, 0.5):  # mirror direction at the texel centre, inside, at its edge
+        r = centre + off * np.pi / H * np.cross(centre, [0.0, 1.0, 0.0])
+        r /= np.linalg.norm(r)
+        normals.append((r + v) / np.linalg.norm(r + v))
+    normals = np.array(normals)
+    frames = tangent_frame(normals)
+    brute = np.array([
+        (lobe.eval(d @ f.T, np.broadcast_to(f @ v, d.shape)) * (np.clip(d @ nn, 0, None) * dw)[:, None]).sum(0)
+        for f, nn in zip(frames, normals, strict=True)
+    ]) * rad[i, j]  # fmt: skip
+
+    def sun_only(lights):  # the brute force integrates the sun texel alone
+        return PointLights(lights.directions, np.where(lights.weighted > 1e-3, lights.weighted, 0))
+
+    point = render(lobe, normals, sun_only(PointLights(env.directions, env.weighted)))
+    got = render(lobe, normals, sun_only(split))
+    # measured: the point 30% off (max over the three normals), the split texel 0.3%
+    assert np.abs(got - brute).max() / brute.max() < 0.01
+    assert np.abs(point - brute).max() / brute.max() > 0.1
