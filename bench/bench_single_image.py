@@ -43,7 +43,7 @@ from reconstruct.envmap import Environment
 from reconstruct.hybrid import fit_base
 from reconstruct.metrics import negative_fraction_merl
 from reconstruct.principled import Principled
-from reconstruct.quadrature import BRIGHT_TEXEL, SUB_TEXELS, split_bright_texels
+from reconstruct.quadrature import BRIGHT_TEXEL, SUB_TEXELS, reference_lighting
 from rig.cli import main as rig_main
 from sim.environments import make_environment
 
@@ -97,6 +97,7 @@ def rel(a, ref, mask) -> float:
 
 #: sub-pixels a side of the reference renders (a pixel integrates its footprint on the sphere)
 SUB_PIXELS = 4
+REFINE = 0.05  # 2 x 2 sub-pixels spread more than this: SUB_PIXELS x SUB_PIXELS
 
 
 def footprint_normals(size: int, sub: int = SUB_PIXELS) -> np.ndarray:
@@ -106,13 +107,28 @@ def footprint_normals(size: int, sub: int = SUB_PIXELS) -> np.ndarray:
 
 def reference_render(brdf, env: Environment, size: int, sub: int = SUB_PIXELS) -> np.ndarray:
     """(size, size, 3) orthographic sphere image of ``brdf`` under ``env``: each pixel the mean
-    of sub x sub sub-pixels (its footprint, as a camera pixel and Mitsuba's box filter
-    integrate), each sub-pixel under `split_bright_texels` (the sun as a disc)."""
-    n = footprint_normals(size, sub)
-    inside = np.linalg.norm(n, axis=2) > 0.5
-    out = np.zeros(n.shape)
-    out[inside] = render(brdf, n[inside], split_bright_texels(env))
-    return out.reshape(size, sub, size, sub, 3).mean(axis=(1, 3))
+    of its footprint (as a camera pixel and Mitsuba's box filter integrate): 2 x 2 sub-pixels,
+    and ``sub`` x ``sub`` where those 4 differ by more than `REFINE` of their mean (a sharp
+    highlight); every sub-pixel under `reconstruct.quadrature.reference_lighting` (the sun as
+    sub-texels, dim texels merged)."""
+    lights = reference_lighting(env)
+
+    def footprint(k, rows):  # (len(rows), k * k, 3) sub-pixel radiance of pixel indices rows
+        n = footprint_normals(size, k).reshape(size, k, size, k, 3).transpose(0, 2, 1, 3, 4)
+        n = n.reshape(size * size, k * k, 3)[rows].reshape(-1, 3)
+        inside = np.linalg.norm(n, axis=1) > 0.5
+        out = np.zeros(n.shape)
+        out[inside] = render(brdf, n[inside], lights)
+        return out.reshape(len(rows), k * k, 3)
+
+    every = np.arange(size * size)
+    two = footprint(2, every)
+    img = two.mean(axis=1)
+    mean = np.maximum(img.sum(axis=1), 1e-300)
+    refine = np.flatnonzero((two.sum(axis=2).max(1) - two.sum(axis=2).min(1)) > REFINE * mean)
+    if refine.size:
+        img[refine] = footprint(sub, refine).mean(axis=1)
+    return img.reshape(size, size, 3)
 
 
 def _cache_dir() -> Path:
@@ -173,7 +189,8 @@ def truths_for(name, envs, args, size, interior, cache):
     truth = {}
     for k, env in envs.items():
         key = {"brdf": repr(ANALYTIC[name]), "map": k, "height": args.env_height, "size": size,
-               "sub": SUB_PIXELS, "bright": BRIGHT_TEXEL, "sub_texels": SUB_TEXELS}  # fmt: skip
+               "sub": SUB_PIXELS, "bright": BRIGHT_TEXEL, "sub_texels": SUB_TEXELS,
+               "refine": REFINE, "lights": "reference_lighting 1e-4"}  # fmt: skip
         truth[k] = cached(key, lambda env=env: reference_render(ANALYTIC[name], env, size), cache)
     return truth, 0.0
 
@@ -212,8 +229,8 @@ def main(argv=None) -> int:
     print(f"machine: {machine()}; sphere {args.size}x{args.size}, maps {args.env_height}x"
           f"{2 * args.env_height}; truths: Mitsuba {args.spp} spp (maps replicated 4x4; novel "
           f"maps: mean of 2 renders), analytic by the reference render ({SUB_PIXELS}x"
-          f"{SUB_PIXELS} sub-pixels, texels above {BRIGHT_TEXEL:g} of the power split "
-          f"{SUB_TEXELS}x{SUB_TEXELS}); fit from one image under {args.fit_env!r} (the truth "
+          f"{SUB_PIXELS} sub-pixels where 2x2 spread > {REFINE:g}, texels above {BRIGHT_TEXEL:g} "
+          f"of the power split {SUB_TEXELS}x{SUB_TEXELS}, dim ones merged at 1e-4); fit from one image under {args.fit_env!r} (the truth "
           f"there), scored unscaled under {', '.join(novel)} by the same reference render; "
           f"rig reconstruct basis params {args.basis_param or 'default'}")  # fmt: skip
     head = (f"| material | exit | MERL neg | fit {' / '.join(novel)} | peer {' / '.join(novel)} "

@@ -72,9 +72,10 @@ def merge_dim_texels(env: Environment, threshold: float, max_block: int = MAX_BL
     return PointLights(d, ww)
 
 
-#: texels carrying more than this fraction of a map's energy (the sun) are split into
-#: SUB_TEXELS x SUB_TEXELS sub-texels of their own solid angle by `split_bright_texels`
-BRIGHT_TEXEL = 1e-3
+#: texels carrying more than this fraction of a map's energy (a sun: one 64 x 128 texel of the
+#: "sunny" sun holds ~10%; a studio softbox texel < 1%) are split into SUB_TEXELS x SUB_TEXELS
+#: sub-texels of their own solid angle by `split_bright_texels`
+BRIGHT_TEXEL = 1e-2
 SUB_TEXELS = 8
 
 
@@ -105,6 +106,23 @@ def split_bright_texels(
         dirs.append(d.reshape(-1, 3))
         wts.append(np.repeat(sa, k)[:, None] * env.radiance[i, j][None, :])
     return PointLights(np.concatenate(dirs), np.concatenate(wts))
+
+
+def reference_lighting(env: Environment, threshold: float = 1e-4) -> PointLights:
+    """`merge_dim_texels` at ``threshold`` with its bright single texels replaced by their
+    `split_bright_texels` sub-texels: a converged quadrature of the piecewise-constant map at a
+    fraction of the texel count (measured on a 64 x 128 "sunny" map, GGX alpha 0.05, pixel
+    centres of a sphere: 0.1% RMSE from every texel split, with 4817 of 8570 terms)."""
+    merged = merge_dim_texels(env, threshold)
+    full = split_bright_texels(env)
+    total = float(np.clip(env.weighted, 0.0, None).sum())
+    bright = np.clip(merged.weighted, 0.0, None).sum(axis=1) > BRIGHT_TEXEL * total
+    texel = np.clip(env.weighted, 0.0, None).sum(axis=1)
+    n_sub = SUB_TEXELS**2 * int(np.sum(texel > BRIGHT_TEXEL * total))  # split's last terms
+    return PointLights(
+        np.concatenate([merged.directions[~bright], full.directions[-n_sub:]]),
+        np.concatenate([merged.weighted[~bright], full.weighted[-n_sub:]]),
+    )
 
 
 def choose_threshold(
@@ -171,6 +189,7 @@ __all__ = [
     "choose_threshold",
     "merge_dim_texels",
     "merged_for_rows",
+    "reference_lighting",
     "rel_rmse",
     "split_bright_texels",
 ]
