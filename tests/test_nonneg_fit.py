@@ -225,7 +225,7 @@ def test_a_sun_texel_split_into_sub_texels_integrates_a_sharp_lobe_like_brute_fo
     # is off, the split quadrature agrees with a brute-force midpoint integral over the texel
     from reconstruct.envmap import Environment, PointLights
     from reconstruct.frames import tangent_frame
-    from reconstruct.quadrature import split_bright_texels
+    from reconstruct.quadrature import reference_lighting, split_bright_texels
 
     H, W, (i, j) = 32, 64, (11, 27)
     rad = np.full((H, W, 3), 1e-4)
@@ -266,3 +266,8 @@ def test_a_sun_texel_split_into_sub_texels_integrates_a_sharp_lobe_like_brute_fo
     # measured: the point 30% off (max over the three normals), the split texel 0.3%
     assert np.abs(got - brute).max() / brute.max() < 0.01
     assert np.abs(point - brute).max() / brute.max() > 0.1
+    # the reference lighting (dim texels merged, the sun split) keeps the power and the lobe
+    ref = reference_lighting(env)
+    assert ref.directions.shape[0] < split.directions.shape[0] // 4
+    np.testing.assert_allclose(ref.weighted.sum(0), env.power(), rtol=1e-12)
+    np.testing.assert_allclose(render(lobe, normals, ref), render(lobe, normals, split), rtol=1e-3)
