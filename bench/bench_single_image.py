@@ -190,7 +190,7 @@ def truths_for(name, envs, args, size, interior, cache):
     for k, env in envs.items():
         key = {"brdf": repr(ANALYTIC[name]), "map": k, "height": args.env_height, "size": size,
                "sub": SUB_PIXELS, "bright": BRIGHT_TEXEL, "sub_texels": SUB_TEXELS,
-               "refine": REFINE, "lights": "reference_lighting 1e-4"}  # fmt: skip
+               "refine": REFINE, "lights": "reference_lighting 1e-4 (2)"}  # fmt: skip
         truth[k] = cached(key, lambda env=env: reference_render(ANALYTIC[name], env, size), cache)
     return truth, 0.0
 
@@ -204,6 +204,8 @@ def main(argv=None) -> int:
     ap.add_argument("--novel", default="sunset,studio")
     ap.add_argument("--materials", default=None, help="comma-separated subset")
     ap.add_argument("--old", action="store_true", help="also the previous default (halfdiff)")
+    ap.add_argument("--centre", action="store_true",
+                    help="also score the fit by a pixel-centre render (one term per texel)")  # fmt: skip
     ap.add_argument("--cache", default=str(_cache_dir()),
                     help="folder of the cached truth renders ('none': render every time)")  # fmt: skip
     ap.add_argument(
@@ -244,11 +246,11 @@ def main(argv=None) -> int:
     def score(brdf):
         ref = [rel(reference_render(brdf, envs[k], args.size), truth[k], interior) for k in novel]
         centre = []
-        for k in novel:
+        for k in novel if args.centre else ():
             got = np.zeros_like(truth[k])
             got[mask] = render(brdf, normals[mask], envs[k])
             centre.append(rel(got, truth[k], interior))
-        return ref, centre
+        return ref, centre or [float("nan")] * len(novel)
 
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)

@@ -119,9 +119,10 @@ def reference_lighting(env: Environment, threshold: float = 1e-4) -> PointLights
     bright = np.clip(merged.weighted, 0.0, None).sum(axis=1) > BRIGHT_TEXEL * total
     texel = np.clip(env.weighted, 0.0, None).sum(axis=1)
     n_sub = SUB_TEXELS**2 * int(np.sum(texel > BRIGHT_TEXEL * total))  # split's last terms
+    first = full.directions.shape[0] - n_sub  # (with no bright texel: none; x[-0:] is all)
     return PointLights(
-        np.concatenate([merged.directions[~bright], full.directions[-n_sub:]]),
-        np.concatenate([merged.weighted[~bright], full.weighted[-n_sub:]]),
+        np.concatenate([merged.directions[~bright], full.directions[first:]]),
+        np.concatenate([merged.weighted[~bright], full.weighted[first:]]),
     )
 
 

@@ -271,3 +271,5 @@ def test_a_sun_texel_split_into_sub_texels_integrates_a_sharp_lobe_like_brute_fo
     assert ref.directions.shape[0] < split.directions.shape[0] // 4
     np.testing.assert_allclose(ref.weighted.sum(0), env.power(), rtol=1e-12)
     np.testing.assert_allclose(render(lobe, normals, ref), render(lobe, normals, split), rtol=1e-3)
+    flat = Environment(np.ones((8, 16, 3)))  # no bright texel: nothing split, nothing doubled
+    np.testing.assert_allclose(reference_lighting(flat).weighted.sum(0), flat.power(), rtol=1e-12)
