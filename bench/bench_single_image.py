@@ -224,6 +224,9 @@ def main(argv=None) -> int:
     c = -1 + (np.arange(args.size) + 0.5) * 2 / args.size
     x, y = np.meshgrid(c, -c)
     interior = np.sqrt(x * x + y * y) < 1 - 2.0 / args.size
+    # the fit sees the pixels whose whole footprint is on the sphere (a silhouette pixel is
+    # partly background in every truth, but its normal map says "inside"); scored: interior
+    normals[np.sqrt(x * x + y * y) >= 1 - np.sqrt(2) / args.size] = 0.0
     mask = np.linalg.norm(normals, axis=2) > 0.5
     names = list(ANALYTIC) + list(MITSUBA)
     if args.materials:
