@@ -51,10 +51,13 @@ from sim.environments import make_environment
 @dataclass(frozen=True)
 class RetroFabric(_Isotropic):
     """A retro-reflective fabric: Lambertian plus a back-scattering lobe around wi = wo,
-    k exp((wi.wo - 1) / s^2) (reciprocal: a function of wi.wo), and a weak forward sheen."""
+    k exp((wi.wo - 1) / s^2) / (pi s^2) (reciprocal: a function of wi.wo; it reflects ~2 k cos
+    theta_o). k = 0.25: directional albedo <= 0.85 (with k = 0.35, the earlier value, the
+    red channel's reached 1.05 at normal view: an implausible input, whose faithful fit the
+    plausibility gate refuses)."""
 
     diffuse: tuple = (0.35, 0.08, 0.06)
-    retro: float = 0.35
+    retro: float = 0.25
     width: float = 0.25
 
     def terms(self, ci, co, dot):

@@ -177,7 +177,7 @@ def _retro_fabric():
     class Fabric(_Isotropic):  # Lambertian + a back-scattering lobe exp((wi.wo - 1) / s^2)
         def terms(self, ci, co, dot):
             return [(1.0 / np.pi, (0.35, 0.1, 0.08)),
-                    (np.exp((dot - 1.0) / 0.0625) / (np.pi * 0.0625), (0.35,) * 3)]  # fmt: skip
+                    (np.exp((dot - 1.0) / 0.0625) / (np.pi * 0.0625), (0.25,) * 3)]  # fmt: skip
 
     return Fabric()
 
