@@ -215,7 +215,7 @@ def test_a_retro_reflective_lobe_is_recovered_from_the_sky_near_the_view(sphere)
         fit = fit_brdf(image[mask], normals[mask], env, basis="principled_residual",
                        basis_params={"n_theta_h": 8, "retro": retro}, rng=0)  # fmt: skip
         errs[retro] = np.linalg.norm(render(fit, normals[mask], novel) - ref) / np.linalg.norm(ref)
-    # measured: 18.9% without the retro block, 1.8% with it
+    # measured: 14.8% without the retro block, 1.6% with it
     assert errs[0] > 0.1 and errs[4] < 0.04, errs
 
 
