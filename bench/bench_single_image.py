@@ -13,7 +13,12 @@ Columns: the CLI's exit code (refused = non-zero), the negative fraction on the 
 9-parameter principled least-squares peer (`reconstruct.hybrid.fit_base` alone on the same
 image) and, with ``--old``, the previous default (``--basis halfdiff``, the penalty refit).
 
-    python bench/bench_single_image.py [--size 64] [--env-height 64] [--spp 256] [--old]
+Truths converged: Mitsuba at ``--spp`` (novel maps: the mean of two renders; "truth noise" the
+RMSE of that mean), cached under ``--cache``; the analytic truths and every scored render by
+`reference_render` (pixel footprint, the sun as sub-texels).
+
+    python bench/bench_single_image.py [--size 64] [--env-height 64] [--spp 4096] [--old]
+                                       [--centre] [--cache DIR|none] [--materials A,B]
 """
 
 from __future__ import annotations
