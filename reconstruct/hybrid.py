@@ -1,13 +1,17 @@
 """A parametric base with a non-negative sparse residual: the single-image fit (pure numpy/scipy).
 
 ``principled_residual`` is a basis whose first three functions are one fitted `Principled`
-material (`reconstruct.principled`), each column that material's rho in one colour channel, and
-whose other functions are a non-negative ``halfdiff_td`` basis (`RESIDUAL`: hats in
+material (`reconstruct.principled`), each column that material's rho in one colour channel, then
+`RETRO_HATS` retro functions (`retro_hats`: hats in theta_d near 0, functions of wi.wo alone, a
+back-scattering lobe around wi = wo that no principled material has: retro-reflective fabric;
+one image observes them in the sky light arriving from near the view direction), and whose
+other functions are a non-negative ``halfdiff_td`` basis (`RESIDUAL`: hats in
 sqrt(theta_h / (pi/2)), the microfacet scale, the Lambertian 1/pi; hats in theta_d if asked).
 The fit (`reconstruct.fit.fit_system`) solves the non-negative lasso (SpaRSA with the projected
 soft threshold, x >= 0) in it, channel c using base column c only, with a small L1 weight on the
-base (`BASE_PENALTY`): every function is >= 0, so the BRDF is >= 0 everywhere by construction,
-and reciprocal (the base and the residual both are).
+base and retro columns (`BASE_PENALTY`; at the residual's weight 1 the retro columns, whose
+norms are small, stayed 0 at every lambda tried): every function is >= 0, so the BRDF is >= 0
+everywhere by construction, and reciprocal (the base, retro and residual functions all are).
 
 Why both: from one image under a sun and an orthographic view, every pixel sees the sun at one
 theta_d. The base carries a physical extrapolation where the data are silent (a Fresnel rise with
@@ -18,7 +22,9 @@ function is not observed its coefficient stays 0 (x >= 0 with an L1 weight: no d
 `fit_base` is the base: `Principled` parameters (base colour, metalness, dielectric F0,
 roughness; specular weight 1, no coat: see `fit_base`; with ``parameters="all"`` also specular
 weight, coat weight and coat roughness: the 9-parameter peer) by weighted non-linear least squares (scipy ``least_squares``, trf, bounds) of the rendered pixels against
-the measured ones, on `BASE_PIXELS` pixels under the lighting with its dim texels merged
+the measured ones, on `BASE_PIXELS` pixels (`base_pixels`: the brightest quarter and a
+weighted uniform sample of the rest, so a sharp highlight is never missed) under the lighting
+with its dim texels merged
 (`BASE_MERGE`), rendered by `BaseRenderer` (tabulated lobes: the NLLS costs seconds), from
 `BASE_STARTS`. The 9-parameter fit alone is the "principled peer" of the benchmarks.
 """
@@ -45,8 +51,12 @@ RESIDUAL = {"n_theta_h": 24, "n_theta_d": 1, "n_phi_d": 1, "theta_d": "hat", "ph
             "cos_floor": 0.2}  # fmt: skip
 #: L1 weight of the base columns relative to the residual's (cheap: the base is kept)
 BASE_PENALTY = 0.01
+#: the retro block: hats in theta_d at 0, RETRO_STEP_DEG, ... (RETRO_HATS of them), each / pi
+RETRO_HATS = 4
+RETRO_STEP_DEG = 10.0
 #: pixels and lighting terms the base's non-linear least squares renders
 BASE_PIXELS = 400
+BASE_BRIGHTEST = 0.25  # fraction of them that are the image's brightest (see `base_pixels`)
 BASE_MERGE = 3e-4  # `reconstruct.quadrature.merge_dim_texels` threshold of an environment
 ROUGHNESS_GRID = np.geomspace(0.03, 1.0, 64)
 #: starts (metalness, roughness, coat weight) of the base fit
@@ -90,11 +100,13 @@ class PrincipledResidualBasis:
     """The basis of the module docstring. ``base``: `Principled` parameters (OpenPBR names;
     None: not fitted yet, `fit_brdf` fits it and an unfitted basis evaluates the default
     material); ``residual``: ``halfdiff_td`` parameters (must be non-negative);
-    ``base_penalty``: the base columns' L1 weight. J = 3 + the residual's J."""
+    ``base_penalty``: the base columns' L1 weight; ``retro``: hats of the retro block (0: none).
+    J = 3 + retro + the residual's J, in that order."""
 
     base: dict | None = None
     residual: dict = field(default_factory=lambda: dict(RESIDUAL))
     base_penalty: float = BASE_PENALTY
+    retro: int = RETRO_HATS
     name: str = field(default=NAME, init=False)
 
     def __post_init__(self):
@@ -113,6 +125,13 @@ class PrincipledResidualBasis:
         if not (math.isfinite(bp) and bp > 0):
             raise ConfigError(f"basis {NAME!r}: base_penalty={self.base_penalty!r} must be > 0")
         object.__setattr__(self, "base_penalty", bp)
+        if (
+            isinstance(self.retro, bool)
+            or int(self.retro) != self.retro
+            or not 0 <= self.retro <= 9
+        ):
+            raise ConfigError(f"basis {NAME!r}: retro={self.retro!r} must be an integer in 0..9")
+        object.__setattr__(self, "retro", int(self.retro))
 
     @property
     def material(self) -> Principled:
@@ -128,12 +147,13 @@ class PrincipledResidualBasis:
 
     @property
     def n_functions(self) -> int:
-        return 3 + self._residual.n_functions
+        return 3 + self.retro + self._residual.n_functions
 
     @property
     def params(self) -> dict:
         return {"base": None if self.base is None else self._material.params(),
-                "residual": self._residual.params, "base_penalty": self.base_penalty}  # fmt: skip
+                "residual": self._residual.params, "base_penalty": self.base_penalty,
+                "retro": self.retro}  # fmt: skip
 
     nonnegative = True
 
@@ -145,13 +165,18 @@ class PrincipledResidualBasis:
         return fitted, dict(base.summary(), description=describe_base(fitted))
 
     def with_base(self, material: Principled) -> PrincipledResidualBasis:
-        return PrincipledResidualBasis(material.params(), self._residual.params, self.base_penalty)
+        return PrincipledResidualBasis(
+            material.params(), self._residual.params, self.base_penalty, self.retro
+        )
 
     def penalty(self) -> np.ndarray:
-        return np.concatenate([np.full(3, self.base_penalty), self._residual.penalty()])
+        return np.concatenate(
+            [np.full(3 + self.retro, self.base_penalty), self._residual.penalty()]
+        )
 
     def channel_columns(self, c: int) -> np.ndarray:
-        """(J,) bool: the columns channel c may use (its own base column, every residual one)."""
+        """(J,) bool: the columns channel c may use (its own base column, every retro and
+        residual one)."""
         keep = np.ones(self.n_functions, dtype=bool)
         keep[:3] = False
         keep[c] = True
@@ -160,44 +185,73 @@ class PrincipledResidualBasis:
     def pair_work(self) -> int:
         """Basis values a (pixel, lighting term) pair costs in the assembly (pixel budget)."""
         r = self._residual
-        return 2 * r.n_theta_d * r.n_phi_d + 1 + 4 + 60
+        return 2 * r.n_theta_d * r.n_phi_d + 1 + 4 + 60 + 4 * self.retro
 
     def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         wi, wo = np.broadcast_arrays(np.asarray(wi, float), np.asarray(wo, float))
         wi, wo = wi.reshape(-1, 3), wo.reshape(-1, 3)
-        return np.concatenate([self._material.eval(wi, wo), self._residual.eval(wi, wo)], axis=1)
+        base = _BaseColumns(self._material, self.retro)
+        return np.concatenate([base.eval(wi, wo), self._residual.eval(wi, wo)], axis=1)
 
     def parts(self) -> tuple:
-        """The column blocks `reconstruct.system.assemble` assembles one by one: the base
-        (by direct quadrature) and the residual (its compiled loop)."""
-        return (_BaseColumns(self._material), self._residual)
+        """The column blocks `reconstruct.system.assemble` assembles one by one: the base and
+        retro columns (by direct quadrature) and the residual (its compiled loop)."""
+        return (_BaseColumns(self._material, self.retro), self._residual)
+
+
+def retro_hats(cos_wi_wo: np.ndarray, n: int) -> np.ndarray:
+    """(N, n) the retro functions at wi.wo: hats in theta_d = acos(wi.wo) / 2 centred at
+    0, `RETRO_STEP_DEG`, ..., of half-width `RETRO_STEP_DEG`, divided by pi (a Lambertian
+    scale: a coefficient is the albedo the lobe adds at its theta_d). Functions of wi.wo
+    alone: reciprocal, >= 0, and 0 beyond theta_d = n RETRO_STEP_DEG."""
+    td = np.degrees(0.5 * np.arccos(np.clip(cos_wi_wo, -1.0, 1.0)))[..., None]
+    centres = RETRO_STEP_DEG * np.arange(n)
+    return np.maximum(0.0, 1.0 - np.abs(td - centres) / RETRO_STEP_DEG) / np.pi
 
 
 @dataclass(frozen=True, eq=False)
 class _BaseColumns:
-    """The three base columns alone (rho of the material per channel), for the assembly."""
+    """The three base columns (rho of the material per channel) and the ``retro`` columns
+    (`retro_hats`), for the assembly."""
 
     material: Principled
-    n_functions: int = 3
+    retro: int = 0
+
+    @property
+    def n_functions(self) -> int:
+        return 3 + self.retro
 
     def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-        return np.asarray(self.material.eval(wi, wo), dtype=float).reshape(-1, 3)
+        wi, wo = np.broadcast_arrays(np.asarray(wi, float), np.asarray(wo, float))
+        wi, wo = wi.reshape(-1, 3), wo.reshape(-1, 3)
+        base = np.asarray(self.material.eval(wi, wo), dtype=float).reshape(-1, 3)
+        above = ((wi[:, 2] > 0) & (wo[:, 2] > 0))[:, None]
+        retro = retro_hats(np.sum(wi * wo, axis=1), self.retro) * above
+        return np.concatenate([base, retro], axis=1)
 
     def rows(self, n, v, dirs, weights, chunk: int = 256) -> np.ndarray:
         """(C, P, 3) system-matrix columns at unit normals, views (P, 3) under lighting terms:
         column j is the material's channel-j rho (a grey copy of it rendered by
-        `BaseRenderer`, exact at its own roughnesses) under each lighting channel c."""
+        `BaseRenderer`, exact at its own roughnesses) under each lighting channel c; the
+        retro columns by direct quadrature (functions of wi.wo = d.v: no local frame)."""
         m = self.material
         nodes = [m.specular_roughness, m.coat_roughness]
         grey = [replace(m, base_color=(b, b, b)) for b in m.base_color]
         C = np.shape(weights)[-1]
-        out = np.zeros((C, n.shape[0], 3))
+        out = np.zeros((C, n.shape[0], self.n_functions))
         for s in range(0, n.shape[0], chunk):
             sl = slice(s, min(n.shape[0], s + chunk))
             d, w = (dirs[sl], weights[sl]) if np.ndim(dirs) == 3 else (dirs, weights)
             rend = renderer_for_terms(n[sl], v[sl], d, w, nodes)
             for j, g in enumerate(grey):
                 out[:, sl, j] = rend.render(g)[:, :C].T
+            if self.retro:
+                dd = d if np.ndim(d) == 3 else np.broadcast_to(d, (sl.stop - sl.start, *d.shape))
+                ww = w if np.ndim(w) == 3 else np.broadcast_to(w, (sl.stop - sl.start, *w.shape))
+                ci = np.einsum("pdi,pi->pd", dd, n[sl])
+                lit = (ci > 0) & (np.sum(n[sl] * v[sl], axis=1) > 0)[:, None]
+                hats = retro_hats(np.einsum("pdi,pi->pd", dd, v[sl]), self.retro)  # (p, D, K)
+                out[:, sl, 3:] = np.einsum("pdc,pd,pdk->cpk", ww, np.where(lit, ci, 0.0), hats)
         return out
 
 
@@ -351,14 +405,12 @@ def fit_base(
     free = PARAMETER_SETS[parameters]
     b = np.asarray(b, dtype=float)
     n = np.asarray(normals, dtype=float)
-    gen = np.random.default_rng(rng)
-    P = b.shape[0]
-    idx = np.sort(gen.choice(P, size=min(P, pixels), replace=False)) if P > pixels else np.arange(P)
+    idx, weight = base_pixels(b, pixels, rng)
     n = n[idx] / np.linalg.norm(n[idx], axis=1, keepdims=True)
     v = None if views is None else np.asarray(views)[idx]
     renderer = base_renderer(n, lighting, v, None if points is None else np.asarray(points)[idx])
     target = b[idx]
-    scale = float(np.linalg.norm(target))
+    scale = float(np.linalg.norm(weight * target))
     if scale <= 0:
         raise InputError("principled base: the pixels are black")
 
@@ -370,7 +422,7 @@ def fit_base(
         return p
 
     def residual(q):
-        return ((renderer.render(material_of(vector(q))) - target) / scale).ravel()
+        return (weight * (renderer.render(material_of(vector(q))) - target) / scale).ravel()
 
     albedo = _albedo_start(target, renderer.d0)
     best, errs = None, []
@@ -392,6 +444,26 @@ def fit_base(
                    int(n.shape[0]), renderer.n_terms)  # fmt: skip
 
 
+def base_pixels(b: np.ndarray, pixels: int, rng=None) -> tuple[np.ndarray, np.ndarray]:
+    """(indices, (p, 1) weights) of the pixels the base fit renders: all of them when there
+    are at most ``pixels``; else the `BASE_BRIGHTEST` fraction of ``pixels`` brightest ones
+    (weight 1) and a uniform sample of the others weighted by sqrt(others / sampled), so the
+    weighted squared error estimates the whole image's without missing a sharp highlight
+    (a uniform sample of 400 of 3200 pixels of a sharp gold sphere held ~2 highlight pixels:
+    the fit read 0.5% on its sample and 5.3% on the image)."""
+    P = b.shape[0]
+    if P <= pixels:
+        return np.arange(P), np.ones((P, 1))
+    gen = np.random.default_rng(rng)
+    top = max(1, round(BASE_BRIGHTEST * pixels))
+    order = np.argsort(-np.sum(b, axis=1), kind="stable")
+    rest = gen.choice(order[top:], size=pixels - top, replace=False)
+    idx = np.r_[order[:top], rest]
+    weight = np.r_[np.ones(top), np.full(rest.size, np.sqrt((P - top) / rest.size))]
+    keep = np.argsort(idx)
+    return idx[keep], weight[keep, None]
+
+
 def _albedo_start(target, irr) -> np.ndarray:
     """Albedo of a Lambertian matching the pixels: b = a / pi * irradiance (irr: E / pi)."""
     a = (target * irr).sum(0) / np.maximum((irr * irr).sum(0), 1e-300)
@@ -410,10 +482,14 @@ def describe_base(basis) -> str:
 
 
 def make_principled_residual(
-    base=None, residual=None, base_penalty=BASE_PENALTY, **residual_params
+    base=None, residual=None, base_penalty=BASE_PENALTY, retro=None, **residual_params
 ) -> PrincipledResidualBasis:
     """The registry's constructor: residual parameters may also be given flat
-    (``make_basis("principled_residual", n_theta_h=16)``, ``--basis-param n_theta_h=16``)."""
+    (``make_basis("principled_residual", n_theta_h=16)``, ``--basis-param n_theta_h=16``).
+    ``retro`` None: `RETRO_HATS` for a new basis (no ``residual`` dict), 0 for stored
+    parameters without the key (files written before the retro block)."""
+    if retro is None:
+        retro = RETRO_HATS if residual is None else 0
     valid = [f.name for f in fields(HalfDiffThetaDBasis) if f.init]
     unknown = sorted(k for k in {**(residual or {}), **residual_params} if k not in valid)
     if unknown:
@@ -421,7 +497,9 @@ def make_principled_residual(
             f"basis {NAME!r}: unknown parameter(s) {', '.join(unknown)}; valid: base, residual, "
             f"base_penalty and the halfdiff_td residual's {', '.join(valid)}"
         )
-    return PrincipledResidualBasis(base, {**(residual or {}), **residual_params}, base_penalty)
+    return PrincipledResidualBasis(
+        base, {**(residual or {}), **residual_params}, base_penalty, retro
+    )
 
 
 BASES[NAME] = make_principled_residual
