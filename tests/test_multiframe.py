@@ -267,7 +267,9 @@ def test_multiframe_default_basis_follows_the_theta_d_reach(sphere):
     back = [*front, _lit(normals, [0.0, np.sin(el), -np.cos(el)])]  # behind the object
     assert theta_d_reach(back) == pytest.approx(90 - 15, abs=1e-9)
     wide = frames_basis(back)
-    assert (wide.name, wide.theta_d, wide.n_theta_d, wide.n_phi_d) == ("halfdiff_td", "hat", 8, 2)
+    assert (wide.name, wide.theta_d, wide.n_theta_d, wide.n_phi_d) == ("halfdiff_td", "hat", 7, 2)
+    # hats 90/7 deg apart on [90/7, 90] deg, constant below (issue 22: theta_d < 10 deg unobserved)
+    assert wide.theta_d_min_deg == pytest.approx(90.0 / 7)
     assert wide.cos_floor == 0.02
     # one frame: the single-image default, unchanged
     assert frames_basis(back[:1]).params == make_basis("halfdiff").params

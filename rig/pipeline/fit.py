@@ -240,8 +240,8 @@ def spatial_hint(report, args: argparse.Namespace) -> str:
 def fit_frames_and_save(inp: FrameInput, args: argparse.Namespace) -> int:
     """Fit every frame, check plausibility, print the summary and save the BRDF file."""
     frames = inp.frames
-    if args.basis is None and not args.basis_param:
-        args.basis = session_basis(frames)
+    if args.basis is None and not args.basis_param and not getattr(args, "video", None):
+        args.basis = session_basis(frames)  # a video keeps DEFAULT_BASIS (see session_basis)
     args.basis = args.basis or DEFAULT_BASIS
     if args.basis == "auto":
         if args.basis_param:
@@ -318,7 +318,9 @@ def session_basis(frames) -> str:
     theta_d, `WIDE_THETA_D_BASIS`) when the frames reach grazing theta_d (`theta_d_reach` >=
     `GRAZING_THETA_D_DEG`, e.g. the default bench's LEDs behind the object), which a cos(2 b
     theta_d) series cannot follow up a Fresnel rise; else `DEFAULT_BASIS`, which extrapolates
-    smoothly past the theta_d the frames saw."""
+    smoothly past the theta_d the frames saw. Not for a video: its few environment-lit frames
+    reach grazing theta_d too, but the theta_d hats fitted the six-frame simulated clip 6.2%
+    off under a novel map where `DEFAULT_BASIS` reads 3.6% (tests/test_video.py)."""
     if len(frames) >= 2 and theta_d_reach(frames) >= GRAZING_THETA_D_DEG:
         return "auto"
     return DEFAULT_BASIS
