@@ -14,7 +14,6 @@ from scipy.spatial.transform import Rotation
 from calibrate.refine import angle_deg, lambertian_light_scales, lambertian_start, refine_normals
 from capture.exr import read_exr
 from capture.response import metadata_encoding
-from reconstruct.bases import make_basis
 from reconstruct.brdf import Lambert
 from reconstruct.brdffile import load_brdf
 from reconstruct.envmap import PointLights
@@ -34,15 +33,8 @@ from rig.pipeline.validate import (
     validate_rows,
 )
 from sim.imageset import cast_shadows, encode, render_set
-
-SMALL = make_basis("halfdiff", n_theta_h=6, n_theta_d=2, n_phi_d=1)
-
-
-def _dome(n, seed=0):
-    rng = np.random.default_rng(seed)
-    el = rng.uniform(np.radians(35), np.radians(80), n)
-    az = rng.uniform(0, 2 * np.pi, n)
-    return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+from tests.support.photos import SMALL
+from tests.support.photos import dome as _dome
 
 
 # ------------------------------------------------------------------------- the simulated set

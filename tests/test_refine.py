@@ -19,15 +19,8 @@ from calibrate.refine import (
 from reconstruct.bases import make_basis
 from reconstruct.svbrdf import fit_spatial, lambertian_functions, pixel_coefficients, spatial_rows
 from sim.imageset import encode, render_set, shade
-
-SMALL = make_basis("halfdiff", n_theta_h=6, n_theta_d=2, n_phi_d=1)
-
-
-def _dome(n, seed=0):
-    rng = np.random.default_rng(seed)
-    el = rng.uniform(np.radians(35), np.radians(80), n)
-    az = rng.uniform(0, 2 * np.pi, n)
-    return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+from tests.support.photos import SMALL
+from tests.support.photos import dome as _dome
 
 
 def _synthetic(P=300, seed=0):

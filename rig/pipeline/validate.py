@@ -118,15 +118,11 @@ def fold_normals_refined(tr, basis, n_materials: int = 2, iterations: int = REFI
     views with near-field lights or fewer than 3 such frames: photometric stereo."""
     out = fold_normals_ps(tr)
     for v in tr.views:
-        idx = [i for i in tr.frames[v] if _single(tr.lightings[i])
-               and isinstance(tr.lightings[i], PointLights)]  # fmt: skip
-        if len(idx) < 3:
+        stack = _distant_stack(tr, v)
+        if stack is None:
             continue
-        pix, ok = measured_frames(tr, idx), valid_frames(tr, idx)
-        d = np.concatenate([tr.lightings[i].directions for i in idx])
-        e = np.concatenate([tr.lightings[i].irradiance for i in idx])
-        r = refine_normals(np.stack([pix[i] for i in idx]), np.stack([ok[i] for i in idx]), d, e,
-                           basis, n_materials=n_materials, iterations=iterations,
+        _, pix, ok, d, e = stack
+        r = refine_normals(pix, ok, d, e, basis, n_materials=n_materials, iterations=iterations,
                            refine_intensities=False)  # fmt: skip
         out[v] = r.normals
     return out
@@ -138,6 +134,19 @@ def _single(lighting) -> bool:
 
 def _distant(lighting) -> bool:
     return isinstance(lighting, PointLights) and len(lighting.directions) == 1
+
+
+def _distant_stack(tr, v):
+    """The training rows' distant single-light frames of view ``v`` as (frame indices,
+    (K, P, 3) pixels, (K, P) valid, (K, 3) directions, (K, C) irradiance), None when fewer
+    than 3 (photometric stereo needs 3)."""
+    idx = [i for i in tr.frames[v] if _distant(tr.lightings[i])]
+    if len(idx) < 3:
+        return None
+    pix, ok = measured_frames(tr, idx), valid_frames(tr, idx)
+    d = np.concatenate([tr.lightings[i].directions for i in idx])
+    e = np.concatenate([tr.lightings[i].irradiance for i in idx])
+    return idx, np.stack([pix[i] for i in idx]), np.stack([ok[i] for i in idx]), d, e
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,14 +165,11 @@ def fold_lights_ps(tr) -> FoldLights:
     by photometric stereo (`fold_normals_ps`) with those intensities."""
     lightings = {}
     for v in tr.views:
-        idx = [i for i in tr.frames[v] if _distant(tr.lightings[i])]
-        if len(idx) < 3:
+        stack = _distant_stack(tr, v)
+        if stack is None:
             continue
-        pix, ok = measured_frames(tr, idx), valid_frames(tr, idx)
-        d = np.concatenate([tr.lightings[i].directions for i in idx])
-        e = np.concatenate([tr.lightings[i].irradiance for i in idx])
-        _, E, _ = lambertian_start(np.stack([pix[i] for i in idx]),
-                                   np.stack([ok[i] for i in idx]), d, e)  # fmt: skip
+        idx, pix, ok, d, e = stack
+        _, E, _ = lambertian_start(pix, ok, d, e)
         for k, i in enumerate(idx):
             lightings[i] = PointLights(d[k : k + 1], E[k : k + 1])
     lt = tuple(lightings.get(i, x) for i, x in enumerate(tr.lightings))
@@ -178,14 +184,11 @@ def fold_lights_refined(tr, basis, n_materials: int = 2, iterations: int = REFIN
     out = fold_lights_ps(tr)
     normals, lightings = dict(out.normals), dict(out.lightings)
     for v in tr.views:
-        idx = [i for i in tr.frames[v] if _distant(tr.lightings[i])]
-        if len(idx) < 3:
+        stack = _distant_stack(tr, v)
+        if stack is None:
             continue
-        pix, ok = measured_frames(tr, idx), valid_frames(tr, idx)
-        d = np.concatenate([tr.lightings[i].directions for i in idx])
-        e = np.concatenate([tr.lightings[i].irradiance for i in idx])
-        r = refine_normals(np.stack([pix[i] for i in idx]), np.stack([ok[i] for i in idx]), d, e,
-                           basis, n_materials=n_materials, iterations=iterations,
+        idx, pix, ok, d, e = stack
+        r = refine_normals(pix, ok, d, e, basis, n_materials=n_materials, iterations=iterations,
                            refine_intensities=True, refine_directions=True)  # fmt: skip
         normals[v] = r.normals
         for k, i in enumerate(idx):
