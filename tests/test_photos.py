@@ -33,7 +33,7 @@ from rig.pipeline.validate import (
     validate_rows,
 )
 from sim.imageset import cast_shadows, encode, render_set
-from tests.support.photos import SMALL
+from tests.support.photos import SMALL, measured_samples
 from tests.support.photos import dome as _dome
 
 
@@ -214,12 +214,7 @@ def test_refined_normals_beat_lambertian_photometric_stereo_on_a_glossy_set():
     highlights, cast shadows): refined normals' median angular error is at most half that of
     Lambertian photometric stereo with the file's lights (the issue's target)."""
     s = render_set("crater", 40, 40, 10, 0)
-    codes = encode(s.images, "linear16")
-    I = (codes / 65535.0)[:, s.mask]
-    clipped = np.any(codes[:, s.mask] >= 0.99 * 65535, axis=2)
-    grey = I.mean(axis=2)
-    ref = np.sort(np.where(clipped, -np.inf, grey), axis=0)[-3]
-    valid = ~clipped & (grey >= 0.05 * ref)
+    I, valid = measured_samples(s, "linear16")
     truth = s.normals[s.mask]
     ps, _, _ = lambertian_start(I, valid, s.file_directions, s.file_intensities,
                                 refine_intensities=False)  # fmt: skip

@@ -19,7 +19,7 @@ from calibrate.refine import (
 from reconstruct.bases import make_basis
 from reconstruct.svbrdf import fit_spatial, lambertian_functions, pixel_coefficients, spatial_rows
 from sim.imageset import encode, render_set, shade
-from tests.support.photos import SMALL
+from tests.support.photos import SMALL, measured_samples
 from tests.support.photos import dome as _dome
 
 
@@ -113,12 +113,7 @@ def test_refined_normals_halve_photometric_stereo_error_on_the_glossy_sphere():
     at most half that of Lambertian photometric stereo (issue 24's target; the refinement as it
     was, maps held fixed in the normal steps, reached 1.13x here)."""
     s = render_set("sphere", 40, 40, 10, 0)
-    codes = encode(s.images, "linear8")
-    I = (codes / 255.0)[:, s.mask]
-    clipped = np.any(codes[:, s.mask] >= 0.99 * 255, axis=2)
-    grey = I.mean(axis=2)
-    ref = np.sort(np.where(clipped, -np.inf, grey), axis=0)[-3]
-    valid = ~clipped & (grey >= 0.05 * ref)
+    I, valid = measured_samples(s, "linear8")
     truth = s.normals[s.mask]
     ps, _, _ = lambertian_start(I, valid, s.file_directions, s.file_intensities,
                                 refine_intensities=False)  # fmt: skip
